@@ -1,0 +1,1 @@
+"""The Racer-5 MJCF files, shipped with the package as ``racer5.assets``."""

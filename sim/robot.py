@@ -1,0 +1,137 @@
+"""The Racer-5 model: loading (with payload), named joints, joint groups, limits, a guard."""
+
+from __future__ import annotations
+
+import importlib.resources
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from sim.config import JOINT_NAMES, ConfigError
+
+MAX_PAYLOAD_KG = 5.0  # datasheet maximum wrist payload
+PAYLOAD_BODY = "payload"
+FLANGE_SITE = "attachment_site"
+
+# The paper's joint groups, 0-based: (a) joint 1; (b) joints 2, 3; (c) joints 4, 5, 6.
+DEFAULT_JOINT_GROUPS: tuple[tuple[int, ...], ...] = ((0,), (1, 2), (3, 4, 5))
+
+HOME_QPOS = np.array([0.0, 0.0, -np.pi / 2, 0.0, np.pi / 2, 0.0])
+
+
+class SimulationDiverged(RuntimeError):
+    """The physics produced NaN/inf or left its plausible envelope."""
+
+
+def asset_path(name: str = "racer5.xml") -> Path:
+    """Path of a file in the packaged ``assets/`` folder."""
+    return Path(str(importlib.resources.files("racer5.assets") / name))
+
+
+def model_xml(payload_kg: float = 0.0) -> str:
+    """The exact MJCF of the robot with ``payload_kg`` at the flange, as one XML string.
+
+    The payload is a point mass at the flange face. Its rotational inertia about its own centre
+    is zero in principle; MuJoCo needs a positive one, so it gets that of a 1 mm sphere
+    (4e-7 * m kg m^2, negligible beside the wrist's 1e-2 kg m^2 of armature).
+    """
+    if not 0.0 <= payload_kg <= MAX_PAYLOAD_KG:
+        raise ConfigError(f"payload_kg: {payload_kg:g} is out of range, allowed [0, {MAX_PAYLOAD_KG:g}]")
+    spec = mujoco.MjSpec.from_file(str(asset_path()))
+    body = spec.body(PAYLOAD_BODY)
+    body.mass = float(payload_kg)
+    i = 0.4 * payload_kg * 1e-6
+    body.inertia = [i, i, i]
+    spec.compile()
+    return spec.to_xml()
+
+
+def load_model(payload_kg: float = 0.0, xml: str | None = None) -> mujoco.MjModel:
+    """Compile the Racer-5 (from ``xml`` if given, e.g. a log's ``mjcf`` attribute)."""
+    return mujoco.MjModel.from_xml_string(xml if xml is not None else model_xml(payload_kg))
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Per-joint limits in SI units (rad, rad/s, rad/s^2, N m), arrays of shape (6,)."""
+
+    position_lower: np.ndarray
+    position_upper: np.ndarray
+    speed: np.ndarray
+    acceleration: np.ndarray
+    torque: np.ndarray
+
+
+def joint_limits(model: mujoco.MjModel) -> JointLimits:
+    """Limits as the MJCF states them (ranges, custom speed/acceleration numerics, torque)."""
+    rng = model.jnt_range[:6]
+    return JointLimits(
+        position_lower=rng[:, 0].copy(),
+        position_upper=rng[:, 1].copy(),
+        speed=_numeric(model, "racer5/max_joint_speed"),
+        acceleration=_numeric(model, "racer5/max_joint_acceleration"),
+        torque=np.minimum(model.jnt_actfrcrange[:6, 1], model.actuator_ctrlrange[:6, 1]).copy(),
+    )
+
+
+def _numeric(model: mujoco.MjModel, name: str) -> np.ndarray:
+    return np.array(model.numeric(name).data, dtype=float)
+
+
+class Racer5:
+    """A thin owner of one MjModel and MjData with named joints and a divergence guard.
+
+    >>> robot = Racer5()
+    >>> robot.set_state(HOME_QPOS)
+    >>> robot.flange_position().round(5).tolist()
+    [0.43594, 0.0, 0.705]
+    """
+
+    joint_names = JOINT_NAMES
+
+    def __init__(self, payload_kg: float = 0.0, xml: str | None = None) -> None:
+        self.xml = xml if xml is not None else model_xml(payload_kg)
+        self.model = load_model(xml=self.xml)
+        self.data = mujoco.MjData(self.model)
+        if self.model.nv != len(JOINT_NAMES):
+            raise ConfigError(f"model has {self.model.nv} joints, expected {len(JOINT_NAMES)}")
+
+    @cached_property
+    def limits(self) -> JointLimits:
+        return joint_limits(self.model)
+
+    def joint_index(self, name: str) -> int:
+        if name not in JOINT_NAMES:
+            raise KeyError(f"unknown joint {name!r}; joints are {', '.join(JOINT_NAMES)}")
+        return JOINT_NAMES.index(name)
+
+    def set_state(self, qpos: np.ndarray, qvel: np.ndarray | None = None) -> None:
+        """Set positions (and velocities) and recompute kinematics."""
+        self.data.qpos[:] = qpos
+        self.data.qvel[:] = 0.0 if qvel is None else qvel
+        mujoco.mj_forward(self.model, self.data)
+
+    def flange_position(self) -> np.ndarray:
+        return self.data.site(FLANGE_SITE).xpos.copy()
+
+    def total_mass(self) -> float:
+        """Mass of the robot including the base (and the payload, if any), kg."""
+        return float(self.model.body_subtreemass[0])
+
+    def check(self) -> None:
+        """Raise SimulationDiverged if the state is not finite or MuJoCo flagged instability."""
+        check_finite(self.data.qpos, self.data.qvel, self.data.qacc, time=float(self.data.time))
+        bad = self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
+        if bad:
+            raise SimulationDiverged(f"MuJoCo reported a bad qacc at t={self.data.time:.4f} s")
+
+
+def check_finite(*arrays: np.ndarray, time: float | None = None) -> None:
+    """Raise SimulationDiverged if any array holds NaN or inf."""
+    for a in arrays:
+        if not np.all(np.isfinite(a)):
+            at = "" if time is None else f" at t={time:.4f} s"
+            raise SimulationDiverged(f"simulation diverged{at}: non-finite state")
