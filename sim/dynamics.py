@@ -22,12 +22,14 @@ import mujoco
 import numpy as np
 
 
+_CHUNK = 8192  # samples per vectorized pass
+
+
 class _BodyKinematics(NamedTuple):
     rot: np.ndarray  # (N, 3, 3) body orientation, world frame
     origin: np.ndarray  # (N, 3) body origin, world frame
     axis: np.ndarray | None  # (N, 3) hinge axis, world frame; None if welded
     com: np.ndarray  # (N, 3) CoM minus origin, world frame
-    inertia: np.ndarray  # (N, 3, 3) inertia about the CoM, world axes
 
 
 class RigidBodyTorques(NamedTuple):
@@ -110,34 +112,66 @@ class RigidBodyModel:
     def torques(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> RigidBodyTorques:
         """Inertial, Coriolis/centrifugal and gravity torques for (N, nv) arrays."""
         q, qd, qdd = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (q, qd, qdd))
+        if len(q) > _CHUNK:  # bounded temporaries stay in cache
+            chunks = [self.torques(*(a[i : i + _CHUNK] for a in (q, qd, qdd))) for i in range(0, len(q), _CHUNK)]
+            return RigidBodyTorques(*(np.concatenate(p) for p in zip(*chunks, strict=True)))
         kin = self._kinematics(q)
         inertial = self._rnea(kin, None, qdd, None) + self.armature * qdd
         coriolis = self._rnea(kin, qd, None, None)
         gravity = self._rnea(kin, None, None, self.gravity)
         return RigidBodyTorques(inertial, coriolis, gravity)
 
+    def bias(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Coriolis/centrifugal and gravity torques (N, nv) in one velocity pass and one static.
+
+        Cheaper than :meth:`torques` when the total is known (a simulator knows the torque it
+        applied, so the inertial part is that total minus these two).
+        """
+        q, qd = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (q, qd))
+        if len(q) > _CHUNK:
+            parts = [self.bias(q[i : i + _CHUNK], qd[i : i + _CHUNK]) for i in range(0, len(q), _CHUNK)]
+            return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+        kin = self._kinematics(q)
+        gravity = self._rnea(kin, None, None, self.gravity)
+        return self._rnea(kin, qd, None, self.gravity) - gravity, gravity
+
     def inverse(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         """Total rigid-body torque M(q) qdd + c(q, qd) + g(q), (N, nv)."""
         q, qd, qdd = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (q, qd, qdd))
+        if len(q) > _CHUNK:
+            return np.concatenate(
+                [self.inverse(*(a[i : i + _CHUNK] for a in (q, qd, qdd))) for i in range(0, len(q), _CHUNK)]
+            )
         kin = self._kinematics(q)
         return self._rnea(kin, qd, qdd, self.gravity) + self.armature * qdd
 
     def _kinematics(self, q: np.ndarray) -> list[_BodyKinematics]:
-        """World pose, hinge axis, CoM offset and inertia of every body, for each sample."""
+        """World pose, hinge axis and CoM offset of every body, for each sample.
+
+        Products with constant 3x3 matrices are done as one (3N, 3) @ (3, 3) BLAS call;
+        numpy's batched matmul on (N, 3, 3) stacks is several times slower.
+        """
         n = q.shape[0]
         eye = np.broadcast_to(np.eye(3), (n, 3, 3))
-        out = [_BodyKinematics(eye, np.zeros((n, 3)), None, np.zeros((n, 3)), np.zeros((n, 3, 3)))]
+        out = [_BodyKinematics(eye, np.zeros((n, 3)), None, np.zeros((n, 3)))]
         for b in range(1, len(self.parent)):
             rp, xp = out[self.parent[b]].rot, out[self.parent[b]].origin
-            x = xp + rp @ self.pos[b]
-            r = rp @ self.rot[b]
+            x = xp + _apply(rp, self.pos[b])
+            r = _compose(rp, self.rot[b])
             z = None
             if self.dof[b] >= 0:
-                r = r @ _axis_rotation(self.axis[b], q[:, self.dof[b]])
-                z = r @ self.axis[b]
-            iw = r @ self.inertia[b] @ r.transpose(0, 2, 1)
-            out.append(_BodyKinematics(r, x, z, r @ self.com[b], iw))
+                k = _skew(self.axis[b])
+                s, c = np.sin(q[:, self.dof[b]]), np.cos(q[:, self.dof[b]])
+                # r @ Rot(axis, q) with Rodrigues' formula: r + sin q (r K) + (1 - cos q) (r K^2)
+                r = r + s[:, None, None] * _compose(r, k) + (1 - c)[:, None, None] * _compose(r, k @ k)
+                z = _apply(r, self.axis[b])
+            out.append(_BodyKinematics(r, x, z, _apply(r, self.com[b])))
         return out
+
+    def _inertia_times(self, b: int, rot: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """World-frame inertia of body ``b`` times vectors v: R I R^T v."""
+        local = np.einsum("nji,nj->ni", rot, v) @ self.inertia[b]
+        return np.einsum("nij,nj->ni", rot, local)
 
     def _rnea(
         self,
@@ -155,8 +189,14 @@ class RigidBodyModel:
             a[0] = -gravity  # the base accelerates upwards: gravity at no extra cost
         force = np.zeros((nb, n, 3))
         moment = np.zeros((nb, n, 3))  # about the body origin
+        moving = qd is not None or qdd is not None
         for b in range(1, nb):
             p, k = self.parent[b], kin[b]
+            c = k.com
+            if not moving:  # statics: every body accelerates with the base
+                force[b] = self.mass[b] * a[0]
+                moment[b] = _cross(c, force[b])
+                continue
             rel = k.origin - kin[p].origin
             a[b] = a[p] + _cross(dw[p], rel)
             if qd is not None:
@@ -169,14 +209,13 @@ class RigidBodyModel:
                     dw[b] += _cross(w[p], wz)
                 if qdd is not None:
                     dw[b] += k.axis * qdd[:, self.dof[b], None]
-            c = k.com
             ac = a[b] + _cross(dw[b], c)
             if qd is not None:
                 ac += _cross(w[b], _cross(w[b], c))
             force[b] = self.mass[b] * ac
-            moment[b] = np.einsum("nij,nj->ni", k.inertia, dw[b]) + _cross(c, force[b])
+            moment[b] = _cross(c, force[b]) + self._inertia_times(b, k.rot, dw[b])
             if qd is not None:
-                moment[b] += _cross(w[b], np.einsum("nij,nj->ni", k.inertia, w[b]))
+                moment[b] += _cross(w[b], self._inertia_times(b, k.rot, w[b]))
         tau = np.zeros((n, self.nv))
         for b in range(nb - 1, 0, -1):
             p, k = self.parent[b], kin[b]
@@ -197,8 +236,15 @@ def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return out
 
 
-def _axis_rotation(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """Rotation matrices (N, 3, 3) about a unit ``axis`` by ``angle`` (N,) (Rodrigues)."""
-    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    s, c = np.sin(angle)[:, None, None], np.cos(angle)[:, None, None]
-    return np.eye(3) + s * k + (1 - c) * (k @ k)
+def _compose(r: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """r @ m for a stack r (N, 3, 3) and one matrix m (3, 3)."""
+    return (r.reshape(-1, 3) @ m).reshape(r.shape)
+
+
+def _apply(r: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """r @ v for a stack r (N, 3, 3) and one vector v (3,)."""
+    return (r.reshape(-1, 3) @ v).reshape(r.shape[:-1])
+
+
+def _skew(a: np.ndarray) -> np.ndarray:
+    return np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])

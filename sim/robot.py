@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.resources
+import re
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -18,6 +19,8 @@ FLANGE_SITE = "attachment_site"
 
 # The paper's joint groups, 0-based: (a) joint 1; (b) joints 2, 3; (c) joints 4, 5, 6.
 DEFAULT_JOINT_GROUPS: tuple[tuple[int, ...], ...] = ((0,), (1, 2), (3, 4, 5))
+
+_PAYLOAD_INERTIAL = re.compile(r'(<body name="payload"[^>]*>\s*)<inertial [^>]*/>')
 
 HOME_QPOS = np.array([0.0, 0.0, -np.pi / 2, 0.0, np.pi / 2, 0.0])
 
@@ -40,13 +43,16 @@ def model_xml(payload_kg: float = 0.0) -> str:
     """
     if not 0.0 <= payload_kg <= MAX_PAYLOAD_KG:
         raise ConfigError(f"payload_kg: {payload_kg:g} is out of range, allowed [0, {MAX_PAYLOAD_KG:g}]")
-    spec = mujoco.MjSpec.from_file(str(asset_path()))
-    body = spec.body(PAYLOAD_BODY)
-    body.mass = float(payload_kg)
-    i = 0.4 * payload_kg * 1e-6
-    body.inertia = [i, i, i]
-    spec.compile()
-    return spec.to_xml()
+    text = asset_path().read_text()
+    if payload_kg == 0.0:
+        return text
+    # Edit the text, not an MjSpec: MjSpec.to_xml rounds numbers to 6 digits and drops comments.
+    i = 0.4 * payload_kg * 0.001**2
+    new = f'<inertial mass="{payload_kg!r}" pos="0 0 0" diaginertia="{i!r} {i!r} {i!r}"/>'
+    edited, count = _PAYLOAD_INERTIAL.subn(lambda m: m.group(1) + new, text)
+    if count != 1:
+        raise RuntimeError("racer5.xml has no payload body with an inertial to set")
+    return edited
 
 
 def load_model(payload_kg: float = 0.0, xml: str | None = None) -> mujoco.MjModel:

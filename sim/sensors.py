@@ -1,0 +1,89 @@
+"""What the controller measures: encoder positions, estimated velocity and acceleration, torque.
+
+* Position: true angle plus white noise, quantized to the encoder resolution.
+* Velocity: backward difference of measured positions, then a first-order low-pass
+  ``y_k = y_{k-1} + alpha (x_k - y_{k-1})``, ``alpha = 1 - exp(-2 pi f_c dt)``. The estimate
+  lags the truth by about ``dt / 2 + 1 / (2 pi f_c)`` (half a period from the difference, the
+  filter's time constant): 3 ms at the defaults (2 ms servo period, 80 Hz).
+* Acceleration: the same difference-and-filter applied to the velocity estimate (25 Hz):
+  about 10 ms of lag. This is the ``qdd`` a learner sees, as on a real controller.
+* Torque: there is no torque sensor on the Racer-5; the motor current gives the commanded
+  torque, plus white noise.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import lfilter
+
+from sim.effects import SensorConfig
+
+
+def filter_alpha(cutoff_hz: float, dt: float) -> float:
+    """Smoothing factor of the first-order low-pass at ``cutoff_hz``, sampled every ``dt``."""
+    return float(1.0 - np.exp(-2.0 * np.pi * cutoff_hz * dt))
+
+
+def differentiate(x: np.ndarray, dt: float, cutoff_hz: float) -> np.ndarray:
+    """Filtered backward difference of (N, ...) samples along axis 0; starts from rest."""
+    raw = np.zeros_like(x)
+    raw[1:] = np.diff(x, axis=0) / dt
+    alpha = filter_alpha(cutoff_hz, dt)
+    return lfilter([alpha], [1.0, alpha - 1.0], raw, axis=0)
+
+
+class Sensors:
+    """The sensor model of one robot, vectorized over (..., 6) arrays."""
+
+    def __init__(self, config: SensorConfig, dt: float) -> None:
+        self.config = config
+        self.dt = dt
+        self.resolution = np.array(config.encoder_resolution)
+        self.velocity_alpha = filter_alpha(config.velocity_cutoff_hz, dt)
+
+    @property
+    def enabled(self) -> bool:
+        return self.config.enabled
+
+    def position_noise(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """(n, 6) position noise draws (zeros when sensors are off)."""
+        if not self.enabled:
+            return np.zeros((n, 6))
+        return rng.standard_normal((n, 6)) * np.array(self.config.position_noise)
+
+    def torque_noise(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        if not self.enabled:
+            return np.zeros((n, 6))
+        return rng.standard_normal((n, 6)) * np.array(self.config.torque_noise)
+
+    def encode(self, q: np.ndarray, noise: np.ndarray) -> np.ndarray:
+        """Measured position: noisy angle rounded to whole encoder counts."""
+        if not self.enabled:
+            return q.copy()
+        res = np.where(self.resolution > 0, self.resolution, 1.0)
+        counts = np.round((q + noise) / res) * res
+        return np.where(self.resolution > 0, counts, q + noise)
+
+    def measure(
+        self,
+        rng: np.random.Generator,
+        q: np.ndarray,
+        qd: np.ndarray,
+        qdd: np.ndarray,
+        tau: np.ndarray,
+    ) -> dict[str, np.ndarray]:
+        """Measured q, qd, qdd, tau for a whole (N, 6) record (used by the ideal mode)."""
+        n = len(q)
+        if not self.enabled:
+            return {"q": q.copy(), "qd": qd.copy(), "qdd": qdd.copy(), "tau": tau.copy()}
+        q_m = self.encode(q, self.position_noise(rng, n))
+        qd_m = differentiate(q_m, self.dt, self.config.velocity_cutoff_hz)
+        return {
+            "q": q_m,
+            "qd": qd_m,
+            "qdd": self.acceleration(qd_m),
+            "tau": tau + self.torque_noise(rng, n),
+        }
+
+    def acceleration(self, qd_measured: np.ndarray) -> np.ndarray:
+        return differentiate(qd_measured, self.dt, self.config.acceleration_cutoff_hz)
