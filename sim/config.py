@@ -20,6 +20,8 @@ import typing
 from collections.abc import Mapping, Sequence
 from typing import Any, TypeVar
 
+import numpy as np
+
 JOINT_NAMES: tuple[str, ...] = tuple(f"joint_{i}" for i in range(1, 7))
 NJ = len(JOINT_NAMES)
 
@@ -52,9 +54,9 @@ def check_joint_range(
 ) -> None:
     """Raise ConfigError naming ``path.joint_i`` if a per-joint value leaves [lo, hi]."""
     for i, v in enumerate(values):
-        lo_i = lo[i] if isinstance(lo, Sequence) else lo
-        hi_i = hi[i] if isinstance(hi, Sequence) else hi
-        check_range(f"{path}.{JOINT_NAMES[i]}", v, lo_i, hi_i, lo_open=lo_open)
+        lo_i = None if lo is None else float(lo if np.ndim(lo) == 0 else lo[i])  # type: ignore[index]
+        hi_i = None if hi is None else float(hi if np.ndim(hi) == 0 else hi[i])  # type: ignore[index]
+        check_range(f"{path}.{JOINT_NAMES[i]}", float(v), lo_i, hi_i, lo_open=lo_open)
 
 
 def check_range(

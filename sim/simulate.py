@@ -179,6 +179,7 @@ class Simulator:
     # ---- ideal mode -----------------------------------------------------------------------
     def ideal(self, ref: Reference, rng: np.random.Generator) -> Record:
         """The exact motor torque that makes the robot follow ``ref``, and its measurement."""
+        self.check_reference(ref)
         parts = self.rigid.torques(ref.q, ref.qd, ref.qdd)
         friction = self.effects.friction(ref.qd)
         needed = parts.total + friction
@@ -215,6 +216,8 @@ class Simulator:
         """
         if len(refs) != len(rngs):
             raise ValueError("one generator per reference")
+        for r in refs:
+            self.check_reference(r)
         b, n = len(refs), max(len(r) for r in refs)
         eff, sen, dt = self.effects, self.sensors, self.dt
         substeps = self.controller.physics_substeps
