@@ -1,0 +1,216 @@
+"""Sweep configuration: a TOML file, validated in one place, with presets.
+
+Angles in the file are in **degrees** (as an operator would type them on the teach pendant);
+everything inside the code is in radians. Joint groups are written with the paper's 1-based
+joint numbers, ``[[1], [2, 3], [4, 5, 6]]``. Every field has a default; unknown fields are
+errors. ``racer5 sweep --preset smoke|demo|paper`` picks a built-in grid.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sim.config import JOINT_NAMES, ConfigError, check_range, from_mapping, to_mapping
+from sim.effects import EffectsConfig
+from sim.robot import MAX_PAYLOAD_KG, joint_limits, load_model
+from sim.simulate import ControllerConfig
+
+from acquisition.profiles import PROFILES
+
+MODES = ("closed-loop", "ideal")
+PROTOCOLS = ("grid", "excitation")
+
+
+@dataclass(frozen=True)
+class JointGrid:
+    """Grid of one joint, degrees: initial, initial + step, ... up to and including final."""
+
+    initial: float = 0.0
+    final: float = 0.0
+    step: float = 10.0
+
+    def points(self, name: str = "joint") -> np.ndarray:
+        """Grid points in radians. The final angle is always included."""
+        if self.step == 0 or not math.isfinite(self.step):
+            raise ConfigError(f"grid.{name}.step: {self.step:g} must be non-zero")
+        if self.final != self.initial and (self.final - self.initial) * self.step < 0:
+            raise ConfigError(
+                f"grid.{name}.step: {self.step:g} has the wrong sign to go from {self.initial:g} to {self.final:g}"
+            )
+        n = int(math.floor((self.final - self.initial) / self.step + 1e-9)) if self.final != self.initial else 0
+        pts = [self.initial + k * self.step for k in range(n + 1)]
+        if abs(pts[-1] - self.final) > 1e-9:
+            pts.append(self.final)
+        return np.radians(pts)
+
+
+@dataclass(frozen=True)
+class GridConfig:
+    joint_1: JointGrid = field(default_factory=lambda: JointGrid(-45, 45, 45))
+    joint_2: JointGrid = field(default_factory=lambda: JointGrid(-10, 50, 30))
+    joint_3: JointGrid = field(default_factory=lambda: JointGrid(-120, -60, 30))
+    joint_4: JointGrid = field(default_factory=lambda: JointGrid(-60, 60, 60))
+    joint_5: JointGrid = field(default_factory=lambda: JointGrid(30, 110, 40))
+    joint_6: JointGrid = field(default_factory=lambda: JointGrid(-90, 90, 90))
+
+    def joint(self, i: int) -> JointGrid:
+        grid: JointGrid = getattr(self, JOINT_NAMES[i])
+        return grid
+
+
+@dataclass(frozen=True)
+class ExcitationConfig:
+    """Finite-Fourier-series excitation (not the paper's protocol; for comparison)."""
+
+    episodes: int = 8
+    duration: float = 10.0  # s per episode (one period of the base frequency)
+    harmonics: int = 5
+    ramp: float = 0.5  # s of smooth fade-in and fade-out so every episode starts and ends at rest
+    amplitude: float = 0.5  # fraction of the half-range each joint may use around its centre
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.episodes <= 100000:
+            raise ConfigError(f"excitation.episodes: {self.episodes} is out of range, allowed [1, 100000]")
+        if not 1 <= self.harmonics <= 50:
+            raise ConfigError(f"excitation.harmonics: {self.harmonics} is out of range, allowed [1, 50]")
+        check_range("excitation.duration", self.duration, 0.5, 3600.0)
+        check_range("excitation.ramp", self.ramp, 0.0, 0.5 * self.duration)
+        check_range("excitation.amplitude", self.amplitude, 0.0, 1.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    """Everything that defines a sweep; saved, resolved, in every log."""
+
+    protocol: str = "grid"
+    mode: str = "closed-loop"
+    seed: int = 0
+    shuffle: bool = True
+    sample_period: float = 0.002  # s; also the controller's servo period
+    payload_kg: float = 0.0
+    speed_levels: tuple[float, ...] = (0.15, 0.3, 0.45, 0.6)  # fractions of each joint's max speed
+    acceleration_fraction: float = 0.5  # fraction of each joint's max acceleration
+    profile: str = "quintic"
+    dwell: float = 0.1  # s at rest after every move
+    joint_groups: tuple[tuple[int, ...], ...] = ((1,), (2, 3), (4, 5, 6))  # 1-based joint numbers
+    configurations: int = 5  # configurations of the previous group at which groups 3.. are swept
+    batch_size: int = 16  # episodes simulated in lock-step
+    grid: GridConfig = field(default_factory=GridConfig)
+    excitation: ExcitationConfig = field(default_factory=ExcitationConfig)
+    effects: EffectsConfig = field(default_factory=EffectsConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+
+    def __post_init__(self) -> None:
+        _one_of("protocol", self.protocol, PROTOCOLS)
+        _one_of("mode", self.mode, MODES)
+        _one_of("profile", self.profile, PROFILES)
+        check_range("sample_period", self.sample_period, 1e-4, 0.016)
+        check_range("payload_kg", self.payload_kg, 0.0, MAX_PAYLOAD_KG)
+        check_range("acceleration_fraction", self.acceleration_fraction, 0.0, 1.0, lo_open=True)
+        check_range("dwell", self.dwell, 0.0, 10.0)
+        if not self.speed_levels:
+            raise ConfigError("speed_levels: at least one speed level is needed")
+        for i, s in enumerate(self.speed_levels):
+            check_range(f"speed_levels[{i}]", s, 0.0, 1.0, lo_open=True)
+        if not 1 <= self.configurations <= 10000:
+            raise ConfigError(f"configurations: {self.configurations} is out of range, allowed [1, 10000]")
+        if not 1 <= self.batch_size <= 1024:
+            raise ConfigError(f"batch_size: {self.batch_size} is out of range, allowed [1, 1024]")
+        if self.seed < 0:
+            raise ConfigError(f"seed: {self.seed} must be >= 0")
+        flat = [j for g in self.joint_groups for j in g]
+        if any(len(g) == 0 for g in self.joint_groups) or sorted(flat) != list(range(1, 7)):
+            raise ConfigError(
+                f"joint_groups: {[list(g) for g in self.joint_groups]} must use each joint 1..6 exactly once"
+            )
+        if self.controller.servo_period != self.sample_period:
+            object.__setattr__(self, "controller", replace(self.controller, servo_period=self.sample_period))
+
+    @property
+    def groups(self) -> tuple[tuple[int, ...], ...]:
+        """Joint groups as 0-based joint indices."""
+        return tuple(tuple(j - 1 for j in g) for g in self.joint_groups)
+
+    def validate_against_robot(self) -> None:
+        """Grid angles inside the joint ranges (the datasheet's, from the MJCF)."""
+        lim = joint_limits(load_model(self.payload_kg))
+        if self.protocol != "grid":
+            return
+        for i, name in enumerate(JOINT_NAMES):
+            for p in self.grid.joint(i).points(name):
+                if not lim.position_lower[i] <= p <= lim.position_upper[i]:
+                    lo, hi = np.degrees([lim.position_lower[i], lim.position_upper[i]])
+                    raise ConfigError(
+                        f"grid.{name}: {math.degrees(p):g} deg is outside the joint range [{lo:g}, {hi:g}] deg"
+                    )
+
+    def to_json(self) -> str:
+        return json.dumps(to_mapping(self), sort_keys=True)
+
+
+def _one_of(name: str, value: str, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ConfigError(f"{name}: {value!r} is not one of {', '.join(allowed)}")
+
+
+def _grid(*rows: tuple[float, float, float]) -> dict[str, dict[str, float]]:
+    return {n: {"initial": a, "final": b, "step": c} for n, (a, b, c) in zip(JOINT_NAMES, rows, strict=True)}
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # A few seconds: for tests and a first look.
+    "smoke": {
+        "speed_levels": [0.3, 0.6],
+        "configurations": 1,
+        "dwell": 0.05,
+        "grid": _grid((-20, 20, 40), (0, 20, 20), (-90, -70, 20), (0, 30, 30), (60, 90, 30), (0, 45, 45)),
+    },
+    # The README's main job: a few hundred thousand samples.
+    "demo": {},
+    # A full-size sweep in the spirit of the paper: millions of samples, hours of robot time.
+    "paper": {
+        "speed_levels": [0.1, 0.2, 0.3, 0.4, 0.5, 0.6],
+        "configurations": 10,
+        "grid": _grid((-90, 90, 30), (-30, 90, 15), (-150, -30, 15), (-90, 90, 30), (-90, 90, 30), (-180, 180, 60)),
+    },
+}
+
+
+def load_config(path: str | Path | None = None, preset: str | None = None, **overrides: Any) -> SweepConfig:
+    """Resolve preset, then file, then command-line overrides into one validated config."""
+    if preset is not None and preset not in PRESETS:
+        raise ConfigError(f"--preset: {preset!r} is not one of {', '.join(PRESETS)}")
+    data: dict[str, Any] = json.loads(json.dumps(PRESETS[preset or ("demo" if path is None else "demo")]))
+    if path is not None:
+        try:
+            with open(path, "rb") as fh:
+                file_data = tomllib.load(fh)
+        except FileNotFoundError:
+            raise ConfigError(f"{path}: no such config file") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{path}: malformed TOML: {exc}") from None
+        data = _merge(data if preset else {}, file_data)
+    for key, value in overrides.items():
+        if value is not None:
+            data[key] = value
+    config = from_mapping(SweepConfig, data)
+    config.validate_against_robot()
+    return config
+
+
+def config_from_json(text: str) -> SweepConfig:
+    return from_mapping(SweepConfig, json.loads(text))
+
+
+def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in top.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out

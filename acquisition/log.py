@@ -1,0 +1,227 @@
+"""The HDF5 log format (schema 1; see docs/hdf5-format.md): writing shards, merging, reading.
+
+A log holds one row per sample. Measured channels (what a learner sees) sit at the root,
+the exact truth under ``truth/``, the reference under ``reference/``, and per-sample labels
+(``episode``, ``segment``, ``moving_joint``, ``speed_level``). Root attributes make the file
+self-describing: the exact MJCF, the resolved configuration, the seed and versions.
+
+A directory of ``*.h5`` shards reads as one log (:func:`read_log`).
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+import json
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import h5py
+import mujoco
+import numpy as np
+
+from sim.config import JOINT_NAMES
+
+import racer5
+
+SCHEMA_VERSION = 1
+FORMAT = "racer5-log"
+
+MEASURED = ("q", "qd", "qdd", "tau")
+TRUTH = (
+    "truth/q",
+    "truth/qd",
+    "truth/qdd",
+    "truth/tau",
+    "truth/tau_inertial",
+    "truth/tau_coriolis",
+    "truth/tau_gravity",
+    "truth/tau_friction",
+    "truth/tau_deadzone",
+    "truth/tau_saturation",
+)
+REFERENCE = ("reference/q", "reference/qd", "reference/qdd")
+JOINT_CHANNELS = MEASURED + TRUTH + REFERENCE
+LABELS = {"episode": np.int32, "segment": np.int32, "moving_joint": np.int8, "speed_level": np.int8}
+FLAGS = ("truth/saturated",)
+REQUIRED = ("time", *MEASURED, *LABELS)
+CHUNK_ROWS = 8192
+
+
+class LogError(ValueError):
+    """A file is not a readable racer5 log. The message is one line."""
+
+
+def sweep_id(config_json: str, mjcf: str) -> str:
+    """Identity of a sweep's content: its resolved config and model."""
+    return hashlib.sha256((config_json + "\0" + mjcf).encode()).hexdigest()[:16]
+
+
+def root_attributes(config_json: str, mjcf: str, seed: int) -> dict[str, Any]:
+    config = json.loads(config_json)
+    return {
+        "format": FORMAT,
+        "schema_version": SCHEMA_VERSION,
+        "mjcf": mjcf,
+        "config": config_json,
+        "seed": seed,
+        "protocol": config["protocol"],
+        "mode": config["mode"],
+        "sample_period": config["sample_period"],
+        "joint_names": json.dumps(list(JOINT_NAMES)),
+        "joint_groups": json.dumps(config["joint_groups"]),
+        "sweep_id": sweep_id(config_json, mjcf),
+        "racer5_version": racer5.__version__,
+        "mujoco_version": mujoco.__version__,
+    }
+
+
+def write_log(
+    path: Path,
+    attrs: Mapping[str, Any],
+    columns: Mapping[str, np.ndarray],
+    episodes: Mapping[str, np.ndarray],
+    *,
+    compress: bool = True,
+) -> None:
+    """Write a complete log atomically: to ``path``.tmp-PID, then rename."""
+    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+    try:
+        with h5py.File(tmp, "w") as f:
+            for k, v in attrs.items():
+                f.attrs[k] = v
+            f.attrs["created"] = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
+            f.attrs["n_samples"] = len(columns["time"])
+            f.attrs["n_episodes"] = len(episodes["index"])
+            for name, data in columns.items():
+                _dataset(f, name, data, compress)
+            for name, data in episodes.items():
+                f.create_dataset(f"episodes/{name}", data=data)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _dataset(f: h5py.File, name: str, data: np.ndarray, compress: bool) -> None:
+    rows = max(1, min(CHUNK_ROWS, len(data)))
+    chunks = (rows, *data.shape[1:])
+    opts: dict[str, Any] = {"compression": "lzf", "shuffle": True} if compress else {}
+    f.create_dataset(name, data=data, chunks=chunks, **opts)
+
+
+@dataclass
+class Log:
+    """A log in memory: attributes, columns (name -> array) and the episode table."""
+
+    attrs: dict[str, Any]
+    columns: dict[str, np.ndarray]
+    episodes: dict[str, np.ndarray]
+    path: str
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.columns[name]
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.columns
+
+    def __len__(self) -> int:
+        return len(self.columns["time"])
+
+    @property
+    def config(self) -> dict[str, Any]:
+        return json.loads(self.attrs["config"])
+
+    @property
+    def joint_groups(self) -> list[list[int]]:
+        """0-based joint groups, from the log's own configuration."""
+        return [[j - 1 for j in g] for g in json.loads(self.attrs["joint_groups"])]
+
+
+def read_log(path: str | Path, channels: Iterable[str] | None = None) -> Log:
+    """Read a log file, or a directory of shards as one log. Raises LogError on bad input."""
+    p = Path(path)
+    if p.is_dir():
+        shards = sorted(p.glob("*.h5"))
+        if not shards:
+            raise LogError(f"{p}: directory holds no *.h5 shards")
+        return _concat([_read_file(s, channels) for s in shards], str(p))
+    if not p.exists():
+        raise LogError(f"{p}: no such file or directory")
+    return _read_file(p, channels)
+
+
+def _read_file(path: Path, channels: Iterable[str] | None) -> Log:
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        reason = str(exc).split("(")[0].strip() or "unreadable"
+        raise LogError(f"{path}: not an HDF5 file or truncated ({reason})") from None
+    with f:
+        attrs = {k: _attr(v) for k, v in f.attrs.items()}
+        if attrs.get("format") != FORMAT:
+            raise LogError(f"{path}: not a racer5 log (no format='{FORMAT}' attribute)")
+        version = attrs.get("schema_version")
+        if version != SCHEMA_VERSION:
+            raise LogError(f"{path}: schema version {version}, this racer5 reads version {SCHEMA_VERSION}")
+        for name in ("mjcf", "config", "joint_groups"):
+            if name not in attrs:
+                raise LogError(f"{path}: missing root attribute '{name}'")
+        wanted = list(channels) if channels is not None else _all_datasets(f)
+        for name in dict.fromkeys([*REQUIRED, *wanted]):
+            if name not in f:
+                raise LogError(f"{path}: missing dataset '{name}'")
+        n = f["time"].shape[0]
+        columns: dict[str, np.ndarray] = {}
+        for name in dict.fromkeys(["time", *LABELS, *wanted]):
+            ds = f[name]
+            expected = (n, len(JOINT_NAMES)) if name in JOINT_CHANNELS or name in FLAGS else (n,)
+            if ds.shape != expected:
+                raise LogError(f"{path}: dataset '{name}' has shape {ds.shape}, expected {expected}")
+            try:
+                columns[name] = ds[()]
+            except OSError:
+                raise LogError(f"{path}: dataset '{name}' is truncated or corrupt") from None
+        episodes = {k: f[f"episodes/{k}"][()] for k in f.get("episodes", {})}
+    return Log(attrs, columns, episodes, str(path))
+
+
+def _all_datasets(f: h5py.File) -> list[str]:
+    names: list[str] = []
+    f.visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) and not n.startswith("episodes/") else None)
+    return names
+
+
+def _attr(v: Any) -> Any:
+    if isinstance(v, bytes):
+        return v.decode()
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def _concat(parts: Sequence[Log], path: str) -> Log:
+    """Shards of one sweep merge by episode; shards of different sweeps are appended."""
+    keys = set(parts[0].columns)
+    for p in parts[1:]:
+        if set(p.columns) != keys:
+            raise LogError(f"{p.path}: datasets differ from {parts[0].path}")
+        if p.attrs["joint_groups"] != parts[0].attrs["joint_groups"]:
+            raise LogError(f"{p.path}: joint groups differ from {parts[0].path}")
+    same_sweep = len({p.attrs.get("sweep_id") for p in parts}) == 1
+    offset = 0
+    columns: dict[str, list[np.ndarray]] = {k: [] for k in keys}
+    for p in parts:
+        episode = p.columns["episode"] + (0 if same_sweep else offset)
+        offset = int(episode.max()) + 1 if len(episode) else offset
+        for k in keys:
+            columns[k].append(episode if k == "episode" else p.columns[k])
+    merged = {k: np.concatenate(v) for k, v in columns.items()}
+    if same_sweep:
+        order = np.argsort(merged["episode"], kind="stable")
+        merged = {k: v[order] for k, v in merged.items()}
+    attrs = dict(parts[0].attrs)
+    attrs["n_samples"] = len(merged["time"])
+    return Log(attrs, merged, {}, path)

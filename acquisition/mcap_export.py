@@ -1,0 +1,90 @@
+"""Export a log to MCAP for Foxglove: one JSON message per sample on a few topics.
+
+Topics (all messages carry flat per-joint arrays, ordered joint_1..joint_6, SI units):
+
+* ``/racer5/measured``: ``position``, ``velocity``, ``acceleration``, ``effort`` as the
+  controller measured them (the channels a learner sees);
+* ``/racer5/truth``: the noise-free ``position``, ``velocity``, ``acceleration``, the true
+  motor ``effort`` and each of its parts (``tau_inertial``, ``tau_coriolis``, ...);
+* ``/racer5/reference``: the reference trajectory;
+* ``/racer5/labels``: ``episode``, ``segment``, ``moving_joint``, ``speed_level``.
+
+Plot ``/racer5/measured.effort[1]`` beside ``/racer5/truth.effort[1]`` to see joint 2's
+sensor noise. The resolved configuration is MCAP metadata ``racer5``; the MJCF is an
+attachment ``racer5.xml``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+from mcap.writer import Writer
+
+from acquisition.log import read_log
+
+_ARRAY = {"type": "array", "items": {"type": "number"}, "minItems": 6, "maxItems": 6}
+
+
+def _schema(title: str, fields: list[str], kind: dict) -> bytes:
+    return json.dumps(
+        {"title": title, "type": "object", "properties": {f: kind for f in ["joint_names", *fields]}}
+        if kind is _ARRAY
+        else {"title": title, "type": "object", "properties": {f: kind for f in fields}}
+    ).encode()
+
+
+TRUTH_PARTS = ["tau_inertial", "tau_coriolis", "tau_gravity", "tau_friction", "tau_deadzone", "tau_saturation"]
+
+
+def export_mcap(log_path: str | Path, out: str | Path, stride: int = 1) -> int:
+    """Write ``out`` (atomically) from the log; returns the number of messages written."""
+    log = read_log(log_path)
+    out = Path(out)
+    tmp = out.with_name(f"{out.name}.tmp-{os.getpid()}")
+    names = json.loads(log.attrs["joint_names"])
+    t_ns = np.round(log["time"] * 1e9).astype(np.int64)
+    topics = {
+        "/racer5/measured": {"position": "q", "velocity": "qd", "acceleration": "qdd", "effort": "tau"},
+        "/racer5/truth": {
+            "position": "truth/q",
+            "velocity": "truth/qd",
+            "acceleration": "truth/qdd",
+            "effort": "truth/tau",
+            **{p: f"truth/{p}" for p in TRUTH_PARTS},
+        },
+        "/racer5/reference": {"position": "reference/q", "velocity": "reference/qd", "acceleration": "reference/qdd"},
+    }
+    count = 0
+    try:
+        with open(tmp, "wb") as fh:
+            writer = Writer(fh)
+            writer.start(profile="", library="racer5")
+            channels = {}
+            for topic, fields in topics.items():
+                sid = writer.register_schema(topic.rsplit("/", 1)[-1], "jsonschema", _schema(topic, list(fields), _ARRAY))
+                channels[topic] = writer.register_channel(topic, "json", sid)
+            label_fields = ["episode", "segment", "moving_joint", "speed_level"]
+            sid = writer.register_schema("labels", "jsonschema", _schema("labels", label_fields, {"type": "integer"}))
+            labels_channel = writer.register_channel("/racer5/labels", "json", sid)
+            arrays = {t: {f: log[c] for f, c in fields.items()} for t, fields in topics.items()}
+            labels = {f: log[f] for f in label_fields}
+            for i in range(0, len(t_ns), stride):
+                ts = int(t_ns[i])
+                for topic, fields in arrays.items():
+                    msg = {"joint_names": names, **{f: a[i].tolist() for f, a in fields.items()}}
+                    writer.add_message(channels[topic], ts, json.dumps(msg, separators=(",", ":")).encode(), ts, i)
+                    count += 1
+                lab = {f: int(a[i]) for f, a in labels.items()}
+                writer.add_message(labels_channel, ts, json.dumps(lab).encode(), ts, i)
+                count += 1
+            meta = {k: str(log.attrs[k]) for k in ("config", "seed", "sweep_id", "racer5_version", "mujoco_version", "schema_version") if k in log.attrs}
+            writer.add_metadata("racer5", meta)
+            writer.add_attachment(0, 0, "racer5.xml", "application/xml", log.attrs["mjcf"].encode())
+            writer.finish()
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return count

@@ -1,0 +1,282 @@
+"""The paper's grouped grid-sweep protocol (and a Fourier excitation protocol), as plans.
+
+A :class:`SweepPlan` is a list of :class:`Episode` s; each episode starts at rest at a known
+configuration and is a sequence of single-joint moves between *neighbouring* grid points,
+each followed by a dwell at rest. The plan is pure data, computed up front from the config
+and its seed, so that episodes can be simulated in any order or in parallel.
+
+For each speed level, in order:
+
+1. the first group (joint 1 by default) sweeps its grid: joint 1 changes configuration only
+   here, i.e. when the speed level changes;
+2. the second group (joints 2, 3) sweeps its grid in serpentine order from its nearest corner
+   (no reset: each move starts where the last one ended);
+3. every later group (the wrist, 4, 5, 6) is swept at ``configurations`` configurations of
+   the group before it, so the same wrist motion is seen under different gravity directions.
+   The previous group reaches each configuration by neighbour moves, one joint at a time.
+   With ``shuffle``, which configurations and in what order are drawn from the seeded
+   generator; without, they are spread evenly along the serpentine.
+
+Joints outside the moving group hold still throughout.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sim.robot import JointLimits
+from sim.simulate import Reference
+
+from acquisition.config import SweepConfig
+from acquisition.profiles import sample_move
+
+EXCITATION_ALL_JOINTS = -2  # moving_joint of excitation samples: every joint moves
+
+
+@dataclass(frozen=True)
+class Move:
+    joint: int  # 0-based
+    target: float  # rad
+
+
+@dataclass
+class Episode:
+    index: int
+    kind: str  # e.g. "group 1 sweep", "group 3 at configuration 2", "excitation"
+    group: int  # index into the joint groups of the group that is swept (-1: excitation)
+    speed_level: int
+    start: np.ndarray  # (6,) rad, at rest
+    moves: list[Move] = field(default_factory=list)
+    fourier: np.ndarray | None = None  # excitation only: (6, 2, harmonics) coefficients
+    first_segment: int = 0
+    start_time: float = 0.0
+    n_samples: int = 0
+
+
+@dataclass
+class SweepPlan:
+    config: SweepConfig
+    episodes: list[Episode]
+
+    @property
+    def n_samples(self) -> int:
+        return sum(e.n_samples for e in self.episodes)
+
+    @property
+    def duration(self) -> float:
+        return self.n_samples * self.config.sample_period
+
+
+def episode_rng(seed: int, episode: int) -> np.random.Generator:
+    """The generator of one episode: independent of every other and of the worker count."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1, episode)))
+
+
+def plan_sweep(config: SweepConfig, limits: JointLimits) -> SweepPlan:
+    """The whole sweep as episodes of moves, with sample counts and global offsets."""
+    if config.protocol == "excitation":
+        episodes = _plan_excitation(config, limits)
+    else:
+        episodes = _plan_grid(config)
+    segment, time = 0, 0.0
+    for ep in episodes:
+        ep.first_segment, ep.start_time = segment, time
+        ep.n_samples = len(episode_reference(ep, config, limits)[0])
+        segment += max(1, len(ep.moves))
+        time += ep.n_samples * config.sample_period
+    return SweepPlan(config, episodes)
+
+
+def _plan_grid(config: SweepConfig) -> list[Episode]:
+    groups = config.groups
+    grids = [config.grid.joint(j).points(f"joint_{j + 1}") for j in range(6)]
+    index = [0] * 6  # current grid index of every joint; the sweep starts at the initial angles
+    rng = np.random.default_rng(np.random.SeedSequence(config.seed, spawn_key=(0,)))
+    episodes: list[Episode] = []
+
+    def configuration() -> np.ndarray:
+        return np.array([grids[j][index[j]] for j in range(6)])
+
+    def new_episode(kind: str, group: int, level: int) -> Episode:
+        ep = Episode(len(episodes), kind, group, level, configuration())
+        episodes.append(ep)
+        return ep
+
+    def go(ep: Episode, joints: Sequence[int], targets: Sequence[int]) -> None:
+        """Neighbour moves, one joint at a time, to the target grid indices."""
+        for j, t in zip(joints, targets, strict=True):
+            while index[j] != t:
+                index[j] += 1 if t > index[j] else -1
+                ep.moves.append(Move(j, float(grids[j][index[j]])))
+
+    def sweep(ep: Episode, joints: Sequence[int]) -> None:
+        sizes = [len(grids[j]) for j in joints]
+        go(ep, joints, [_nearest_corner(index[j], n) for j, n in zip(joints, sizes, strict=True)])
+        flip = [index[j] != 0 for j in joints]
+        for point in _serpentine(sizes):
+            target = [n - 1 - p if f else p for p, n, f in zip(point, sizes, flip, strict=True)]
+            go(ep, joints, target)
+
+    for level in range(len(config.speed_levels)):
+        for g, joints in enumerate(groups):
+            if g < 2:
+                ep = new_episode(f"group {g + 1} sweep", g, level)
+                sweep(ep, joints)
+                continue
+            previous = groups[g - 1]
+            sizes = [len(grids[j]) for j in previous]
+            points = list(_serpentine(sizes))
+            k = min(config.configurations, len(points))
+            if config.shuffle:
+                chosen = [points[i] for i in rng.permutation(len(points))[:k]]
+            else:
+                chosen = [points[round(i * (len(points) - 1) / max(k - 1, 1))] for i in range(k)]
+            for c, point in enumerate(chosen):
+                ep = new_episode(f"group {g + 1} at configuration {c + 1}", g, level)
+                go(ep, previous, list(point))
+                sweep(ep, joints)
+    return [e for e in episodes if e.moves]
+
+
+def _nearest_corner(i: int, n: int) -> int:
+    return 0 if i <= (n - 1) / 2 else n - 1
+
+
+def _serpentine(sizes: Sequence[int]) -> Iterator[tuple[int, ...]]:
+    """All index tuples of a grid, consecutive ones differing by 1 in exactly one coordinate."""
+    if not sizes:
+        yield ()
+        return
+    rest = list(_serpentine(sizes[1:]))
+    for i in range(sizes[0]):
+        for r in rest if i % 2 == 0 else reversed(rest):
+            yield (i, *r)
+
+
+def _plan_excitation(config: SweepConfig, limits: JointLimits) -> list[Episode]:
+    exc = config.excitation
+    rng = np.random.default_rng(np.random.SeedSequence(config.seed, spawn_key=(0,)))
+    box = np.array([[config.grid.joint(j).points()[0], config.grid.joint(j).points()[-1]] for j in range(6)])
+    lo, hi = box.min(axis=1), box.max(axis=1)
+    episodes = []
+    for e in range(exc.episodes):
+        centre = rng.uniform(lo, hi) if config.shuffle else 0.5 * (lo + hi)
+        coeffs = rng.standard_normal((6, 2, exc.harmonics)) / np.arange(1, exc.harmonics + 1)
+        level = e % len(config.speed_levels)
+        episodes.append(Episode(e, "excitation", -1, level, centre, fourier=coeffs))
+    return episodes
+
+
+def episode_reference(
+    ep: Episode, config: SweepConfig, limits: JointLimits
+) -> tuple[Reference, np.ndarray, np.ndarray]:
+    """The episode's reference trajectory and, per sample, its local segment and moving joint."""
+    if ep.fourier is not None:
+        return _excitation_reference(ep, config, limits)
+    dt = config.sample_period
+    level = config.speed_levels[ep.speed_level]
+    v = level * limits.speed
+    a = config.acceleration_fraction * limits.acceleration
+    dwell = round(config.dwell / dt)
+    q_parts, qd_parts, qdd_parts = [ep.start[None]], [np.zeros((1, 6))], [np.zeros((1, 6))]
+    seg_parts, joint_parts = [np.zeros(1, np.int32)], [np.full(1, -1, np.int8)]
+    current = ep.start.copy()
+    for s, move in enumerate(ep.moves):
+        p, pd, pdd = sample_move(move.target - current[move.joint], v[move.joint], a[move.joint], config.profile, dt)
+        n = len(p) + dwell
+        q = np.tile(current, (n, 1))
+        q[: len(p), move.joint] += p
+        q[len(p) :, move.joint] = move.target
+        qd, qdd = np.zeros((n, 6)), np.zeros((n, 6))
+        qd[: len(p), move.joint], qdd[: len(p), move.joint] = pd, pdd
+        current = q[-1].copy()
+        q_parts.append(q)
+        qd_parts.append(qd)
+        qdd_parts.append(qdd)
+        seg_parts.append(np.full(n, s, np.int32))
+        labels = np.full(n, -1, np.int8)
+        labels[: len(p)] = move.joint
+        joint_parts.append(labels)
+    ref = Reference(np.concatenate(q_parts), np.concatenate(qd_parts), np.concatenate(qdd_parts))
+    return ref, np.concatenate(seg_parts), np.concatenate(joint_parts)
+
+
+def _excitation_reference(
+    ep: Episode, config: SweepConfig, limits: JointLimits
+) -> tuple[Reference, np.ndarray, np.ndarray]:
+    """q(t) = centre + w(t) f(t): a Fourier sum faded in and out, scaled into the limits."""
+    exc, dt = config.excitation, config.sample_period
+    assert ep.fourier is not None
+    t = np.arange(round(exc.duration / dt) + 1) * dt
+    w0 = 2 * np.pi / exc.duration
+    k = np.arange(1, exc.harmonics + 1)
+    s, c = np.sin(w0 * np.outer(t, k)), np.cos(w0 * np.outer(t, k))
+    a, b = ep.fourier[:, 0], ep.fourier[:, 1]  # (6, H)
+    f = s @ (a / (w0 * k)).T - c @ (b / (w0 * k)).T
+    f -= f[0]  # starts at the centre
+    fd = c @ a.T + s @ b.T
+    fdd = (-s * w0 * k) @ a.T + (c * w0 * k) @ b.T
+    win, wind, windd = _window(t, exc.ramp, exc.duration)
+    q = win[:, None] * f
+    qd = wind[:, None] * f + win[:, None] * fd
+    qdd = windd[:, None] * f + 2 * wind[:, None] * fd + win[:, None] * fdd
+    half = 0.5 * (limits.position_upper - limits.position_lower)
+    room = np.minimum(ep.start - limits.position_lower, limits.position_upper - ep.start)
+    room = np.minimum(room, exc.amplitude * half)
+    v = config.speed_levels[ep.speed_level] * limits.speed
+    acc = config.acceleration_fraction * limits.acceleration
+    with np.errstate(divide="ignore"):
+        scale = np.min(
+            [np.ones(6), room / np.abs(q).max(0), v / np.abs(qd).max(0), acc / np.abs(qdd).max(0)], axis=0
+        )
+    ref = Reference(ep.start + scale * q, scale * qd, scale * qdd)
+    return ref, np.zeros(len(t), np.int32), np.full(len(t), EXCITATION_ALL_JOINTS, np.int8)
+
+
+def _window(t: np.ndarray, ramp: float, duration: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A C2 fade-in/fade-out (quintic smoothstep) and its two derivatives."""
+    if ramp <= 0:
+        one = np.ones_like(t)
+        return one, 0 * one, 0 * one
+    up, down = np.clip(t / ramp, 0, 1), np.clip((duration - t) / ramp, 0, 1)
+
+    def smooth(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return 10 * x**3 - 15 * x**4 + 6 * x**5, 30 * x**2 - 60 * x**3 + 30 * x**4, 60 * x - 180 * x**2 + 120 * x**3
+
+    su, sud, sudd = smooth(up)
+    sd, sdd_, sddd = smooth(down)
+    rising = t < ramp
+    falling = t > duration - ramp
+    w = np.where(rising, su, np.where(falling, sd, 1.0))
+    wd = np.where(rising, sud / ramp, np.where(falling, -sdd_ / ramp, 0.0))
+    wdd = np.where(rising, sudd / ramp**2, np.where(falling, sddd / ramp**2, 0.0))
+    return w, wd, wdd
+
+
+def batches(plan: SweepPlan) -> list[list[int]]:
+    """Episode indices grouped for lock-step simulation: longest first, ``batch_size`` each.
+
+    Depends only on the plan, never on the worker count, so every episode is simulated in
+    the same batch whatever the parallelism.
+    """
+    order = sorted(range(len(plan.episodes)), key=lambda i: (-plan.episodes[i].n_samples, i))
+    size = plan.config.batch_size
+    return [order[i : i + size] for i in range(0, len(order), size)]
+
+
+def grid_points_visited(plan: SweepPlan) -> dict[int, set[tuple[float, ...]]]:
+    """For tests and `info`: the configurations of each group's joints after every move."""
+    out: dict[int, set[tuple[float, ...]]] = {}
+    for ep in plan.episodes:
+        q = ep.start.copy()
+        for m in ep.moves:
+            q[m.joint] = m.target
+            if ep.group >= 0:
+                joints = plan.config.groups[ep.group]
+                out.setdefault(ep.group, set()).add(tuple(round(float(q[j]), 9) for j in joints))
+    return out
+
+

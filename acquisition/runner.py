@@ -1,0 +1,223 @@
+"""Run a sweep: plan, simulate in batches (optionally in parallel), write the log atomically.
+
+Each batch of episodes is simulated in one process and written as a shard,
+``OUT.h5.parts/batch_NNNNN.h5`` (itself written atomically). When every batch is done the
+shards are merged, in episode order, into ``OUT.h5.tmp-PID``, which is renamed to ``OUT.h5``
+and the parts are removed. So a killed sweep never leaves a file that looks finished, and
+``resume=True`` reuses the completed shards: the result is the same file as an uninterrupted
+run (same bits in every dataset; only the ``created`` attribute differs).
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import shutil
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from sim.config import ConfigError
+from sim.robot import model_xml
+from sim.simulate import Record, Simulator
+
+from acquisition.config import SweepConfig
+from acquisition.log import FLAGS, JOINT_CHANNELS, LABELS, root_attributes, sweep_id, write_log
+from acquisition.protocol import SweepPlan, batches, episode_reference, episode_rng, plan_sweep
+
+
+class SweepError(RuntimeError):
+    """A sweep cannot start or continue as asked. The message is one line."""
+
+
+@dataclass
+class SweepResult:
+    path: Path
+    n_samples: int
+    n_episodes: int
+    batches_run: int
+    batches_reused: int
+
+
+def make_simulator(config: SweepConfig) -> Simulator:
+    return Simulator(config.effects, config.controller, config.payload_kg)
+
+
+def run_sweep(
+    config: SweepConfig,
+    out: str | Path,
+    *,
+    workers: int = 1,
+    force: bool = False,
+    resume: bool = False,
+    progress: bool | None = None,
+    on_batch: Callable[[int], None] | None = None,
+) -> SweepResult:
+    """Run the sweep described by ``config`` into the HDF5 file ``out``."""
+    out = Path(out)
+    if workers < 1:
+        raise SweepError(f"--workers: {workers} must be >= 1")
+    if out.exists() and not force:
+        raise SweepError(f"{out} exists; pass --force to overwrite it")
+    if not out.parent.exists():
+        raise SweepError(f"{out.parent}: no such directory")
+    parts = out.with_name(out.name + ".parts")
+    sim = make_simulator(config)  # validates effects/controller against the robot
+    mjcf = model_xml(config.payload_kg)
+    config_json = config.to_json()
+    identity = sweep_id(config_json, mjcf)
+    if parts.exists():
+        if resume:
+            _check_resumable(parts, identity)
+        elif force:
+            shutil.rmtree(parts)
+        else:
+            raise SweepError(f"{parts} holds an interrupted sweep; pass --resume to continue it or --force to restart")
+    elif resume and not out.exists():
+        pass  # nothing to resume: start from scratch
+    parts.mkdir(exist_ok=True)
+    (parts / "sweep.json").write_text(json.dumps({"sweep_id": identity, "config": json.loads(config_json)}))
+
+    plan = plan_sweep(config, sim.limits)
+    for ep in plan.episodes:  # a reference outside the limits fails before any simulation
+        sim.check_reference(episode_reference(ep, config, sim.limits)[0], f"episode {ep.index} reference")
+    todo = [(i, b) for i, b in enumerate(batches(plan)) if not (parts / _shard_name(i)).exists()]
+    reused = len(batches(plan)) - len(todo)
+    done_samples = plan.n_samples - sum(plan.episodes[e].n_samples for _, b in todo for e in b)
+    bar = tqdm(
+        total=plan.n_samples, initial=done_samples, unit="sample", unit_scale=True, desc="sweep",
+        disable=(not sys.stderr.isatty()) if progress is None else not progress, file=sys.stderr,
+    )  # fmt: skip
+    attrs = root_attributes(config_json, mjcf, config.seed)
+    jobs = [(config, attrs, i, b, str(parts)) for i, b in todo]
+    with bar:
+        if workers == 1 or len(jobs) <= 1:
+            global _WORKER_SIM
+            _WORKER_SIM = sim
+            for job in jobs:
+                bar.update(_run_batch(job))
+                if on_batch:
+                    on_batch(job[2])
+        else:
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(min(workers, len(jobs)), initializer=_init_worker, initargs=(config,)) as pool:
+                for job, n in zip(jobs, pool.imap(_run_batch, jobs), strict=True):
+                    bar.update(n)
+                    if on_batch:
+                        on_batch(job[2])
+    merge_shards(plan, parts, out, attrs)
+    shutil.rmtree(parts)
+    return SweepResult(out, plan.n_samples, len(plan.episodes), len(todo), reused)
+
+
+def _check_resumable(parts: Path, identity: str) -> None:
+    meta = parts / "sweep.json"
+    try:
+        previous = json.loads(meta.read_text())["sweep_id"]
+    except (OSError, ValueError, KeyError):
+        raise SweepError(f"{parts}: not a racer5 sweep in progress (no readable sweep.json)") from None
+    if previous != identity:
+        raise SweepError(f"{parts}: the interrupted sweep had another configuration; use --force to restart")
+
+
+def _shard_name(batch: int) -> str:
+    return f"batch_{batch:05d}.h5"
+
+
+_WORKER_SIM: Simulator | None = None
+
+
+def _init_worker(config: SweepConfig) -> None:
+    global _WORKER_SIM
+    _WORKER_SIM = make_simulator(config)
+
+
+def _run_batch(job: tuple[SweepConfig, dict, int, list[int], str]) -> int:
+    """Simulate one batch and write its shard; returns the number of samples."""
+    config, attrs, index, episode_ids, parts = job
+    sim = _WORKER_SIM
+    assert sim is not None
+    plan = plan_sweep(config, sim.limits)
+    episodes = [plan.episodes[i] for i in episode_ids]
+    refs, labels = [], []
+    for ep in episodes:
+        ref, seg, joint = episode_reference(ep, config, sim.limits)
+        refs.append(ref)
+        labels.append((seg, joint))
+    rngs = [episode_rng(config.seed, ep.index) for ep in episodes]
+    if config.mode == "ideal":
+        records = [sim.ideal(r, g) for r, g in zip(refs, rngs, strict=True)]
+    else:
+        records = sim.closed_loop(refs, rngs)
+    columns = _columns(plan, episodes, records, labels)
+    table = _episode_table(episodes)
+    write_log(Path(parts) / _shard_name(index), attrs, columns, table, compress=False)
+    return len(columns["time"])
+
+
+def _columns(plan: SweepPlan, episodes: list, records: list[Record], labels: list) -> dict[str, np.ndarray]:
+    cols: dict[str, list[np.ndarray]] = {}
+    for ep, rec, (seg, joint) in zip(episodes, records, labels, strict=True):
+        n = len(rec)
+        parts = {
+            "time": ep.start_time + rec["time"],
+            "episode": np.full(n, ep.index, LABELS["episode"]),
+            "segment": (ep.first_segment + seg).astype(LABELS["segment"]),
+            "moving_joint": joint.astype(LABELS["moving_joint"]),
+            "speed_level": np.full(n, ep.speed_level, LABELS["speed_level"]),
+            **{c: rec[c] for c in JOINT_CHANNELS},
+            **{c: rec[c].astype(np.uint8) for c in FLAGS},
+        }
+        for k, v in parts.items():
+            cols.setdefault(k, []).append(v)
+    return {k: np.concatenate(v) for k, v in cols.items()}
+
+
+def _episode_table(episodes: list) -> dict[str, np.ndarray]:
+    return {
+        "index": np.array([e.index for e in episodes], np.int32),
+        "group": np.array([e.group for e in episodes], np.int32),
+        "speed_level": np.array([e.speed_level for e in episodes], np.int32),
+        "n_samples": np.array([e.n_samples for e in episodes], np.int64),
+        "start_time": np.array([e.start_time for e in episodes]),
+        "start_q": np.array([e.start for e in episodes]).reshape(-1, 6),
+        "kind": np.array([e.kind for e in episodes], dtype=object).astype("S"),
+    }
+
+
+def merge_shards(plan: SweepPlan, parts: Path, out: Path, attrs: dict) -> None:
+    """Write the final log from the batch shards, episodes in plan order, compressed."""
+    import h5py
+
+    shards = [h5py.File(parts / _shard_name(i), "r") for i in range(len(batches(plan)))]
+    try:
+        where: dict[int, tuple[h5py.File, int, int]] = {}
+        for f in shards:
+            ids, counts = np.unique(f["episode"][()], return_counts=True)
+            # within a shard, episodes are stored in batch order (the order simulated)
+            order = f["episode"][()]
+            starts = {int(e): int(np.argmax(order == e)) for e in ids}
+            for e, c in zip(ids, counts, strict=True):
+                where[int(e)] = (f, starts[int(e)], int(c))
+        if sorted(where) != list(range(len(plan.episodes))):
+            raise SweepError(f"{parts}: shards do not cover every episode")
+        names = ["time", *LABELS, *JOINT_CHANNELS, *FLAGS]
+        columns = {}
+        for name in names:
+            columns[name] = np.concatenate(
+                [where[e][0][name][where[e][1] : where[e][1] + where[e][2]] for e in range(len(plan.episodes))]
+            )
+        table = _episode_table(plan.episodes)
+        start = np.concatenate([[0], np.cumsum(table["n_samples"])[:-1]])
+        table["start_row"] = start.astype(np.int64)
+    finally:
+        for f in shards:
+            f.close()
+    write_log(out, attrs, columns, table, compress=True)
+
+
+__all__ = ["ConfigError", "SweepError", "SweepResult", "run_sweep"]
