@@ -44,7 +44,13 @@ class SweepResult:
 
 
 def make_simulator(config: SweepConfig) -> Simulator:
-    return Simulator(config.effects, config.controller, config.payload_kg)
+    try:
+        return Simulator(config.effects, config.controller, config.payload_kg)
+    except ConfigError as exc:  # name the field as it is written in the sweep's TOML
+        message = str(exc)
+        if message.startswith(("friction.", "deadzone.", "saturation.", "sensors.")):
+            message = f"effects.{message}"
+        raise ConfigError(message) from None
 
 
 def run_sweep(

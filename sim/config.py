@@ -106,8 +106,23 @@ def from_mapping(cls: type[T], data: Mapping[str, Any] | None, path: str = "") -
     try:
         return cls(**kwargs)
     except ConfigError as exc:
-        msg = str(exc)
-        raise ConfigError(f"{path}.{msg}" if path and not msg.startswith(path) else msg) from None
+        raise ConfigError(qualify(path, str(exc))) from None
+
+
+def qualify(path: str, message: str) -> str:
+    """Prefix ``message`` (which names a field relative to some level) with the rest of ``path``.
+
+    >>> qualify("effects.friction", "friction.viscous: bad")
+    'effects.friction.viscous: bad'
+    """
+    if not path:
+        return message
+    parts = path.split(".")
+    for i in range(len(parts)):
+        tail = ".".join(parts[i:])
+        if message.startswith((tail + ".", tail + ":")):
+            return ".".join([*parts[:i], message]) if i else message
+    return f"{path}.{message}"
 
 
 def _coerce(hint: Any, value: Any, path: str, default: Any) -> Any:

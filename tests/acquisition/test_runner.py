@@ -1,0 +1,216 @@
+"""Running sweeps for real: determinism across workers, atomic writes, resume after kill, errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from acquisition.config import load_config
+from acquisition.log import LogError, read_log
+from acquisition.runner import run_sweep
+
+RESUME_TOML = """
+speed_levels = [0.3]
+configurations = 2
+batch_size = 1
+seed = 11
+[grid.joint_4]
+initial = -60.0
+final = 60.0
+step = 60.0
+"""
+
+
+def racer5(*args: str, **kw) -> subprocess.CompletedProcess:
+    exe = Path(sys.executable).with_name("racer5")
+    return subprocess.run([str(exe), *args], capture_output=True, text=True, **kw)
+
+
+def assert_same_log(a: Path, b: Path) -> None:
+    with h5py.File(a) as fa, h5py.File(b) as fb:
+        names_a, names_b = [], []
+        fa.visit(names_a.append)
+        fb.visit(names_b.append)
+        assert names_a == names_b
+        for n in names_a:
+            if isinstance(fa[n], h5py.Dataset):
+                assert np.array_equal(fa[n][()], fb[n][()]), n
+        attrs_a = {k: v for k, v in fa.attrs.items() if k != "created"}
+        attrs_b = {k: v for k, v in fb.attrs.items() if k != "created"}
+        assert attrs_a.keys() == attrs_b.keys()
+        assert all(np.array_equal(attrs_a[k], attrs_b[k]) for k in attrs_a)
+
+
+def test_same_file_for_any_worker_count(tmp_path: Path) -> None:
+    config = load_config(preset="smoke", batch_size=2)
+    run_sweep(config, tmp_path / "w1.h5", workers=1, progress=False)
+    run_sweep(config, tmp_path / "w2.h5", workers=2, progress=False)
+    assert_same_log(tmp_path / "w1.h5", tmp_path / "w2.h5")
+
+
+def test_other_seed_other_data(tmp_path: Path, smoke_log: Path) -> None:
+    run_sweep(load_config(preset="smoke", seed=5), tmp_path / "s5.h5", progress=False)
+    assert not np.array_equal(read_log(smoke_log)["q"], read_log(tmp_path / "s5.h5")["q"])
+
+
+def test_log_carries_provenance_and_is_compressed(smoke_log: Path) -> None:
+    with h5py.File(smoke_log) as f:
+        for key in ("schema_version", "mjcf", "config", "seed", "racer5_version", "mujoco_version", "created"):
+            assert key in f.attrs, key
+        assert f["q"].compression == "lzf" and f["q"].shuffle and f["q"].chunks is not None
+        assert '<mujoco model="racer5">' in f.attrs["mjcf"]
+        assert json.loads(f.attrs["config"])["mode"] == "closed-loop"
+        assert f["truth/tau"].dtype == np.float64 and f["episode"].dtype == np.int32
+
+
+def test_kill_then_resume_gives_the_uninterrupted_file(tmp_path: Path) -> None:
+    cfg = tmp_path / "resume.toml"
+    cfg.write_text(RESUME_TOML)
+    out = tmp_path / "killed.h5"
+    parts = tmp_path / "killed.h5.parts"
+    exe = Path(sys.executable).with_name("racer5")
+    proc = subprocess.Popen([str(exe), "sweep", "--config", str(cfg), "--out", str(out), "--quiet"])
+    deadline = time.monotonic() + 60
+    while not list(parts.glob("batch_*.h5")) and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.005)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    finished = sorted(parts.glob("batch_*.h5"))
+    assert not out.exists(), "a killed sweep must not leave a finished-looking file"
+    assert 1 <= len(finished) < 4, "the kill did not land mid-sweep"
+
+    again = racer5("sweep", "--config", str(cfg), "--out", str(out), "--quiet")
+    assert again.returncode == 2 and "--resume" in again.stderr  # refuses to silently restart
+    resumed = racer5("sweep", "--config", str(cfg), "--out", str(out), "--quiet", "--resume")
+    assert resumed.returncode == 0, resumed.stderr
+    assert "batches reused" in resumed.stdout
+    assert not parts.exists()
+
+    clean = tmp_path / "clean.h5"
+    assert racer5("sweep", "--config", str(cfg), "--out", str(clean), "--quiet").returncode == 0
+    assert_same_log(out, clean)
+
+
+def test_existing_output_needs_force(tmp_path: Path) -> None:
+    out = tmp_path / "x.h5"
+    out.write_bytes(b"precious")
+    r = racer5("sweep", "--preset", "smoke", "--out", str(out), "--quiet")
+    assert r.returncode == 2 and "--force" in r.stderr
+    assert out.read_bytes() == b"precious"
+    assert racer5("sweep", "--preset", "smoke", "--out", str(out), "--quiet", "--force").returncode == 0
+    assert len(read_log(out)) > 1000
+
+
+BAD_CONFIGS = {
+    "angle outside range": ("[grid.joint_3]\ninitial = -150.0\nfinal = 100.0\nstep = 50.0\n", "grid.joint_3: 100 deg is outside"),
+    "zero step": ("[grid.joint_2]\ninitial = 0.0\nfinal = 20.0\nstep = 0.0\n", "grid.joint_2.step: 0 must be non-zero"),
+    "wrong-sign step": ("[grid.joint_2]\ninitial = 0.0\nfinal = 20.0\nstep = -10.0\n", "wrong sign"),
+    "speed above limit": ("speed_levels = [0.5, 1.2]\n", r"speed_levels[1]: 1.2 is out of range"),
+    "unknown field": ("sped_levels = [0.5]\n", "sped_levels: unknown field"),
+    "malformed TOML": ("speed_levels = [0.5\n", "malformed TOML"),
+    "bad groups": ("joint_groups = [[1, 2], [2, 3, 4, 5, 6]]\n", "joint_groups"),
+    "negative friction": ("[effects.friction]\nviscous = -1.0\n", "effects.friction.viscous.joint_1: -1 is out of range"),
+    "heavy payload": ("payload_kg = 7.0\n", r"payload_kg: 7 is out of range, allowed \[0, 5\]"),
+    "deadzone above torque limit": ("[effects.deadzone]\nthreshold = [1, 1, 1, 1, 1, 30]\n", "deadzone.threshold.joint_6"),
+    "bad mode": ('mode = "open-loop"\n', "mode: 'open-loop' is not one of"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_CONFIGS), ids=list(BAD_CONFIGS))
+def test_bad_config_gets_one_line_error_and_no_output(tmp_path: Path, case: str) -> None:
+    text, message = BAD_CONFIGS[case]
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(text)
+    out = tmp_path / "out.h5"
+    r = racer5("sweep", "--config", str(cfg), "--out", str(out), "--quiet")
+    assert r.returncode == 2
+    assert r.stderr.count("\n") == 1 and r.stderr.startswith("racer5: error: "), r.stderr
+    assert message.replace("\\", "") in r.stderr or __import__("re").search(message, r.stderr), r.stderr
+    assert "Traceback" not in r.stderr
+    assert list(tmp_path.iterdir()) == [cfg]
+
+
+def test_info_prints_summary_and_json(smoke_log: Path) -> None:
+    r = racer5("info", str(smoke_log), "--json")
+    assert r.returncode == 0, r.stderr
+    info = json.loads(r.stdout)
+    log = read_log(smoke_log)
+    assert info["samples"] == len(log)
+    assert info["episodes"] == len(np.unique(log["episode"]))
+    assert info["ranges"]["tau"]["joint_2"][0] == pytest.approx(log["tau"][:, 1].min())
+    assert info["provenance"]["mujoco_version"]
+    text = racer5("info", str(smoke_log)).stdout
+    assert "samples" in text and "joint_6" in text and "provenance" in text
+
+
+def _copy_with(src: Path, dst: Path, edit) -> Path:
+    dst.write_bytes(src.read_bytes())
+    with h5py.File(dst, "a") as f:
+        edit(f)
+    return dst
+
+
+@pytest.mark.parametrize("kind", ["truncated", "foreign", "wrong-version", "missing-dataset"])
+def test_info_rejects_bad_files_with_one_line(tmp_path: Path, smoke_log: Path, kind: str) -> None:
+    bad = tmp_path / f"{kind}.h5"
+    if kind == "truncated":
+        data = smoke_log.read_bytes()
+        bad.write_bytes(data[: len(data) // 2])
+    elif kind == "foreign":
+        with h5py.File(bad, "w") as f:
+            f["data"] = np.zeros(3)
+    elif kind == "wrong-version":
+        _copy_with(smoke_log, bad, lambda f: f.attrs.__setitem__("schema_version", 99))
+    else:
+        _copy_with(smoke_log, bad, lambda f: f.__delitem__("qdd"))
+    r = racer5("info", str(bad))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr
+    expected = {"truncated": "truncated", "foreign": "not a racer5 log", "wrong-version": "schema version 99",
+                "missing-dataset": "missing dataset 'qdd'"}[kind]  # fmt: skip
+    assert expected in r.stderr
+
+
+def test_directory_of_shards_reads_as_one_log(tmp_path: Path, smoke_log: Path) -> None:
+    shards = tmp_path / "shards"
+    shards.mkdir()
+    run_sweep(load_config(preset="smoke", seed=1), shards / "a.h5", progress=False)
+    run_sweep(load_config(preset="smoke", seed=2), shards / "b.h5", progress=False)
+    both = read_log(shards)
+    a, b = read_log(shards / "a.h5"), read_log(shards / "b.h5")
+    assert len(both) == len(a) + len(b)
+    np.testing.assert_array_equal(both["q"][: len(a)], a["q"])
+    assert len(np.unique(both["episode"])) == len(np.unique(a["episode"])) + len(np.unique(b["episode"]))
+    with pytest.raises(LogError, match="no \\*.h5 shards"):
+        read_log(tmp_path)
+
+
+def test_mcap_export_reads_back(tmp_path: Path, smoke_log: Path) -> None:
+    out = tmp_path / "smoke.mcap"
+    r = racer5("export-mcap", str(smoke_log), str(out), "--stride", "10")
+    assert r.returncode == 0, r.stderr
+    log = read_log(smoke_log)
+    with open(out, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        topics = {c.topic for c in summary.channels.values()}
+        assert topics == {"/racer5/measured", "/racer5/truth", "/racer5/reference", "/racer5/labels"}
+        first = {}
+        for _schema, channel, message in reader.iter_messages(topics=["/racer5/truth", "/racer5/measured"]):
+            first.setdefault(channel.topic, json.loads(message.data))
+            if len(first) == 2:
+                break
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+    np.testing.assert_allclose(first["/racer5/truth"]["effort"], log["truth/tau"][0])
+    np.testing.assert_allclose(first["/racer5/measured"]["position"], log["q"][0])
+    assert json.loads(metadata["racer5"]["config"]) == log.config
+    assert summary.statistics.message_count == 4 * len(range(0, len(log), 10))
