@@ -1,0 +1,135 @@
+"""Checkpoints: one directory, everything needed to predict, and a small prediction API.
+
+``DIR/model.pt`` holds the weights, the architecture and its arguments, the input and target
+names, the scaler statistics, the training configuration, the metrics and the per-epoch
+history; ``DIR/metrics.json`` repeats the metrics for people and scripts.
+
+>>> predictor = TorquePredictor.load("runs/single")          # doctest: +SKIP
+>>> tau = predictor.predict(q, qd, qdd)                       # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from sklearn.preprocessing import StandardScaler
+
+import racer5
+from models import build_model
+
+from learn.data import Scalers
+from learn.errors import LearnError
+from learn.train import TrainResult, config_dict
+
+FORMAT = "racer5-checkpoint"
+VERSION = 1
+
+
+def save_checkpoint(result: TrainResult, out: str | Path) -> Path:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "format": FORMAT,
+        "version": VERSION,
+        "racer5_version": racer5.__version__,
+        "arch": result.config.arch,
+        "arch_kwargs": result.arch_kwargs,
+        "state_dict": result.model.state_dict(),
+        "input_names": result.data.input_names,
+        "target_names": result.data.target_names,
+        "joint_groups": result.data.joint_groups,
+        "scalers": result.scalers.state(),
+        "scaling": result.config.scaling,
+        "eval_scale": [float(v) for v in result.eval_scale],
+        "train_config": config_dict(result.config),
+        "metrics": result.metrics,
+        "history": result.history,
+        "data": result.data.sources,
+    }
+    _atomic(out / "model.pt", lambda p: torch.save(payload, p))
+    _atomic(out / "metrics.json", lambda p: p.write_text(json.dumps(
+        {"arch": result.config.arch, "metrics": result.metrics, "history": result.history,
+         "train_config": config_dict(result.config)}, indent=2)))  # fmt: skip
+    return out
+
+
+def _atomic(path: Path, write: Any) -> None:
+    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+class TorquePredictor:
+    """A trained model that maps joint states to torques in N m."""
+
+    def __init__(self, payload: dict[str, Any]) -> None:
+        self.payload = payload
+        self.arch: str = payload["arch"]
+        self.input_names: list[str] = payload["input_names"]
+        self.target_names: list[str] = payload["target_names"]
+        self.metrics: dict[str, Any] = payload["metrics"]
+        self.model = build_model(self.arch, **payload["arch_kwargs"])
+        self.model.load_state_dict(payload["state_dict"])
+        self.model.eval()
+        s = payload["scalers"]
+        self.x_mean, self.x_scale = np.array(s["x_mean"]), np.array(s["x_scale"])
+        self.y_mean, self.y_scale = np.array(s["y_mean"]), np.array(s["y_scale"])
+        self._columns = [("q qd qdd".split().index(n[:-1]), int(n[-1]) - 1) for n in self.input_names]
+        # for the one-sample path: folded scaling, float32 weights, no autograd
+        self._x_mean32 = torch.tensor(self.x_mean, dtype=torch.float32)
+        self._x_scale32 = torch.tensor(self.x_scale, dtype=torch.float32)
+
+    @classmethod
+    def load(cls, path: str | Path) -> TorquePredictor:
+        p = Path(path)
+        file = p / "model.pt" if p.is_dir() else p
+        if not file.exists():
+            raise LearnError(f"{path}: no checkpoint (model.pt) there")
+        try:
+            payload = torch.load(file, map_location="cpu", weights_only=False)
+        except Exception as exc:  # noqa: BLE001 - any unpickling failure is a bad file
+            raise LearnError(f"{file}: not a readable racer5 checkpoint ({type(exc).__name__})") from None
+        if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+            raise LearnError(f"{file}: not a racer5 checkpoint")
+        if payload.get("version") != VERSION:
+            raise LearnError(f"{file}: checkpoint version {payload.get('version')}, this racer5 reads {VERSION}")
+        return cls(payload)
+
+    def scalers(self) -> Scalers:
+        def make(mean: np.ndarray, scale: np.ndarray) -> StandardScaler:
+            s = StandardScaler()
+            s.mean_, s.scale_, s.var_ = mean, scale, scale**2
+            s.n_features_in_ = len(mean)
+            return s
+
+        return Scalers(make(self.x_mean, self.x_scale), make(self.y_mean, self.y_scale))
+
+    def features(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        """The model's input matrix from (N, 6) joint arrays."""
+        state = [np.atleast_2d(np.asarray(a, dtype=np.float64)) for a in (q, qd, qdd)]
+        if any(a.shape[1] != 6 for a in state) or len({len(a) for a in state}) != 1:
+            raise LearnError(f"q, qd, qdd must be (N, 6) arrays of one length, got {[a.shape for a in state]}")
+        return np.stack([state[c][:, j] for c, j in self._columns], axis=1)
+
+    def predict(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        """Torques (N, len(target_names)) in N m for arrays of joint states, rad-based units."""
+        x = self.features(q, qd, qdd)
+        with torch.no_grad():
+            z = torch.from_numpy(((x - self.x_mean) / self.x_scale).astype(np.float32))
+            y = self.model(z).numpy().astype(np.float64)
+        return y * self.y_scale + self.y_mean
+
+    def predict_one(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        """One sample, (6,) each -> (T,): the controller-rate path, no batching overhead."""
+        x = torch.tensor([(q, qd, qdd)[c][j] for c, j in self._columns], dtype=torch.float32)
+        with torch.inference_mode():
+            y = self.model(((x - self._x_mean32) / self._x_scale32).unsqueeze(0))[0].numpy()
+        return y * self.y_scale + self.y_mean

@@ -1,0 +1,199 @@
+"""``racer5 compare``: the paper's experiments in one go, as tables and figures.
+
+Runs, on one log and one split:
+
+* the three architectures with and without standardisation (the paper's Table 2);
+* the single NN without joint 6 (its inputs and its torque; the paper's extra experiment).
+
+Writes ``results.csv``, ``results.md`` and PNG figures: actual versus predicted torque per
+joint (the paper's figure), train/test MSE per epoch, and error versus speed.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from learn.checkpoint import save_checkpoint
+from learn.data import FeatureSpec, load_dataset
+from learn.train import SPEED_BINS, TrainConfig, TrainResult, predict_array, train
+
+
+@dataclass(frozen=True)
+class Experiment:
+    name: str
+    config: TrainConfig
+
+
+def experiments(base: TrainConfig) -> list[Experiment]:
+    out = []
+    for arch in ("single", "multiple", "cascade"):
+        for scaling in (False, True):
+            label = f"{arch}-{'scaled' if scaling else 'raw'}"
+            out.append(Experiment(label, replace(base, arch=arch, scaling=scaling, hidden=None)))
+    no6 = replace(base.features, drop_joints=(*base.features.drop_joints, 6))
+    out.append(Experiment("single-scaled-no-joint6", replace(base, arch="single", scaling=True, hidden=None, features=no6)))
+    return out
+
+
+def run_compare(
+    data_paths: list[str],
+    out: str | Path,
+    base: TrainConfig | None = None,
+    log: Callable[[str], None] = print,
+) -> list[dict[str, Any]]:
+    """Train every experiment, save checkpoints under ``out/models``, write tables and figures."""
+    base = base or TrainConfig()
+    out = Path(out)
+    (out / "models").mkdir(parents=True, exist_ok=True)
+    rows: list[dict[str, Any]] = []
+    results: dict[str, TrainResult] = {}
+    datasets: dict[FeatureSpec, Any] = {}
+    for exp in experiments(base):
+        if exp.config.features not in datasets:
+            datasets[exp.config.features] = load_dataset(data_paths, exp.config.features)
+        data = datasets[exp.config.features]
+        res = train(data, exp.config)
+        save_checkpoint(res, out / "models" / exp.name)
+        results[exp.name] = res
+        rows.append(_row(exp, res))
+        m = res.metrics
+        log(
+            f"{exp.name:24s} average test MSE {m['average_test_mse']:.4g}, final {m['test_mse']:.4g}"
+            + (f", vs truth {m['test_mse_truth']:.4g}" if "test_mse_truth" in m else "")
+            + f" ({m['train_seconds']:.1f} s)"
+        )
+    _write_csv(rows, out / "results.csv")
+    (out / "results.md").write_text(results_markdown(rows, base))
+    (out / "results.json").write_text(json.dumps(rows, indent=2))
+    figures(results, out)
+    return rows
+
+
+def _row(exp: Experiment, res: TrainResult) -> dict[str, Any]:
+    m = res.metrics
+    row: dict[str, Any] = {
+        "experiment": exp.name,
+        "arch": exp.config.arch,
+        "scaling": exp.config.scaling,
+        "inputs": len(res.data.input_names),
+        "outputs": len(res.data.target_names),
+        "parameters": m["n_parameters"],
+        "average_test_mse": m["average_test_mse"],
+        "final_test_mse": m["test_mse"],
+        "final_test_mse_truth": m.get("test_mse_truth", math.nan),
+        "train_seconds": m["train_seconds"],
+    }
+    for name in res.data.target_names:
+        row[f"rmse_nm_{name}"] = m["rmse_nm"][name]
+        if "rmse_truth_nm" in m:
+            row[f"rmse_truth_nm_{name}"] = m["rmse_truth_nm"][name]
+            row[f"nmse_truth_{name}"] = m["nmse_truth"][name]
+    return row
+
+
+def _write_csv(rows: list[dict[str, Any]], path: Path) -> None:
+    keys: list[str] = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def results_markdown(rows: list[dict[str, Any]], base: TrainConfig) -> str:
+    lines = [
+        "| experiment | scaling | inputs | average test MSE (10 epochs) | final test MSE | final MSE vs truth |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['experiment']} | {'with' if r['scaling'] else 'without'} | {r['inputs']} | "
+            f"{r['average_test_mse']:.4g} | {r['final_test_mse']:.4g} | {r['final_test_mse_truth']:.4g} |"
+        )
+    joints = [f"tau{j}" for j in range(1, 7)]
+    lines += ["", "RMSE against the noise-free truth, N m:", "", "| experiment | " + " | ".join(joints) + " |",
+              "|---|" + "---|" * len(joints)]  # fmt: skip
+    for r in rows:
+        cells = [f"{r[f'rmse_truth_nm_{j}']:.3g}" if f"rmse_truth_nm_{j}" in r else "-" for j in joints]
+        lines.append(f"| {r['experiment']} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        f"MSE in standardised torque units (each joint divided by its training std), as the paper; "
+        f"split {base.split} {1 - base.test_fraction:.0%}:{base.test_fraction:.0%}, {base.epochs} epochs, "
+        f"{base.optimizer}, lr {base.lr:g}, batch {base.batch_size}, seed {base.seed}.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def figures(results: dict[str, TrainResult], out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    # 1. actual versus predicted torque per joint, single NN with scaling (the paper's figure)
+    res = results.get("single-scaled") or next(iter(results.values()))
+    data = res.data
+    test = np.sort(res.split.test)
+    window = test[: min(len(test), 4000)]
+    pred = predict_array(res.model, res.scalers, data.x[window])
+    fig, axes = plt.subplots(len(data.target_names), 1, figsize=(11, 2.0 * len(data.target_names)), sharex=True)
+    for i, (ax, name) in enumerate(zip(np.atleast_1d(axes), data.target_names, strict=True)):
+        ax.plot(data.y[window, i], lw=0.8, label="measured", color="0.6")
+        if data.y_truth is not None:
+            ax.plot(data.y_truth[window, i], lw=0.8, label="truth", color="k")
+        ax.plot(pred[:, i], lw=0.8, label="predicted", color="C3")
+        ax.set_ylabel(f"{name} [N m]")
+    np.atleast_1d(axes)[0].legend(loc="upper right", ncol=3, fontsize=8)
+    np.atleast_1d(axes)[-1].set_xlabel("test sample (in time order)")
+    fig.suptitle("Actual and predicted torques, single NN with scaling")
+    fig.tight_layout()
+    paths.append(_save(fig, out / "actual_vs_predicted.png"))
+
+    # 2. train and test MSE per epoch
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for i, (name, r) in enumerate(results.items()):
+        ep = np.arange(1, len(r.history["train_loss"]) + 1)
+        ax.plot(ep, r.history["train_loss"], "--", color=f"C{i}", lw=1)
+        ax.plot(ep, r.history["test_loss"], "-", color=f"C{i}", lw=1.5, label=name)
+    ax.set_yscale("log")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("MSE (standardised)")
+    ax.set_title("Train (dashed) and test (solid) MSE per epoch")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    paths.append(_save(fig, out / "mse_per_epoch.png"))
+
+    # 3. error versus speed, against the truth
+    if all("by_speed" in r.metrics for r in results.values()):
+        fig, ax = plt.subplots(figsize=(7, 4))
+        labels = [b[0] for b in SPEED_BINS]
+        width = 0.8 / len(results)
+        for i, (name, r) in enumerate(results.items()):
+            vals = [np.nanmean(list(r.metrics["by_speed"][b]["rmse_truth_nm"].values())) for b in labels]
+            ax.bar(np.arange(len(labels)) + i * width, vals, width, label=name, color=f"C{i}")
+        ax.set_xticks(np.arange(len(labels)) + 0.4 - width / 2, [f"{b[0]}\n{b[1]:g}-{b[2]:g} rad/s" for b in SPEED_BINS])
+        ax.set_ylabel("RMSE vs truth, mean over joints [N m]")
+        ax.set_title("Where the error lives: by speed (max |qd| over joints)")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        paths.append(_save(fig, out / "error_vs_speed.png"))
+    return paths
+
+
+def _save(fig: Any, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,229 @@
+"""From logs to arrays: feature selection, splits, standardisation.
+
+Inputs are named ``q{j}``, ``qd{j}``, ``qdd{j}`` for joints j = 1..6, targets ``tau{j}``.
+The paper's default drops ``q1``: the base joint's angle cannot change any torque (its axis
+is vertical), which leaves 17 inputs. ``drop_joints=(6,)`` also removes joint 6's inputs
+and its torque target (the paper's extra experiment).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from sklearn.preprocessing import StandardScaler
+
+from acquisition.log import Log, LogError, read_log
+
+from learn.errors import LearnError
+
+CHANNELS = ("q", "qd", "qdd")
+SOURCES = ("measured", "truth")
+
+
+@dataclass(frozen=True)
+class FeatureSpec:
+    """Which variables feed the networks and which torques they predict."""
+
+    drop_inputs: tuple[str, ...] = ("q1",)
+    drop_joints: tuple[int, ...] = ()  # 1-based; removes the joint's inputs and its target
+    inputs: str = "measured"  # or "truth": noise-free state
+    targets: str = "measured"  # or "truth": noise-free motor torque
+
+    def __post_init__(self) -> None:
+        for name, v in (("inputs", self.inputs), ("targets", self.targets)):
+            if v not in SOURCES:
+                raise LearnError(f"{name}: {v!r} is not one of {', '.join(SOURCES)}")
+        if any(j not in range(1, 7) for j in self.drop_joints):
+            raise LearnError(f"drop_joints: {list(self.drop_joints)} must be joint numbers 1..6")
+        unknown = [f for f in self.drop_inputs if f not in all_inputs()]
+        if unknown:
+            raise LearnError(f"drop_inputs: unknown input {unknown[0]!r}; inputs are q1, qd1, qdd1, ... qdd6")
+
+    def input_names(self) -> list[str]:
+        return [
+            f for f in all_inputs() if f not in self.drop_inputs and _joint_of(f) not in self.drop_joints
+        ]
+
+    def target_names(self) -> list[str]:
+        return [f"tau{j}" for j in range(1, 7) if j not in self.drop_joints]
+
+
+def all_inputs() -> list[str]:
+    return [f"{c}{j}" for j in range(1, 7) for c in CHANNELS]
+
+
+def _joint_of(name: str) -> int:
+    return int(name.rstrip()[-1])
+
+
+def routing(
+    spec: FeatureSpec, joint_groups: Sequence[Sequence[int]]
+) -> tuple[list[list[int]], list[list[int]]]:
+    """Column indices of each group's inputs and targets (0-based joint groups).
+
+    Groups left without a target (all their joints dropped) are removed.
+    """
+    inputs, targets = spec.input_names(), spec.target_names()
+    gi, go = [], []
+    for group in joint_groups:
+        joints = {j + 1 for j in group}
+        outs = [i for i, t in enumerate(targets) if _joint_of(t) in joints]
+        if not outs:
+            continue
+        gi.append([i for i, f in enumerate(inputs) if _joint_of(f) in joints])
+        go.append(outs)
+    return gi, go
+
+
+@dataclass
+class Dataset:
+    x: np.ndarray  # (N, F) inputs
+    y: np.ndarray  # (N, T) targets, N m
+    y_truth: np.ndarray | None  # (N, T) noise-free motor torque, when the log has it
+    episode: np.ndarray  # (N,) unique across the logs given
+    speed: np.ndarray  # (N,) max |qd| over joints, rad/s (of the truth where known)
+    moving_joint: np.ndarray  # (N,)
+    input_names: list[str]
+    target_names: list[str]
+    joint_groups: list[list[int]]  # 0-based, from the logs' configuration
+    sources: list[str]
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+
+def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None) -> Dataset:
+    """Read one or more logs (files or shard directories) into arrays."""
+    spec = spec or FeatureSpec()
+    paths = [paths] if isinstance(paths, str) else list(paths)
+    if not paths:
+        raise LearnError("--data: give at least one log")
+    logs = []
+    for p in paths:
+        try:
+            logs.append(read_log(p))
+        except LogError as exc:
+            raise LearnError(str(exc)) from None
+    groups = logs[0].joint_groups
+    names = json.loads(logs[0].attrs["joint_names"])
+    for log in logs[1:]:
+        if json.loads(log.attrs["joint_names"]) != names:
+            raise LearnError(f"{log.path}: joints {log.attrs['joint_names']} differ from {logs[0].path}")
+        if log.joint_groups != groups:
+            raise LearnError(f"{log.path}: joint groups differ from {logs[0].path}")
+    parts = [_arrays(log, spec) for log in logs]
+    offset = 0
+    episodes = []
+    for log, part in zip(logs, parts, strict=True):
+        episodes.append(part["episode"] + offset)
+        offset = int(episodes[-1].max()) + 1 if len(episodes[-1]) else offset
+    has_truth = all(p["y_truth"] is not None for p in parts)
+    cat = lambda k: np.concatenate([p[k] for p in parts])  # noqa: E731
+    return Dataset(
+        x=cat("x"),
+        y=cat("y"),
+        y_truth=cat("y_truth") if has_truth else None,
+        episode=np.concatenate(episodes),
+        speed=cat("speed"),
+        moving_joint=cat("moving_joint"),
+        input_names=spec.input_names(),
+        target_names=spec.target_names(),
+        joint_groups=groups,
+        sources=[str(p) for p in paths],
+    )
+
+
+def _arrays(log: Log, spec: FeatureSpec) -> dict[str, np.ndarray | None]:
+    prefix = {"measured": "", "truth": "truth/"}
+    cols = []
+    for name in spec.input_names():
+        channel, joint = name[:-1], int(name[-1]) - 1
+        cols.append(_column(log, prefix[spec.inputs] + channel, joint))
+    x = np.stack(cols, axis=1) if cols else np.zeros((len(log), 0))
+    targets = [int(t[-1]) - 1 for t in spec.target_names()]
+    y = _column(log, prefix[spec.targets] + "tau", targets)
+    y_truth = log["truth/tau"][:, targets] if "truth/tau" in log else None
+    qd = log["truth/qd"] if "truth/qd" in log else log["qd"]
+    for name, a in (("inputs", x), ("targets", y)):
+        bad = ~np.isfinite(a)
+        if bad.any():
+            raise LearnError(f"{log.path}: {int(bad.sum())} NaN or inf values in the {name}")
+    return {
+        "x": x,
+        "y": y,
+        "y_truth": y_truth,
+        "episode": log["episode"].astype(np.int64),
+        "speed": np.abs(qd).max(axis=1),
+        "moving_joint": log["moving_joint"].astype(np.int64),
+    }
+
+
+def _column(log: Log, channel: str, joint: int | list[int]) -> np.ndarray:
+    if channel not in log:
+        raise LearnError(f"{log.path}: missing dataset '{channel}'")
+    return np.asarray(log[channel][:, joint], dtype=np.float64)
+
+
+@dataclass
+class Split:
+    train: np.ndarray  # row indices
+    val: np.ndarray
+    test: np.ndarray
+
+
+def split(data: Dataset, how: str = "sample", test_fraction: float = 0.3, val_fraction: float = 0.1, seed: int = 0) -> Split:
+    """Shuffled split by sample (the paper's 70:30) or by episode (honest generalisation).
+
+    ``val_fraction`` of the training part is held out for validation (tuning, early
+    stopping), split the same way.
+    """
+    if not 0 < test_fraction < 1:
+        raise LearnError(f"test_fraction: {test_fraction} must be in (0, 1)")
+    if not 0 <= val_fraction < 1:
+        raise LearnError(f"val_fraction: {val_fraction} must be in [0, 1)")
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(7,)))
+    if how == "sample":
+        order = rng.permutation(len(data))
+        n_test = int(round(test_fraction * len(order)))
+        test, rest = order[:n_test], order[n_test:]
+        n_val = int(round(val_fraction * len(rest)))
+        return Split(np.sort(rest[n_val:]), np.sort(rest[:n_val]), np.sort(test))
+    if how == "episode":
+        episodes = rng.permutation(np.unique(data.episode))
+        if len(episodes) < 3:
+            raise LearnError(f"--split episode needs at least 3 episodes, the data has {len(episodes)}")
+        n_test = max(1, int(round(test_fraction * len(episodes))))
+        test_ep, rest_ep = episodes[:n_test], episodes[n_test:]
+        n_val = int(round(val_fraction * len(rest_ep))) if val_fraction > 0 else 0
+        n_val = min(max(n_val, 1 if val_fraction > 0 else 0), len(rest_ep) - 1)
+        val_ep, train_ep = rest_ep[:n_val], rest_ep[n_val:]
+        member = lambda eps: np.flatnonzero(np.isin(data.episode, eps))  # noqa: E731
+        return Split(member(train_ep), member(val_ep), member(test_ep))
+    raise LearnError(f"--split: {how!r} is not one of sample, episode")
+
+
+@dataclass
+class Scalers:
+    """Input and target standardisation fitted on training rows only (or identity)."""
+
+    x: StandardScaler
+    y: StandardScaler
+
+    @classmethod
+    def fit(cls, x: np.ndarray, y: np.ndarray, enabled: bool = True) -> Scalers:
+        sx = StandardScaler(with_mean=enabled, with_std=enabled).fit(x)
+        sy = StandardScaler(with_mean=enabled, with_std=enabled).fit(y)
+        return cls(sx, sy)
+
+    def state(self) -> dict[str, list[float]]:
+        def stats(s: StandardScaler, n: int) -> tuple[list[float], list[float]]:
+            mean = s.mean_ if s.mean_ is not None else np.zeros(n)
+            scale = s.scale_ if s.scale_ is not None else np.ones(n)
+            return list(map(float, mean)), list(map(float, scale))
+
+        xm, xs = stats(self.x, self.x.n_features_in_)
+        ym, ys = stats(self.y, self.y.n_features_in_)
+        return {"x_mean": xm, "x_scale": xs, "y_mean": ym, "y_scale": ys}

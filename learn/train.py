@@ -1,0 +1,262 @@
+"""Training one architecture: a single loop that reads top to bottom, plus pure helpers.
+
+The loop keeps the whole training set as two tensors and slices shuffled index batches out
+of them; there is no per-sample Python work (that is what makes it several times faster than
+a ``DataLoader`` over a ``TensorDataset``; see benchmarks/train_throughput.py).
+
+Losses and MSE metrics are in *standardised target units* (each torque divided by its
+training-set standard deviation), as the paper reports them, whether or not the network
+itself is trained on scaled data; so runs with and without scaling compare like with like.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from models import ARCHITECTURES, build_model
+
+from learn.data import Dataset, FeatureSpec, Scalers, Split, routing, split
+from learn.errors import LearnError
+
+OPTIMIZERS = {"adam": torch.optim.Adam, "sgd": torch.optim.SGD, "rmsprop": torch.optim.RMSprop}
+
+# The paper's Table 1: hidden nodes per network.
+DEFAULT_HIDDEN = {"single": [[30]], "multiple": [[5], [15], [30]], "cascade": [[30], [30], [30]]}
+
+SPEED_BINS = (("rest", 0.0, 0.02), ("low", 0.02, 0.5), ("high", 0.5, math.inf))  # rad/s, max over joints
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Defaults are the paper's Table 1 (plus a batch size, which the paper does not state)."""
+
+    arch: str = "single"
+    hidden: tuple[tuple[int, ...], ...] | None = None  # per network; None = DEFAULT_HIDDEN
+    activation: str = "leaky_relu"
+    dropout: float = 0.0
+    optimizer: str = "adam"
+    lr: float = 1e-3
+    epochs: int = 10
+    batch_size: int = 256
+    scaling: bool = True
+    split: str = "sample"
+    test_fraction: float = 0.3
+    val_fraction: float = 0.1
+    patience: int = 0  # early stopping on the validation loss; 0 = off (the paper's fixed 10 epochs)
+    seed: int = 0
+    features: FeatureSpec = field(default_factory=FeatureSpec)
+
+    def __post_init__(self) -> None:
+        if self.arch not in ARCHITECTURES:
+            raise LearnError(f"--arch: {self.arch!r} is not one of {', '.join(ARCHITECTURES)}")
+        if self.optimizer not in OPTIMIZERS:
+            raise LearnError(f"--optimizer: {self.optimizer!r} is not one of {', '.join(OPTIMIZERS)}")
+        if not 1 <= self.epochs <= 100000:
+            raise LearnError(f"--epochs: {self.epochs} must be >= 1")
+        if not 1 <= self.batch_size <= 1 << 20:
+            raise LearnError(f"--batch-size: {self.batch_size} must be >= 1")
+        if not (self.lr > 0 and math.isfinite(self.lr)):
+            raise LearnError(f"--lr: {self.lr} must be > 0")
+        if not 0 <= self.dropout < 1:
+            raise LearnError(f"--dropout: {self.dropout} must be in [0, 1)")
+        if self.hidden is not None and any(not h or min(h) < 1 for h in self.hidden):
+            raise LearnError(f"--hidden: {self.hidden} must be positive layer sizes")
+
+    def hidden_sizes(self, n_groups: int) -> list[list[int]]:
+        """Hidden layer sizes per network. One size given serves every group network; the
+        paper's 5/15/30 apply to its three groups, other groupings get 30 per network."""
+        wanted = 1 if self.arch == "single" else n_groups
+        sizes = [list(h) for h in (self.hidden or DEFAULT_HIDDEN[self.arch])]
+        if self.hidden is None and len(sizes) != wanted:
+            sizes = [[30]] * wanted
+        if len(sizes) == 1:
+            sizes = sizes * wanted
+        if len(sizes) != wanted:
+            raise LearnError(f"--hidden: {len(sizes)} networks given, {self.arch} has {wanted}")
+        return sizes
+
+
+@dataclass
+class TrainResult:
+    model: nn.Module
+    arch_kwargs: dict[str, Any]
+    scalers: Scalers
+    eval_scale: np.ndarray  # per-target std of the training targets (metric units)
+    config: TrainConfig
+    history: dict[str, list[float]]
+    metrics: dict[str, Any]
+    split: Split
+    data: Dataset
+
+
+def model_for(config: TrainConfig, data: Dataset) -> tuple[nn.Module, dict[str, Any]]:
+    gi, go = routing(config.features, data.joint_groups)
+    hidden = config.hidden_sizes(len(gi))
+    kwargs: dict[str, Any] = {
+        "n_inputs": len(data.input_names),
+        "n_outputs": len(data.target_names),
+        "hidden": hidden[0] if config.arch == "single" else hidden,
+        "activation": config.activation,
+        "dropout": config.dropout,
+    }
+    if config.arch != "single":
+        kwargs.update(group_inputs=gi, group_outputs=go)
+    return build_model(config.arch, **kwargs), kwargs
+
+
+def train(
+    data: Dataset,
+    config: TrainConfig,
+    parts: Split | None = None,
+    on_epoch: Callable[[int, dict[str, float]], None] | None = None,
+) -> TrainResult:
+    """Train ``config.arch`` on ``data``; returns the model, its history and test metrics."""
+    torch.manual_seed(config.seed)
+    parts = parts or split(data, config.split, config.test_fraction, config.val_fraction, config.seed)
+    if len(parts.train) < config.batch_size and len(parts.train) < 2:
+        raise LearnError(f"only {len(parts.train)} training samples")
+    scalers = Scalers.fit(data.x[parts.train], data.y[parts.train], enabled=config.scaling)
+    eval_scale = data.y[parts.train].std(axis=0)
+    eval_scale = np.where(eval_scale > 0, eval_scale, 1.0)
+    model, arch_kwargs = model_for(config, data)
+
+    def tensors(rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        x = torch.from_numpy(scalers.x.transform(data.x[rows]).astype(np.float32))
+        y = torch.from_numpy(scalers.y.transform(data.y[rows]).astype(np.float32))
+        return x, y
+
+    x_train, y_train = tensors(parts.train)
+    evals = {name: rows for name, rows in (("val", parts.val), ("test", parts.test)) if len(rows)}
+    opt = OPTIMIZERS[config.optimizer](model.parameters(), lr=config.lr)
+    loss_fn = nn.MSELoss()
+    gen = torch.Generator().manual_seed(config.seed)
+    history: dict[str, list[float]] = {"train_loss": [], "val_loss": [], "test_loss": [], "epoch_seconds": []}
+    best, best_state, stale = math.inf, None, 0
+    n, bs = len(x_train), config.batch_size
+    # Report the training loss in metric units: with scaling they are the loss's own units
+    # (StandardScaler's scale_ is the same training std); without, divide by that std.
+    unit = None if config.scaling else torch.from_numpy(eval_scale.astype(np.float32))
+
+    for epoch in range(config.epochs):
+        t0 = time.perf_counter()
+        model.train()
+        total = 0.0
+        for idx in torch.randperm(n, generator=gen).split(bs):
+            xb, yb = x_train[idx], y_train[idx]
+            pred = model(xb)
+            loss = loss_fn(pred, yb)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            if unit is None:
+                total += loss.item() * len(idx)
+            else:
+                total += float(torch.mean(((pred.detach() - yb) / unit) ** 2)) * len(idx)
+        history["train_loss"].append(total / n)
+        for name, rows in evals.items():
+            history[f"{name}_loss"].append(_scaled_mse(predict_array(model, scalers, data.x[rows]), data.y[rows], eval_scale))
+        history["epoch_seconds"].append(time.perf_counter() - t0)
+        if on_epoch:
+            on_epoch(epoch, {k: v[-1] for k, v in history.items() if v})
+        if not math.isfinite(history["train_loss"][-1]):
+            break  # diverged: the metrics will say so
+        if config.patience and history["val_loss"]:
+            if history["val_loss"][-1] < best:
+                best, stale = history["val_loss"][-1], 0
+                best_state = {k: v.clone() for k, v in model.state_dict().items()}
+            else:
+                stale += 1
+                if stale >= config.patience:
+                    break
+    if best_state is not None:
+        model.load_state_dict(best_state)
+
+    metrics = evaluate(model, scalers, eval_scale, data, parts.test)
+    metrics["average_test_mse"] = float(np.mean(history["test_loss"])) if history["test_loss"] else math.nan
+    metrics["epochs_run"] = len(history["train_loss"])
+    metrics["train_seconds"] = float(sum(history["epoch_seconds"]))
+    metrics["n_train"], metrics["n_val"], metrics["n_test"] = len(parts.train), len(parts.val), len(parts.test)
+    metrics["n_parameters"] = sum(p.numel() for p in model.parameters())
+    return TrainResult(model, arch_kwargs, scalers, eval_scale, config, history, metrics, parts, data)
+
+
+def predict_array(model: nn.Module, scalers: Scalers, x: np.ndarray, batch: int = 65536) -> np.ndarray:
+    """Torques in N m for raw inputs ``x`` (N, F)."""
+    model.eval()
+    out = []
+    with torch.no_grad():
+        for i in range(0, len(x), batch):
+            xb = torch.from_numpy(scalers.x.transform(x[i : i + batch]).astype(np.float32))
+            out.append(model(xb).numpy().astype(np.float64))
+    y = np.concatenate(out) if out else np.zeros((0, scalers.y.n_features_in_))
+    return scalers.y.inverse_transform(y)
+
+
+def _scaled_mse(pred: np.ndarray, y: np.ndarray, scale: np.ndarray) -> float:
+    return float(np.mean(((pred - y) / scale) ** 2))
+
+
+def evaluate(model: nn.Module, scalers: Scalers, eval_scale: np.ndarray, data: Dataset, rows: np.ndarray) -> dict[str, Any]:
+    """Test metrics: scaled MSE (the paper's), RMSE in N m and nMSE per joint, vs truth too."""
+    pred = predict_array(model, scalers, data.x[rows])
+    return error_metrics(pred, data.y[rows], None if data.y_truth is None else data.y_truth[rows],
+                         eval_scale, data.speed[rows], data.target_names)  # fmt: skip
+
+
+def error_metrics(
+    pred: np.ndarray,
+    y: np.ndarray,
+    y_truth: np.ndarray | None,
+    eval_scale: np.ndarray,
+    speed: np.ndarray,
+    names: Sequence[str],
+) -> dict[str, Any]:
+    err = pred - y
+    var = y.var(axis=0)
+    m: dict[str, Any] = {
+        "test_mse": _scaled_mse(pred, y, eval_scale),
+        "rmse_nm": dict(zip(names, map(float, np.sqrt((err**2).mean(axis=0))), strict=True)),
+        "nmse": dict(zip(names, map(float, (err**2).mean(axis=0) / np.where(var > 0, var, 1)), strict=True)),
+        "finite": bool(np.all(np.isfinite(pred))),
+    }
+    if y_truth is not None:
+        et = pred - y_truth
+        vt = y_truth.var(axis=0)
+        m["test_mse_truth"] = _scaled_mse(pred, y_truth, eval_scale)
+        m["rmse_truth_nm"] = dict(zip(names, map(float, np.sqrt((et**2).mean(axis=0))), strict=True))
+        m["nmse_truth"] = dict(zip(names, map(float, (et**2).mean(axis=0) / np.where(vt > 0, vt, 1)), strict=True))
+        m["noise_rmse_nm"] = dict(zip(names, map(float, np.sqrt(((y - y_truth) ** 2).mean(axis=0))), strict=True))
+        by_speed = {}
+        for label, lo, hi in SPEED_BINS:
+            sel = (speed >= lo) & (speed < hi)
+            by_speed[label] = {
+                "n": int(sel.sum()),
+                "rmse_truth_nm": dict(
+                    zip(names, map(float, np.sqrt((et[sel] ** 2).mean(axis=0)) if sel.any() else [math.nan] * len(names)), strict=True)
+                ),
+            }
+        m["by_speed"] = by_speed
+    return m
+
+
+def config_dict(config: TrainConfig) -> dict[str, Any]:
+    d = asdict(config)
+    d["features"] = asdict(config.features)
+    return d
+
+
+def config_from_dict(d: dict[str, Any]) -> TrainConfig:
+    d = dict(d)
+    feats = d.pop("features", {})
+    feats = {k: tuple(v) if isinstance(v, list) else v for k, v in feats.items()}
+    if d.get("hidden") is not None:
+        d["hidden"] = tuple(tuple(h) for h in d["hidden"])
+    return replace(TrainConfig(), **d, features=FeatureSpec(**feats))

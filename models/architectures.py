@@ -1,0 +1,158 @@
+"""Single NN, Multiple NNs (one per joint group) and Cascade NN, all multilayer perceptrons.
+
+Inputs and outputs are addressed by column index, so the routing is data: a group network
+sees exactly the columns ``group_inputs[k]`` and writes exactly ``group_outputs[k]``. A
+network therefore has zero gradient with respect to every input it is not meant to see
+(tests/models/test_architectures.py checks this for all three).
+
+>>> import torch
+>>> net = build_model("cascade", n_inputs=17, n_outputs=6,
+...                   group_inputs=[[0, 1], [2, 3, 4, 5, 6, 7], list(range(8, 17))],
+...                   group_outputs=[[0], [1, 2], [3, 4, 5]])
+>>> net(torch.zeros(4, 17)).shape
+torch.Size([4, 6])
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from torch import nn
+
+ARCHITECTURES = ("single", "multiple", "cascade")
+ACTIVATIONS = {"leaky_relu": nn.LeakyReLU, "relu": nn.ReLU, "tanh": nn.Tanh, "gelu": nn.GELU}
+
+
+class MLP(nn.Sequential):
+    """Linear -> activation (-> dropout) per hidden layer, then a linear output layer."""
+
+    def __init__(
+        self,
+        n_in: int,
+        n_out: int,
+        hidden: Sequence[int] = (30,),
+        activation: str = "leaky_relu",
+        dropout: float = 0.0,
+    ) -> None:
+        if activation not in ACTIVATIONS:
+            raise ValueError(f"activation {activation!r} is not one of {', '.join(ACTIVATIONS)}")
+        layers: list[nn.Module] = []
+        width = n_in
+        for h in hidden:
+            layers += [nn.Linear(width, h), ACTIVATIONS[activation]()]
+            if dropout > 0:
+                layers.append(nn.Dropout(dropout))
+            width = h
+        layers.append(nn.Linear(width, n_out))
+        super().__init__(*layers)
+
+
+class SingleNN(nn.Module):
+    """One fully connected network from every input to every output."""
+
+    def __init__(self, n_inputs: int, n_outputs: int, hidden: Sequence[int] = (30,), **mlp: Any) -> None:
+        super().__init__()
+        self.net = MLP(n_inputs, n_outputs, hidden, **mlp)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+class _GroupNets(nn.Module):
+    def __init__(
+        self,
+        n_inputs: int,
+        n_outputs: int,
+        group_inputs: Sequence[Sequence[int]],
+        group_outputs: Sequence[Sequence[int]],
+        hidden: Sequence[Sequence[int]] | Sequence[int],
+        extra_inputs: Sequence[int],
+        **mlp: Any,
+    ) -> None:
+        super().__init__()
+        if len(group_inputs) != len(group_outputs):
+            raise ValueError("one input list and one output list per group")
+        outs = sorted(i for g in group_outputs for i in g)
+        if outs != list(range(n_outputs)):
+            raise ValueError(f"group outputs {list(group_outputs)} must cover outputs 0..{n_outputs - 1} once")
+        if any(not 0 <= i < n_inputs for g in group_inputs for i in g):
+            raise ValueError(f"group inputs {list(group_inputs)} must index inputs 0..{n_inputs - 1}")
+        sizes = [list(h) if isinstance(h, Sequence) else [h] for h in hidden]
+        if len(sizes) != len(group_inputs):
+            raise ValueError(f"{len(sizes)} hidden sizes for {len(group_inputs)} groups")
+        self.n_outputs = n_outputs
+        for k, idx in enumerate(group_inputs):
+            self.register_buffer(f"in_{k}", torch.tensor(list(idx), dtype=torch.long), persistent=False)
+            self.register_buffer(f"out_{k}", torch.tensor(list(group_outputs[k]), dtype=torch.long), persistent=False)
+        self.nets = nn.ModuleList(
+            MLP(len(idx) + extra_inputs[k], len(group_outputs[k]), sizes[k], **mlp)
+            for k, idx in enumerate(group_inputs)
+        )
+
+    def _index(self, kind: str, k: int) -> torch.Tensor:
+        index: torch.Tensor = getattr(self, f"{kind}_{k}")
+        return index
+
+
+class MultipleNN(_GroupNets):
+    """One independent network per joint group: group k's state -> group k's torques."""
+
+    def __init__(
+        self,
+        n_inputs: int,
+        n_outputs: int,
+        group_inputs: Sequence[Sequence[int]],
+        group_outputs: Sequence[Sequence[int]],
+        hidden: Sequence[Sequence[int]] | Sequence[int] = (5, 15, 30),
+        **mlp: Any,
+    ) -> None:
+        super().__init__(n_inputs, n_outputs, group_inputs, group_outputs, hidden, [0] * len(group_inputs), **mlp)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = x.new_empty(x.shape[0], self.n_outputs)
+        for k, net in enumerate(self.nets):
+            y[:, self._index("out", k)] = net(x[:, self._index("in", k)])
+        return y
+
+
+class CascadeNN(_GroupNets):
+    """Group networks in series: network k sees group k's state and network k-1's torques."""
+
+    def __init__(
+        self,
+        n_inputs: int,
+        n_outputs: int,
+        group_inputs: Sequence[Sequence[int]],
+        group_outputs: Sequence[Sequence[int]],
+        hidden: Sequence[Sequence[int]] | Sequence[int] = (30, 30, 30),
+        **mlp: Any,
+    ) -> None:
+        extra = [0] + [len(group_outputs[k - 1]) for k in range(1, len(group_outputs))]
+        super().__init__(n_inputs, n_outputs, group_inputs, group_outputs, hidden, extra, **mlp)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = x.new_empty(x.shape[0], self.n_outputs)
+        previous: torch.Tensor | None = None
+        for k, net in enumerate(self.nets):
+            z = x[:, self._index("in", k)]
+            if previous is not None:
+                z = torch.cat([z, previous], dim=1)
+            previous = net(z)
+            y[:, self._index("out", k)] = previous
+        return y
+
+
+def build_model(arch: str, **kwargs: Any) -> nn.Module:
+    """The architecture named ``arch`` with its keyword arguments (as saved in checkpoints)."""
+    kwargs = dict(kwargs)
+    if arch == "single":
+        kwargs.pop("group_inputs", None)
+        kwargs.pop("group_outputs", None)
+        return SingleNN(**kwargs)
+    if arch == "multiple":
+        return MultipleNN(**kwargs)
+    if arch == "cascade":
+        return CascadeNN(**kwargs)
+    raise ValueError(f"unknown architecture {arch!r}; choose one of {', '.join(ARCHITECTURES)}")
