@@ -17,12 +17,11 @@ from typing import Any
 
 import numpy as np
 
+from acquisition.profiles import PROFILES
 from sim.config import JOINT_NAMES, ConfigError, check_range, from_mapping, to_mapping
 from sim.effects import EffectsConfig
 from sim.robot import MAX_PAYLOAD_KG, joint_limits, load_model
 from sim.simulate import ControllerConfig
-
-from acquisition.profiles import PROFILES
 
 MODES = ("closed-loop", "ideal")
 PROTOCOLS = ("grid", "excitation")
@@ -44,7 +43,7 @@ class JointGrid:
             raise ConfigError(
                 f"grid.{name}.step: {self.step:g} has the wrong sign to go from {self.initial:g} to {self.final:g}"
             )
-        n = int(math.floor((self.final - self.initial) / self.step + 1e-9)) if self.final != self.initial else 0
+        n = math.floor((self.final - self.initial) / self.step + 1e-9) if self.final != self.initial else 0
         pts = [self.initial + k * self.step for k in range(n + 1)]
         if abs(pts[-1] - self.final) > 1e-9:
             pts.append(self.final)
@@ -187,7 +186,8 @@ def load_config(path: str | Path | None = None, preset: str | None = None, **ove
     """Resolve preset, then file, then command-line overrides into one validated config."""
     if preset is not None and preset not in PRESETS:
         raise ConfigError(f"--preset: {preset!r} is not one of {', '.join(PRESETS)}")
-    data: dict[str, Any] = json.loads(json.dumps(PRESETS[preset or ("demo" if path is None else "demo")]))
+    # a file overrides the preset it names, or the defaults (which are the demo preset)
+    data: dict[str, Any] = json.loads(json.dumps(PRESETS[preset])) if preset else {}
     if path is not None:
         try:
             with open(path, "rb") as fh:
@@ -196,7 +196,7 @@ def load_config(path: str | Path | None = None, preset: str | None = None, **ove
             raise ConfigError(f"{path}: no such config file") from None
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"{path}: malformed TOML: {exc}") from None
-        data = _merge(data if preset else {}, file_data)
+        data = _merge(data, file_data)
     for key, value in overrides.items():
         if value is not None:
             data[key] = value

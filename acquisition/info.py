@@ -22,8 +22,8 @@ def describe(path: str | Path) -> dict[str, Any]:
         "path": str(path),
         "samples": len(log),
         "duration_s": float(len(log) * log.attrs["sample_period"]),
-        "episodes": int(len(np.unique(log["episode"]))),
-        "segments": int(len(np.unique(log["segment"]))),
+        "episodes": len(np.unique(log["episode"])),
+        "segments": len(np.unique(log["segment"])),
         "time_span_s": [float(t.min()), float(t.max())] if len(t) else [0.0, 0.0],
         "protocol": log.attrs["protocol"],
         "mode": log.attrs["mode"],
@@ -33,8 +33,7 @@ def describe(path: str | Path) -> dict[str, Any]:
         "payload_kg": config.get("payload_kg"),
         "moving_fraction": float(np.mean(log["moving_joint"] != -1)) if len(log) else 0.0,
         "ranges": {
-            c: {n: [float(log[c][:, i].min()), float(log[c][:, i].max())] for i, n in enumerate(names)}
-            for c in RANGES
+            c: {n: [float(log[c][:, i].min()), float(log[c][:, i].max())] for i, n in enumerate(names)} for c in RANGES
         },
         "provenance": {
             k: log.attrs.get(k) for k in ("schema_version", "racer5_version", "mujoco_version", "created", "sweep_id")

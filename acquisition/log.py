@@ -23,9 +23,8 @@ import h5py
 import mujoco
 import numpy as np
 
-from sim.config import JOINT_NAMES
-
 import racer5
+from sim.config import JOINT_NAMES
 
 SCHEMA_VERSION = 1
 FORMAT = "racer5-log"
@@ -190,7 +189,9 @@ def _read_file(path: Path, channels: Iterable[str] | None) -> Log:
 
 def _all_datasets(f: h5py.File) -> list[str]:
     names: list[str] = []
-    f.visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) and not n.startswith("episodes/") else None)
+    f.visititems(
+        lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) and not n.startswith("episodes/") else None
+    )
     return names
 
 

@@ -36,7 +36,14 @@ def _schema(title: str, fields: list[str], kind: dict) -> bytes:
     ).encode()
 
 
-TRUTH_PARTS = ["tau_inertial", "tau_coriolis", "tau_gravity", "tau_friction", "tau_deadzone", "tau_saturation"]
+TRUTH_PARTS = [
+    "tau_inertial",
+    "tau_coriolis",
+    "tau_gravity",
+    "tau_friction",
+    "tau_deadzone",
+    "tau_saturation",
+]
 
 
 def export_mcap(log_path: str | Path, out: str | Path, stride: int = 1) -> int:
@@ -55,7 +62,11 @@ def export_mcap(log_path: str | Path, out: str | Path, stride: int = 1) -> int:
             "effort": "truth/tau",
             **{p: f"truth/{p}" for p in TRUTH_PARTS},
         },
-        "/racer5/reference": {"position": "reference/q", "velocity": "reference/qd", "acceleration": "reference/qdd"},
+        "/racer5/reference": {
+            "position": "reference/q",
+            "velocity": "reference/qd",
+            "acceleration": "reference/qdd",
+        },
     }
     count = 0
     try:
@@ -64,23 +75,31 @@ def export_mcap(log_path: str | Path, out: str | Path, stride: int = 1) -> int:
             writer.start(profile="", library="racer5")
             channels = {}
             for topic, fields in topics.items():
-                sid = writer.register_schema(topic.rsplit("/", 1)[-1], "jsonschema", _schema(topic, list(fields), _ARRAY))
+                sid = writer.register_schema(
+                    topic.rsplit("/", 1)[-1], "jsonschema", _schema(topic, list(fields), _ARRAY)
+                )
                 channels[topic] = writer.register_channel(topic, "json", sid)
             label_fields = ["episode", "segment", "moving_joint", "speed_level"]
             sid = writer.register_schema("labels", "jsonschema", _schema("labels", label_fields, {"type": "integer"}))
             labels_channel = writer.register_channel("/racer5/labels", "json", sid)
-            arrays = {t: {f: log[c] for f, c in fields.items()} for t, fields in topics.items()}
+            arrays: dict[str, dict[str, np.ndarray]] = {
+                t: {f: log[c] for f, c in fields.items()} for t, fields in topics.items()
+            }
             labels = {f: log[f] for f in label_fields}
             for i in range(0, len(t_ns), stride):
                 ts = int(t_ns[i])
-                for topic, fields in arrays.items():
-                    msg = {"joint_names": names, **{f: a[i].tolist() for f, a in fields.items()}}
+                for topic, columns in arrays.items():
+                    msg = {"joint_names": names, **{f: a[i].tolist() for f, a in columns.items()}}
                     writer.add_message(channels[topic], ts, json.dumps(msg, separators=(",", ":")).encode(), ts, i)
                     count += 1
                 lab = {f: int(a[i]) for f, a in labels.items()}
                 writer.add_message(labels_channel, ts, json.dumps(lab).encode(), ts, i)
                 count += 1
-            meta = {k: str(log.attrs[k]) for k in ("config", "seed", "sweep_id", "racer5_version", "mujoco_version", "schema_version") if k in log.attrs}
+            meta: dict[str, str] = {
+                k: str(log.attrs[k])
+                for k in ("config", "seed", "sweep_id", "racer5_version", "mujoco_version", "schema_version")
+                if k in log.attrs
+            }
             writer.add_metadata("racer5", meta)
             writer.add_attachment(0, 0, "racer5.xml", "application/xml", log.attrs["mjcf"].encode())
             writer.finish()

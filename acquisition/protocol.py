@@ -27,11 +27,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim.robot import JointLimits
-from sim.simulate import Reference
-
 from acquisition.config import SweepConfig
 from acquisition.profiles import sample_move
+from sim.robot import JointLimits
+from sim.simulate import Reference
 
 EXCITATION_ALL_JOINTS = -2  # moving_joint of excitation samples: every joint moves
 
@@ -229,9 +228,7 @@ def _excitation_reference(
     v = config.speed_levels[ep.speed_level] * limits.speed
     acc = config.acceleration_fraction * limits.acceleration
     with np.errstate(divide="ignore"):
-        scale = np.min(
-            [np.ones(6), room / np.abs(q).max(0), v / np.abs(qd).max(0), acc / np.abs(qdd).max(0)], axis=0
-        )
+        scale = np.min([np.ones(6), room / np.abs(q).max(0), v / np.abs(qd).max(0), acc / np.abs(qdd).max(0)], axis=0)
     ref = Reference(ep.start + scale * q, scale * qd, scale * qdd)
     return ref, np.zeros(len(t), np.int32), np.full(len(t), EXCITATION_ALL_JOINTS, np.int8)
 
@@ -244,7 +241,11 @@ def _window(t: np.ndarray, ramp: float, duration: float) -> tuple[np.ndarray, np
     up, down = np.clip(t / ramp, 0, 1), np.clip((duration - t) / ramp, 0, 1)
 
     def smooth(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return 10 * x**3 - 15 * x**4 + 6 * x**5, 30 * x**2 - 60 * x**3 + 30 * x**4, 60 * x - 180 * x**2 + 120 * x**3
+        return (
+            10 * x**3 - 15 * x**4 + 6 * x**5,
+            30 * x**2 - 60 * x**3 + 30 * x**4,
+            60 * x - 180 * x**2 + 120 * x**3,
+        )
 
     su, sud, sudd = smooth(up)
     sd, sdd_, sddd = smooth(down)
@@ -278,5 +279,3 @@ def grid_points_visited(plan: SweepPlan) -> dict[int, set[tuple[float, ...]]]:
                 joints = plan.config.groups[ep.group]
                 out.setdefault(ep.group, set()).add(tuple(round(float(q[j]), 9) for j in joints))
     return out
-
-

@@ -21,13 +21,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from sim.config import ConfigError
-from sim.robot import model_xml
-from sim.simulate import Record, Simulator
-
 from acquisition.config import SweepConfig
 from acquisition.log import FLAGS, JOINT_CHANNELS, LABELS, root_attributes, sweep_id, write_log
 from acquisition.protocol import SweepPlan, batches, episode_reference, episode_rng, plan_sweep
+from sim.config import ConfigError
+from sim.robot import model_xml
+from sim.simulate import Record, Simulator
 
 
 class SweepError(RuntimeError):

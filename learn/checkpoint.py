@@ -20,11 +20,10 @@ import torch
 from sklearn.preprocessing import StandardScaler
 
 import racer5
-from models import build_model
-
 from learn.data import Scalers
 from learn.errors import LearnError
 from learn.train import TrainResult, config_dict
+from models import build_model
 
 FORMAT = "racer5-checkpoint"
 VERSION = 1
@@ -95,7 +94,7 @@ class TorquePredictor:
             raise LearnError(f"{path}: no checkpoint (model.pt) there")
         try:
             payload = torch.load(file, map_location="cpu", weights_only=False)
-        except Exception as exc:  # noqa: BLE001 - any unpickling failure is a bad file
+        except Exception as exc:
             raise LearnError(f"{file}: not a readable racer5 checkpoint ({type(exc).__name__})") from None
         if not isinstance(payload, dict) or payload.get("format") != FORMAT:
             raise LearnError(f"{file}: not a racer5 checkpoint")

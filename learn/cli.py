@@ -195,6 +195,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from learn.report import run_demo
 
     _quiet_torch()
-    report = run_demo(args.out, preset=args.preset, workers=args.workers, epochs=args.epochs, seed=args.seed, force=args.force)
+    report = run_demo(
+        args.out,
+        preset=args.preset,
+        workers=args.workers,
+        epochs=args.epochs,
+        seed=args.seed,
+        force=args.force,
+    )
     print(f"wrote {report}")
     return 0

@@ -39,7 +39,9 @@ def experiments(base: TrainConfig) -> list[Experiment]:
             label = f"{arch}-{'scaled' if scaling else 'raw'}"
             out.append(Experiment(label, replace(base, arch=arch, scaling=scaling, hidden=None)))
     no6 = replace(base.features, drop_joints=(*base.features.drop_joints, 6))
-    out.append(Experiment("single-scaled-no-joint6", replace(base, arch="single", scaling=True, hidden=None, features=no6)))
+    out.append(
+        Experiment("single-scaled-no-joint6", replace(base, arch="single", scaling=True, hidden=None, features=no6))
+    )
     return out
 
 
@@ -111,7 +113,8 @@ def _write_csv(rows: list[dict[str, Any]], path: Path) -> None:
 
 def results_markdown(rows: list[dict[str, Any]], base: TrainConfig) -> str:
     lines = [
-        "| experiment | scaling | inputs | average test MSE (10 epochs) | final test MSE | final MSE vs truth |",
+        f"| experiment | scaling | inputs | average test MSE ({base.epochs} epochs) "
+        "| final test MSE | final MSE vs truth |",
         "|---|---|---|---|---|---|",
     ]
     for r in rows:
@@ -182,7 +185,9 @@ def figures(results: dict[str, TrainResult], out: Path) -> list[Path]:
         for i, (name, r) in enumerate(results.items()):
             vals = [np.nanmean(list(r.metrics["by_speed"][b]["rmse_truth_nm"].values())) for b in labels]
             ax.bar(np.arange(len(labels)) + i * width, vals, width, label=name, color=f"C{i}")
-        ax.set_xticks(np.arange(len(labels)) + 0.4 - width / 2, [f"{b[0]}\n{b[1]:g}-{b[2]:g} rad/s" for b in SPEED_BINS])
+        ax.set_xticks(
+            np.arange(len(labels)) + 0.4 - width / 2, [f"{b[0]}\n{b[1]:g}-{b[2]:g} rad/s" for b in SPEED_BINS]
+        )
         ax.set_ylabel("RMSE vs truth, mean over joints [N m]")
         ax.set_title("Where the error lives: by speed (max |qd| over joints)")
         ax.legend(fontsize=7)

@@ -11,12 +11,12 @@ from __future__ import annotations
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from sklearn.preprocessing import StandardScaler
 
 from acquisition.log import Log, LogError, read_log
-
 from learn.errors import LearnError
 
 CHANNELS = ("q", "qd", "qdd")
@@ -43,9 +43,7 @@ class FeatureSpec:
             raise LearnError(f"drop_inputs: unknown input {unknown[0]!r}; inputs are q1, qd1, qdd1, ... qdd6")
 
     def input_names(self) -> list[str]:
-        return [
-            f for f in all_inputs() if f not in self.drop_inputs and _joint_of(f) not in self.drop_joints
-        ]
+        return [f for f in all_inputs() if f not in self.drop_inputs and _joint_of(f) not in self.drop_joints]
 
     def target_names(self) -> list[str]:
         return [f"tau{j}" for j in range(1, 7) if j not in self.drop_joints]
@@ -59,9 +57,7 @@ def _joint_of(name: str) -> int:
     return int(name.rstrip()[-1])
 
 
-def routing(
-    spec: FeatureSpec, joint_groups: Sequence[Sequence[int]]
-) -> tuple[list[list[int]], list[list[int]]]:
+def routing(spec: FeatureSpec, joint_groups: Sequence[Sequence[int]]) -> tuple[list[list[int]], list[list[int]]]:
     """Column indices of each group's inputs and targets (0-based joint groups).
 
     Groups left without a target (all their joints dropped) are removed.
@@ -117,7 +113,7 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None) ->
     parts = [_arrays(log, spec) for log in logs]
     offset = 0
     episodes = []
-    for log, part in zip(logs, parts, strict=True):
+    for part in parts:
         episodes.append(part["episode"] + offset)
         offset = int(episodes[-1].max()) + 1 if len(episodes[-1]) else offset
     has_truth = all(p["y_truth"] is not None for p in parts)
@@ -136,7 +132,7 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None) ->
     )
 
 
-def _arrays(log: Log, spec: FeatureSpec) -> dict[str, np.ndarray | None]:
+def _arrays(log: Log, spec: FeatureSpec) -> dict[str, Any]:
     prefix = {"measured": "", "truth": "truth/"}
     cols = []
     for name in spec.input_names():
@@ -174,7 +170,9 @@ class Split:
     test: np.ndarray
 
 
-def split(data: Dataset, how: str = "sample", test_fraction: float = 0.3, val_fraction: float = 0.1, seed: int = 0) -> Split:
+def split(
+    data: Dataset, how: str = "sample", test_fraction: float = 0.3, val_fraction: float = 0.1, seed: int = 0
+) -> Split:
     """Shuffled split by sample (the paper's 70:30) or by episode (honest generalisation).
 
     ``val_fraction`` of the training part is held out for validation (tuning, early
@@ -187,17 +185,17 @@ def split(data: Dataset, how: str = "sample", test_fraction: float = 0.3, val_fr
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(7,)))
     if how == "sample":
         order = rng.permutation(len(data))
-        n_test = int(round(test_fraction * len(order)))
+        n_test = round(test_fraction * len(order))
         test, rest = order[:n_test], order[n_test:]
-        n_val = int(round(val_fraction * len(rest)))
+        n_val = round(val_fraction * len(rest))
         return Split(np.sort(rest[n_val:]), np.sort(rest[:n_val]), np.sort(test))
     if how == "episode":
         episodes = rng.permutation(np.unique(data.episode))
         if len(episodes) < 3:
             raise LearnError(f"--split episode needs at least 3 episodes, the data has {len(episodes)}")
-        n_test = max(1, int(round(test_fraction * len(episodes))))
+        n_test = max(1, round(test_fraction * len(episodes)))
         test_ep, rest_ep = episodes[:n_test], episodes[n_test:]
-        n_val = int(round(val_fraction * len(rest_ep))) if val_fraction > 0 else 0
+        n_val = round(val_fraction * len(rest_ep)) if val_fraction > 0 else 0
         n_val = min(max(n_val, 1 if val_fraction > 0 else 0), len(rest_ep) - 1)
         val_ep, train_ep = rest_ep[:n_val], rest_ep[n_val:]
         member = lambda eps: np.flatnonzero(np.isin(data.episode, eps))  # noqa: E731

@@ -9,14 +9,18 @@ from pathlib import Path
 from acquisition.config import load_config
 from acquisition.info import describe
 from acquisition.runner import run_sweep
-
 from learn.compare import run_compare
 from learn.errors import LearnError
 from learn.train import TrainConfig
 
 
 def run_demo(
-    out: str | Path, preset: str = "demo", workers: int = 2, epochs: int = 10, seed: int = 0, force: bool = False
+    out: str | Path,
+    preset: str = "demo",
+    workers: int = 2,
+    epochs: int = 10,
+    seed: int = 0,
+    force: bool = False,
 ) -> Path:
     out = Path(out)
     report = out / "report.md"
@@ -33,7 +37,9 @@ def run_demo(
     print(f"    {result.n_samples} samples, {result.n_episodes} episodes in {t_sweep:.1f} s")
     print("2/3 compare: three architectures with and without scaling, single NN without joint 6")
     t1 = time.perf_counter()
-    rows = run_compare([str(log)], out, replace(TrainConfig(), epochs=epochs, seed=seed), log=lambda s: print("    " + s))
+    rows = run_compare(
+        [str(log)], out, replace(TrainConfig(), epochs=epochs, seed=seed), log=lambda s: print("    " + s)
+    )
     t_compare = time.perf_counter() - t1
     print(f"3/3 report -> {report}")
     best = min(rows, key=lambda r: r["final_test_mse_truth"])

@@ -21,10 +21,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from models import ARCHITECTURES, build_model
-
 from learn.data import Dataset, FeatureSpec, Scalers, Split, routing, split
 from learn.errors import LearnError
+from models import ARCHITECTURES, build_model
 
 OPTIMIZERS = {"adam": torch.optim.Adam, "sgd": torch.optim.SGD, "rmsprop": torch.optim.RMSprop}
 
@@ -162,7 +161,9 @@ def train(
                 total += float(torch.mean(((pred.detach() - yb) / unit) ** 2)) * len(idx)
         history["train_loss"].append(total / n)
         for name, rows in evals.items():
-            history[f"{name}_loss"].append(_scaled_mse(predict_array(model, scalers, data.x[rows]), data.y[rows], eval_scale))
+            history[f"{name}_loss"].append(
+                _scaled_mse(predict_array(model, scalers, data.x[rows]), data.y[rows], eval_scale)
+            )
         history["epoch_seconds"].append(time.perf_counter() - t0)
         if on_epoch:
             on_epoch(epoch, {k: v[-1] for k, v in history.items() if v})
@@ -183,7 +184,11 @@ def train(
     metrics["average_test_mse"] = float(np.mean(history["test_loss"])) if history["test_loss"] else math.nan
     metrics["epochs_run"] = len(history["train_loss"])
     metrics["train_seconds"] = float(sum(history["epoch_seconds"]))
-    metrics["n_train"], metrics["n_val"], metrics["n_test"] = len(parts.train), len(parts.val), len(parts.test)
+    metrics["n_train"], metrics["n_val"], metrics["n_test"] = (
+        len(parts.train),
+        len(parts.val),
+        len(parts.test),
+    )
     metrics["n_parameters"] = sum(p.numel() for p in model.parameters())
     return TrainResult(model, arch_kwargs, scalers, eval_scale, config, history, metrics, parts, data)
 
@@ -204,7 +209,9 @@ def _scaled_mse(pred: np.ndarray, y: np.ndarray, scale: np.ndarray) -> float:
     return float(np.mean(((pred - y) / scale) ** 2))
 
 
-def evaluate(model: nn.Module, scalers: Scalers, eval_scale: np.ndarray, data: Dataset, rows: np.ndarray) -> dict[str, Any]:
+def evaluate(
+    model: nn.Module, scalers: Scalers, eval_scale: np.ndarray, data: Dataset, rows: np.ndarray
+) -> dict[str, Any]:
     """Test metrics: scaled MSE (the paper's), RMSE in N m and nMSE per joint, vs truth too."""
     pred = predict_array(model, scalers, data.x[rows])
     return error_metrics(pred, data.y[rows], None if data.y_truth is None else data.y_truth[rows],
@@ -240,7 +247,14 @@ def error_metrics(
             by_speed[label] = {
                 "n": int(sel.sum()),
                 "rmse_truth_nm": dict(
-                    zip(names, map(float, np.sqrt((et[sel] ** 2).mean(axis=0)) if sel.any() else [math.nan] * len(names)), strict=True)
+                    zip(
+                        names,
+                        map(
+                            float,
+                            np.sqrt((et[sel] ** 2).mean(axis=0)) if sel.any() else [math.nan] * len(names),
+                        ),
+                        strict=True,
+                    )
                 ),
             }
         m["by_speed"] = by_speed

@@ -42,7 +42,13 @@ def _is_user_error(exc: Exception) -> bool:
     from sim.config import ConfigError
     from sim.robot import SimulationDiverged
 
-    user: tuple[type[Exception], ...] = (ConfigError, LogError, SweepError, SimulationDiverged, FileExistsError)
+    user: tuple[type[Exception], ...] = (
+        ConfigError,
+        LogError,
+        SweepError,
+        SimulationDiverged,
+        FileExistsError,
+    )
     try:
         from learn.errors import LearnError
 
@@ -54,7 +60,8 @@ def _is_user_error(exc: Exception) -> bool:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="racer5", description="A simulated Comau Racer-5-0.80 as a laboratory for learning robot dynamics."
+        prog="racer5",
+        description="A simulated Comau Racer-5-0.80 as a laboratory for learning robot dynamics.",
     )
     parser.add_argument("--version", action="version", version=_version())
     sub = parser.add_subparsers(title="commands", metavar="COMMAND")
@@ -100,9 +107,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
     config = load_config(args.config, args.preset, seed=args.seed, mode=args.mode, protocol=args.protocol)
     progress = False if args.quiet else None
-    result = run_sweep(
-        config, args.out, workers=args.workers, force=args.force, resume=args.resume, progress=progress
-    )
+    result = run_sweep(config, args.out, workers=args.workers, force=args.force, resume=args.resume, progress=progress)
     reused = f", {result.batches_reused} batches reused" if result.batches_reused else ""
     print(
         f"wrote {result.path}: {result.n_samples} samples, {result.n_episodes} episodes, "

@@ -46,17 +46,18 @@ def joint_vector(value: float | Sequence[float]) -> JointVector:
 
 def check_joint_range(
     path: str,
-    values: Sequence[float],
-    lo: float | Sequence[float] | None = None,
-    hi: float | Sequence[float] | None = None,
+    values: Sequence[float] | np.ndarray,
+    lo: float | Sequence[float] | np.ndarray | None = None,
+    hi: float | Sequence[float] | np.ndarray | None = None,
     *,
     lo_open: bool = False,
 ) -> None:
     """Raise ConfigError naming ``path.joint_i`` if a per-joint value leaves [lo, hi]."""
+    n = len(values)
+    los = [None] * n if lo is None else np.broadcast_to(np.asarray(lo, dtype=float), (n,)).tolist()
+    his = [None] * n if hi is None else np.broadcast_to(np.asarray(hi, dtype=float), (n,)).tolist()
     for i, v in enumerate(values):
-        lo_i = None if lo is None else float(lo if np.ndim(lo) == 0 else lo[i])  # type: ignore[index]
-        hi_i = None if hi is None else float(hi if np.ndim(hi) == 0 else hi[i])  # type: ignore[index]
-        check_range(f"{path}.{JOINT_NAMES[i]}", float(v), lo_i, hi_i, lo_open=lo_open)
+        check_range(f"{path}.{JOINT_NAMES[i]}", float(v), los[i], his[i], lo_open=lo_open)
 
 
 def check_range(
@@ -95,9 +96,7 @@ def from_mapping(cls: type[T], data: Mapping[str, Any] | None, path: str = "") -
     unknown = sorted(set(data) - set(fields))
     if unknown:
         where = f"{path}." if path else ""
-        raise ConfigError(
-            f"{where}{unknown[0]}: unknown field; known fields are {', '.join(sorted(fields))}"
-        )
+        raise ConfigError(f"{where}{unknown[0]}: unknown field; known fields are {', '.join(sorted(fields))}")
     kwargs: dict[str, Any] = {}
     defaults = cls()  # every field has a default
     for name, value in data.items():

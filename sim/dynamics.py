@@ -21,7 +21,6 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
-
 _CHUNK = 8192  # samples per vectorized pass
 
 
@@ -68,9 +67,9 @@ class RigidBodyModel:
         axis = np.zeros((nb, 3))
         for b in range(nb):
             mujoco.mju_quat2Mat(rot[b].reshape(9), model.body_quat[b])
-            ri = np.zeros(9)
-            mujoco.mju_quat2Mat(ri, model.body_iquat[b])
-            ri = ri.reshape(3, 3)
+            flat = np.zeros(9)
+            mujoco.mju_quat2Mat(flat, model.body_iquat[b])
+            ri = flat.reshape(3, 3)
             inertia[b] = ri @ np.diag(model.body_inertia[b]) @ ri.T
             n = model.body_jntnum[b]
             if n > 1:

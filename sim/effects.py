@@ -109,7 +109,10 @@ class EffectsConfig:
         if self.saturation.limit is not None:
             check_joint_range("saturation.limit", self.saturation.limit, 0.0, list(torque_limit), lo_open=True)
             check_joint_range(
-                "deadzone.threshold", self.deadzone.threshold, 0.0, list(0.5 * np.array(self.saturation.limit))
+                "deadzone.threshold",
+                self.deadzone.threshold,
+                0.0,
+                list(0.5 * np.array(self.saturation.limit)),
             )
 
 
@@ -158,4 +161,3 @@ class Effects:
     def deadzone_inverse(self, delivered: np.ndarray) -> np.ndarray:
         """The smallest command that delivers ``delivered`` (0 for 0)."""
         return delivered + np.sign(delivered) * self.deadzone_threshold
-

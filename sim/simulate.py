@@ -59,9 +59,7 @@ class ControllerConfig:
     def __post_init__(self) -> None:
         check_range("controller.servo_period", self.servo_period, 1e-4, 0.016)
         if not isinstance(self.physics_substeps, int) or not 1 <= self.physics_substeps <= 20:
-            raise ConfigError(
-                f"controller.physics_substeps: {self.physics_substeps} is out of range, allowed [1, 20]"
-            )
+            raise ConfigError(f"controller.physics_substeps: {self.physics_substeps} is out of range, allowed [1, 20]")
         check_range("controller.bandwidth_hz", self.bandwidth_hz, 0.5, 40.0)
         check_range("controller.damping_ratio", self.damping_ratio, 0.1, 3.0)
         check_range("controller.nominal_mass_scale", self.nominal_mass_scale, 0.5, 1.5)
@@ -81,7 +79,9 @@ class Reference:
     def __post_init__(self) -> None:
         shapes = {a.shape for a in (self.q, self.qd, self.qdd)}
         if len(shapes) != 1 or self.q.ndim != 2 or self.q.shape[1] != len(JOINT_NAMES):
-            raise ValueError(f"reference arrays must all be (N, 6), got {[a.shape for a in (self.q, self.qd, self.qdd)]}")
+            raise ValueError(
+                f"reference arrays must all be (N, 6), got {[a.shape for a in (self.q, self.qd, self.qdd)]}"
+            )
         if not all(np.all(np.isfinite(a)) for a in (self.q, self.qd, self.qdd)):
             raise ValueError("reference holds NaN or inf")
 
@@ -154,7 +154,11 @@ class Simulator:
         h = self.model.opt.timestep
         slope = self.effects.max_friction_slope() + self.kd
         # The smallest joint inertia over a few extreme poses (candle, home, elbow folded).
-        poses = [np.zeros(6), self.model.key("home").qpos, np.array([0, 0, self.limits.position_lower[2], 0, 0, 0])]
+        poses = [
+            np.zeros(6),
+            self.model.key("home").qpos,
+            np.array([0, 0, self.limits.position_lower[2], 0, 0, 0]),
+        ]
         inertia = np.min([self._joint_inertia(p) for p in poses], axis=0)
         ratio = h * slope / inertia
         if np.any(ratio >= 1.8):
@@ -237,9 +241,9 @@ class Simulator:
         # Feedforward in one vectorized call over the whole (padded) batch.
         qdd_ref = stack([r.qdd for r in refs])
         qdd_ref[np.arange(n)[:, None] >= np.array([len(r) for r in refs])[None, :]] = 0.0
-        ff = self.feedforward(
-            Reference(q_ref.reshape(-1, 6), qd_ref.reshape(-1, 6), qdd_ref.reshape(-1, 6))
-        ).reshape(n, b, 6)
+        ff = self.feedforward(Reference(q_ref.reshape(-1, 6), qd_ref.reshape(-1, 6), qdd_ref.reshape(-1, 6))).reshape(
+            n, b, 6
+        )
         noise_q = stack([sen.position_noise(g, len(r)) for r, g in zip(refs, rngs, strict=True)])
 
         spec = mujoco.mjtState.mjSTATE_FULLPHYSICS

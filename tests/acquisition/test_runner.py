@@ -65,7 +65,15 @@ def test_other_seed_other_data(tmp_path: Path, smoke_log: Path) -> None:
 
 def test_log_carries_provenance_and_is_compressed(smoke_log: Path) -> None:
     with h5py.File(smoke_log) as f:
-        for key in ("schema_version", "mjcf", "config", "seed", "racer5_version", "mujoco_version", "created"):
+        for key in (
+            "schema_version",
+            "mjcf",
+            "config",
+            "seed",
+            "racer5_version",
+            "mujoco_version",
+            "created",
+        ):
             assert key in f.attrs, key
         assert f["q"].compression == "lzf" and f["q"].shuffle and f["q"].chunks is not None
         assert '<mujoco model="racer5">' in f.attrs["mjcf"]
@@ -112,16 +120,28 @@ def test_existing_output_needs_force(tmp_path: Path) -> None:
 
 
 BAD_CONFIGS = {
-    "angle outside range": ("[grid.joint_3]\ninitial = -150.0\nfinal = 100.0\nstep = 50.0\n", "grid.joint_3: 100 deg is outside"),
-    "zero step": ("[grid.joint_2]\ninitial = 0.0\nfinal = 20.0\nstep = 0.0\n", "grid.joint_2.step: 0 must be non-zero"),
+    "angle outside range": (
+        "[grid.joint_3]\ninitial = -150.0\nfinal = 100.0\nstep = 50.0\n",
+        "grid.joint_3: 100 deg is outside",
+    ),
+    "zero step": (
+        "[grid.joint_2]\ninitial = 0.0\nfinal = 20.0\nstep = 0.0\n",
+        "grid.joint_2.step: 0 must be non-zero",
+    ),
     "wrong-sign step": ("[grid.joint_2]\ninitial = 0.0\nfinal = 20.0\nstep = -10.0\n", "wrong sign"),
     "speed above limit": ("speed_levels = [0.5, 1.2]\n", r"speed_levels[1]: 1.2 is out of range"),
     "unknown field": ("sped_levels = [0.5]\n", "sped_levels: unknown field"),
     "malformed TOML": ("speed_levels = [0.5\n", "malformed TOML"),
     "bad groups": ("joint_groups = [[1, 2], [2, 3, 4, 5, 6]]\n", "joint_groups"),
-    "negative friction": ("[effects.friction]\nviscous = -1.0\n", "effects.friction.viscous.joint_1: -1 is out of range"),
+    "negative friction": (
+        "[effects.friction]\nviscous = -1.0\n",
+        "effects.friction.viscous.joint_1: -1 is out of range",
+    ),
     "heavy payload": ("payload_kg = 7.0\n", r"payload_kg: 7 is out of range, allowed \[0, 5\]"),
-    "deadzone above torque limit": ("[effects.deadzone]\nthreshold = [1, 1, 1, 1, 1, 30]\n", "deadzone.threshold.joint_6"),
+    "deadzone above torque limit": (
+        "[effects.deadzone]\nthreshold = [1, 1, 1, 1, 1, 30]\n",
+        "deadzone.threshold.joint_6",
+    ),
     "bad mode": ('mode = "open-loop"\n', "mode: 'open-loop' is not one of"),
 }
 
@@ -190,7 +210,7 @@ def test_directory_of_shards_reads_as_one_log(tmp_path: Path, smoke_log: Path) -
     assert len(both) == len(a) + len(b)
     np.testing.assert_array_equal(both["q"][: len(a)], a["q"])
     assert len(np.unique(both["episode"])) == len(np.unique(a["episode"])) + len(np.unique(b["episode"]))
-    with pytest.raises(LogError, match="no \\*.h5 shards"):
+    with pytest.raises(LogError, match=r"no \*\.h5 shards"):
         read_log(tmp_path)
 
 

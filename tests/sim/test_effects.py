@@ -106,12 +106,18 @@ def test_velocity_estimate_lags_by_the_documented_delay() -> None:
 @pytest.mark.parametrize(
     ("mapping", "message"),
     [
-        ({"friction": {"viscous": [1, -1.0, 1, 1, 1, 1]}}, r"friction.viscous.joint_2: -1 is out of range, allowed >= 0"),
+        (
+            {"friction": {"viscous": [1, -1.0, 1, 1, 1, 1]}},
+            r"friction.viscous.joint_2: -1 is out of range, allowed >= 0",
+        ),
         ({"friction": {"viscous": {"joint_9": 1.0}}}, r"friction.viscous.joint_9: unknown joint"),
         ({"friction": {"viscous": "a lot"}}, r"friction.viscous: expected a number"),
         ({"friction": {"stiction": 1.0}}, r"friction.stiction: unknown field"),
         ({"sensors": {"velocity_cutoff_hz": 0}}, r"sensors.velocity_cutoff_hz: 0 is out of range"),
-        ({"deadzone": {"threshold": [1, 1, 1, 1, 1, 100]}}, r"deadzone.threshold.joint_6: 100 is out of range, allowed \[0, 9\]"),
+        (
+            {"deadzone": {"threshold": [1, 1, 1, 1, 1, 100]}},
+            r"deadzone.threshold.joint_6: 100 is out of range, allowed \[0, 9\]",
+        ),
         ({"friction": {"enabled": "yes"}}, r"friction.enabled: expected true or false"),
     ],
 )

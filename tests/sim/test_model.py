@@ -8,9 +8,9 @@ import xml.etree.ElementTree as ET
 import mujoco
 import numpy as np
 import pytest
+from racer5.assets import derive_inertials
 from scipy.optimize import minimize
 
-from racer5.assets import derive_inertials
 from sim.config import ConfigError
 from sim.dynamics import RigidBodyModel
 from sim.robot import HOME_QPOS, Racer5, asset_path, joint_limits, load_model, model_xml
@@ -102,7 +102,12 @@ def _cad_only_model(payload_kg: float) -> mujoco.MjModel:
     text = model_xml(payload_kg)
     for name, (mass, com, i) in derive_inertials.CAD_LINKS.items():
         cad = f'<inertial mass="{mass}" pos="{com[0]} {com[1]} {com[2]}" fullinertia="{" ".join(map(str, i))}"/>'
-        text, n = re.subn(rf'(<body name="{name}"[^>]*>\s*(?:<!--.*?-->\s*)?)<inertial [^>]*/>', rf"\g<1>{cad}", text, flags=re.S)
+        text, n = re.subn(
+            rf'(<body name="{name}"[^>]*>\s*(?:<!--.*?-->\s*)?)<inertial [^>]*/>',
+            rf"\g<1>{cad}",
+            text,
+            flags=re.S,
+        )
         assert n == 1, name
     return mujoco.MjModel.from_xml_string(text)
 

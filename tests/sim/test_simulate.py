@@ -135,7 +135,10 @@ def test_ideal_mode_is_the_exact_inverse(sim: Simulator, moves: list[Reference])
 
 
 def test_ideal_mode_reports_saturation_as_its_own_part() -> None:
-    sim = Simulator(payload_kg=5.0, effects=from_mapping(EffectsConfig, {"saturation": {"limit": [216, 20, 82, 34, 23, 18]}}))
+    sim = Simulator(
+        payload_kg=5.0,
+        effects=from_mapping(EffectsConfig, {"saturation": {"limit": [216, 20, 82, 34, 23, 18]}}),
+    )
     stretched = np.tile([0, np.pi / 2, 0, 0, 0, 0], (10, 1))
     rec = sim.ideal(Reference(stretched, 0 * stretched, 0 * stretched), np.random.default_rng(0))
     assert rec["truth/saturated"][:, 1].all()
