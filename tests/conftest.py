@@ -23,3 +23,45 @@ def smoke_ideal_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("logs") / "smoke-ideal.h5"
     run_sweep(load_config(preset="smoke", mode="ideal"), out, progress=False)
     return out
+
+
+REGRESSION_SWEEP = {"preset": "smoke", "speed_levels": [0.2, 0.4, 0.6], "configurations": 2, "seed": 3}
+
+
+@pytest.fixture(scope="session")
+def regression_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """About 16k closed-loop samples; the CI regression on simulated truth trains on it."""
+    out = tmp_path_factory.mktemp("logs") / "regression.h5"
+    run_sweep(load_config(**REGRESSION_SWEEP), out, progress=False)
+    return out
+
+
+@pytest.fixture
+def synthetic_log(tmp_path: Path):
+    """Factory: a tiny log in the racer5 format, optionally broken in a named way."""
+    import json
+
+    import numpy as np
+
+    from acquisition.config import SweepConfig
+    from acquisition.log import JOINT_CHANNELS, root_attributes, write_log
+    from sim.robot import model_xml
+
+    def make(name: str = "synthetic.h5", n: int = 600, episodes: int = 6, edit=None) -> Path:
+        rng = np.random.default_rng(0)
+        columns = {c: rng.normal(size=(n, 6)) for c in JOINT_CHANNELS}
+        columns["time"] = np.arange(n) * 0.002
+        columns["episode"] = np.repeat(np.arange(episodes), n // episodes).astype(np.int32)
+        columns["segment"] = columns["episode"].copy()
+        columns["moving_joint"] = np.zeros(n, np.int8)
+        columns["speed_level"] = np.zeros(n, np.int8)
+        columns["truth/saturated"] = np.zeros((n, 6), np.uint8)
+        attrs = root_attributes(SweepConfig().to_json(), model_xml(), 0)
+        if edit:
+            edit(columns, attrs)
+        path = tmp_path / name
+        write_log(path, attrs, columns, {"index": np.arange(episodes)}, compress=False)
+        _ = json
+        return path
+
+    return make
