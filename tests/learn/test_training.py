@@ -13,7 +13,6 @@ import torch
 
 from learn.checkpoint import TorquePredictor, save_checkpoint
 from learn.data import Dataset, FeatureSpec, load_dataset, routing, split
-from learn.errors import LearnError
 from learn.train import TrainConfig, train
 from models import ARCHITECTURES
 
@@ -32,7 +31,7 @@ def test_paper_features_are_17_inputs_without_q1() -> None:
     assert len(no6.input_names()) == 14 and no6.target_names() == [f"tau{j}" for j in range(1, 6)]
     gi, go = routing(spec, [[0], [1, 2], [3, 4, 5]])
     names = spec.input_names()
-    assert [[names[i] for i in g] for g in gi][0] == ["qd1", "qdd1"]
+    assert [names[i] for i in gi[0]] == ["qd1", "qdd1"]
     assert go == [[0], [1, 2], [3, 4, 5]]
     gi6, go6 = routing(no6, [[0], [1, 2], [3, 4, 5]])
     assert go6[-1] == [3, 4] and len(gi6[-1]) == 6

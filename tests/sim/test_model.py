@@ -8,9 +8,9 @@ import xml.etree.ElementTree as ET
 import mujoco
 import numpy as np
 import pytest
-from racer5.assets import derive_inertials
 from scipy.optimize import minimize
 
+from racer5.assets import derive_inertials
 from sim.config import ConfigError
 from sim.dynamics import RigidBodyModel
 from sim.robot import HOME_QPOS, Racer5, asset_path, joint_limits, load_model, model_xml

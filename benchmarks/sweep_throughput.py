@@ -1,0 +1,65 @@
+"""Sweep throughput: ``racer5 sweep`` with 1 and 2 workers, beside the simulator alone.
+
+All three measured in one run on the same machine, on the demo preset:
+
+* ``sim``: the closed-loop simulator on every batch of the sweep, in this process, no files;
+* ``sweep_1`` / ``sweep_2``: ``run_sweep`` end to end (plan, simulate, shards, merge, compressed
+  HDF5) with 1 and 2 worker processes.
+
+Targets (issue 3): sweep_1 >= 0.9 x sim (file writing and protocol cost < 10%);
+sweep_2 >= 1.7 x sweep_1. Run: ``python benchmarks/sweep_throughput.py``.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+from _common import report
+
+from acquisition.config import load_config
+from acquisition.protocol import batches, episode_reference, episode_rng, plan_sweep
+from acquisition.runner import make_simulator, run_sweep
+
+
+def main(repeat: int = 3) -> None:
+    config = load_config(preset="demo")
+    sim = make_simulator(config)
+    plan = plan_sweep(config, sim.limits)
+
+    def sim_only() -> float:
+        t0 = time.perf_counter()
+        for batch in batches(plan):
+            eps = [plan.episodes[i] for i in batch]
+            refs = [episode_reference(e, config, sim.limits)[0] for e in eps]
+            sim.closed_loop(refs, [episode_rng(config.seed, e.index) for e in eps])
+        return time.perf_counter() - t0
+
+    def sweep(workers: int) -> float:
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            run_sweep(config, Path(tmp) / "bench.h5", workers=workers, progress=False)
+            return time.perf_counter() - t0
+
+    n = plan.n_samples
+    t_sim = sorted(sim_only() for _ in range(repeat))[repeat // 2]
+    t1 = sorted(sweep(1) for _ in range(repeat))[repeat // 2]
+    t2 = sorted(sweep(2) for _ in range(repeat))[repeat // 2]
+    report(
+        "sweep_throughput",
+        {
+            "samples": n,
+            "sim_samples_per_s": n / t_sim,
+            "sweep_1_worker_samples_per_s": n / t1,
+            "sweep_2_workers_samples_per_s": n / t2,
+            "sweep_1_over_sim": t_sim / t1,
+            "sweep_2_over_sweep_1": t1 / t2,
+            "target_sweep_over_sim": 0.9,
+            "target_2_over_1": 1.7,
+        },
+    )
+
+
+if __name__ == "__main__":
+    main()

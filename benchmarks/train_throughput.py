@@ -1,0 +1,111 @@
+"""Training throughput: our loop beside a plain PyTorch loop, and inference latency.
+
+Same data (the demo sweep's features), model (single NN, 30 hidden), batch size, optimizer and
+epochs; the plain loop is the textbook one: a ``DataLoader`` over a ``TensorDataset`` with
+``shuffle=True``. Reports training samples per second and the test MSE each reaches, the latency
+of one-sample prediction (``TorquePredictor.predict_one``) and batch prediction throughput.
+
+Targets (issue 4): >= 5x the plain loop at equal accuracy on 2 cores; one sample well under
+1 ms (aim < 50 us). Run: ``python benchmarks/train_throughput.py [LOG]`` (default: makes the
+demo sweep in a temporary directory).
+"""
+
+from __future__ import annotations
+
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from _common import report
+from torch import nn
+from torch.utils.data import DataLoader, TensorDataset
+
+from acquisition.config import load_config
+from acquisition.runner import run_sweep
+from learn.checkpoint import TorquePredictor, save_checkpoint
+from learn.data import load_dataset
+from learn.train import TrainConfig, model_for, predict_array, train
+
+EPOCHS = 3
+
+
+def plain_loop(data, result_split, config: TrainConfig) -> tuple[float, float]:
+    """The textbook loop; returns (samples/s, test MSE in standardised units)."""
+    from learn.data import Scalers
+
+    torch.manual_seed(config.seed)
+    tr, te = result_split.train, result_split.test
+    scalers = Scalers.fit(data.x[tr], data.y[tr])
+    x = torch.tensor(scalers.x.transform(data.x[tr]), dtype=torch.float32)
+    y = torch.tensor(scalers.y.transform(data.y[tr]), dtype=torch.float32)
+    loader = DataLoader(TensorDataset(x, y), batch_size=config.batch_size, shuffle=True)
+    model, _ = model_for(config, data)
+    opt = torch.optim.Adam(model.parameters(), lr=config.lr)
+    loss_fn = nn.MSELoss()
+    t0 = time.perf_counter()
+    for _ in range(config.epochs):
+        model.train()
+        for xb, yb in loader:
+            opt.zero_grad()
+            loss = loss_fn(model(xb), yb)
+            loss.backward()
+            opt.step()
+    seconds = time.perf_counter() - t0
+    pred = predict_array(model, scalers, data.x[te])
+    scale = data.y[tr].std(axis=0)
+    return len(tr) * config.epochs / seconds, float(np.mean(((pred - data.y[te]) / scale) ** 2))
+
+
+def main(log: str | None = None) -> None:
+    torch.set_num_threads(1)
+    with tempfile.TemporaryDirectory() as tmp:
+        if log is None:
+            log = str(Path(tmp) / "demo.h5")
+            run_sweep(load_config(preset="demo"), log, workers=2, progress=False)
+        data = load_dataset(log)
+        config = TrainConfig(epochs=EPOCHS)
+        t0 = time.perf_counter()
+        ours = train(data, config)
+        ours_sps = len(ours.split.train) * EPOCHS / sum(ours.history["epoch_seconds"])
+        _ = time.perf_counter() - t0
+        plain_sps, plain_mse = plain_loop(data, ours.split, config)
+
+        save_checkpoint(ours, Path(tmp) / "ckpt")
+        predictor = TorquePredictor.load(Path(tmp) / "ckpt")
+        q, qd, qdd = (np.random.default_rng(0).normal(size=(1, 6))[0] for _ in range(3))
+        for _ in range(200):
+            predictor.predict_one(q, qd, qdd)
+        lat = []
+        for _ in range(2000):
+            t = time.perf_counter()
+            predictor.predict_one(q, qd, qdd)
+            lat.append(time.perf_counter() - t)
+        big = np.random.default_rng(1).normal(size=(3, 100_000, 6))
+        t = time.perf_counter()
+        predictor.predict(*big)
+        batch_sps = 100_000 / (time.perf_counter() - t)
+    report(
+        "train_throughput",
+        {
+            "train_samples": len(ours.split.train),
+            "epochs": EPOCHS,
+            "ours_samples_per_s": ours_sps,
+            "plain_dataloader_samples_per_s": plain_sps,
+            "speedup": ours_sps / plain_sps,
+            "ours_test_mse": ours.metrics["test_mse"],
+            "plain_test_mse": plain_mse,
+            "predict_one_median_us": statistics.median(lat) * 1e6,
+            "predict_one_p99_us": float(np.quantile(lat, 0.99) * 1e6),
+            "predict_batch_samples_per_s": batch_sps,
+            "target_speedup": 5.0,
+            "target_predict_one_us": 50.0,
+        },
+    )
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:])
