@@ -22,13 +22,14 @@ Joints outside the moving group hold still throughout.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from acquisition.config import SweepConfig
-from acquisition.profiles import sample_move
+from acquisition.profiles import move_duration, sample_move
 from sim.robot import JointLimits
 from sim.simulate import Reference
 
@@ -83,7 +84,7 @@ def plan_sweep(config: SweepConfig, limits: JointLimits) -> SweepPlan:
     segment, time = 0, 0.0
     for ep in episodes:
         ep.first_segment, ep.start_time = segment, time
-        ep.n_samples = len(episode_reference(ep, config, limits)[0])
+        ep.n_samples = episode_length(ep, config, limits)
         segment += max(1, len(ep.moves))
         time += ep.n_samples * config.sample_period
     return SweepPlan(config, episodes)
@@ -167,6 +168,21 @@ def _plan_excitation(config: SweepConfig, limits: JointLimits) -> list[Episode]:
         level = e % len(config.speed_levels)
         episodes.append(Episode(e, "excitation", -1, level, centre, fourier=coeffs))
     return episodes
+
+
+def episode_length(ep: Episode, config: SweepConfig, limits: JointLimits) -> int:
+    """Samples in the episode, without building its reference (equal to len(episode_reference))."""
+    dt = config.sample_period
+    if ep.fourier is not None:
+        return round(config.excitation.duration / dt) + 1
+    level = config.speed_levels[ep.speed_level]
+    v, a = level * limits.speed, config.acceleration_fraction * limits.acceleration
+    n, current = 1, ep.start.copy()
+    for move in ep.moves:
+        t = move_duration(move.target - current[move.joint], v[move.joint], a[move.joint], config.profile)
+        n += max(1, math.ceil(t / dt - 1e-9)) + round(config.dwell / dt)
+        current[move.joint] = move.target
+    return n
 
 
 def episode_reference(
@@ -258,14 +274,15 @@ def _window(t: np.ndarray, ramp: float, duration: float) -> tuple[np.ndarray, np
 
 
 def batches(plan: SweepPlan) -> list[list[int]]:
-    """Episode indices grouped for lock-step simulation: longest first, ``batch_size`` each.
+    """Episode indices grouped for lock-step simulation, at most ``batch_size`` per batch.
 
-    Depends only on the plan, never on the worker count, so every episode is simulated in
-    the same batch whatever the parallelism.
+    Episodes are dealt longest first, round-robin, into ceil(E / batch_size) batches, so the
+    batches carry about equal work (workers finish together). Depends only on the plan, never
+    on the worker count: every episode is simulated in the same batch whatever the parallelism.
     """
     order = sorted(range(len(plan.episodes)), key=lambda i: (-plan.episodes[i].n_samples, i))
-    size = plan.config.batch_size
-    return [order[i : i + size] for i in range(0, len(order), size)]
+    k = max(1, math.ceil(len(order) / plan.config.batch_size))
+    return [sorted(order[j::k]) for j in range(k)]
 
 
 def grid_points_visited(plan: SweepPlan) -> dict[int, set[tuple[float, ...]]]:

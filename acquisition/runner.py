@@ -23,7 +23,7 @@ from tqdm import tqdm
 
 from acquisition.config import SweepConfig
 from acquisition.log import FLAGS, JOINT_CHANNELS, LABELS, root_attributes, sweep_id, write_log
-from acquisition.protocol import SweepPlan, batches, episode_reference, episode_rng, plan_sweep
+from acquisition.protocol import Episode, SweepPlan, batches, episode_reference, episode_rng, plan_sweep
 from sim.config import ConfigError
 from sim.robot import model_xml
 from sim.simulate import Record, Simulator
@@ -88,8 +88,6 @@ def run_sweep(
     (parts / "sweep.json").write_text(json.dumps({"sweep_id": identity, "config": json.loads(config_json)}))
 
     plan = plan_sweep(config, sim.limits)
-    for ep in plan.episodes:  # a reference outside the limits fails before any simulation
-        sim.check_reference(episode_reference(ep, config, sim.limits)[0], f"episode {ep.index} reference")
     todo = [(i, b) for i, b in enumerate(batches(plan)) if not (parts / _shard_name(i)).exists()]
     reused = len(batches(plan)) - len(todo)
     done_samples = plan.n_samples - sum(plan.episodes[e].n_samples for _, b in todo for e in b)
@@ -98,7 +96,7 @@ def run_sweep(
         disable=(not sys.stderr.isatty()) if progress is None else not progress, file=sys.stderr,
     )  # fmt: skip
     attrs = root_attributes(config_json, mjcf, config.seed)
-    jobs = [(config, attrs, i, b, str(parts)) for i, b in todo]
+    jobs = [(config, attrs, i, [plan.episodes[e] for e in b], str(parts)) for i, b in todo]
     with bar:
         if workers == 1 or len(jobs) <= 1:
             global _WORKER_SIM
@@ -108,7 +106,9 @@ def run_sweep(
                 if on_batch:
                     on_batch(job[2])
         else:
-            ctx = mp.get_context("spawn")
+            # fork: workers inherit the imported modules and start at once (they use no torch
+            # and no threads); spawn where fork does not exist.
+            ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
             with ctx.Pool(min(workers, len(jobs)), initializer=_init_worker, initargs=(config,)) as pool:
                 for job, n in zip(jobs, pool.imap(_run_batch, jobs), strict=True):
                     bar.update(n)
@@ -141,13 +141,11 @@ def _init_worker(config: SweepConfig) -> None:
     _WORKER_SIM = make_simulator(config)
 
 
-def _run_batch(job: tuple[SweepConfig, dict, int, list[int], str]) -> int:
+def _run_batch(job: tuple[SweepConfig, dict, int, list[Episode], str]) -> int:
     """Simulate one batch and write its shard; returns the number of samples."""
-    config, attrs, index, episode_ids, parts = job
+    config, attrs, index, episodes, parts = job
     sim = _WORKER_SIM
     assert sim is not None
-    plan = plan_sweep(config, sim.limits)
-    episodes = [plan.episodes[i] for i in episode_ids]
     refs, labels = [], []
     for ep in episodes:
         ref, seg, joint = episode_reference(ep, config, sim.limits)
@@ -158,13 +156,13 @@ def _run_batch(job: tuple[SweepConfig, dict, int, list[int], str]) -> int:
         records = [sim.ideal(r, g) for r, g in zip(refs, rngs, strict=True)]
     else:
         records = sim.closed_loop(refs, rngs)
-    columns = _columns(plan, episodes, records, labels)
+    columns = _columns(episodes, records, labels)
     table = _episode_table(episodes)
     write_log(Path(parts) / _shard_name(index), attrs, columns, table, compress=False)
     return len(columns["time"])
 
 
-def _columns(plan: SweepPlan, episodes: list, records: list[Record], labels: list) -> dict[str, np.ndarray]:
+def _columns(episodes: list[Episode], records: list[Record], labels: list) -> dict[str, np.ndarray]:
     cols: dict[str, list[np.ndarray]] = {}
     for ep, rec, (seg, joint) in zip(episodes, records, labels, strict=True):
         n = len(rec)

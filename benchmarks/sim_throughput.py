@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
-from _common import median_time, report
+from _common import interleaved_medians, report
 
 from acquisition.config import load_config
 from acquisition.protocol import episode_reference, plan_sweep
@@ -52,9 +52,8 @@ def main() -> None:
         for i, r in enumerate(ideal_refs):
             sim.ideal(r, np.random.default_rng(i))
 
-    t_raw = median_time(raw)
-    t_closed = median_time(closed, repeat=3)
-    t_ideal = median_time(ideal)
+    t = interleaved_medians({"raw": raw, "closed": closed, "ideal": ideal}, repeat=5)
+    t_raw, t_closed, t_ideal = t["raw"], t["closed"], t["ideal"]
     raw_sps, closed_sps, ideal_sps = n_raw / t_raw, n_closed / t_closed, n_ideal / t_ideal
     report(
         "sim_throughput",

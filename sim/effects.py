@@ -129,6 +129,7 @@ class Effects:
         self._vs = np.array(f.stribeck_velocity)
         self._fv = np.array(f.viscous)
         self._vc = np.array(f.smoothing_velocity)
+        self._inv_vc, self._inv_vs, self._ratio_m1 = 1.0 / self._vc, 1.0 / self._vs, self._ratio - 1.0
         self.deadzone_threshold = np.array(config.deadzone.threshold) if config.deadzone.enabled else np.zeros(6)
         limit = config.saturation.limit
         self.torque_limit = np.array(limit) if limit is not None else np.asarray(torque_limit, dtype=float)
@@ -139,10 +140,10 @@ class Effects:
         """Friction torque at joint velocity ``qd`` (it opposes motion: same sign as qd)."""
         if not self.config.friction.enabled:
             return np.zeros(np.shape(qd))
-        s = np.tanh(qd / self._vc)
+        s = np.tanh(qd * self._inv_vc)
+        x = qd * self._inv_vs
         fc = self._fc_mean + self._fc_half_diff * s
-        stribeck = (self._ratio - 1.0) * fc * np.exp(-np.square(qd / self._vs))
-        return (fc + stribeck) * s + self._fv * qd
+        return fc * (1.0 + self._ratio_m1 * np.exp(-(x * x))) * s + self._fv * qd
 
     def max_friction_slope(self) -> np.ndarray:
         """An upper bound of d tau_f / d qd (per joint), for the explicit-step stability check."""
@@ -155,8 +156,8 @@ class Effects:
         return np.clip(u, -self.torque_limit, self.torque_limit)
 
     def deadzone(self, u: np.ndarray) -> np.ndarray:
-        """Torque the drive delivers for command ``u``."""
-        return np.sign(u) * np.maximum(np.abs(u) - self.deadzone_threshold, 0.0)
+        """Torque the drive delivers for command ``u``: u - sign(u) threshold beyond it, else 0."""
+        return u - np.clip(u, -self.deadzone_threshold, self.deadzone_threshold)
 
     def deadzone_inverse(self, delivered: np.ndarray) -> np.ndarray:
         """The smallest command that delivers ``delivered`` (0 for 0)."""

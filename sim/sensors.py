@@ -39,6 +39,8 @@ class Sensors:
         self.config = config
         self.dt = dt
         self.resolution = np.array(config.encoder_resolution)
+        self._quantized = bool(np.all(self.resolution > 0))
+        self._inv_resolution = 1.0 / np.where(self.resolution > 0, self.resolution, 1.0)
         self.velocity_alpha = filter_alpha(config.velocity_cutoff_hz, dt)
 
     @property
@@ -60,6 +62,8 @@ class Sensors:
         """Measured position: noisy angle rounded to whole encoder counts."""
         if not self.enabled:
             return q.copy()
+        if self._quantized:
+            return np.round((q + noise) * self._inv_resolution) * self.resolution
         res = np.where(self.resolution > 0, self.resolution, 1.0)
         counts = np.round((q + noise) / res) * res
         return np.where(self.resolution > 0, counts, q + noise)

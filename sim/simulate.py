@@ -28,7 +28,7 @@ import numpy as np
 from mujoco import rollout
 
 from sim.config import JOINT_NAMES, ConfigError, check_joint_range, check_range
-from sim.dynamics import RigidBodyModel, RigidBodyTorques
+from sim.dynamics import RigidBodyModel
 from sim.effects import Effects, EffectsConfig
 from sim.robot import SimulationDiverged, joint_limits, load_model
 from sim.sensors import Sensors
@@ -226,123 +226,135 @@ class Simulator:
         eff, sen, dt = self.effects, self.sensors, self.dt
         substeps = self.controller.physics_substeps
         h = self.model.opt.timestep
+        lengths = np.array([len(r) for r in refs])
+        # Rows are simulated longest first, so the episodes still running at step k are always
+        # the first ``active[k]`` rows: a finished episode costs nothing, and no row is padded.
+        order = np.argsort(-lengths, kind="stable")
+        active = (lengths[order][None, :] > np.arange(n)[:, None]).sum(axis=1)
 
-        def stack(arrays: list[np.ndarray]) -> np.ndarray:  # (n, b, 6), padded with the last row
-            out = np.empty((n, b, 6))
-            for i, a in enumerate(arrays):
-                out[: len(a), i] = a
-                out[len(a) :, i] = a[-1]
+        def stack(arrays: list[np.ndarray]) -> np.ndarray:  # (n, b, 6) in simulation order
+            out = np.zeros((n, b, 6))
+            for row, i in enumerate(order):
+                out[: len(arrays[i]), row] = arrays[i]
             return out
 
-        q_ref = stack([r.q for r in refs])
-        qd_ref = stack([r.qd for r in refs])
-        for i, r in enumerate(refs):  # the padded tail holds still
-            qd_ref[len(r) :, i] = 0.0
-        # Feedforward in one vectorized call over the whole (padded) batch.
-        qdd_ref = stack([r.qdd for r in refs])
-        qdd_ref[np.arange(n)[:, None] >= np.array([len(r) for r in refs])[None, :]] = 0.0
-        ff = self.feedforward(Reference(q_ref.reshape(-1, 6), qd_ref.reshape(-1, 6), qdd_ref.reshape(-1, 6))).reshape(
-            n, b, 6
-        )
+        q_ref, qd_ref = stack([r.q for r in refs]), stack([r.qd for r in refs])
+        ff = stack(_split(self.feedforward(_concat(refs)), lengths))
         noise_q = stack([sen.position_noise(g, len(r)) for r, g in zip(refs, rngs, strict=True)])
 
         spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
         data = mujoco.MjData(self.model)
         nstate = mujoco.mj_stateSize(self.model, spec)
         state = np.zeros((b, nstate))
-        for i, r in enumerate(refs):
-            data.qpos[:] = r.q[0]
-            data.qvel[:] = r.qd[0]
-            mujoco.mj_getState(self.model, data, state[i], spec)
+        for row, i in enumerate(order):
+            data.qpos[:] = refs[i].q[0]
+            data.qvel[:] = refs[i].qd[0]
+            mujoco.mj_getState(self.model, data, state[row], spec)
         iq, iv = slice(1, 7), slice(7, 13)  # layout: time, qpos, qvel
 
         control = np.zeros((b, substeps, 12))
         out = np.zeros((b, substeps, nstate))
         no_sensors = np.zeros((b, substeps, 0))
         models = [self.model] * b
+        stepper = rollout.Rollout(nthread=0)  # steps on this thread; one object, reused every step
 
-        q_log, qd_log, qd1_log = np.empty((n, b, 6)), np.empty((n, b, 6)), np.empty((n, b, 6))
-        qm_log, vf_log, u_log, tf_log, dl_log = (np.empty((n, b, 6)) for _ in range(5))
+        q_log, qd_log, qd1_log = np.zeros((n, b, 6)), np.zeros((n, b, 6)), np.zeros((n, b, 6))
+        qm_log, vf_log, u_log, tf_log, dl_log = (np.zeros((n, b, 6)) for _ in range(5))
         kp, kd, alpha = self.kp, self.kd, sen.velocity_alpha
         qm_prev = sen.encode(state[:, iq], noise_q[0])
         vf = np.zeros((b, 6))
-        tol = self.controller.max_tracking_error
         for k in range(n):
-            q, qd = state[:, iq], state[:, iv]
-            qm = sen.encode(q, noise_q[k])
+            a = int(active[k])
+            q, qd = state[:a, iq], state[:a, iv]
+            qm = sen.encode(q, noise_q[k, :a])
             if sen.enabled:
-                vf = vf + alpha * ((qm - qm_prev) / dt - vf)
+                vf = vf[:a] + alpha * ((qm - qm_prev[:a]) * (1.0 / dt) - vf[:a])
             else:
                 vf = qd.copy()
             qm_prev = qm
-            u = eff.saturate(ff[k] + kp * (q_ref[k] - qm) + kd * (qd_ref[k] - vf))
+            u = eff.saturate(ff[k, :a] + kp * (q_ref[k, :a] - qm) + kd * (qd_ref[k, :a] - vf))
             tf = eff.friction(qd)
             delivered = eff.deadzone(u)
-            control[:, :, :6] = delivered[:, None, :]
-            control[:, :, 6:] = -tf[:, None, :]
-            rollout.rollout(
-                models, [data], state, control, control_spec=_CONTROL_SPEC, skip_checks=True,
-                nstep=substeps, state=out, sensordata=no_sensors,
+            control[:a, :, :6] = delivered[:, None, :]
+            control[:a, :, 6:] = -tf[:, None, :]
+            stepper.rollout(
+                models[:a], [data], state[:a], control[:a], control_spec=_CONTROL_SPEC, skip_checks=True,
+                nstep=substeps, state=out[:a], sensordata=no_sensors[:a],
             )  # fmt: skip
-            q_log[k], qd_log[k], qd1_log[k] = q, qd, out[:, 0, iv]
-            qm_log[k], vf_log[k], u_log[k], tf_log[k], dl_log[k] = qm, vf, u, tf, delivered
-            state = out[:, -1].copy()
-            if not np.all(np.isfinite(state)):
-                raise SimulationDiverged(f"simulation diverged at t={k * dt:.3f} s: non-finite state")
-            err = np.abs(q_ref[k] - q)
-            if np.any(err > tol):
-                ep, j = np.unravel_index(np.argmax(err), err.shape)
-                raise SimulationDiverged(
-                    f"episode {ep}: {JOINT_NAMES[j]} tracking error {err[ep, j]:.3f} rad exceeds "
-                    f"{tol:g} rad at t={k * dt:.3f} s"
-                )
+            q_log[k, :a], qd_log[k, :a], qd1_log[k, :a] = q, qd, out[:a, 0, iv]
+            qm_log[k, :a], vf_log[k, :a], u_log[k, :a], tf_log[k, :a], dl_log[k, :a] = qm, vf, u, tf, delivered
+            state[:a] = out[:a, -1]
+            if k % 64 == 63 or k == n - 1:  # the guard, checked over blocks of steps
+                self._guard(q_log, q_ref, state, active, k - k % 64, k + 1, dt)
 
-        qdd_log = (qd1_log - qd_log) / h
+        stepper.close()
+
+        # Back to the callers' order, one episode after another, for the vectorized truth.
+        def episodes(log: np.ndarray) -> np.ndarray:
+            rows = np.empty(b, dtype=int)
+            rows[order] = np.arange(b)
+            return np.concatenate([log[:m, rows[i]] for i, m in enumerate(lengths)])
+
+        q_all, qd_all, qd1_all = episodes(q_log), episodes(qd_log), episodes(qd1_log)
+        u_all, tf_all, dl_all = episodes(u_log), episodes(tf_log), episodes(dl_log)
+        qm_all, vf_all = episodes(qm_log), episodes(vf_log)
+        qdd_all = (qd1_all - qd_all) / h
         # MuJoCo applied delivered - friction; the rigid-body parts split exactly that. The
         # inertial part is the remainder M(q) qdd; every 16th sample is checked against a full
         # inverse-dynamics pass, which catches any force the model does not explain.
-        applied_log = dl_log - tf_log
-        flat = (a.reshape(-1, 6) for a in (q_log, qd_log))
-        coriolis_log, gravity_log = (p.reshape(n, b, 6) for p in self.rigid.bias(*flat))
-        inertial_log = applied_log - coriolis_log - gravity_log
-        sub = (slice(None, None, 16), slice(None))
-        check = self.rigid.inverse(*(a[sub].reshape(-1, 6) for a in (q_log, qd_log, qdd_log)))
-        mismatch = np.abs(check.reshape(-1, b, 6) - applied_log[sub])
-        valid = np.arange(n)[::16, None] < np.array([len(r) for r in refs])[None, :]
-        worst = np.where(valid[..., None], mismatch, 0.0).max()
-        if worst > 1e-6 * (1.0 + np.abs(applied_log).max()):
+        applied = dl_all - tf_all
+        coriolis_all, gravity_all = self.rigid.bias(q_all, qd_all)
+        inertial_all = applied - coriolis_all - gravity_all
+        check = self.rigid.inverse(q_all[::16], qd_all[::16], qdd_all[::16])
+        worst = float(np.abs(check - applied[::16]).max())
+        if worst > 1e-6 * (1.0 + float(np.abs(applied).max())):
             raise SimulationDiverged(
                 f"MuJoCo applied forces the rigid-body model does not explain ({worst:.2e} N m); "
                 "a joint limit was probably hit"
             )
+        bounds = np.concatenate([[0], np.cumsum(lengths)])
         records = []
         for i, (r, g) in enumerate(zip(refs, rngs, strict=True)):
-            m = len(r)
-            q, qd, qdd = q_log[:m, i], qd_log[:m, i], qdd_log[:m, i]
-            parts = RigidBodyTorques(inertial_log[:m, i], coriolis_log[:m, i], gravity_log[:m, i])
-            u, tf, delivered = u_log[:m, i], tf_log[:m, i], dl_log[:m, i]
+            m, sl = len(r), slice(bounds[i], bounds[i + 1])
+            u, tf, delivered = u_all[sl], tf_all[sl], dl_all[sl]
             truth = {
-                "truth/q": q.copy(),
-                "truth/qd": qd.copy(),
-                "truth/qdd": qdd.copy(),
-                "truth/tau": u.copy(),
-                "truth/tau_inertial": parts.inertial.copy(),
-                "truth/tau_coriolis": parts.coriolis.copy(),
-                "truth/tau_gravity": parts.gravity.copy(),
-                "truth/tau_friction": tf.copy(),
+                "truth/q": q_all[sl],
+                "truth/qd": qd_all[sl],
+                "truth/qdd": qdd_all[sl],
+                "truth/tau": u,
+                "truth/tau_inertial": inertial_all[sl],
+                "truth/tau_coriolis": coriolis_all[sl],
+                "truth/tau_gravity": gravity_all[sl],
+                "truth/tau_friction": tf,
                 "truth/tau_deadzone": u - delivered,
                 "truth/tau_saturation": np.zeros_like(u),
                 "truth/saturated": np.abs(u) >= eff.torque_limit,
             }
-            qd_meas = vf_log[:m, i].copy()
+            qd_meas = vf_all[sl]
             measured = {
-                "q": qm_log[:m, i].copy(),
+                "q": qm_all[sl],
                 "qd": qd_meas,
-                "qdd": sen.acceleration(qd_meas) if sen.enabled else qdd.copy(),
+                "qdd": sen.acceleration(qd_meas) if sen.enabled else qdd_all[sl].copy(),
                 "tau": u + sen.torque_noise(g, m),
             }
             records.append(self._record(m, measured, truth, r))
         return records
+
+    def _guard(
+        self, q_log: np.ndarray, q_ref: np.ndarray, state: np.ndarray, active: np.ndarray, k0: int, k1: int, dt: float
+    ) -> None:
+        """Raise SimulationDiverged on a non-finite state or a tracking error beyond the bound."""
+        if not np.all(np.isfinite(state)):
+            raise SimulationDiverged(f"simulation diverged before t={k1 * dt:.3f} s: non-finite state")
+        valid = np.arange(q_log.shape[1])[None, :] < active[k0:k1, None]
+        err = np.where(valid[..., None], np.abs(q_ref[k0:k1] - q_log[k0:k1]), 0.0)
+        tol = self.controller.max_tracking_error
+        if np.any(err > tol):
+            k, row, j = np.unravel_index(np.argmax(err), err.shape)
+            raise SimulationDiverged(
+                f"{JOINT_NAMES[j]} tracking error {err[k, row, j]:.3f} rad exceeds {tol:g} rad "
+                f"at t={(k0 + k) * dt:.3f} s"
+            )
 
     def _record(self, n: int, measured: dict, truth: dict, ref: Reference) -> Record:
         channels = {"time": np.arange(n) * self.dt, **measured, **truth}
@@ -353,3 +365,11 @@ class Simulator:
 
 
 _CONTROL_SPEC = mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_QFRC_APPLIED
+
+
+def _concat(refs: Sequence[Reference]) -> Reference:
+    return Reference(*(np.concatenate([getattr(r, c) for r in refs]) for c in ("q", "qd", "qdd")))
+
+
+def _split(x: np.ndarray, lengths: np.ndarray) -> list[np.ndarray]:
+    return np.split(x, np.cumsum(lengths)[:-1])
