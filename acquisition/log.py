@@ -48,6 +48,16 @@ LABELS = {"episode": np.int32, "segment": np.int32, "moving_joint": np.int8, "sp
 FLAGS = ("truth/saturated",)
 REQUIRED = ("time", *MEASURED, *LABELS)
 CHUNK_ROWS = 8192
+# Datasets stored chunked but *not* compressed: full-precision float64 signals that are noise
+# in their low bits. Measured on the demo sweep, shuffle + LZF shrinks each by 4-12% at
+# about 1.3 s per 100 MB, the largest cost of writing a log; everything else (labels, flags,
+# references, positions, the sparse and smooth torque parts) shrinks 1.3x to 80x and is compressed.
+INCOMPRESSIBLE = frozenset(
+    {
+        "qd", "qdd", "tau",
+        "truth/qd", "truth/qdd", "truth/tau", "truth/tau_inertial", "truth/tau_friction",
+    }
+)  # fmt: skip
 
 
 class LogError(ValueError):
@@ -107,7 +117,7 @@ def write_log(
 def _dataset(f: h5py.File, name: str, data: np.ndarray, compress: bool) -> None:
     rows = max(1, min(CHUNK_ROWS, len(data)))
     chunks = (rows, *data.shape[1:])
-    opts: dict[str, Any] = {"compression": "lzf", "shuffle": True} if compress else {}
+    opts: dict[str, Any] = {"compression": "lzf", "shuffle": True} if compress and name not in INCOMPRESSIBLE else {}
     f.create_dataset(name, data=data, chunks=chunks, **opts)
 
 
