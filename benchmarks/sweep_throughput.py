@@ -13,10 +13,9 @@ sweep_2 >= 1.7 x sweep_1. Run: ``python benchmarks/sweep_throughput.py``.
 from __future__ import annotations
 
 import tempfile
-import time
 from pathlib import Path
 
-from _common import report
+from _common import interleaved_medians, report
 
 from acquisition.config import load_config
 from acquisition.protocol import batches, episode_reference, episode_rng, plan_sweep
@@ -28,24 +27,19 @@ def main(repeat: int = 3) -> None:
     sim = make_simulator(config)
     plan = plan_sweep(config, sim.limits)
 
-    def sim_only() -> float:
-        t0 = time.perf_counter()
+    def sim_only() -> None:
         for batch in batches(plan):
             eps = [plan.episodes[i] for i in batch]
             refs = [episode_reference(e, config, sim.limits)[0] for e in eps]
             sim.closed_loop(refs, [episode_rng(config.seed, e.index) for e in eps])
-        return time.perf_counter() - t0
 
-    def sweep(workers: int) -> float:
+    def sweep(workers: int) -> None:
         with tempfile.TemporaryDirectory() as tmp:
-            t0 = time.perf_counter()
             run_sweep(config, Path(tmp) / "bench.h5", workers=workers, progress=False)
-            return time.perf_counter() - t0
 
     n = plan.n_samples
-    t_sim = sorted(sim_only() for _ in range(repeat))[repeat // 2]
-    t1 = sorted(sweep(1) for _ in range(repeat))[repeat // 2]
-    t2 = sorted(sweep(2) for _ in range(repeat))[repeat // 2]
+    t = interleaved_medians({"sim": sim_only, "sweep1": lambda: sweep(1), "sweep2": lambda: sweep(2)}, repeat)
+    t_sim, t1, t2 = t["sim"], t["sweep1"], t["sweep2"]
     report(
         "sweep_throughput",
         {
