@@ -19,31 +19,20 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from mcap.writer import Writer
 
 from acquisition.log import read_log
+from sim.simulate import TRUTH_PARTS
 
 _ARRAY = {"type": "array", "items": {"type": "number"}, "minItems": 6, "maxItems": 6}
+_NAMES = {"type": "array", "items": {"type": "string"}}
 
 
-def _schema(title: str, fields: list[str], kind: dict) -> bytes:
-    return json.dumps(
-        {"title": title, "type": "object", "properties": {f: kind for f in ["joint_names", *fields]}}
-        if kind is _ARRAY
-        else {"title": title, "type": "object", "properties": {f: kind for f in fields}}
-    ).encode()
-
-
-TRUTH_PARTS = [
-    "tau_inertial",
-    "tau_coriolis",
-    "tau_gravity",
-    "tau_friction",
-    "tau_deadzone",
-    "tau_saturation",
-]
+def _schema(title: str, properties: dict[str, Any]) -> bytes:
+    return json.dumps({"title": title, "type": "object", "properties": properties}).encode()
 
 
 def export_mcap(log_path: str | Path, out: str | Path, stride: int = 1) -> int:
@@ -75,12 +64,12 @@ def export_mcap(log_path: str | Path, out: str | Path, stride: int = 1) -> int:
             writer.start(profile="", library="racer5")
             channels = {}
             for topic, fields in topics.items():
-                sid = writer.register_schema(
-                    topic.rsplit("/", 1)[-1], "jsonschema", _schema(topic, list(fields), _ARRAY)
-                )
+                properties = {"joint_names": _NAMES, **{f: _ARRAY for f in fields}}
+                sid = writer.register_schema(topic.rsplit("/", 1)[-1], "jsonschema", _schema(topic, properties))
                 channels[topic] = writer.register_channel(topic, "json", sid)
             label_fields = ["episode", "segment", "moving_joint", "speed_level"]
-            sid = writer.register_schema("labels", "jsonschema", _schema("labels", label_fields, {"type": "integer"}))
+            integer = {"type": "integer"}
+            sid = writer.register_schema("labels", "jsonschema", _schema("labels", {f: integer for f in label_fields}))
             labels_channel = writer.register_channel("/racer5/labels", "json", sid)
             arrays: dict[str, dict[str, np.ndarray]] = {
                 t: {f: log[c] for f, c in fields.items()} for t, fields in topics.items()

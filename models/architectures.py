@@ -61,14 +61,18 @@ class SingleNN(nn.Module):
 
 
 class _GroupNets(nn.Module):
+    """One MLP per joint group; ``feeds_previous`` adds network k-1's torques to k's inputs."""
+
+    feeds_previous = False
+    default_hidden: tuple[int, ...] = (30, 30, 30)
+
     def __init__(
         self,
         n_inputs: int,
         n_outputs: int,
         group_inputs: Sequence[Sequence[int]],
         group_outputs: Sequence[Sequence[int]],
-        hidden: Sequence[Sequence[int]] | Sequence[int],
-        extra_inputs: Sequence[int],
+        hidden: Sequence[Sequence[int]] | Sequence[int] | None = None,
         **mlp: Any,
     ) -> None:
         super().__init__()
@@ -79,16 +83,16 @@ class _GroupNets(nn.Module):
             raise ValueError(f"group outputs {list(group_outputs)} must cover outputs 0..{n_outputs - 1} once")
         if any(not 0 <= i < n_inputs for g in group_inputs for i in g):
             raise ValueError(f"group inputs {list(group_inputs)} must index inputs 0..{n_inputs - 1}")
-        sizes = [list(h) if isinstance(h, Sequence) else [h] for h in hidden]
+        sizes = [list(h) if isinstance(h, Sequence) else [h] for h in (hidden or self.default_hidden)]
         if len(sizes) != len(group_inputs):
             raise ValueError(f"{len(sizes)} hidden sizes for {len(group_inputs)} groups")
         self.n_outputs = n_outputs
         for k, idx in enumerate(group_inputs):
             self.register_buffer(f"in_{k}", torch.tensor(list(idx), dtype=torch.long), persistent=False)
             self.register_buffer(f"out_{k}", torch.tensor(list(group_outputs[k]), dtype=torch.long), persistent=False)
+        extra = [len(group_outputs[k - 1]) if self.feeds_previous and k else 0 for k in range(len(group_inputs))]
         self.nets = nn.ModuleList(
-            MLP(len(idx) + extra_inputs[k], len(group_outputs[k]), sizes[k], **mlp)
-            for k, idx in enumerate(group_inputs)
+            MLP(len(idx) + extra[k], len(group_outputs[k]), sizes[k], **mlp) for k, idx in enumerate(group_inputs)
         )
 
     def _index(self, kind: str, k: int) -> torch.Tensor:
@@ -99,16 +103,7 @@ class _GroupNets(nn.Module):
 class MultipleNN(_GroupNets):
     """One independent network per joint group: group k's state -> group k's torques."""
 
-    def __init__(
-        self,
-        n_inputs: int,
-        n_outputs: int,
-        group_inputs: Sequence[Sequence[int]],
-        group_outputs: Sequence[Sequence[int]],
-        hidden: Sequence[Sequence[int]] | Sequence[int] = (5, 15, 30),
-        **mlp: Any,
-    ) -> None:
-        super().__init__(n_inputs, n_outputs, group_inputs, group_outputs, hidden, [0] * len(group_inputs), **mlp)
+    default_hidden = (5, 15, 30)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         y = x.new_empty(x.shape[0], self.n_outputs)
@@ -120,17 +115,7 @@ class MultipleNN(_GroupNets):
 class CascadeNN(_GroupNets):
     """Group networks in series: network k sees group k's state and network k-1's torques."""
 
-    def __init__(
-        self,
-        n_inputs: int,
-        n_outputs: int,
-        group_inputs: Sequence[Sequence[int]],
-        group_outputs: Sequence[Sequence[int]],
-        hidden: Sequence[Sequence[int]] | Sequence[int] = (30, 30, 30),
-        **mlp: Any,
-    ) -> None:
-        extra = [0] + [len(group_outputs[k - 1]) for k in range(1, len(group_outputs))]
-        super().__init__(n_inputs, n_outputs, group_inputs, group_outputs, hidden, extra, **mlp)
+    feeds_previous = True
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         y = x.new_empty(x.shape[0], self.n_outputs)
