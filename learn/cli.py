@@ -155,8 +155,10 @@ def cmd_predict(args: argparse.Namespace) -> int:
     cat = lambda k: np.concatenate([log[k] for log in logs])  # noqa: E731
     pred = predictor.predict(cat("q"), cat("qd"), cat("qdd"))
     joints = [int(n[-1]) - 1 for n in predictor.target_names]
-    y, y_truth = cat("tau")[:, joints], cat("truth/tau")[:, joints]
-    speed = np.abs(cat("truth/qd")).max(axis=1)
+    has_truth = all("truth/tau" in log and "truth/qd" in log for log in logs)
+    y = cat("tau")[:, joints]
+    y_truth = cat("truth/tau")[:, joints] if has_truth else None
+    speed = np.abs(cat("truth/qd" if has_truth else "qd")).max(axis=1)
     scale = np.array(predictor.payload["eval_scale"])
     metrics = error_metrics(pred, y, y_truth, scale, speed, predictor.target_names)
     if args.out:
@@ -178,7 +180,8 @@ def cmd_predict(args: argparse.Namespace) -> int:
         m = {**metrics, "average_test_mse": metrics["test_mse"], "epochs_run": 0, "train_seconds": 0.0}
         print(f"{len(pred)} samples" + (f", wrote {args.out}" if args.out else ""))
         print("\n".join(summary_lines(predictor.arch, m, args.model).splitlines()[1:]))
-        print(f"  MSE (standardised): {metrics['test_mse']:.4g}, vs truth {metrics['test_mse_truth']:.4g}")
+        truth = f", vs truth {metrics['test_mse_truth']:.4g}" if "test_mse_truth" in metrics else ""
+        print(f"  MSE (standardised): {metrics['test_mse']:.4g}{truth}")
     return 0
 
 
