@@ -32,7 +32,31 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("compare", help="the paper's experiments: tables (Markdown, CSV) and figures")
     _train_options(p)
     p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--tune", action="store_true", help="add the paper's Tables 3 and 4 (Optuna per architecture)")
+    p.add_argument("--tune-trials", type=int, default=10)
     p.set_defaults(run=cmd_compare)
+
+    p = sub.add_parser("tune", help="Optuna search over hidden sizes, optimizer and learning rate")
+    _train_options(p)
+    p.add_argument("--arch", default="single", help="single, multiple or cascade")
+    p.add_argument("--trials", type=int, default=10, help="finished trials wanted (default 10, the paper's)")
+    p.add_argument(
+        "--storage", help="Optuna RDB URL (e.g. postgresql://...) or journal:PATH; default OUT/study.journal"
+    )
+    p.add_argument("--study", help="study name (default racer5-ARCH)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes on this machine")
+    p.add_argument("--objective", default="validation", help="validation (default) or test (the paper's choice)")
+    p.add_argument("--pruner", default="median", help="median (default), hyperband or none")
+    p.add_argument("--join", action="store_true", help="join a study other hosts are running (keep their trials)")
+    p.add_argument("--hidden-range", type=int, nargs=2, default=[10, 50], metavar=("MIN", "MAX"))
+    p.add_argument("--lr-range", type=float, nargs=2, default=[1e-4, 1e-1], metavar=("MIN", "MAX"))
+    p.add_argument("--optimizers", nargs="+", default=["sgd", "adam", "rmsprop"])
+    p.add_argument("--max-layers", type=int, default=1, help="search 1..N hidden layers per network")
+    p.add_argument("--max-dropout", type=float, default=0.0, help="search dropout in [0, X]")
+    p.add_argument("--batch-sizes", type=int, nargs="*", default=[], help="search among these batch sizes")
+    p.add_argument("--out", type=Path, help="output directory (default runs/tune-ARCH)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(run=cmd_tune)
 
     p = sub.add_parser("demo", help="the main job: a demo sweep, compare, and report.md")
     p.add_argument("--out", type=Path, default=Path("racer5-demo"), help="output directory (default racer5-demo)")
@@ -185,11 +209,68 @@ def cmd_predict(args: argparse.Namespace) -> int:
     return 0
 
 
+def tune_config(args: argparse.Namespace, arch: str) -> Any:
+    from learn.tune import SearchSpace, TuneConfig
+
+    space = SearchSpace(
+        hidden_min=args.hidden_range[0], hidden_max=args.hidden_range[1], optimizers=tuple(args.optimizers),
+        lr_min=args.lr_range[0], lr_max=args.lr_range[1], max_layers=args.max_layers,
+        max_dropout=args.max_dropout, batch_sizes=tuple(args.batch_sizes),
+    )  # fmt: skip
+    return TuneConfig(
+        arch=arch, trials=args.trials, objective=args.objective, pruner=args.pruner, seed=args.seed,
+        workers=args.workers, storage=args.storage, study=args.study, join=args.join, space=space,
+        base=train_config(args, arch),
+    )  # fmt: skip
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    from learn.tune import plots, run_tune
+
+    _quiet_torch()
+    config = tune_config(args, args.arch)
+    out = args.out or Path("runs") / f"tune-{config.arch}"
+    result = run_tune(args.data, out, config)
+    figures = plots(result.study, out)
+    summary = {
+        "arch": config.arch,
+        "study": config.study_name,
+        "objective": config.objective,
+        "best_params": result.best_params,
+        "best_value": result.best_value,
+        "test_mse": result.metrics["test_mse"],
+        "test_mse_truth": result.metrics.get("test_mse_truth"),
+        "trials": result.counts,
+        "stale_trials_failed": result.failed_stale,
+        "checkpoint": str(result.checkpoint),
+        "figures": [str(f) for f in figures],
+        "test_score_optimistic": result.optimistic,
+    }
+    (out / "tune.json").write_text(json.dumps(summary, indent=2))
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    print(f"{config.arch}: best {config.objective} loss {result.best_value:.4g} with {result.best_params}")
+    print(f"  trials: {result.counts['complete']} complete, {result.counts['pruned']} pruned, "
+          f"{result.counts['fail']} failed; checkpoint {result.checkpoint}")  # fmt: skip
+    note = " (optimistic: the trials were selected on this test loss, as in the paper)" if result.optimistic else ""
+    print(f"  test MSE of the winner {result.metrics['test_mse']:.4g}{note}")
+    return 0
+
+
 def cmd_compare(args: argparse.Namespace) -> int:
     from learn.compare import run_compare
 
     _quiet_torch()
-    run_compare(args.data, args.out, train_config(args))
+    tuning = None
+    if args.tune:
+        ns = argparse.Namespace(**{**vars(args), "trials": args.tune_trials, "objective": "validation",
+                                   "pruner": "median", "workers": 1, "storage": None, "study": None, "join": False,
+                                   "hidden_range": [10, 50], "lr_range": [1e-4, 1e-1],
+                                   "optimizers": ["sgd", "adam", "rmsprop"], "max_layers": 1, "max_dropout": 0.0,
+                                   "batch_sizes": []})  # fmt: skip
+        tuning = {arch: tune_config(ns, arch) for arch in ("single", "multiple", "cascade")}
+    run_compare(args.data, args.out, train_config(args), tuning=tuning)
     print(f"wrote {args.out}/results.md, results.csv and figures")
     return 0
 

@@ -50,8 +50,13 @@ def run_compare(
     out: str | Path,
     base: TrainConfig | None = None,
     log: Callable[[str], None] = print,
+    tuning: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
-    """Train every experiment, save checkpoints under ``out/models``, write tables and figures."""
+    """Train every experiment, save checkpoints under ``out/models``, write tables and figures.
+
+    With ``tuning`` (architecture -> TuneConfig), also run Optuna per architecture and add the
+    paper's Tables 3 (best hyperparameters) and 4 (test loss with them, beside the defaults).
+    """
     base = base or TrainConfig()
     out = Path(out)
     (out / "models").mkdir(parents=True, exist_ok=True)
@@ -73,7 +78,10 @@ def run_compare(
             + f" ({m['train_seconds']:.1f} s)"
         )
     _write_csv(rows, out / "results.csv")
-    (out / "results.md").write_text(results_markdown(rows, base))
+    markdown = results_markdown(rows, base)
+    if tuning:
+        markdown += tuning_markdown(data_paths, out, tuning, rows, log)
+    (out / "results.md").write_text(markdown)
     (out / "results.json").write_text(json.dumps(rows, indent=2))
     figures(results, out)
     return rows
@@ -135,6 +143,37 @@ def results_markdown(rows: list[dict[str, Any]], base: TrainConfig) -> str:
         f"{base.optimizer}, lr {base.lr:g}, batch {base.batch_size}, seed {base.seed}.",
     ]
     return "\n".join(lines) + "\n"
+
+
+def tuning_markdown(
+    data_paths: list[str], out: Path, tuning: dict[str, Any], rows: list[dict[str, Any]], log: Callable[[str], None]
+) -> str:
+    from learn.tune import plots, run_tune
+
+    lines = ["", "### Optimised hyperparameters (the paper's Table 3)", "",
+             "| architecture | hidden nodes | optimizer | learning rate | trials (complete/pruned/failed) |",
+             "|---|---|---|---|---|"]  # fmt: skip
+    table4 = ["", "### Test loss with optimised hyperparameters (the paper's Table 4)", "",
+              "| architecture | final test MSE, defaults | final test MSE, tuned | vs truth, tuned |",
+              "|---|---|---|---|"]  # fmt: skip
+    defaults = {r["arch"]: r["final_test_mse"] for r in rows if r["experiment"].endswith("-scaled")}
+    for arch, config in tuning.items():
+        result = run_tune(data_paths, out / "tuning" / arch, config)
+        plots(result.study, out / "tuning" / arch)
+        p = result.best_params
+        hidden = ", ".join(str(p[k]) for k in sorted(p) if k.startswith("hidden_"))
+        c = result.counts
+        lines.append(
+            f"| {arch} | {hidden} | {p['optimizer']} | {p['lr']:.6g} | {c['complete']}/{c['pruned']}/{c['fail']} |"
+        )
+        truth = result.metrics.get("test_mse_truth", math.nan)
+        table4.append(
+            f"| {arch} | {defaults.get(arch, math.nan):.4g} | {result.metrics['test_mse']:.4g} | {truth:.4g} |"
+        )
+        log(f"{arch + ' tuned':24s} best validation {result.best_value:.4g}, test {result.metrics['test_mse']:.4g}")
+    note = ["", "Selected on the validation loss; the test loss is scored once, on the winner. Optuna's plots: "
+            "`tuning/ARCH/optimization_history.png`, `tuning/ARCH/param_importances.png`.", ""]  # fmt: skip
+    return "\n".join(lines + table4 + note)
 
 
 def figures(results: dict[str, TrainResult], out: Path) -> list[Path]:

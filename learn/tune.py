@@ -1,0 +1,305 @@
+"""Hyperparameter search with Optuna: the paper's space, done honestly, resumable, distributed.
+
+The paper tuned hidden nodes (10-50 per network), the optimizer (SGD, Adam, RMSprop) and the
+learning rate (1e-4 to 1e-1, log-uniform) with TPE in 10 trials of 10 epochs, selecting on the
+*test* loss. Here the objective is the **validation** loss by default and the winner is scored
+once on the untouched test split; ``objective="test"`` reproduces the paper and says that the
+test score is then optimistic.
+
+Storage: an Optuna journal file by default (safe for several processes on one machine), or any
+Optuna RDB URL (PostgreSQL for many machines; see docs/tuning.md). A study killed mid-run resumes
+with the same command: finished trials are kept, trials left RUNNING are marked FAIL, and the
+search continues until ``trials`` trials have finished (COMPLETE or PRUNED).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import optuna
+from optuna.storages.journal import JournalFileBackend
+from optuna.trial import TrialState
+
+from learn.checkpoint import save_checkpoint
+from learn.data import Dataset, load_dataset, routing, split
+from learn.errors import LearnError
+from learn.train import TrainConfig, train
+
+FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
+OBJECTIVES = ("validation", "test")
+PRUNERS = ("median", "hyperband", "none")
+
+
+@dataclass(frozen=True)
+class SearchSpace:
+    """What is searched. The defaults are the paper's space; the rest is off until widened."""
+
+    hidden_min: int = 10
+    hidden_max: int = 50
+    optimizers: tuple[str, ...] = ("sgd", "adam", "rmsprop")
+    lr_min: float = 1e-4
+    lr_max: float = 1e-1
+    max_layers: int = 1  # hidden layers per network: 1..max_layers
+    max_dropout: float = 0.0  # 0 = no dropout searched
+    batch_sizes: tuple[int, ...] = ()  # empty = the base config's batch size
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.hidden_min <= self.hidden_max:
+            raise LearnError(f"search space: hidden {self.hidden_min}..{self.hidden_max} is not a range")
+        if not 0 < self.lr_min < self.lr_max:
+            raise LearnError(f"search space: lr {self.lr_min}..{self.lr_max} is not a range")
+        if not self.optimizers or any(o not in ("sgd", "adam", "rmsprop") for o in self.optimizers):
+            raise LearnError(f"search space: optimizers {list(self.optimizers)} must be among sgd, adam, rmsprop")
+        if self.max_layers < 1 or not 0 <= self.max_dropout < 1:
+            raise LearnError("search space: max_layers must be >= 1 and max_dropout in [0, 1)")
+
+    def key(self) -> str:
+        return json.dumps(asdict(self), sort_keys=True)
+
+
+@dataclass(frozen=True)
+class TuneConfig:
+    arch: str = "single"
+    trials: int = 10
+    objective: str = "validation"
+    pruner: str = "median"
+    seed: int = 0
+    workers: int = 1
+    storage: str | None = None  # None: a journal file in the output directory
+    study: str | None = None  # None: racer5-ARCH
+    join: bool = False  # another host joining a running study: leave RUNNING trials alone
+    space: SearchSpace = field(default_factory=SearchSpace)
+    base: TrainConfig = field(default_factory=TrainConfig)
+
+    def __post_init__(self) -> None:
+        if self.trials < 1:
+            raise LearnError(f"--trials: {self.trials} must be >= 1")
+        if self.workers < 1:
+            raise LearnError(f"--workers: {self.workers} must be >= 1")
+        if self.objective not in OBJECTIVES:
+            raise LearnError(f"--objective: {self.objective!r} is not one of {', '.join(OBJECTIVES)}")
+        if self.pruner not in PRUNERS:
+            raise LearnError(f"--pruner: {self.pruner!r} is not one of {', '.join(PRUNERS)}")
+
+    @property
+    def study_name(self) -> str:
+        return self.study or f"racer5-{self.arch}"
+
+
+def storage_for(config: TuneConfig, out: Path) -> optuna.storages.BaseStorage:
+    """The study's storage; an unreachable URL is a one-line error."""
+    if config.storage is None or config.storage.startswith("journal:"):
+        path = out / "study.journal" if config.storage is None else Path(config.storage.removeprefix("journal:"))
+        path.parent.mkdir(parents=True, exist_ok=True)
+        backend = JournalFileBackend(str(path))
+        return optuna.storages.JournalStorage(backend)
+    try:
+        return optuna.storages.RDBStorage(config.storage, engine_kwargs={"pool_pre_ping": True})
+    except Exception as exc:
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise LearnError(f"--storage {_redact(config.storage)}: cannot connect ({reason[:160]})") from None
+
+
+def _redact(url: str) -> str:
+    if "@" in url and "://" in url:
+        scheme, rest = url.split("://", 1)
+        return f"{scheme}://***@{rest.split('@', 1)[1]}"
+    return url
+
+
+def _pruner(name: str) -> optuna.pruners.BasePruner:
+    if name == "median":
+        return optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=2)
+    if name == "hyperband":
+        return optuna.pruners.HyperbandPruner(min_resource=2)
+    return optuna.pruners.NopPruner()
+
+
+def open_study(config: TuneConfig, storage: optuna.storages.BaseStorage, worker: int = 0) -> optuna.Study:
+    sampler = optuna.samplers.TPESampler(
+        seed=config.seed + worker, n_startup_trials=min(10, max(2, config.trials // 3))
+    )
+    study = optuna.create_study(
+        storage=storage,
+        study_name=config.study_name,
+        sampler=sampler,
+        pruner=_pruner(config.pruner),
+        direction="minimize",
+        load_if_exists=True,
+    )
+    identity = {"arch": config.arch, "space": config.space.key(), "objective": config.objective}
+    attrs = study.user_attrs
+    if "racer5" not in attrs:
+        study.set_user_attr("racer5", identity)
+    elif attrs["racer5"] != identity:
+        old = attrs["racer5"]
+        what = "architecture" if old.get("arch") != config.arch else "search space or objective"
+        raise LearnError(
+            f"study {config.study_name!r} exists with a different {what} ({old.get('arch')}); use another --study name"
+        )
+    return study
+
+
+def suggest(trial: optuna.Trial | optuna.trial.FixedTrial, config: TuneConfig, n_groups: int) -> TrainConfig:
+    """A training config drawn from the search space (one hidden size per group network)."""
+    sp = config.space
+    networks = 1 if config.arch == "single" else n_groups
+    hidden = []
+    for k in range(networks):
+        layers = trial.suggest_int(f"layers_{k}", 1, sp.max_layers) if sp.max_layers > 1 else 1
+        width = trial.suggest_int(f"hidden_{k}", sp.hidden_min, sp.hidden_max)
+        hidden.append((width,) * layers)
+    optimizer = trial.suggest_categorical("optimizer", list(sp.optimizers))
+    lr = trial.suggest_float("lr", sp.lr_min, sp.lr_max, log=True)
+    dropout = trial.suggest_float("dropout", 0.0, sp.max_dropout) if sp.max_dropout > 0 else 0.0
+    batch = trial.suggest_categorical("batch_size", list(sp.batch_sizes)) if sp.batch_sizes else config.base.batch_size
+    return replace(
+        config.base, arch=config.arch, hidden=tuple(hidden), optimizer=optimizer, lr=lr, dropout=dropout,
+        batch_size=batch, patience=0,
+    )  # fmt: skip
+
+
+def config_from_params(params: dict[str, Any], config: TuneConfig, n_groups: int) -> TrainConfig:
+    return suggest(optuna.trial.FixedTrial(params), config, n_groups)
+
+
+class Objective:
+    """Train one trial; report per-epoch losses for pruning; diverged trials are pruned."""
+
+    def __init__(self, data: Dataset, config: TuneConfig) -> None:
+        self.data, self.config = data, config
+        self.parts = split(
+            data, config.base.split, config.base.test_fraction, config.base.val_fraction, config.base.seed
+        )
+        if config.objective == "validation" and len(self.parts.val) == 0:
+            raise LearnError("--objective validation needs --val-fraction > 0")
+        self.n_groups = len(routing(config.base.features, data.joint_groups)[0])
+
+    def __call__(self, trial: optuna.Trial) -> float:
+        train_config = suggest(trial, self.config, self.n_groups)
+        key = "val_loss" if self.config.objective == "validation" else "test_loss"
+
+        def report(epoch: int, losses: dict[str, float]) -> None:
+            value = losses.get(key, math.nan)
+            if not math.isfinite(value) or not math.isfinite(losses["train_loss"]):
+                trial.set_user_attr("diverged", True)
+                raise optuna.TrialPruned(f"diverged at epoch {epoch + 1}")
+            trial.report(value, epoch)
+            if trial.should_prune():
+                raise optuna.TrialPruned(f"pruned at epoch {epoch + 1}")
+
+        result = train(self.data, train_config, self.parts, on_epoch=report)
+        trial.set_user_attr("test_mse", result.metrics["test_mse"])
+        value = result.history[key][-1]
+        if not math.isfinite(value):
+            trial.set_user_attr("diverged", True)
+            raise optuna.TrialPruned("diverged")
+        return float(value)
+
+
+def _worker(args: tuple[TuneConfig, list[str], str, int, int]) -> int:
+    config, data_paths, out, worker, n_trials = args
+    import torch
+
+    torch.set_num_threads(1)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    data = load_dataset(data_paths, config.base.features)
+    study = open_study(config, storage_for(config, Path(out)), worker)
+    study.optimize(Objective(data, config), n_trials=n_trials, catch=(RuntimeError, ValueError))
+    return n_trials
+
+
+def _fail_running(study: optuna.Study) -> int:
+    """Trials left RUNNING by a killed process: mark them FAIL (not left running forever)."""
+    stale = study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
+    for t in stale:
+        study._storage.set_trial_state_values(t._trial_id, TrialState.FAIL)
+    return len(stale)
+
+
+@dataclass
+class TuneResult:
+    study: optuna.Study
+    best_params: dict[str, Any]
+    best_value: float
+    best_config: TrainConfig
+    metrics: dict[str, Any]
+    counts: dict[str, int]
+    checkpoint: Path
+    optimistic: bool
+    failed_stale: int
+
+
+def run_tune(data_paths: Sequence[str], out: str | Path, config: TuneConfig) -> TuneResult:
+    """Run (or resume) the study until ``config.trials`` trials have finished."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    data = load_dataset(list(data_paths), config.base.features)
+    storage = storage_for(config, out)
+    study = open_study(config, storage)
+    stale = 0 if config.join else _fail_running(study)
+    done = len(study.get_trials(deepcopy=False, states=FINISHED))
+    remaining = max(0, config.trials - done)
+    if remaining:
+        if config.workers == 1:
+            study.optimize(Objective(data, config), n_trials=remaining, catch=(RuntimeError, ValueError))
+        else:
+            shares = [
+                remaining // config.workers + (1 if i < remaining % config.workers else 0)
+                for i in range(config.workers)
+            ]
+            jobs = [(config, list(data_paths), str(out), i, n) for i, n in enumerate(shares) if n]
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(len(jobs)) as pool:
+                pool.map(_worker, jobs)
+            study = open_study(config, storage_for(config, out))
+    completed = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+    if not completed:
+        raise LearnError(f"study {config.study_name!r}: no trial completed (all pruned, diverged or failed)")
+    best = study.best_trial
+    n_groups = len(routing(config.base.features, data.joint_groups)[0])
+    best_config = config_from_params(best.params, config, n_groups)
+    # Retrain the winner (same seed and split: the same model as its trial) and score it once on test.
+    result = train(data, best_config)
+    checkpoint = save_checkpoint(result, out / "best")
+    counts = {s.name.lower(): len(study.get_trials(deepcopy=False, states=(s,))) for s in TrialState}
+    value = float(best.value) if best.value is not None else math.nan
+    optimistic = config.objective == "test"
+    return TuneResult(
+        study, dict(best.params), value, best_config, result.metrics, counts, checkpoint, optimistic, stale
+    )
+
+
+def plots(study: optuna.Study, out: Path) -> list[Path]:
+    """Optuna's optimization history and parameter importances, as PNG."""
+    import warnings
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from optuna.visualization import matplotlib as ovm
+
+    warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+    paths = [_save(ovm.plot_optimization_history(study), out / "optimization_history.png", plt)]
+    if len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))) >= 2:
+        try:
+            paths.append(_save(ovm.plot_param_importances(study), out / "param_importances.png", plt))
+        except (RuntimeError, ValueError):  # e.g. every completed trial drew the same values
+            pass
+    return paths
+
+
+def _save(ax: Any, path: Path, plt: Any) -> Path:
+    fig = ax.get_figure()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

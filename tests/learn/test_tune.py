@@ -1,0 +1,145 @@
+"""Optuna tuning: reproducible, parallel on a journal file and on PostgreSQL, resumable."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import optuna
+import pytest
+from optuna.storages import JournalStorage
+from optuna.storages.journal import JournalFileBackend
+from optuna.trial import TrialState
+
+from learn.checkpoint import TorquePredictor
+from learn.errors import LearnError
+from learn.train import TrainConfig
+from learn.tune import SearchSpace, TuneConfig, run_tune
+
+FAST = TrainConfig(epochs=2)
+
+
+def racer5(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([str(Path(sys.executable).with_name("racer5")), *args], capture_output=True, text=True)
+
+
+def journal_study(out: Path, name: str) -> optuna.Study:
+    return optuna.load_study(study_name=name, storage=JournalStorage(JournalFileBackend(str(out / "study.journal"))))
+
+
+def test_sequential_runs_with_the_same_seed_give_the_same_trials(regression_log: Path, tmp_path: Path) -> None:
+    config = TuneConfig(arch="multiple", trials=4, base=FAST, pruner="none")
+    a = run_tune([str(regression_log)], tmp_path / "a", config)
+    b = run_tune([str(regression_log)], tmp_path / "b", config)
+    params = lambda r: [t.params for t in r.study.trials]  # noqa: E731
+    assert params(a) == params(b)
+    assert set(a.best_params) == {"hidden_0", "hidden_1", "hidden_2", "optimizer", "lr"}
+    assert all(10 <= a.best_params[f"hidden_{k}"] <= 50 for k in range(3))
+    # the winner is a normal checkpoint that predict loads
+    assert TorquePredictor.load(a.checkpoint).arch == "multiple"
+    assert not a.optimistic
+
+
+def assert_landed_once(study: optuna.Study, wanted: int) -> None:
+    trials = study.get_trials(deepcopy=False)
+    numbers = [t.number for t in trials]
+    assert sorted(numbers) == list(range(len(trials))), "a trial number is missing or duplicated"
+    finished = [t for t in trials if t.state in (TrialState.COMPLETE, TrialState.PRUNED)]
+    assert len(finished) == wanted
+    assert not [t for t in trials if t.state == TrialState.RUNNING]
+
+
+def test_two_workers_on_one_journal_study(regression_log: Path, tmp_path: Path) -> None:
+    r = racer5("tune", "--data", str(regression_log), "--trials", "6", "--epochs", "2", "--workers", "2",
+               "--out", str(tmp_path), "--json")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    assert summary["trials"]["complete"] + summary["trials"]["pruned"] == 6
+    assert_landed_once(journal_study(tmp_path, "racer5-single"), 6)
+    assert (tmp_path / "optimization_history.png").stat().st_size > 1000
+
+
+@pytest.mark.skipif("RACER5_TEST_POSTGRES" not in os.environ, reason="no PostgreSQL server (CI starts one)")
+def test_two_workers_on_one_postgresql_study(regression_log: Path, tmp_path: Path) -> None:
+    url = os.environ["RACER5_TEST_POSTGRES"]
+    name = f"ci-{os.getpid()}-{time.time_ns()}"
+    r = racer5("tune", "--data", str(regression_log), "--trials", "6", "--epochs", "2", "--workers", "2",
+               "--storage", url, "--study", name, "--out", str(tmp_path), "--json")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert_landed_once(optuna.load_study(study_name=name, storage=url), 6)
+
+
+def test_killed_study_resumes_with_the_same_command(regression_log: Path, tmp_path: Path) -> None:
+    args = ["tune", "--data", str(regression_log), "--trials", "5", "--epochs", "6", "--pruner", "none",
+            "--out", str(tmp_path), "--json"]  # fmt: skip
+    proc = subprocess.Popen([str(Path(sys.executable).with_name("racer5")), *args], stdout=subprocess.DEVNULL)
+    journal = tmp_path / "study.journal"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if journal.exists():
+            states = [t.state for t in journal_study(tmp_path, "racer5-single").get_trials(deepcopy=False)]
+            if TrialState.COMPLETE in states and TrialState.RUNNING in states:
+                break
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    before = journal_study(tmp_path, "racer5-single").get_trials(deepcopy=False)
+    finished_before = {t.number: t.params for t in before if t.state == TrialState.COMPLETE}
+    assert finished_before and any(t.state == TrialState.RUNNING for t in before), "the kill did not land mid-trial"
+
+    r = racer5(*args)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    assert summary["stale_trials_failed"] == 1
+    study = journal_study(tmp_path, "racer5-single")
+    after = {t.number: t for t in study.get_trials(deepcopy=False)}
+    for number, params in finished_before.items():  # finished trials are kept as they were
+        assert after[number].params == params and after[number].state == TrialState.COMPLETE
+    assert [t.state for t in after.values()].count(TrialState.FAIL) == 1
+    assert summary["trials"]["complete"] + summary["trials"]["pruned"] == 5
+
+
+def test_diverging_trials_are_pruned_and_the_study_goes_on(regression_log: Path, tmp_path: Path) -> None:
+    wild = SearchSpace(optimizers=("sgd",), lr_min=1e-3, lr_max=1e3)  # lr >> 1 with SGD diverges
+    config = TuneConfig(trials=8, base=TrainConfig(epochs=2, scaling=False), space=wild, pruner="none")
+    result = run_tune([str(regression_log)], tmp_path, config)
+    diverged = [t for t in result.study.trials if t.user_attrs.get("diverged")]
+    assert diverged and all(t.state == TrialState.PRUNED for t in diverged)
+    assert result.counts["complete"] >= 1 and result.counts["complete"] + result.counts["pruned"] == 8
+
+
+def test_objective_test_says_the_score_is_optimistic(regression_log: Path, tmp_path: Path) -> None:
+    r = racer5("tune", "--data", str(regression_log), "--trials", "2", "--epochs", "1", "--objective", "test",
+               "--out", str(tmp_path))  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "optimistic" in r.stdout
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--trials", "0"], "--trials: 0 must be >= 1"),
+        (["--storage", "postgresql+psycopg2://u:p@127.0.0.1:9/none"], "cannot connect"),
+        (["--arch", "cascade", "--study", "racer5-single"], "exists with a different architecture"),
+    ],
+    ids=["no-trials", "unreachable-storage", "other-arch"],
+)
+def test_bad_tune_input_is_a_one_line_error(regression_log: Path, tmp_path: Path, extra: list, message: str) -> None:
+    if "racer5-single" in extra:
+        run_tune([str(regression_log)], tmp_path, TuneConfig(trials=1, base=TrainConfig(epochs=1)))
+    r = racer5("tune", "--data", str(regression_log), "--epochs", "1", "--out", str(tmp_path), *extra)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and message in r.stderr, r.stderr
+    assert "p@" not in r.stderr  # the password is not echoed
+
+
+def test_a_study_with_nothing_completed_is_an_error(regression_log: Path, tmp_path: Path) -> None:
+    wild = SearchSpace(optimizers=("sgd",), lr_min=1e5, lr_max=1e6)
+    with pytest.raises(LearnError, match="no trial completed"):
+        run_tune(
+            [str(regression_log)], tmp_path, TuneConfig(trials=2, base=TrainConfig(epochs=1, scaling=False), space=wild)
+        )
