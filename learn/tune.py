@@ -17,12 +17,14 @@ from __future__ import annotations
 import json
 import math
 import multiprocessing as mp
+import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import optuna
+import torch
 from optuna.storages.journal import JournalFileBackend
 from optuna.trial import TrialState
 
@@ -234,6 +236,7 @@ class TuneResult:
     checkpoint: Path
     optimistic: bool
     failed_stale: int
+    search_seconds: float  # wall time of the trials alone (no data loading, no final retrain)
 
 
 def run_tune(data_paths: Sequence[str], out: str | Path, config: TuneConfig) -> TuneResult:
@@ -247,6 +250,7 @@ def run_tune(data_paths: Sequence[str], out: str | Path, config: TuneConfig) -> 
     stale = 0 if config.join else _fail_running(study)
     done = len(study.get_trials(deepcopy=False, states=FINISHED))
     remaining = max(0, config.trials - done)
+    t0 = time.perf_counter()
     if remaining:
         if config.workers == 1:
             study.optimize(Objective(data, config), n_trials=remaining, catch=(RuntimeError, ValueError))
@@ -255,11 +259,17 @@ def run_tune(data_paths: Sequence[str], out: str | Path, config: TuneConfig) -> 
                 remaining // config.workers + (1 if i < remaining % config.workers else 0)
                 for i in range(config.workers)
             ]
-            jobs = [(config, list(data_paths), str(out), i, n) for i, n in enumerate(shares) if n]
+            # This process is worker 0 (its data is loaded already); the others start meanwhile.
+            # One thread per process: N processes on N cores, not N x N threads.
+            torch.set_num_threads(1)
+            jobs = [(config, list(data_paths), str(out), i, n) for i, n in enumerate(shares) if n and i > 0]
             ctx = mp.get_context("spawn")
             with ctx.Pool(len(jobs)) as pool:
-                pool.map(_worker, jobs)
+                others = pool.map_async(_worker, jobs)
+                study.optimize(Objective(data, config), n_trials=shares[0], catch=(RuntimeError, ValueError))
+                others.get()
             study = open_study(config, storage_for(config, out))
+    search_seconds = time.perf_counter() - t0
     completed = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
     if not completed:
         raise LearnError(f"study {config.study_name!r}: no trial completed (all pruned, diverged or failed)")
@@ -273,7 +283,16 @@ def run_tune(data_paths: Sequence[str], out: str | Path, config: TuneConfig) -> 
     value = float(best.value) if best.value is not None else math.nan
     optimistic = config.objective == "test"
     return TuneResult(
-        study, dict(best.params), value, best_config, result.metrics, counts, checkpoint, optimistic, stale
+        study,
+        dict(best.params),
+        value,
+        best_config,
+        result.metrics,
+        counts,
+        checkpoint,
+        optimistic,
+        stale,
+        search_seconds,
     )
 
 

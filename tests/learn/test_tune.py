@@ -143,3 +143,15 @@ def test_a_study_with_nothing_completed_is_an_error(regression_log: Path, tmp_pa
         run_tune(
             [str(regression_log)], tmp_path, TuneConfig(trials=2, base=TrainConfig(epochs=1, scaling=False), space=wild)
         )
+
+
+@pytest.mark.slow
+def test_compare_tune_adds_tables_3_and_4(regression_log: Path, tmp_path: Path) -> None:
+    r = racer5("compare", "--data", str(regression_log), "--out", str(tmp_path), "--epochs", "1",
+               "--tune", "--tune-trials", "2")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    md = (tmp_path / "results.md").read_text()
+    assert "Table 3" in md and "Table 4" in md
+    for arch in ("single", "multiple", "cascade"):
+        assert f"| {arch} |" in md
+        assert (tmp_path / "tuning" / arch / "optimization_history.png").exists()
