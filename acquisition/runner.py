@@ -82,8 +82,6 @@ def run_sweep(
             shutil.rmtree(parts)
         else:
             raise SweepError(f"{parts} holds an interrupted sweep; pass --resume to continue it or --force to restart")
-    elif resume and not out.exists():
-        pass  # nothing to resume: start from scratch
     parts.mkdir(exist_ok=True)
     (parts / "sweep.json").write_text(json.dumps({"sweep_id": identity, "config": json.loads(config_json)}))
 

@@ -9,10 +9,8 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
-
-import numpy as np
 
 EXIT_USAGE = 2
 
@@ -144,10 +142,6 @@ def _add_learn_commands(sub: argparse._SubParsersAction) -> None:
     except ImportError:
         return
     add_commands(sub)
-
-
-def _unused(_: Callable | np.ndarray) -> None:  # keeps imports honest for type checkers
-    return None
 
 
 if __name__ == "__main__":
