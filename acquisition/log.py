@@ -48,14 +48,15 @@ LABELS = {"episode": np.int32, "segment": np.int32, "moving_joint": np.int8, "sp
 FLAGS = ("truth/saturated",)
 REQUIRED = ("time", *MEASURED, *LABELS)
 CHUNK_ROWS = 8192
-# Datasets stored chunked but *not* compressed: full-precision float64 signals that are noise
-# in their low bits. Measured on the demo sweep, shuffle + LZF shrinks each by 4-12% at
-# about 1.3 s per 100 MB, the largest cost of writing a log; everything else (labels, flags,
-# references, positions, the sparse and smooth torque parts) shrinks 1.3x to 80x and is compressed.
+# Datasets stored chunked but *not* compressed: full-precision float64 signals whose low bits
+# are noise. Measured on the demo sweep, shuffle + LZF shrinks these by 4% to 55% (ratio 1.04
+# to 1.55) for about 110 ms per 12 MB each, the largest cost of writing a log. The rest (labels,
+# flags, time, references, the deadzone and saturation parts) shrinks 2.3x to 87x and is compressed.
 INCOMPRESSIBLE = frozenset(
     {
-        "qd", "qdd", "tau",
-        "truth/qd", "truth/qdd", "truth/tau", "truth/tau_inertial", "truth/tau_friction",
+        "q", "qd", "qdd", "tau",
+        "truth/q", "truth/qd", "truth/qdd", "truth/tau",
+        "truth/tau_inertial", "truth/tau_coriolis", "truth/tau_gravity", "truth/tau_friction",
     }
 )  # fmt: skip
 

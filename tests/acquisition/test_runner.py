@@ -75,7 +75,9 @@ def test_log_carries_provenance_and_is_compressed(smoke_log: Path) -> None:
             "created",
         ):
             assert key in f.attrs, key
-        assert f["q"].compression == "lzf" and f["q"].shuffle and f["q"].chunks is not None
+        for name in ("reference/q", "episode", "truth/tau_deadzone", "truth/saturated"):
+            assert f[name].compression == "lzf" and f[name].shuffle, name
+        assert all(f[name].chunks is not None for name in ("q", "truth/tau", "reference/qd"))
         assert '<mujoco model="racer5">' in f.attrs["mjcf"]
         assert json.loads(f.attrs["config"])["mode"] == "closed-loop"
         assert f["truth/tau"].dtype == np.float64 and f["episode"].dtype == np.int32
