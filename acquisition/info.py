@@ -59,6 +59,16 @@ def format_description(info: dict[str, Any]) -> str:
     for c in RANGES:
         row = "".join(f"{lo:>10.3g} .. {hi:<8.3g}" for lo, hi in info["ranges"][c].values())
         lines.append(f"    {c:4s} {units[c]:9s}{row}")
+    cfg = info["config"]
+    if cfg.get("protocol") == "grid" and "grid" in cfg:
+        grid = ", ".join(f"{n} {g['initial']:g}..{g['final']:g} step {g['step']:g}" for n, g in cfg["grid"].items())
+        lines.append(f"  grid (deg): {grid}")
+    ctrl = cfg["controller"]
+    effects = ", ".join(k for k, v in cfg["effects"].items() if v.get("enabled")) or "none"
+    lines.append(
+        f"  controller: {ctrl['bandwidth_hz']:g} Hz PD, nominal masses x{ctrl['nominal_mass_scale']:g}; "
+        f"effects on: {effects} (the whole configuration: --json)"
+    )
     prov = info["provenance"]
     lines.append(
         "  provenance: schema {schema_version}, racer5 {racer5_version}, MuJoCo {mujoco_version}, "
