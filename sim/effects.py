@@ -153,11 +153,13 @@ class Effects:
         return self._ratio * fc_max / self._vc + self._fv
 
     def saturate(self, u: np.ndarray) -> np.ndarray:
-        return np.clip(u, -self.torque_limit, self.torque_limit)
+        # two ufuncs, not np.clip: this runs every servo step, and np.clip's wrapper costs more
+        return np.minimum(np.maximum(u, -self.torque_limit), self.torque_limit)
 
     def deadzone(self, u: np.ndarray) -> np.ndarray:
         """Torque the drive delivers for command ``u``: u - sign(u) threshold beyond it, else 0."""
-        return u - np.clip(u, -self.deadzone_threshold, self.deadzone_threshold)
+        th = self.deadzone_threshold
+        return u - np.minimum(np.maximum(u, -th), th)
 
     def deadzone_inverse(self, delivered: np.ndarray) -> np.ndarray:
         """The smallest command that delivers ``delivered`` (0 for 0)."""
