@@ -126,8 +126,9 @@ def test_objective_test_says_the_score_is_optimistic(regression_log: Path, tmp_p
         (["--trials", "0"], "--trials: 0 must be >= 1"),
         (["--storage", "postgresql+psycopg2://u:p@127.0.0.1:9/none"], "cannot connect"),
         (["--arch", "cascade", "--study", "racer5-single"], "exists with a different architecture"),
+        (["--hidden-range", "5", "20", "--study", "racer5-single"], "exists with a different search space"),
     ],
-    ids=["no-trials", "unreachable-storage", "other-arch"],
+    ids=["no-trials", "unreachable-storage", "other-arch", "other-space"],
 )
 def test_bad_tune_input_is_a_one_line_error(regression_log: Path, tmp_path: Path, extra: list, message: str) -> None:
     if "racer5-single" in extra:
