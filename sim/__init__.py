@@ -1,0 +1,33 @@
+"""The simulated Racer-5: model, rigid-body ground truth, non-ideal effects, data makers.
+
+>>> from sim import Simulator, Reference
+"""
+
+from sim.config import ConfigError
+from sim.dynamics import RigidBodyModel, RigidBodyTorques
+from sim.effects import DeadzoneConfig, EffectsConfig, FrictionConfig, SaturationConfig, SensorConfig
+from sim.robot import DEFAULT_JOINT_GROUPS, HOME_QPOS, JOINT_NAMES, Racer5, SimulationDiverged, load_model, model_xml
+from sim.simulate import TRUTH_PARTS, ControllerConfig, Record, Reference, Simulator
+
+__all__ = [
+    "DEFAULT_JOINT_GROUPS",
+    "HOME_QPOS",
+    "JOINT_NAMES",
+    "TRUTH_PARTS",
+    "ConfigError",
+    "ControllerConfig",
+    "DeadzoneConfig",
+    "EffectsConfig",
+    "FrictionConfig",
+    "Racer5",
+    "Record",
+    "Reference",
+    "RigidBodyModel",
+    "RigidBodyTorques",
+    "SaturationConfig",
+    "SensorConfig",
+    "SimulationDiverged",
+    "Simulator",
+    "load_model",
+    "model_xml",
+]

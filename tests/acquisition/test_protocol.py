@@ -166,3 +166,14 @@ def test_excitation_protocol_starts_and_ends_at_rest_within_limits(tmp_path) -> 
         assert np.all(ref.q >= LIMITS.position_lower) and np.all(ref.q <= LIMITS.position_upper)
         assert np.all(np.abs(ref.qd) <= LIMITS.speed) and np.ptp(ref.q, axis=0).min() > 0.01
         np.testing.assert_allclose(np.gradient(ref.q, config.sample_period, axis=0)[5:-5], ref.qd[5:-5], atol=2e-3)
+
+
+def test_the_example_config_loads_and_plans() -> None:
+    from pathlib import Path
+
+    path = Path(__file__).parents[2] / "examples" / "sweep.toml"
+    config = load_config(path)
+    assert config.payload_kg == 1.0 and config.configurations == 4
+    assert config.effects.deadzone.threshold[0] == 2.0 and config.effects.deadzone.threshold[1] == 1.5
+    plan = plan_sweep(config, LIMITS)
+    assert len(plan.episodes) == 3 * (1 + 1 + 4) and plan.n_samples > 100_000
