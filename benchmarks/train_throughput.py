@@ -68,11 +68,13 @@ def main(log: str | None = None) -> None:
             run_sweep(load_config(preset="demo"), log, workers=2, progress=False)
         data = load_dataset(log)
         config = TrainConfig(epochs=EPOCHS)
-        t0 = time.perf_counter()
-        ours = train(data, config)
-        ours_sps = len(ours.split.train) * EPOCHS / sum(ours.history["epoch_seconds"])
-        _ = time.perf_counter() - t0
-        plain_sps, plain_mse = plain_loop(data, ours.split, config)
+        ours_rates, plain_rates = [], []
+        for _ in range(3):  # interleaved: ours, plain, ours, plain, ...
+            ours = train(data, config)
+            ours_rates.append(len(ours.split.train) * EPOCHS / sum(ours.history["epoch_seconds"]))
+            plain_sps, plain_mse = plain_loop(data, ours.split, config)
+            plain_rates.append(plain_sps)
+        ours_sps, plain_sps = statistics.median(ours_rates), statistics.median(plain_rates)
 
         save_checkpoint(ours, Path(tmp) / "ckpt")
         predictor = TorquePredictor.load(Path(tmp) / "ckpt")

@@ -147,19 +147,22 @@ def train(
     for epoch in range(config.epochs):
         t0 = time.perf_counter()
         model.train()
-        total = 0.0
-        for idx in torch.randperm(n, generator=gen).split(bs):
-            xb, yb = x_train[idx], y_train[idx]
+        total = torch.zeros(())
+        # One shuffled copy per epoch, then contiguous slices: no per-batch gather.
+        perm = torch.randperm(n, generator=gen)
+        xs, ys = x_train[perm], y_train[perm]
+        for i in range(0, n, bs):
+            xb, yb = xs[i : i + bs], ys[i : i + bs]
             pred = model(xb)
             loss = loss_fn(pred, yb)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             if unit is None:
-                total += loss.item() * len(idx)
+                total += loss.detach() * len(xb)
             else:
-                total += float(torch.mean(((pred.detach() - yb) / unit) ** 2)) * len(idx)
-        history["train_loss"].append(total / n)
+                total += torch.mean(((pred.detach() - yb) / unit) ** 2) * len(xb)
+        history["train_loss"].append(float(total) / n)
         history["epoch_seconds"].append(time.perf_counter() - t0)  # the training pass alone
         for name, rows in evals.items():
             history[f"{name}_loss"].append(
