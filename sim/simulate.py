@@ -214,9 +214,12 @@ class Simulator:
     def closed_loop(self, refs: Sequence[Reference], rngs: Sequence[np.random.Generator]) -> list[Record]:
         """Simulate each reference from rest at its first sample, all in lock-step.
 
-        Every episode's result depends only on its own reference and generator: the same
-        episode gives the same bits whatever batch it runs in, because every per-step
-        operation is element-wise over the batch.
+        An episode's result depends only on its own reference and generator: every per-step
+        operation is element-wise over the batch, and the episode's noise comes from its own
+        generator. The same batch gives the same bits on every run; an episode run in another
+        batch agreed bit for bit in the tests (vectorized post-processing could in principle
+        differ in the last bit), which is why sweeps fix their batches independently of the
+        number of workers.
         """
         if len(refs) != len(rngs):
             raise ValueError("one generator per reference")
