@@ -17,6 +17,7 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -95,12 +96,18 @@ def run_sweep(
     )  # fmt: skip
     attrs = root_attributes(config_json, mjcf, config.seed)
     jobs = [(config, attrs, i, [plan.episodes[e] for e in b], str(parts)) for i, b in todo]
+    in_memory: dict[int, dict[str, np.ndarray]] = {}  # batches simulated here, kept for the merge
+    keep = plan.n_samples * _BYTES_PER_SAMPLE <= _MERGE_IN_MEMORY_BYTES
     with bar:
         if workers == 1 or len(jobs) <= 1:
             global _WORKER_SIM
             _WORKER_SIM = sim
             for job in jobs:
-                bar.update(_run_batch(job))
+                columns = _simulate_batch(job)
+                _write_shard(job, columns)
+                if keep:
+                    in_memory[job[2]] = columns
+                bar.update(len(columns["time"]))
                 if on_batch:
                     on_batch(job[2])
         else:
@@ -112,7 +119,7 @@ def run_sweep(
                     bar.update(n)
                     if on_batch:
                         on_batch(job[2])
-    merge_shards(plan, parts, out, attrs)
+    merge_shards(plan, parts, out, attrs, in_memory)
     shutil.rmtree(parts)
     return SweepResult(out, plan.n_samples, len(plan.episodes), len(todo), reused)
 
@@ -139,9 +146,27 @@ def _init_worker(config: SweepConfig) -> None:
     _WORKER_SIM = make_simulator(config)
 
 
-def _run_batch(job: tuple[SweepConfig, dict, int, list[Episode], str]) -> int:
+# The merge keeps batches simulated in this process in memory up to this size (else re-reads shards).
+_MERGE_IN_MEMORY_BYTES = 2 << 30
+_BYTES_PER_SAMPLE = 8 * 6 * len(JOINT_CHANNELS) + 6 * len(FLAGS) + 8 + 10
+
+Job = tuple[SweepConfig, dict, int, list[Episode], str]
+
+
+def _run_batch(job: Job) -> int:
     """Simulate one batch and write its shard; returns the number of samples."""
-    config, attrs, index, episodes, parts = job
+    columns = _simulate_batch(job)
+    _write_shard(job, columns)
+    return len(columns["time"])
+
+
+def _write_shard(job: Job, columns: dict[str, np.ndarray]) -> None:
+    _config, attrs, index, episodes, parts = job
+    write_log(Path(parts) / _shard_name(index), attrs, columns, _episode_table(episodes), compress=False)
+
+
+def _simulate_batch(job: Job) -> dict[str, np.ndarray]:
+    config, _attrs, _index, episodes, _parts = job
     sim = _WORKER_SIM
     assert sim is not None
     refs, labels = [], []
@@ -154,10 +179,7 @@ def _run_batch(job: tuple[SweepConfig, dict, int, list[Episode], str]) -> int:
         records = [sim.ideal(r, g) for r, g in zip(refs, rngs, strict=True)]
     else:
         records = sim.closed_loop(refs, rngs)
-    columns = _columns(episodes, records, labels)
-    table = _episode_table(episodes)
-    write_log(Path(parts) / _shard_name(index), attrs, columns, table, compress=False)
-    return len(columns["time"])
+    return _columns(episodes, records, labels)
 
 
 def _columns(episodes: list[Episode], records: list[Record], labels: list) -> dict[str, np.ndarray]:
@@ -190,13 +212,17 @@ def _episode_table(episodes: list) -> dict[str, np.ndarray]:
     }
 
 
-def merge_shards(plan: SweepPlan, parts: Path, out: Path, attrs: dict) -> None:
-    """Write the final log from the batch shards, episodes in plan order, compressed."""
+def merge_shards(
+    plan: SweepPlan, parts: Path, out: Path, attrs: dict, in_memory: dict[int, dict[str, np.ndarray]] | None = None
+) -> None:
+    """Write the final log from the batch shards (or their in-memory copies), in plan order."""
     import h5py
 
-    shards = [h5py.File(parts / _shard_name(i), "r") for i in range(len(batches(plan)))]
+    in_memory = in_memory or {}
+    files = {i: h5py.File(parts / _shard_name(i), "r") for i in range(len(batches(plan))) if i not in in_memory}
+    shards: list[Any] = [in_memory[i] if i in in_memory else files[i] for i in range(len(batches(plan)))]
     try:
-        where: dict[int, tuple[h5py.File, int, int]] = {}
+        where: dict[int, tuple[Any, int, int]] = {}
         for f in shards:
             ids, counts = np.unique(f["episode"][()], return_counts=True)
             # within a shard, episodes are stored in batch order (the order simulated)
@@ -216,7 +242,7 @@ def merge_shards(plan: SweepPlan, parts: Path, out: Path, attrs: dict) -> None:
         start = np.concatenate([[0], np.cumsum(table["n_samples"])[:-1]])
         table["start_row"] = start.astype(np.int64)
     finally:
-        for f in shards:
+        for f in files.values():
             f.close()
     write_log(out, attrs, columns, table, compress=True)
 
