@@ -2,12 +2,13 @@
 # Install (if needed) and start a local PostgreSQL server with a racer5 test database.
 # Prints the SQLAlchemy URL for Optuna on stdout. Debian packages; needs root (as CI has).
 set -euo pipefail
-if ! command -v pg_ctlcluster >/dev/null 2>&1; then
+# the server binary, not just the client tools, decides whether to install
+if ! ls /usr/lib/postgresql/*/bin/postgres >/dev/null 2>&1 || ! command -v pg_ctlcluster >/dev/null 2>&1; then
   export DEBIAN_FRONTEND=noninteractive
   apt-get update -qq >&2
   apt-get install -y -qq postgresql >&2
 fi
-version=$(ls /usr/lib/postgresql | sort -V | tail -n 1)
+version=$(ls -d /usr/lib/postgresql/*/bin/postgres | sed 's|/usr/lib/postgresql/\([^/]*\)/.*|\1|' | sort -V | tail -n 1)
 if ! pg_lsclusters -h | awk '{print $1" "$2}' | grep -q "^$version main$"; then
   pg_createcluster "$version" main >&2
 fi
