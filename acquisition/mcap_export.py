@@ -18,11 +18,13 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from mcap.writer import Writer
+from tqdm import tqdm
 
 from acquisition.log import read_log
 from sim.simulate import TRUTH_PARTS
@@ -75,7 +77,9 @@ def export_mcap(log_path: str | Path, out: str | Path, stride: int = 1) -> int:
                 t: {f: log[c] for f, c in fields.items()} for t, fields in topics.items()
             }
             labels = {f: log[f] for f in label_fields}
-            for i in range(0, len(t_ns), stride):
+            rows = range(0, len(t_ns), stride)
+            bar = tqdm(rows, unit="sample", unit_scale=True, desc="export", disable=not sys.stderr.isatty())
+            for i in bar:
                 ts = int(t_ns[i])
                 for topic, columns in arrays.items():
                     msg = {"joint_names": names, **{f: a[i].tolist() for f, a in columns.items()}}
