@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from learn.baselines import rigid_body_baselines
 from learn.checkpoint import save_checkpoint
 from learn.data import FeatureSpec, load_dataset
 from learn.train import SPEED_BINS, TrainConfig, TrainResult, predict_array, train
@@ -77,6 +78,14 @@ def run_compare(
             + (f", vs truth {m['test_mse_truth']:.4g}" if "test_mse_truth" in m else "")
             + f" ({m['train_seconds']:.1f} s)"
         )
+    reference = results.get("single-scaled") or next(iter(results.values()))
+    baselines = rigid_body_baselines(data_paths, reference.data, reference.split.test, reference.eval_scale)
+    for name, m in baselines.items():
+        rows.append(_baseline_row(name, m, reference))
+        log(
+            f"{name:24s} final {m['test_mse']:.4g}"
+            + (f", vs truth {m['test_mse_truth']:.4g}" if "test_mse_truth" in m else "")
+        )
     _write_csv(rows, out / "results.csv")
     markdown = results_markdown(rows, base)
     if tuning:
@@ -109,6 +118,27 @@ def _row(exp: Experiment, res: TrainResult) -> dict[str, Any]:
     return row
 
 
+def _baseline_row(name: str, m: dict[str, Any], like: TrainResult) -> dict[str, Any]:
+    row: dict[str, Any] = {
+        "experiment": name,
+        "arch": "physics",
+        "scaling": False,
+        "inputs": 18,
+        "outputs": len(like.data.target_names),
+        "parameters": 0,
+        "average_test_mse": math.nan,
+        "final_test_mse": m["test_mse"],
+        "final_test_mse_truth": m.get("test_mse_truth", math.nan),
+        "train_seconds": 0.0,
+    }
+    for t in like.data.target_names:
+        row[f"rmse_nm_{t}"] = m["rmse_nm"][t]
+        if "rmse_truth_nm" in m:
+            row[f"rmse_truth_nm_{t}"] = m["rmse_truth_nm"][t]
+            row[f"nmse_truth_{t}"] = m["nmse_truth"][t]
+    return row
+
+
 def _write_csv(rows: list[dict[str, Any]], path: Path) -> None:
     keys: list[str] = []
     for r in rows:
@@ -126,10 +156,19 @@ def results_markdown(rows: list[dict[str, Any]], base: TrainConfig) -> str:
         "|---|---|---|---|---|---|",
     ]
     for r in rows:
+        if r["arch"] == "physics":
+            continue
         lines.append(
             f"| {r['experiment']} | {'with' if r['scaling'] else 'without'} | {r['inputs']} | "
             f"{r['average_test_mse']:.4g} | {r['final_test_mse']:.4g} | {r['final_test_mse_truth']:.4g} |"
         )
+    physics = [r for r in rows if r["arch"] == "physics"]
+    if physics:
+        lines += ["", "Physics baselines on the same test rows (no learning; `learn/baselines.py`):", "",
+                  "| model | final test MSE | final MSE vs truth |", "|---|---|---|"]  # fmt: skip
+        lines += [
+            f"| {r['experiment']} | {r['final_test_mse']:.4g} | {r['final_test_mse_truth']:.4g} |" for r in physics
+        ]
     joints = [f"tau{j}" for j in range(1, 7)]
     lines += ["", "RMSE against the noise-free truth, N m:", "", "| experiment | " + " | ".join(joints) + " |",
               "|---|" + "---|" * len(joints)]  # fmt: skip

@@ -64,7 +64,9 @@ def run_demo(
         f"(final test MSE vs truth {best['final_test_mse_truth']:.4g}).",
         "",
         "MSE against the *measured* torque cannot reach zero: the sensor noise is in the targets. "
-        "The MSE against the truth is what a dynamics model is for.",
+        "The MSE against the truth is what a dynamics model is for. The physics baselines use "
+        "the same measured inputs: even the exact rigid-body model misses friction and the deadzone "
+        "and sees lagged accelerations, which is what the networks learn to absorb.",
         "",
         "## Figures",
         "",

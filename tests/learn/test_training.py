@@ -231,12 +231,15 @@ def test_compare_writes_the_papers_tables_and_figures(regression_log: Path, tmp_
     rows = json.loads((tmp_path / "results.json").read_text())
     assert [row["experiment"] for row in rows] == [
         "single-raw", "single-scaled", "multiple-raw", "multiple-scaled", "cascade-raw", "cascade-scaled",
-        "single-scaled-no-joint6",
+        "single-scaled-no-joint6", "rigid-body-true", "rigid-body-nominal",
     ]  # fmt: skip
-    assert rows[-1]["inputs"] == 14 and rows[0]["inputs"] == 17
+    assert rows[6]["inputs"] == 14 and rows[0]["inputs"] == 17
+    # the exact rigid-body model beats the 10%-off nominal one on joint 2 (gravity-dominated)
+    assert rows[7]["rmse_truth_nm_tau2"] < rows[8]["rmse_truth_nm_tau2"]
+    assert "Physics baselines" in (tmp_path / "results.md").read_text()
     for name in ("results.md", "results.csv", "actual_vs_predicted.png", "mse_per_epoch.png", "error_vs_speed.png"):
         assert (tmp_path / name).stat().st_size > 100, name
-    for row in rows:
+    for row in rows[:7]:
         assert TorquePredictor.load(tmp_path / "models" / row["experiment"]).arch == row["arch"]
 
 
@@ -248,3 +251,18 @@ def test_demo_runs_end_to_end(tmp_path: Path) -> None:
     assert "Table 2" in report and "cascade-scaled" in report and "actual_vs_predicted.png" in report
     again = racer5("demo", "--preset", "smoke", "--epochs", "1", "--out", str(tmp_path / "demo"))
     assert again.returncode == 2 and "--force" in again.stderr
+
+
+def test_rigid_body_baseline_is_exact_on_ideal_data_without_effects(tmp_path: Path) -> None:
+    from acquisition.config import load_config
+    from acquisition.runner import run_sweep
+    from learn.baselines import rigid_body_baselines
+
+    off = {"friction": {"enabled": False}, "deadzone": {"enabled": False}, "sensors": {"enabled": False}}
+    log = tmp_path / "ideal.h5"
+    run_sweep(load_config(preset="smoke", mode="ideal", effects=off), log, progress=False)
+    data = load_dataset(str(log))
+    rows = np.arange(0, len(data), 3)
+    got = rigid_body_baselines([str(log)], data, rows, data.y.std(axis=0))
+    assert got["rigid-body-true"]["test_mse_truth"] < 1e-20  # the truth is rigid-body dynamics here
+    assert got["rigid-body-nominal"]["test_mse_truth"] > 1e-4  # the nominal model is 10% off
