@@ -14,7 +14,7 @@ import datetime as dt
 import hashlib
 import json
 import os
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -92,22 +92,28 @@ def root_attributes(config_json: str, mjcf: str, seed: int) -> dict[str, Any]:
 def write_log(
     path: Path,
     attrs: Mapping[str, Any],
-    columns: Mapping[str, np.ndarray],
+    columns: Mapping[str, np.ndarray | Callable[[], np.ndarray]],
     episodes: Mapping[str, np.ndarray],
     *,
     compress: bool = True,
+    n_samples: int | None = None,
 ) -> None:
-    """Write a complete log atomically: to ``path``.tmp-PID, then rename."""
+    """Write a complete log atomically: to ``path``.tmp-PID, then rename.
+
+    A column may be a function returning the array, called when that dataset is written, so a
+    large log is assembled one dataset at a time (then pass ``n_samples``).
+    """
     tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
     try:
         with h5py.File(tmp, "w") as f:
             for k, v in attrs.items():
                 f.attrs[k] = v
             f.attrs["created"] = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
-            f.attrs["n_samples"] = len(columns["time"])
+            time = columns["time"]
+            f.attrs["n_samples"] = n_samples if n_samples is not None else len(time() if callable(time) else time)
             f.attrs["n_episodes"] = len(episodes["index"])
             for name, data in columns.items():
-                _dataset(f, name, data, compress)
+                _dataset(f, name, data() if callable(data) else data, compress)
             for name, data in episodes.items():
                 f.create_dataset(f"episodes/{name}", data=data)
         os.replace(tmp, path)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import shutil
+import signal
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -143,6 +144,7 @@ _WORKER_SIM: Simulator | None = None
 
 def _init_worker(config: SweepConfig) -> None:
     global _WORKER_SIM
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle (it stops the pool)
     _WORKER_SIM = make_simulator(config)
 
 
@@ -232,19 +234,20 @@ def merge_shards(
                 where[int(e)] = (f, starts[int(e)], int(c))
         if sorted(where) != list(range(len(plan.episodes))):
             raise SweepError(f"{parts}: shards do not cover every episode")
-        names = ["time", *LABELS, *JOINT_CHANNELS, *FLAGS]
-        columns = {}
-        for name in names:
-            columns[name] = np.concatenate(
+
+        def column(name: str) -> Callable[[], np.ndarray]:  # assembled only when written: one at a time
+            return lambda: np.concatenate(
                 [where[e][0][name][where[e][1] : where[e][1] + where[e][2]] for e in range(len(plan.episodes))]
             )
+
+        columns = {name: column(name) for name in ["time", *LABELS, *JOINT_CHANNELS, *FLAGS]}
         table = _episode_table(plan.episodes)
         start = np.concatenate([[0], np.cumsum(table["n_samples"])[:-1]])
         table["start_row"] = start.astype(np.int64)
+        write_log(out, attrs, columns, table, compress=True, n_samples=plan.n_samples)
     finally:
         for f in files.values():
             f.close()
-    write_log(out, attrs, columns, table, compress=True)
 
 
 __all__ = ["ConfigError", "SweepError", "SweepResult", "run_sweep"]
