@@ -100,7 +100,7 @@ class SweepConfig:
     dwell: float = 0.1  # s at rest after every move
     joint_groups: tuple[tuple[int, ...], ...] = ((1,), (2, 3), (4, 5, 6))  # 1-based joint numbers
     configurations: int = 5  # configurations of the previous group at which groups 3.. are swept
-    batch_size: int = 16  # episodes simulated in lock-step
+    batch_size: int = 16  # episodes simulated in lock-step (about 2 kB of memory per sample in a batch)
     grid: GridConfig = field(default_factory=GridConfig)
     excitation: ExcitationConfig = field(default_factory=ExcitationConfig)
     effects: EffectsConfig = field(default_factory=EffectsConfig)
@@ -177,6 +177,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     "paper": {
         "speed_levels": [0.1, 0.2, 0.3, 0.4, 0.5, 0.6],
         "configurations": 10,
+        # A batch holds about 2 kB per sample while it runs: 8 of these 250k-sample episodes
+        # take about 4 GB per worker.
+        "batch_size": 8,
         "grid": _grid((-90, 90, 30), (-30, 90, 15), (-150, -30, 15), (-90, 90, 30), (-90, 90, 30), (-180, 180, 60)),
     },
 }
