@@ -43,6 +43,13 @@ def experiments(base: TrainConfig) -> list[Experiment]:
     out.append(
         Experiment("single-scaled-no-joint6", replace(base, arch="single", scaling=True, hidden=None, features=no6))
     )
+    # Not in the paper: whole episodes held out, so no test sample has a neighbour in training.
+    other = "episode" if base.split == "sample" else "sample"
+    out.append(
+        Experiment(
+            f"cascade-scaled-{other}-split", replace(base, arch="cascade", scaling=True, hidden=None, split=other)
+        )
+    )
     return out
 
 
@@ -74,7 +81,7 @@ def run_compare(
         rows.append(_row(exp, res))
         m = res.metrics
         log(
-            f"{exp.name:24s} average test MSE {m['average_test_mse']:.4g}, final {m['test_mse']:.4g}"
+            f"{exp.name:30s} average test MSE {m['average_test_mse']:.4g}, final {m['test_mse']:.4g}"
             + (f", vs truth {m['test_mse_truth']:.4g}" if "test_mse_truth" in m else "")
             + f" ({m['train_seconds']:.1f} s)"
         )
@@ -83,7 +90,7 @@ def run_compare(
     for name, m in baselines.items():
         rows.append(_baseline_row(name, m, reference))
         log(
-            f"{name:24s} final {m['test_mse']:.4g}"
+            f"{name:30s} final {m['test_mse']:.4g}"
             + (f", vs truth {m['test_mse_truth']:.4g}" if "test_mse_truth" in m else "")
         )
     _write_csv(rows, out / "results.csv")
@@ -102,6 +109,7 @@ def _row(exp: Experiment, res: TrainResult) -> dict[str, Any]:
         "experiment": exp.name,
         "arch": exp.config.arch,
         "scaling": exp.config.scaling,
+        "split": exp.config.split,
         "inputs": len(res.data.input_names),
         "outputs": len(res.data.target_names),
         "parameters": m["n_parameters"],
@@ -123,6 +131,7 @@ def _baseline_row(name: str, m: dict[str, Any], like: TrainResult) -> dict[str, 
         "experiment": name,
         "arch": "physics",
         "scaling": False,
+        "split": like.config.split,
         "inputs": 18,
         "outputs": len(like.data.target_names),
         "parameters": 0,
@@ -151,15 +160,15 @@ def _write_csv(rows: list[dict[str, Any]], path: Path) -> None:
 
 def results_markdown(rows: list[dict[str, Any]], base: TrainConfig) -> str:
     lines = [
-        f"| experiment | scaling | inputs | average test MSE ({base.epochs} epochs) "
+        f"| experiment | scaling | inputs | split | average test MSE ({base.epochs} epochs) "
         "| final test MSE | final MSE vs truth |",
-        "|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         if r["arch"] == "physics":
             continue
         lines.append(
-            f"| {r['experiment']} | {'with' if r['scaling'] else 'without'} | {r['inputs']} | "
+            f"| {r['experiment']} | {'with' if r['scaling'] else 'without'} | {r['inputs']} | {r['split']} | "
             f"{r['average_test_mse']:.4g} | {r['final_test_mse']:.4g} | {r['final_test_mse_truth']:.4g} |"
         )
     physics = [r for r in rows if r["arch"] == "physics"]
@@ -177,7 +186,8 @@ def results_markdown(rows: list[dict[str, Any]], base: TrainConfig) -> str:
         lines.append(f"| {r['experiment']} | " + " | ".join(cells) + " |")
     lines += [
         "",
-        f"MSE in standardised torque units (each joint divided by its training std), as the paper; "
+        f"MSE in standardised torque units (each joint divided by its training std), as the paper; the "
+        "episode split holds out whole episodes (a generalisation test the paper's shuffled split is not); "
         f"split {base.split} {1 - base.test_fraction:.0%}:{base.test_fraction:.0%}, {base.epochs} epochs, "
         f"{base.optimizer}, lr {base.lr:g}, batch {base.batch_size}, seed {base.seed}.",
     ]

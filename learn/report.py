@@ -42,7 +42,17 @@ def run_demo(
     )
     t_compare = time.perf_counter() - t1
     print(f"3/3 report -> {report}")
-    best = min(rows, key=lambda r: r["final_test_mse_truth"])
+    best = min((r for r in rows if r["split"] == "sample"), key=lambda r: r["final_test_mse_truth"])
+    by_name = {r["experiment"]: r for r in rows}
+    held_out = by_name.get("cascade-scaled-episode-split")
+    generalisation = (
+        "Holding out whole episodes instead of shuffled samples raises the cascade NN's final MSE vs "
+        f"truth from {by_name['cascade-scaled']['final_test_mse_truth']:.4g} "
+        f"to {held_out['final_test_mse_truth']:.4g}: "
+        "the paper's shuffled split scores interpolation between neighbouring samples of the same moves."
+        if held_out and "cascade-scaled" in by_name
+        else ""
+    )
     text = [
         "# racer5 demo report",
         "",
@@ -60,8 +70,10 @@ def run_demo(
         "## Table 2 of the paper, reproduced",
         "",
         (out / "results.md").read_text(),
-        f"Best against the noise-free truth: **{best['experiment']}** "
+        f"Best against the noise-free truth (shuffled split): **{best['experiment']}** "
         f"(final test MSE vs truth {best['final_test_mse_truth']:.4g}).",
+        "",
+        generalisation,
         "",
         "MSE against the *measured* torque cannot reach zero: the sensor noise is in the targets. "
         "The MSE against the truth is what a dynamics model is for. The physics baselines use "

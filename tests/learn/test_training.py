@@ -231,15 +231,15 @@ def test_compare_writes_the_papers_tables_and_figures(regression_log: Path, tmp_
     rows = json.loads((tmp_path / "results.json").read_text())
     assert [row["experiment"] for row in rows] == [
         "single-raw", "single-scaled", "multiple-raw", "multiple-scaled", "cascade-raw", "cascade-scaled",
-        "single-scaled-no-joint6", "rigid-body-true", "rigid-body-nominal",
+        "single-scaled-no-joint6", "cascade-scaled-episode-split", "rigid-body-true", "rigid-body-nominal",
     ]  # fmt: skip
-    assert rows[6]["inputs"] == 14 and rows[0]["inputs"] == 17
+    assert rows[6]["inputs"] == 14 and rows[0]["inputs"] == 17 and rows[7]["split"] == "episode"
     # the exact rigid-body model beats the 10%-off nominal one on joint 2 (gravity-dominated)
-    assert rows[7]["rmse_truth_nm_tau2"] < rows[8]["rmse_truth_nm_tau2"]
+    assert rows[8]["rmse_truth_nm_tau2"] < rows[9]["rmse_truth_nm_tau2"]
     assert "Physics baselines" in (tmp_path / "results.md").read_text()
     for name in ("results.md", "results.csv", "actual_vs_predicted.png", "mse_per_epoch.png", "error_vs_speed.png"):
         assert (tmp_path / name).stat().st_size > 100, name
-    for row in rows[:7]:
+    for row in rows[:8]:
         assert TorquePredictor.load(tmp_path / "models" / row["experiment"]).arch == row["arch"]
 
 
