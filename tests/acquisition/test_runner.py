@@ -236,3 +236,22 @@ def test_mcap_export_reads_back(tmp_path: Path, smoke_log: Path) -> None:
     np.testing.assert_allclose(first["/racer5/measured"]["position"], log["q"][0])
     assert json.loads(metadata["racer5"]["config"]) == log.config
     assert summary.statistics.message_count == 4 * len(range(0, len(log), 10))
+
+
+def test_resume_refuses_parts_of_another_configuration(tmp_path: Path) -> None:
+    out = tmp_path / "x.h5"
+    parts = tmp_path / "x.h5.parts"
+    parts.mkdir()
+    (parts / "sweep.json").write_text(json.dumps({"sweep_id": "0000000000000000", "config": {}}))
+    r = racer5("sweep", "--preset", "smoke", "--out", str(out), "--quiet", "--resume")
+    assert r.returncode == 2 and "another configuration" in r.stderr and not out.exists()
+    (parts / "sweep.json").write_text("not json")
+    r = racer5("sweep", "--preset", "smoke", "--out", str(out), "--quiet", "--resume")
+    assert r.returncode == 2 and "not a racer5 sweep in progress" in r.stderr
+
+
+def test_resume_with_nothing_to_resume_runs_the_sweep(tmp_path: Path, smoke_log: Path) -> None:
+    out = tmp_path / "fresh.h5"
+    r = racer5("sweep", "--preset", "smoke", "--out", str(out), "--quiet", "--resume")
+    assert r.returncode == 0, r.stderr
+    assert_same_log(out, smoke_log)
