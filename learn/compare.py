@@ -105,33 +105,25 @@ def run_compare(
 
 def _row(exp: Experiment, res: TrainResult) -> dict[str, Any]:
     m = res.metrics
-    row: dict[str, Any] = {
-        "experiment": exp.name,
-        "arch": exp.config.arch,
-        "scaling": exp.config.scaling,
-        "split": exp.config.split,
-        "inputs": len(res.data.input_names),
-        "outputs": len(res.data.target_names),
-        "parameters": m["n_parameters"],
-        "average_test_mse": m["average_test_mse"],
-        "final_test_mse": m["test_mse"],
-        "final_test_mse_truth": m.get("test_mse_truth", math.nan),
-        "train_seconds": m["train_seconds"],
-    }
-    for name in res.data.target_names:
-        row[f"rmse_nm_{name}"] = m["rmse_nm"][name]
-        if "rmse_truth_nm" in m:
-            row[f"rmse_truth_nm_{name}"] = m["rmse_truth_nm"][name]
-            row[f"nmse_truth_{name}"] = m["nmse_truth"][name]
+    row = _metrics_row(exp.name, exp.config.arch, exp.config.scaling, exp.config.split, res, m)
+    row["inputs"], row["parameters"] = len(res.data.input_names), m["n_parameters"]
+    row["average_test_mse"], row["train_seconds"] = m["average_test_mse"], m["train_seconds"]
     return row
 
 
 def _baseline_row(name: str, m: dict[str, Any], like: TrainResult) -> dict[str, Any]:
+    """A physics baseline, in the row format of the experiments it is compared with."""
+    return _metrics_row(name, "physics", False, like.config.split, like, m)
+
+
+def _metrics_row(
+    name: str, arch: str, scaling: bool, split: str, like: TrainResult, m: dict[str, Any]
+) -> dict[str, Any]:
     row: dict[str, Any] = {
         "experiment": name,
-        "arch": "physics",
-        "scaling": False,
-        "split": like.config.split,
+        "arch": arch,
+        "scaling": scaling,
+        "split": split,
         "inputs": 18,
         "outputs": len(like.data.target_names),
         "parameters": 0,
