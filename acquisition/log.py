@@ -13,7 +13,6 @@ from __future__ import annotations
 import datetime as dt
 import hashlib
 import json
-import os
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +23,7 @@ import mujoco
 import numpy as np
 
 import racer5
+from acquisition.files import atomic_output
 from sim.config import JOINT_NAMES
 
 SCHEMA_VERSION = 1
@@ -103,22 +103,17 @@ def write_log(
     A column may be a function returning the array, called when that dataset is written, so a
     large log is assembled one dataset at a time (then pass ``n_samples``).
     """
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    try:
-        with h5py.File(tmp, "w") as f:
-            for k, v in attrs.items():
-                f.attrs[k] = v
-            f.attrs["created"] = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
-            time = columns["time"]
-            f.attrs["n_samples"] = n_samples if n_samples is not None else len(time() if callable(time) else time)
-            f.attrs["n_episodes"] = len(episodes["index"])
-            for name, data in columns.items():
-                _dataset(f, name, data() if callable(data) else data, compress)
-            for name, data in episodes.items():
-                f.create_dataset(f"episodes/{name}", data=data)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with atomic_output(path) as tmp, h5py.File(tmp, "w") as f:
+        for k, v in attrs.items():
+            f.attrs[k] = v
+        f.attrs["created"] = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
+        time = columns["time"]
+        f.attrs["n_samples"] = n_samples if n_samples is not None else len(time() if callable(time) else time)
+        f.attrs["n_episodes"] = len(episodes["index"])
+        for name, data in columns.items():
+            _dataset(f, name, data() if callable(data) else data, compress)
+        for name, data in episodes.items():
+            f.create_dataset(f"episodes/{name}", data=data)
 
 
 def _dataset(f: h5py.File, name: str, data: np.ndarray, compress: bool) -> None:

@@ -17,7 +17,6 @@ attachment ``racer5.xml``.
 from __future__ import annotations
 
 import json
-import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -26,6 +25,7 @@ import numpy as np
 from mcap.writer import Writer
 from tqdm import tqdm
 
+from acquisition.files import atomic_output
 from acquisition.log import read_log
 from sim.simulate import TRUTH_PARTS
 
@@ -41,7 +41,6 @@ def export_mcap(log_path: str | Path, out: str | Path, stride: int = 1) -> int:
     """Write ``out`` (atomically) from the log; returns the number of messages written."""
     log = read_log(log_path)
     out = Path(out)
-    tmp = out.with_name(f"{out.name}.tmp-{os.getpid()}")
     names = json.loads(log.attrs["joint_names"])
     t_ns = np.round(log["time"] * 1e9).astype(np.int64)
     topics = {
@@ -60,43 +59,39 @@ def export_mcap(log_path: str | Path, out: str | Path, stride: int = 1) -> int:
         },
     }
     count = 0
-    try:
-        with open(tmp, "wb") as fh:
-            writer = Writer(fh)
-            writer.start(profile="", library="racer5")
-            channels = {}
-            for topic, fields in topics.items():
-                properties = {"joint_names": _NAMES, **{f: _ARRAY for f in fields}}
-                sid = writer.register_schema(topic.rsplit("/", 1)[-1], "jsonschema", _schema(topic, properties))
-                channels[topic] = writer.register_channel(topic, "json", sid)
-            label_fields = ["episode", "segment", "moving_joint", "speed_level"]
-            integer = {"type": "integer"}
-            sid = writer.register_schema("labels", "jsonschema", _schema("labels", {f: integer for f in label_fields}))
-            labels_channel = writer.register_channel("/racer5/labels", "json", sid)
-            arrays: dict[str, dict[str, np.ndarray]] = {
-                t: {f: log[c] for f, c in fields.items()} for t, fields in topics.items()
-            }
-            labels = {f: log[f] for f in label_fields}
-            rows = range(0, len(t_ns), stride)
-            bar = tqdm(rows, unit="sample", unit_scale=True, desc="export", disable=not sys.stderr.isatty())
-            for i in bar:
-                ts = int(t_ns[i])
-                for topic, columns in arrays.items():
-                    msg = {"joint_names": names, **{f: a[i].tolist() for f, a in columns.items()}}
-                    writer.add_message(channels[topic], ts, json.dumps(msg, separators=(",", ":")).encode(), ts, i)
-                    count += 1
-                lab = {f: int(a[i]) for f, a in labels.items()}
-                writer.add_message(labels_channel, ts, json.dumps(lab).encode(), ts, i)
+    with atomic_output(out) as tmp, open(tmp, "wb") as fh:
+        writer = Writer(fh)
+        writer.start(profile="", library="racer5")
+        channels = {}
+        for topic, fields in topics.items():
+            properties = {"joint_names": _NAMES, **{f: _ARRAY for f in fields}}
+            sid = writer.register_schema(topic.rsplit("/", 1)[-1], "jsonschema", _schema(topic, properties))
+            channels[topic] = writer.register_channel(topic, "json", sid)
+        label_fields = ["episode", "segment", "moving_joint", "speed_level"]
+        integer = {"type": "integer"}
+        sid = writer.register_schema("labels", "jsonschema", _schema("labels", {f: integer for f in label_fields}))
+        labels_channel = writer.register_channel("/racer5/labels", "json", sid)
+        arrays: dict[str, dict[str, np.ndarray]] = {
+            t: {f: log[c] for f, c in fields.items()} for t, fields in topics.items()
+        }
+        labels = {f: log[f] for f in label_fields}
+        rows = range(0, len(t_ns), stride)
+        bar = tqdm(rows, unit="sample", unit_scale=True, desc="export", disable=not sys.stderr.isatty())
+        for i in bar:
+            ts = int(t_ns[i])
+            for topic, columns in arrays.items():
+                msg = {"joint_names": names, **{f: a[i].tolist() for f, a in columns.items()}}
+                writer.add_message(channels[topic], ts, json.dumps(msg, separators=(",", ":")).encode(), ts, i)
                 count += 1
-            meta: dict[str, str] = {
-                k: str(log.attrs[k])
-                for k in ("config", "seed", "sweep_id", "racer5_version", "mujoco_version", "schema_version")
-                if k in log.attrs
-            }
-            writer.add_metadata("racer5", meta)
-            writer.add_attachment(0, 0, "racer5.xml", "application/xml", log.attrs["mjcf"].encode())
-            writer.finish()
-        os.replace(tmp, out)
-    finally:
-        tmp.unlink(missing_ok=True)
+            lab = {f: int(a[i]) for f, a in labels.items()}
+            writer.add_message(labels_channel, ts, json.dumps(lab).encode(), ts, i)
+            count += 1
+        meta: dict[str, str] = {
+            k: str(log.attrs[k])
+            for k in ("config", "seed", "sweep_id", "racer5_version", "mujoco_version", "schema_version")
+            if k in log.attrs
+        }
+        writer.add_metadata("racer5", meta)
+        writer.add_attachment(0, 0, "racer5.xml", "application/xml", log.attrs["mjcf"].encode())
+        writer.finish()
     return count

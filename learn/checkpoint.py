@@ -11,7 +11,6 @@ history; ``DIR/metrics.json`` repeats the metrics for people and scripts.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +19,7 @@ import torch
 from sklearn.preprocessing import StandardScaler
 
 import racer5
+from acquisition.files import atomic_output
 from learn.data import Scalers
 from learn.errors import LearnError
 from learn.train import TrainResult, config_dict
@@ -50,20 +50,13 @@ def save_checkpoint(result: TrainResult, out: str | Path) -> Path:
         "history": result.history,
         "data": result.data.sources,
     }
-    _atomic(out / "model.pt", lambda p: torch.save(payload, p))
-    _atomic(out / "metrics.json", lambda p: p.write_text(json.dumps(
-        {"arch": result.config.arch, "metrics": result.metrics, "history": result.history,
-         "train_config": config_dict(result.config)}, indent=2)))  # fmt: skip
+    with atomic_output(out / "model.pt") as tmp:
+        torch.save(payload, tmp)
+    summary = {"arch": result.config.arch, "metrics": result.metrics, "history": result.history,
+               "train_config": config_dict(result.config)}  # fmt: skip
+    with atomic_output(out / "metrics.json") as tmp:
+        tmp.write_text(json.dumps(summary, indent=2))
     return out
-
-
-def _atomic(path: Path, write: Any) -> None:
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 class TorquePredictor:

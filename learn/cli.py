@@ -164,6 +164,7 @@ def summary_lines(arch: str, m: dict[str, Any], out: Path) -> str:
 def cmd_predict(args: argparse.Namespace) -> int:
     import h5py
 
+    from acquisition.files import atomic_output
     from acquisition.log import LogError, read_log
     from learn.checkpoint import TorquePredictor
     from learn.train import error_metrics
@@ -186,18 +187,13 @@ def cmd_predict(args: argparse.Namespace) -> int:
     scale = np.array(predictor.payload["eval_scale"])
     metrics = error_metrics(pred, y, y_truth, scale, speed, predictor.target_names)
     if args.out:
-        tmp = args.out.with_name(f"{args.out.name}.tmp-{os.getpid()}")
-        try:
-            with h5py.File(tmp, "w") as f:
-                f["tau_pred"] = pred
-                f["time"] = cat("time")
-                f["episode"] = cat("episode")
-                f.attrs["target_names"] = json.dumps(predictor.target_names)
-                f.attrs["model"] = str(args.model)
-                f.attrs["metrics"] = json.dumps(metrics)
-            os.replace(tmp, args.out)
-        finally:
-            tmp.unlink(missing_ok=True)
+        with atomic_output(args.out) as tmp, h5py.File(tmp, "w") as f:
+            f["tau_pred"] = pred
+            f["time"] = cat("time")
+            f["episode"] = cat("episode")
+            f.attrs["target_names"] = json.dumps(predictor.target_names)
+            f.attrs["model"] = str(args.model)
+            f.attrs["metrics"] = json.dumps(metrics)
     if args.json:
         print(json.dumps({"samples": len(pred), "out": str(args.out) if args.out else None, **metrics}))
     else:

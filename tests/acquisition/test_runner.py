@@ -255,3 +255,16 @@ def test_resume_with_nothing_to_resume_runs_the_sweep(tmp_path: Path, smoke_log:
     r = racer5("sweep", "--preset", "smoke", "--out", str(out), "--quiet", "--resume")
     assert r.returncode == 0, r.stderr
     assert_same_log(out, smoke_log)
+
+
+def test_atomic_output_leaves_nothing_when_the_writer_fails(tmp_path: Path) -> None:
+    from acquisition.files import atomic_output
+
+    target = tmp_path / "out.bin"
+    with pytest.raises(RuntimeError), atomic_output(target) as tmp:
+        tmp.write_bytes(b"half")
+        raise RuntimeError("killed mid-write")
+    assert list(tmp_path.iterdir()) == []
+    with atomic_output(target) as tmp:
+        tmp.write_bytes(b"whole")
+    assert target.read_bytes() == b"whole" and list(tmp_path.iterdir()) == [target]
