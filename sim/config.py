@@ -34,16 +34,6 @@ class ConfigError(ValueError):
     """A configuration value a user wrote is invalid. The message is one line."""
 
 
-def joint_vector(value: float | Sequence[float]) -> JointVector:
-    """A per-joint tuple from one number or six."""
-    if isinstance(value, (int, float)):
-        return (float(value),) * NJ  # type: ignore[return-value]
-    out = tuple(float(v) for v in value)
-    if len(out) != NJ:
-        raise ConfigError(f"expected {NJ} per-joint values, got {len(out)}")
-    return out  # type: ignore[return-value]
-
-
 def check_joint_range(
     path: str,
     values: Sequence[float] | np.ndarray,

@@ -15,6 +15,7 @@ A ``scaled`` copy with wrong masses is the controller's *nominal* model.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import NamedTuple
 
@@ -111,9 +112,8 @@ class RigidBodyModel:
     def torques(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> RigidBodyTorques:
         """Inertial, Coriolis/centrifugal and gravity torques for (N, nv) arrays."""
         q, qd, qdd = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (q, qd, qdd))
-        if len(q) > _CHUNK:  # bounded temporaries stay in cache
-            chunks = [self.torques(*(a[i : i + _CHUNK] for a in (q, qd, qdd))) for i in range(0, len(q), _CHUNK)]
-            return RigidBodyTorques(*(np.concatenate(p) for p in zip(*chunks, strict=True)))
+        if len(q) > _CHUNK:
+            return RigidBodyTorques(*_in_chunks(self.torques, q, qd, qdd))
         kin = self._kinematics(q)
         inertial = self._rnea(kin, None, qdd, None) + self.armature * qdd
         coriolis = self._rnea(kin, qd, None, None)
@@ -128,8 +128,8 @@ class RigidBodyModel:
         """
         q, qd = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (q, qd))
         if len(q) > _CHUNK:
-            parts = [self.bias(q[i : i + _CHUNK], qd[i : i + _CHUNK]) for i in range(0, len(q), _CHUNK)]
-            return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+            coriolis, gravity = _in_chunks(self.bias, q, qd)
+            return coriolis, gravity
         kin = self._kinematics(q)
         gravity = self._rnea(kin, None, None, self.gravity)
         return self._rnea(kin, qd, None, self.gravity) - gravity, gravity
@@ -138,9 +138,7 @@ class RigidBodyModel:
         """Total rigid-body torque M(q) qdd + c(q, qd) + g(q), (N, nv)."""
         q, qd, qdd = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (q, qd, qdd))
         if len(q) > _CHUNK:
-            return np.concatenate(
-                [self.inverse(*(a[i : i + _CHUNK] for a in (q, qd, qdd))) for i in range(0, len(q), _CHUNK)]
-            )
+            return np.concatenate([self.inverse(*(a[i : i + _CHUNK] for a in (q, qd, qdd))) for i in _starts(q)])
         kin = self._kinematics(q)
         return self._rnea(kin, qd, qdd, self.gravity) + self.armature * qdd
 
@@ -233,6 +231,16 @@ def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     out[..., 1] = u[..., 2] * v[..., 0] - u[..., 0] * v[..., 2]
     out[..., 2] = u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
     return out
+
+
+def _starts(q: np.ndarray) -> range:
+    return range(0, len(q), _CHUNK)
+
+
+def _in_chunks(fn: Callable[..., tuple[np.ndarray, ...]], *arrays: np.ndarray) -> list[np.ndarray]:
+    """Apply ``fn`` to row chunks of ``arrays`` (bounded temporaries stay in cache); join each output."""
+    parts = [fn(*(a[i : i + _CHUNK] for a in arrays)) for i in _starts(arrays[0])]
+    return [np.concatenate(p) for p in zip(*parts, strict=True)]
 
 
 def _compose(r: np.ndarray, m: np.ndarray) -> np.ndarray:

@@ -30,7 +30,7 @@ from mujoco import rollout
 from sim.config import JOINT_NAMES, ConfigError, check_joint_range, check_range
 from sim.dynamics import RigidBodyModel
 from sim.effects import Effects, EffectsConfig
-from sim.robot import SimulationDiverged, joint_limits, load_model
+from sim.robot import SimulationDiverged, check_finite, joint_limits, load_model
 from sim.sensors import Sensors
 
 TRUTH_PARTS = (
@@ -187,7 +187,7 @@ class Simulator:
         parts = self.rigid.torques(ref.q, ref.qd, ref.qdd)
         friction = self.effects.friction(ref.qd)
         needed = parts.total + friction
-        command = self.effects.deadzone_inverse(needed) if self.effects_config.deadzone.enabled else needed
+        command = self.effects.deadzone_inverse(needed)  # the identity when the deadzone is off
         tau = self.effects.saturate(command)
         truth = {
             "truth/q": ref.q.copy(),
@@ -347,8 +347,7 @@ class Simulator:
         self, q_log: np.ndarray, q_ref: np.ndarray, state: np.ndarray, active: np.ndarray, k0: int, k1: int, dt: float
     ) -> None:
         """Raise SimulationDiverged on a non-finite state or a tracking error beyond the bound."""
-        if not np.all(np.isfinite(state)):
-            raise SimulationDiverged(f"simulation diverged before t={k1 * dt:.3f} s: non-finite state")
+        check_finite(state, time=k1 * dt)
         valid = np.arange(q_log.shape[1])[None, :] < active[k0:k1, None]
         err = np.where(valid[..., None], np.abs(q_ref[k0:k1] - q_log[k0:k1]), 0.0)
         tol = self.controller.max_tracking_error
