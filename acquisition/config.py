@@ -20,7 +20,7 @@ import numpy as np
 from acquisition.profiles import PROFILES
 from sim.config import JOINT_NAMES, ConfigError, check_range, from_mapping, to_mapping
 from sim.effects import EffectsConfig
-from sim.robot import MAX_PAYLOAD_KG, joint_limits, load_model
+from sim.robot import DEFAULT_JOINT_GROUPS, MAX_PAYLOAD_KG, joint_limits, load_model
 from sim.simulate import ControllerConfig
 
 MODES = ("closed-loop", "ideal")
@@ -98,7 +98,7 @@ class SweepConfig:
     acceleration_fraction: float = 0.5  # fraction of each joint's max acceleration
     profile: str = "quintic"
     dwell: float = 0.1  # s at rest after every move
-    joint_groups: tuple[tuple[int, ...], ...] = ((1,), (2, 3), (4, 5, 6))  # 1-based joint numbers
+    joint_groups: tuple[tuple[int, ...], ...] = tuple(tuple(j + 1 for j in g) for g in DEFAULT_JOINT_GROUPS)  # 1-based
     configurations: int = 5  # configurations of the previous group at which groups 3.. are swept
     batch_size: int = 16  # episodes simulated in lock-step (about 2 kB of memory per sample in a batch)
     grid: GridConfig = field(default_factory=GridConfig)

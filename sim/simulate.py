@@ -28,7 +28,7 @@ import numpy as np
 from mujoco import rollout
 
 from sim.config import JOINT_NAMES, ConfigError, check_joint_range, check_range
-from sim.dynamics import RigidBodyModel
+from sim.dynamics import RigidBodyModel, RigidBodyTorques
 from sim.effects import Effects, EffectsConfig
 from sim.robot import SimulationDiverged, check_finite, joint_limits, load_model
 from sim.sensors import Sensors
@@ -189,19 +189,10 @@ class Simulator:
         needed = parts.total + friction
         command = self.effects.deadzone_inverse(needed)  # the identity when the deadzone is off
         tau = self.effects.saturate(command)
-        truth = {
-            "truth/q": ref.q.copy(),
-            "truth/qd": ref.qd.copy(),
-            "truth/qdd": ref.qdd.copy(),
-            "truth/tau": tau,
-            "truth/tau_inertial": parts.inertial,
-            "truth/tau_coriolis": parts.coriolis,
-            "truth/tau_gravity": parts.gravity,
-            "truth/tau_friction": friction,
-            "truth/tau_deadzone": command - needed,
-            "truth/tau_saturation": tau - command,
-            "truth/saturated": tau != command,
-        }
+        truth = _truth(
+            ref.q.copy(), ref.qd.copy(), ref.qdd.copy(), tau, parts, friction,
+            deadzone=command - needed, saturation=tau - command, saturated=tau != command,
+        )  # fmt: skip
         measured = self.sensors.measure(rng, ref.q, ref.qd, ref.qdd, tau)
         return self._record(len(ref), measured, truth, ref)
 
@@ -320,19 +311,11 @@ class Simulator:
         for i, (r, g) in enumerate(zip(refs, rngs, strict=True)):
             m, sl = len(r), slice(bounds[i], bounds[i + 1])
             u, tf, delivered = u_all[sl], tf_all[sl], dl_all[sl]
-            truth = {
-                "truth/q": q_all[sl],
-                "truth/qd": qd_all[sl],
-                "truth/qdd": qdd_all[sl],
-                "truth/tau": u,
-                "truth/tau_inertial": inertial_all[sl],
-                "truth/tau_coriolis": coriolis_all[sl],
-                "truth/tau_gravity": gravity_all[sl],
-                "truth/tau_friction": tf,
-                "truth/tau_deadzone": u - delivered,
-                "truth/tau_saturation": np.zeros_like(u),
-                "truth/saturated": np.abs(u) >= eff.torque_limit,
-            }
+            parts = RigidBodyTorques(inertial_all[sl], coriolis_all[sl], gravity_all[sl])
+            truth = _truth(
+                q_all[sl], qd_all[sl], qdd_all[sl], u, parts, tf,
+                deadzone=u - delivered, saturation=np.zeros_like(u), saturated=np.abs(u) >= eff.torque_limit,
+            )  # fmt: skip
             qd_meas = vf_all[sl]
             measured = {
                 "q": qm_all[sl],
@@ -367,6 +350,34 @@ class Simulator:
 
 
 _CONTROL_SPEC = mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_QFRC_APPLIED
+
+
+def _truth(
+    q: np.ndarray,
+    qd: np.ndarray,
+    qdd: np.ndarray,
+    tau: np.ndarray,
+    parts: RigidBodyTorques,
+    friction: np.ndarray,
+    *,
+    deadzone: np.ndarray,
+    saturation: np.ndarray,
+    saturated: np.ndarray,
+) -> dict[str, np.ndarray]:
+    """The truth channels of a record, the same for both data makers (see TRUTH_PARTS)."""
+    return {
+        "truth/q": q,
+        "truth/qd": qd,
+        "truth/qdd": qdd,
+        "truth/tau": tau,
+        "truth/tau_inertial": parts.inertial,
+        "truth/tau_coriolis": parts.coriolis,
+        "truth/tau_gravity": parts.gravity,
+        "truth/tau_friction": friction,
+        "truth/tau_deadzone": deadzone,
+        "truth/tau_saturation": saturation,
+        "truth/saturated": saturated,
+    }
 
 
 def _concat(refs: Sequence[Reference]) -> Reference:
