@@ -65,3 +65,22 @@ def synthetic_log(tmp_path: Path):
         return path
 
     return make
+
+
+@pytest.fixture(scope="session")
+def racer5_exe() -> Path:
+    """The installed console script (beside this interpreter)."""
+    import sys
+
+    return Path(sys.executable).with_name("racer5")
+
+
+@pytest.fixture(scope="session")
+def racer5(racer5_exe: Path):
+    """Run ``racer5 ARGS...`` as a user would; returns the CompletedProcess (text output)."""
+    import subprocess
+
+    def run(*args: str, **kw) -> subprocess.CompletedProcess:
+        return subprocess.run([str(racer5_exe), *args], capture_output=True, text=True, **kw)
+
+    return run

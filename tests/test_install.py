@@ -21,13 +21,7 @@ def test_the_model_ships_with_the_package() -> None:
     assert asset_path("racer5.xml").exists() and asset_path("scene.xml").exists()
 
 
-def test_console_script_lists_every_command() -> None:
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    out = subprocess.run(
-        [str(Path(sys.executable).with_name("racer5")), "--help"], capture_output=True, text=True, check=True
-    ).stdout
+def test_console_script_lists_every_command(racer5) -> None:
+    out = racer5("--help", check=True).stdout
     for command in ("sweep", "info", "export-mcap", "train", "predict", "compare", "demo"):
         assert command in out

@@ -6,7 +6,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -29,11 +28,6 @@ initial = -60.0
 final = 60.0
 step = 60.0
 """
-
-
-def racer5(*args: str, **kw) -> subprocess.CompletedProcess:
-    exe = Path(sys.executable).with_name("racer5")
-    return subprocess.run([str(exe), *args], capture_output=True, text=True, **kw)
 
 
 def assert_same_log(a: Path, b: Path) -> None:
@@ -83,13 +77,12 @@ def test_log_carries_provenance_and_is_compressed(smoke_log: Path) -> None:
         assert f["truth/tau"].dtype == np.float64 and f["episode"].dtype == np.int32
 
 
-def test_kill_then_resume_gives_the_uninterrupted_file(tmp_path: Path) -> None:
+def test_kill_then_resume_gives_the_uninterrupted_file(tmp_path: Path, racer5, racer5_exe: Path) -> None:
     cfg = tmp_path / "resume.toml"
     cfg.write_text(RESUME_TOML)
     out = tmp_path / "killed.h5"
     parts = tmp_path / "killed.h5.parts"
-    exe = Path(sys.executable).with_name("racer5")
-    proc = subprocess.Popen([str(exe), "sweep", "--config", str(cfg), "--out", str(out), "--quiet"])
+    proc = subprocess.Popen([str(racer5_exe), "sweep", "--config", str(cfg), "--out", str(out), "--quiet"])
     deadline = time.monotonic() + 60
     while not list(parts.glob("batch_*.h5")) and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.005)
@@ -111,7 +104,7 @@ def test_kill_then_resume_gives_the_uninterrupted_file(tmp_path: Path) -> None:
     assert_same_log(out, clean)
 
 
-def test_existing_output_needs_force(tmp_path: Path) -> None:
+def test_existing_output_needs_force(tmp_path: Path, racer5) -> None:
     out = tmp_path / "x.h5"
     out.write_bytes(b"precious")
     r = racer5("sweep", "--preset", "smoke", "--out", str(out), "--quiet")
@@ -149,7 +142,7 @@ BAD_CONFIGS = {
 
 
 @pytest.mark.parametrize("case", list(BAD_CONFIGS), ids=list(BAD_CONFIGS))
-def test_bad_config_gets_one_line_error_and_no_output(tmp_path: Path, case: str) -> None:
+def test_bad_config_gets_one_line_error_and_no_output(tmp_path: Path, case: str, racer5) -> None:
     text, message = BAD_CONFIGS[case]
     cfg = tmp_path / "bad.toml"
     cfg.write_text(text)
@@ -162,7 +155,7 @@ def test_bad_config_gets_one_line_error_and_no_output(tmp_path: Path, case: str)
     assert list(tmp_path.iterdir()) == [cfg]
 
 
-def test_info_prints_summary_and_json(smoke_log: Path) -> None:
+def test_info_prints_summary_and_json(smoke_log: Path, racer5) -> None:
     r = racer5("info", str(smoke_log), "--json")
     assert r.returncode == 0, r.stderr
     info = json.loads(r.stdout)
@@ -183,7 +176,7 @@ def _copy_with(src: Path, dst: Path, edit) -> Path:
 
 
 @pytest.mark.parametrize("kind", ["truncated", "foreign", "wrong-version", "missing-dataset"])
-def test_info_rejects_bad_files_with_one_line(tmp_path: Path, smoke_log: Path, kind: str) -> None:
+def test_info_rejects_bad_files_with_one_line(tmp_path: Path, smoke_log: Path, kind: str, racer5) -> None:
     bad = tmp_path / f"{kind}.h5"
     if kind == "truncated":
         data = smoke_log.read_bytes()
@@ -216,7 +209,7 @@ def test_directory_of_shards_reads_as_one_log(tmp_path: Path, smoke_log: Path) -
         read_log(tmp_path)
 
 
-def test_mcap_export_reads_back(tmp_path: Path, smoke_log: Path) -> None:
+def test_mcap_export_reads_back(tmp_path: Path, smoke_log: Path, racer5) -> None:
     out = tmp_path / "smoke.mcap"
     r = racer5("export-mcap", str(smoke_log), str(out), "--stride", "10")
     assert r.returncode == 0, r.stderr
@@ -238,7 +231,7 @@ def test_mcap_export_reads_back(tmp_path: Path, smoke_log: Path) -> None:
     assert summary.statistics.message_count == 4 * len(range(0, len(log), 10))
 
 
-def test_resume_refuses_parts_of_another_configuration(tmp_path: Path) -> None:
+def test_resume_refuses_parts_of_another_configuration(tmp_path: Path, racer5) -> None:
     out = tmp_path / "x.h5"
     parts = tmp_path / "x.h5.parts"
     parts.mkdir()
@@ -250,7 +243,7 @@ def test_resume_refuses_parts_of_another_configuration(tmp_path: Path) -> None:
     assert r.returncode == 2 and "not a racer5 sweep in progress" in r.stderr
 
 
-def test_resume_with_nothing_to_resume_runs_the_sweep(tmp_path: Path, smoke_log: Path) -> None:
+def test_resume_with_nothing_to_resume_runs_the_sweep(tmp_path: Path, smoke_log: Path, racer5) -> None:
     out = tmp_path / "fresh.h5"
     r = racer5("sweep", "--preset", "smoke", "--out", str(out), "--quiet", "--resume")
     assert r.returncode == 0, r.stderr

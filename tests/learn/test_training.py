@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -162,10 +160,6 @@ def test_regression_on_simulated_truth(regression_log: Path, arch: str) -> None:
 # ---- bad input through the command line --------------------------------------------------------
 
 
-def racer5(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([str(Path(sys.executable).with_name("racer5")), *args], capture_output=True, text=True)
-
-
 def _nan(columns, attrs):
     columns["qd"][5, 2] = np.nan
 
@@ -192,7 +186,7 @@ def _missing(columns, attrs):
     ],
     ids=["nan", "schema-version", "joint-count", "missing-dataset"],
 )
-def test_bad_logs_give_one_line_errors(synthetic_log, tmp_path: Path, edit, message: str) -> None:
+def test_bad_logs_give_one_line_errors(synthetic_log, tmp_path: Path, edit, message: str, racer5) -> None:
     log = synthetic_log(edit=edit)
     r = racer5("train", "--data", str(log), "--epochs", "1", "--out", str(tmp_path / "m"))
     assert r.returncode == 2, r.stderr
@@ -201,12 +195,12 @@ def test_bad_logs_give_one_line_errors(synthetic_log, tmp_path: Path, edit, mess
     assert not (tmp_path / "m").exists()
 
 
-def test_unknown_architecture_is_a_one_line_error(synthetic_log, tmp_path: Path) -> None:
+def test_unknown_architecture_is_a_one_line_error(synthetic_log, tmp_path: Path, racer5) -> None:
     r = racer5("train", "--data", str(synthetic_log()), "--arch", "transformer", "--out", str(tmp_path / "m"))
     assert r.returncode == 2 and "--arch: 'transformer' is not one of single, multiple, cascade" in r.stderr
 
 
-def test_train_and_predict_from_the_command_line(smoke_log: Path, tmp_path: Path) -> None:
+def test_train_and_predict_from_the_command_line(smoke_log: Path, tmp_path: Path, racer5) -> None:
     out = tmp_path / "cascade"
     r = racer5("train", "--data", str(smoke_log), "--arch", "cascade", "--epochs", "2", "--out", str(out), "--json")
     assert r.returncode == 0, r.stderr
@@ -225,7 +219,7 @@ def test_train_and_predict_from_the_command_line(smoke_log: Path, tmp_path: Path
 
 
 @pytest.mark.slow
-def test_compare_writes_the_papers_tables_and_figures(regression_log: Path, tmp_path: Path) -> None:
+def test_compare_writes_the_papers_tables_and_figures(regression_log: Path, tmp_path: Path, racer5) -> None:
     r = racer5("compare", "--data", str(regression_log), "--out", str(tmp_path), "--epochs", "2")
     assert r.returncode == 0, r.stderr
     rows = json.loads((tmp_path / "results.json").read_text())
@@ -244,7 +238,7 @@ def test_compare_writes_the_papers_tables_and_figures(regression_log: Path, tmp_
 
 
 @pytest.mark.slow
-def test_demo_runs_end_to_end(tmp_path: Path) -> None:
+def test_demo_runs_end_to_end(tmp_path: Path, racer5) -> None:
     r = racer5("demo", "--preset", "smoke", "--epochs", "1", "--out", str(tmp_path / "demo"), "--workers", "1")
     assert r.returncode == 0, r.stderr
     report = (tmp_path / "demo" / "report.md").read_text()

@@ -6,7 +6,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -22,10 +21,6 @@ from learn.train import TrainConfig
 from learn.tune import SearchSpace, TuneConfig, run_tune
 
 FAST = TrainConfig(epochs=2)
-
-
-def racer5(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([str(Path(sys.executable).with_name("racer5")), *args], capture_output=True, text=True)
 
 
 def journal_study(out: Path, name: str) -> optuna.Study:
@@ -54,7 +49,7 @@ def assert_landed_once(study: optuna.Study, wanted: int) -> None:
     assert not [t for t in trials if t.state == TrialState.RUNNING]
 
 
-def test_two_workers_on_one_journal_study(regression_log: Path, tmp_path: Path) -> None:
+def test_two_workers_on_one_journal_study(regression_log: Path, tmp_path: Path, racer5) -> None:
     r = racer5("tune", "--data", str(regression_log), "--trials", "6", "--epochs", "2", "--workers", "2",
                "--out", str(tmp_path), "--json")  # fmt: skip
     assert r.returncode == 0, r.stderr
@@ -65,7 +60,7 @@ def test_two_workers_on_one_journal_study(regression_log: Path, tmp_path: Path) 
 
 
 @pytest.mark.skipif("RACER5_TEST_POSTGRES" not in os.environ, reason="no PostgreSQL server (CI starts one)")
-def test_two_workers_on_one_postgresql_study(regression_log: Path, tmp_path: Path) -> None:
+def test_two_workers_on_one_postgresql_study(regression_log: Path, tmp_path: Path, racer5) -> None:
     url = os.environ["RACER5_TEST_POSTGRES"]
     name = f"ci-{os.getpid()}-{time.time_ns()}"
     r = racer5("tune", "--data", str(regression_log), "--trials", "6", "--epochs", "2", "--workers", "2",
@@ -74,10 +69,10 @@ def test_two_workers_on_one_postgresql_study(regression_log: Path, tmp_path: Pat
     assert_landed_once(optuna.load_study(study_name=name, storage=url), 6)
 
 
-def test_killed_study_resumes_with_the_same_command(regression_log: Path, tmp_path: Path) -> None:
+def test_killed_study_resumes_with_the_same_command(regression_log: Path, tmp_path: Path, racer5, racer5_exe) -> None:
     args = ["tune", "--data", str(regression_log), "--trials", "5", "--epochs", "6", "--pruner", "none",
             "--out", str(tmp_path), "--json"]  # fmt: skip
-    proc = subprocess.Popen([str(Path(sys.executable).with_name("racer5")), *args], stdout=subprocess.DEVNULL)
+    proc = subprocess.Popen([str(racer5_exe), *args], stdout=subprocess.DEVNULL)
     journal = tmp_path / "study.journal"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
@@ -113,7 +108,7 @@ def test_diverging_trials_are_pruned_and_the_study_goes_on(regression_log: Path,
     assert result.counts["complete"] >= 1 and result.counts["complete"] + result.counts["pruned"] == 8
 
 
-def test_objective_test_says_the_score_is_optimistic(regression_log: Path, tmp_path: Path) -> None:
+def test_objective_test_says_the_score_is_optimistic(regression_log: Path, tmp_path: Path, racer5) -> None:
     r = racer5("tune", "--data", str(regression_log), "--trials", "2", "--epochs", "1", "--objective", "test",
                "--out", str(tmp_path))  # fmt: skip
     assert r.returncode == 0, r.stderr
@@ -130,7 +125,9 @@ def test_objective_test_says_the_score_is_optimistic(regression_log: Path, tmp_p
     ],
     ids=["no-trials", "unreachable-storage", "other-arch", "other-space"],
 )
-def test_bad_tune_input_is_a_one_line_error(regression_log: Path, tmp_path: Path, extra: list, message: str) -> None:
+def test_bad_tune_input_is_a_one_line_error(
+    regression_log: Path, tmp_path: Path, extra: list, message: str, racer5
+) -> None:
     if "racer5-single" in extra:
         run_tune([str(regression_log)], tmp_path, TuneConfig(trials=1, base=TrainConfig(epochs=1)))
     r = racer5("tune", "--data", str(regression_log), "--epochs", "1", "--out", str(tmp_path), *extra)
@@ -147,7 +144,7 @@ def test_a_study_with_nothing_completed_is_an_error(regression_log: Path, tmp_pa
 
 
 @pytest.mark.slow
-def test_compare_tune_adds_tables_3_and_4(regression_log: Path, tmp_path: Path) -> None:
+def test_compare_tune_adds_tables_3_and_4(regression_log: Path, tmp_path: Path, racer5) -> None:
     r = racer5("compare", "--data", str(regression_log), "--out", str(tmp_path), "--epochs", "1",
                "--tune", "--tune-trials", "2")  # fmt: skip
     assert r.returncode == 0, r.stderr
