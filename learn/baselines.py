@@ -19,8 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from acquisition.log import read_log
-from learn.data import Dataset
+from learn.data import Dataset, read_logs
 from learn.train import error_metrics
 from sim.dynamics import RigidBodyModel
 from sim.robot import load_model
@@ -30,7 +29,7 @@ def rigid_body_baselines(
     data_paths: Sequence[str], data: Dataset, test: np.ndarray, eval_scale: np.ndarray
 ) -> dict[str, dict[str, Any]]:
     """Metrics of the true and nominal rigid-body models on the test rows (same units as the nets)."""
-    logs = [read_log(p, channels=["q", "qd", "qdd"]) for p in data_paths]
+    logs = read_logs(data_paths, channels=["q", "qd", "qdd"])
     state = [np.concatenate([log[c] for log in logs])[test] for c in ("q", "qd", "qdd")]
     state[0] = state[0].copy()
     state[0][:, 0] = 0.0

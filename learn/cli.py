@@ -165,18 +165,13 @@ def cmd_predict(args: argparse.Namespace) -> int:
     import h5py
 
     from acquisition.files import atomic_output
-    from acquisition.log import LogError, read_log
     from learn.checkpoint import TorquePredictor
+    from learn.data import read_logs
     from learn.train import error_metrics
 
     _quiet_torch()
     predictor = TorquePredictor.load(args.model)
-    logs = []
-    for p in args.data:
-        try:
-            logs.append(read_log(p))
-        except LogError as exc:
-            raise LearnError(str(exc)) from None
+    logs = read_logs(args.data)
     cat = lambda k: np.concatenate([log[k] for log in logs])  # noqa: E731
     pred = predictor.predict(cat("q"), cat("qd"), cat("qdd"))
     joints = [int(n[-1]) - 1 for n in predictor.target_names]
@@ -260,12 +255,13 @@ def cmd_compare(args: argparse.Namespace) -> int:
     _quiet_torch()
     tuning = None
     if args.tune:
-        ns = argparse.Namespace(**{**vars(args), "trials": args.tune_trials, "objective": "validation",
-                                   "pruner": "median", "workers": 1, "storage": None, "study": None, "join": False,
-                                   "hidden_range": [10, 50], "lr_range": [1e-4, 1e-1],
-                                   "optimizers": ["sgd", "adam", "rmsprop"], "max_layers": 1, "max_dropout": 0.0,
-                                   "batch_sizes": []})  # fmt: skip
-        tuning = {arch: tune_config(ns, arch) for arch in ("single", "multiple", "cascade")}
+        from learn.tune import TuneConfig
+
+        # the paper's search (TuneConfig's defaults: its space, validation objective, median pruning)
+        tuning = {
+            arch: TuneConfig(arch=arch, trials=args.tune_trials, seed=args.seed, base=train_config(args, arch))
+            for arch in ("single", "multiple", "cascade")
+        }
     run_compare(args.data, args.out, train_config(args), tuning=tuning)
     print(f"wrote {args.out}/results.md, results.csv and figures")
     return 0

@@ -97,12 +97,7 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None) ->
     paths = [paths] if isinstance(paths, str) else list(paths)
     if not paths:
         raise LearnError("--data: give at least one log")
-    logs = []
-    for p in paths:
-        try:
-            logs.append(read_log(p))
-        except LogError as exc:
-            raise LearnError(str(exc)) from None
+    logs = read_logs(paths)
     groups = logs[0].joint_groups
     names = json.loads(logs[0].attrs["joint_names"])
     for log in logs[1:]:
@@ -130,6 +125,14 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None) ->
         joint_groups=groups,
         sources=[str(p) for p in paths],
     )
+
+
+def read_logs(paths: Sequence[str], channels: Sequence[str] | None = None) -> list[Log]:
+    """Read logs for learning; a bad file is a LearnError (one line), like every learner input."""
+    try:
+        return [read_log(p, channels) for p in paths]
+    except LogError as exc:
+        raise LearnError(str(exc)) from None
 
 
 def _arrays(log: Log, spec: FeatureSpec) -> dict[str, Any]:
