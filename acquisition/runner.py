@@ -62,7 +62,6 @@ def run_sweep(
     force: bool = False,
     resume: bool = False,
     progress: bool | None = None,
-    on_batch: Callable[[int], None] | None = None,
 ) -> SweepResult:
     """Run the sweep described by ``config`` into the HDF5 file ``out``."""
     out = Path(out)
@@ -88,8 +87,9 @@ def run_sweep(
     (parts / "sweep.json").write_text(json.dumps({"sweep_id": identity, "config": json.loads(config_json)}))
 
     plan = plan_sweep(config, sim.limits)
-    todo = [(i, b) for i, b in enumerate(batches(plan)) if not (parts / _shard_name(i)).exists()]
-    reused = len(batches(plan)) - len(todo)
+    plan_batches = batches(plan)
+    todo = [(i, b) for i, b in enumerate(plan_batches) if not (parts / _shard_name(i)).exists()]
+    reused = len(plan_batches) - len(todo)
     done_samples = plan.n_samples - sum(plan.episodes[e].n_samples for _, b in todo for e in b)
     bar = tqdm(
         total=plan.n_samples, initial=done_samples, unit="sample", unit_scale=True, desc="sweep",
@@ -109,18 +109,14 @@ def run_sweep(
                 if keep:
                     in_memory[job[2]] = columns
                 bar.update(len(columns["time"]))
-                if on_batch:
-                    on_batch(job[2])
         else:
             # fork: workers inherit the imported modules and start at once (they use no torch
             # and no threads); spawn where fork does not exist.
             ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
             with ctx.Pool(min(workers, len(jobs)), initializer=_init_worker, initargs=(config,)) as pool:
-                for job, n in zip(jobs, pool.imap(_run_batch, jobs), strict=True):
+                for n in pool.imap(_run_batch, jobs):
                     bar.update(n)
-                    if on_batch:
-                        on_batch(job[2])
-    merge_shards(plan, parts, out, attrs, in_memory)
+    merge_shards(plan, len(plan_batches), parts, out, attrs, in_memory)
     shutil.rmtree(parts)
     return SweepResult(out, plan.n_samples, len(plan.episodes), len(todo), reused)
 
@@ -215,23 +211,27 @@ def _episode_table(episodes: list) -> dict[str, np.ndarray]:
 
 
 def merge_shards(
-    plan: SweepPlan, parts: Path, out: Path, attrs: dict, in_memory: dict[int, dict[str, np.ndarray]] | None = None
+    plan: SweepPlan,
+    n_batches: int,
+    parts: Path,
+    out: Path,
+    attrs: dict,
+    in_memory: dict[int, dict[str, np.ndarray]] | None = None,
 ) -> None:
     """Write the final log from the batch shards (or their in-memory copies), in plan order."""
     import h5py
 
     in_memory = in_memory or {}
-    files = {i: h5py.File(parts / _shard_name(i), "r") for i in range(len(batches(plan))) if i not in in_memory}
-    shards: list[Any] = [in_memory[i] if i in in_memory else files[i] for i in range(len(batches(plan)))]
+    files = {i: h5py.File(parts / _shard_name(i), "r") for i in range(n_batches) if i not in in_memory}
+    shards: list[Any] = [in_memory[i] if i in in_memory else files[i] for i in range(n_batches)]
     try:
         where: dict[int, tuple[Any, int, int]] = {}
         for f in shards:
-            ids, counts = np.unique(f["episode"][()], return_counts=True)
-            # within a shard, episodes are stored in batch order (the order simulated)
-            order = f["episode"][()]
-            starts = {int(e): int(np.argmax(order == e)) for e in ids}
-            for e, c in zip(ids, counts, strict=True):
-                where[int(e)] = (f, starts[int(e)], int(c))
+            # within a shard, each episode's rows are contiguous, episodes in the order simulated
+            episode = f["episode"][()]
+            ids, first, counts = np.unique(episode, return_index=True, return_counts=True)
+            for e, start, c in zip(ids, first, counts, strict=True):
+                where[int(e)] = (f, int(start), int(c))
         if sorted(where) != list(range(len(plan.episodes))):
             raise SweepError(f"{parts}: shards do not cover every episode")
 
