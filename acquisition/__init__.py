@@ -3,10 +3,10 @@
 >>> from acquisition import load_config, run_sweep, read_log
 """
 
-from acquisition.config import PRESETS, SweepConfig, load_config
-from acquisition.log import SCHEMA_VERSION, Log, LogError, read_log
-from acquisition.protocol import plan_sweep
-from acquisition.runner import SweepError, run_sweep
+from racer5.acquisition.config import PRESETS, SweepConfig, load_config
+from racer5.acquisition.log import SCHEMA_VERSION, Log, LogError, read_log
+from racer5.acquisition.protocol import plan_sweep
+from racer5.acquisition.runner import SweepError, run_sweep
 
 __all__ = [
     "PRESETS",

@@ -17,11 +17,11 @@ from typing import Any
 
 import numpy as np
 
-from acquisition.profiles import PROFILES
-from sim.config import JOINT_NAMES, ConfigError, check_range, from_mapping, to_mapping
-from sim.effects import EffectsConfig
-from sim.robot import DEFAULT_JOINT_GROUPS, MAX_PAYLOAD_KG, joint_limits, load_model
-from sim.simulate import ControllerConfig
+from racer5.acquisition.profiles import PROFILES
+from racer5.sim.config import JOINT_NAMES, ConfigError, check_range, from_mapping, to_mapping
+from racer5.sim.effects import EffectsConfig
+from racer5.sim.robot import DEFAULT_JOINT_GROUPS, MAX_PAYLOAD_KG, joint_limits, load_model
+from racer5.sim.simulate import ControllerConfig
 
 MODES = ("closed-loop", "ideal")
 PROTOCOLS = ("grid", "excitation")
@@ -188,7 +188,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 def load_config(path: str | Path | None = None, preset: str | None = None, **overrides: Any) -> SweepConfig:
     """Resolve preset, then file, then command-line overrides into one validated config."""
     if preset is not None and preset not in PRESETS:
-        raise ConfigError(f"--preset: {preset!r} is not one of {', '.join(PRESETS)}")
+        raise ConfigError(f"preset: {preset!r} is not one of {', '.join(PRESETS)}")
     # a file overrides the preset it names, or the defaults (which are the demo preset)
     data: dict[str, Any] = json.loads(json.dumps(PRESETS[preset])) if preset else {}
     if path is not None:

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from acquisition.log import read_log
+from racer5.acquisition.log import read_log
 
 RANGES = ("q", "qd", "qdd", "tau")
 

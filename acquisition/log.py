@@ -22,9 +22,10 @@ import h5py
 import mujoco
 import numpy as np
 
-import racer5
-from acquisition.files import atomic_output
-from sim.config import JOINT_NAMES
+from racer5 import __version__
+from racer5.acquisition.files import atomic_output
+from racer5.errors import UserError
+from racer5.sim.config import JOINT_NAMES
 
 SCHEMA_VERSION = 1
 FORMAT = "racer5-log"
@@ -61,7 +62,7 @@ INCOMPRESSIBLE = frozenset(
 )  # fmt: skip
 
 
-class LogError(ValueError):
+class LogError(UserError, ValueError):
     """A file is not a readable racer5 log. The message is one line."""
 
 
@@ -84,7 +85,7 @@ def root_attributes(config_json: str, mjcf: str, seed: int) -> dict[str, Any]:
         "joint_names": json.dumps(list(JOINT_NAMES)),
         "joint_groups": json.dumps(config["joint_groups"]),
         "sweep_id": sweep_id(config_json, mjcf),
-        "racer5_version": racer5.__version__,
+        "racer5_version": __version__,
         "mujoco_version": mujoco.__version__,
     }
 

@@ -25,9 +25,9 @@ import numpy as np
 from mcap.writer import Writer
 from tqdm import tqdm
 
-from acquisition.files import atomic_output
-from acquisition.log import read_log
-from sim.simulate import TRUTH_PARTS
+from racer5.acquisition.files import atomic_output
+from racer5.acquisition.log import read_log
+from racer5.sim.simulate import TRUTH_PARTS
 
 _ARRAY = {"type": "array", "items": {"type": "number"}, "minItems": 6, "maxItems": 6}
 _NAMES = {"type": "array", "items": {"type": "string"}}

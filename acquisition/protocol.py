@@ -28,10 +28,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from acquisition.config import SweepConfig
-from acquisition.profiles import move_duration, sample_move
-from sim.robot import JointLimits
-from sim.simulate import Reference
+from racer5.acquisition.config import SweepConfig
+from racer5.acquisition.profiles import move_duration, sample_move
+from racer5.sim.robot import JointLimits
+from racer5.sim.simulate import Reference
 
 EXCITATION_ALL_JOINTS = -2  # moving_joint of excitation samples: every joint moves
 

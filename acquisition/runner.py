@@ -23,15 +23,16 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from acquisition.config import SweepConfig
-from acquisition.log import FLAGS, JOINT_CHANNELS, LABELS, root_attributes, sweep_id, write_log
-from acquisition.protocol import Episode, SweepPlan, batches, episode_reference, episode_rng, plan_sweep
-from sim.config import ConfigError
-from sim.robot import model_xml
-from sim.simulate import Record, Simulator
+from racer5.acquisition.config import SweepConfig
+from racer5.acquisition.log import FLAGS, JOINT_CHANNELS, LABELS, root_attributes, sweep_id, write_log
+from racer5.acquisition.protocol import Episode, SweepPlan, batches, episode_reference, episode_rng, plan_sweep
+from racer5.errors import UserError
+from racer5.sim.config import ConfigError
+from racer5.sim.robot import model_xml
+from racer5.sim.simulate import Record, Simulator
 
 
-class SweepError(RuntimeError):
+class SweepError(UserError, RuntimeError):
     """A sweep cannot start or continue as asked. The message is one line."""
 
 
@@ -66,7 +67,7 @@ def run_sweep(
     """Run the sweep described by ``config`` into the HDF5 file ``out``."""
     out = Path(out)
     if workers < 1:
-        raise SweepError(f"--workers: {workers} must be >= 1")
+        raise SweepError(f"workers: {workers} must be >= 1")
     if out.exists() and not force:
         raise SweepError(f"{out} exists; pass --force to overwrite it")
     if not out.parent.exists():

@@ -90,9 +90,9 @@ def merged_inertial(link: str) -> tuple[float, np.ndarray, np.ndarray]:
     sphere = 0.4 * DRIVE_RADIUS**2
     for m, p, _ in DRIVES.get(link, []):
         parts.append((m, np.array(p), m * sphere * np.eye(3)))
-    mass = sum(m for m, _, _ in parts)
-    com = sum(m * c for m, c, _ in parts) / mass
-    inertia = sum(i + _shift(m, c - com) for m, c, i in parts)
+    mass = float(sum(m for m, _, _ in parts))
+    com = np.sum([m * c for m, c, _ in parts], axis=0) / mass
+    inertia = np.sum([i + _shift(m, c - com) for m, c, i in parts], axis=0)
     return mass, com, inertia
 
 

@@ -15,10 +15,10 @@ import mujoco
 import numpy as np
 from _common import interleaved_medians, report
 
-from acquisition.config import load_config
-from acquisition.protocol import episode_reference, plan_sweep
-from sim.robot import HOME_QPOS
-from sim.simulate import Simulator
+from racer5.acquisition.config import load_config
+from racer5.acquisition.protocol import episode_reference, plan_sweep
+from racer5.sim.robot import HOME_QPOS
+from racer5.sim.simulate import Simulator
 
 
 def main() -> None:

@@ -17,9 +17,9 @@ from pathlib import Path
 
 from _common import interleaved_medians, report
 
-from acquisition.config import load_config
-from acquisition.protocol import batches, episode_reference, episode_rng, plan_sweep
-from acquisition.runner import make_simulator, run_sweep
+from racer5.acquisition.config import load_config
+from racer5.acquisition.protocol import batches, episode_reference, episode_rng, plan_sweep
+from racer5.acquisition.runner import make_simulator, run_sweep
 
 
 def main(repeat: int = 3) -> None:

@@ -24,18 +24,18 @@ from _common import report
 from torch import nn
 from torch.utils.data import DataLoader, TensorDataset
 
-from acquisition.config import load_config
-from acquisition.runner import run_sweep
-from learn.checkpoint import TorquePredictor, save_checkpoint
-from learn.data import load_dataset
-from learn.train import TrainConfig, model_for, predict_array, train
+from racer5.acquisition.config import load_config
+from racer5.acquisition.runner import run_sweep
+from racer5.learn.checkpoint import TorquePredictor, save_checkpoint
+from racer5.learn.data import load_dataset
+from racer5.learn.train import TrainConfig, model_for, predict_array, train
 
 EPOCHS = 3
 
 
 def plain_loop(data, result_split, config: TrainConfig) -> tuple[float, float]:
     """The textbook loop; returns (samples/s, test MSE in standardised units)."""
-    from learn.data import Scalers
+    from racer5.learn.data import Scalers
 
     torch.manual_seed(config.seed)
     tr, te = result_split.train, result_split.test

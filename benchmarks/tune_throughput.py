@@ -14,10 +14,10 @@ from pathlib import Path
 
 from _common import report
 
-from acquisition.config import load_config
-from acquisition.runner import run_sweep
-from learn.train import TrainConfig
-from learn.tune import TuneConfig, run_tune
+from racer5.acquisition.config import load_config
+from racer5.acquisition.runner import run_sweep
+from racer5.learn.train import TrainConfig
+from racer5.learn.tune import TuneConfig, run_tune
 
 TRIALS, EPOCHS = 10, 10  # the paper's search
 

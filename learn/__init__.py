@@ -12,16 +12,16 @@ import importlib
 from typing import Any
 
 _EXPORTS = {
-    "Dataset": "learn.data",
-    "FeatureSpec": "learn.data",
-    "load_dataset": "learn.data",
-    "split": "learn.data",
-    "LearnError": "learn.errors",
-    "TorquePredictor": "learn.checkpoint",
-    "save_checkpoint": "learn.checkpoint",
-    "TrainConfig": "learn.train",
-    "TrainResult": "learn.train",
-    "train": "learn.train",
+    "Dataset": "racer5.learn.data",
+    "FeatureSpec": "racer5.learn.data",
+    "load_dataset": "racer5.learn.data",
+    "split": "racer5.learn.data",
+    "LearnError": "racer5.learn.errors",
+    "TorquePredictor": "racer5.learn.checkpoint",
+    "save_checkpoint": "racer5.learn.checkpoint",
+    "TrainConfig": "racer5.learn.train",
+    "TrainResult": "racer5.learn.train",
+    "train": "racer5.learn.train",
 }
 
 __all__ = sorted(_EXPORTS)

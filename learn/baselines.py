@@ -19,10 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from learn.data import Dataset, read_logs
-from learn.train import error_metrics
-from sim.dynamics import RigidBodyModel
-from sim.robot import load_model
+from racer5.learn.data import Dataset, read_logs
+from racer5.learn.train import error_metrics
+from racer5.sim.dynamics import RigidBodyModel
+from racer5.sim.robot import load_model
 
 
 def rigid_body_baselines(

@@ -18,12 +18,12 @@ import numpy as np
 import torch
 from sklearn.preprocessing import StandardScaler
 
-import racer5
-from acquisition.files import atomic_output
-from learn.data import Scalers
-from learn.errors import LearnError
-from learn.train import TrainResult, config_dict
-from models import build_model
+from racer5 import __version__
+from racer5.acquisition.files import atomic_output
+from racer5.learn.data import Scalers
+from racer5.learn.errors import LearnError
+from racer5.learn.train import TrainResult, config_dict
+from racer5.models import build_model
 
 FORMAT = "racer5-checkpoint"
 VERSION = 1
@@ -35,7 +35,7 @@ def save_checkpoint(result: TrainResult, out: str | Path) -> Path:
     payload = {
         "format": FORMAT,
         "version": VERSION,
-        "racer5_version": racer5.__version__,
+        "racer5_version": __version__,
         "arch": result.config.arch,
         "arch_kwargs": result.arch_kwargs,
         "state_dict": result.model.state_dict(),

@@ -21,10 +21,10 @@ from typing import Any
 
 import numpy as np
 
-from learn.baselines import rigid_body_baselines
-from learn.checkpoint import save_checkpoint
-from learn.data import FeatureSpec, load_dataset
-from learn.train import SPEED_BINS, TrainConfig, TrainResult, predict_array, train
+from racer5.learn.baselines import rigid_body_baselines
+from racer5.learn.checkpoint import save_checkpoint
+from racer5.learn.data import FeatureSpec, load_dataset
+from racer5.learn.train import SPEED_BINS, TrainConfig, TrainResult, predict_array, train
 
 
 @dataclass(frozen=True)
@@ -189,7 +189,7 @@ def results_markdown(rows: list[dict[str, Any]], base: TrainConfig) -> str:
 def tuning_markdown(
     data_paths: list[str], out: Path, tuning: dict[str, Any], rows: list[dict[str, Any]], log: Callable[[str], None]
 ) -> str:
-    from learn.tune import plots, run_tune
+    from racer5.learn.tune import plots, run_tune
 
     lines = ["", "### Optimised hyperparameters (the paper's Table 3)", "",
              "| architecture | hidden nodes | optimizer | learning rate | trials (complete/pruned/failed) |",

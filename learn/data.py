@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 from sklearn.preprocessing import StandardScaler
 
-from acquisition.log import Log, LogError, read_log
-from learn.errors import LearnError
+from racer5.acquisition.log import Log, LogError, read_log
+from racer5.learn.errors import LearnError
 
 CHANNELS = ("q", "qd", "qdd")
 SOURCES = ("measured", "truth")
@@ -96,7 +96,7 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None) ->
     spec = spec or FeatureSpec()
     paths = [paths] if isinstance(paths, str) else list(paths)
     if not paths:
-        raise LearnError("--data: give at least one log")
+        raise LearnError("data: give at least one log")
     logs = read_logs(paths)
     groups = logs[0].joint_groups
     names = json.loads(logs[0].attrs["joint_names"])
@@ -195,7 +195,7 @@ def split(
     if how == "episode":
         episodes = rng.permutation(np.unique(data.episode))
         if len(episodes) < 3:
-            raise LearnError(f"--split episode needs at least 3 episodes, the data has {len(episodes)}")
+            raise LearnError(f"split: episode needs at least 3 episodes, the data has {len(episodes)}")
         n_test = max(1, round(test_fraction * len(episodes)))
         test_ep, rest_ep = episodes[:n_test], episodes[n_test:]
         n_val = round(val_fraction * len(rest_ep)) if val_fraction > 0 else 0
@@ -203,7 +203,7 @@ def split(
         val_ep, train_ep = rest_ep[:n_val], rest_ep[n_val:]
         member = lambda eps: np.flatnonzero(np.isin(data.episode, eps))  # noqa: E731
         return Split(member(train_ep), member(val_ep), member(test_ep))
-    raise LearnError(f"--split: {how!r} is not one of sample, episode")
+    raise LearnError(f"split: {how!r} is not one of sample, episode")
 
 
 @dataclass

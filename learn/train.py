@@ -21,9 +21,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from learn.data import Dataset, FeatureSpec, Scalers, Split, routing, split
-from learn.errors import LearnError
-from models import ARCHITECTURES, build_model
+from racer5.learn.data import Dataset, FeatureSpec, Scalers, Split, routing, split
+from racer5.learn.errors import LearnError
+from racer5.models import ARCHITECTURES, build_model
 
 OPTIMIZERS = {"adam": torch.optim.Adam, "sgd": torch.optim.SGD, "rmsprop": torch.optim.RMSprop}
 
@@ -55,19 +55,19 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         if self.arch not in ARCHITECTURES:
-            raise LearnError(f"--arch: {self.arch!r} is not one of {', '.join(ARCHITECTURES)}")
+            raise LearnError(f"arch: {self.arch!r} is not one of {', '.join(ARCHITECTURES)}")
         if self.optimizer not in OPTIMIZERS:
-            raise LearnError(f"--optimizer: {self.optimizer!r} is not one of {', '.join(OPTIMIZERS)}")
+            raise LearnError(f"optimizer: {self.optimizer!r} is not one of {', '.join(OPTIMIZERS)}")
         if not 1 <= self.epochs <= 100000:
-            raise LearnError(f"--epochs: {self.epochs} must be >= 1")
+            raise LearnError(f"epochs: {self.epochs} must be >= 1")
         if not 1 <= self.batch_size <= 1 << 20:
-            raise LearnError(f"--batch-size: {self.batch_size} must be >= 1")
+            raise LearnError(f"batch_size: {self.batch_size} must be >= 1")
         if not (self.lr > 0 and math.isfinite(self.lr)):
-            raise LearnError(f"--lr: {self.lr} must be > 0")
+            raise LearnError(f"lr: {self.lr} must be > 0")
         if not 0 <= self.dropout < 1:
-            raise LearnError(f"--dropout: {self.dropout} must be in [0, 1)")
+            raise LearnError(f"dropout: {self.dropout} must be in [0, 1)")
         if self.hidden is not None and any(not h or min(h) < 1 for h in self.hidden):
-            raise LearnError(f"--hidden: {self.hidden} must be positive layer sizes")
+            raise LearnError(f"hidden: {self.hidden} must be positive layer sizes")
 
     def hidden_sizes(self, n_groups: int) -> list[list[int]]:
         """Hidden layer sizes per network. One size given serves every group network; the
@@ -79,7 +79,7 @@ class TrainConfig:
         if len(sizes) == 1:
             sizes = sizes * wanted
         if len(sizes) != wanted:
-            raise LearnError(f"--hidden: {len(sizes)} networks given, {self.arch} has {wanted}")
+            raise LearnError(f"hidden: {len(sizes)} networks given, {self.arch} has {wanted}")
         return sizes
 
 

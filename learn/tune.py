@@ -28,10 +28,10 @@ import torch
 from optuna.storages.journal import JournalFileBackend
 from optuna.trial import TrialState
 
-from learn.checkpoint import save_checkpoint
-from learn.data import Dataset, load_dataset, routing, split
-from learn.errors import LearnError
-from learn.train import TrainConfig, train
+from racer5.learn.checkpoint import save_checkpoint
+from racer5.learn.data import Dataset, load_dataset, routing, split
+from racer5.learn.errors import LearnError
+from racer5.learn.train import TrainConfig, train
 
 FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
 OBJECTIVES = ("validation", "test")
@@ -81,13 +81,13 @@ class TuneConfig:
 
     def __post_init__(self) -> None:
         if self.trials < 1:
-            raise LearnError(f"--trials: {self.trials} must be >= 1")
+            raise LearnError(f"trials: {self.trials} must be >= 1")
         if self.workers < 1:
-            raise LearnError(f"--workers: {self.workers} must be >= 1")
+            raise LearnError(f"workers: {self.workers} must be >= 1")
         if self.objective not in OBJECTIVES:
-            raise LearnError(f"--objective: {self.objective!r} is not one of {', '.join(OBJECTIVES)}")
+            raise LearnError(f"objective: {self.objective!r} is not one of {', '.join(OBJECTIVES)}")
         if self.pruner not in PRUNERS:
-            raise LearnError(f"--pruner: {self.pruner!r} is not one of {', '.join(PRUNERS)}")
+            raise LearnError(f"pruner: {self.pruner!r} is not one of {', '.join(PRUNERS)}")
 
     @property
     def study_name(self) -> str:
@@ -105,7 +105,7 @@ def storage_for(config: TuneConfig, out: Path) -> optuna.storages.BaseStorage:
         return optuna.storages.RDBStorage(config.storage, engine_kwargs={"pool_pre_ping": True})
     except Exception as exc:
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise LearnError(f"--storage {_redact(config.storage)}: cannot connect ({reason[:160]})") from None
+        raise LearnError(f"storage {_redact(config.storage)}: cannot connect ({reason[:160]})") from None
 
 
 def _redact(url: str) -> str:
@@ -180,7 +180,7 @@ class Objective:
             data, config.base.split, config.base.test_fraction, config.base.val_fraction, config.base.seed
         )
         if config.objective == "validation" and len(self.parts.val) == 0:
-            raise LearnError("--objective validation needs --val-fraction > 0")
+            raise LearnError("objective: validation needs val_fraction > 0")
         self.n_groups = len(routing(config.base.features, data.joint_groups)[0])
 
     def __call__(self, trial: optuna.Trial) -> float:

@@ -1,6 +1,6 @@
 """The paper's torque-prediction architectures as plain ``torch.nn.Module`` s (no data, no files)."""
 
-from models.architectures import (
+from racer5.models.architectures import (
     ARCHITECTURES,
     MLP,
     CascadeNN,

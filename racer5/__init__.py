@@ -1,3 +1,49 @@
-"""racer5: a simulated Comau Racer-5-0.80 as a laboratory for learning robot dynamics."""
+"""racer5: a simulated Comau Racer-5-0.80 as a laboratory for learning robot dynamics.
 
-__version__ = "0.1.0"
+The public API, imported on first use (so that ``import racer5`` stays cheap)::
+
+    from racer5 import run_sweep, load_config, read_log, TorquePredictor
+
+The layers are subpackages: ``racer5.sim`` (MuJoCo, physics, effects, sensors),
+``racer5.acquisition`` (protocols, logs), ``racer5.models`` (the networks), ``racer5.learn``
+(datasets, training, tuning, comparison).
+"""
+
+from __future__ import annotations
+
+import importlib
+from importlib.metadata import PackageNotFoundError, version
+from typing import Any
+
+try:
+    __version__ = version("racer5")
+except PackageNotFoundError:  # a source tree that was never installed
+    __version__ = "0+unknown"
+
+_EXPORTS = {
+    "UserError": "racer5.errors",
+    "Simulator": "racer5.sim",
+    "Reference": "racer5.sim",
+    "EffectsConfig": "racer5.sim",
+    "ControllerConfig": "racer5.sim",
+    "RigidBodyModel": "racer5.sim",
+    "SweepConfig": "racer5.acquisition",
+    "load_config": "racer5.acquisition",
+    "plan_sweep": "racer5.acquisition",
+    "run_sweep": "racer5.acquisition",
+    "read_log": "racer5.acquisition",
+    "Log": "racer5.acquisition",
+    "build_model": "racer5.models",
+    "load_dataset": "racer5.learn",
+    "train": "racer5.learn",
+    "TrainConfig": "racer5.learn",
+    "TorquePredictor": "racer5.learn",
+}
+
+__all__ = ["__version__", *sorted(_EXPORTS)]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'racer5' has no attribute {name!r}")

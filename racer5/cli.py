@@ -8,14 +8,22 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from racer5.errors import UserError
+from racer5.learn.errors import LearnError
 
 EXIT_USAGE = 2
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv)
     if not hasattr(args, "run"):
@@ -26,34 +34,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("racer5: interrupted", file=sys.stderr)
         return 130
-    except Exception as exc:  # user-facing errors are one line; programming errors keep tracebacks
-        if not _is_user_error(exc):
-            raise
+    except (UserError, FileExistsError) as exc:  # programming errors keep their tracebacks
         message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        print(f"racer5: error: {message}", file=sys.stderr)
+        print(f"racer5: error: {flag_message(message, argv)}", file=sys.stderr)
         return EXIT_USAGE
 
 
-def _is_user_error(exc: Exception) -> bool:
-    from acquisition.log import LogError
-    from acquisition.runner import SweepError
-    from sim.config import ConfigError
-    from sim.robot import SimulationDiverged
+# Config fields whose flag is not the field's name with dashes.
+_FIELD_FLAGS = {"drop_joints": "--drop-joint", "scaling": "--no-scaling"}
 
-    user: tuple[type[Exception], ...] = (
-        ConfigError,
-        LogError,
-        SweepError,
-        SimulationDiverged,
-        FileExistsError,
-    )
-    try:
-        from learn.errors import LearnError
 
-        user = (*user, LearnError)
-    except ImportError:
-        pass
-    return isinstance(exc, user)
+def flag_message(message: str, argv: Sequence[str]) -> str:
+    """Name the flag instead of the config field where the bad value came from a flag.
+
+    Libraries say ``epochs: 0, must be >= 1``; when ``--epochs`` is on the command line the user
+    reads ``--epochs: 0, must be >= 1``. A value from a config file keeps its field name.
+    """
+    field, sep, rest = message.partition(":")
+    if not sep or not field.isidentifier():
+        return message
+    flag = _FIELD_FLAGS.get(field, "--" + field.replace("_", "-"))
+    given = any(a == flag or a.startswith(flag + "=") for a in argv)
+    return f"{flag}:{rest}" if given else message
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -100,8 +102,8 @@ def _version() -> str:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from acquisition.config import load_config
-    from acquisition.runner import run_sweep
+    from racer5.acquisition.config import load_config
+    from racer5.acquisition.runner import run_sweep
 
     config = load_config(args.config, args.preset, seed=args.seed, mode=args.mode, protocol=args.protocol)
     progress = False if args.quiet else None
@@ -115,7 +117,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
-    from acquisition.info import describe, format_description
+    from racer5.acquisition.info import describe, format_description
 
     info = describe(args.log)
     print(json.dumps(info, indent=None if args.json else 2) if args.json else format_description(info))
@@ -123,12 +125,12 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_export_mcap(args: argparse.Namespace) -> int:
-    from acquisition.mcap_export import export_mcap
+    from racer5.acquisition.mcap_export import export_mcap
 
     if args.out.exists() and not args.force:
         raise FileExistsError(f"{args.out} exists; pass --force to overwrite it")
     if args.stride < 1:
-        from sim.config import ConfigError
+        from racer5.sim.config import ConfigError
 
         raise ConfigError(f"--stride: {args.stride} must be >= 1")
     n = export_mcap(args.log, args.out, stride=args.stride)
@@ -137,11 +139,272 @@ def _cmd_export_mcap(args: argparse.Namespace) -> int:
 
 
 def _add_learn_commands(sub: argparse._SubParsersAction) -> None:
-    try:
-        from learn.cli import add_commands
-    except ImportError:
-        return
-    add_commands(sub)
+    p = sub.add_parser("train", help="train one architecture on logs and save a checkpoint")
+    _train_options(p)
+    p.add_argument("--arch", default="single", help="single, multiple or cascade (default single)")
+    p.add_argument("--out", type=Path, help="checkpoint directory (default runs/ARCH)")
+    p.add_argument("--json", action="store_true", help="print one JSON object with the metrics")
+    p.set_defaults(run=cmd_train)
+
+    p = sub.add_parser("predict", help="torques for a log from a checkpoint, with metrics if it has targets")
+    p.add_argument("--model", required=True, type=Path, help="checkpoint directory")
+    p.add_argument("--data", required=True, nargs="+", help="log file(s) or shard directory")
+    p.add_argument("--out", type=Path, help="write predictions (HDF5: tau_pred, time, episode)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(run=cmd_predict)
+
+    p = sub.add_parser("compare", help="the paper's experiments: tables (Markdown, CSV) and figures")
+    _train_options(p)
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--tune", action="store_true", help="add the paper's Tables 3 and 4 (Optuna per architecture)")
+    p.add_argument("--tune-trials", type=int, default=10)
+    p.set_defaults(run=cmd_compare)
+
+    p = sub.add_parser("tune", help="Optuna search over hidden sizes, optimizer and learning rate")
+    _train_options(p)
+    p.add_argument("--arch", default="single", help="single, multiple or cascade")
+    p.add_argument("--trials", type=int, default=10, help="finished trials wanted (default 10, the paper's)")
+    p.add_argument(
+        "--storage", help="Optuna RDB URL (e.g. postgresql://...) or journal:PATH; default OUT/study.journal"
+    )
+    p.add_argument("--study", help="study name (default racer5-ARCH)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes on this machine")
+    p.add_argument("--objective", default="validation", help="validation (default) or test (the paper's choice)")
+    p.add_argument("--pruner", default="median", help="median (default), hyperband or none")
+    p.add_argument("--join", action="store_true", help="join a study other hosts are running (keep their trials)")
+    p.add_argument("--hidden-range", type=int, nargs=2, default=[10, 50], metavar=("MIN", "MAX"))
+    p.add_argument("--lr-range", type=float, nargs=2, default=[1e-4, 1e-1], metavar=("MIN", "MAX"))
+    p.add_argument("--optimizers", nargs="+", default=["sgd", "adam", "rmsprop"])
+    p.add_argument("--max-layers", type=int, default=1, help="search 1..N hidden layers per network")
+    p.add_argument("--max-dropout", type=float, default=0.0, help="search dropout in [0, X]")
+    p.add_argument("--batch-sizes", type=int, nargs="*", default=[], help="search among these batch sizes")
+    p.add_argument("--out", type=Path, help="output directory (default runs/tune-ARCH)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(run=cmd_tune)
+
+    p = sub.add_parser("demo", help="the main job: a demo sweep, compare, and report.md")
+    p.add_argument("--out", type=Path, default=Path("racer5-demo"), help="output directory (default racer5-demo)")
+    p.add_argument("--preset", default="demo", choices=["smoke", "demo", "paper"])
+    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    p.add_argument("--epochs", type=int, default=10)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--force", action="store_true", help="overwrite an earlier demo in --out")
+    p.set_defaults(run=cmd_demo)
+
+
+def _train_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True, nargs="+", help="log file(s) or shard directory")
+    p.add_argument("--epochs", type=int, default=10)
+    p.add_argument("--no-scaling", action="store_true", help="train on unstandardised data")
+    p.add_argument("--split", default="sample", help="sample (the paper's shuffled 70:30) or episode")
+    p.add_argument("--test-fraction", type=float, default=0.3)
+    p.add_argument("--val-fraction", type=float, default=0.1, help="of the training part, for early stopping")
+    p.add_argument("--hidden", nargs="+", help="layer sizes per network, e.g. 30, or 5 15 30, or 64,64")
+    p.add_argument("--activation", default="leaky_relu")
+    p.add_argument("--dropout", type=float, default=0.0)
+    p.add_argument("--optimizer", default="adam", help="adam, sgd or rmsprop")
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--batch-size", type=int, default=256)
+    p.add_argument("--patience", type=int, default=0, help="early stopping on validation loss; 0 = off")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--drop-joint", type=int, action="append", default=[], help="remove a joint's inputs and torque")
+    p.add_argument("--inputs", default="measured", help="measured (default) or truth")
+    p.add_argument("--targets", default="measured", help="measured (default) or truth")
+
+
+def train_config(args: argparse.Namespace, arch: str = "single") -> Any:
+    from racer5.learn.data import FeatureSpec
+    from racer5.learn.train import TrainConfig
+
+    hidden = None
+    if args.hidden:
+        try:
+            hidden = tuple(tuple(int(v) for v in h.split(",")) for h in args.hidden)
+        except ValueError:
+            raise LearnError(f"--hidden: {' '.join(args.hidden)!r} must be integers, e.g. 30 or 5 15 30") from None
+    features = FeatureSpec(drop_joints=tuple(args.drop_joint), inputs=args.inputs, targets=args.targets)
+    return TrainConfig(
+        arch=arch,
+        hidden=hidden,
+        activation=args.activation,
+        dropout=args.dropout,
+        optimizer=args.optimizer,
+        lr=args.lr,
+        epochs=args.epochs,
+        batch_size=args.batch_size,
+        scaling=not args.no_scaling,
+        split=args.split,
+        test_fraction=args.test_fraction,
+        val_fraction=args.val_fraction,
+        patience=args.patience,
+        seed=args.seed,
+        features=features,
+    )
+
+
+def _quiet_torch() -> None:
+    import torch
+
+    torch.set_num_threads(1)  # tiny networks: threads cost more than they give
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from racer5.learn.checkpoint import save_checkpoint
+    from racer5.learn.data import load_dataset
+    from racer5.learn.train import train
+
+    _quiet_torch()
+    config = train_config(args, args.arch)
+    data = load_dataset(args.data, config.features)
+    out = args.out or Path("runs") / config.arch
+
+    def progress(epoch: int, h: dict[str, float]) -> None:
+        if not args.json:
+            print(f"epoch {epoch + 1:3d}/{config.epochs}: train {h['train_loss']:.4g}, "
+                  f"val {h.get('val_loss', float('nan')):.4g}, test {h['test_loss']:.4g}", file=sys.stderr)  # fmt: skip
+
+    result = train(data, config, on_epoch=progress)
+    save_checkpoint(result, out)
+    m = result.metrics
+    if args.json:
+        print(json.dumps({"arch": config.arch, "checkpoint": str(out), **m}))
+    else:
+        print(summary_lines(config.arch, m, out))
+    return 0 if m["finite"] else 1
+
+
+def summary_lines(arch: str, m: dict[str, Any], out: Path) -> str:
+    lines = [
+        f"{arch}: average test MSE {m['average_test_mse']:.4g}, final test MSE {m['test_mse']:.4g} "
+        f"(standardised units), {m['epochs_run']} epochs in {m['train_seconds']:.1f} s; saved {out}",
+        "  RMSE vs measured [N m]: " + ", ".join(f"{k} {v:.3g}" for k, v in m["rmse_nm"].items()),
+    ]
+    if "rmse_truth_nm" in m:
+        lines.append("  RMSE vs truth    [N m]: " + ", ".join(f"{k} {v:.3g}" for k, v in m["rmse_truth_nm"].items()))
+        lines.append("  nMSE vs truth         : " + ", ".join(f"{k} {v:.3g}" for k, v in m["nmse_truth"].items()))
+    return "\n".join(lines)
+
+
+def cmd_predict(args: argparse.Namespace) -> int:
+    import h5py
+
+    from racer5.acquisition.files import atomic_output
+    from racer5.learn.checkpoint import TorquePredictor
+    from racer5.learn.data import read_logs
+    from racer5.learn.train import error_metrics
+
+    _quiet_torch()
+    predictor = TorquePredictor.load(args.model)
+    logs = read_logs(args.data)
+    cat = lambda k: np.concatenate([log[k] for log in logs])  # noqa: E731
+    pred = predictor.predict(cat("q"), cat("qd"), cat("qdd"))
+    joints = [int(n[-1]) - 1 for n in predictor.target_names]
+    has_truth = all("truth/tau" in log and "truth/qd" in log for log in logs)
+    y = cat("tau")[:, joints]
+    y_truth = cat("truth/tau")[:, joints] if has_truth else None
+    speed = np.abs(cat("truth/qd" if has_truth else "qd")).max(axis=1)
+    scale = np.array(predictor.payload["eval_scale"])
+    metrics = error_metrics(pred, y, y_truth, scale, speed, predictor.target_names)
+    if args.out:
+        with atomic_output(args.out) as tmp, h5py.File(tmp, "w") as f:
+            f["tau_pred"] = pred
+            f["time"] = cat("time")
+            f["episode"] = cat("episode")
+            f.attrs["target_names"] = json.dumps(predictor.target_names)
+            f.attrs["model"] = str(args.model)
+            f.attrs["metrics"] = json.dumps(metrics)
+    if args.json:
+        print(json.dumps({"samples": len(pred), "out": str(args.out) if args.out else None, **metrics}))
+    else:
+        m = {**metrics, "average_test_mse": metrics["test_mse"], "epochs_run": 0, "train_seconds": 0.0}
+        print(f"{len(pred)} samples" + (f", wrote {args.out}" if args.out else ""))
+        print("\n".join(summary_lines(predictor.arch, m, args.model).splitlines()[1:]))
+        truth = f", vs truth {metrics['test_mse_truth']:.4g}" if "test_mse_truth" in metrics else ""
+        print(f"  MSE (standardised): {metrics['test_mse']:.4g}{truth}")
+    return 0
+
+
+def tune_config(args: argparse.Namespace, arch: str) -> Any:
+    from racer5.learn.tune import SearchSpace, TuneConfig
+
+    space = SearchSpace(
+        hidden_min=args.hidden_range[0], hidden_max=args.hidden_range[1], optimizers=tuple(args.optimizers),
+        lr_min=args.lr_range[0], lr_max=args.lr_range[1], max_layers=args.max_layers,
+        max_dropout=args.max_dropout, batch_sizes=tuple(args.batch_sizes),
+    )  # fmt: skip
+    return TuneConfig(
+        arch=arch, trials=args.trials, objective=args.objective, pruner=args.pruner, seed=args.seed,
+        workers=args.workers, storage=args.storage, study=args.study, join=args.join, space=space,
+        base=train_config(args, arch),
+    )  # fmt: skip
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    from racer5.learn.tune import plots, run_tune
+
+    _quiet_torch()
+    config = tune_config(args, args.arch)
+    out = args.out or Path("runs") / f"tune-{config.arch}"
+    result = run_tune(args.data, out, config)
+    figures = plots(result.study, out)
+    summary = {
+        "arch": config.arch,
+        "study": config.study_name,
+        "objective": config.objective,
+        "best_params": result.best_params,
+        "best_value": result.best_value,
+        "test_mse": result.metrics["test_mse"],
+        "test_mse_truth": result.metrics.get("test_mse_truth"),
+        "trials": result.counts,
+        "stale_trials_failed": result.failed_stale,
+        "checkpoint": str(result.checkpoint),
+        "figures": [str(f) for f in figures],
+        "test_score_optimistic": result.optimistic,
+    }
+    (out / "tune.json").write_text(json.dumps(summary, indent=2))
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    print(f"{config.arch}: best {config.objective} loss {result.best_value:.4g} with {result.best_params}")
+    print(f"  trials: {result.counts['complete']} complete, {result.counts['pruned']} pruned, "
+          f"{result.counts['fail']} failed; checkpoint {result.checkpoint}")  # fmt: skip
+    note = " (optimistic: the trials were selected on this test loss, as in the paper)" if result.optimistic else ""
+    print(f"  test MSE of the winner {result.metrics['test_mse']:.4g}{note}")
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from racer5.learn.compare import run_compare
+
+    _quiet_torch()
+    tuning = None
+    if args.tune:
+        from racer5.learn.tune import TuneConfig
+
+        # the paper's search (TuneConfig's defaults: its space, validation objective, median pruning)
+        tuning = {
+            arch: TuneConfig(arch=arch, trials=args.tune_trials, seed=args.seed, base=train_config(args, arch))
+            for arch in ("single", "multiple", "cascade")
+        }
+    run_compare(args.data, args.out, train_config(args), tuning=tuning)
+    print(f"wrote {args.out}/results.md, results.csv and figures")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from racer5.demo import run_demo
+
+    _quiet_torch()
+    report = run_demo(
+        args.out,
+        preset=args.preset,
+        workers=args.workers,
+        epochs=args.epochs,
+        seed=args.seed,
+        force=args.force,
+    )
+    print(f"wrote {report}")
+    return 0
 
 
 if __name__ == "__main__":

@@ -3,11 +3,19 @@
 >>> from sim import Simulator, Reference
 """
 
-from sim.config import ConfigError
-from sim.dynamics import RigidBodyModel, RigidBodyTorques
-from sim.effects import DeadzoneConfig, EffectsConfig, FrictionConfig, SaturationConfig, SensorConfig
-from sim.robot import DEFAULT_JOINT_GROUPS, HOME_QPOS, JOINT_NAMES, Racer5, SimulationDiverged, load_model, model_xml
-from sim.simulate import TRUTH_PARTS, ControllerConfig, Record, Reference, Simulator
+from racer5.sim.config import ConfigError
+from racer5.sim.dynamics import RigidBodyModel, RigidBodyTorques
+from racer5.sim.effects import DeadzoneConfig, EffectsConfig, FrictionConfig, SaturationConfig, SensorConfig
+from racer5.sim.robot import (
+    DEFAULT_JOINT_GROUPS,
+    HOME_QPOS,
+    JOINT_NAMES,
+    Racer5,
+    SimulationDiverged,
+    load_model,
+    model_xml,
+)
+from racer5.sim.simulate import TRUTH_PARTS, ControllerConfig, Record, Reference, Simulator
 
 __all__ = [
     "DEFAULT_JOINT_GROUPS",

@@ -22,6 +22,8 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from racer5.errors import UserError
+
 JOINT_NAMES: tuple[str, ...] = tuple(f"joint_{i}" for i in range(1, 7))
 NJ = len(JOINT_NAMES)
 
@@ -30,7 +32,7 @@ JointVector = tuple[float, float, float, float, float, float]
 T = TypeVar("T")
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError, ValueError):
     """A configuration value a user wrote is invalid. The message is one line."""
 
 

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim.config import JointVector, check_joint_range, check_range
+from racer5.sim.config import JointVector, check_joint_range, check_range
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from sim.config import JOINT_NAMES, ConfigError
+from racer5.errors import UserError
+from racer5.sim.config import JOINT_NAMES, ConfigError
 
 MAX_PAYLOAD_KG = 5.0  # datasheet maximum wrist payload
 PAYLOAD_BODY = "payload"
@@ -25,7 +26,7 @@ _PAYLOAD_INERTIAL = re.compile(r'(<body name="payload"[^>]*>\s*)<inertial [^>]*/
 HOME_QPOS = np.array([0.0, 0.0, -np.pi / 2, 0.0, np.pi / 2, 0.0])
 
 
-class SimulationDiverged(RuntimeError):
+class SimulationDiverged(UserError, RuntimeError):
     """The physics produced NaN/inf or left its plausible envelope."""
 
 

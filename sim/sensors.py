@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import lfilter
 
-from sim.effects import SensorConfig
+from racer5.sim.effects import SensorConfig
 
 
 def filter_alpha(cutoff_hz: float, dt: float) -> float:

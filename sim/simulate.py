@@ -27,11 +27,11 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
-from sim.config import JOINT_NAMES, ConfigError, check_joint_range, check_range
-from sim.dynamics import RigidBodyModel, RigidBodyTorques
-from sim.effects import Effects, EffectsConfig
-from sim.robot import SimulationDiverged, check_finite, joint_limits, load_model
-from sim.sensors import Sensors
+from racer5.sim.config import JOINT_NAMES, ConfigError, check_joint_range, check_range
+from racer5.sim.dynamics import RigidBodyModel, RigidBodyTorques
+from racer5.sim.effects import Effects, EffectsConfig
+from racer5.sim.robot import SimulationDiverged, check_finite, joint_limits, load_model
+from racer5.sim.sensors import Sensors
 
 TRUTH_PARTS = (
     "tau_inertial",

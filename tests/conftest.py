@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from acquisition.config import load_config
-from acquisition.runner import run_sweep
+from racer5.acquisition.config import load_config
+from racer5.acquisition.runner import run_sweep
 
 
 @pytest.fixture(scope="session")
@@ -43,9 +43,9 @@ def synthetic_log(tmp_path: Path):
 
     import numpy as np
 
-    from acquisition.config import SweepConfig
-    from acquisition.log import JOINT_CHANNELS, root_attributes, write_log
-    from sim.robot import model_xml
+    from racer5.acquisition.config import SweepConfig
+    from racer5.acquisition.log import JOINT_CHANNELS, root_attributes, write_log
+    from racer5.sim.robot import model_xml
 
     def make(name: str = "synthetic.h5", n: int = 600, episodes: int = 6, edit=None) -> Path:
         rng = np.random.default_rng(0)

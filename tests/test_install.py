@@ -1,27 +1,60 @@
-"""The installed package is what the tests exercise."""
+"""The installed package is what the tests exercise, and it installs one name: racer5."""
 
 from __future__ import annotations
 
+import importlib.metadata
+import importlib.util
+import os
+from pathlib import PurePosixPath
+
 
 def test_tests_import_the_installed_package() -> None:
-    """CI sets RACER5_TEST_INSTALLED=1: then the packages must come from site-packages."""
-    import os
-
-    import learn
-    import sim
+    """CI sets RACER5_TEST_INSTALLED=1: then every layer must come from site-packages."""
+    from racer5 import acquisition, learn, models, sim
 
     if os.environ.get("RACER5_TEST_INSTALLED") == "1":
-        for module in (sim, learn):
+        for module in (sim, acquisition, models, learn):
             assert "site-packages" in str(module.__file__), module.__file__
 
 
+def test_only_racer5_is_installed_at_top_level() -> None:
+    """No top-level ``sim``, ``models``, ``learn`` or ``acquisition`` to collide with users' code."""
+    dist = importlib.metadata.distribution("racer5")
+    top_level = (dist.read_text("top_level.txt") or "").split()
+    assert top_level in ([], ["racer5"]), top_level
+    installed = {PurePosixPath(str(f)).parts[0] for f in dist.files or []}
+    # an editable install adds its finder module (__editable___racer5_*_finder.py) beside the package
+    ignored = ("..", "__pycache__")
+    code = {p for p in installed if p not in ignored and not p.endswith((".dist-info", ".pth"))}
+    assert {p for p in code if not p.startswith("__editable__")} <= {"racer5"}, sorted(code)
+    for old in ("sim", "models", "learn", "acquisition"):
+        assert importlib.util.find_spec(old) is None, f"a top-level {old!r} is importable"
+
+
+def test_the_version_comes_from_the_package_metadata() -> None:
+    import racer5
+
+    assert racer5.__version__ == importlib.metadata.version("racer5") == "0.2.0"
+
+
+def test_the_public_api_is_racer5_star() -> None:
+    import racer5
+    from racer5.acquisition.log import read_log
+    from racer5.acquisition.runner import run_sweep
+    from racer5.learn.checkpoint import TorquePredictor
+
+    assert (racer5.read_log, racer5.run_sweep, racer5.TorquePredictor) == (read_log, run_sweep, TorquePredictor)
+    for name in racer5.__all__:
+        assert getattr(racer5, name) is not None
+
+
 def test_the_model_ships_with_the_package() -> None:
-    from sim.robot import asset_path
+    from racer5.sim.robot import asset_path
 
     assert asset_path("racer5.xml").exists() and asset_path("scene.xml").exists()
 
 
 def test_console_script_lists_every_command(racer5) -> None:
     out = racer5("--help", check=True).stdout
-    for command in ("sweep", "info", "export-mcap", "train", "predict", "compare", "demo"):
+    for command in ("sweep", "info", "export-mcap", "train", "predict", "compare", "tune", "demo"):
         assert command in out

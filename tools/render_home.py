@@ -11,7 +11,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import matplotlib.image
 import mujoco
 
-from sim.robot import asset_path
+from racer5.sim.robot import asset_path
 
 
 def main(out: str = "docs/racer5_home.png") -> None:

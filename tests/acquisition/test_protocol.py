@@ -9,10 +9,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from acquisition.config import load_config
-from acquisition.log import TRUTH, read_log
-from acquisition.protocol import batches, episode_reference, grid_points_visited, plan_sweep
-from sim.robot import joint_limits, load_model
+from racer5.acquisition.config import load_config
+from racer5.acquisition.log import TRUTH, read_log
+from racer5.acquisition.protocol import batches, episode_reference, grid_points_visited, plan_sweep
+from racer5.sim.robot import joint_limits, load_model
 
 LIMITS = joint_limits(load_model())
 PARTS = [c for c in TRUTH if c.startswith("truth/tau_")]

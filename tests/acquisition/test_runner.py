@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from acquisition.config import load_config
-from acquisition.log import LogError, read_log
-from acquisition.runner import run_sweep
+from racer5.acquisition.config import load_config
+from racer5.acquisition.log import LogError, read_log
+from racer5.acquisition.runner import run_sweep
 
 RESUME_TOML = """
 speed_levels = [0.3]
@@ -251,7 +251,7 @@ def test_resume_with_nothing_to_resume_runs_the_sweep(tmp_path: Path, smoke_log:
 
 
 def test_atomic_output_leaves_nothing_when_the_writer_fails(tmp_path: Path) -> None:
-    from acquisition.files import atomic_output
+    from racer5.acquisition.files import atomic_output
 
     target = tmp_path / "out.bin"
     with pytest.raises(RuntimeError), atomic_output(target) as tmp:

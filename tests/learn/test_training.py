@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from learn.checkpoint import TorquePredictor, save_checkpoint
-from learn.data import Dataset, FeatureSpec, load_dataset, routing, split
-from learn.train import TrainConfig, train
-from models import ARCHITECTURES
+from racer5.learn.checkpoint import TorquePredictor, save_checkpoint
+from racer5.learn.data import Dataset, FeatureSpec, load_dataset, routing, split
+from racer5.learn.train import TrainConfig, train
+from racer5.models import ARCHITECTURES
 
 torch.set_num_threads(1)
 
@@ -110,7 +110,7 @@ def test_checkpoint_round_trip_predicts_the_same_torques(tmp_path: Path, arch: s
     rng = np.random.default_rng(1)
     q, qd, qdd = (rng.normal(size=(50, 6)) for _ in range(3))
     x = predictor.features(q, qd, qdd)
-    from learn.train import predict_array
+    from racer5.learn.train import predict_array
 
     expected = predict_array(result.model, result.scalers, x)
     np.testing.assert_allclose(predictor.predict(q, qd, qdd), expected, rtol=1e-5, atol=1e-6)
@@ -248,9 +248,9 @@ def test_demo_runs_end_to_end(tmp_path: Path, racer5) -> None:
 
 
 def test_rigid_body_baseline_is_exact_on_ideal_data_without_effects(tmp_path: Path) -> None:
-    from acquisition.config import load_config
-    from acquisition.runner import run_sweep
-    from learn.baselines import rigid_body_baselines
+    from racer5.acquisition.config import load_config
+    from racer5.acquisition.runner import run_sweep
+    from racer5.learn.baselines import rigid_body_baselines
 
     off = {"friction": {"enabled": False}, "deadzone": {"enabled": False}, "sensors": {"enabled": False}}
     log = tmp_path / "ideal.h5"

@@ -15,10 +15,10 @@ from optuna.storages import JournalStorage
 from optuna.storages.journal import JournalFileBackend
 from optuna.trial import TrialState
 
-from learn.checkpoint import TorquePredictor
-from learn.errors import LearnError
-from learn.train import TrainConfig
-from learn.tune import SearchSpace, TuneConfig, run_tune
+from racer5.learn.checkpoint import TorquePredictor
+from racer5.learn.errors import LearnError
+from racer5.learn.train import TrainConfig
+from racer5.learn.tune import SearchSpace, TuneConfig, run_tune
 
 FAST = TrainConfig(epochs=2)
 

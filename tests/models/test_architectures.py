@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from models import ARCHITECTURES, build_model
+from racer5.models import ARCHITECTURES, build_model
 
 GROUP_INPUTS = [[0, 1], [2, 3, 4, 5, 6, 7], list(range(8, 17))]  # 17 inputs, q1 dropped
 GROUP_OUTPUTS = [[0], [1, 2], [3, 4, 5]]

@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from sim.dynamics import RigidBodyModel
-from sim.robot import load_model
+from racer5.sim.dynamics import RigidBodyModel
+from racer5.sim.robot import load_model
 
 G = 9.81
 L1, LC1, LC2, M1, M2, I1, I2, ARM = 0.7, 0.35, 0.25, 3.0, 2.0, 0.12, 0.05, 0.01

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim.config import ConfigError, from_mapping
-from sim.effects import Effects, EffectsConfig, FrictionConfig
-from sim.robot import joint_limits, load_model
-from sim.sensors import Sensors, differentiate
+from racer5.sim.config import ConfigError, from_mapping
+from racer5.sim.effects import Effects, EffectsConfig, FrictionConfig
+from racer5.sim.robot import joint_limits, load_model
+from racer5.sim.sensors import Sensors, differentiate
 
 LIMITS = joint_limits(load_model()).torque
 

@@ -6,10 +6,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from sim.config import ConfigError, from_mapping
-from sim.effects import EffectsConfig
-from sim.robot import HOME_QPOS
-from sim.simulate import TRUTH_PARTS, ControllerConfig, Reference, Simulator
+from racer5.sim.config import ConfigError, from_mapping
+from racer5.sim.effects import EffectsConfig
+from racer5.sim.robot import HOME_QPOS
+from racer5.sim.simulate import TRUTH_PARTS, ControllerConfig, Reference, Simulator
 
 DT = 0.002
 

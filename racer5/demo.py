@@ -1,4 +1,4 @@
-"""``racer5 demo``: the main job on the built-in default, ending in ``report.md``."""
+"""``racer5 demo``: the main job on the built-in default (sweep, compare, report.md), composed here at the top."""
 
 from __future__ import annotations
 
@@ -6,12 +6,12 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from acquisition.config import load_config
-from acquisition.info import describe
-from acquisition.runner import run_sweep
-from learn.compare import run_compare
-from learn.errors import LearnError
-from learn.train import TrainConfig
+from racer5.acquisition.config import load_config
+from racer5.acquisition.info import describe
+from racer5.acquisition.runner import run_sweep
+from racer5.learn.compare import run_compare
+from racer5.learn.errors import LearnError
+from racer5.learn.train import TrainConfig
 
 
 def run_demo(
@@ -89,7 +89,7 @@ def run_demo(
         "![Error versus speed](error_vs_speed.png)",
         "",
         f"Checkpoints are in `{out / 'models'}`; load one with "
-        "`learn.checkpoint.TorquePredictor.load(DIR).predict(q, qd, qdd)` or `racer5 predict`.",
+        "`racer5.TorquePredictor.load(DIR).predict(q, qd, qdd)` or `racer5 predict`.",
         "",
     ]
     report.write_text("\n".join(text))

@@ -1,0 +1,48 @@
+"""The one command-line layer: every user error one line, naming the flag where one was given."""
+
+from __future__ import annotations
+
+import pytest
+
+from racer5.cli import flag_message
+from racer5.errors import UserError
+
+
+@pytest.mark.parametrize(
+    ("message", "argv", "expected"),
+    [
+        ("epochs: 0 must be >= 1", ["train", "--epochs", "0"], "--epochs: 0 must be >= 1"),
+        ("batch_size: 0 must be >= 1", ["train", "--batch-size=0"], "--batch-size: 0 must be >= 1"),
+        ("drop_joints: [9] is not a joint", ["train", "--drop-joint", "9"], "--drop-joint: [9] is not a joint"),
+        # from a config file or a default: the field's own name stays
+        ("epochs: 0 must be >= 1", ["train", "--config", "x.toml"], "epochs: 0 must be >= 1"),
+        ("controller.kp: 99 out of range", ["sweep", "--seed", "1"], "controller.kp: 99 out of range"),
+        ("x.h5 exists; pass --force to overwrite it", ["sweep"], "x.h5 exists; pass --force to overwrite it"),
+    ],
+)  # fmt: skip
+def test_library_fields_become_flags_only_where_given(message: str, argv: list[str], expected: str) -> None:
+    assert flag_message(message, argv) == expected
+
+
+def test_every_library_error_shares_one_base() -> None:
+    from racer5.acquisition.log import LogError
+    from racer5.acquisition.runner import SweepError
+    from racer5.learn.errors import LearnError
+    from racer5.sim.config import ConfigError
+    from racer5.sim.robot import SimulationDiverged
+
+    for cls in (ConfigError, LogError, SweepError, LearnError, SimulationDiverged):
+        assert issubclass(cls, UserError), cls
+
+
+def test_a_bad_training_option_is_one_line_naming_the_flag(racer5, tmp_path) -> None:
+    out = racer5("train", "--data", str(tmp_path / "none.h5"), "--epochs", "0")
+    assert out.returncode == 2
+    assert out.stderr.strip() == "racer5: error: --epochs: 0 must be >= 1"
+
+
+def test_library_messages_do_not_name_flags() -> None:
+    from racer5.learn.train import TrainConfig
+
+    with pytest.raises(UserError, match=r"^epochs: 0 must be >= 1$"):
+        TrainConfig(epochs=0)
