@@ -17,10 +17,10 @@ from typing import Any
 
 import numpy as np
 
-from racer5.acquisition.profiles import PROFILES
+from racer5.acquisition.profiles import PROFILES, distance_to_reach, reachable_speed
 from racer5.sim.config import JOINT_NAMES, ConfigError, check_range, from_mapping, to_mapping
 from racer5.sim.effects import EffectsConfig
-from racer5.sim.robot import DEFAULT_JOINT_GROUPS, MAX_PAYLOAD_KG, joint_limits, load_model
+from racer5.sim.robot import DEFAULT_JOINT_GROUPS, MAX_PAYLOAD_KG, JointLimits, joint_limits, load_model
 from racer5.sim.simulate import ControllerConfig
 
 MODES = ("closed-loop", "ideal")
@@ -94,10 +94,12 @@ class SweepConfig:
     shuffle: bool = True
     sample_period: float = 0.002  # s; also the controller's servo period
     payload_kg: float = 0.0
-    speed_levels: tuple[float, ...] = (0.15, 0.3, 0.45, 0.6)  # fractions of each joint's max speed
-    acceleration_fraction: float = 0.5  # fraction of each joint's max acceleration
-    profile: str = "quintic"
+    # fractions of each joint's max speed; every one is reached on every move (checked)
+    speed_levels: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4)
+    acceleration_fraction: float = 0.8  # fraction of each joint's max acceleration
+    profile: str = "s-curve"
     dwell: float = 0.1  # s at rest after every move
+    final_dwell: float = 0.4  # s more at rest at the end of every episode, so it ends settled
     joint_groups: tuple[tuple[int, ...], ...] = tuple(tuple(j + 1 for j in g) for g in DEFAULT_JOINT_GROUPS)  # 1-based
     configurations: int = 5  # configurations of the previous group at which groups 3.. are swept
     batch_size: int = 16  # episodes simulated in lock-step (about 2 kB of memory per sample in a batch)
@@ -114,10 +116,15 @@ class SweepConfig:
         check_range("payload_kg", self.payload_kg, 0.0, MAX_PAYLOAD_KG)
         check_range("acceleration_fraction", self.acceleration_fraction, 0.0, 1.0, lo_open=True)
         check_range("dwell", self.dwell, 0.0, 10.0)
+        check_range("final_dwell", self.final_dwell, 0.0, 60.0)
         if not self.speed_levels:
             raise ConfigError("speed_levels: at least one speed level is needed")
         for i, s in enumerate(self.speed_levels):
             check_range(f"speed_levels[{i}]", s, 0.0, 1.0, lo_open=True)
+        if len(set(self.speed_levels)) != len(self.speed_levels):
+            raise ConfigError(f"speed_levels: {list(self.speed_levels)} repeats a level")
+        if len(self.speed_levels) > 100:
+            raise ConfigError(f"speed_levels: {len(self.speed_levels)} levels, at most 100")
         if not 1 <= self.configurations <= 10000:
             raise ConfigError(f"configurations: {self.configurations} is out of range, allowed [1, 10000]")
         if not 1 <= self.batch_size <= 1024:
@@ -138,17 +145,42 @@ class SweepConfig:
         return tuple(tuple(j - 1 for j in g) for g in self.joint_groups)
 
     def validate_against_robot(self) -> None:
-        """Grid angles inside the joint ranges (the datasheet's, from the MJCF)."""
+        """Grid angles inside the joint ranges, and every speed level reachable on every move."""
         lim = joint_limits(load_model(self.payload_kg))
         if self.protocol != "grid":
             return
         for i, name in enumerate(JOINT_NAMES):
-            for p in self.grid.joint(i).points(name):
+            points = self.grid.joint(i).points(name)
+            for p in points:
                 if not lim.position_lower[i] <= p <= lim.position_upper[i]:
                     lo, hi = np.degrees([lim.position_lower[i], lim.position_upper[i]])
                     raise ConfigError(
                         f"grid.{name}: {math.degrees(p):g} deg is outside the joint range [{lo:g}, {hi:g}] deg"
                     )
+            if len(points) > 1:
+                self._check_speeds_reachable(i, float(np.abs(np.diff(points)).min()), lim)
+
+    def reachable_level(self, joint: int, step: float, limits: JointLimits) -> float:
+        """The highest speed level (fraction of max speed) a move of ``step`` rad can reach."""
+        a = self.acceleration_fraction * limits.acceleration[joint]
+        return reachable_speed(step, a, self.profile) / limits.speed[joint]
+
+    def _check_speeds_reachable(self, joint: int, step: float, limits: JointLimits) -> None:
+        """A level the shortest grid move cannot reach would silently become a lower one."""
+        top = max(self.speed_levels)
+        reach = self.reachable_level(joint, step, limits)
+        if top <= reach * (1 + 1e-9):
+            return
+        v, a = top * limits.speed[joint], self.acceleration_fraction * limits.acceleration[joint]
+        need_step = math.degrees(distance_to_reach(v, a, self.profile))
+        need_accel = distance_to_reach(v, limits.acceleration[joint], self.profile) / step
+        fix_accel = f"an acceleration_fraction of at least {need_accel:.2f}, " if need_accel <= 1 else ""
+        raise ConfigError(
+            f"speed_levels: {top:g} is not reached on {JOINT_NAMES[joint]}: its {math.degrees(step):g} deg grid step "
+            f"under the {self.profile} profile at acceleration_fraction {self.acceleration_fraction:g} reaches at "
+            f"most {reach:.3f} of its max speed; use a step of at least {need_step:.1f} deg, {fix_accel}"
+            f"or levels up to {math.floor(reach * 1000) / 1000:g}"
+        )
 
     def to_json(self) -> str:
         return json.dumps(to_mapping(self), sort_keys=True)
@@ -166,16 +198,15 @@ def _grid(*rows: tuple[float, float, float]) -> dict[str, dict[str, float]]:
 PRESETS: dict[str, dict[str, Any]] = {
     # A few seconds: for tests and a first look.
     "smoke": {
-        "speed_levels": [0.3, 0.6],
+        "speed_levels": [0.15, 0.3],
         "configurations": 1,
-        "dwell": 0.05,
         "grid": _grid((-20, 20, 40), (0, 20, 20), (-90, -70, 20), (0, 30, 30), (60, 90, 30), (0, 45, 45)),
     },
     # The README's main job: a few hundred thousand samples.
     "demo": {},
     # A full-size sweep in the spirit of the paper: millions of samples, hours of robot time.
     "paper": {
-        "speed_levels": [0.1, 0.2, 0.3, 0.4, 0.5, 0.6],
+        "speed_levels": [0.05, 0.1, 0.15, 0.2, 0.25, 0.3],
         "configurations": 10,
         # A batch holds about 2 kB per sample while it runs: 8 of these 250k-sample episodes
         # take about 4 GB per worker.

@@ -8,13 +8,16 @@ from typing import Any
 
 import numpy as np
 
+from racer5.acquisition.fidelity import CHANNELS as FIDELITY_CHANNELS
+from racer5.acquisition.fidelity import fidelity
 from racer5.acquisition.log import read_log
+from racer5.sim.robot import joint_limits, load_model
 
 RANGES = ("q", "qd", "qdd", "tau")
 
 
 def describe(path: str | Path) -> dict[str, Any]:
-    log = read_log(path, channels=[*RANGES, "truth/tau"])
+    log = read_log(path, channels=[*RANGES, "truth/tau", *FIDELITY_CHANNELS])
     names = json.loads(log.attrs["joint_names"])
     config = log.config
     t = log["time"]
@@ -40,6 +43,9 @@ def describe(path: str | Path) -> dict[str, Any]:
         },
         "config": config,
     }
+    if log.attrs.get("protocol") == "grid" and all(c in log for c in FIDELITY_CHANNELS) and "mjcf" in log.attrs:
+        speed = joint_limits(load_model(xml=log.attrs["mjcf"])).speed
+        info["fidelity"] = fidelity(log, speed, config.get("speed_levels", []))
     return info
 
 
@@ -65,13 +71,35 @@ def format_description(info: dict[str, Any]) -> str:
         lines.append(f"  grid (deg): {grid}")
     ctrl = cfg["controller"]
     effects = ", ".join(k for k, v in cfg["effects"].items() if v.get("enabled")) or "none"
+    bandwidth = "/".join(f"{b:g}" for b in np.atleast_1d(ctrl["bandwidth_hz"]))
     lines.append(
-        f"  controller: {ctrl['bandwidth_hz']:g} Hz PD, nominal masses x{ctrl['nominal_mass_scale']:g}; "
+        f"  controller: position loop {bandwidth} Hz into velocity PI ({ctrl.get('integral_hz', 0):g} Hz), "
+        f"nominal masses x{ctrl['nominal_mass_scale']:g}, friction model x{ctrl['friction_compensation']:g}; "
         f"effects on: {effects} (the whole configuration: --json)"
     )
+    if "fidelity" in info:
+        lines.extend(_fidelity_lines(info["fidelity"], names))
     prov = info["provenance"]
     lines.append(
         "  provenance: schema {schema_version}, racer5 {racer5_version}, MuJoCo {mujoco_version}, "
         "created {created}, sweep {sweep_id}".format(**prov)
     )
     return "\n".join(lines)
+
+
+def _fidelity_lines(f: dict[str, Any], names: list[str]) -> list[str]:
+    head = "".join(f"{n:>9s}" for n in names)
+    mrad = lambda values: "".join(f"{1e3 * v:9.3f}" for v in values)  # noqa: E731
+    lines = ["  experiment fidelity (true motion; docs/protocol.md):", f"    {'':28s}{head}"]
+    for s in f["speeds"]:
+        peaks = "".join(f"{s['truth'][n]:9.3f}" if n in s["truth"] else f"{'-':>9s}" for n in names)
+        lines.append(f"    speed level {s['requested']:<6g} reached  {peaks}")
+    b = f["boundaries"]
+    lines.append(f"    episode boundary jump  mrad {mrad(b['max_jump'])}   ({b['boundaries']} boundaries, max)")
+    lines.append(
+        f"    error after dwell      mrad {mrad(f['settling']['median'])}   (median of {f['settling']['moves']} moves)"
+    )
+    lines.append(f"    tracking error (moves) mrad {mrad(f['tracking']['rms'])}   (RMS of the moving joint)")
+    still = "".join(f"{100 * v:8.2f}%" for v in f["creep"]["still_fraction"])
+    lines.append(f"    held joints at rest         {still}   (|qd| < 0.01 rad/s)")
+    return lines

@@ -1,4 +1,4 @@
-"""The HDF5 log format (schema 1; see docs/hdf5-format.md): writing shards, merging, reading.
+"""The HDF5 log format (schema 2; see docs/hdf5-format.md): writing shards, merging, reading.
 
 A log holds one row per sample. Measured channels (what a learner sees) sit at the root,
 the exact truth under ``truth/``, the reference under ``reference/``, and per-sample labels
@@ -27,7 +27,8 @@ from racer5.acquisition.files import atomic_output
 from racer5.errors import UserError
 from racer5.sim.config import JOINT_NAMES
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # what this racer5 writes
+READABLE_SCHEMAS = (1, 2)  # 2 changed meanings, not layout (docs/hdf5-format.md): 1 reads as before
 FORMAT = "racer5-log"
 
 MEASURED = ("q", "qd", "qdd", "tau")
@@ -176,8 +177,9 @@ def _read_file(path: Path, channels: Iterable[str] | None) -> Log:
         if attrs.get("format") != FORMAT:
             raise LogError(f"{path}: not a racer5 log (no format='{FORMAT}' attribute)")
         version = attrs.get("schema_version")
-        if version != SCHEMA_VERSION:
-            raise LogError(f"{path}: schema version {version}, this racer5 reads version {SCHEMA_VERSION}")
+        if version not in READABLE_SCHEMAS:
+            readable = " and ".join(str(v) for v in READABLE_SCHEMAS)
+            raise LogError(f"{path}: schema version {version}, this racer5 reads versions {readable}")
         for name in ("mjcf", "config", "joint_groups"):
             if name not in attrs:
                 raise LogError(f"{path}: missing root attribute '{name}'")

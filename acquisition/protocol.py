@@ -34,6 +34,7 @@ from racer5.sim.robot import JointLimits
 from racer5.sim.simulate import Reference
 
 EXCITATION_ALL_JOINTS = -2  # moving_joint of excitation samples: every joint moves
+REST_SPEED = 0.01  # rad/s: below it a joint is at rest (the moving_joint labels, creep)
 
 
 @dataclass(frozen=True)
@@ -182,13 +183,23 @@ def episode_length(ep: Episode, config: SweepConfig, limits: JointLimits) -> int
         t = move_duration(move.target - current[move.joint], v[move.joint], a[move.joint], config.profile)
         n += max(1, math.ceil(t / dt - 1e-9)) + round(config.dwell / dt)
         current[move.joint] = move.target
-    return n
+    return n + _final_hold(ep, config)
+
+
+def _final_hold(ep: Episode, config: SweepConfig) -> int:
+    """Samples added to the last dwell of an episode, so that it ends settled."""
+    return round(config.final_dwell / config.sample_period) if ep.moves else 0
 
 
 def episode_reference(
     ep: Episode, config: SweepConfig, limits: JointLimits
 ) -> tuple[Reference, np.ndarray, np.ndarray]:
-    """The episode's reference trajectory and, per sample, its local segment and moving joint."""
+    """The episode's reference trajectory and, per sample, its local segment and that segment's joint.
+
+    A segment is one move and the dwell after it; its joint labels every sample of the segment
+    (-1 for the episode's first sample). Which samples are *moving* follows from the motion
+    (:func:`moving_labels`), not from the reference alone.
+    """
     if ep.fourier is not None:
         return _excitation_reference(ep, config, limits)
     dt = config.sample_period
@@ -201,7 +212,7 @@ def episode_reference(
     current = ep.start.copy()
     for s, move in enumerate(ep.moves):
         p, pd, pdd = sample_move(move.target - current[move.joint], v[move.joint], a[move.joint], config.profile, dt)
-        n = len(p) + dwell
+        n = len(p) + dwell + (_final_hold(ep, config) if s == len(ep.moves) - 1 else 0)
         q = np.tile(current, (n, 1))
         q[: len(p), move.joint] += p
         q[len(p) :, move.joint] = move.target
@@ -212,11 +223,23 @@ def episode_reference(
         qd_parts.append(qd)
         qdd_parts.append(qdd)
         seg_parts.append(np.full(n, s, np.int32))
-        labels = np.full(n, -1, np.int8)
-        labels[: len(p)] = move.joint
-        joint_parts.append(labels)
+        joint_parts.append(np.full(n, move.joint, np.int8))
     ref = Reference(np.concatenate(q_parts), np.concatenate(qd_parts), np.concatenate(qdd_parts))
     return ref, np.concatenate(seg_parts), np.concatenate(joint_parts)
+
+
+def moving_labels(segment_joint: np.ndarray, ref_qd: np.ndarray, true_qd: np.ndarray) -> np.ndarray:
+    """``moving_joint`` per sample: the segment's joint while it moves, else -1 (at rest).
+
+    A joint moves while its reference moves or its true speed is at least ``REST_SPEED``
+    (0.01 rad/s): a closed-loop joint still settling after its reference stopped is moving,
+    and the sample where a move has arrived at rest is not. Excitation samples (every joint
+    moves, -2) keep their label.
+    """
+    rows = np.arange(len(segment_joint))
+    j = np.clip(segment_joint, 0, None).astype(np.intp)
+    moving = (ref_qd[rows, j] != 0) | (np.abs(true_qd[rows, j]) >= REST_SPEED)
+    return np.where((segment_joint >= 0) & moving, segment_joint, np.minimum(segment_joint, -1)).astype(np.int8)
 
 
 def _excitation_reference(

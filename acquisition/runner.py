@@ -25,7 +25,15 @@ from tqdm import tqdm
 
 from racer5.acquisition.config import SweepConfig
 from racer5.acquisition.log import FLAGS, JOINT_CHANNELS, LABELS, root_attributes, sweep_id, write_log
-from racer5.acquisition.protocol import Episode, SweepPlan, batches, episode_reference, episode_rng, plan_sweep
+from racer5.acquisition.protocol import (
+    Episode,
+    SweepPlan,
+    batches,
+    episode_reference,
+    episode_rng,
+    moving_labels,
+    plan_sweep,
+)
 from racer5.errors import UserError
 from racer5.sim.config import ConfigError
 from racer5.sim.robot import model_xml
@@ -189,7 +197,7 @@ def _columns(episodes: list[Episode], records: list[Record], labels: list) -> di
             "time": ep.start_time + rec["time"],
             "episode": np.full(n, ep.index, LABELS["episode"]),
             "segment": (ep.first_segment + seg).astype(LABELS["segment"]),
-            "moving_joint": joint.astype(LABELS["moving_joint"]),
+            "moving_joint": moving_labels(joint, rec["reference/qd"], rec["truth/qd"]).astype(LABELS["moving_joint"]),
             "speed_level": np.full(n, ep.speed_level, LABELS["speed_level"]),
             **{c: rec[c] for c in JOINT_CHANNELS},
             **{c: rec[c].astype(np.uint8) for c in FLAGS},

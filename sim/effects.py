@@ -13,7 +13,8 @@ Conventions (per joint, N m and rad/s):
   smooth model: true stiction (holding a load at exactly zero speed) is not represented.
 * **Deadzone** of the drive: a commanded torque u with |u| <= threshold delivers nothing;
   above it the drive delivers ``u - sign(u) * threshold``. The motor current (and so the
-  measured torque) follows u; the difference is ``tau_deadzone``.
+  measured torque) follows u; the difference is ``tau_deadzone``. The drive's compensation
+  lifts commands over it along a continuous ramp (``compensate_deadzone``).
 * **Saturation**: the command is clipped to the joint's torque limit before the deadzone.
 
 Every effect can be switched off (``enabled = false``) and has plausible, *chosen* defaults
@@ -51,10 +52,21 @@ class FrictionConfig:
 
 @dataclass(frozen=True)
 class DeadzoneConfig:
-    """Drive deadzone: commands below ``threshold`` (N m) in magnitude move nothing."""
+    """Drive deadzone: commands below ``threshold`` (N m) in magnitude move nothing.
+
+    The drive compensates it (``Effects.compensate_deadzone``): a command ``u`` is lifted by
+    ``threshold * clip(u / compensation_band, -1, 1)``, a ramp through zero instead of the
+    jump ``threshold * sign(u)`` that an exact inverse would be (0 restores that jump).
+    """
 
     enabled: bool = True
     threshold: JointVector = (1.5, 1.5, 0.8, 0.3, 0.25, 0.15)  # N m
+    # N m, the ramp's half-width: 0.3 x threshold (chosen; a drive compensating more sharply
+    # settles closer, a wider ramp is smoother)
+    compensation_band: JointVector = (0.45, 0.45, 0.24, 0.09, 0.075, 0.045)
+
+    def __post_init__(self) -> None:
+        check_joint_range("deadzone.compensation_band", self.compensation_band, 0.0)
 
 
 @dataclass(frozen=True)
@@ -131,6 +143,9 @@ class Effects:
         self._vc = np.array(f.smoothing_velocity)
         self._inv_vc, self._inv_vs, self._ratio_m1 = 1.0 / self._vc, 1.0 / self._vs, self._ratio - 1.0
         self.deadzone_threshold = np.array(config.deadzone.threshold) if config.deadzone.enabled else np.zeros(6)
+        band = np.array(config.deadzone.compensation_band)
+        # a zero band is the sharp inverse: u * 1e300 saturates the ramp at +-1 for any u != 0
+        self._inv_band = np.where(band > 0, 1.0 / np.where(band > 0, band, 1.0), 1e300)
         limit = config.saturation.limit
         self.torque_limit = np.array(limit) if limit is not None else np.asarray(torque_limit, dtype=float)
         if not config.saturation.enabled:
@@ -161,6 +176,14 @@ class Effects:
         th = self.deadzone_threshold
         return u - np.minimum(np.maximum(u, -th), th)
 
-    def deadzone_inverse(self, delivered: np.ndarray) -> np.ndarray:
-        """The smallest command that delivers ``delivered`` (0 for 0)."""
-        return delivered + np.sign(delivered) * self.deadzone_threshold
+    def compensate_deadzone(self, u: np.ndarray) -> np.ndarray:
+        """The drive's deadzone compensation: ``u + threshold * clip(u / band, -1, 1)``.
+
+        Beyond the band it is the exact inverse of :meth:`deadzone` (the drive delivers ``u``);
+        inside it the lift ramps, so the command is a continuous function of ``u``: a torque
+        needed near zero, whose sign flips with noise, does not flip the command by twice the
+        threshold. Inside the band the drive delivers less than ``u`` (nothing below
+        ``threshold * band / (threshold + band)``).
+        """
+        ramp = np.minimum(np.maximum(u * self._inv_band, -1.0), 1.0)
+        return u + self.deadzone_threshold * ramp

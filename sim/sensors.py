@@ -2,11 +2,14 @@
 
 * Position: true angle plus white noise, quantized to the encoder resolution.
 * Velocity: backward difference of measured positions, then a first-order low-pass
-  ``y_k = y_{k-1} + alpha (x_k - y_{k-1})``, ``alpha = 1 - exp(-2 pi f_c dt)``. The estimate
-  lags the truth by about ``dt / 2 + 1 / (2 pi f_c)`` (half a period from the difference, the
-  filter's time constant): 3 ms at the defaults (2 ms servo period, 80 Hz).
-* Acceleration: the same difference-and-filter applied to the velocity estimate (25 Hz):
-  about 10 ms of lag. This is the ``qdd`` a learner sees, as on a real controller.
+  ``y_k = y_{k-1} + alpha (x_k - y_{k-1})``, ``alpha = 1 - exp(-2 pi f_c dt)``. At low
+  frequency the estimate lags the truth by ``dt / 2 + dt (1 - alpha) / alpha`` (half a period
+  from the difference, the discrete filter's delay): 1.0 + 1.15 = 2.2 ms at the defaults
+  (2 ms servo period, 80 Hz). The closed loop runs the same recurrence one period at a time
+  (:meth:`Sensors.velocity_step`).
+* Acceleration: the same difference-and-filter applied to the velocity estimate (25 Hz), which
+  adds 1.0 + 5.4 ms: 8.6 ms behind the true acceleration in all. This is the ``qdd`` a
+  learner sees, as on a real controller. (Both lags are tested on ramps.)
 * Torque: there is no torque sensor on the Racer-5; the motor current gives the commanded
   torque, plus white noise.
 """
@@ -88,6 +91,10 @@ class Sensors:
             "qdd": self.acceleration(qd_m),
             "tau": tau + self.torque_noise(rng, n),
         }
+
+    def velocity_step(self, vm: np.ndarray, qm: np.ndarray, qm_prev: np.ndarray) -> np.ndarray:
+        """One servo period of the velocity estimate: the recurrence :func:`differentiate` runs."""
+        return vm + self.velocity_alpha * ((qm - qm_prev) * (1.0 / self.dt) - vm)
 
     def acceleration(self, qd_measured: np.ndarray) -> np.ndarray:
         return differentiate(qd_measured, self.dt, self.config.acceleration_cutoff_hz)

@@ -27,11 +27,12 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
-from racer5.sim.config import JOINT_NAMES, ConfigError, check_joint_range, check_range
+from racer5.sim.config import JOINT_NAMES, ConfigError, check_joint_range
 from racer5.sim.dynamics import RigidBodyModel, RigidBodyTorques
 from racer5.sim.effects import Effects, EffectsConfig
 from racer5.sim.robot import SimulationDiverged, check_finite, joint_limits, load_model
 from racer5.sim.sensors import Sensors
+from racer5.sim.servo import ControllerConfig, Servo
 
 TRUTH_PARTS = (
     "tau_inertial",
@@ -41,31 +42,6 @@ TRUTH_PARTS = (
     "tau_deadzone",
     "tau_saturation",
 )
-
-
-@dataclass(frozen=True)
-class ControllerConfig:
-    """Joint PD + nominal-model feedforward at the servo period."""
-
-    servo_period: float = 0.002  # s, the C5G's
-    physics_substeps: int = 1  # physics steps per servo period
-    bandwidth_hz: float = 8.0  # closed-loop natural frequency of the PD loop
-    damping_ratio: float = 1.0
-    nominal_mass_scale: float = 0.9  # the nominal model's masses and inertias / the truth's
-    nominal_armature_scale: float = 0.8  # the nominal rotor inertias / the truth's
-    friction_compensation: float = 0.5  # fraction of the true friction law fed forward
-    max_tracking_error: float = 0.2  # rad; beyond it the run is declared diverged
-
-    def __post_init__(self) -> None:
-        check_range("controller.servo_period", self.servo_period, 1e-4, 0.016)
-        if not isinstance(self.physics_substeps, int) or not 1 <= self.physics_substeps <= 20:
-            raise ConfigError(f"controller.physics_substeps: {self.physics_substeps} is out of range, allowed [1, 20]")
-        check_range("controller.bandwidth_hz", self.bandwidth_hz, 0.5, 40.0)
-        check_range("controller.damping_ratio", self.damping_ratio, 0.1, 3.0)
-        check_range("controller.nominal_mass_scale", self.nominal_mass_scale, 0.5, 1.5)
-        check_range("controller.nominal_armature_scale", self.nominal_armature_scale, 0.0, 2.0)
-        check_range("controller.friction_compensation", self.friction_compensation, 0.0, 1.0)
-        check_range("controller.max_tracking_error", self.max_tracking_error, 0.0, 3.0, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -130,7 +106,7 @@ class Simulator:
         self.rigid = RigidBodyModel.from_mujoco(self.model)
         c = self.controller
         self.nominal = self.rigid.scaled(c.nominal_mass_scale, c.nominal_armature_scale)
-        self.kp, self.kd = self._gains()
+        self.servo = Servo(c, self._joint_inertia(self.model.key("home").qpos) * c.nominal_mass_scale, self.effects)
         self._check_step_stability()
 
     # ---- gains and checks ---------------------------------------------------------------
@@ -143,16 +119,10 @@ class Simulator:
         mujoco.mj_fullM(self.model, data, full)
         return np.diag(full).copy()
 
-    def _gains(self) -> tuple[np.ndarray, np.ndarray]:
-        """PD gains placing each joint's loop at ``bandwidth_hz`` for the nominal home inertia."""
-        inertia = self._joint_inertia(self.model.key("home").qpos) * self.controller.nominal_mass_scale
-        w = 2 * np.pi * self.controller.bandwidth_hz
-        return inertia * w**2, 2 * self.controller.damping_ratio * inertia * w
-
     def _check_step_stability(self) -> None:
-        """Friction and the D term act explicitly over a physics step: keep them stable."""
+        """Friction and the velocity loop act explicitly over a physics step: keep them stable."""
         h = self.model.opt.timestep
-        slope = self.effects.max_friction_slope() + self.kd
+        slope = self.effects.max_friction_slope() + self.servo.kv
         # The smallest joint inertia over a few extreme poses (candle, home, elbow folded).
         poses = [
             np.zeros(6),
@@ -187,7 +157,8 @@ class Simulator:
         parts = self.rigid.torques(ref.q, ref.qd, ref.qdd)
         friction = self.effects.friction(ref.qd)
         needed = parts.total + friction
-        command = self.effects.deadzone_inverse(needed)  # the identity when the deadzone is off
+        # the drive's deadzone compensation: continuous in the needed torque (identity when off)
+        command = self.effects.compensate_deadzone(needed)
         tau = self.effects.saturate(command)
         truth = _truth(
             ref.q.copy(), ref.qd.copy(), ref.qdd.copy(), tau, parts, friction,
@@ -203,7 +174,13 @@ class Simulator:
         return ff + self.controller.friction_compensation * self.effects.friction(ref.qd)
 
     def closed_loop(self, refs: Sequence[Reference], rngs: Sequence[np.random.Generator]) -> list[Record]:
-        """Simulate each reference from rest at its first sample, all in lock-step.
+        """Simulate each reference from a settled hold at its first sample, all in lock-step.
+
+        Before its first logged sample every episode holds its start pose for
+        ``controller.preroll`` seconds (not logged), starting at rest with the integrator at the
+        static gravity mismatch: the servo state is then what it would be after the arm had been
+        standing there, so an episode begins where the previous one (which ends settled at the
+        same pose) left the arm, with no jump.
 
         An episode's result depends only on its own reference and generator: every per-step
         operation is element-wise over the batch, and the episode's noise comes from its own
@@ -216,57 +193,95 @@ class Simulator:
             raise ValueError("one generator per reference")
         for r in refs:
             self.check_reference(r)
+        pre = round(self.controller.preroll / self.dt)
+        held = [_hold_start(r, pre) for r in refs]
+        noise_q = [self.sensors.position_noise(g, len(r)) for r, g in zip(held, rngs, strict=True)]
+        logs = self._lock_step(held, noise_q, skip=pre)
+        lengths = np.array([len(r) for r in refs])
+        qdd = (logs["qd_next"] - logs["qd"]) / self.model.opt.timestep
+        applied = logs["delivered"] - logs["friction"]
+        coriolis, gravity = self.rigid.bias(logs["q"], logs["qd"])
+        self._check_explained(logs["q"], logs["qd"], qdd, applied)
+        bounds = np.concatenate([[0], np.cumsum(lengths)])
+        records = []
+        for i, (r, g) in enumerate(zip(refs, rngs, strict=True)):
+            sl = slice(bounds[i], bounds[i + 1])
+            u, delivered = logs["command"][sl], logs["delivered"][sl]
+            # MuJoCo applied delivered - friction; the inertial part is what the bias leaves of it
+            parts = RigidBodyTorques(applied[sl] - coriolis[sl] - gravity[sl], coriolis[sl], gravity[sl])
+            truth = _truth(
+                logs["q"][sl], logs["qd"][sl], qdd[sl], u, parts, logs["friction"][sl],
+                deadzone=u - delivered, saturation=np.zeros_like(u),
+                saturated=np.abs(u) >= self.effects.torque_limit,
+            )  # fmt: skip
+            qd_meas = logs["vm"][sl]
+            measured = {
+                "q": logs["qm"][sl],
+                "qd": qd_meas,
+                "qdd": self.sensors.acceleration(qd_meas) if self.sensors.enabled else qdd[sl].copy(),
+                "tau": u + self.sensors.torque_noise(g, len(r)),
+            }
+            records.append(self._record(len(r), measured, truth, r))
+        return records
+
+    def _lock_step(self, refs: Sequence[Reference], noise_q: Sequence[np.ndarray], skip: int) -> dict[str, np.ndarray]:
+        """Step every episode of the batch through MuJoCo at once, one servo period at a time.
+
+        Returns the logged channels (q, qd, qd_next, qm, vm, command, delivered, friction) of
+        each episode without its first ``skip`` samples (the pre-roll), episodes one after
+        another in the callers' order.
+        """
         b, n = len(refs), max(len(r) for r in refs)
-        eff, sen, dt = self.effects, self.sensors, self.dt
+        eff, sen, servo, dt = self.effects, self.sensors, self.servo, self.dt
         substeps = self.controller.physics_substeps
-        h = self.model.opt.timestep
         lengths = np.array([len(r) for r in refs])
         # Rows are simulated longest first, so the episodes still running at step k are always
         # the first ``active[k]`` rows: a finished episode costs nothing, and no row is padded.
         order = np.argsort(-lengths, kind="stable")
         active = (lengths[order][None, :] > np.arange(n)[:, None]).sum(axis=1)
 
-        def stack(arrays: list[np.ndarray]) -> np.ndarray:  # (n, b, 6) in simulation order
-            out = np.zeros((n, b, 6))
+        def stack(arrays: Sequence[np.ndarray]) -> np.ndarray:  # (n, b, 6) in simulation order
+            out = np.zeros((n, b, 6), dtype=arrays[0].dtype)
             for row, i in enumerate(order):
                 out[: len(arrays[i]), row] = arrays[i]
             return out
 
         q_ref, qd_ref = stack([r.q for r in refs]), stack([r.qd for r in refs])
+        at_rest = stack([(r.qd == 0) & (r.qdd == 0) for r in refs])
         ff = stack(_split(self.feedforward(_concat(refs)), lengths))
-        noise_q = stack([sen.position_noise(g, len(r)) for r, g in zip(refs, rngs, strict=True)])
+        noise = stack(noise_q)
 
         spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
         data = mujoco.MjData(self.model)
-        nstate = mujoco.mj_stateSize(self.model, spec)
-        state = np.zeros((b, nstate))
-        for row, i in enumerate(order):
-            data.qpos[:] = refs[i].q[0]
-            data.qvel[:] = refs[i].qd[0]
+        state = np.zeros((b, mujoco.mj_stateSize(self.model, spec)))
+        starts = np.array([refs[i].q[0] for i in order])
+        for row in range(b):
+            data.qpos[:] = starts[row]
+            data.qvel[:] = 0.0
             mujoco.mj_getState(self.model, data, state[row], spec)
         iq, iv = slice(1, 7), slice(7, 13)  # layout: time, qpos, qvel
+        # the integrator of a servo that has been holding the start pose: the gravity the
+        # nominal model misses (the pre-roll settles what this leaves, e.g. inside the deadzone)
+        integral = self.rigid.bias(starts, 0 * starts)[1] - self.nominal.bias(starts, 0 * starts)[1]
+        if self.controller.integral_hz == 0:
+            integral[:] = 0.0
 
         control = np.zeros((b, substeps, 12))
-        out = np.zeros((b, substeps, nstate))
+        out = np.zeros((b, substeps, state.shape[1]))
         no_sensors = np.zeros((b, substeps, 0))
         models = [self.model] * b
         stepper = rollout.Rollout(nthread=0)  # steps on this thread; one object, reused every step
-
-        q_log, qd_log, qd1_log = np.zeros((n, b, 6)), np.zeros((n, b, 6)), np.zeros((n, b, 6))
-        qm_log, vf_log, u_log, tf_log, dl_log = (np.zeros((n, b, 6)) for _ in range(5))
-        kp, kd, alpha = self.kp, self.kd, sen.velocity_alpha
-        qm_prev = sen.encode(state[:, iq], noise_q[0])
-        vf = np.zeros((b, 6))
+        names = ("q", "qd", "qd_next", "qm", "vm", "command", "delivered", "friction")
+        logs = {c: np.zeros((n, b, 6)) for c in names}
+        qm_prev = sen.encode(state[:, iq], noise[0])
+        vm = np.zeros((b, 6))
         for k in range(n):
             a = int(active[k])
             q, qd = state[:a, iq], state[:a, iv]
-            qm = sen.encode(q, noise_q[k, :a])
-            if sen.enabled:
-                vf = vf[:a] + alpha * ((qm - qm_prev[:a]) * (1.0 / dt) - vf[:a])
-            else:
-                vf = qd.copy()
+            qm = sen.encode(q, noise[k, :a])
+            vm = sen.velocity_step(vm[:a], qm, qm_prev[:a]) if sen.enabled else qd.copy()
             qm_prev = qm
-            u = eff.saturate(ff[k, :a] + kp * (q_ref[k, :a] - qm) + kd * (qd_ref[k, :a] - vf))
+            u = servo.command(integral[:a], q_ref[k, :a], qd_ref[k, :a], at_rest[k, :a], ff[k, :a], qm, vm)
             tf = eff.friction(qd)
             delivered = eff.deadzone(u)
             control[:a, :, :6] = delivered[:, None, :]
@@ -275,56 +290,27 @@ class Simulator:
                 models[:a], [data], state[:a], control[:a], control_spec=_CONTROL_SPEC, skip_checks=True,
                 nstep=substeps, state=out[:a], sensordata=no_sensors[:a],
             )  # fmt: skip
-            q_log[k, :a], qd_log[k, :a], qd1_log[k, :a] = q, qd, out[:a, 0, iv]
-            qm_log[k, :a], vf_log[k, :a], u_log[k, :a], tf_log[k, :a], dl_log[k, :a] = qm, vf, u, tf, delivered
+            for name, value in zip(names, (q, qd, out[:a, 0, iv], qm, vm, u, delivered, tf), strict=True):
+                logs[name][k, :a] = value
             state[:a] = out[:a, -1]
             if k % 64 == 63 or k == n - 1:  # the guard, checked over blocks of steps
-                self._guard(q_log, q_ref, state, active, k - k % 64, k + 1, dt)
-
+                self._guard(logs["q"], q_ref, state, active, k - k % 64, k + 1, dt)
         stepper.close()
 
-        # Back to the callers' order, one episode after another, for the vectorized truth.
-        def episodes(log: np.ndarray) -> np.ndarray:
-            rows = np.empty(b, dtype=int)
-            rows[order] = np.arange(b)
-            return np.concatenate([log[:m, rows[i]] for i, m in enumerate(lengths)])
+        rows = np.empty(b, dtype=int)
+        rows[order] = np.arange(b)
+        return {c: np.concatenate([log[skip:m, rows[i]] for i, m in enumerate(lengths)]) for c, log in logs.items()}
 
-        q_all, qd_all, qd1_all = episodes(q_log), episodes(qd_log), episodes(qd1_log)
-        u_all, tf_all, dl_all = episodes(u_log), episodes(tf_log), episodes(dl_log)
-        qm_all, vf_all = episodes(qm_log), episodes(vf_log)
-        qdd_all = (qd1_all - qd_all) / h
-        # MuJoCo applied delivered - friction; the rigid-body parts split exactly that. The
-        # inertial part is the remainder M(q) qdd; every 16th sample is checked against a full
-        # inverse-dynamics pass, which catches any force the model does not explain.
-        applied = dl_all - tf_all
-        coriolis_all, gravity_all = self.rigid.bias(q_all, qd_all)
-        inertial_all = applied - coriolis_all - gravity_all
-        check = self.rigid.inverse(q_all[::16], qd_all[::16], qdd_all[::16])
+    def _check_explained(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, applied: np.ndarray) -> None:
+        """Every 16th sample against a full inverse-dynamics pass: catches any force the rigid-body
+        model does not explain (a joint limit hit, a contact)."""
+        check = self.rigid.inverse(q[::16], qd[::16], qdd[::16])
         worst = float(np.abs(check - applied[::16]).max())
         if worst > 1e-6 * (1.0 + float(np.abs(applied).max())):
             raise SimulationDiverged(
                 f"MuJoCo applied forces the rigid-body model does not explain ({worst:.2e} N m); "
                 "a joint limit was probably hit"
             )
-        bounds = np.concatenate([[0], np.cumsum(lengths)])
-        records = []
-        for i, (r, g) in enumerate(zip(refs, rngs, strict=True)):
-            m, sl = len(r), slice(bounds[i], bounds[i + 1])
-            u, tf, delivered = u_all[sl], tf_all[sl], dl_all[sl]
-            parts = RigidBodyTorques(inertial_all[sl], coriolis_all[sl], gravity_all[sl])
-            truth = _truth(
-                q_all[sl], qd_all[sl], qdd_all[sl], u, parts, tf,
-                deadzone=u - delivered, saturation=np.zeros_like(u), saturated=np.abs(u) >= eff.torque_limit,
-            )  # fmt: skip
-            qd_meas = vf_all[sl]
-            measured = {
-                "q": qm_all[sl],
-                "qd": qd_meas,
-                "qdd": sen.acceleration(qd_meas) if sen.enabled else qdd_all[sl].copy(),
-                "tau": u + sen.torque_noise(g, m),
-            }
-            records.append(self._record(m, measured, truth, r))
-        return records
 
     def _guard(
         self, q_log: np.ndarray, q_ref: np.ndarray, state: np.ndarray, active: np.ndarray, k0: int, k1: int, dt: float
@@ -378,6 +364,15 @@ def _truth(
         "truth/tau_saturation": saturation,
         "truth/saturated": saturated,
     }
+
+
+def _hold_start(ref: Reference, n: int) -> Reference:
+    """``ref`` after ``n`` samples holding its first pose at rest."""
+    if n == 0:
+        return ref
+    hold = np.repeat(ref.q[:1], n, axis=0)
+    zeros = np.zeros_like(hold)
+    return Reference(np.concatenate([hold, ref.q]), np.concatenate([zeros, ref.qd]), np.concatenate([zeros, ref.qdd]))
 
 
 def _concat(refs: Sequence[Reference]) -> Reference:

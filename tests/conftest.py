@@ -25,7 +25,16 @@ def smoke_ideal_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
-REGRESSION_SWEEP = {"preset": "smoke", "speed_levels": [0.2, 0.4, 0.6], "configurations": 2, "seed": 3}
+@pytest.fixture(scope="session")
+def demo_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The demo preset, closed loop (about 234k samples, a few seconds on 2 workers): the
+    experiment-fidelity targets are stated on it."""
+    out = tmp_path_factory.mktemp("logs") / "demo.h5"
+    run_sweep(load_config(preset="demo"), out, workers=2, progress=False)
+    return out
+
+
+REGRESSION_SWEEP = {"preset": "smoke", "speed_levels": [0.1, 0.2, 0.3], "configurations": 2, "seed": 3}
 
 
 @pytest.fixture(scope="session")

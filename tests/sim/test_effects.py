@@ -57,8 +57,29 @@ def test_deadzone_moves_nothing_below_threshold_and_subtracts_above(effects: Eff
     np.testing.assert_array_equal(effects.deadzone(-0.99 * th), 0.0)
     np.testing.assert_allclose(effects.deadzone(th + 2.0), 2.0)
     np.testing.assert_allclose(effects.deadzone(-th - 2.0), -2.0)
+
+
+def test_deadzone_compensation_is_exact_beyond_its_band_and_continuous_through_zero(effects: Effects) -> None:
+    band = np.array(effects.config.deadzone.compensation_band)
+    x = np.linspace(-5, 5, 200001)[:, None] * np.ones(6)
+    lifted = effects.compensate_deadzone(x)
+    outside = np.abs(x) >= band
+    np.testing.assert_allclose(effects.deadzone(lifted)[outside], x[outside], atol=1e-12)
+    # continuous: on a 5e-5 N m grid the command never jumps (an exact inverse jumps by 2 threshold)
+    slope = 1 + effects.deadzone_threshold / band
+    assert np.all(np.abs(np.diff(lifted, axis=0)) <= 5e-5 * slope * (1 + 1e-9))
+    np.testing.assert_array_equal(effects.compensate_deadzone(np.zeros(6)), 0.0)
+    # inside the band the drive delivers less than asked, never more, and the same sign
+    inside = ~outside
+    delivered = effects.deadzone(lifted)
+    assert np.all(np.abs(delivered[inside]) <= np.abs(x[inside]) + 1e-12)
+    assert np.all(delivered[inside] * x[inside] >= 0)
+
+
+def test_a_zero_compensation_band_is_the_exact_inverse() -> None:
+    sharp = Effects(from_mapping(EffectsConfig, {"deadzone": {"compensation_band": 0.0}}), LIMITS)
     x = np.linspace(-5, 5, 101)[:, None] * np.ones(6)
-    np.testing.assert_allclose(effects.deadzone(effects.deadzone_inverse(x)), x, atol=1e-12)
+    np.testing.assert_allclose(sharp.deadzone(sharp.compensate_deadzone(x)), x, atol=1e-12)
 
 
 def test_saturation_clips_at_the_joint_torque_limits(effects: Effects) -> None:
@@ -100,7 +121,17 @@ def test_velocity_estimate_lags_by_the_documented_delay() -> None:
     v = differentiate(ramp[:, None], dt, fc)[:, 0]
     lag = (t - v)[-100:].mean()
     assert lag == pytest.approx(dt / 2 + (1 - np.exp(-2 * np.pi * fc * dt)) ** -1 * dt - dt, rel=0.02)
-    assert 0.002 < lag < 0.004  # "about 3 ms" in sim/sensors.py
+    assert lag == pytest.approx(0.00215, abs=5e-5)  # "2.2 ms" in sim/sensors.py
+
+
+def test_acceleration_estimate_lags_by_the_documented_delay() -> None:
+    dt = 0.002
+    sensors = Sensors(EffectsConfig().sensors, dt)
+    t = np.arange(0, 4, dt)
+    cubic = t**3 / 6  # acceleration t: a lag shows as a constant offset
+    acc = sensors.acceleration(differentiate(cubic[:, None], dt, 80.0))[:, 0]
+    lag = (t - acc)[-100:].mean()
+    assert lag == pytest.approx(0.0086, abs=1e-4)  # "8.6 ms" in sim/sensors.py
 
 
 @pytest.mark.parametrize(

@@ -128,10 +128,28 @@ def test_ideal_mode_is_the_exact_inverse(sim: Simulator, moves: list[Reference])
         mujoco.mj_inverse(sim.model, data)
         rigid = sum(rec[f"truth/tau_{p}"][k] for p in ("inertial", "coriolis", "gravity"))
         np.testing.assert_allclose(rigid, data.qfrc_inverse, atol=1e-9)
-    # the drive gets exactly what the motion needs: deadzone(tau) = rigid + friction
+    # beyond the compensation band the drive gets exactly what the motion needs: deadzone(tau) =
+    # rigid + friction; inside it, the compensated command (continuous in the needed torque)
     rigid = sum(rec[f"truth/tau_{p}"] for p in ("inertial", "coriolis", "gravity"))
-    np.testing.assert_allclose(sim.effects.deadzone(rec["truth/tau"]), rigid + rec["truth/tau_friction"], atol=1e-9)
+    needed = rigid + rec["truth/tau_friction"]
+    outside = np.abs(needed) >= np.array(sim.effects_config.deadzone.compensation_band)
+    assert outside.mean() > 0.5
+    np.testing.assert_allclose(sim.effects.deadzone(rec["truth/tau"])[outside], needed[outside], atol=1e-9)
+    np.testing.assert_allclose(rec["truth/tau"], sim.effects.compensate_deadzone(needed), atol=1e-12)
     assert not rec["truth/saturated"].any()
+
+
+def test_ideal_truth_is_continuous_in_a_needed_torque_near_zero(sim: Simulator) -> None:
+    """Holding still at poses where joint 1 needs almost nothing: no +-threshold flips."""
+    q = np.tile(HOME_QPOS, (2001, 1))
+    q[:, 1] = np.linspace(-0.3, 0.3, 2001)  # joint 2 swept through the poses; joint 1 needs ~0
+    rec = sim.ideal(Reference(q, 0 * q, 0 * q), np.random.default_rng(0))
+    needed = sum(rec[f"truth/tau_{p}"] for p in ("inertial", "coriolis", "gravity", "friction"))
+    lift = rec["truth/tau"] - needed  # the deadzone part, a function of the needed torque
+    band = np.array(sim.effects_config.deadzone.compensation_band)
+    slope = sim.effects.deadzone_threshold / band
+    dneeded = np.abs(np.diff(needed, axis=0))
+    assert np.all(np.abs(np.diff(lift, axis=0)) <= slope * dneeded + 1e-9)
 
 
 def test_ideal_mode_reports_saturation_as_its_own_part() -> None:

@@ -1,0 +1,115 @@
+"""The joint servo of an industrial arm: a position loop into a velocity PI loop, at 2 ms.
+
+Per joint, with the measured position ``qm`` and the filtered velocity estimate ``vm``::
+
+    v_set = qd_ref + Kp (q_ref - qm)                      position loop (P)
+    u     = ff + Kv (v_set - vm) + I                      velocity loop (PI) + feedforward
+    I    += Ki dt (v_set - vm)                            at standstill only (see below)
+    cmd   = saturate(compensate_deadzone(u))              what the drive is asked for
+
+``ff`` is the nominal model's torque for the reference: inverse dynamics with deliberately
+wrong masses and rotor inertias, plus the drive's friction model (a fraction of the true
+law). The integrator is what a PD loop lacks: it takes up the gravity and friction the nominal
+model misses, so the arm *settles* at rest instead of sagging by a static error. As on real
+positioning drives it is conditioned:
+
+* **at standstill only**: it integrates while the joint's reference rests, and holds its value
+  while the reference moves. Integrating during a move would wind it up on the friction the
+  model misses at speed, which then pushes the joint past its target when the move ends (on
+  the wrist, whose smooth friction near zero speed is far stiffer than its servo, that
+  overshoot took over a second to creep back). During moves the tracking error is therefore
+  the feedforward's: a better torque model tracks better;
+* **in-position window**: inside it (reference at rest) the integrator is frozen, so encoder
+  noise and quantization do not make it hunt;
+* **anti-windup**: it stops while the command is saturated and the error pushes further;
+* **deadzone compensation**: a continuous ramp (``Effects.compensate_deadzone``) that lifts
+  the command over the drive's deadzone.
+
+Gains (``ControllerConfig``, per joint): ``bandwidth_hz`` and ``damping_ratio`` keep their
+meaning from the PD servo of racer5 0.1, now as a cascade: ``Kv = 2 zeta J w`` (so the velocity
+loop crosses over at ``2 zeta w``) and ``Kp = w / (2 zeta)``, with ``J`` the nominal joint
+inertia at home and ``w = 2 pi bandwidth_hz``; without the integrator the pair is exactly the
+old PD law ``Kp Kv = J w^2``, ``Kv = 2 zeta J w``. ``integral_hz`` sets ``Ki = Kv 2 pi
+integral_hz``. How the defaults were chosen: docs/protocol.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from racer5.sim.config import ConfigError, JointVector, check_joint_range, check_range
+from racer5.sim.effects import Effects
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """The cascaded joint servo, its nominal model and the pre-roll before every episode."""
+
+    servo_period: float = 0.002  # s, the C5G's
+    physics_substeps: int = 1  # physics steps per servo period
+    # position-loop design bandwidth per joint (a number for all); the light wrist runs faster
+    bandwidth_hz: JointVector = (8.0, 8.0, 8.0, 14.0, 14.0, 14.0)
+    damping_ratio: float = 1.0
+    integral_hz: float = 4.0  # velocity-loop integral corner; 0 = no integrator (the 0.1 PD servo)
+    in_position_window: float = 3e-5  # rad; integrator frozen inside it while the reference rests
+    preroll: float = 0.3  # s the servo holds each episode's start pose before logging starts
+    nominal_mass_scale: float = 0.9  # the nominal model's masses and inertias / the truth's
+    nominal_armature_scale: float = 0.8  # the nominal rotor inertias / the truth's
+    friction_compensation: float = 0.8  # the drive's friction model: this fraction of the true law
+    max_tracking_error: float = 0.2  # rad; beyond it the run is declared diverged
+
+    def __post_init__(self) -> None:
+        check_range("controller.servo_period", self.servo_period, 1e-4, 0.016)
+        if not isinstance(self.physics_substeps, int) or not 1 <= self.physics_substeps <= 20:
+            raise ConfigError(f"controller.physics_substeps: {self.physics_substeps} is out of range, allowed [1, 20]")
+        check_joint_range("controller.bandwidth_hz", self.bandwidth_hz, 0.5, 40.0)
+        check_range("controller.damping_ratio", self.damping_ratio, 0.1, 3.0)
+        check_range("controller.integral_hz", self.integral_hz, 0.0, 20.0)
+        check_range("controller.in_position_window", self.in_position_window, 0.0, 0.01)
+        check_range("controller.preroll", self.preroll, 0.0, 10.0)
+        check_range("controller.nominal_mass_scale", self.nominal_mass_scale, 0.5, 1.5)
+        check_range("controller.nominal_armature_scale", self.nominal_armature_scale, 0.0, 2.0)
+        check_range("controller.friction_compensation", self.friction_compensation, 0.0, 1.0)
+        check_range("controller.max_tracking_error", self.max_tracking_error, 0.0, 3.0, lo_open=True)
+
+
+class Servo:
+    """The cascaded servo of one robot, vectorized over a batch of episodes: (b, 6) arrays.
+
+    ``inertia`` is the nominal joint inertia the gains are designed for (N m s^2/rad).
+    """
+
+    def __init__(self, config: ControllerConfig, inertia: np.ndarray, effects: Effects) -> None:
+        self.config = config
+        w = 2 * np.pi * np.array(config.bandwidth_hz)
+        self.kv = 2 * config.damping_ratio * inertia * w  # N m s/rad
+        self.kp = w / (2 * config.damping_ratio)  # 1/s
+        self.ki = self.kv * 2 * np.pi * config.integral_hz  # N m/rad
+        self.effects = effects
+        self.dt = config.servo_period
+
+    @property
+    def pd_gains(self) -> tuple[np.ndarray, np.ndarray]:
+        """The equivalent position PD gains (stiffness N m/rad, damping N m s/rad) without I."""
+        return self.kv * self.kp, self.kv
+
+    def command(
+        self,
+        integral: np.ndarray,
+        q_ref: np.ndarray,
+        qd_ref: np.ndarray,
+        ref_at_rest: np.ndarray,
+        ff: np.ndarray,
+        qm: np.ndarray,
+        vm: np.ndarray,
+    ) -> np.ndarray:
+        """The drive command for one servo period; updates ``integral`` in place."""
+        error = q_ref - qm
+        ev = qd_ref + self.kp * error - vm
+        u = self.effects.saturate(self.effects.compensate_deadzone(ff + self.kv * ev + integral))
+        frozen = ~ref_at_rest | (np.abs(error) < self.config.in_position_window)  # standstill, outside window
+        winding = (np.abs(u) >= self.effects.torque_limit) & (ev * u > 0)
+        integral += np.where(frozen | winding, 0.0, (self.ki * self.dt) * ev)
+        return u
