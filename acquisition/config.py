@@ -239,6 +239,26 @@ def load_config(path: str | Path | None = None, preset: str | None = None, **ove
     return config
 
 
+def offset_grid(config: SweepConfig, seed_offset: int = 1) -> SweepConfig:
+    """The same sweep on a grid shifted by half a step (a test set of unseen configurations).
+
+    Each joint's initial and final angles move by half its step, up where the joint range
+    allows, else down; the seed moves by ``seed_offset`` so the shuffled wrist configurations are
+    new too. Another seed alone would repeat most configurations and all of joint 1's motion.
+    """
+    lim = joint_limits(load_model(config.payload_kg))
+    grids = {}
+    for i, name in enumerate(JOINT_NAMES):
+        g = config.grid.joint(i)
+        half = 0.5 * g.step
+        lo, hi = np.degrees([lim.position_lower[i], lim.position_upper[i]])
+        moved = JointGrid(g.initial + half, g.final + half, g.step)
+        if not (lo <= min(moved.initial, moved.final) and max(moved.initial, moved.final) <= hi):
+            moved = JointGrid(g.initial - half, g.final - half, g.step)
+        grids[name] = moved
+    return replace(config, grid=GridConfig(**grids), seed=config.seed + seed_offset)
+
+
 def config_from_json(text: str) -> SweepConfig:
     return from_mapping(SweepConfig, json.loads(text))
 

@@ -1,6 +1,6 @@
-"""Physics baselines: what a rigid-body model without learning gets on the same test rows.
+"""Physics baselines: what models without learning get on the same test rows as the networks.
 
-Two models, evaluated on the measured states of the test split like the networks:
+Evaluated on the *measured* states of the test split, like the networks:
 
 * ``rigid-body-true``: the exact rigid-body dynamics of the log's own MJCF (the ``mjcf``
   attribute), no friction and no deadzone. Its error is what friction, the deadzone and the
@@ -8,38 +8,44 @@ Two models, evaluated on the measured states of the test split like the networks
 * ``rigid-body-nominal``: the controller's nominal model (masses and inertias scaled by the
   log's ``controller.nominal_mass_scale``, rotor inertias by ``nominal_armature_scale``),
   what an engineer would have from a CAD model.
+* ``oracle``: the log's exact torque law, friction, deadzone compensation and saturation included:
+  the floor that sensor noise and filter lag leave.
+* ``identified``: least-squares identification on the training rows (base inertial parameters,
+  per-joint Coulomb, viscous and offset; :mod:`racer5.learn.physics`).
 
 Joint 1's angle is set to 0: the base axis is vertical, so no torque depends on it.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from racer5.learn.data import Dataset, read_logs
-from racer5.learn.train import error_metrics
-from racer5.sim.dynamics import RigidBodyModel
-from racer5.sim.robot import load_model
+from racer5.learn.data import Dataset
+from racer5.learn.physics import NominalModel, TorqueModel, identify, nominal_from_log, oracle_from_log
+from racer5.learn.train import dataset_metrics
 
 
-def rigid_body_baselines(
-    data_paths: Sequence[str], data: Dataset, test: np.ndarray, eval_scale: np.ndarray
+def physics_baselines(
+    data: Dataset, train_rows: np.ndarray, test: np.ndarray, eval_scale: np.ndarray
 ) -> dict[str, dict[str, Any]]:
-    """Metrics of the true and nominal rigid-body models on the test rows (same units as the nets)."""
-    logs = read_logs(data_paths, channels=["q", "qd", "qdd"])
-    state = [np.concatenate([log[c] for log in logs])[test] for c in ("q", "qd", "qdd")]
-    state[0] = state[0].copy()
-    state[0][:, 0] = 0.0
-    model = RigidBodyModel.from_mujoco(load_model(xml=logs[0].attrs["mjcf"]))
-    controller = logs[0].config.get("controller", {})
-    nominal = model.scaled(controller.get("nominal_mass_scale", 1.0), controller.get("nominal_armature_scale", 1.0))
-    joints = [int(n[-1]) - 1 for n in data.target_names]
-    y_truth = None if data.y_truth is None else data.y_truth[test]
+    """Metrics of each physics model on the test rows (same units as the networks)."""
+    if "mjcf" not in data.attrs:
+        return {}
+    nominal = nominal_from_log(data.attrs)
+    models: dict[str, TorqueModel] = {
+        "rigid-body-true": NominalModel(data.attrs["mjcf"], 1.0, 1.0),
+        "rigid-body-nominal": nominal,
+        "oracle": oracle_from_log(data.attrs),
+    }
+    s = data.state[train_rows]
+    tau = np.zeros((len(train_rows), 6))
+    tau[:, data.target_joints] = data.y[train_rows]
+    models["identified"] = identify(data.attrs["mjcf"], s[:, 0], s[:, 1], s[:, 2], tau)
     out = {}
-    for name, rb in (("rigid-body-true", model), ("rigid-body-nominal", nominal)):
-        pred = rb.inverse(*state)[:, joints]
-        out[name] = error_metrics(pred, data.y[test], y_truth, eval_scale, data.speed[test], data.target_names)
+    state = data.state[test]
+    for name, model in models.items():
+        pred = model.predict(state[:, 0], state[:, 1], state[:, 2])[:, data.target_joints]
+        out[name] = dataset_metrics(pred, data, test, eval_scale)
     return out

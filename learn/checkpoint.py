@@ -22,6 +22,7 @@ from racer5 import __version__
 from racer5.acquisition.files import atomic_output
 from racer5.learn.data import Scalers
 from racer5.learn.errors import LearnError
+from racer5.learn.physics import prior_from_dict
 from racer5.learn.train import TrainResult, config_dict
 from racer5.models import build_model
 
@@ -49,6 +50,8 @@ def save_checkpoint(result: TrainResult, out: str | Path) -> Path:
         "metrics": result.metrics,
         "history": result.history,
         "data": result.data.sources,
+        # a hybrid's physics prior as plain data (no code): predict adds it to the network's residual
+        "prior": None if result.prior is None else result.prior.to_dict(),
     }
     with atomic_output(out / "model.pt") as tmp:
         torch.save(payload, tmp)
@@ -75,6 +78,8 @@ class TorquePredictor:
         self.x_mean, self.x_scale = np.array(s["x_mean"]), np.array(s["x_scale"])
         self.y_mean, self.y_scale = np.array(s["y_mean"]), np.array(s["y_scale"])
         self._columns = [("q qd qdd".split().index(n[:-1]), int(n[-1]) - 1) for n in self.input_names]
+        self.prior = prior_from_dict(payload["prior"]) if payload.get("prior") else None
+        self._targets = [int(n[-1]) - 1 for n in self.target_names]
         # for the one-sample path: folded scaling, float32 weights, no autograd
         self._x_mean32 = torch.tensor(self.x_mean, dtype=torch.float32)
         self._x_scale32 = torch.tensor(self.x_scale, dtype=torch.float32)
@@ -117,11 +122,17 @@ class TorquePredictor:
         with torch.no_grad():
             z = torch.from_numpy(((x - self.x_mean) / self.x_scale).astype(np.float32))
             y = self.model(z).numpy().astype(np.float64)
-        return y * self.y_scale + self.y_mean
+        return y * self.y_scale + self.y_mean + self._prior(q, qd, qdd)
+
+    def _prior(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray | float:
+        if self.prior is None:
+            return 0.0
+        return self.prior.predict(np.atleast_2d(q), np.atleast_2d(qd), np.atleast_2d(qdd))[:, self._targets]
 
     def predict_one(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         """One sample, (6,) each -> (T,): the controller-rate path, no batching overhead."""
         x = torch.tensor([(q, qd, qdd)[c][j] for c, j in self._columns], dtype=torch.float32)
         with torch.inference_mode():
             y = self.model(((x - self._x_mean32) / self._x_scale32).unsqueeze(0))[0].numpy()
-        return y * self.y_scale + self.y_mean
+        prior = 0.0 if self.prior is None else np.asarray(self._prior(q, qd, qdd))[0]
+        return y * self.y_scale + self.y_mean + prior

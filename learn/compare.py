@@ -14,16 +14,19 @@ from __future__ import annotations
 import csv
 import json
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from racer5.learn.baselines import rigid_body_baselines
+from racer5.learn.baselines import physics_baselines
 from racer5.learn.checkpoint import save_checkpoint
 from racer5.learn.data import FeatureSpec, load_dataset
+from racer5.learn.generalisation import HELD_OUT, HYBRID, NETWORKS, figure, rows_for_table, run_generalisation
+from racer5.learn.generalisation import markdown as gen_markdown
+from racer5.learn.physics import friction_report
 from racer5.learn.train import SPEED_BINS, TrainConfig, TrainResult, predict_array, train
 
 
@@ -43,6 +46,12 @@ def experiments(base: TrainConfig) -> list[Experiment]:
     out.append(
         Experiment("single-scaled-no-joint6", replace(base, arch="single", scaling=True, hidden=None, features=no6))
     )
+    # Not in the paper: a hybrid, the cascade on the residual of the identified physics model.
+    out.append(
+        Experiment(
+            "cascade-scaled-identified", replace(base, arch="cascade", scaling=True, hidden=None, prior="identified")
+        )
+    )
     # Not in the paper: whole episodes held out, so no test sample has a neighbour in training.
     other = "episode" if base.split == "sample" else "sample"
     out.append(
@@ -59,11 +68,16 @@ def run_compare(
     base: TrainConfig | None = None,
     log: Callable[[str], None] = print,
     tuning: dict[str, Any] | None = None,
+    test_data: Mapping[str, Sequence[str]] | None = None,
+    held_out: Sequence[str] = tuple(HELD_OUT),
 ) -> list[dict[str, Any]]:
     """Train every experiment, save checkpoints under ``out/models``, write tables and figures.
 
     With ``tuning`` (architecture -> TuneConfig), also run Optuna per architecture and add the
     paper's Tables 3 (best hyperparameters) and 4 (test loss with them, beside the defaults).
+    ``test_data`` (name -> logs) and ``held_out`` (names of :data:`HELD_OUT` splits) are the
+    generalisation tests (:mod:`racer5.learn.generalisation`), written to
+    ``results_generalisation.{csv,json}``, a section of ``results.md`` and ``generalisation.png``.
     """
     base = base or TrainConfig()
     out = Path(out)
@@ -86,7 +100,7 @@ def run_compare(
             + f" ({m['train_seconds']:.1f} s)"
         )
     reference = results.get("single-scaled") or next(iter(results.values()))
-    baselines = rigid_body_baselines(data_paths, reference.data, reference.split.test, reference.eval_scale)
+    baselines = physics_baselines(reference.data, reference.split.train, reference.split.test, reference.eval_scale)
     for name, m in baselines.items():
         rows.append(_baseline_row(name, m, reference))
         log(
@@ -95,12 +109,65 @@ def run_compare(
         )
     _write_csv(rows, out / "results.csv")
     markdown = results_markdown(rows, base)
+    if test_data or held_out:
+        markdown += _generalisation(results, base, out, test_data or {}, held_out, log)
     if tuning:
         markdown += tuning_markdown(data_paths, out, tuning, rows, log)
     (out / "results.md").write_text(markdown)
     (out / "results.json").write_text(json.dumps(rows, indent=2))
     figures(results, out)
     return rows
+
+
+def _generalisation(
+    results: dict[str, TrainResult],
+    base: TrainConfig,
+    out: Path,
+    test_data: Mapping[str, Sequence[str]],
+    held_out: Sequence[str],
+    log: Callable[[str], None],
+) -> str:
+    """The generalisation tests on compare's own models; returns the Markdown section."""
+    learned = {m: results[f"{m}-scaled"] for m in NETWORKS if f"{m}-scaled" in results}
+    if "cascade-scaled-identified" in results:
+        learned[HYBRID] = results["cascade-scaled-identified"]
+    if not learned:
+        return ""
+    data = next(iter(learned.values())).data
+    scores, identified = run_generalisation(data, learned, test_data, base, log, held_out)
+    targets = data.target_names
+    table = rows_for_table(scores, targets)
+    _write_csv(table, out / "results_generalisation.csv")
+    (out / "results_generalisation.json").write_text(json.dumps(table, indent=2))
+    figure(table, targets, out / "generalisation.png")
+    text = "\n" + gen_markdown(table, targets) + "\n![Generalisation](generalisation.png)\n"
+    if "config" in data.attrs:
+        report = friction_report(identified, json.loads(data.attrs["config"]).get("effects", {}))
+        (out / "identified_friction.json").write_text(json.dumps(report, indent=2))
+        text += "\n" + friction_markdown(report)
+    return text
+
+
+def friction_markdown(report: dict[str, Any]) -> str:
+    """The identified friction beside the true parameters of the log."""
+    ident, true = report["identified"], report["true"]
+    joints = range(len(ident["viscous"]))
+    lines = ["### Identified friction against the truth", "",
+             "| joint | viscous: identified / true (N m s/rad) | Coulomb +: identified / true / true + deadzone (N m) "
+             "| Coulomb -: identified / true / true + deadzone |", "|---|---|---|---|"]  # fmt: skip
+    for j in joints:
+        lines.append(
+            f"| {j + 1} | {ident['viscous'][j]:.3g} / {true['viscous'][j]:.3g} "
+            f"| {ident['coulomb_positive'][j]:.3g} / {true['coulomb_positive'][j]:.3g} / "
+            f"{true['coulomb_plus_deadzone_positive'][j]:.3g} "
+            f"| {ident['coulomb_negative'][j]:.3g} / {true['coulomb_negative'][j]:.3g} / "
+            f"{true['coulomb_plus_deadzone_negative'][j]:.3g} |"
+        )
+    lines += ["", "Least squares on the training rows (`racer5.learn.physics`). While a joint moves one way a "
+              "sign(qd) term also describes the deadzone's lift, so the identified Coulomb level lies between "
+              "the true Coulomb level and that plus the deadzone threshold; the Stribeck rise at low speed "
+              "is not in the regressor.", ""]  # fmt: skip
+    return "\n".join(lines)
 
 
 def _row(exp: Experiment, res: TrainResult) -> dict[str, Any]:

@@ -79,6 +79,8 @@ class Dataset:
     x: np.ndarray  # (N, F) inputs
     y: np.ndarray  # (N, T) targets, N m
     y_truth: np.ndarray | None  # (N, T) noise-free motor torque, when the log has it
+    y_delivered: np.ndarray | None  # (N, T) what the drive delivered (truth minus the deadzone part)
+    state: np.ndarray  # (N, 3, 6) q, qd, qdd of every joint, from the inputs' source (for physics models)
     episode: np.ndarray  # (N,) unique across the logs given
     speed: np.ndarray  # (N,) max |qd| over joints, rad/s (of the truth where known)
     moving_joint: np.ndarray  # (N,)
@@ -86,6 +88,14 @@ class Dataset:
     target_names: list[str]
     joint_groups: list[list[int]]  # 0-based, from the logs' configuration
     sources: list[str]
+    attrs: dict[str, Any]  # the first log's root attributes (mjcf, config): what physics models need
+    speed_level: np.ndarray | None = None  # (N,) where the log has it
+    start_q: np.ndarray | None = None  # (N, 6) the start configuration of each row's episode
+
+    @property
+    def target_joints(self) -> list[int]:
+        """0-based joint of each target column."""
+        return [int(t[-1]) - 1 for t in self.target_names]
 
     def __len__(self) -> int:
         return len(self.x)
@@ -111,12 +121,19 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None) ->
     for part in parts:
         episodes.append(part["episode"] + offset)
         offset = int(episodes[-1].max()) + 1 if len(episodes[-1]) else offset
-    has_truth = all(p["y_truth"] is not None for p in parts)
-    cat = lambda k: np.concatenate([p[k] for p in parts])  # noqa: E731
+
+    def cat(k: str) -> np.ndarray:
+        return np.concatenate([p[k] for p in parts])
+
+    def optional(k: str) -> np.ndarray | None:  # only where every log has it
+        return cat(k) if all(p[k] is not None for p in parts) else None
+
     return Dataset(
         x=cat("x"),
         y=cat("y"),
-        y_truth=cat("y_truth") if has_truth else None,
+        y_truth=optional("y_truth"),
+        y_delivered=optional("y_delivered"),
+        state=cat("state"),
         episode=np.concatenate(episodes),
         speed=cat("speed"),
         moving_joint=cat("moving_joint"),
@@ -124,6 +141,9 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None) ->
         target_names=spec.target_names(),
         joint_groups=groups,
         sources=[str(p) for p in paths],
+        attrs=logs[0].attrs,
+        speed_level=optional("speed_level"),
+        start_q=optional("start_q"),
     )
 
 
@@ -145,19 +165,42 @@ def _arrays(log: Log, spec: FeatureSpec) -> dict[str, Any]:
     targets = [int(t[-1]) - 1 for t in spec.target_names()]
     y = _column(log, prefix[spec.targets] + "tau", targets)
     y_truth = log["truth/tau"][:, targets] if "truth/tau" in log else None
+    y_delivered = None
+    if y_truth is not None and "truth/tau_deadzone" in log:
+        y_delivered = y_truth - log["truth/tau_deadzone"][:, targets]
     qd = log["truth/qd"] if "truth/qd" in log else log["qd"]
+    state = np.stack([_column(log, prefix[spec.inputs] + c, list(range(6))) for c in CHANNELS], axis=1)
     for name, a in (("inputs", x), ("targets", y)):
         bad = ~np.isfinite(a)
         if bad.any():
             raise LearnError(f"{log.path}: {int(bad.sum())} NaN or inf values in the {name}")
+    episode = log["episode"].astype(np.int64)
     return {
         "x": x,
         "y": y,
         "y_truth": y_truth,
-        "episode": log["episode"].astype(np.int64),
+        "y_delivered": y_delivered,
+        "state": state,
+        "episode": episode,
         "speed": np.abs(qd).max(axis=1),
         "moving_joint": log["moving_joint"].astype(np.int64),
+        "speed_level": log["speed_level"].astype(np.int64) if "speed_level" in log else None,
+        "start_q": _start_q(log, episode),
     }
+
+
+def _start_q(log: Log, episode: np.ndarray) -> np.ndarray | None:
+    """Each row's episode start configuration, from the episode table."""
+    table = log.episodes
+    if "index" not in table or "start_q" not in table or not len(episode):
+        return None
+    index = np.asarray(table["index"])
+    order = np.argsort(index, kind="stable")
+    pos = np.clip(np.searchsorted(index[order], episode), 0, len(index) - 1)
+    rows = order[pos]
+    if not np.array_equal(index[rows], episode):
+        return None
+    return np.asarray(table["start_q"], dtype=np.float64).reshape(-1, 6)[rows]
 
 
 def _column(log: Log, channel: str, joint: int | list[int]) -> np.ndarray:
@@ -176,10 +219,15 @@ class Split:
 def split(
     data: Dataset, how: str = "sample", test_fraction: float = 0.3, val_fraction: float = 0.1, seed: int = 0
 ) -> Split:
-    """Shuffled split by sample (the paper's 70:30) or by episode (honest generalisation).
+    """Split rows for training, validation and test.
 
-    ``val_fraction`` of the training part is held out for validation (tuning, early
-    stopping), split the same way.
+    * ``sample``: shuffled samples (the paper's 70:30): the test rows have neighbours in training;
+    * ``episode``: whole episodes held out;
+    * ``speed``: the highest speed level held out (unseen speeds);
+    * ``configuration``: the episodes starting at ``test_fraction`` of the shoulder/elbow
+      configurations held out (unseen configurations).
+
+    ``val_fraction`` of the training part is held out for validation (tuning, early stopping).
     """
     if not 0 < test_fraction < 1:
         raise LearnError(f"test_fraction: {test_fraction} must be in (0, 1)")
@@ -203,7 +251,44 @@ def split(
         val_ep, train_ep = rest_ep[:n_val], rest_ep[n_val:]
         member = lambda eps: np.flatnonzero(np.isin(data.episode, eps))  # noqa: E731
         return Split(member(train_ep), member(val_ep), member(test_ep))
-    raise LearnError(f"split: {how!r} is not one of sample, episode")
+    if how == "speed":
+        return _held_out(data, _top_speed_rows(data), val_fraction, rng)
+    if how == "configuration":
+        return _held_out(data, _configuration_rows(data, test_fraction, rng), val_fraction, rng)
+    raise LearnError(f"split: {how!r} is not one of {', '.join(SPLITS)}")
+
+
+SPLITS = ("sample", "episode", "speed", "configuration")
+
+
+def _held_out(data: Dataset, test: np.ndarray, val_fraction: float, rng: np.random.Generator) -> Split:
+    """Train on every row outside ``test`` (a shuffled ``val_fraction`` of them for validation)."""
+    if not len(test) or len(test) == len(data):
+        raise LearnError("split: the held-out part is empty or everything; the data cannot be split this way")
+    rest = rng.permutation(np.setdiff1d(np.arange(len(data)), test))
+    n_val = round(val_fraction * len(rest))
+    return Split(np.sort(rest[n_val:]), np.sort(rest[:n_val]), np.sort(test))
+
+
+def _top_speed_rows(data: Dataset) -> np.ndarray:
+    """Unseen speeds: every sample of the highest speed level is held out."""
+    if data.speed_level is None or len(np.unique(data.speed_level)) < 2:
+        raise LearnError("split: speed needs a log with at least two speed levels")
+    return np.flatnonzero(data.speed_level == data.speed_level.max())
+
+
+def _configuration_rows(data: Dataset, fraction: float, rng: np.random.Generator) -> np.ndarray:
+    """Unseen configurations: the episodes starting at a held-out share of the shoulder/elbow
+    configurations (the start angles of the joints of the second group) are held out."""
+    if data.start_q is None:
+        raise LearnError("split: configuration needs the logs' episode table (start_q)")
+    joints = data.joint_groups[1] if len(data.joint_groups) > 1 else data.joint_groups[0]
+    key = np.round(data.start_q[:, joints], 6)
+    configs, which = np.unique(key, axis=0, return_inverse=True)
+    if len(configs) < 3:
+        raise LearnError(f"split: configuration needs at least 3 start configurations, the data has {len(configs)}")
+    held = rng.permutation(len(configs))[: max(1, round(fraction * len(configs)))]
+    return np.flatnonzero(np.isin(which.ravel(), held))
 
 
 @dataclass

@@ -23,6 +23,7 @@ from torch import nn
 
 from racer5.learn.data import Dataset, FeatureSpec, Scalers, Split, routing, split
 from racer5.learn.errors import LearnError
+from racer5.learn.physics import PRIORS, TorqueModel, identify, nominal_from_log
 from racer5.models import ARCHITECTURES, build_model
 
 OPTIMIZERS = {"adam": torch.optim.Adam, "sgd": torch.optim.SGD, "rmsprop": torch.optim.RMSprop}
@@ -52,8 +53,11 @@ class TrainConfig:
     patience: int = 0  # early stopping on the validation loss; 0 = off (the paper's fixed 10 epochs)
     seed: int = 0
     features: FeatureSpec = field(default_factory=FeatureSpec)
+    prior: str = "none"  # a physics model the network learns the residual of: none, nominal, identified
 
     def __post_init__(self) -> None:
+        if self.prior not in PRIORS:
+            raise LearnError(f"prior: {self.prior!r} is not one of {', '.join(PRIORS)}")
         if self.arch not in ARCHITECTURES:
             raise LearnError(f"arch: {self.arch!r} is not one of {', '.join(ARCHITECTURES)}")
         if self.optimizer not in OPTIMIZERS:
@@ -94,6 +98,34 @@ class TrainResult:
     metrics: dict[str, Any]
     split: Split
     data: Dataset
+    prior: TorqueModel | None = None  # the physics model under the network (a hybrid), if any
+    offset: np.ndarray | None = None  # (N, T) the prior's torque on every row of ``data``
+
+    def predict(self, rows: np.ndarray) -> np.ndarray:
+        """Torques (N m) of the whole model, prior included, on rows of its own data."""
+        pred = predict_array(self.model, self.scalers, self.data.x[rows])
+        return pred if self.offset is None else pred + self.offset[rows]
+
+
+def fit_prior(kind: str, data: Dataset, rows: np.ndarray) -> TorqueModel | None:
+    """The physics prior of a hybrid, fitted (identified) on the training rows only."""
+    if kind == "none":
+        return None
+    if "mjcf" not in data.attrs:
+        raise LearnError(f"prior: {kind} needs the robot's kinematic model (the log's mjcf attribute)")
+    if kind == "nominal":
+        return nominal_from_log(data.attrs)
+    state = data.state[rows]
+    tau = np.zeros((len(rows), 6))
+    tau[:, data.target_joints] = data.y[rows]
+    return identify(data.attrs["mjcf"], state[:, 0], state[:, 1], state[:, 2], tau)
+
+
+def prior_torque(prior: TorqueModel | None, data: Dataset) -> np.ndarray | None:
+    """The prior's torque for every row of ``data``, target columns only."""
+    if prior is None:
+        return None
+    return prior.predict(data.state[:, 0], data.state[:, 1], data.state[:, 2])[:, data.target_joints]
 
 
 def model_for(config: TrainConfig, data: Dataset) -> tuple[nn.Module, dict[str, Any]]:
@@ -122,14 +154,17 @@ def train(
     parts = parts or split(data, config.split, config.test_fraction, config.val_fraction, config.seed)
     if len(parts.train) < config.batch_size and len(parts.train) < 2:
         raise LearnError(f"only {len(parts.train)} training samples")
-    scalers = Scalers.fit(data.x[parts.train], data.y[parts.train], enabled=config.scaling)
+    prior = fit_prior(config.prior, data, parts.train)
+    offset = prior_torque(prior, data)
+    target = data.y if offset is None else data.y - offset  # a hybrid's network learns the residual
+    scalers = Scalers.fit(data.x[parts.train], target[parts.train], enabled=config.scaling)
     eval_scale = data.y[parts.train].std(axis=0)
     eval_scale = np.where(eval_scale > 0, eval_scale, 1.0)
     model, arch_kwargs = model_for(config, data)
 
     def tensors(rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         x = torch.from_numpy(scalers.x.transform(data.x[rows]).astype(np.float32))
-        y = torch.from_numpy(scalers.y.transform(data.y[rows]).astype(np.float32))
+        y = torch.from_numpy(scalers.y.transform(target[rows]).astype(np.float32))
         return x, y
 
     x_train, y_train = tensors(parts.train)
@@ -165,9 +200,8 @@ def train(
         history["train_loss"].append(float(total) / n)
         history["epoch_seconds"].append(time.perf_counter() - t0)  # the training pass alone
         for name, rows in evals.items():
-            history[f"{name}_loss"].append(
-                _scaled_mse(predict_array(model, scalers, data.x[rows]), data.y[rows], eval_scale)
-            )
+            pred = predict_array(model, scalers, data.x[rows]) + (0.0 if offset is None else offset[rows])
+            history[f"{name}_loss"].append(_scaled_mse(pred, data.y[rows], eval_scale))
         if on_epoch:
             on_epoch(epoch, {k: v[-1] for k, v in history.items() if v})
         if not math.isfinite(history["train_loss"][-1]):
@@ -183,7 +217,7 @@ def train(
     if best_state is not None:
         model.load_state_dict(best_state)
 
-    metrics = evaluate(model, scalers, eval_scale, data, parts.test)
+    metrics = evaluate(model, scalers, eval_scale, data, parts.test, offset)
     metrics["average_test_mse"] = float(np.mean(history["test_loss"])) if history["test_loss"] else math.nan
     metrics["epochs_run"] = len(history["train_loss"])
     metrics["train_seconds"] = float(sum(history["epoch_seconds"]))
@@ -193,7 +227,7 @@ def train(
         len(parts.test),
     )
     metrics["n_parameters"] = sum(p.numel() for p in model.parameters())
-    return TrainResult(model, arch_kwargs, scalers, eval_scale, config, history, metrics, parts, data)
+    return TrainResult(model, arch_kwargs, scalers, eval_scale, config, history, metrics, parts, data, prior, offset)
 
 
 def make_optimizer(name: str, model: nn.Module, lr: float) -> torch.optim.Optimizer:
@@ -221,12 +255,23 @@ def _scaled_mse(pred: np.ndarray, y: np.ndarray, scale: np.ndarray) -> float:
 
 
 def evaluate(
-    model: nn.Module, scalers: Scalers, eval_scale: np.ndarray, data: Dataset, rows: np.ndarray
+    model: nn.Module,
+    scalers: Scalers,
+    eval_scale: np.ndarray,
+    data: Dataset,
+    rows: np.ndarray,
+    offset: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """Test metrics: scaled MSE (the paper's), RMSE in N m and nMSE per joint, vs truth too."""
-    pred = predict_array(model, scalers, data.x[rows])
-    return error_metrics(pred, data.y[rows], None if data.y_truth is None else data.y_truth[rows],
-                         eval_scale, data.speed[rows], data.target_names)  # fmt: skip
+    pred = predict_array(model, scalers, data.x[rows]) + (0.0 if offset is None else offset[rows])
+    return dataset_metrics(pred, data, rows, eval_scale)
+
+
+def dataset_metrics(pred: np.ndarray, data: Dataset, rows: np.ndarray, eval_scale: np.ndarray) -> dict[str, Any]:
+    """:func:`error_metrics` of predictions for ``rows`` of ``data`` (truth and delivered where known)."""
+    pick = lambda a: None if a is None else a[rows]  # noqa: E731
+    return error_metrics(pred, data.y[rows], pick(data.y_truth), eval_scale, data.speed[rows], data.target_names,
+                         y_delivered=pick(data.y_delivered))  # fmt: skip
 
 
 def error_metrics(
@@ -236,6 +281,7 @@ def error_metrics(
     eval_scale: np.ndarray,
     speed: np.ndarray,
     names: Sequence[str],
+    y_delivered: np.ndarray | None = None,
 ) -> dict[str, Any]:
     err = pred - y
     var = y.var(axis=0)
@@ -269,6 +315,9 @@ def error_metrics(
                 ),
             }
         m["by_speed"] = by_speed
+    if y_delivered is not None:
+        ed, vd = pred - y_delivered, y_delivered.var(axis=0)
+        m["nmse_delivered"] = dict(zip(names, map(float, (ed**2).mean(axis=0) / np.where(vd > 0, vd, 1)), strict=True))
     return m
 
 

@@ -74,6 +74,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, help="override the configuration's seed")
     p.add_argument("--mode", choices=["closed-loop", "ideal"], help="override the configuration's mode")
     p.add_argument("--protocol", choices=["grid", "excitation"], help="override the protocol")
+    p.add_argument(
+        "--offset-grid", action="store_true",
+        help="shift every joint's grid by half a step and the seed by one: a test sweep of unseen configurations",
+    )  # fmt: skip
     p.add_argument("--force", action="store_true", help="overwrite an existing output")
     p.add_argument("--resume", action="store_true", help="continue an interrupted sweep from its finished batches")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -106,6 +110,11 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     from racer5.acquisition.runner import run_sweep
 
     config = load_config(args.config, args.preset, seed=args.seed, mode=args.mode, protocol=args.protocol)
+    if args.offset_grid:
+        from racer5.acquisition.config import offset_grid
+
+        config = offset_grid(config)
+        config.validate_against_robot()
     progress = False if args.quiet else None
     result = run_sweep(config, args.out, workers=args.workers, force=args.force, resume=args.resume, progress=progress)
     reused = f", {result.batches_reused} batches reused" if result.batches_reused else ""
@@ -158,6 +167,14 @@ def _add_learn_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--tune", action="store_true", help="add the paper's Tables 3 and 4 (Optuna per architecture)")
     p.add_argument("--tune-trials", type=int, default=10)
+    p.add_argument(
+        "--test-data", nargs="+", action="append", default=[], metavar="LOG",
+        help="score every method on other logs too (another sweep, protocol or payload); repeat for several tests",
+    )  # fmt: skip
+    p.add_argument(
+        "--held-out", nargs="*", default=["speed", "configuration"], choices=["speed", "configuration"],
+        help="generalisation tests held out of --data, each retraining every method (none: --held-out)",
+    )  # fmt: skip
     p.set_defaults(run=cmd_compare)
 
     p = sub.add_parser("tune", help="Optuna search over hidden sizes, optimizer and learning rate")
@@ -196,7 +213,10 @@ def _train_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", required=True, nargs="+", help="log file(s) or shard directory")
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--no-scaling", action="store_true", help="train on unstandardised data")
-    p.add_argument("--split", default="sample", help="sample (the paper's shuffled 70:30) or episode")
+    p.add_argument(
+        "--split", default="sample", choices=["sample", "episode", "speed", "configuration"],
+        help="sample (the paper's shuffled 70:30), episode, speed (highest level held out) or configuration",
+    )  # fmt: skip
     p.add_argument("--test-fraction", type=float, default=0.3)
     p.add_argument("--val-fraction", type=float, default=0.1, help="of the training part, for early stopping")
     p.add_argument("--hidden", nargs="+", help="layer sizes per network, e.g. 30, or 5 15 30, or 64,64")
@@ -209,6 +229,10 @@ def _train_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--drop-joint", type=int, action="append", default=[], help="remove a joint's inputs and torque")
     p.add_argument("--inputs", default="measured", help="measured (default) or truth")
+    p.add_argument(
+        "--prior", default="none", choices=["none", "nominal", "identified"],
+        help="a physics model the network learns the residual of (a hybrid); identified is fitted on the training rows",
+    )  # fmt: skip
     p.add_argument("--targets", default="measured", help="measured (default) or truth")
 
 
@@ -239,6 +263,7 @@ def train_config(args: argparse.Namespace, arch: str = "single") -> Any:
         patience=args.patience,
         seed=args.seed,
         features=features,
+        prior=args.prior,
     )
 
 
@@ -386,9 +411,26 @@ def cmd_compare(args: argparse.Namespace) -> int:
             arch: TuneConfig(arch=arch, trials=args.tune_trials, seed=args.seed, base=train_config(args, arch))
             for arch in ("single", "multiple", "cascade")
         }
-    run_compare(args.data, args.out, train_config(args), tuning=tuning)
+    run_compare(
+        args.data, args.out, train_config(args), tuning=tuning,
+        test_data=test_data_names(args.test_data), held_out=[HELD_OUT_NAMES[h] for h in args.held_out],
+    )  # fmt: skip
     print(f"wrote {args.out}/results.md, results.csv and figures")
     return 0
+
+
+HELD_OUT_NAMES = {"speed": "unseen speeds", "configuration": "unseen configurations"}
+
+
+def test_data_names(groups: list[list[str]]) -> dict[str, list[str]]:
+    """One test per ``--test-data``, named after its first log's file name."""
+    out: dict[str, list[str]] = {}
+    for paths in groups:
+        name = Path(paths[0]).name.removesuffix(".h5") or paths[0]
+        while name in out:
+            name += "'"
+        out[name] = list(paths)
+    return out
 
 
 def cmd_demo(args: argparse.Namespace) -> int:

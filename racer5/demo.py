@@ -2,16 +2,27 @@
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import replace
 from pathlib import Path
 
-from racer5.acquisition.config import load_config
+from racer5.acquisition.config import SweepConfig, load_config, offset_grid
 from racer5.acquisition.info import describe
 from racer5.acquisition.runner import run_sweep
 from racer5.learn.compare import run_compare
 from racer5.learn.errors import LearnError
+from racer5.learn.generalisation import headline
 from racer5.learn.train import TrainConfig
+
+
+def test_sweeps(config: SweepConfig) -> dict[str, SweepConfig]:
+    """The demo's test sets: another sweep (offset grid, new seed), another protocol, a payload."""
+    return {
+        "offset grid": offset_grid(config),
+        "excitation": replace(config, protocol="excitation", seed=config.seed + 2),
+        "payload 2 kg": replace(config, payload_kg=2.0, seed=config.seed + 3, configurations=2),
+    }
 
 
 def run_demo(
@@ -30,18 +41,27 @@ def run_demo(
     t0 = time.perf_counter()
     config = load_config(preset=preset, seed=seed)
     log = out / "sweep.h5"
-    print(f"1/3 sweep ({preset} preset, {config.mode}, {workers} workers) -> {log}")
+    print(f"1/4 sweep ({preset} preset, {config.mode}, {workers} workers) -> {log}")
     result = run_sweep(config, log, workers=workers, force=True)
     t_sweep = time.perf_counter() - t0
     info = describe(log)
     print(f"    {result.n_samples} samples, {result.n_episodes} episodes in {t_sweep:.1f} s")
-    print("2/3 compare: three architectures with and without scaling, single NN without joint 6")
+    tests = test_sweeps(config)
+    print(f"2/4 test sweeps the models never see: {', '.join(tests)}")
+    test_data = {}
+    for name, test_config in tests.items():
+        path = out / f"test-{name.replace(' ', '-')}.h5"
+        r = run_sweep(test_config, path, workers=workers, force=True)
+        test_data[name] = [str(path)]
+        print(f"    {name}: {r.n_samples} samples -> {path}")
+    print("3/4 compare: the paper's experiments, physics baselines, a hybrid, generalisation tests")
     t1 = time.perf_counter()
     rows = run_compare(
-        [str(log)], out, replace(TrainConfig(), epochs=epochs, seed=seed), log=lambda s: print("    " + s)
-    )
+        [str(log)], out, replace(TrainConfig(), epochs=epochs, seed=seed), log=lambda s: print("    " + s),
+        test_data=test_data,
+    )  # fmt: skip
     t_compare = time.perf_counter() - t1
-    print(f"3/3 report -> {report}")
+    print(f"4/4 report -> {report}")
     best = min((r for r in rows if r["split"] == "sample"), key=lambda r: r["final_test_mse_truth"])
     by_name = {r["experiment"]: r for r in rows}
     held_out = by_name.get("cascade-scaled-episode-split")
@@ -53,11 +73,18 @@ def run_demo(
         if held_out and "cascade-scaled" in by_name
         else ""
     )
+    gen_path = out / "results_generalisation.json"
+    headline_text = ""
+    if gen_path.exists():
+        gen_rows = json.loads(gen_path.read_text())
+        targets = [k.removeprefix("nmse_truth_") for k in gen_rows[0] if k.startswith("nmse_truth_")]
+        headline_text = headline(gen_rows, targets)
     text = [
         "# racer5 demo report",
         "",
         f"A {preset} sweep of the simulated Racer-5 ({config.mode}, seed {seed}), then the paper's "
-        "experiments on it. Every number below was measured in this run.",
+        "experiments on it, physics baselines, a hybrid, and every method on test sweeps it never saw "
+        f"({', '.join(test_data)}). Every number below was measured in this run.",
         "",
         "## The data",
         "",
@@ -75,10 +102,12 @@ def run_demo(
         "",
         generalisation,
         "",
+        headline_text,
+        "",
         "MSE against the *measured* torque cannot reach zero: the sensor noise is in the targets. "
         "The MSE against the truth is what a dynamics model is for. The physics baselines use "
-        "the same measured inputs: even the exact rigid-body model misses friction and the deadzone "
-        "and sees lagged accelerations, which is what the networks learn to absorb.",
+        "the same measured inputs: the rigid-body models miss friction and the deadzone, and even "
+        "the oracle (the exact law) sees noisy positions and lagged accelerations.",
         "",
         "## Figures",
         "",

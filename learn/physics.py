@@ -1,0 +1,281 @@
+"""Physics-informed torque models: what the classical answer gives, and priors for hybrids.
+
+Three models of the motor torque from a joint state (q, qd, qdd), each also a *prior* a network
+can learn the residual of (``train --prior``):
+
+* ``oracle``: the log's exact model: the rigid body of its MJCF, the true friction law, the
+  drive's deadzone compensation and saturation, all at the log's own parameters. Evaluated on
+  *measured* inputs it is the floor that sensor noise and filter lag leave a perfect model (a
+  network can still beat it by denoising).
+* ``nominal``: the rigid body at the controller's nominal parameters (masses and inertias x
+  ``nominal_mass_scale``, rotor inertias x ``nominal_armature_scale``), no friction: what an
+  engineer has from a CAD model.
+* ``identified``: least-squares identification from training rows, the classical way: the
+  joint-torque regressor of the rigid body (linear in every body's ten standard inertial
+  parameters and each joint's rotor inertia) plus per joint a Coulomb level (symmetric and
+  asymmetric part of a smoothed sign of the velocity), a viscous coefficient and an offset.
+  The regressor comes from the same Newton-Euler code as the truth, one column at a time, so it
+  is exact for this robot. Rank-deficient combinations (parameters no motion can excite) get
+  the minimum-norm solution; only the identifiable (base) combinations matter for torques.
+
+A sign(qd) term also describes the deadzone's lift while a joint moves in one direction, so on
+a real or closed-loop log the identified Coulomb level is Coulomb friction plus (part of) the
+deadzone threshold; :func:`friction_report` puts both true values beside it.
+
+Models serialise to plain JSON (``to_dict``/``prior_from_dict``): a checkpoint never pickles code.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from racer5.learn.errors import LearnError
+from racer5.sim.config import from_mapping
+from racer5.sim.dynamics import RigidBodyModel
+from racer5.sim.effects import Effects, EffectsConfig
+from racer5.sim.robot import joint_limits, load_model
+
+PRIORS = ("none", "nominal", "identified")
+START_MASS_SCALE, START_ARMATURE_SCALE = 0.9, 0.8  # where identification starts: a CAD-like model
+SIGN_VELOCITY = 0.02  # rad/s: the identified friction's smoothed sign, tanh(qd / SIGN_VELOCITY)
+_IDENTIFY_ROWS = 12000  # training rows used for the least squares (evenly spaced)
+
+
+@functools.lru_cache(maxsize=8)
+def _rigid(mjcf: str) -> RigidBodyModel:
+    """The rigid-body model of an MJCF, compiled once per text (predict may run per sample)."""
+    return RigidBodyModel.from_mujoco(load_model(xml=mjcf))
+
+
+@functools.lru_cache(maxsize=8)
+def _effects(mjcf: str, effects_json: str) -> Effects:
+    config = from_mapping(EffectsConfig, json.loads(effects_json))
+    return Effects(config, joint_limits(load_model(xml=mjcf)).torque)
+
+
+def _state(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    q = np.array(q, dtype=np.float64, copy=True, ndmin=2)
+    q[:, 0] = 0.0  # the base axis is vertical: no torque depends on joint 1's angle
+    return q, np.asarray(qd, dtype=np.float64).reshape(q.shape), np.asarray(qdd, dtype=np.float64).reshape(q.shape)
+
+
+@dataclass
+class NominalModel:
+    mjcf: str
+    mass_scale: float
+    armature_scale: float
+    name = "nominal"
+
+    def predict(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        model = _rigid(self.mjcf).scaled(self.mass_scale, self.armature_scale)
+        return model.inverse(*_state(q, qd, qdd))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.name, "mjcf": self.mjcf, "mass_scale": self.mass_scale,
+                "armature_scale": self.armature_scale}  # fmt: skip
+
+
+@dataclass
+class OracleModel:
+    """The log's exact torque law (rigid body, friction, deadzone compensation, saturation)."""
+
+    mjcf: str
+    effects: dict[str, Any]
+    name = "oracle"
+
+    def predict(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        effects = _effects(self.mjcf, json.dumps(self.effects, sort_keys=True))
+        q, qd, qdd = _state(q, qd, qdd)
+        needed = _rigid(self.mjcf).inverse(q, qd, qdd) + effects.friction(qd)
+        return effects.saturate(effects.compensate_deadzone(needed))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.name, "mjcf": self.mjcf, "effects": self.effects}
+
+
+@dataclass
+class IdentifiedModel:
+    """Rigid-body parameters and per-joint friction, fitted by least squares.
+
+    ``theta`` holds the standard parameters of :func:`regressor` (per moving body: mass, first
+    moments, inertia about the body origin; rotor inertias; friction). The fit moves them from
+    the nominal model's by the minimum-norm correction that explains the data, so the masses stay
+    physical and the model predicts with one Newton-Euler pass.
+    """
+
+    mjcf: str
+    theta: list[float]
+    rank: int  # numerical rank of the rigid-body regressor: the number of base parameters
+    start: list[float]  # the start model's mass and armature scales (welded bodies keep them)
+    name = "identified"
+
+    def predict(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        q, qd, qdd = _state(q, qd, qdd)
+        base = _rigid(self.mjcf).scaled(*self.start)
+        rigid = _with_parameters(base, np.asarray(self.theta)).inverse(q, qd, qdd)
+        f = np.asarray(self.theta[-4 * q.shape[1] :]).reshape(4, -1)
+        s = np.tanh(qd / SIGN_VELOCITY)
+        return rigid + f[0] * s + f[1] * s * s + f[2] * qd + f[3]
+
+    @property
+    def friction(self) -> dict[str, list[float]]:
+        """Identified per-joint friction (N m, N m s/rad): Coulomb by direction, viscous, offset."""
+        f = np.asarray(self.theta[-4 * 6 :]).reshape(4, 6)
+        sym, asym, viscous, offset = f
+        return {"coulomb_positive": (sym + asym).tolist(), "coulomb_negative": (sym - asym).tolist(),
+                "viscous": viscous.tolist(), "offset": offset.tolist()}  # fmt: skip
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.name, "mjcf": self.mjcf, "theta": list(map(float, self.theta)), "rank": self.rank,
+                "start": list(map(float, self.start))}  # fmt: skip
+
+
+_INERTIA_ENTRIES = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+
+def moving_bodies(model: RigidBodyModel) -> list[int]:
+    """Bodies with a hinge of their own, in order: the identified ones. A body welded to one
+    (the payload at the flange) moves with it, so its parameters are a fixed linear image of the
+    hinge body's: it keeps its nominal values and the hinge body's absorb any difference."""
+    return [b for b in range(1, len(model.mass)) if model.dof[b] >= 0]
+
+
+def standard_parameters(model: RigidBodyModel) -> np.ndarray:
+    """The model's parameters in :func:`regressor`'s order (friction zero)."""
+    out = []
+    for b in moving_bodies(model):
+        m, c = model.mass[b], model.com[b]
+        origin = model.inertia[b] + m * (c @ c * np.eye(3) - np.outer(c, c))
+        out += [m, *(m * c), *(origin[a, k] for a, k in _INERTIA_ENTRIES)]
+    return np.array([*out, *model.armature, *np.zeros(4 * model.nv)])
+
+
+def _with_parameters(model: RigidBodyModel, theta: np.ndarray) -> RigidBodyModel:
+    """The model carrying standard parameters ``theta`` (friction ignored): one RNEA predicts."""
+    mass, com, inertia = model.mass.copy(), model.com.copy(), model.inertia.copy()
+    for k, b in enumerate(moving_bodies(model)):
+        p = theta[10 * k : 10 * k + 10]
+        m = p[0]
+        c = p[1:4] / m if m != 0 else np.zeros(3)
+        origin = np.zeros((3, 3))
+        for v, (a, j) in zip(p[4:], _INERTIA_ENTRIES, strict=True):
+            origin[a, j] = origin[j, a] = v
+        mass[b], com[b], inertia[b] = m, c, origin - m * (c @ c * np.eye(3) - np.outer(c, c))
+    n = 10 * len(moving_bodies(model))
+    return replace(model, mass=mass, com=com, inertia=inertia, armature=np.asarray(theta[n : n + model.nv]))
+
+
+TorqueModel = NominalModel | OracleModel | IdentifiedModel
+
+
+def regressor(model: RigidBodyModel, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+    """(N, nv, P) joint-torque regressor: tau = Y @ theta, linear in every parameter.
+
+    Columns, per hinge body (:func:`moving_bodies`): mass, first moments m*c (3), inertia about the body origin (6);
+    then each joint's rotor inertia; then per joint the friction terms (smoothed sign, its
+    square for asymmetric Coulomb levels, velocity, a constant).
+    """
+    n, nv = len(q), model.nv
+    zero = replace(model, mass=np.zeros_like(model.mass), com=np.zeros_like(model.com),
+                   inertia=np.zeros_like(model.inertia), armature=np.zeros(nv))  # fmt: skip
+    columns = []
+    for b in moving_bodies(model):
+
+        def torque(mass: float, com: np.ndarray, inertia_com: np.ndarray, b: int = b) -> np.ndarray:
+            m, c, i = zero.mass.copy(), zero.com.copy(), zero.inertia.copy()
+            m[b], c[b], i[b] = mass, com, inertia_com
+            return replace(zero, mass=m, com=c, inertia=i).inverse(q, qd, qdd)
+
+        unit_mass = torque(1.0, np.zeros(3), np.zeros((3, 3)))
+        columns.append(unit_mass)
+        for k in range(3):  # m c_k: a unit mass at c = e_k with zero inertia about the origin
+            e = np.eye(3)[k]
+            columns.append(torque(1.0, e, -(np.eye(3) - np.outer(e, e))) - unit_mass)
+        for a, c in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)):
+            unit = np.zeros((3, 3))
+            unit[a, c] = unit[c, a] = 1.0
+            columns.append(torque(0.0, np.zeros(3), unit))
+    rigid = np.stack(columns, axis=2) if columns else np.zeros((n, nv, 0))
+    armature = np.zeros((n, nv, nv))
+    armature[:, np.arange(nv), np.arange(nv)] = qdd
+    s = np.tanh(qd / SIGN_VELOCITY)
+    friction = np.zeros((n, nv, 4 * nv))
+    for k, term in enumerate((s, s * s, qd, np.ones_like(qd))):
+        friction[:, np.arange(nv), k * nv + np.arange(nv)] = term
+    return np.concatenate([rigid, armature, friction], axis=2)
+
+
+def identify(mjcf: str, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, tau: np.ndarray) -> IdentifiedModel:
+    """Least-squares fit of :func:`regressor` to measured torques (all joints stacked).
+
+    The solution is the nominal parameters (the MJCF's rigid body with masses x0.9 and rotor
+    inertias x0.8, like the controller's nominal model) plus the minimum-norm correction that
+    fits the data: directions no motion excites keep their nominal values.
+    """
+    if len(q) < 100:
+        raise LearnError(f"identified: {len(q)} training rows, at least 100 are needed")
+    rows = np.unique(np.linspace(0, len(q) - 1, min(len(q), _IDENTIFY_ROWS)).astype(int))
+    q, qd, qdd = _state(q[rows], qd[rows], qdd[rows])
+    rigid = _rigid(mjcf)
+    start = rigid.scaled(START_MASS_SCALE, START_ARMATURE_SCALE)
+    theta0 = standard_parameters(start)
+    y = regressor(rigid, q, qd, qdd)
+    a = y.reshape(-1, y.shape[2])
+    # what the start model predicts (welded bodies included), and the correction the data asks for
+    b = np.asarray(tau[rows], dtype=np.float64).reshape(-1) - start.inverse(q, qd, qdd).reshape(-1)
+    delta = np.linalg.lstsq(a, b, rcond=1e-9)[0]
+    n_rigid = y.shape[2] - 5 * q.shape[1]
+    rigid_rank = int(np.linalg.matrix_rank(a[:, :n_rigid], tol=1e-9 * np.linalg.norm(a[:, :n_rigid], 2)))
+    return IdentifiedModel(mjcf, (theta0 + delta).tolist(), rigid_rank, [START_MASS_SCALE, START_ARMATURE_SCALE])
+
+
+def nominal_from_log(attrs: dict[str, Any]) -> NominalModel:
+    controller = json.loads(attrs["config"]).get("controller", {})
+    return NominalModel(
+        attrs["mjcf"], controller.get("nominal_mass_scale", 1.0), controller.get("nominal_armature_scale", 1.0)
+    )
+
+
+def oracle_from_log(attrs: dict[str, Any]) -> OracleModel:
+    return OracleModel(attrs["mjcf"], json.loads(attrs["config"]).get("effects", {}))
+
+
+def prior_from_dict(d: dict[str, Any]) -> TorqueModel:
+    """Rebuild a model saved with ``to_dict`` (checkpoints)."""
+    kind = d.get("kind")
+    try:
+        if kind == "nominal":
+            return NominalModel(str(d["mjcf"]), float(d["mass_scale"]), float(d["armature_scale"]))
+        if kind == "oracle":
+            return OracleModel(str(d["mjcf"]), dict(d["effects"]))
+        if kind == "identified":
+            start = [float(v) for v in d["start"]]
+            return IdentifiedModel(str(d["mjcf"]), [float(v) for v in d["theta"]], int(d["rank"]), start)
+    except (KeyError, TypeError, ValueError):
+        pass
+    raise LearnError(f"prior: not a valid saved torque model (kind {kind!r})")
+
+
+def friction_report(model: IdentifiedModel, effects: dict[str, Any]) -> dict[str, Any]:
+    """Identified friction beside the log's true parameters (and Coulomb + deadzone threshold)."""
+    true = from_mapping(EffectsConfig, effects)
+    on = true.friction.enabled
+    zeros = [0.0] * 6
+    threshold = list(true.deadzone.threshold) if true.deadzone.enabled else zeros
+    cp, cn = (list(true.friction.coulomb_positive), list(true.friction.coulomb_negative)) if on else (zeros, zeros)
+    return {
+        "identified": model.friction,
+        "true": {
+            "coulomb_positive": cp,
+            "coulomb_negative": cn,
+            "viscous": list(true.friction.viscous) if on else zeros,
+            "deadzone_threshold": threshold,
+            "coulomb_plus_deadzone_positive": [c + t for c, t in zip(cp, threshold, strict=True)],
+            "coulomb_plus_deadzone_negative": [c + t for c, t in zip(cn, threshold, strict=True)],
+        },
+    }

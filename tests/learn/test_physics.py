@@ -1,0 +1,82 @@
+"""Physics models: an exact regressor, identification that recovers the truth, the oracle, hybrids."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from racer5.acquisition.config import load_config
+from racer5.acquisition.runner import run_sweep
+from racer5.learn.checkpoint import TorquePredictor, save_checkpoint
+from racer5.learn.data import FeatureSpec, load_dataset
+from racer5.learn.errors import LearnError
+from racer5.learn.physics import _rigid, friction_report, identify, oracle_from_log, prior_from_dict, regressor
+from racer5.learn.train import TrainConfig, train
+from racer5.sim.robot import model_xml
+
+TRUTH = FeatureSpec(inputs="truth", targets="truth")
+
+
+@pytest.fixture(scope="module")
+def friction_only_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Ideal mode, friction on, no deadzone, no sensor noise: identification can be exact-ish."""
+    out = tmp_path_factory.mktemp("physics") / "friction.h5"
+    effects = {"deadzone": {"enabled": False}, "sensors": {"enabled": False}}
+    run_sweep(load_config(preset="smoke", mode="ideal", effects=effects), out, progress=False)
+    return out
+
+
+def test_the_regressor_is_linear_and_exact_for_the_robot() -> None:
+    mjcf = model_xml(2.0)
+    rng = np.random.default_rng(0)
+    q, qd, qdd = rng.uniform(-1.5, 1.5, (500, 6)), rng.uniform(-2, 2, (500, 6)), rng.uniform(-9, 9, (500, 6))
+    q[:, 0] = 0.0
+    tau = _rigid(mjcf).inverse(q, qd, qdd)
+    model = identify(mjcf, q, qd, qdd, tau)
+    np.testing.assert_allclose(model.predict(q, qd, qdd), tau, atol=1e-8)
+    y = regressor(_rigid(mjcf), q[:3], qd[:3], qdd[:3])
+    assert y.shape == (3, 6, 6 * 10 + 6 + 4 * 6)  # 6 hinge bodies (the payload rides on link 6), rotors, friction
+    assert 30 <= model.rank < 70  # far fewer base parameters than standard ones
+
+
+def test_identification_recovers_the_true_friction(friction_only_log: Path) -> None:
+    data = load_dataset(str(friction_only_log), TRUTH)
+    s = data.state
+    model = identify(data.attrs["mjcf"], s[:, 0], s[:, 1], s[:, 2], data.y)
+    import json
+
+    report = friction_report(model, json.loads(data.attrs["config"])["effects"])
+    ident, true = report["identified"], report["true"]
+    for key in ("viscous", "coulomb_positive", "coulomb_negative"):
+        np.testing.assert_allclose(ident[key], true[key], rtol=0.10, err_msg=key)
+
+
+def test_the_oracle_is_the_ideal_modes_exact_law(smoke_ideal_log: Path) -> None:
+    data = load_dataset(str(smoke_ideal_log), TRUTH)
+    s = data.state
+    pred = oracle_from_log(data.attrs).predict(s[:, 0], s[:, 1], s[:, 2])
+    np.testing.assert_allclose(pred, data.y, atol=1e-9)
+
+
+def test_a_hybrid_checkpoint_predicts_prior_plus_residual(tmp_path: Path, smoke_log: Path) -> None:
+    data = load_dataset(str(smoke_log))
+    result = train(data, TrainConfig(arch="cascade", epochs=2, prior="identified"))
+    save_checkpoint(result, tmp_path / "hybrid")
+    predictor = TorquePredictor.load(tmp_path / "hybrid")
+    assert predictor.prior is not None and predictor.prior.name == "identified"
+    rows = result.split.test[:200]
+    s = data.state[rows]
+    np.testing.assert_allclose(predictor.predict(s[:, 0], s[:, 1], s[:, 2]), result.predict(rows), atol=1e-4)
+    one = predictor.predict_one(s[0, 0], s[0, 1], s[0, 2])
+    np.testing.assert_allclose(one, result.predict(rows[:1])[0], atol=1e-3)
+    # a hybrid beats the same network alone on the same rows
+    alone = train(data, TrainConfig(arch="cascade", epochs=2))
+    assert result.metrics["test_mse_truth"] < alone.metrics["test_mse_truth"]
+
+
+def test_a_saved_model_that_is_not_one_is_refused() -> None:
+    for bad in ({"kind": "identified", "mjcf": "x"}, {"kind": "magic"}, {"kind": "nominal", "mass_scale": "a"}):
+        with pytest.raises(LearnError, match="not a valid saved torque model"):
+            prior_from_dict(bad)
