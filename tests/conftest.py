@@ -45,6 +45,16 @@ def regression_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.fixture(scope="session")
+def regression_offset_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The regression sweep's grid offset by half a step, with a new seed: the other-sweep test."""
+    from racer5.acquisition.config import offset_grid
+
+    out = tmp_path_factory.mktemp("logs") / "regression-offset.h5"
+    run_sweep(offset_grid(load_config(**REGRESSION_SWEEP)), out, progress=False)
+    return out
+
+
 @pytest.fixture
 def synthetic_log(tmp_path: Path):
     """Factory: a tiny log in the racer5 format, optionally broken in a named way."""
