@@ -37,7 +37,7 @@ from racer5.acquisition.protocol import (
 from racer5.errors import UserError
 from racer5.sim.config import ConfigError
 from racer5.sim.robot import model_xml
-from racer5.sim.simulate import Record, Simulator
+from racer5.sim.simulate import Record, Simulator, TorqueFunction
 
 
 class SweepError(UserError, RuntimeError):
@@ -53,9 +53,16 @@ class SweepResult:
     batches_reused: int
 
 
-def make_simulator(config: SweepConfig) -> Simulator:
+def make_simulator(config: SweepConfig, torque_model: TorqueFunction | None = None) -> Simulator:
+    if (config.controller.feedforward != "nominal") != (torque_model is not None):
+        raise SweepError(
+            f"controller.feedforward: {config.controller.feedforward!r} needs the torque model itself "
+            "(racer5 sweep --feedforward DIR loads it)"
+            if torque_model is None
+            else "a torque model was given but controller.feedforward is 'nominal'"
+        )
     try:
-        return Simulator(config.effects, config.controller, config.payload_kg)
+        return Simulator(config.effects, config.controller, config.payload_kg, torque_model=torque_model)
     except ConfigError as exc:  # name the field as it is written in the sweep's TOML
         message = str(exc)
         if message.startswith(("friction.", "deadzone.", "saturation.", "sensors.")):
@@ -71,8 +78,13 @@ def run_sweep(
     force: bool = False,
     resume: bool = False,
     progress: bool | None = None,
+    torque_model: TorqueFunction | None = None,
 ) -> SweepResult:
-    """Run the sweep described by ``config`` into the HDF5 file ``out``."""
+    """Run the sweep described by ``config`` into the HDF5 file ``out``.
+
+    ``torque_model`` is the servo's feedforward where ``config.controller.feedforward`` names a
+    trained model (the caller loads it; the config records which, so the sweep's identity does).
+    """
     out = Path(out)
     if workers < 1:
         raise SweepError(f"workers: {workers} must be >= 1")
@@ -81,7 +93,7 @@ def run_sweep(
     if not out.parent.exists():
         raise SweepError(f"{out.parent}: no such directory")
     parts = out.with_name(out.name + ".parts")
-    sim = make_simulator(config)  # validates effects/controller against the robot
+    sim = make_simulator(config, torque_model)  # validates effects/controller against the robot
     mjcf = model_xml(config.payload_kg)
     config_json = config.to_json()
     identity = sweep_id(config_json, mjcf)
@@ -122,7 +134,7 @@ def run_sweep(
             # fork: workers inherit the imported modules and start at once (they use no torch
             # and no threads); spawn where fork does not exist.
             ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-            with ctx.Pool(min(workers, len(jobs)), initializer=_init_worker, initargs=(config,)) as pool:
+            with ctx.Pool(min(workers, len(jobs)), initializer=_init_worker, initargs=(config, torque_model)) as pool:
                 for n in pool.imap(_run_batch, jobs):
                     bar.update(n)
     merge_shards(plan, len(plan_batches), parts, out, attrs, in_memory)
@@ -147,10 +159,10 @@ def _shard_name(batch: int) -> str:
 _WORKER_SIM: Simulator | None = None
 
 
-def _init_worker(config: SweepConfig) -> None:
+def _init_worker(config: SweepConfig, torque_model: TorqueFunction | None) -> None:
     global _WORKER_SIM
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle (it stops the pool)
-    _WORKER_SIM = make_simulator(config)
+    _WORKER_SIM = make_simulator(config, torque_model)
 
 
 # The merge keeps batches simulated in this process in memory up to this size (else re-reads shards).

@@ -136,3 +136,32 @@ class TorquePredictor:
             y = self.model(((x - self._x_mean32) / self._x_scale32).unsqueeze(0))[0].numpy()
         prior = 0.0 if self.prior is None else np.asarray(self._prior(q, qd, qdd))[0]
         return y * self.y_scale + self.y_mean + prior
+
+
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+
+
+def feedforward_model(path: str | Path) -> tuple[str, Any]:
+    """A checkpoint as the servo's feedforward: its label for the sweep config and the function.
+
+    The label, ``checkpoint:PATH#sha256:HASH``, goes into ``controller.feedforward``: the log
+    records which model drove the servo, and a resumed or repeated sweep checks the same file.
+    """
+    p = Path(path).resolve()
+    predictor = TorquePredictor.load(p)
+    if predictor.target_names != [f"tau{j}" for j in range(1, 7)]:
+        raise LearnError(f"{path}: predicts {predictor.target_names}; a feedforward needs all six torques")
+    file = p / "model.pt" if p.is_dir() else p
+    return f"checkpoint:{p}#sha256:{_sha256(file)}", predictor.predict
+
+
+def feedforward_from_label(label: str) -> Any:
+    """The torque function a config's ``controller.feedforward`` label names (hash checked)."""
+    path, _, digest = label.removeprefix("checkpoint:").partition("#sha256:")
+    again, function = feedforward_model(path)
+    if not again.endswith(f"#sha256:{digest}"):
+        raise LearnError(f"controller.feedforward: {path} has changed since the sweep was configured (sha256)")
+    return function

@@ -75,6 +75,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=["closed-loop", "ideal"], help="override the configuration's mode")
     p.add_argument("--protocol", choices=["grid", "excitation"], help="override the protocol")
     p.add_argument(
+        "--feedforward", type=Path, metavar="MODEL_DIR",
+        help="a trained torque model as the servo's feedforward instead of the nominal model (all six joints)",
+    )  # fmt: skip
+    p.add_argument(
         "--offset-grid", action="store_true",
         help="shift every joint's grid by half a step and the seed by one: a test sweep of unseen configurations",
     )  # fmt: skip
@@ -115,8 +119,22 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
         config = offset_grid(config)
         config.validate_against_robot()
+    torque_model = None
+    if args.feedforward is not None or config.controller.feedforward != "nominal":
+        from dataclasses import replace
+
+        from racer5.learn.checkpoint import feedforward_from_label, feedforward_model
+
+        if args.feedforward is not None:
+            label, torque_model = feedforward_model(args.feedforward)
+            config = replace(config, controller=replace(config.controller, feedforward=label))
+        else:
+            torque_model = feedforward_from_label(config.controller.feedforward)
     progress = False if args.quiet else None
-    result = run_sweep(config, args.out, workers=args.workers, force=args.force, resume=args.resume, progress=progress)
+    result = run_sweep(
+        config, args.out, workers=args.workers, force=args.force, resume=args.resume, progress=progress,
+        torque_model=torque_model,
+    )  # fmt: skip
     reused = f", {result.batches_reused} batches reused" if result.batches_reused else ""
     print(
         f"wrote {result.path}: {result.n_samples} samples, {result.n_episodes} episodes, "

@@ -14,6 +14,7 @@ from racer5.learn.compare import run_compare
 from racer5.learn.errors import LearnError
 from racer5.learn.generalisation import headline
 from racer5.learn.train import TrainConfig
+from racer5.sim.simulate import TorqueFunction
 
 
 def test_sweeps(config: SweepConfig) -> dict[str, SweepConfig]:
@@ -23,6 +24,24 @@ def test_sweeps(config: SweepConfig) -> dict[str, SweepConfig]:
         "excitation": replace(config, protocol="excitation", seed=config.seed + 2),
         "payload 2 kg": replace(config, payload_kg=2.0, seed=config.seed + 3, configurations=2),
     }
+
+
+def feedforward_tracking(out: Path, config: SweepConfig, workers: int) -> dict[str, list[float]]:
+    """Tracking RMS per joint with the nominal feedforward and with the demo's learned models."""
+    from racer5.learn.checkpoint import feedforward_model
+
+    runs: dict[str, tuple[str, TorqueFunction | None]] = {"nominal": ("nominal", None)}
+    for name in ("cascade-scaled", "cascade-scaled-identified"):
+        if (out / "models" / name / "model.pt").exists():
+            runs[name] = feedforward_model(out / "models" / name)
+    result = {}
+    for name, (label, model) in runs.items():
+        path = out / f"feedforward-{name}.h5"
+        run = replace(config, controller=replace(config.controller, feedforward=label))
+        run_sweep(run, path, workers=workers, force=True, torque_model=model)
+        result[name] = describe(path)["fidelity"]["tracking"]["rms"]
+        print(f"    {name:28s} tracking RMS " + " ".join(f"{1e3 * v:.3f}" for v in result[name]) + " mrad")
+    return result
 
 
 def run_demo(
@@ -41,27 +60,29 @@ def run_demo(
     t0 = time.perf_counter()
     config = load_config(preset=preset, seed=seed)
     log = out / "sweep.h5"
-    print(f"1/4 sweep ({preset} preset, {config.mode}, {workers} workers) -> {log}")
+    print(f"1/5 sweep ({preset} preset, {config.mode}, {workers} workers) -> {log}")
     result = run_sweep(config, log, workers=workers, force=True)
     t_sweep = time.perf_counter() - t0
     info = describe(log)
     print(f"    {result.n_samples} samples, {result.n_episodes} episodes in {t_sweep:.1f} s")
     tests = test_sweeps(config)
-    print(f"2/4 test sweeps the models never see: {', '.join(tests)}")
+    print(f"2/5 test sweeps the models never see: {', '.join(tests)}")
     test_data = {}
     for name, test_config in tests.items():
         path = out / f"test-{name.replace(' ', '-')}.h5"
         r = run_sweep(test_config, path, workers=workers, force=True)
         test_data[name] = [str(path)]
         print(f"    {name}: {r.n_samples} samples -> {path}")
-    print("3/4 compare: the paper's experiments, physics baselines, a hybrid, generalisation tests")
+    print("3/5 compare: the paper's experiments, physics baselines, a hybrid, generalisation tests")
     t1 = time.perf_counter()
     rows = run_compare(
         [str(log)], out, replace(TrainConfig(), epochs=epochs, seed=seed), log=lambda s: print("    " + s),
         test_data=test_data,
     )  # fmt: skip
     t_compare = time.perf_counter() - t1
-    print(f"4/4 report -> {report}")
+    print("4/5 the predictor in the loop: the offset-grid sweep again, each model as the servo's feedforward")
+    tracking = feedforward_tracking(out, tests["offset grid"], workers)
+    print(f"5/5 report -> {report}")
     best = min((r for r in rows if r["split"] == "sample"), key=lambda r: r["final_test_mse_truth"])
     by_name = {r["experiment"]: r for r in rows}
     held_out = by_name.get("cascade-scaled-episode-split")
@@ -108,6 +129,19 @@ def run_demo(
         "The MSE against the truth is what a dynamics model is for. The physics baselines use "
         "the same measured inputs: the rigid-body models miss friction and the deadzone, and even "
         "the oracle (the exact law) sees noisy positions and lagged accelerations.",
+        "",
+        "## The predictor in the loop",
+        "",
+        "The offset-grid test sweep run again with each model as the servo's feedforward instead of the "
+        "nominal one (`racer5 sweep --feedforward MODEL_DIR`). RMS tracking error of the moving joint "
+        "during moves, mrad (the servo's integrator acts at standstill only, so this is the feedforward's):",
+        "",
+        "| feedforward | " + " | ".join(f"joint {j}" for j in range(1, 7)) + " |",
+        "|---|" + "---|" * 6,
+        *(f"| {name} | " + " | ".join(f"{1e3 * v:.3f}" for v in rms) + " |" for name, rms in tracking.items()),
+        "",
+        "The learned models were trained on measured inputs (lagged accelerations) and are fed the "
+        "reference's exact ones here; a model for this use is better trained with `--inputs truth`.",
         "",
         "## Figures",
         "",

@@ -187,3 +187,12 @@ class Effects:
         """
         ramp = np.minimum(np.maximum(u * self._inv_band, -1.0), 1.0)
         return u + self.deadzone_threshold * ramp
+
+    def uncompensate_deadzone(self, command: np.ndarray) -> np.ndarray:
+        """The inverse of :meth:`compensate_deadzone` (both are increasing and piecewise linear)."""
+        th = self.deadzone_threshold
+        band = np.where(self._inv_band < 1e299, 1.0 / self._inv_band, 0.0)
+        knee = band + th  # the command at the end of the ramp
+        inside = command * band / np.where(knee > 0, knee, 1.0)
+        outside = command - np.sign(command) * th
+        return np.where(np.abs(command) >= knee, outside, np.where(band > 0, inside, 0.0))

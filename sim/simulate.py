@@ -20,7 +20,7 @@ the whole batch), which is what makes the closed loop nearly as fast as raw ``mj
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import mujoco
@@ -94,7 +94,9 @@ class Simulator:
         controller: ControllerConfig | None = None,
         payload_kg: float = 0.0,
         xml: str | None = None,
+        torque_model: TorqueFunction | None = None,
     ) -> None:
+        self.torque_model = torque_model
         self.effects_config = effects if effects is not None else EffectsConfig()
         self.controller = controller if controller is not None else ControllerConfig()
         self.model = load_model(payload_kg, xml=xml)
@@ -169,7 +171,18 @@ class Simulator:
 
     # ---- closed loop ----------------------------------------------------------------------
     def feedforward(self, ref: Reference) -> np.ndarray:
-        """Nominal-model torque for the reference: inverse dynamics + compensated friction."""
+        """The servo's feedforward for the reference.
+
+        By default the nominal model: inverse dynamics plus the drive's friction model. With a
+        ``torque_model`` (a learned predictor of the motor torque, ``racer5 sweep --feedforward``)
+        its prediction instead, less the deadzone compensation it has learned with the motor
+        current (the servo adds that itself).
+        """
+        if self.torque_model is not None:
+            tau = np.asarray(self.torque_model(ref.q, ref.qd, ref.qdd), dtype=np.float64)
+            if tau.shape != ref.q.shape or not np.all(np.isfinite(tau)):
+                raise ConfigError(f"controller.feedforward: the torque model gave {tau.shape} or non-finite torques")
+            return self.effects.uncompensate_deadzone(tau)
         ff = self.nominal.inverse(ref.q, ref.qd, ref.qdd)
         return ff + self.controller.friction_compensation * self.effects.friction(ref.qd)
 
@@ -260,9 +273,9 @@ class Simulator:
             data.qvel[:] = 0.0
             mujoco.mj_getState(self.model, data, state[row], spec)
         iq, iv = slice(1, 7), slice(7, 13)  # layout: time, qpos, qvel
-        # the integrator of a servo that has been holding the start pose: the gravity the
-        # nominal model misses (the pre-roll settles what this leaves, e.g. inside the deadzone)
-        integral = self.rigid.bias(starts, 0 * starts)[1] - self.nominal.bias(starts, 0 * starts)[1]
+        # the integrator of a servo that has been holding the start pose: the static torque its
+        # feedforward misses there (the pre-roll settles what this leaves, e.g. inside the deadzone)
+        integral = self.rigid.bias(starts, 0 * starts)[1] - ff[0]
         if self.controller.integral_hz == 0:
             integral[:] = 0.0
 
@@ -334,6 +347,8 @@ class Simulator:
         channels["reference/qdd"] = ref.qdd.copy()
         return Record(channels)
 
+
+TorqueFunction = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]  # (q, qd, qdd) -> tau, (N, 6)
 
 _CONTROL_SPEC = mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_QFRC_APPLIED
 

@@ -1,0 +1,92 @@
+"""The predictor in the loop: a torque model as the servo's feedforward (racer5 sweep --feedforward)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from racer5.acquisition import fidelity
+from racer5.acquisition.config import load_config
+from racer5.acquisition.log import read_log
+from racer5.acquisition.protocol import episode_reference, plan_sweep
+from racer5.learn.physics import OracleModel
+from racer5.sim.config import to_mapping
+from racer5.sim.effects import Effects, EffectsConfig
+from racer5.sim.robot import model_xml
+from racer5.sim.simulate import Simulator
+
+
+def test_uncompensating_the_deadzone_inverts_the_compensation() -> None:
+    effects = Effects(EffectsConfig(), np.array([216, 178, 82, 34, 23, 18.0]))
+    u = np.linspace(-5, 5, 20001)[:, None] * np.ones(6)
+    np.testing.assert_allclose(effects.uncompensate_deadzone(effects.compensate_deadzone(u)), u, atol=1e-12)
+
+
+def test_the_exact_model_as_feedforward_tracks_better_than_the_nominal_one() -> None:
+    config = load_config(preset="smoke")
+    nominal = Simulator(config.effects, config.controller)
+    oracle = OracleModel(model_xml(0.0), to_mapping(config.effects))
+    exact = Simulator(config.effects, config.controller, torque_model=oracle.predict)
+    plan = plan_sweep(config, nominal.limits)
+    refs = [episode_reference(e, config, nominal.limits)[0] for e in plan.episodes[:3]]
+
+    def rms(sim: Simulator) -> float:
+        recs = sim.closed_loop(refs, [np.random.default_rng(i) for i in range(len(refs))])
+        moving = np.concatenate([r["reference/qd"] != 0 for r in recs])
+        err = np.concatenate([r["truth/q"] - r["reference/q"] for r in recs])
+        return float(np.sqrt(np.mean(err[moving] ** 2)))
+
+    # measured 0.52 against 0.95 mrad: the exact law halves it. It cannot reach zero: the torque is
+    # held over each 2 ms step while the reference's acceleration is sampled at its start, and the
+    # semi-implicit Euler step then runs about half a step ahead (0.2 to 0.4 mrad without sensors)
+    assert rms(exact) < 0.7 * rms(nominal)
+
+
+@pytest.fixture(scope="module")
+def truth_input_model(tmp_path_factory: pytest.TempPathFactory, smoke_log: Path, racer5_exe: Path) -> Path:
+    import subprocess
+
+    out = tmp_path_factory.mktemp("ff") / "cascade"
+    cmd = [str(racer5_exe), "train", "--data", str(smoke_log), "--arch", "cascade", "--inputs", "truth",
+           "--epochs", "5", "--out", str(out), "--json"]  # fmt: skip
+    subprocess.run(cmd, check=True, capture_output=True)
+    return out
+
+
+def test_sweep_feedforward_records_the_model_and_runs_the_servo_with_it(
+    racer5, truth_input_model: Path, smoke_log: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "ff.h5"
+    r = racer5("sweep", "--preset", "smoke", "--out", str(out), "--feedforward", str(truth_input_model), "--quiet")
+    assert r.returncode == 0, r.stderr
+    log = read_log(out, channels=fidelity.CHANNELS)
+    label = log.config["controller"]["feedforward"]
+    assert label.startswith(f"checkpoint:{truth_input_model.resolve()}#sha256:")
+    base = read_log(smoke_log, channels=fidelity.CHANNELS)
+    assert fidelity.tracking(log)["rms"] != fidelity.tracking(base)["rms"]  # another feedforward, other motion
+    assert max(fidelity.settling(log)["median"]) < 1e-3  # and the servo still settles
+    # the same config again (from the log) finds and checks the same model
+    cfg = tmp_path / "again.toml"
+    cfg.write_text(f'[controller]\nfeedforward = "{label}"\n')
+    again = racer5("sweep", "--preset", "smoke", "--config", str(cfg), "--out", str(tmp_path / "again.h5"))
+    assert again.returncode == 0, again.stderr
+    assert (
+        json.loads(read_log(tmp_path / "again.h5", channels=["q"]).attrs["config"])["controller"]["feedforward"]
+        == label
+    )
+
+
+def test_a_feedforward_that_cannot_drive_every_joint_is_refused(racer5, smoke_log: Path, tmp_path: Path) -> None:
+    model = tmp_path / "no6"
+    r = racer5("train", "--data", str(smoke_log), "--epochs", "1", "--drop-joint", "6", "--out", str(model))
+    assert r.returncode == 0, r.stderr
+    bad = racer5("sweep", "--preset", "smoke", "--out", str(tmp_path / "x.h5"), "--feedforward", str(model))
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "all six torques" in bad.stderr
+    assert not (tmp_path / "x.h5").exists()
+    cfg = tmp_path / "stale.toml"
+    cfg.write_text(f'[controller]\nfeedforward = "checkpoint:{model}#sha256:0000000000000000"\n')
+    stale = racer5("sweep", "--preset", "smoke", "--config", str(cfg), "--out", str(tmp_path / "y.h5"))
+    assert stale.returncode == 2 and stale.stderr.startswith("racer5: error: ")
