@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from racer5.learn.data import Dataset, load_dataset, split
+from racer5.learn.data import Dataset, load_dataset, read_logs, split
 from racer5.learn.errors import LearnError
 from racer5.learn.physics import IdentifiedModel, TorqueModel, identify, nominal_from_log, oracle_from_log
 from racer5.learn.train import TrainConfig, TrainResult, predict_array, prior_torque, train
@@ -59,6 +59,33 @@ class Scored:
     method: str
     metrics: dict[str, Any]
     n: int
+    components: dict[str, float] | None = None  # part -> nMSE against truth/tau_PART (physics models)
+
+
+PARTS = ("inertial", "coriolis", "gravity", "friction")
+
+
+def true_parts(data: Dataset, rows: np.ndarray) -> dict[str, np.ndarray] | None:
+    """The logs' exact decomposition (truth/tau_PART) on ``rows``, target columns; None without truth."""
+    try:
+        logs = read_logs(data.sources, channels=[f"truth/tau_{p}" for p in PARTS])
+    except LearnError:
+        return None
+    if not all(f"truth/tau_{p}" in log for log in logs for p in PARTS):
+        return None
+    return {p: np.concatenate([log[f"truth/tau_{p}"] for log in logs])[rows][:, data.target_joints] for p in PARTS}
+
+
+def component_nmse(
+    model: TorqueModel, data: Dataset, rows: np.ndarray, truth: dict[str, np.ndarray], variance: np.ndarray
+) -> dict[str, float]:
+    """Mean over joints of each recovered part's MSE against the true part, over the variance of
+    the whole true torque (the tables' scale: the share of the torque a model puts in the wrong part)."""
+    s = data.state[rows]
+    parts = model.parts(s[:, 0], s[:, 1], s[:, 2])
+    return {
+        p: float(np.mean(((parts[p][:, data.target_joints] - truth[p]) ** 2).mean(axis=0) / variance)) for p in PARTS
+    }
 
 
 def predict_result(result: TrainResult, data: Dataset) -> np.ndarray:
@@ -108,8 +135,12 @@ def score_all(
         pred = result.predict(rows) if same_data else predict_result(result, data)[rows]
         out.append(Scored(test, method, nmse(pred, data, rows, variance), len(rows)))
     models = {"oracle": oracle_from_log(data.attrs), **physics} if "mjcf" in data.attrs else dict(physics)
+    truth = true_parts(data, rows)
     for method, model in models.items():
-        out.append(Scored(test, method, nmse(physics_torque(model, data, rows), data, rows, variance), len(rows)))
+        parts = component_nmse(model, data, rows, truth, variance) if truth is not None else None
+        out.append(
+            Scored(test, method, nmse(physics_torque(model, data, rows), data, rows, variance), len(rows), parts)
+        )
     return out
 
 
@@ -180,6 +211,8 @@ def rows_for_table(scores: list[Scored], targets: Sequence[str]) -> list[dict[st
             row[f"nmse_delivered_{t}"] = s.metrics.get("nmse_delivered", {}).get(t, math.nan)
             ref = (oracle.get(s.test) or {}).get(t, math.nan)
             row[f"over_oracle_{t}"] = truth / ref if ref and ref > 0 else math.nan
+        for p in PARTS:
+            row[f"component_nmse_{p}"] = (s.components or {}).get(p, math.nan)
         out.append(row)
     return out
 
@@ -200,6 +233,18 @@ def markdown(rows: list[dict[str, Any]], targets: Sequence[str]) -> str:
                 f"| {_fmt(float(np.nanmean(ratios)))} |"
             )
         lines.append("")
+    lines += ["### Which part of the physics each model recovers", "",
+              "MSE of each recovered part against the truth's own (`truth/tau_PART`), over the variance of "
+              "the whole true torque on the training rows, mean over joints: how much of the torque a model "
+              "puts in the wrong part. Only the physics models split their torque (a hybrid's prior is the "
+              "identified model; its network's residual is not attributed). A model can predict the total "
+              "well and split it wrongly: least squares fits what the data excites, not the physics.", "",
+              "| test | method | " + " | ".join(PARTS) + " |", "|---|---|" + "---|" * len(PARTS)]  # fmt: skip
+    for r in rows:
+        if all(math.isfinite(r[f"component_nmse_{p}"]) for p in PARTS):
+            cells = " | ".join(_fmt(r[f"component_nmse_{p}"]) for p in PARTS)
+            lines.append(f"| {r['test']} | {r['method']} | {cells} |")
+    lines.append("")
     lines.append(
         "nMSE against the noise-free `truth/tau`: MSE over the variance of the true torque on the training rows "
         "(one scale for every test; predicting the training mean scores about 1 where the test resembles training). "

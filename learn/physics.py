@@ -75,6 +75,12 @@ class NominalModel:
         model = _rigid(self.mjcf).scaled(self.mass_scale, self.armature_scale)
         return model.inverse(*_state(q, qd, qdd))
 
+    def parts(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> dict[str, np.ndarray]:
+        """The torque split as the truth is (inertial, Coriolis, gravity, friction), N m."""
+        t = _rigid(self.mjcf).scaled(self.mass_scale, self.armature_scale).torques(*_state(q, qd, qdd))
+        return {"inertial": t.inertial, "coriolis": t.coriolis, "gravity": t.gravity,
+                "friction": np.zeros_like(t.gravity)}  # fmt: skip
+
     def to_dict(self) -> dict[str, Any]:
         return {"kind": self.name, "mjcf": self.mjcf, "mass_scale": self.mass_scale,
                 "armature_scale": self.armature_scale}  # fmt: skip
@@ -93,6 +99,12 @@ class OracleModel:
         q, qd, qdd = _state(q, qd, qdd)
         needed = _rigid(self.mjcf).inverse(q, qd, qdd) + effects.friction(qd)
         return effects.saturate(effects.compensate_deadzone(needed))
+
+    def parts(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> dict[str, np.ndarray]:
+        q, qd, qdd = _state(q, qd, qdd)
+        t = _rigid(self.mjcf).torques(q, qd, qdd)
+        friction = _effects(self.mjcf, json.dumps(self.effects, sort_keys=True)).friction(qd)
+        return {"inertial": t.inertial, "coriolis": t.coriolis, "gravity": t.gravity, "friction": friction}
 
     def to_dict(self) -> dict[str, Any]:
         return {"kind": self.name, "mjcf": self.mjcf, "effects": self.effects}
@@ -118,9 +130,18 @@ class IdentifiedModel:
         q, qd, qdd = _state(q, qd, qdd)
         base = _rigid(self.mjcf).scaled(*self.start)
         rigid = _with_parameters(base, np.asarray(self.theta)).inverse(q, qd, qdd)
-        f = np.asarray(self.theta[-4 * q.shape[1] :]).reshape(4, -1)
+        return rigid + self._friction(qd)
+
+    def _friction(self, qd: np.ndarray) -> np.ndarray:
+        f = np.asarray(self.theta[-4 * qd.shape[1] :]).reshape(4, -1)
         s = np.tanh(qd / SIGN_VELOCITY)
-        return rigid + f[0] * s + f[1] * s * s + f[2] * qd + f[3]
+        return f[0] * s + f[1] * s * s + f[2] * qd + f[3]
+
+    def parts(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> dict[str, np.ndarray]:
+        """As the truth splits it; the friction part carries the identified offset too."""
+        q, qd, qdd = _state(q, qd, qdd)
+        t = _with_parameters(_rigid(self.mjcf).scaled(*self.start), np.asarray(self.theta)).torques(q, qd, qdd)
+        return {"inertial": t.inertial, "coriolis": t.coriolis, "gravity": t.gravity, "friction": self._friction(qd)}
 
     @property
     def friction(self) -> dict[str, list[float]]:

@@ -80,3 +80,14 @@ def test_a_saved_model_that_is_not_one_is_refused() -> None:
     for bad in ({"kind": "identified", "mjcf": "x"}, {"kind": "magic"}, {"kind": "nominal", "mass_scale": "a"}):
         with pytest.raises(LearnError, match="not a valid saved torque model"):
             prior_from_dict(bad)
+
+
+def test_the_oracle_splits_its_torque_as_the_truth_does(smoke_ideal_log: Path) -> None:
+    from racer5.acquisition.log import read_log
+
+    data = load_dataset(str(smoke_ideal_log), TRUTH)
+    log = read_log(smoke_ideal_log, channels=[f"truth/tau_{p}" for p in ("inertial", "coriolis", "gravity")])
+    s = data.state
+    parts = oracle_from_log(data.attrs).parts(s[:, 0], s[:, 1], s[:, 2])
+    for p in ("inertial", "coriolis", "gravity"):
+        np.testing.assert_allclose(parts[p], log[f"truth/tau_{p}"], atol=1e-9, err_msg=p)

@@ -253,6 +253,7 @@ def test_compare_writes_the_papers_tables_and_figures(
     assert by["rigid-body-true"]["rmse_truth_nm_tau2"] < by["rigid-body-nominal"]["rmse_truth_nm_tau2"]
     text = (tmp_path / "results.md").read_text()
     assert "Physics baselines" in text and "Generalisation" in text and "Identified friction" in text
+    assert "Which part of the physics each model recovers" in text
     for name in ("results.md", "results.csv", "actual_vs_predicted.png", "mse_per_epoch.png", "error_vs_speed.png",
                  "generalisation.png", "results_generalisation.csv", "identified_friction.json"):  # fmt: skip
         assert (tmp_path / name).stat().st_size > 100, name
@@ -266,6 +267,8 @@ def test_compare_writes_the_papers_tables_and_figures(
         assert methods == {"single", "multiple", "cascade", "cascade+identified", "oracle", "nominal", "identified"}
         oracle = next(g for g in gen if g["test"] == test and g["method"] == "oracle")
         assert all(oracle[f"over_oracle_tau{j}"] == pytest.approx(1.0) for j in range(1, 7))
+        # the oracle puts gravity and Coriolis where the truth does (only measured-input noise is left)
+        assert oracle["component_nmse_gravity"] < 1e-6 and oracle["component_nmse_coriolis"] < 1e-3
 
 
 @pytest.mark.slow
