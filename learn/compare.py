@@ -23,7 +23,7 @@ import numpy as np
 
 from racer5.learn.baselines import physics_baselines
 from racer5.learn.checkpoint import save_checkpoint
-from racer5.learn.data import FeatureSpec, load_dataset
+from racer5.learn.data import FeatureSpec, load_dataset, read_logs
 from racer5.learn.generalisation import HELD_OUT, HYBRID, NETWORKS, figure, rows_for_table, run_generalisation
 from racer5.learn.generalisation import markdown as gen_markdown
 from racer5.learn.physics import friction_report
@@ -81,6 +81,8 @@ def run_compare(
     """
     base = base or TrainConfig()
     out = Path(out)
+    for paths in (test_data or {}).values():  # refuse a bad test log before minutes of training
+        read_logs(list(paths), channels=["q"])
     (out / "models").mkdir(parents=True, exist_ok=True)
     rows: list[dict[str, Any]] = []
     results: dict[str, TrainResult] = {}
