@@ -20,7 +20,7 @@ from sklearn.preprocessing import StandardScaler
 
 from racer5 import __version__
 from racer5.acquisition.files import atomic_output
-from racer5.learn.data import Scalers
+from racer5.learn.data import CHANNELS, Scalers, joints_of, parse_feature
 from racer5.learn.errors import LearnError
 from racer5.learn.physics import prior_from_dict
 from racer5.learn.train import TrainResult, config_dict
@@ -77,9 +77,9 @@ class TorquePredictor:
         s = payload["scalers"]
         self.x_mean, self.x_scale = np.array(s["x_mean"]), np.array(s["x_scale"])
         self.y_mean, self.y_scale = np.array(s["y_mean"]), np.array(s["y_scale"])
-        self._columns = [("q qd qdd".split().index(n[:-1]), int(n[-1]) - 1) for n in self.input_names]
+        self._columns = [(CHANNELS.index(c), j) for c, j in map(parse_feature, self.input_names)]
         self.prior = prior_from_dict(payload["prior"]) if payload.get("prior") else None
-        self._targets = [int(n[-1]) - 1 for n in self.target_names]
+        self._targets = joints_of(self.target_names)
         # for the one-sample path: folded scaling, float32 weights, no autograd
         self._x_mean32 = torch.tensor(self.x_mean, dtype=torch.float32)
         self._x_scale32 = torch.tensor(self.x_scale, dtype=torch.float32)

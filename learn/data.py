@@ -9,6 +9,7 @@ and its torque target (the paper's extra experiment).
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -53,8 +54,24 @@ def all_inputs() -> list[str]:
     return [f"{c}{j}" for j in range(1, 7) for c in CHANNELS]
 
 
+_FEATURE = re.compile(r"^(q|qd|qdd|tau)([1-9][0-9]*)$")
+
+
+def parse_feature(name: str) -> tuple[str, int]:
+    """``"qd3"`` -> ``("qd", 2)``: a feature's channel and 0-based joint (the one place names are read)."""
+    m = _FEATURE.match(name)
+    if m is None:
+        raise LearnError(f"{name!r} is not a feature name like q2, qd3, qdd6 or tau1")
+    return m.group(1), int(m.group(2)) - 1
+
+
+def joints_of(names: Sequence[str]) -> list[int]:
+    """0-based joints of feature names."""
+    return [parse_feature(n)[1] for n in names]
+
+
 def _joint_of(name: str) -> int:
-    return int(name.rstrip()[-1])
+    return parse_feature(name)[1] + 1
 
 
 def routing(spec: FeatureSpec, joint_groups: Sequence[Sequence[int]]) -> tuple[list[list[int]], list[list[int]]]:
@@ -95,7 +112,7 @@ class Dataset:
     @property
     def target_joints(self) -> list[int]:
         """0-based joint of each target column."""
-        return [int(t[-1]) - 1 for t in self.target_names]
+        return joints_of(self.target_names)
 
     def __len__(self) -> int:
         return len(self.x)
@@ -159,10 +176,10 @@ def _arrays(log: Log, spec: FeatureSpec) -> dict[str, Any]:
     prefix = {"measured": "", "truth": "truth/"}
     cols = []
     for name in spec.input_names():
-        channel, joint = name[:-1], int(name[-1]) - 1
+        channel, joint = parse_feature(name)
         cols.append(_column(log, prefix[spec.inputs] + channel, joint))
     x = np.stack(cols, axis=1) if cols else np.zeros((len(log), 0))
-    targets = [int(t[-1]) - 1 for t in spec.target_names()]
+    targets = joints_of(spec.target_names())
     y = _column(log, prefix[spec.targets] + "tau", targets)
     y_truth = log["truth/tau"][:, targets] if "truth/tau" in log else None
     y_delivered = None

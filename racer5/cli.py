@@ -333,7 +333,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
 
     from racer5.acquisition.files import atomic_output
     from racer5.learn.checkpoint import TorquePredictor
-    from racer5.learn.data import read_logs
+    from racer5.learn.data import joints_of, read_logs
     from racer5.learn.train import error_metrics
 
     _quiet_torch()
@@ -341,7 +341,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
     logs = read_logs(args.data)
     cat = lambda k: np.concatenate([log[k] for log in logs])  # noqa: E731
     pred = predictor.predict(cat("q"), cat("qd"), cat("qdd"))
-    joints = [int(n[-1]) - 1 for n in predictor.target_names]
+    joints = joints_of(predictor.target_names)
     has_truth = all("truth/tau" in log and "truth/qd" in log for log in logs)
     y = cat("tau")[:, joints]
     y_truth = cat("truth/tau")[:, joints] if has_truth else None
