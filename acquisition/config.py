@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from racer5.acquisition.profiles import PROFILES, distance_to_reach, reachable_speed
-from racer5.sim.config import JOINT_NAMES, ConfigError, check_range, from_mapping, to_mapping
+from racer5.config import JOINT_NAMES, ConfigError, check_range, from_mapping, to_mapping
 from racer5.sim.effects import EffectsConfig
 from racer5.sim.robot import DEFAULT_JOINT_GROUPS, MAX_PAYLOAD_KG, JointLimits, joint_limits, load_model
 from racer5.sim.simulate import ControllerConfig

@@ -24,8 +24,8 @@ import numpy as np
 
 from racer5 import __version__
 from racer5.acquisition.files import atomic_output
+from racer5.config import JOINT_NAMES
 from racer5.errors import UserError
-from racer5.sim.config import JOINT_NAMES
 
 SCHEMA_VERSION = 2  # what this racer5 writes
 READABLE_SCHEMAS = (1, 2)  # 2 changed meanings, not layout (docs/hdf5-format.md): 1 reads as before

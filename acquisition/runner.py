@@ -34,8 +34,8 @@ from racer5.acquisition.protocol import (
     moving_labels,
     plan_sweep,
 )
+from racer5.config import ConfigError
 from racer5.errors import UserError
-from racer5.sim.config import ConfigError
 from racer5.sim.robot import model_xml
 from racer5.sim.simulate import Record, Simulator, TorqueFunction
 

@@ -11,6 +11,7 @@ history; ``DIR/metrics.json`` repeats the metrics for people and scripts.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +31,13 @@ FORMAT = "racer5-checkpoint"
 VERSION = 1
 
 
+def resolved_config(result: TrainResult) -> dict[str, Any]:
+    """The training config as it ran: hidden sizes resolved from the architecture's defaults."""
+    hidden = result.arch_kwargs["hidden"]
+    sizes = [list(hidden)] if result.config.arch == "single" else [list(h) for h in hidden]
+    return config_dict(replace(result.config, hidden=tuple(tuple(h) for h in sizes)))
+
+
 def save_checkpoint(result: TrainResult, out: str | Path) -> Path:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -46,7 +54,7 @@ def save_checkpoint(result: TrainResult, out: str | Path) -> Path:
         "scalers": result.scalers.state(),
         "scaling": result.config.scaling,
         "eval_scale": [float(v) for v in result.eval_scale],
-        "train_config": config_dict(result.config),
+        "train_config": resolved_config(result),
         "metrics": result.metrics,
         "history": result.history,
         "data": result.data.sources,
@@ -56,7 +64,7 @@ def save_checkpoint(result: TrainResult, out: str | Path) -> Path:
     with atomic_output(out / "model.pt") as tmp:
         torch.save(payload, tmp)
     summary = {"arch": result.config.arch, "metrics": result.metrics, "history": result.history,
-               "train_config": config_dict(result.config)}  # fmt: skip
+               "train_config": resolved_config(result)}  # fmt: skip
     with atomic_output(out / "metrics.json") as tmp:
         tmp.write_text(json.dumps(summary, indent=2))
     return out

@@ -9,7 +9,6 @@ and its torque target (the paper's extra experiment).
 from __future__ import annotations
 
 import json
-import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -18,60 +17,34 @@ import numpy as np
 from sklearn.preprocessing import StandardScaler
 
 from racer5.acquisition.log import Log, LogError, read_log
+from racer5.learn.config import (
+    CHANNELS,
+    SOURCES,
+    SPLITS,
+    FeatureSpec,
+    _joint_of,
+    all_inputs,
+    joints_of,
+    parse_feature,
+)
 from racer5.learn.errors import LearnError
 
-CHANNELS = ("q", "qd", "qdd")
-SOURCES = ("measured", "truth")
-
-
-@dataclass(frozen=True)
-class FeatureSpec:
-    """Which variables feed the networks and which torques they predict."""
-
-    drop_inputs: tuple[str, ...] = ("q1",)
-    drop_joints: tuple[int, ...] = ()  # 1-based; removes the joint's inputs and its target
-    inputs: str = "measured"  # or "truth": noise-free state
-    targets: str = "measured"  # or "truth": noise-free motor torque
-
-    def __post_init__(self) -> None:
-        for name, v in (("inputs", self.inputs), ("targets", self.targets)):
-            if v not in SOURCES:
-                raise LearnError(f"{name}: {v!r} is not one of {', '.join(SOURCES)}")
-        if any(j not in range(1, 7) for j in self.drop_joints):
-            raise LearnError(f"drop_joints: {list(self.drop_joints)} must be joint numbers 1..6")
-        unknown = [f for f in self.drop_inputs if f not in all_inputs()]
-        if unknown:
-            raise LearnError(f"drop_inputs: unknown input {unknown[0]!r}; inputs are q1, qd1, qdd1, ... qdd6")
-
-    def input_names(self) -> list[str]:
-        return [f for f in all_inputs() if f not in self.drop_inputs and _joint_of(f) not in self.drop_joints]
-
-    def target_names(self) -> list[str]:
-        return [f"tau{j}" for j in range(1, 7) if j not in self.drop_joints]
-
-
-def all_inputs() -> list[str]:
-    return [f"{c}{j}" for j in range(1, 7) for c in CHANNELS]
-
-
-_FEATURE = re.compile(r"^(q|qd|qdd|tau)([1-9][0-9]*)$")
-
-
-def parse_feature(name: str) -> tuple[str, int]:
-    """``"qd3"`` -> ``("qd", 2)``: a feature's channel and 0-based joint (the one place names are read)."""
-    m = _FEATURE.match(name)
-    if m is None:
-        raise LearnError(f"{name!r} is not a feature name like q2, qd3, qdd6 or tau1")
-    return m.group(1), int(m.group(2)) - 1
-
-
-def joints_of(names: Sequence[str]) -> list[int]:
-    """0-based joints of feature names."""
-    return [parse_feature(n)[1] for n in names]
-
-
-def _joint_of(name: str) -> int:
-    return parse_feature(name)[1] + 1
+__all__ = [
+    "CHANNELS",
+    "SOURCES",
+    "SPLITS",
+    "Dataset",
+    "FeatureSpec",
+    "Scalers",
+    "Split",
+    "all_inputs",
+    "joints_of",
+    "load_dataset",
+    "parse_feature",
+    "read_logs",
+    "routing",
+    "split",
+]
 
 
 def routing(spec: FeatureSpec, joint_groups: Sequence[Sequence[int]]) -> tuple[list[list[int]], list[list[int]]]:
@@ -273,9 +246,6 @@ def split(
     if how == "configuration":
         return _held_out(data, _configuration_rows(data, test_fraction, rng), val_fraction, rng)
     raise LearnError(f"split: {how!r} is not one of {', '.join(SPLITS)}")
-
-
-SPLITS = ("sample", "episode", "speed", "configuration")
 
 
 def _held_out(data: Dataset, test: np.ndarray, val_fraction: float, rng: np.random.Generator) -> Split:

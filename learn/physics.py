@@ -34,8 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from racer5.config import from_mapping
 from racer5.learn.errors import LearnError
-from racer5.sim.config import from_mapping
 from racer5.sim.dynamics import RigidBodyModel
 from racer5.sim.effects import Effects, EffectsConfig
 from racer5.sim.robot import joint_limits, load_model

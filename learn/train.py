@@ -14,77 +14,32 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
-from racer5.learn.data import Dataset, FeatureSpec, Scalers, Split, routing, split
+from racer5.learn.config import DEFAULT_HIDDEN, FeatureSpec, TrainConfig, config_dict, train_config_from_mapping
+from racer5.learn.data import Dataset, Scalers, Split, routing, split
 from racer5.learn.errors import LearnError
-from racer5.learn.physics import PRIORS, TorqueModel, identify, nominal_from_log
-from racer5.models import ARCHITECTURES, build_model
+from racer5.learn.physics import TorqueModel, identify, nominal_from_log
+from racer5.models import build_model
+
+__all__ = [
+    "DEFAULT_HIDDEN",
+    "FeatureSpec",
+    "TrainConfig",
+    "TrainResult",
+    "config_dict",
+    "train",
+    "train_config_from_mapping",
+]
 
 OPTIMIZERS = {"adam": torch.optim.Adam, "sgd": torch.optim.SGD, "rmsprop": torch.optim.RMSprop}
 
-# The paper's Table 1: hidden nodes per network.
-DEFAULT_HIDDEN = {"single": [[30]], "multiple": [[5], [15], [30]], "cascade": [[30], [30], [30]]}
-
 SPEED_BINS = (("rest", 0.0, 0.02), ("low", 0.02, 0.5), ("high", 0.5, math.inf))  # rad/s, max over joints
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """Defaults are the paper's Table 1 (plus a batch size, which the paper does not state)."""
-
-    arch: str = "single"
-    hidden: tuple[tuple[int, ...], ...] | None = None  # per network; None = DEFAULT_HIDDEN
-    activation: str = "leaky_relu"
-    dropout: float = 0.0
-    optimizer: str = "adam"
-    lr: float = 1e-3
-    epochs: int = 10
-    batch_size: int = 256
-    scaling: bool = True
-    split: str = "sample"
-    test_fraction: float = 0.3
-    val_fraction: float = 0.1
-    patience: int = 0  # early stopping on the validation loss; 0 = off (the paper's fixed 10 epochs)
-    seed: int = 0
-    features: FeatureSpec = field(default_factory=FeatureSpec)
-    prior: str = "none"  # a physics model the network learns the residual of: none, nominal, identified
-
-    def __post_init__(self) -> None:
-        if self.prior not in PRIORS:
-            raise LearnError(f"prior: {self.prior!r} is not one of {', '.join(PRIORS)}")
-        if self.arch not in ARCHITECTURES:
-            raise LearnError(f"arch: {self.arch!r} is not one of {', '.join(ARCHITECTURES)}")
-        if self.optimizer not in OPTIMIZERS:
-            raise LearnError(f"optimizer: {self.optimizer!r} is not one of {', '.join(OPTIMIZERS)}")
-        if not 1 <= self.epochs <= 100000:
-            raise LearnError(f"epochs: {self.epochs} must be >= 1")
-        if not 1 <= self.batch_size <= 1 << 20:
-            raise LearnError(f"batch_size: {self.batch_size} must be >= 1")
-        if not (self.lr > 0 and math.isfinite(self.lr)):
-            raise LearnError(f"lr: {self.lr} must be > 0")
-        if not 0 <= self.dropout < 1:
-            raise LearnError(f"dropout: {self.dropout} must be in [0, 1)")
-        if self.hidden is not None and any(not h or min(h) < 1 for h in self.hidden):
-            raise LearnError(f"hidden: {self.hidden} must be positive layer sizes")
-
-    def hidden_sizes(self, n_groups: int) -> list[list[int]]:
-        """Hidden layer sizes per network. One size given serves every group network; the
-        paper's 5/15/30 apply to its three groups, other groupings get 30 per network."""
-        wanted = 1 if self.arch == "single" else n_groups
-        sizes = [list(h) for h in (self.hidden or DEFAULT_HIDDEN[self.arch])]
-        if self.hidden is None and len(sizes) != wanted:
-            sizes = [[30]] * wanted
-        if len(sizes) == 1:
-            sizes = sizes * wanted
-        if len(sizes) != wanted:
-            raise LearnError(f"hidden: {len(sizes)} networks given, {self.arch} has {wanted}")
-        return sizes
 
 
 @dataclass
@@ -321,16 +276,6 @@ def error_metrics(
     return m
 
 
-def config_dict(config: TrainConfig) -> dict[str, Any]:
-    d = asdict(config)
-    d["features"] = asdict(config.features)
-    return d
-
-
 def config_from_dict(d: dict[str, Any]) -> TrainConfig:
-    d = dict(d)
-    feats = d.pop("features", {})
-    feats = {k: tuple(v) if isinstance(v, list) else v for k, v in feats.items()}
-    if d.get("hidden") is not None:
-        d["hidden"] = tuple(tuple(h) for h in d["hidden"])
-    return replace(TrainConfig(), **d, features=FeatureSpec(**feats))
+    """A checkpoint's saved training config, typed (kept for 0.1 callers)."""
+    return train_config_from_mapping(d)

@@ -14,12 +14,11 @@ search continues until ``trials`` trials have finished (COMPLETE or PRUNED).
 
 from __future__ import annotations
 
-import json
 import math
 import multiprocessing as mp
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -29,69 +28,14 @@ from optuna.storages.journal import JournalFileBackend
 from optuna.trial import TrialState
 
 from racer5.learn.checkpoint import save_checkpoint
+from racer5.learn.config import OBJECTIVES, PRUNERS, SearchSpace, TrainConfig, TuneConfig
 from racer5.learn.data import Dataset, load_dataset, routing, split
 from racer5.learn.errors import LearnError
-from racer5.learn.train import TrainConfig, train
+from racer5.learn.train import train
+
+__all__ = ["OBJECTIVES", "PRUNERS", "SearchSpace", "TuneConfig", "run_tune"]
 
 FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
-OBJECTIVES = ("validation", "test")
-PRUNERS = ("median", "hyperband", "none")
-
-
-@dataclass(frozen=True)
-class SearchSpace:
-    """What is searched. The defaults are the paper's space; the rest is off until widened."""
-
-    hidden_min: int = 10
-    hidden_max: int = 50
-    optimizers: tuple[str, ...] = ("sgd", "adam", "rmsprop")
-    lr_min: float = 1e-4
-    lr_max: float = 1e-1
-    max_layers: int = 1  # hidden layers per network: 1..max_layers
-    max_dropout: float = 0.0  # 0 = no dropout searched
-    batch_sizes: tuple[int, ...] = ()  # empty = the base config's batch size
-
-    def __post_init__(self) -> None:
-        if not 1 <= self.hidden_min <= self.hidden_max:
-            raise LearnError(f"search space: hidden {self.hidden_min}..{self.hidden_max} is not a range")
-        if not 0 < self.lr_min < self.lr_max:
-            raise LearnError(f"search space: lr {self.lr_min}..{self.lr_max} is not a range")
-        if not self.optimizers or any(o not in ("sgd", "adam", "rmsprop") for o in self.optimizers):
-            raise LearnError(f"search space: optimizers {list(self.optimizers)} must be among sgd, adam, rmsprop")
-        if self.max_layers < 1 or not 0 <= self.max_dropout < 1:
-            raise LearnError("search space: max_layers must be >= 1 and max_dropout in [0, 1)")
-
-    def key(self) -> str:
-        return json.dumps(asdict(self), sort_keys=True)
-
-
-@dataclass(frozen=True)
-class TuneConfig:
-    arch: str = "single"
-    trials: int = 10
-    objective: str = "validation"
-    pruner: str = "median"
-    seed: int = 0
-    workers: int = 1
-    storage: str | None = None  # None: a journal file in the output directory
-    study: str | None = None  # None: racer5-ARCH
-    join: bool = False  # another host joining a running study: leave RUNNING trials alone
-    space: SearchSpace = field(default_factory=SearchSpace)
-    base: TrainConfig = field(default_factory=TrainConfig)
-
-    def __post_init__(self) -> None:
-        if self.trials < 1:
-            raise LearnError(f"trials: {self.trials} must be >= 1")
-        if self.workers < 1:
-            raise LearnError(f"workers: {self.workers} must be >= 1")
-        if self.objective not in OBJECTIVES:
-            raise LearnError(f"objective: {self.objective!r} is not one of {', '.join(OBJECTIVES)}")
-        if self.pruner not in PRUNERS:
-            raise LearnError(f"pruner: {self.pruner!r} is not one of {', '.join(PRUNERS)}")
-
-    @property
-    def study_name(self) -> str:
-        return self.study or f"racer5-{self.arch}"
 
 
 def storage_for(config: TuneConfig, out: Path) -> optuna.storages.BaseStorage:

@@ -10,6 +10,7 @@ import argparse
 import json
 import os
 import sys
+import typing
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -17,6 +18,21 @@ from typing import Any
 import numpy as np
 
 from racer5.errors import UserError
+from racer5.learn.config import (
+    ACTIVATIONS,
+    ARCHITECTURES,
+    OBJECTIVES,
+    OPTIMIZER_NAMES,
+    PRIORS,
+    PRUNERS,
+    SOURCES,
+    SPLITS,
+    SearchSpace,
+    TrainConfig,
+    TuneConfig,
+    load_train_config,
+    load_tune_config,
+)
 from racer5.learn.errors import LearnError
 
 EXIT_USAGE = 2
@@ -58,8 +74,15 @@ def flag_message(message: str, argv: Sequence[str]) -> str:
     return f"{flag}:{rest}" if given else message
 
 
+class _Parser(argparse.ArgumentParser):
+    """Argument errors in the house form: one line, ``racer5: error: ...``, exit 2 (no usage dump)."""
+
+    def error(self, message: str) -> typing.NoReturn:
+        self.exit(EXIT_USAGE, f"racer5: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="racer5",
         description="A simulated Comau Racer-5-0.80 as a laboratory for learning robot dynamics.",
     )
@@ -157,7 +180,7 @@ def _cmd_export_mcap(args: argparse.Namespace) -> int:
     if args.out.exists() and not args.force:
         raise FileExistsError(f"{args.out} exists; pass --force to overwrite it")
     if args.stride < 1:
-        from racer5.sim.config import ConfigError
+        from racer5.config import ConfigError
 
         raise ConfigError(f"--stride: {args.stride} must be >= 1")
     n = export_mcap(args.log, args.out, stride=args.stride)
@@ -168,7 +191,7 @@ def _cmd_export_mcap(args: argparse.Namespace) -> int:
 def _add_learn_commands(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train one architecture on logs and save a checkpoint")
     _train_options(p)
-    p.add_argument("--arch", default="single", help="single, multiple or cascade (default single)")
+    p.add_argument("--arch", choices=ARCHITECTURES, help=f"architecture (default {TrainConfig().arch})")
     p.add_argument("--out", type=Path, help="checkpoint directory (default runs/ARCH)")
     p.add_argument("--json", action="store_true", help="print one JSON object with the metrics")
     p.set_defaults(run=cmd_train)
@@ -196,23 +219,27 @@ def _add_learn_commands(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=cmd_compare)
 
     p = sub.add_parser("tune", help="Optuna search over hidden sizes, optimizer and learning rate")
-    _train_options(p)
-    p.add_argument("--arch", default="single", help="single, multiple or cascade")
-    p.add_argument("--trials", type=int, default=10, help="finished trials wanted (default 10, the paper's)")
+    _train_options(p, config_help="a TOML file of TuneConfig fields, [space] and [base] (flags override it)")
+    t, space = TuneConfig(), SearchSpace()
+    p.add_argument("--arch", choices=ARCHITECTURES, help=f"architecture (default {t.arch})")
+    p.add_argument("--trials", type=int, help=f"finished trials wanted (default {t.trials}, the paper's)")
     p.add_argument(
         "--storage", help="Optuna RDB URL (e.g. postgresql://...) or journal:PATH; default OUT/study.journal"
     )
     p.add_argument("--study", help="study name (default racer5-ARCH)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes on this machine")
-    p.add_argument("--objective", default="validation", help="validation (default) or test (the paper's choice)")
-    p.add_argument("--pruner", default="median", help="median (default), hyperband or none")
-    p.add_argument("--join", action="store_true", help="join a study other hosts are running (keep their trials)")
-    p.add_argument("--hidden-range", type=int, nargs=2, default=[10, 50], metavar=("MIN", "MAX"))
-    p.add_argument("--lr-range", type=float, nargs=2, default=[1e-4, 1e-1], metavar=("MIN", "MAX"))
-    p.add_argument("--optimizers", nargs="+", default=["sgd", "adam", "rmsprop"])
-    p.add_argument("--max-layers", type=int, default=1, help="search 1..N hidden layers per network")
-    p.add_argument("--max-dropout", type=float, default=0.0, help="search dropout in [0, X]")
-    p.add_argument("--batch-sizes", type=int, nargs="*", default=[], help="search among these batch sizes")
+    p.add_argument("--workers", type=int, help=f"worker processes on this machine (default {t.workers})")
+    p.add_argument("--objective", choices=OBJECTIVES, help=f"selected on (default {t.objective}; test: the paper's)")
+    p.add_argument("--pruner", choices=PRUNERS, help=f"trial pruning (default {t.pruner})")
+    p.add_argument("--join", action="store_true", default=None, help="join a study other hosts are running")
+    p.add_argument("--hidden-range", type=int, nargs=2, metavar=("MIN", "MAX"),
+                   help=f"hidden nodes per network (default {space.hidden_min} {space.hidden_max})")  # fmt: skip
+    p.add_argument("--lr-range", type=float, nargs=2, metavar=("MIN", "MAX"),
+                   help=f"learning rate, log-uniform (default {space.lr_min:g} {space.lr_max:g})")  # fmt: skip
+    p.add_argument("--optimizers", nargs="+", choices=OPTIMIZER_NAMES,
+                   help=f"searched optimizers (default {' '.join(space.optimizers)})")  # fmt: skip
+    p.add_argument("--max-layers", type=int, help=f"search 1..N hidden layers per network (default {space.max_layers})")
+    p.add_argument("--max-dropout", type=float, help=f"search dropout in [0, X] (default {space.max_dropout:g})")
+    p.add_argument("--batch-sizes", type=int, nargs="*", help="search among these batch sizes (default: the base's)")
     p.add_argument("--out", type=Path, help="output directory (default runs/tune-ARCH)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(run=cmd_tune)
@@ -227,62 +254,61 @@ def _add_learn_commands(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=cmd_demo)
 
 
-def _train_options(p: argparse.ArgumentParser) -> None:
+def _train_options(p: argparse.ArgumentParser, config_help: str | None = None) -> None:
+    """The training flags. Every default is ``None`` ("not given"): the dataclass holds the real
+    default (shown in the help), a ``--config`` file overrides it, a given flag overrides both."""
+    d = TrainConfig()
     p.add_argument("--data", required=True, nargs="+", help="log file(s) or shard directory")
-    p.add_argument("--epochs", type=int, default=10)
-    p.add_argument("--no-scaling", action="store_true", help="train on unstandardised data")
-    p.add_argument(
-        "--split", default="sample", choices=["sample", "episode", "speed", "configuration"],
-        help="sample (the paper's shuffled 70:30), episode, speed (highest level held out) or configuration",
-    )  # fmt: skip
-    p.add_argument("--test-fraction", type=float, default=0.3)
-    p.add_argument("--val-fraction", type=float, default=0.1, help="of the training part, for early stopping")
-    p.add_argument("--hidden", nargs="+", help="layer sizes per network, e.g. 30, or 5 15 30, or 64,64")
-    p.add_argument("--activation", default="leaky_relu")
-    p.add_argument("--dropout", type=float, default=0.0)
-    p.add_argument("--optimizer", default="adam", help="adam, sgd or rmsprop")
-    p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument("--batch-size", type=int, default=256)
-    p.add_argument("--patience", type=int, default=0, help="early stopping on validation loss; 0 = off")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--drop-joint", type=int, action="append", default=[], help="remove a joint's inputs and torque")
-    p.add_argument("--inputs", default="measured", help="measured (default) or truth")
-    p.add_argument(
-        "--prior", default="none", choices=["none", "nominal", "identified"],
-        help="a physics model the network learns the residual of (a hybrid); identified is fitted on the training rows",
-    )  # fmt: skip
-    p.add_argument("--targets", default="measured", help="measured (default) or truth")
+    p.add_argument("--config", type=Path, help=config_help or "a TOML file of TrainConfig fields (flags override it)")
+    p.add_argument("--epochs", type=int, help=f"training epochs (default {d.epochs})")
+    p.add_argument("--no-scaling", action="store_true", default=None, help="train on unstandardised data")
+    p.add_argument("--split", choices=SPLITS,
+                   help=f"sample (the paper's shuffled split), episode, speed (highest level held out) or "
+                        f"configuration (default {d.split})")  # fmt: skip
+    p.add_argument("--test-fraction", type=float, help=f"(default {d.test_fraction:g})")
+    p.add_argument("--val-fraction", type=float,
+                   help=f"of the training part, for early stopping, tuning (default {d.val_fraction:g})")  # fmt: skip
+    p.add_argument("--hidden", nargs="+",
+                   help="layer sizes per network, e.g. 30, or 5 15 30, or 64,64 (default: the paper's)")  # fmt: skip
+    p.add_argument("--activation", choices=ACTIVATIONS, help=f"(default {d.activation})")
+    p.add_argument("--dropout", type=float, help=f"(default {d.dropout:g})")
+    p.add_argument("--optimizer", choices=OPTIMIZER_NAMES, help=f"(default {d.optimizer})")
+    p.add_argument("--lr", type=float, help=f"learning rate (default {d.lr:g})")
+    p.add_argument("--batch-size", type=int, help=f"(default {d.batch_size})")
+    p.add_argument("--patience", type=int, help=f"early stopping on validation loss; 0 = off (default {d.patience})")
+    p.add_argument("--seed", type=int, help=f"(default {d.seed})")
+    p.add_argument("--drop-joint", type=int, action="append", help="remove a joint's inputs and torque (repeatable)")
+    p.add_argument("--inputs", choices=SOURCES, help=f"measured or truth state (default {d.features.inputs})")
+    p.add_argument("--targets", choices=SOURCES, help=f"measured or truth torque (default {d.features.targets})")
+    p.add_argument("--prior", choices=PRIORS,
+                   help=f"a physics model the network learns the residual of (a hybrid); identified is fitted "
+                        f"on the training rows (default {d.prior})")  # fmt: skip
 
 
-def train_config(args: argparse.Namespace, arch: str = "single") -> Any:
-    from racer5.learn.data import FeatureSpec
-    from racer5.learn.train import TrainConfig
-
-    hidden = None
+def train_overrides(args: argparse.Namespace, arch: str | None = None) -> dict[str, Any]:
+    """The TrainConfig fields the user gave as flags (nothing for what was not given)."""
+    flags = {name: getattr(args, name, None) for name in
+             ("epochs", "split", "test_fraction", "val_fraction", "activation", "dropout", "optimizer", "lr",
+              "batch_size", "patience", "seed", "prior")}  # fmt: skip
+    out: dict[str, Any] = {k: v for k, v in flags.items() if v is not None}
+    if arch is not None:
+        out["arch"] = arch
+    if args.no_scaling:
+        out["scaling"] = False
     if args.hidden:
         try:
-            hidden = tuple(tuple(int(v) for v in h.split(",")) for h in args.hidden)
+            out["hidden"] = [[int(v) for v in h.split(",")] for h in args.hidden]
         except ValueError:
             raise LearnError(f"--hidden: {' '.join(args.hidden)!r} must be integers, e.g. 30 or 5 15 30") from None
-    features = FeatureSpec(drop_joints=tuple(args.drop_joint), inputs=args.inputs, targets=args.targets)
-    return TrainConfig(
-        arch=arch,
-        hidden=hidden,
-        activation=args.activation,
-        dropout=args.dropout,
-        optimizer=args.optimizer,
-        lr=args.lr,
-        epochs=args.epochs,
-        batch_size=args.batch_size,
-        scaling=not args.no_scaling,
-        split=args.split,
-        test_fraction=args.test_fraction,
-        val_fraction=args.val_fraction,
-        patience=args.patience,
-        seed=args.seed,
-        features=features,
-        prior=args.prior,
-    )
+    features = {"drop_joints": args.drop_joint, "inputs": args.inputs, "targets": args.targets}
+    if any(v is not None for v in features.values()):
+        out["features"] = {k: v for k, v in features.items() if v is not None}
+    return out
+
+
+def train_config(args: argparse.Namespace, arch: str | None = None) -> Any:
+    """Defaults < ``--config`` < flags, one validated TrainConfig."""
+    return load_train_config(args.config, train_overrides(args, arch))
 
 
 def _quiet_torch() -> None:
@@ -367,26 +393,37 @@ def cmd_predict(args: argparse.Namespace) -> int:
     return 0
 
 
-def tune_config(args: argparse.Namespace, arch: str) -> Any:
-    from racer5.learn.tune import SearchSpace, TuneConfig
+def tune_config(args: argparse.Namespace) -> Any:
+    """Defaults < ``--config`` (TuneConfig fields, ``[space]``, ``[base]``) < flags."""
+    given = {name: getattr(args, name) for name in ("arch", "trials", "objective", "pruner", "seed", "workers",
+                                                    "storage", "study", "join")}  # fmt: skip
+    out: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
+    space: dict[str, Any] = {}
+    if args.hidden_range is not None:
+        space["hidden_min"], space["hidden_max"] = args.hidden_range
+    if args.lr_range is not None:
+        space["lr_min"], space["lr_max"] = args.lr_range
+    for name in ("optimizers", "max_layers", "max_dropout", "batch_sizes"):
+        if getattr(args, name) is not None:
+            space[name] = getattr(args, name)
+    if space:
+        out["space"] = space
+    base = train_overrides(args, args.arch)
+    if base:
+        out["base"] = base
+    config = load_tune_config(args.config, out)
+    if config.base.arch != config.arch:  # the search's architecture is the trained one
+        from dataclasses import replace
 
-    space = SearchSpace(
-        hidden_min=args.hidden_range[0], hidden_max=args.hidden_range[1], optimizers=tuple(args.optimizers),
-        lr_min=args.lr_range[0], lr_max=args.lr_range[1], max_layers=args.max_layers,
-        max_dropout=args.max_dropout, batch_sizes=tuple(args.batch_sizes),
-    )  # fmt: skip
-    return TuneConfig(
-        arch=arch, trials=args.trials, objective=args.objective, pruner=args.pruner, seed=args.seed,
-        workers=args.workers, storage=args.storage, study=args.study, join=args.join, space=space,
-        base=train_config(args, arch),
-    )  # fmt: skip
+        config = replace(config, base=replace(config.base, arch=config.arch))
+    return config
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
     from racer5.learn.tune import plots, run_tune
 
     _quiet_torch()
-    config = tune_config(args, args.arch)
+    config = tune_config(args)
     out = args.out or Path("runs") / f"tune-{config.arch}"
     result = run_tune(args.data, out, config)
     figures = plots(result.study, out)
@@ -425,8 +462,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
         from racer5.learn.tune import TuneConfig
 
         # the paper's search (TuneConfig's defaults: its space, validation objective, median pruning)
+        seed = train_config(args).seed
         tuning = {
-            arch: TuneConfig(arch=arch, trials=args.tune_trials, seed=args.seed, base=train_config(args, arch))
+            arch: TuneConfig(arch=arch, trials=args.tune_trials, seed=seed, base=train_config(args, arch))
             for arch in ("single", "multiple", "cascade")
         }
     run_compare(

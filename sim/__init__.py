@@ -3,7 +3,7 @@
 >>> from sim import Simulator, Reference
 """
 
-from racer5.sim.config import ConfigError
+from racer5.config import ConfigError
 from racer5.sim.dynamics import RigidBodyModel, RigidBodyTorques
 from racer5.sim.effects import DeadzoneConfig, EffectsConfig, FrictionConfig, SaturationConfig, SensorConfig
 from racer5.sim.robot import (

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from racer5.sim.config import JointVector, check_joint_range, check_range
+from racer5.config import JointVector, check_joint_range, check_range
 
 
 @dataclass(frozen=True)

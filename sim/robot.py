@@ -11,8 +11,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from racer5.config import JOINT_NAMES, ConfigError
 from racer5.errors import UserError
-from racer5.sim.config import JOINT_NAMES, ConfigError
 
 MAX_PAYLOAD_KG = 5.0  # datasheet maximum wrist payload
 PAYLOAD_BODY = "payload"

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from racer5.sim.config import ConfigError, JointVector, check_joint_range, check_range
+from racer5.config import ConfigError, JointVector, check_joint_range, check_range
 from racer5.sim.effects import Effects
 
 

@@ -27,7 +27,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
-from racer5.sim.config import JOINT_NAMES, ConfigError, check_joint_range
+from racer5.config import JOINT_NAMES, ConfigError, check_joint_range
 from racer5.sim.dynamics import RigidBodyModel, RigidBodyTorques
 from racer5.sim.effects import Effects, EffectsConfig
 from racer5.sim.robot import SimulationDiverged, check_finite, joint_limits, load_model

@@ -27,8 +27,8 @@ def test_library_fields_become_flags_only_where_given(message: str, argv: list[s
 def test_every_library_error_shares_one_base() -> None:
     from racer5.acquisition.log import LogError
     from racer5.acquisition.runner import SweepError
+    from racer5.config import ConfigError
     from racer5.learn.errors import LearnError
-    from racer5.sim.config import ConfigError
     from racer5.sim.robot import SimulationDiverged
 
     for cls in (ConfigError, LogError, SweepError, LearnError, SimulationDiverged):

@@ -12,8 +12,8 @@ from racer5.acquisition import fidelity
 from racer5.acquisition.config import load_config
 from racer5.acquisition.log import read_log
 from racer5.acquisition.protocol import episode_reference, plan_sweep
+from racer5.config import to_mapping
 from racer5.learn.physics import OracleModel
-from racer5.sim.config import to_mapping
 from racer5.sim.effects import Effects, EffectsConfig
 from racer5.sim.robot import model_xml
 from racer5.sim.simulate import Simulator

@@ -13,7 +13,7 @@ from racer5.acquisition import fidelity
 from racer5.acquisition.config import load_config
 from racer5.acquisition.log import read_log
 from racer5.acquisition.protocol import REST_SPEED
-from racer5.sim.config import ConfigError
+from racer5.config import ConfigError
 from racer5.sim.effects import Effects
 from racer5.sim.robot import joint_limits, load_model
 

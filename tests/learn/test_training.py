@@ -210,7 +210,8 @@ def test_bad_logs_give_one_line_errors(synthetic_log, tmp_path: Path, edit, mess
 
 def test_unknown_architecture_is_a_one_line_error(synthetic_log, tmp_path: Path, racer5) -> None:
     r = racer5("train", "--data", str(synthetic_log()), "--arch", "transformer", "--out", str(tmp_path / "m"))
-    assert r.returncode == 2 and "--arch: 'transformer' is not one of single, multiple, cascade" in r.stderr
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and r.stderr.startswith("racer5: error: ")
+    assert "--arch" in r.stderr and "'transformer'" in r.stderr and "single" in r.stderr
 
 
 def test_train_and_predict_from_the_command_line(smoke_log: Path, tmp_path: Path, racer5) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from racer5.sim.config import ConfigError, from_mapping
+from racer5.config import ConfigError, from_mapping
 from racer5.sim.effects import Effects, EffectsConfig, FrictionConfig
 from racer5.sim.robot import joint_limits, load_model
 from racer5.sim.sensors import Sensors, differentiate

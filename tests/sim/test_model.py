@@ -11,7 +11,7 @@ import pytest
 from scipy.optimize import minimize
 
 from racer5.assets import derive_inertials
-from racer5.sim.config import ConfigError
+from racer5.config import ConfigError
 from racer5.sim.dynamics import RigidBodyModel
 from racer5.sim.robot import HOME_QPOS, Racer5, asset_path, joint_limits, load_model, model_xml
 

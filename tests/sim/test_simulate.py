@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from racer5.sim.config import ConfigError, from_mapping
+from racer5.config import ConfigError, from_mapping
 from racer5.sim.effects import EffectsConfig
 from racer5.sim.robot import HOME_QPOS
 from racer5.sim.simulate import TRUTH_PARTS, ControllerConfig, Reference, Simulator

@@ -1,0 +1,253 @@
+"""Every learner configuration in one place: features, training, tuning (no torch imported).
+
+The dataclasses are the single source of defaults: the command line passes only the flags a
+user gave (``None`` is "not given") and shows these defaults in ``--help``; a TOML file
+(``racer5 train --config FILE.toml``, ``racer5 tune --config FILE.toml``) is read with the same
+``from_mapping`` as a sweep's; a flag overrides the file. Every artifact stores its config
+resolved (``to_mapping``), and :func:`train_config_from_mapping` reads it back, typed.
+
+Library errors name the field (``epochs: 0 must be >= 1``); only the command line knows flags.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from racer5.config import ConfigError, from_mapping, to_mapping
+from racer5.learn.errors import LearnError
+
+ARCHITECTURES = ("single", "multiple", "cascade")  # the paper's three (racer5.models builds them)
+OPTIMIZER_NAMES = ("adam", "sgd", "rmsprop")
+PRIORS = ("none", "nominal", "identified")
+SPLITS = ("sample", "episode", "speed", "configuration")
+ACTIVATIONS = ("leaky_relu", "relu", "tanh", "gelu")
+
+CHANNELS = ("q", "qd", "qdd")
+SOURCES = ("measured", "truth")
+
+
+@dataclass(frozen=True)
+class FeatureSpec:
+    """Which variables feed the networks and which torques they predict."""
+
+    drop_inputs: tuple[str, ...] = ("q1",)
+    drop_joints: tuple[int, ...] = ()  # 1-based; removes the joint's inputs and its target
+    inputs: str = "measured"  # or "truth": noise-free state
+    targets: str = "measured"  # or "truth": noise-free motor torque
+
+    def __post_init__(self) -> None:
+        for name, v in (("inputs", self.inputs), ("targets", self.targets)):
+            if v not in SOURCES:
+                raise LearnError(f"{name}: {v!r} is not one of {', '.join(SOURCES)}")
+        if any(j not in range(1, 7) for j in self.drop_joints):
+            raise LearnError(f"drop_joints: {list(self.drop_joints)} must be joint numbers 1..6")
+        unknown = [f for f in self.drop_inputs if f not in all_inputs()]
+        if unknown:
+            raise LearnError(f"drop_inputs: unknown input {unknown[0]!r}; inputs are q1, qd1, qdd1, ... qdd6")
+
+    def input_names(self) -> list[str]:
+        return [f for f in all_inputs() if f not in self.drop_inputs and _joint_of(f) not in self.drop_joints]
+
+    def target_names(self) -> list[str]:
+        return [f"tau{j}" for j in range(1, 7) if j not in self.drop_joints]
+
+
+def all_inputs() -> list[str]:
+    return [f"{c}{j}" for j in range(1, 7) for c in CHANNELS]
+
+
+_FEATURE = re.compile(r"^(q|qd|qdd|tau)([1-9][0-9]*)$")
+
+
+def parse_feature(name: str) -> tuple[str, int]:
+    """``"qd3"`` -> ``("qd", 2)``: a feature's channel and 0-based joint (the one place names are read)."""
+    m = _FEATURE.match(name)
+    if m is None:
+        raise LearnError(f"{name!r} is not a feature name like q2, qd3, qdd6 or tau1")
+    return m.group(1), int(m.group(2)) - 1
+
+
+def joints_of(names: Sequence[str]) -> list[int]:
+    """0-based joints of feature names."""
+    return [parse_feature(n)[1] for n in names]
+
+
+def _joint_of(name: str) -> int:
+    return parse_feature(name)[1] + 1
+
+
+# The paper's Table 1: hidden nodes per network.
+DEFAULT_HIDDEN = {"single": [[30]], "multiple": [[5], [15], [30]], "cascade": [[30], [30], [30]]}
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Defaults are the paper's Table 1 (plus a batch size, which the paper does not state)."""
+
+    arch: str = "single"
+    hidden: tuple[tuple[int, ...], ...] | None = None  # per network; None = DEFAULT_HIDDEN
+    activation: str = "leaky_relu"
+    dropout: float = 0.0
+    optimizer: str = "adam"
+    lr: float = 1e-3
+    epochs: int = 10
+    batch_size: int = 256
+    scaling: bool = True
+    split: str = "sample"
+    test_fraction: float = 0.3
+    val_fraction: float = 0.1
+    patience: int = 0  # early stopping on the validation loss; 0 = off (the paper's fixed 10 epochs)
+    seed: int = 0
+    features: FeatureSpec = field(default_factory=FeatureSpec)
+    prior: str = "none"  # a physics model the network learns the residual of: none, nominal, identified
+
+    def __post_init__(self) -> None:
+        if self.prior not in PRIORS:
+            raise LearnError(f"prior: {self.prior!r} is not one of {', '.join(PRIORS)}")
+        if self.arch not in ARCHITECTURES:
+            raise LearnError(f"arch: {self.arch!r} is not one of {', '.join(ARCHITECTURES)}")
+        if self.optimizer not in OPTIMIZER_NAMES:
+            raise LearnError(f"optimizer: {self.optimizer!r} is not one of {', '.join(OPTIMIZER_NAMES)}")
+        if self.activation not in ACTIVATIONS:
+            raise LearnError(f"activation: {self.activation!r} is not one of {', '.join(ACTIVATIONS)}")
+        if self.split not in SPLITS:
+            raise LearnError(f"split: {self.split!r} is not one of {', '.join(SPLITS)}")
+        if not 0 <= self.test_fraction < 1 or not 0 <= self.val_fraction < 1:
+            raise LearnError(
+                f"test_fraction, val_fraction: {self.test_fraction}, {self.val_fraction} must be in [0, 1)"
+            )
+        if self.patience < 0:
+            raise LearnError(f"patience: {self.patience} must be >= 0")
+        if self.seed < 0:
+            raise LearnError(f"seed: {self.seed} must be >= 0")
+        if not 1 <= self.epochs <= 100000:
+            raise LearnError(f"epochs: {self.epochs} must be >= 1")
+        if not 1 <= self.batch_size <= 1 << 20:
+            raise LearnError(f"batch_size: {self.batch_size} must be >= 1")
+        if not (self.lr > 0 and math.isfinite(self.lr)):
+            raise LearnError(f"lr: {self.lr} must be > 0")
+        if not 0 <= self.dropout < 1:
+            raise LearnError(f"dropout: {self.dropout} must be in [0, 1)")
+        if self.hidden is not None and any(not h or min(h) < 1 for h in self.hidden):
+            raise LearnError(f"hidden: {self.hidden} must be positive layer sizes")
+
+    def hidden_sizes(self, n_groups: int) -> list[list[int]]:
+        """Hidden layer sizes per network. One size given serves every group network; the
+        paper's 5/15/30 apply to its three groups, other groupings get 30 per network."""
+        wanted = 1 if self.arch == "single" else n_groups
+        sizes = [list(h) for h in (self.hidden or DEFAULT_HIDDEN[self.arch])]
+        if self.hidden is None and len(sizes) != wanted:
+            sizes = [[30]] * wanted
+        if len(sizes) == 1:
+            sizes = sizes * wanted
+        if len(sizes) != wanted:
+            raise LearnError(f"hidden: {len(sizes)} networks given, {self.arch} has {wanted}")
+        return sizes
+
+
+OBJECTIVES = ("validation", "test")
+PRUNERS = ("median", "hyperband", "none")
+
+
+@dataclass(frozen=True)
+class SearchSpace:
+    """What is searched. The defaults are the paper's space; the rest is off until widened."""
+
+    hidden_min: int = 10
+    hidden_max: int = 50
+    optimizers: tuple[str, ...] = ("sgd", "adam", "rmsprop")
+    lr_min: float = 1e-4
+    lr_max: float = 1e-1
+    max_layers: int = 1  # hidden layers per network: 1..max_layers
+    max_dropout: float = 0.0  # 0 = no dropout searched
+    batch_sizes: tuple[int, ...] = ()  # empty = the base config's batch size
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.hidden_min <= self.hidden_max:
+            raise LearnError(f"search space: hidden {self.hidden_min}..{self.hidden_max} is not a range")
+        if not 0 < self.lr_min < self.lr_max:
+            raise LearnError(f"search space: lr {self.lr_min}..{self.lr_max} is not a range")
+        if not self.optimizers or any(o not in ("sgd", "adam", "rmsprop") for o in self.optimizers):
+            raise LearnError(f"search space: optimizers {list(self.optimizers)} must be among sgd, adam, rmsprop")
+        if self.max_layers < 1 or not 0 <= self.max_dropout < 1:
+            raise LearnError("search space: max_layers must be >= 1 and max_dropout in [0, 1)")
+
+    def key(self) -> str:
+        return json.dumps(asdict(self), sort_keys=True)
+
+
+@dataclass(frozen=True)
+class TuneConfig:
+    arch: str = "single"
+    trials: int = 10
+    objective: str = "validation"
+    pruner: str = "median"
+    seed: int = 0
+    workers: int = 1
+    storage: str | None = None  # None: a journal file in the output directory
+    study: str | None = None  # None: racer5-ARCH
+    join: bool = False  # another host joining a running study: leave RUNNING trials alone
+    space: SearchSpace = field(default_factory=SearchSpace)
+    base: TrainConfig = field(default_factory=TrainConfig)
+
+    def __post_init__(self) -> None:
+        if self.trials < 1:
+            raise LearnError(f"trials: {self.trials} must be >= 1")
+        if self.workers < 1:
+            raise LearnError(f"workers: {self.workers} must be >= 1")
+        if self.objective not in OBJECTIVES:
+            raise LearnError(f"objective: {self.objective!r} is not one of {', '.join(OBJECTIVES)}")
+        if self.pruner not in PRUNERS:
+            raise LearnError(f"pruner: {self.pruner!r} is not one of {', '.join(PRUNERS)}")
+
+    @property
+    def study_name(self) -> str:
+        return self.study or f"racer5-{self.arch}"
+
+
+def _read_toml(path: str | Path) -> dict[str, Any]:
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such config file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a directory, not a config file") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: malformed TOML: {str(exc).splitlines()[0]}") from None
+
+
+def _merge(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in top.items():
+        out[k] = _merge(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
+    return out
+
+
+def load_train_config(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None) -> TrainConfig:
+    """Defaults, then the TOML file, then ``overrides`` (the flags given), into one TrainConfig."""
+    data = _read_toml(path) if path is not None else {}
+    return train_config_from_mapping(_merge(data, overrides or {}))
+
+
+def load_tune_config(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None) -> TuneConfig:
+    """The same for a search: top-level tune fields, ``[space]`` and ``[base]`` (a TrainConfig)."""
+    data = _read_toml(path) if path is not None else {}
+    return from_mapping(TuneConfig, _merge(data, overrides or {}))
+
+
+def train_config_from_mapping(data: Mapping[str, Any] | None) -> TrainConfig:
+    """A TrainConfig from plain data (a TOML file, a checkpoint's saved config), validated."""
+    return from_mapping(TrainConfig, data)
+
+
+def config_dict(config: Any) -> dict[str, Any]:
+    """A config as plain JSON-ready data (every field, resolved)."""
+    return to_mapping(config)
