@@ -21,6 +21,7 @@ from sklearn.preprocessing import StandardScaler
 
 from racer5 import __version__
 from racer5.acquisition.files import atomic_output
+from racer5.learn.config import TrainConfig, train_config_from_mapping
 from racer5.learn.data import CHANNELS, Scalers, joints_of, parse_feature
 from racer5.learn.errors import LearnError
 from racer5.learn.physics import prior_from_dict
@@ -91,6 +92,11 @@ class TorquePredictor:
         # for the one-sample path: folded scaling, float32 weights, no autograd
         self._x_mean32 = torch.tensor(self.x_mean, dtype=torch.float32)
         self._x_scale32 = torch.tensor(self.x_scale, dtype=torch.float32)
+
+    @property
+    def config(self) -> TrainConfig:
+        """The training configuration it was made with, typed (hidden sizes resolved)."""
+        return train_config_from_mapping(self.payload["train_config"])
 
     @classmethod
     def load(cls, path: str | Path) -> TorquePredictor:

@@ -311,7 +311,18 @@ def headline(rows: list[dict[str, Any]], targets: Sequence[str]) -> str:
         parts.append(text)
     if not parts:
         return ""
-    return (
-        "On data the models never saw (mean nMSE vs truth over the joints): " + "; ".join(parts) + ". "
-        "Per joint, per method and against the measured and delivered torque: the tables below."
-    )
+    text = "On data the models never saw (mean nMSE vs truth over the joints): " + "; ".join(parts) + ". "
+    lost = []
+    for test in dict.fromkeys(r["test"] for r in rows):
+        mine = {r["method"]: mean(r) for r in rows if r["test"] == test}
+        nets = [v for m, v in mine.items() if m in NETWORKS and math.isfinite(v)]
+        if HYBRID in mine and nets and mine[HYBRID] > min(nets):
+            lost.append(test)
+    if any(r["method"] == HYBRID for r in rows):
+        text += (
+            f"The hybrid ({HYBRID}) is worse than the best pure network on: {', '.join(lost)}; there the "
+            "identified model it rests on extrapolates worse than a network does (compare its own row). "
+            if lost
+            else f"The hybrid ({HYBRID}) is at least as good as every pure network on every test. "
+        )
+    return text + "Per joint, per method and against the measured and delivered torque: the tables below."

@@ -77,6 +77,10 @@ def test_train_and_tune_take_a_config_file_on_the_command_line(racer5, smoke_log
     assert saved["train_config"]["epochs"] == 1 and saved["train_config"]["arch"] == "multiple"
     assert saved["train_config"]["batch_size"] == 64
     assert saved["train_config"]["hidden"] == [[5], [15], [30]]  # resolved, not null
+    from racer5.learn.checkpoint import TorquePredictor
+
+    typed = TorquePredictor.load(tmp_path / "m").config
+    assert isinstance(typed, TrainConfig) and typed.hidden == ((5,), (15,), (30,)) and typed.batch_size == 64
     tune_cfg = tmp_path / "tune.toml"
     tune_cfg.write_text('trials = 2\narch = "single"\n[base]\nepochs = 1\n[space]\nhidden_min = 8\nhidden_max = 12\n')
     t = racer5("tune", "--data", str(smoke_log), "--config", str(tune_cfg), "--out", str(tmp_path / "t"), "--json")
