@@ -314,9 +314,9 @@ def headline(rows: list[dict[str, Any]], targets: Sequence[str]) -> str:
     text = "On data the models never saw (mean nMSE vs truth over the joints): " + "; ".join(parts) + ". "
     lost = []
     for test in dict.fromkeys(r["test"] for r in rows):
-        mine = {r["method"]: mean(r) for r in rows if r["test"] == test}
-        nets = [v for m, v in mine.items() if m in NETWORKS and math.isfinite(v)]
-        if HYBRID in mine and nets and mine[HYBRID] > min(nets):
+        means = {r["method"]: mean(r) for r in rows if r["test"] == test}
+        nets = [v for m, v in means.items() if m in NETWORKS and math.isfinite(v)]
+        if HYBRID in means and nets and means[HYBRID] > min(nets):
             lost.append(test)
     if any(r["method"] == HYBRID for r in rows):
         text += (
