@@ -312,11 +312,11 @@ def headline(rows: list[dict[str, Any]], targets: Sequence[str]) -> str:
     if not parts:
         return ""
     text = "On data the models never saw (mean nMSE vs truth over the joints): " + "; ".join(parts) + ". "
-    lost = []
+    lost: list[str] = []
     for test in dict.fromkeys(r["test"] for r in rows):
         means = {r["method"]: mean(r) for r in rows if r["test"] == test}
-        nets = [v for m, v in means.items() if m in NETWORKS and math.isfinite(v)]
-        if HYBRID in means and nets and means[HYBRID] > min(nets):
+        scores = [v for m, v in means.items() if m in NETWORKS and math.isfinite(v)]
+        if HYBRID in means and scores and means[HYBRID] > min(scores):
             lost.append(test)
     if any(r["method"] == HYBRID for r in rows):
         text += (
