@@ -105,7 +105,7 @@ class TorquePredictor:
         if not file.exists():
             raise LearnError(f"{path}: no checkpoint (model.pt) there")
         try:
-            payload = torch.load(file, map_location="cpu", weights_only=False)
+            payload = torch.load(file, map_location="cpu", weights_only=True)  # never unpickle code
         except Exception as exc:
             raise LearnError(f"{file}: not a readable racer5 checkpoint ({type(exc).__name__})") from None
         if not isinstance(payload, dict) or payload.get("format") != FORMAT:

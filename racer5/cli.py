@@ -50,6 +50,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("racer5: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader went away (racer5 ... --json | head): no traceback
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 1
     except (UserError, FileExistsError) as exc:  # programming errors keep their tracebacks
         message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f"racer5: error: {flag_message(message, argv)}", file=sys.stderr)

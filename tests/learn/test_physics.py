@@ -91,3 +91,22 @@ def test_the_oracle_splits_its_torque_as_the_truth_does(smoke_ideal_log: Path) -
     parts = oracle_from_log(data.attrs).parts(s[:, 0], s[:, 1], s[:, 2])
     for p in ("inertial", "coriolis", "gravity"):
         np.testing.assert_allclose(parts[p], log[f"truth/tau_{p}"], atol=1e-9, err_msg=p)
+
+
+def test_a_checkpoint_that_would_run_code_is_refused_not_run(tmp_path: Path) -> None:
+    """Checkpoints are shared: loading reads tensors and plain data only (weights_only)."""
+    import torch
+
+    marker = tmp_path / "ran"
+
+    class Evil:
+        def __reduce__(self):  # what a tampered model.pt would carry
+            import os
+
+            return (os.system, (f"touch {marker}",))
+
+    (tmp_path / "evil").mkdir()
+    torch.save({"format": "racer5-checkpoint", "version": 1, "x": Evil()}, tmp_path / "evil" / "model.pt")
+    with pytest.raises(LearnError, match="not a readable racer5 checkpoint"):
+        TorquePredictor.load(tmp_path / "evil")
+    assert not marker.exists()
