@@ -144,7 +144,10 @@ def test_diverging_training_is_reported_not_hidden() -> None:
     data = synthetic_dataset(1000)
     data.y[:] *= 1e30
     result = train(data, TrainConfig(optimizer="sgd", lr=1e3, epochs=3, scaling=False))
-    assert not np.isfinite(result.history["train_loss"][-1]) or not result.metrics["finite"]
+    # the loop stops at the first non-finite epoch and the metrics say the model is not usable
+    assert not np.isfinite(result.history["train_loss"][-1])
+    assert result.metrics["epochs_run"] == 1 < 3
+    assert result.metrics["finite"] is False
 
 
 # ---- CI regression on simulated ground truth -------------------------------------------------
