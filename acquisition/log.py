@@ -24,6 +24,7 @@ import numpy as np
 
 from racer5 import __version__
 from racer5.acquisition.files import atomic_output
+from racer5.acquisition.schema import BY_NAME, CHANNELS, names
 from racer5.config import JOINT_NAMES
 from racer5.errors import UserError
 
@@ -31,36 +32,20 @@ SCHEMA_VERSION = 2  # what this racer5 writes
 READABLE_SCHEMAS = (1, 2)  # 2 changed meanings, not layout (docs/hdf5-format.md): 1 reads as before
 FORMAT = "racer5-log"
 
-MEASURED = ("q", "qd", "qdd", "tau")
-TRUTH = (
-    "truth/q",
-    "truth/qd",
-    "truth/qdd",
-    "truth/tau",
-    "truth/tau_inertial",
-    "truth/tau_coriolis",
-    "truth/tau_gravity",
-    "truth/tau_friction",
-    "truth/tau_deadzone",
-    "truth/tau_saturation",
-)
-REFERENCE = ("reference/q", "reference/qd", "reference/qdd")
+# Every list below is derived from the one channel table (racer5.acquisition.schema).
+MEASURED = names("measured")
+TRUTH = names("truth")
+REFERENCE = names("reference")
 JOINT_CHANNELS = MEASURED + TRUTH + REFERENCE
-LABELS = {"episode": np.int32, "segment": np.int32, "moving_joint": np.int8, "speed_level": np.int8}
-FLAGS = ("truth/saturated",)
+LABELS = {c.name: c.dtype for c in CHANNELS if c.kind == "label"}
+FLAGS = names("flag")
 REQUIRED = ("time", *MEASURED, *LABELS)
 CHUNK_ROWS = 8192
 # Datasets stored chunked but *not* compressed: full-precision float64 signals whose low bits
 # are noise. Measured on the demo sweep, shuffle + LZF shrinks these by 4% to 55% (ratio 1.04
 # to 1.55) for about 110 ms per 12 MB each, the largest cost of writing a log. The rest (labels,
 # flags, time, references, the deadzone and saturation parts) shrinks 2.3x to 87x and is compressed.
-INCOMPRESSIBLE = frozenset(
-    {
-        "q", "qd", "qdd", "tau",
-        "truth/q", "truth/qd", "truth/qdd", "truth/tau",
-        "truth/tau_inertial", "truth/tau_coriolis", "truth/tau_gravity", "truth/tau_friction",
-    }
-)  # fmt: skip
+INCOMPRESSIBLE = frozenset(c.name for c in CHANNELS if not c.compressed)
 
 
 class LogError(UserError, ValueError):
@@ -122,7 +107,12 @@ def _dataset(f: h5py.File, name: str, data: np.ndarray, compress: bool) -> None:
     rows = max(1, min(CHUNK_ROWS, len(data)))
     chunks = (rows, *data.shape[1:])
     opts: dict[str, Any] = {"compression": "lzf", "shuffle": True} if compress and name not in INCOMPRESSIBLE else {}
-    f.create_dataset(name, data=data, chunks=chunks, **opts)
+    dataset = f.create_dataset(name, data=data, chunks=chunks, **opts)
+    channel = BY_NAME.get(name)
+    if channel is not None:  # self-describing: units, and the column order of per-joint channels
+        dataset.attrs["units"] = channel.units
+        if channel.per_joint:
+            dataset.attrs["joint_names"] = list(JOINT_NAMES[: data.shape[1]])
 
 
 @dataclass

@@ -27,7 +27,7 @@ from tqdm import tqdm
 
 from racer5.acquisition.files import atomic_output
 from racer5.acquisition.log import read_log
-from racer5.sim.simulate import TRUTH_PARTS
+from racer5.acquisition.schema import topics as schema_topics
 
 _ARRAY = {"type": "array", "items": {"type": "number"}, "minItems": 6, "maxItems": 6}
 _NAMES = {"type": "array", "items": {"type": "string"}}
@@ -43,21 +43,7 @@ def export_mcap(log_path: str | Path, out: str | Path, stride: int = 1) -> int:
     out = Path(out)
     names = json.loads(log.attrs["joint_names"])
     t_ns = np.round(log["time"] * 1e9).astype(np.int64)
-    topics = {
-        "/racer5/measured": {"position": "q", "velocity": "qd", "acceleration": "qdd", "effort": "tau"},
-        "/racer5/truth": {
-            "position": "truth/q",
-            "velocity": "truth/qd",
-            "acceleration": "truth/qdd",
-            "effort": "truth/tau",
-            **{p: f"truth/{p}" for p in TRUTH_PARTS},
-        },
-        "/racer5/reference": {
-            "position": "reference/q",
-            "velocity": "reference/qd",
-            "acceleration": "reference/qdd",
-        },
-    }
+    topics = schema_topics()
     count = 0
     with atomic_output(out) as tmp, open(tmp, "wb") as fh:
         writer = Writer(fh)

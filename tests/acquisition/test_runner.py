@@ -261,3 +261,21 @@ def test_atomic_output_leaves_nothing_when_the_writer_fails(tmp_path: Path) -> N
     with atomic_output(target) as tmp:
         tmp.write_bytes(b"whole")
     assert target.read_bytes() == b"whole" and list(tmp_path.iterdir()) == [target]
+
+
+def test_every_dataset_follows_the_one_channel_table(smoke_log: Path) -> None:
+    """Units and joint names on every dataset, the dtype and storage the schema declares, and the
+    format doc listing every channel."""
+    import h5py
+
+    from racer5.acquisition.schema import CHANNELS
+
+    doc = (Path(__file__).parents[2] / "docs" / "hdf5-format.md").read_text()
+    with h5py.File(smoke_log) as f:
+        for c in CHANNELS:
+            d = f[c.name]
+            assert d.attrs["units"] == c.units and d.dtype == c.dtype, c.name
+            assert (d.compression == "lzf") == c.compressed, c.name
+            if c.per_joint:
+                assert list(d.attrs["joint_names"]) == [f"joint_{j}" for j in range(1, 7)], c.name
+            assert f"`{c.name}`" in doc or f"`{c.name.split('/')[0]}/" in doc, c.name

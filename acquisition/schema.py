@@ -1,0 +1,66 @@
+"""The log's channels, declared once: name, shape, dtype, units, storage, MCAP topic and field.
+
+The writer (``racer5.acquisition.log``), the reader, the MCAP export and the format doc
+(docs/hdf5-format.md, checked by a test) all follow this table. Every dataset written carries its
+``units`` (and, per joint, ``joint_names``) as HDF5 attributes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from racer5.sim.simulate import TRUTH_PARTS
+
+
+@dataclass(frozen=True)
+class Channel:
+    name: str  # the HDF5 dataset path
+    kind: str  # time, measured, truth, reference, label, flag
+    per_joint: bool  # (N, joints) if true, else (N,)
+    dtype: type
+    units: str
+    compressed: bool  # shuffle + LZF; the full-precision float64 signals are stored uncompressed
+    topic: str | None = None  # MCAP topic the channel is published on
+    field: str | None = None  # its field name in that topic's messages
+
+
+def _state(prefix: str, kind: str, topic: str, compressed: bool) -> tuple[Channel, ...]:
+    fields = (("q", "rad", "position"), ("qd", "rad/s", "velocity"), ("qdd", "rad/s^2", "acceleration"))
+    return tuple(Channel(f"{prefix}{c}", kind, True, np.float64, u, compressed, topic, f) for c, u, f in fields)
+
+
+_SPARSE = ("tau_deadzone", "tau_saturation")  # mostly zeros: these parts compress well
+
+_SPARSE = ("tau_deadzone", "tau_saturation")  # mostly zeros: these parts compress well
+
+CHANNELS: tuple[Channel, ...] = (
+    Channel("time", "time", False, np.float64, "s", True),
+    *_state("", "measured", "/racer5/measured", compressed=False),
+    Channel("tau", "measured", True, np.float64, "N m", False, "/racer5/measured", "effort"),
+    *_state("truth/", "truth", "/racer5/truth", compressed=False),
+    Channel("truth/tau", "truth", True, np.float64, "N m", False, "/racer5/truth", "effort"),
+    *(Channel(f"truth/{p}", "truth", True, np.float64, "N m", p in _SPARSE, "/racer5/truth", p) for p in TRUTH_PARTS),
+    *_state("reference/", "reference", "/racer5/reference", compressed=True),
+    Channel("episode", "label", False, np.int32, "1", True),
+    Channel("segment", "label", False, np.int32, "1", True),
+    Channel("moving_joint", "label", False, np.int8, "1", True),
+    Channel("speed_level", "label", False, np.int8, "1", True),
+    Channel("truth/saturated", "flag", True, np.uint8, "1", True),
+)
+BY_NAME = {c.name: c for c in CHANNELS}
+
+
+def names(*kinds: str) -> tuple[str, ...]:
+    """Channel names of the given kinds, in table order."""
+    return tuple(c.name for c in CHANNELS if c.kind in kinds)
+
+
+def topics() -> dict[str, dict[str, str]]:
+    """MCAP topic -> {message field: channel}."""
+    out: dict[str, dict[str, str]] = {}
+    for c in CHANNELS:
+        if c.topic is not None and c.field is not None:
+            out.setdefault(c.topic, {})[c.field] = c.name
+    return out
