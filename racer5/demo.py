@@ -14,7 +14,6 @@ from racer5.learn.compare import run_compare
 from racer5.learn.errors import LearnError
 from racer5.learn.generalisation import headline
 from racer5.learn.train import TrainConfig
-from racer5.sim.simulate import TorqueFunction
 
 
 def test_sweeps(config: SweepConfig) -> dict[str, SweepConfig]:
@@ -26,21 +25,24 @@ def test_sweeps(config: SweepConfig) -> dict[str, SweepConfig]:
     }
 
 
-def feedforward_tracking(out: Path, config: SweepConfig, workers: int) -> dict[str, list[float]]:
-    """Tracking RMS per joint with the nominal feedforward and with the demo's learned models."""
+def feedforward_tracking(out: Path, config: SweepConfig, workers: int, nominal_log: Path) -> dict[str, list[float]]:
+    """Tracking RMS per joint with the nominal feedforward (the offset-grid test log itself) and with
+    the demo's learned models. Their logs are measured and removed (about 150 MB each); rerun
+    ``racer5 sweep --offset-grid --feedforward MODEL_DIR`` to keep one."""
     from racer5.learn.checkpoint import feedforward_model
 
-    runs: dict[str, tuple[str, TorqueFunction | None]] = {"nominal": ("nominal", None)}
+    result = {"nominal": describe(nominal_log)["fidelity"]["tracking"]["rms"]}
     for name in ("cascade-scaled", "cascade-scaled-identified"):
-        if (out / "models" / name / "model.pt").exists():
-            runs[name] = feedforward_model(out / "models" / name)
-    result = {}
-    for name, (label, model) in runs.items():
+        if not (out / "models" / name / "model.pt").exists():
+            continue
+        label, model = feedforward_model(out / "models" / name)
         path = out / f"feedforward-{name}.h5"
         run = replace(config, controller=replace(config.controller, feedforward=label))
         run_sweep(run, path, workers=workers, force=True, torque_model=model)
         result[name] = describe(path)["fidelity"]["tracking"]["rms"]
-        print(f"    {name:28s} tracking RMS " + " ".join(f"{1e3 * v:.3f}" for v in result[name]) + " mrad")
+        path.unlink()
+    for name, rms in result.items():
+        print(f"    {name:28s} tracking RMS " + " ".join(f"{1e3 * v:.3f}" for v in rms) + " mrad")
     return result
 
 
@@ -81,7 +83,7 @@ def run_demo(
     )  # fmt: skip
     t_compare = time.perf_counter() - t1
     print("4/5 the predictor in the loop: the offset-grid sweep again, each model as the servo's feedforward")
-    tracking = feedforward_tracking(out, tests["offset grid"], workers)
+    tracking = feedforward_tracking(out, tests["offset grid"], workers, Path(test_data["offset grid"][0]))
     print(f"5/5 report -> {report}")
     best = min((r for r in rows if r["split"] == "sample"), key=lambda r: r["final_test_mse_truth"])
     by_name = {r["experiment"]: r for r in rows}
