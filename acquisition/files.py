@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -21,3 +21,23 @@ def atomic_output(path: Path) -> Iterator[Path]:
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def check_output(
+    out: Path, inputs: Iterable[str | Path] = (), *, force: bool = False, marker: str | None = None
+) -> None:
+    """Refuse an output that is one of the inputs (even with ``force``), or that exists without it.
+
+    ``marker`` names the file inside a directory output that says a previous run is there
+    (``model.pt`` of a checkpoint, ``results.md`` of a comparison); an empty directory is fine.
+    Raises FileExistsError with a one-line message.
+    """
+    for i in inputs:
+        p = Path(i)
+        same = p.exists() and out.exists() and os.path.samefile(p, out)
+        inside = p.exists() and out.resolve() in p.resolve().parents and marker is not None
+        if same or inside or p.resolve() == out.resolve():
+            raise FileExistsError(f"{out} is an input of this command; choose another output")
+    existing = out / marker if marker is not None else out
+    if existing.exists() and not force:
+        raise FileExistsError(f"{existing} exists; pass --force to overwrite it")

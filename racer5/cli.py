@@ -136,6 +136,15 @@ def _version() -> str:
     return f"racer5 {racer5.__version__}"
 
 
+def check_output(
+    out: Path, inputs: Sequence[str | Path] = (), *, force: bool = False, marker: str | None = None
+) -> None:
+    """An output that exists needs --force; one that is an input is refused even with it."""
+    from racer5.acquisition.files import check_output as check
+
+    check(out, inputs, force=force, marker=marker)
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from racer5.acquisition.config import load_config
     from racer5.acquisition.runner import run_sweep
@@ -181,8 +190,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
 def _cmd_export_mcap(args: argparse.Namespace) -> int:
     from racer5.acquisition.mcap_export import export_mcap
 
-    if args.out.exists() and not args.force:
-        raise FileExistsError(f"{args.out} exists; pass --force to overwrite it")
+    check_output(args.out, [args.log], force=args.force)
     if args.stride < 1:
         from racer5.config import ConfigError
 
@@ -198,6 +206,7 @@ def _add_learn_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--arch", choices=ARCHITECTURES, help=f"architecture (default {TrainConfig().arch})")
     p.add_argument("--out", type=Path, help="checkpoint directory (default runs/ARCH)")
     p.add_argument("--json", action="store_true", help="print one JSON object with the metrics")
+    p.add_argument("--force", action="store_true", help="overwrite a checkpoint already in --out")
     p.set_defaults(run=cmd_train)
 
     p = sub.add_parser("predict", help="torques for a log from a checkpoint, with metrics if it has targets")
@@ -205,6 +214,7 @@ def _add_learn_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", required=True, nargs="+", help="log file(s) or shard directory")
     p.add_argument("--out", type=Path, help="write predictions (HDF5: tau_pred, time, episode)")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --out")
     p.set_defaults(run=cmd_predict)
 
     p = sub.add_parser("compare", help="the paper's experiments: tables (Markdown, CSV) and figures")
@@ -220,6 +230,7 @@ def _add_learn_commands(sub: argparse._SubParsersAction) -> None:
         "--held-out", nargs="*", default=["speed", "configuration"], choices=["speed", "configuration"],
         help="generalisation tests held out of --data, each retraining every method (none: --held-out)",
     )  # fmt: skip
+    p.add_argument("--force", action="store_true", help="overwrite an earlier comparison in --out")
     p.set_defaults(run=cmd_compare)
 
     p = sub.add_parser("tune", help="Optuna search over hidden sizes, optimizer and learning rate")
@@ -330,6 +341,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     config = train_config(args, args.arch)
     data = load_dataset(args.data, config.features)
     out = args.out or Path("runs") / config.arch
+    check_output(out, args.data, force=args.force, marker="model.pt")
 
     def progress(epoch: int, h: dict[str, float]) -> None:
         if not args.json:
@@ -367,6 +379,8 @@ def cmd_predict(args: argparse.Namespace) -> int:
     from racer5.learn.train import error_metrics
 
     _quiet_torch()
+    if args.out:
+        check_output(args.out, [*args.data, args.model], force=args.force)
     predictor = TorquePredictor.load(args.model)
     logs = read_logs(args.data)
     cat = lambda k: np.concatenate([log[k] for log in logs])  # noqa: E731
@@ -460,6 +474,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
 def cmd_compare(args: argparse.Namespace) -> int:
     from racer5.learn.compare import run_compare
 
+    check_output(args.out, [*args.data, *(p for g in args.test_data for p in g)], force=args.force, marker="results.md")
     _quiet_torch()
     tuning = None
     if args.tune:

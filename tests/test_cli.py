@@ -46,3 +46,25 @@ def test_library_messages_do_not_name_flags() -> None:
 
     with pytest.raises(UserError, match=r"^epochs: 0 must be >= 1$"):
         TrainConfig(epochs=0)
+
+
+def test_no_command_destroys_its_input_or_an_earlier_result(racer5, smoke_log, tmp_path) -> None:
+    import shutil
+
+    log = tmp_path / "log.h5"
+    shutil.copy(smoke_log, log)
+    before = log.read_bytes()
+    model = tmp_path / "m"
+    assert racer5("train", "--data", str(log), "--epochs", "1", "--out", str(model)).returncode == 0
+    cases = [
+        ("predict", "--model", str(model), "--data", str(log), "--out", str(log), "--force"),
+        ("export-mcap", str(log), str(log), "--force"),
+        ("train", "--data", str(log), "--epochs", "1", "--out", str(model)),  # exists, no --force
+        ("compare", "--data", str(log), "--out", str(log), "--force"),
+    ]
+    for args in cases:
+        r = racer5(*args)
+        assert r.returncode == 2 and r.stderr.startswith("racer5: error: ") and r.stderr.count("\n") == 1, args
+    assert log.read_bytes() == before
+    again = racer5("train", "--data", str(log), "--epochs", "1", "--out", str(model), "--force")
+    assert again.returncode == 0, again.stderr
