@@ -40,7 +40,7 @@ FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
 
 def storage_for(config: TuneConfig, out: Path) -> optuna.storages.BaseStorage:
     """The study's storage; an unreachable URL is a one-line error."""
-    if config.storage is None or config.storage.startswith("journal:"):
+    if config.storage is None or "://" not in config.storage:  # journal:PATH, or a bare path as optuna-dashboard takes
         path = out / "study.journal" if config.storage is None else Path(config.storage.removeprefix("journal:"))
         path.parent.mkdir(parents=True, exist_ok=True)
         backend = JournalFileBackend(str(path))

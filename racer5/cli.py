@@ -239,7 +239,9 @@ def _add_learn_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--arch", choices=ARCHITECTURES, help=f"architecture (default {t.arch})")
     p.add_argument("--trials", type=int, help=f"finished trials wanted (default {t.trials}, the paper's)")
     p.add_argument(
-        "--storage", help="Optuna RDB URL (e.g. postgresql://...) or journal:PATH; default OUT/study.journal"
+        "--storage",
+        help="Optuna RDB URL (e.g. postgresql://...), or a journal file (PATH or journal:PATH); "
+        "default OUT/study.journal",
     )
     p.add_argument("--study", help="study name (default racer5-ARCH)")
     p.add_argument("--workers", type=int, help=f"worker processes on this machine (default {t.workers})")

@@ -153,3 +153,14 @@ def test_compare_tune_adds_tables_3_and_4(regression_log: Path, tmp_path: Path, 
     for arch in ("single", "multiple", "cascade"):
         assert f"| {arch} |" in md
         assert (tmp_path / "tuning" / arch / "optimization_history.png").exists()
+
+
+def test_a_bare_journal_path_is_a_storage_as_for_optuna_dashboard(tmp_path: Path) -> None:
+    from racer5.learn.config import TuneConfig
+    from racer5.learn.tune import storage_for
+
+    journal = tmp_path / "elsewhere" / "s.journal"
+    for spelling in (str(journal), f"journal:{journal}"):
+        storage = storage_for(TuneConfig(storage=spelling), tmp_path / "out")
+        assert isinstance(storage, JournalStorage)
+    assert journal.parent.is_dir()
