@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import multiprocessing as mp
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -161,6 +161,17 @@ def _worker(args: tuple[TuneConfig, list[str], str, int, int]) -> int:
     return n_trials
 
 
+def _progress(wanted: int, say: Callable[[str], None]) -> Callable[[optuna.Study, optuna.trial.FrozenTrial], None]:
+    def callback(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+        finished = study.get_trials(deepcopy=False, states=FINISHED)
+        complete = [t.value for t in finished if t.state == TrialState.COMPLETE and t.value is not None]
+        value = f"{trial.value:.4g}" if trial.value is not None else "-"
+        best = f"{min(complete):.4g}" if complete else "-"
+        say(f"trial {trial.number}: {trial.state.name.lower()} {value}; {len(finished)}/{wanted} finished, best {best}")
+
+    return callback
+
+
 def _fail_running(study: optuna.Study) -> int:
     """Trials left RUNNING by a killed process: mark them FAIL (not left running forever)."""
     stale = study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
@@ -183,8 +194,17 @@ class TuneResult:
     search_seconds: float  # wall time of the trials alone (no data loading, no final retrain)
 
 
-def run_tune(data_paths: Sequence[str], out: str | Path, config: TuneConfig) -> TuneResult:
-    """Run (or resume) the study until ``config.trials`` trials have finished."""
+def run_tune(
+    data_paths: Sequence[str],
+    out: str | Path,
+    config: TuneConfig,
+    on_trial: Callable[[str], None] | None = None,
+) -> TuneResult:
+    """Run (or resume) the study until ``config.trials`` trials have finished.
+
+    ``on_trial`` gets one line per trial this process finishes: its state and value, the study's
+    finished count and best value so far (trials of other workers count as they land).
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -195,9 +215,12 @@ def run_tune(data_paths: Sequence[str], out: str | Path, config: TuneConfig) -> 
     done = len(study.get_trials(deepcopy=False, states=FINISHED))
     remaining = max(0, config.trials - done)
     t0 = time.perf_counter()
+    callbacks = [_progress(config.trials, on_trial)] if on_trial else []
     if remaining:
         if config.workers == 1:
-            study.optimize(Objective(data, config), n_trials=remaining, catch=(RuntimeError, ValueError))
+            study.optimize(
+                Objective(data, config), n_trials=remaining, catch=(RuntimeError, ValueError), callbacks=callbacks
+            )
         else:
             shares = [
                 remaining // config.workers + (1 if i < remaining % config.workers else 0)
@@ -210,7 +233,9 @@ def run_tune(data_paths: Sequence[str], out: str | Path, config: TuneConfig) -> 
             ctx = mp.get_context("spawn")
             with ctx.Pool(len(jobs)) as pool:
                 others = pool.map_async(_worker, jobs)
-                study.optimize(Objective(data, config), n_trials=shares[0], catch=(RuntimeError, ValueError))
+                study.optimize(
+                    Objective(data, config), n_trials=shares[0], catch=(RuntimeError, ValueError), callbacks=callbacks
+                )
                 others.get()
             study = open_study(config, storage_for(config, out))
     search_seconds = time.perf_counter() - t0

@@ -445,7 +445,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
     _quiet_torch()
     config = tune_config(args)
     out = args.out or Path("runs") / f"tune-{config.arch}"
-    result = run_tune(args.data, out, config)
+    say = None if args.json else (lambda line: print("  " + line, file=sys.stderr, flush=True))
+    result = run_tune(args.data, out, config, on_trial=say)
     figures = plots(result.study, out)
     summary = {
         "arch": config.arch,

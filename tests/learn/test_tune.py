@@ -164,3 +164,10 @@ def test_a_bare_journal_path_is_a_storage_as_for_optuna_dashboard(tmp_path: Path
         storage = storage_for(TuneConfig(storage=spelling), tmp_path / "out")
         assert isinstance(storage, JournalStorage)
     assert journal.parent.is_dir()
+
+
+def test_tune_shows_each_trial_as_it_lands(racer5, smoke_log: Path, tmp_path: Path) -> None:
+    r = racer5("tune", "--data", str(smoke_log), "--trials", "2", "--epochs", "1", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    lines = [line.strip() for line in r.stderr.splitlines() if line.strip().startswith("trial ")]
+    assert len(lines) == 2 and lines[-1].startswith("trial 1: ") and "2/2 finished, best " in lines[-1]
