@@ -175,8 +175,8 @@ def _progress(wanted: int, say: Callable[[str], None]) -> Callable[[optuna.Study
 def _fail_running(study: optuna.Study) -> int:
     """Trials left RUNNING by a killed process: mark them FAIL (not left running forever)."""
     stale = study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
-    for t in stale:
-        study._storage.set_trial_state_values(t._trial_id, TrialState.FAIL)
+    for t in stale:  # through the public API (Study.tell), which every storage implements
+        study.tell(t.number, state=TrialState.FAIL, skip_if_finished=True)
     return len(stale)
 
 
