@@ -137,6 +137,13 @@ class Log:
     def config(self) -> dict[str, Any]:
         return json.loads(self.attrs["config"])
 
+    def to_dataframe(self, channels: Sequence[str] | None = None) -> Any:
+        """One row per sample, a named column per channel and joint, units in ``.attrs["units"]``
+        (:mod:`racer5.acquisition.export`)."""
+        from racer5.acquisition.export import dataframe
+
+        return dataframe(self, channels)
+
     @property
     def joint_groups(self) -> list[list[int]]:
         """0-based joint groups, from the log's own configuration."""

@@ -119,6 +119,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.set_defaults(run=_cmd_info)
 
+    p = sub.add_parser("export", help="a log as a table, one row per sample: Parquet or CSV (pandas reads both)")
+    p.add_argument("log", type=Path)
+    p.add_argument("--out", type=Path, required=True, help="output file, e.g. sweep.parquet")
+    p.add_argument("--format", choices=["parquet", "csv"], help="default: from --out's extension (else parquet)")
+    p.add_argument("--channels", nargs="+", help="only these channels (default all), e.g. q qd qdd tau truth/tau")
+    p.add_argument("--force", action="store_true", help="overwrite an existing output")
+    p.set_defaults(run=_cmd_export)
+
     p = sub.add_parser("export-mcap", help="export a log to MCAP for Foxglove")
     p.add_argument("log", type=Path)
     p.add_argument("out", type=Path)
@@ -184,6 +192,16 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
     info = describe(args.log)
     print(json.dumps(info, indent=None if args.json else 2) if args.json else format_description(info))
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from racer5.acquisition.export import export_table
+
+    check_output(args.out, [args.log], force=args.force)
+    fmt = args.format or ("csv" if args.out.suffix.lower() in (".csv", ".tsv") else "parquet")
+    n = export_table(args.log, args.out, fmt, args.channels)
+    print(f"wrote {args.out}: {n} rows ({fmt})")
     return 0
 
 
