@@ -1,0 +1,56 @@
+"""Checkpoints: a saved model predicts what it predicted, from Python and the command line."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from racer5.learn.checkpoint import TorquePredictor, save_checkpoint
+from racer5.learn.data import load_dataset
+from racer5.learn.train import TrainConfig, train
+
+torch.set_num_threads(1)
+
+
+def test_checkpoint_round_trip_predicts_the_same_torques(tmp_path: Path, arch: str, synthetic_log) -> None:
+    data = load_dataset(str(synthetic_log()))
+    result = train(data, TrainConfig(arch=arch, epochs=1))
+    save_checkpoint(result, tmp_path / arch)
+    predictor = TorquePredictor.load(tmp_path / arch)
+    rng = np.random.default_rng(1)
+    q, qd, qdd = (rng.normal(size=(50, 6)) for _ in range(3))
+    x = predictor.features(q, qd, qdd)
+    from racer5.learn.train import predict_array
+
+    expected = predict_array(result.model, result.scalers, x)
+    np.testing.assert_allclose(predictor.predict(q, qd, qdd), expected, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(predictor.predict_one(q[0], qd[0], qdd[0]), expected[0], rtol=1e-5, atol=1e-6)
+    assert predictor.metrics["test_mse"] == result.metrics["test_mse"]
+    assert json.loads((tmp_path / arch / "metrics.json").read_text())["arch"] == arch
+
+
+def test_unknown_architecture_is_a_one_line_error(synthetic_log, tmp_path: Path, racer5) -> None:
+    r = racer5("train", "--data", str(synthetic_log()), "--arch", "transformer", "--out", str(tmp_path / "m"))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and r.stderr.startswith("racer5: error: ")
+    assert "--arch" in r.stderr and "'transformer'" in r.stderr and "single" in r.stderr
+
+
+def test_train_and_predict_from_the_command_line(smoke_log: Path, tmp_path: Path, racer5) -> None:
+    out = tmp_path / "cascade"
+    r = racer5("train", "--data", str(smoke_log), "--arch", "cascade", "--epochs", "2", "--out", str(out), "--json")
+    assert r.returncode == 0, r.stderr
+    metrics = json.loads(r.stdout)
+    assert metrics["epochs_run"] == 2 and set(metrics["nmse_truth"]) == {f"tau{j}" for j in range(1, 7)}
+    p = racer5("predict", "--model", str(out), "--data", str(smoke_log), "--out", str(tmp_path / "p.h5"), "--json")
+    assert p.returncode == 0, p.stderr
+    predicted = json.loads(p.stdout)
+    assert predicted["samples"] > 1000 and predicted["rmse_nm"]["tau2"] > 0
+    import h5py
+
+    with h5py.File(tmp_path / "p.h5") as f:
+        assert f["tau_pred"].shape == (predicted["samples"], 6)
+    bad = racer5("predict", "--model", str(tmp_path / "nothing"), "--data", str(smoke_log))
+    assert bad.returncode == 2 and "no checkpoint" in bad.stderr
