@@ -34,9 +34,8 @@ def check_output(
     """
     for i in inputs:
         p = Path(i)
-        same = p.exists() and out.exists() and os.path.samefile(p, out)
-        inside = p.exists() and out.resolve() in p.resolve().parents and marker is not None
-        if same or inside or p.resolve() == out.resolve():
+        same = p.exists() and out.exists() and os.path.samefile(p, out)  # also through links
+        if same or p.resolve() == out.resolve():
             raise FileExistsError(f"{out} is an input of this command; choose another output")
     existing = out / marker if marker is not None else out
     if existing.exists() and not force:
