@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -18,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from racer5.acquisition.profiles import PROFILES, distance_to_reach, reachable_speed
-from racer5.config import JOINT_NAMES, ConfigError, check_range, from_mapping, to_mapping
+from racer5.config import JOINT_NAMES, ConfigError, check_range, from_mapping, merge_mappings, read_toml, to_mapping
 from racer5.sim.effects import EffectsConfig
 from racer5.sim.robot import DEFAULT_JOINT_GROUPS, MAX_PAYLOAD_KG, JointLimits, joint_limits, load_model
 from racer5.sim.simulate import ControllerConfig
@@ -223,14 +222,7 @@ def load_config(path: str | Path | None = None, preset: str | None = None, **ove
     # a file overrides the preset it names, or the defaults (which are the demo preset)
     data: dict[str, Any] = json.loads(json.dumps(PRESETS[preset])) if preset else {}
     if path is not None:
-        try:
-            with open(path, "rb") as fh:
-                file_data = tomllib.load(fh)
-        except FileNotFoundError:
-            raise ConfigError(f"{path}: no such config file") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{path}: malformed TOML: {exc}") from None
-        data = _merge(data, file_data)
+        data = merge_mappings(data, read_toml(path))
     for key, value in overrides.items():
         if value is not None:
             data[key] = value
@@ -261,10 +253,3 @@ def offset_grid(config: SweepConfig, seed_offset: int = 1) -> SweepConfig:
 
 def config_from_json(text: str) -> SweepConfig:
     return from_mapping(SweepConfig, json.loads(text))
-
-
-def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for k, v in top.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out

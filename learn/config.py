@@ -14,13 +14,12 @@ from __future__ import annotations
 import json
 import math
 import re
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from racer5.config import ConfigError, from_mapping, to_mapping
+from racer5.config import from_mapping, merge_mappings, read_toml, to_mapping
 from racer5.learn.errors import LearnError
 
 ARCHITECTURES = ("single", "multiple", "cascade")  # the paper's three (racer5.models builds them)
@@ -212,35 +211,16 @@ class TuneConfig:
         return self.study or f"racer5-{self.arch}"
 
 
-def _read_toml(path: str | Path) -> dict[str, Any]:
-    try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such config file") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{path}: is a directory, not a config file") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: malformed TOML: {str(exc).splitlines()[0]}") from None
-
-
-def _merge(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for k, v in top.items():
-        out[k] = _merge(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
-    return out
-
-
 def load_train_config(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None) -> TrainConfig:
     """Defaults, then the TOML file, then ``overrides`` (the flags given), into one TrainConfig."""
-    data = _read_toml(path) if path is not None else {}
-    return train_config_from_mapping(_merge(data, overrides or {}))
+    data = read_toml(path) if path is not None else {}
+    return train_config_from_mapping(merge_mappings(data, overrides or {}))
 
 
 def load_tune_config(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None) -> TuneConfig:
     """The same for a search: top-level tune fields, ``[space]`` and ``[base]`` (a TrainConfig)."""
-    data = _read_toml(path) if path is not None else {}
-    return from_mapping(TuneConfig, _merge(data, overrides or {}))
+    data = read_toml(path) if path is not None else {}
+    return from_mapping(TuneConfig, merge_mappings(data, overrides or {}))
 
 
 def train_config_from_mapping(data: Mapping[str, Any] | None) -> TrainConfig:
