@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from racer5.learn.data import Dataset
-from racer5.learn.physics import NominalModel, TorqueModel, identify, nominal_from_log, oracle_from_log
+from racer5.learn.physics import NominalModel, TorqueModel, identify_rows, nominal_from_log, oracle_from_log, torque_on
 from racer5.learn.train import dataset_metrics
 
 
@@ -33,19 +33,10 @@ def physics_baselines(
     """Metrics of each physics model on the test rows (same units as the networks)."""
     if "mjcf" not in data.attrs:
         return {}
-    nominal = nominal_from_log(data.attrs)
     models: dict[str, TorqueModel] = {
         "rigid-body-true": NominalModel(data.attrs["mjcf"], 1.0, 1.0),
-        "rigid-body-nominal": nominal,
+        "rigid-body-nominal": nominal_from_log(data.attrs),
         "oracle": oracle_from_log(data.attrs),
+        "identified": identify_rows(data, train_rows),
     }
-    s = data.state[train_rows]
-    tau = np.zeros((len(train_rows), 6))
-    tau[:, data.target_joints] = data.y[train_rows]
-    models["identified"] = identify(data.attrs["mjcf"], s[:, 0], s[:, 1], s[:, 2], tau)
-    out = {}
-    state = data.state[test]
-    for name, model in models.items():
-        pred = model.predict(state[:, 0], state[:, 1], state[:, 2])[:, data.target_joints]
-        out[name] = dataset_metrics(pred, data, test, eval_scale)
-    return out
+    return {name: dataset_metrics(torque_on(m, data, test), data, test, eval_scale) for name, m in models.items()}

@@ -34,13 +34,18 @@ import numpy as np
 
 from racer5.learn.data import Dataset, load_dataset, read_logs, split
 from racer5.learn.errors import LearnError
-from racer5.learn.physics import IdentifiedModel, TorqueModel, identify, nominal_from_log, oracle_from_log
+from racer5.learn.physics import (
+    IdentifiedModel,
+    TorqueModel,
+    identify_rows,
+    nominal_from_log,
+    oracle_from_log,
+    torque_on,
+)
 from racer5.learn.train import TrainConfig, TrainResult, predict_array, prior_torque, train
 
 NETWORKS = {"single": "single", "multiple": "multiple", "cascade": "cascade"}
 HYBRID = "cascade+identified"
-PHYSICS = ("oracle", "nominal", "identified")
-METHODS = (*NETWORKS, HYBRID, *PHYSICS)
 HELD_OUT = {"unseen speeds": "speed", "unseen configurations": "configuration"}
 
 
@@ -95,20 +100,6 @@ def predict_result(result: TrainResult, data: Dataset) -> np.ndarray:
     return pred if offset is None else pred + offset
 
 
-def physics_torque(model: TorqueModel, data: Dataset, rows: np.ndarray) -> np.ndarray:
-    state = data.state[rows]
-    return model.predict(state[:, 0], state[:, 1], state[:, 2])[:, data.target_joints]
-
-
-def identified_on(data: Dataset, rows: np.ndarray) -> IdentifiedModel:
-    if "mjcf" not in data.attrs:
-        raise LearnError("identified: the training log has no kinematic model (mjcf attribute)")
-    tau = np.zeros((len(rows), 6))
-    tau[:, data.target_joints] = data.y[rows]
-    s = data.state[rows]
-    return identify(data.attrs["mjcf"], s[:, 0], s[:, 1], s[:, 2], tau)
-
-
 def nmse(pred: np.ndarray, data: Dataset, rows: np.ndarray, variance: np.ndarray) -> dict[str, Any]:
     """nMSE per target against each reference the data has, over a fixed ``variance``."""
     names = data.target_names
@@ -138,9 +129,7 @@ def score_all(
     truth = true_parts(data, rows)
     for method, model in models.items():
         parts = component_nmse(model, data, rows, truth, variance) if truth is not None else None
-        out.append(
-            Scored(test, method, nmse(physics_torque(model, data, rows), data, rows, variance), len(rows), parts)
-        )
+        out.append(Scored(test, method, nmse(torque_on(model, data, rows), data, rows, variance), len(rows), parts))
     return out
 
 
@@ -165,7 +154,7 @@ def run_generalisation(
     reference = next(iter(base_results.values()))
     rows_train = reference.split.train
     variance = training_variance(train_data, rows_train)
-    identified = identified_on(train_data, rows_train)
+    identified = identify_rows(train_data, rows_train)
     physics: dict[str, TorqueModel] = {"nominal": nominal_from_log(train_data.attrs), "identified": identified}
     scores: list[Scored] = []
     for name, paths in test_logs.items():
@@ -183,7 +172,7 @@ def run_generalisation(
         learned = {
             m: train(train_data, replace(c, split=HELD_OUT[name]), parts) for m, c in network_configs(base).items()
         }
-        split_physics = {"nominal": physics["nominal"], "identified": identified_on(train_data, parts.train)}
+        split_physics = {"nominal": physics["nominal"], "identified": identify_rows(train_data, parts.train)}
         scores += score_all(name, train_data, parts.test, learned, split_physics, variance, True)
         log(_summary(name, scores))
     return scores, identified

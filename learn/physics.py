@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from racer5.config import from_mapping
+from racer5.learn.data import Dataset
 from racer5.learn.errors import LearnError
 from racer5.sim.dynamics import RigidBodyModel
 from racer5.sim.effects import Effects, EffectsConfig
@@ -253,6 +254,22 @@ def identify(mjcf: str, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, tau: np.
     n_rigid = y.shape[2] - 5 * q.shape[1]
     rigid_rank = int(np.linalg.matrix_rank(a[:, :n_rigid], tol=1e-9 * np.linalg.norm(a[:, :n_rigid], 2)))
     return IdentifiedModel(mjcf, (theta0 + delta).tolist(), rigid_rank, [START_MASS_SCALE, START_ARMATURE_SCALE])
+
+
+def identify_rows(data: Dataset, rows: np.ndarray) -> IdentifiedModel:
+    """:func:`identify` on ``rows`` of a dataset (its state and targets; other joints' torques 0)."""
+    if "mjcf" not in data.attrs:
+        raise LearnError("identified: the log has no kinematic model (mjcf attribute)")
+    tau = np.zeros((len(rows), data.state.shape[2]))
+    tau[:, data.target_joints] = data.y[rows]
+    s = data.state[rows]
+    return identify(data.attrs["mjcf"], s[:, 0], s[:, 1], s[:, 2], tau)
+
+
+def torque_on(model: TorqueModel, data: Dataset, rows: np.ndarray | None = None) -> np.ndarray:
+    """A model's torque on ``rows`` (default all) of a dataset, target columns only."""
+    s = data.state if rows is None else data.state[rows]
+    return model.predict(s[:, 0], s[:, 1], s[:, 2])[:, data.target_joints]
 
 
 def nominal_from_log(attrs: dict[str, Any]) -> NominalModel:

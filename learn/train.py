@@ -24,7 +24,7 @@ from torch import nn
 from racer5.learn.config import DEFAULT_HIDDEN, FeatureSpec, TrainConfig, config_dict, train_config_from_mapping
 from racer5.learn.data import Dataset, Scalers, Split, routing, split
 from racer5.learn.errors import LearnError
-from racer5.learn.physics import TorqueModel, identify, nominal_from_log
+from racer5.learn.physics import TorqueModel, identify_rows, nominal_from_log, torque_on
 from racer5.models import build_model
 
 __all__ = [
@@ -70,17 +70,12 @@ def fit_prior(kind: str, data: Dataset, rows: np.ndarray) -> TorqueModel | None:
         raise LearnError(f"prior: {kind} needs the robot's kinematic model (the log's mjcf attribute)")
     if kind == "nominal":
         return nominal_from_log(data.attrs)
-    state = data.state[rows]
-    tau = np.zeros((len(rows), 6))
-    tau[:, data.target_joints] = data.y[rows]
-    return identify(data.attrs["mjcf"], state[:, 0], state[:, 1], state[:, 2], tau)
+    return identify_rows(data, rows)
 
 
 def prior_torque(prior: TorqueModel | None, data: Dataset) -> np.ndarray | None:
     """The prior's torque for every row of ``data``, target columns only."""
-    if prior is None:
-        return None
-    return prior.predict(data.state[:, 0], data.state[:, 1], data.state[:, 2])[:, data.target_joints]
+    return None if prior is None else torque_on(prior, data)
 
 
 def model_for(config: TrainConfig, data: Dataset) -> tuple[nn.Module, dict[str, Any]]:
