@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -24,22 +24,24 @@ from torch import nn
 from racer5.learn.config import DEFAULT_HIDDEN, FeatureSpec, TrainConfig, config_dict, train_config_from_mapping
 from racer5.learn.data import Dataset, Scalers, Split, routing, split
 from racer5.learn.errors import LearnError
+from racer5.learn.metrics import SPEED_BINS, dataset_metrics, error_metrics, scaled_mse
 from racer5.learn.physics import TorqueModel, identify_rows, nominal_from_log, torque_on
 from racer5.models import build_model
 
 __all__ = [
     "DEFAULT_HIDDEN",
+    "SPEED_BINS",
     "FeatureSpec",
     "TrainConfig",
     "TrainResult",
     "config_dict",
+    "dataset_metrics",
+    "error_metrics",
     "train",
     "train_config_from_mapping",
 ]
 
 OPTIMIZERS = {"adam": torch.optim.Adam, "sgd": torch.optim.SGD, "rmsprop": torch.optim.RMSprop}
-
-SPEED_BINS = (("rest", 0.0, 0.02), ("low", 0.02, 0.5), ("high", 0.5, math.inf))  # rad/s, max over joints
 
 
 @dataclass
@@ -151,7 +153,7 @@ def train(
         history["epoch_seconds"].append(time.perf_counter() - t0)  # the training pass alone
         for name, rows in evals.items():
             pred = predict_array(model, scalers, data.x[rows]) + (0.0 if offset is None else offset[rows])
-            history[f"{name}_loss"].append(_scaled_mse(pred, data.y[rows], eval_scale))
+            history[f"{name}_loss"].append(scaled_mse(pred, data.y[rows], eval_scale))
         if on_epoch:
             on_epoch(epoch, {k: v[-1] for k, v in history.items() if v})
         if not math.isfinite(history["train_loss"][-1]):
@@ -200,10 +202,6 @@ def predict_array(model: nn.Module, scalers: Scalers, x: np.ndarray, batch: int 
     return scalers.y.inverse_transform(y)
 
 
-def _scaled_mse(pred: np.ndarray, y: np.ndarray, scale: np.ndarray) -> float:
-    return float(np.mean(((pred - y) / scale) ** 2))
-
-
 def evaluate(
     model: nn.Module,
     scalers: Scalers,
@@ -215,60 +213,6 @@ def evaluate(
     """Test metrics: scaled MSE (the paper's), RMSE in N m and nMSE per joint, vs truth too."""
     pred = predict_array(model, scalers, data.x[rows]) + (0.0 if offset is None else offset[rows])
     return dataset_metrics(pred, data, rows, eval_scale)
-
-
-def dataset_metrics(pred: np.ndarray, data: Dataset, rows: np.ndarray, eval_scale: np.ndarray) -> dict[str, Any]:
-    """:func:`error_metrics` of predictions for ``rows`` of ``data`` (truth and delivered where known)."""
-    pick = lambda a: None if a is None else a[rows]  # noqa: E731
-    return error_metrics(pred, data.y[rows], pick(data.y_truth), eval_scale, data.speed[rows], data.target_names,
-                         y_delivered=pick(data.y_delivered))  # fmt: skip
-
-
-def error_metrics(
-    pred: np.ndarray,
-    y: np.ndarray,
-    y_truth: np.ndarray | None,
-    eval_scale: np.ndarray,
-    speed: np.ndarray,
-    names: Sequence[str],
-    y_delivered: np.ndarray | None = None,
-) -> dict[str, Any]:
-    err = pred - y
-    var = y.var(axis=0)
-    m: dict[str, Any] = {
-        "test_mse": _scaled_mse(pred, y, eval_scale),
-        "rmse_nm": dict(zip(names, map(float, np.sqrt((err**2).mean(axis=0))), strict=True)),
-        "nmse": dict(zip(names, map(float, (err**2).mean(axis=0) / np.where(var > 0, var, 1)), strict=True)),
-        "finite": bool(np.all(np.isfinite(pred))),
-    }
-    if y_truth is not None:
-        et = pred - y_truth
-        vt = y_truth.var(axis=0)
-        m["test_mse_truth"] = _scaled_mse(pred, y_truth, eval_scale)
-        m["rmse_truth_nm"] = dict(zip(names, map(float, np.sqrt((et**2).mean(axis=0))), strict=True))
-        m["nmse_truth"] = dict(zip(names, map(float, (et**2).mean(axis=0) / np.where(vt > 0, vt, 1)), strict=True))
-        m["noise_rmse_nm"] = dict(zip(names, map(float, np.sqrt(((y - y_truth) ** 2).mean(axis=0))), strict=True))
-        by_speed = {}
-        for label, lo, hi in SPEED_BINS:
-            sel = (speed >= lo) & (speed < hi)
-            by_speed[label] = {
-                "n": int(sel.sum()),
-                "rmse_truth_nm": dict(
-                    zip(
-                        names,
-                        map(
-                            float,
-                            np.sqrt((et[sel] ** 2).mean(axis=0)) if sel.any() else [math.nan] * len(names),
-                        ),
-                        strict=True,
-                    )
-                ),
-            }
-        m["by_speed"] = by_speed
-    if y_delivered is not None:
-        ed, vd = pred - y_delivered, y_delivered.var(axis=0)
-        m["nmse_delivered"] = dict(zip(names, map(float, (ed**2).mean(axis=0) / np.where(vd > 0, vd, 1)), strict=True))
-    return m
 
 
 def config_from_dict(d: dict[str, Any]) -> TrainConfig:

@@ -493,7 +493,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from racer5.learn.compare import run_compare
+    from racer5.learn.experiments import run_compare
 
     check_output(args.out, [*args.data, *(p for g in args.test_data for p in g)], force=args.force, marker="results.md")
     _quiet_torch()

@@ -12,7 +12,9 @@ from racer5.acquisition.config import load_config, offset_grid
 from racer5.acquisition.protocol import grid_points_visited, plan_sweep
 from racer5.learn.data import load_dataset, split
 from racer5.learn.errors import LearnError
-from racer5.learn.generalisation import headline, markdown, rows_for_table, run_generalisation
+from racer5.learn.generalisation import rows_for_table, run_generalisation
+from racer5.learn.rendering import generalisation_markdown as markdown
+from racer5.learn.rendering import headline
 from racer5.learn.train import TrainConfig, train
 from racer5.sim.robot import joint_limits, load_model
 

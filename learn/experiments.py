@@ -1,0 +1,205 @@
+"""``racer5 compare``: the paper's experiments in one go (tables and figures by :mod:`racer5.learn.rendering`).
+
+Runs, on one log and one split:
+
+* the three architectures with and without standardisation (the paper's Table 2);
+* the single NN without joint 6 (its inputs and its torque; the paper's extra experiment).
+
+Writes ``results.csv``, ``results.md`` and PNG figures: actual versus predicted torque per
+joint (the paper's figure), train/test MSE per epoch, and error versus speed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from racer5.learn.baselines import physics_baselines
+from racer5.learn.checkpoint import save_checkpoint
+from racer5.learn.data import FeatureSpec, load_dataset, read_logs
+from racer5.learn.generalisation import HELD_OUT, HYBRID, NETWORKS, rows_for_table, run_generalisation
+from racer5.learn.physics import friction_report
+from racer5.learn.rendering import (
+    figures,
+    friction_markdown,
+    generalisation_figure,
+    generalisation_markdown,
+    results_markdown,
+    tuning_markdown,
+    write_csv,
+)
+from racer5.learn.train import TrainConfig, TrainResult, train
+
+
+@dataclass(frozen=True)
+class Experiment:
+    name: str
+    config: TrainConfig
+
+
+def experiments(base: TrainConfig) -> list[Experiment]:
+    out = []
+    for arch in ("single", "multiple", "cascade"):
+        for scaling in (False, True):
+            label = f"{arch}-{'scaled' if scaling else 'raw'}"
+            out.append(Experiment(label, replace(base, arch=arch, scaling=scaling, hidden=None)))
+    no6 = replace(base.features, drop_joints=(*base.features.drop_joints, 6))
+    out.append(
+        Experiment("single-scaled-no-joint6", replace(base, arch="single", scaling=True, hidden=None, features=no6))
+    )
+    # Not in the paper: a hybrid, the cascade on the residual of the identified physics model.
+    out.append(
+        Experiment(
+            "cascade-scaled-identified", replace(base, arch="cascade", scaling=True, hidden=None, prior="identified")
+        )
+    )
+    # Not in the paper: whole episodes held out, so no test sample has a neighbour in training.
+    other = "episode" if base.split == "sample" else "sample"
+    out.append(
+        Experiment(
+            f"cascade-scaled-{other}-split", replace(base, arch="cascade", scaling=True, hidden=None, split=other)
+        )
+    )
+    return out
+
+
+def run_compare(
+    data_paths: list[str],
+    out: str | Path,
+    base: TrainConfig | None = None,
+    log: Callable[[str], None] = print,
+    tuning: dict[str, Any] | None = None,
+    test_data: Mapping[str, Sequence[str]] | None = None,
+    held_out: Sequence[str] = tuple(HELD_OUT),
+) -> list[dict[str, Any]]:
+    """Train every experiment, save checkpoints under ``out/models``, write tables and figures.
+
+    With ``tuning`` (architecture -> TuneConfig), also run Optuna per architecture and add the
+    paper's Tables 3 (best hyperparameters) and 4 (test loss with them, beside the defaults).
+    ``test_data`` (name -> logs) and ``held_out`` (names of :data:`HELD_OUT` splits) are the
+    generalisation tests (:mod:`racer5.learn.generalisation`), written to
+    ``results_generalisation.{csv,json}``, a section of ``results.md`` and ``generalisation.png``.
+    """
+    base = base or TrainConfig()
+    out = Path(out)
+    for paths in (test_data or {}).values():  # refuse a bad test log before minutes of training
+        read_logs(list(paths), channels=["q"])
+    (out / "models").mkdir(parents=True, exist_ok=True)
+    rows: list[dict[str, Any]] = []
+    results: dict[str, TrainResult] = {}
+    datasets: dict[FeatureSpec, Any] = {}
+    for exp in experiments(base):
+        if exp.config.features not in datasets:
+            datasets[exp.config.features] = load_dataset(data_paths, exp.config.features)
+        data = datasets[exp.config.features]
+        res = train(data, exp.config)
+        save_checkpoint(res, out / "models" / exp.name)
+        results[exp.name] = res
+        rows.append(_row(exp, res))
+        m = res.metrics
+        log(
+            f"{exp.name:30s} average test MSE {m['average_test_mse']:.4g}, final {m['test_mse']:.4g}"
+            + (f", vs truth {m['test_mse_truth']:.4g}" if "test_mse_truth" in m else "")
+            + f" ({m['train_seconds']:.1f} s)"
+        )
+    reference = results.get("single-scaled") or next(iter(results.values()))
+    baselines = physics_baselines(reference.data, reference.split.train, reference.split.test, reference.eval_scale)
+    for name, m in baselines.items():
+        rows.append(_baseline_row(name, m, reference))
+        log(
+            f"{name:30s} final {m['test_mse']:.4g}"
+            + (f", vs truth {m['test_mse_truth']:.4g}" if "test_mse_truth" in m else "")
+        )
+    write_csv(rows, out / "results.csv")
+    markdown = results_markdown(rows, base)
+    if test_data or held_out:
+        markdown += _generalisation(results, base, out, test_data or {}, held_out, log)
+    if tuning:
+        markdown += tuning_markdown(run_tuning(data_paths, out, tuning, log), rows)
+    (out / "results.md").write_text(markdown)
+    (out / "results.json").write_text(json.dumps(rows, indent=2))
+    figures(results, out)
+    return rows
+
+
+def _generalisation(
+    results: dict[str, TrainResult],
+    base: TrainConfig,
+    out: Path,
+    test_data: Mapping[str, Sequence[str]],
+    held_out: Sequence[str],
+    log: Callable[[str], None],
+) -> str:
+    """The generalisation tests on compare's own models; returns the Markdown section."""
+    learned = {m: results[f"{m}-scaled"] for m in NETWORKS if f"{m}-scaled" in results}
+    if "cascade-scaled-identified" in results:
+        learned[HYBRID] = results["cascade-scaled-identified"]
+    if not learned:
+        return ""
+    data = next(iter(learned.values())).data
+    scores, identified = run_generalisation(data, learned, test_data, base, log, held_out)
+    targets = data.target_names
+    table = rows_for_table(scores, targets)
+    write_csv(table, out / "results_generalisation.csv")
+    (out / "results_generalisation.json").write_text(json.dumps(table, indent=2))
+    generalisation_figure(table, targets, out / "generalisation.png")
+    text = "\n" + generalisation_markdown(table, targets) + "\n![Generalisation](generalisation.png)\n"
+    if "config" in data.attrs:
+        report = friction_report(identified, json.loads(data.attrs["config"]).get("effects", {}))
+        (out / "identified_friction.json").write_text(json.dumps(report, indent=2))
+        text += "\n" + friction_markdown(report)
+    return text
+
+
+def _row(exp: Experiment, res: TrainResult) -> dict[str, Any]:
+    m = res.metrics
+    row = _metrics_row(exp.name, exp.config.arch, exp.config.scaling, exp.config.split, res, m)
+    row["inputs"], row["parameters"] = len(res.data.input_names), m["n_parameters"]
+    row["average_test_mse"], row["train_seconds"] = m["average_test_mse"], m["train_seconds"]
+    return row
+
+
+def _baseline_row(name: str, m: dict[str, Any], like: TrainResult) -> dict[str, Any]:
+    """A physics baseline, in the row format of the experiments it is compared with."""
+    return _metrics_row(name, "physics", False, like.config.split, like, m)
+
+
+def _metrics_row(
+    name: str, arch: str, scaling: bool, split: str, like: TrainResult, m: dict[str, Any]
+) -> dict[str, Any]:
+    row: dict[str, Any] = {
+        "experiment": name,
+        "arch": arch,
+        "scaling": scaling,
+        "split": split,
+        "inputs": 18,
+        "outputs": len(like.data.target_names),
+        "parameters": 0,
+        "average_test_mse": math.nan,
+        "final_test_mse": m["test_mse"],
+        "final_test_mse_truth": m.get("test_mse_truth", math.nan),
+        "train_seconds": 0.0,
+    }
+    for t in like.data.target_names:
+        row[f"rmse_nm_{t}"] = m["rmse_nm"][t]
+        if "rmse_truth_nm" in m:
+            row[f"rmse_truth_nm_{t}"] = m["rmse_truth_nm"][t]
+            row[f"nmse_truth_{t}"] = m["nmse_truth"][t]
+    return row
+
+
+def run_tuning(data_paths: list[str], out: Path, tuning: dict[str, Any], log: Callable[[str], None]) -> dict[str, Any]:
+    """An Optuna search per architecture (``tuning/ARCH`` under ``out``, with Optuna's plots)."""
+    from racer5.learn.tune import plots, run_tune
+
+    results = {}
+    for arch, config in tuning.items():
+        result = run_tune(data_paths, out / "tuning" / arch, config)
+        plots(result.study, out / "tuning" / arch)
+        results[arch] = result
+        log(f"{arch + ' tuned':24s} best validation {result.best_value:.4g}, test {result.metrics['test_mse']:.4g}")
+    return results

@@ -1,0 +1,293 @@
+"""Rendering results: Markdown tables, CSV and figures, pure functions of the result rows.
+
+Nothing here trains or scores; :mod:`racer5.learn.experiments` runs the experiments and passes
+their rows and results in. Figures use matplotlib's Agg backend (no display needed).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from racer5.learn.generalisation import HYBRID, NETWORKS
+from racer5.learn.metrics import PARTS, SPEED_BINS
+
+if TYPE_CHECKING:
+    from racer5.learn.config import TrainConfig
+    from racer5.learn.train import TrainResult
+
+
+def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
+    keys: list[str] = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def results_markdown(rows: list[dict[str, Any]], base: TrainConfig) -> str:
+    lines = [
+        f"| experiment | scaling | inputs | split | average test MSE ({base.epochs} epochs) "
+        "| final test MSE | final MSE vs truth |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        if r["arch"] == "physics":
+            continue
+        lines.append(
+            f"| {r['experiment']} | {'with' if r['scaling'] else 'without'} | {r['inputs']} | {r['split']} | "
+            f"{r['average_test_mse']:.4g} | {r['final_test_mse']:.4g} | {r['final_test_mse_truth']:.4g} |"
+        )
+    physics = [r for r in rows if r["arch"] == "physics"]
+    if physics:
+        lines += ["", "Physics baselines on the same test rows (no learning; `learn/baselines.py`):", "",
+                  "| model | final test MSE | final MSE vs truth |", "|---|---|---|"]  # fmt: skip
+        lines += [
+            f"| {r['experiment']} | {r['final_test_mse']:.4g} | {r['final_test_mse_truth']:.4g} |" for r in physics
+        ]
+    joints = [f"tau{j}" for j in range(1, 7)]
+    lines += ["", "RMSE against the noise-free truth, N m:", "", "| experiment | " + " | ".join(joints) + " |",
+              "|---|" + "---|" * len(joints)]  # fmt: skip
+    for r in rows:
+        cells = [f"{r[f'rmse_truth_nm_{j}']:.3g}" if f"rmse_truth_nm_{j}" in r else "-" for j in joints]
+        lines.append(f"| {r['experiment']} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        f"MSE in standardised torque units (each joint divided by its training std), as the paper; the "
+        "episode split holds out whole episodes (a generalisation test the paper's shuffled split is not); "
+        f"split {base.split} {1 - base.test_fraction:.0%}:{base.test_fraction:.0%}, {base.epochs} epochs, "
+        f"{base.optimizer}, lr {base.lr:g}, batch {base.batch_size}, seed {base.seed}.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def friction_markdown(report: dict[str, Any]) -> str:
+    """The identified friction beside the true parameters of the log."""
+    ident, true = report["identified"], report["true"]
+    joints = range(len(ident["viscous"]))
+    lines = ["### Identified friction against the truth", "",
+             "| joint | viscous: identified / true (N m s/rad) | Coulomb +: identified / true / true + deadzone (N m) "
+             "| Coulomb -: identified / true / true + deadzone |", "|---|---|---|---|"]  # fmt: skip
+    for j in joints:
+        lines.append(
+            f"| {j + 1} | {ident['viscous'][j]:.3g} / {true['viscous'][j]:.3g} "
+            f"| {ident['coulomb_positive'][j]:.3g} / {true['coulomb_positive'][j]:.3g} / "
+            f"{true['coulomb_plus_deadzone_positive'][j]:.3g} "
+            f"| {ident['coulomb_negative'][j]:.3g} / {true['coulomb_negative'][j]:.3g} / "
+            f"{true['coulomb_plus_deadzone_negative'][j]:.3g} |"
+        )
+    lines += ["", "Least squares on the training rows (`racer5.learn.physics`). While a joint moves one way a "
+              "sign(qd) term also describes the deadzone's lift, so the identified Coulomb level lies between "
+              "the true Coulomb level and that plus the deadzone threshold; the Stribeck rise at low speed "
+              "is not in the regressor.", ""]  # fmt: skip
+    return "\n".join(lines)
+
+
+def generalisation_markdown(rows: list[dict[str, Any]], targets: Sequence[str]) -> str:
+    """One table per test: nMSE vs truth per joint, each method's ratio to the oracle in the last column."""
+    lines = ["## Generalisation: every method on data it has not seen", ""]
+    for test in dict.fromkeys(r["test"] for r in rows):
+        mine = [r for r in rows if r["test"] == test]
+        lines += [f"### {test} ({mine[0]['samples']} test samples)", "",
+                  "| method | " + " | ".join(targets) + " | mean | mean / oracle |",
+                  "|---|" + "---|" * (len(targets) + 2)]  # fmt: skip
+        for r in mine:
+            vals = [r[f"nmse_truth_{t}"] for t in targets]
+            ratios = [r[f"over_oracle_{t}"] for t in targets]
+            lines.append(
+                f"| {r['method']} | " + " | ".join(_fmt(v) for v in vals) + f" | {_fmt(float(np.nanmean(vals)))} "
+                f"| {_fmt(float(np.nanmean(ratios)))} |"
+            )
+        lines.append("")
+    lines += ["### Which part of the physics each model recovers", "",
+              "MSE of each recovered part against the truth's own (`truth/tau_PART`), over the variance of "
+              "the whole true torque on the training rows, mean over joints: how much of the torque a model "
+              "puts in the wrong part. Only the physics models split their torque (a hybrid's prior is the "
+              "identified model; its network's residual is not attributed). A model can predict the total "
+              "well and split it wrongly: least squares fits what the data excites, not the physics.", "",
+              "| test | method | " + " | ".join(PARTS) + " |", "|---|---|" + "---|" * len(PARTS)]  # fmt: skip
+    for r in rows:
+        if all(math.isfinite(r[f"component_nmse_{p}"]) for p in PARTS):
+            cells = " | ".join(_fmt(r[f"component_nmse_{p}"]) for p in PARTS)
+            lines.append(f"| {r['test']} | {r['method']} | {cells} |")
+    lines.append("")
+    lines.append(
+        "nMSE against the noise-free `truth/tau`: MSE over the variance of the true torque on the training rows "
+        "(one scale for every test; predicting the training mean scores about 1 where the test resembles training). "
+        "`results_generalisation.csv` also has it against the measured and the delivered torque. "
+        "The oracle is the test log's exact model on measured inputs; a method below 1 in the last "
+        "column beats it (it denoises what the exact model cannot). No method is told a payload."
+    )
+    return "\n".join(lines) + "\n"
+
+
+def _fmt(v: float) -> str:
+    return "-" if not math.isfinite(v) else f"{v:.3g}"
+
+
+def generalisation_figure(rows: list[dict[str, Any]], targets: Sequence[str], path: Any) -> None:
+    """nMSE vs truth per joint and method, one panel per test (log scale)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tests = list(dict.fromkeys(r["test"] for r in rows))
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    fig, axes = plt.subplots(1, len(tests), figsize=(4.2 * len(tests), 3.6), squeeze=False, sharey=True)
+    width = 0.8 / len(methods)
+    for ax, test in zip(axes[0], tests, strict=True):
+        for k, m in enumerate(methods):
+            r = next((r for r in rows if r["test"] == test and r["method"] == m), None)
+            if r is None:
+                continue
+            vals = [max(r[f"nmse_truth_{t}"], 1e-6) for t in targets]
+            ax.bar(np.arange(len(targets)) + k * width, vals, width, label=m)
+        ax.set_yscale("log")
+        ax.set_xticks(np.arange(len(targets)) + 0.4 - width / 2, targets)
+        ax.set_title(test, fontsize=10)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0][0].set_ylabel("nMSE vs truth")
+    axes[0][-1].legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def headline(rows: list[dict[str, Any]], targets: Sequence[str]) -> str:
+    """One paragraph from measured numbers: per test, the best method, the best pure network, the oracle."""
+
+    def mean(r: dict[str, Any]) -> float:
+        return float(np.nanmean([r[f"nmse_truth_{t}"] for t in targets]))
+
+    parts = []
+    for test in dict.fromkeys(r["test"] for r in rows):
+        mine = [r for r in rows if r["test"] == test and math.isfinite(mean(r))]
+        if not mine:
+            continue
+        best = min(mine, key=mean)
+        nets = [r for r in mine if r["method"] in NETWORKS]
+        net = min(nets, key=mean) if nets else None
+        oracle = next((r for r in mine if r["method"] == "oracle"), None)
+        text = f"*{test}*: best {best['method']} ({mean(best):.3g})"
+        if net is not None and net is not best:
+            text += f", best pure network {net['method']} ({mean(net):.3g}, {mean(net) / mean(best):.1f}x)"
+        if oracle is not None:
+            text += f", oracle {mean(oracle):.3g}"
+        parts.append(text)
+    if not parts:
+        return ""
+    text = "On data the models never saw (mean nMSE vs truth over the joints): " + "; ".join(parts) + ". "
+    lost: list[str] = []
+    for test in dict.fromkeys(r["test"] for r in rows):
+        means = {r["method"]: mean(r) for r in rows if r["test"] == test}
+        scores = [v for m, v in means.items() if m in NETWORKS and math.isfinite(v)]
+        if HYBRID in means and scores and means[HYBRID] > min(scores):
+            lost.append(test)
+    if any(r["method"] == HYBRID for r in rows):
+        text += (
+            f"The hybrid ({HYBRID}) is worse than the best pure network on: {', '.join(lost)}; there the "
+            "identified model it rests on extrapolates worse than a network does (compare its own row). "
+            if lost
+            else f"The hybrid ({HYBRID}) is at least as good as every pure network on every test. "
+        )
+    return text + "Per joint, per method and against the measured and delivered torque: the tables below."
+
+
+def tuning_markdown(results: dict[str, Any], rows: list[dict[str, Any]]) -> str:
+    """The paper's Tables 3 and 4 from each architecture's search result (``TuneResult``)."""
+    lines = ["", "### Optimised hyperparameters (the paper's Table 3)", "",
+             "| architecture | hidden nodes | optimizer | learning rate | trials (complete/pruned/failed) |",
+             "|---|---|---|---|---|"]  # fmt: skip
+    table4 = ["", "### Test loss with optimised hyperparameters (the paper's Table 4)", "",
+              "| architecture | final test MSE, defaults | final test MSE, tuned | vs truth, tuned |",
+              "|---|---|---|---|"]  # fmt: skip
+    defaults = {r["arch"]: r["final_test_mse"] for r in rows if r["experiment"].endswith("-scaled")}
+    for arch, result in results.items():
+        p = result.best_params
+        hidden = ", ".join(str(p[k]) for k in sorted(p) if k.startswith("hidden_"))
+        c = result.counts
+        lines.append(
+            f"| {arch} | {hidden} | {p['optimizer']} | {p['lr']:.6g} | {c['complete']}/{c['pruned']}/{c['fail']} |"
+        )
+        truth = result.metrics.get("test_mse_truth", math.nan)
+        table4.append(
+            f"| {arch} | {defaults.get(arch, math.nan):.4g} | {result.metrics['test_mse']:.4g} | {truth:.4g} |"
+        )
+    note = ["", "Selected on the validation loss; the test loss is scored once, on the winner. Optuna's plots: "
+            "`tuning/ARCH/optimization_history.png`, `tuning/ARCH/param_importances.png`.", ""]  # fmt: skip
+    return "\n".join(lines + table4 + note)
+
+
+def figures(results: dict[str, TrainResult], out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    # 1. actual versus predicted torque per joint, single NN with scaling (the paper's figure)
+    res = results.get("single-scaled") or next(iter(results.values()))
+    data = res.data
+    test = np.sort(res.split.test)
+    window = test[: min(len(test), 4000)]
+    pred = res.predict(window)
+    fig, axes = plt.subplots(len(data.target_names), 1, figsize=(11, 2.0 * len(data.target_names)), sharex=True)
+    for i, (ax, name) in enumerate(zip(np.atleast_1d(axes), data.target_names, strict=True)):
+        ax.plot(data.y[window, i], lw=0.8, label="measured", color="0.6")
+        if data.y_truth is not None:
+            ax.plot(data.y_truth[window, i], lw=0.8, label="truth", color="k")
+        ax.plot(pred[:, i], lw=0.8, label="predicted", color="C3")
+        ax.set_ylabel(f"{name} [N m]")
+    np.atleast_1d(axes)[0].legend(loc="upper right", ncol=3, fontsize=8)
+    np.atleast_1d(axes)[-1].set_xlabel("test sample (in time order)")
+    fig.suptitle("Actual and predicted torques, single NN with scaling")
+    fig.tight_layout()
+    paths.append(_save(fig, out / "actual_vs_predicted.png"))
+
+    # 2. train and test MSE per epoch
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for i, (name, r) in enumerate(results.items()):
+        ep = np.arange(1, len(r.history["train_loss"]) + 1)
+        ax.plot(ep, r.history["train_loss"], "--", color=f"C{i}", lw=1)
+        ax.plot(ep, r.history["test_loss"], "-", color=f"C{i}", lw=1.5, label=name)
+    ax.set_yscale("log")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("MSE (standardised)")
+    ax.set_title("Train (dashed) and test (solid) MSE per epoch")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    paths.append(_save(fig, out / "mse_per_epoch.png"))
+
+    # 3. error versus speed, against the truth
+    if all("by_speed" in r.metrics for r in results.values()):
+        fig, ax = plt.subplots(figsize=(7, 4))
+        labels = [b[0] for b in SPEED_BINS]
+        width = 0.8 / len(results)
+        for i, (name, r) in enumerate(results.items()):
+            vals = [np.nanmean(list(r.metrics["by_speed"][b]["rmse_truth_nm"].values())) for b in labels]
+            ax.bar(np.arange(len(labels)) + i * width, vals, width, label=name, color=f"C{i}")
+        ax.set_xticks(
+            np.arange(len(labels)) + 0.4 - width / 2, [f"{b[0]}\n{b[1]:g}-{b[2]:g} rad/s" for b in SPEED_BINS]
+        )
+        ax.set_ylabel("RMSE vs truth, mean over joints [N m]")
+        ax.set_title("Where the error lives: by speed (max |qd| over joints)")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        paths.append(_save(fig, out / "error_vs_speed.png"))
+    return paths
+
+
+def _save(fig: Any, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
