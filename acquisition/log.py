@@ -70,6 +70,7 @@ def root_attributes(config_json: str, mjcf: str, seed: int) -> dict[str, Any]:
         "sample_period": config["sample_period"],
         "joint_names": json.dumps(list(JOINT_NAMES)),
         "joint_groups": json.dumps(config["joint_groups"]),
+        "drop_inputs": json.dumps(["q1"]),  # the Racer-5's base axis is vertical: no torque depends on q1
         "sweep_id": sweep_id(config_json, mjcf),
         "racer5_version": __version__,
         "mujoco_version": mujoco.__version__,
@@ -97,13 +98,14 @@ def write_log(
         time = columns["time"]
         f.attrs["n_samples"] = n_samples if n_samples is not None else len(time() if callable(time) else time)
         f.attrs["n_episodes"] = len(episodes["index"])
+        joints = json.loads(attrs["joint_names"]) if "joint_names" in attrs else list(JOINT_NAMES)
         for name, data in columns.items():
-            _dataset(f, name, data() if callable(data) else data, compress)
+            _dataset(f, name, data() if callable(data) else data, compress, joints)
         for name, data in episodes.items():
             f.create_dataset(f"episodes/{name}", data=data)
 
 
-def _dataset(f: h5py.File, name: str, data: np.ndarray, compress: bool) -> None:
+def _dataset(f: h5py.File, name: str, data: np.ndarray, compress: bool, joints: Sequence[str]) -> None:
     rows = max(1, min(CHUNK_ROWS, len(data)))
     chunks = (rows, *data.shape[1:])
     opts: dict[str, Any] = {"compression": "lzf", "shuffle": True} if compress and name not in INCOMPRESSIBLE else {}
@@ -112,7 +114,7 @@ def _dataset(f: h5py.File, name: str, data: np.ndarray, compress: bool) -> None:
     if channel is not None:  # self-describing: units, and the column order of per-joint channels
         dataset.attrs["units"] = channel.units
         if channel.per_joint:
-            dataset.attrs["joint_names"] = list(JOINT_NAMES[: data.shape[1]])
+            dataset.attrs["joint_names"] = list(joints)
 
 
 @dataclass
@@ -148,6 +150,25 @@ class Log:
     def joint_groups(self) -> list[list[int]]:
         """0-based joint groups, from the log's own configuration."""
         return [[j - 1 for j in g] for g in json.loads(self.attrs["joint_groups"])]
+
+    @property
+    def joint_names(self) -> list[str]:
+        return list(json.loads(self.attrs["joint_names"])) if "joint_names" in self.attrs else list(JOINT_NAMES)
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def default_drop_inputs(self) -> list[str]:
+        """Inputs a learner leaves out unless told: the log's ``drop_inputs`` (a Racer-5 sweep's
+        ``q1``; none for an imported arm); logs written before the attribute existed are Racer-5s."""
+        return list(json.loads(self.attrs["drop_inputs"])) if "drop_inputs" in self.attrs else ["q1"]
+
+    @property
+    def imported(self) -> bool:
+        """Made by ``racer5 import`` from a user's log: measured channels only, no truth."""
+        return self.attrs.get("protocol") == "imported"
 
 
 def read_log(path: str | Path, channels: Iterable[str] | None = None) -> Log:
@@ -185,10 +206,11 @@ def _read_file(path: Path, channels: Iterable[str] | None) -> Log:
             if name not in f:
                 raise LogError(f"{path}: missing dataset '{name}'")
         n = f["time"].shape[0]
+        n_joints = _n_joints(path, attrs)
         columns: dict[str, np.ndarray] = {}
         for name in dict.fromkeys(["time", *LABELS, *wanted]):
             ds = f[name]
-            expected = (n, len(JOINT_NAMES)) if name in JOINT_CHANNELS or name in FLAGS else (n,)
+            expected = (n, n_joints) if name in JOINT_CHANNELS or name in FLAGS else (n,)
             if ds.shape != expected:
                 raise LogError(f"{path}: dataset '{name}' has shape {ds.shape}, expected {expected}")
             try:
@@ -197,6 +219,23 @@ def _read_file(path: Path, channels: Iterable[str] | None) -> Log:
                 raise LogError(f"{path}: dataset '{name}' is truncated or corrupt") from None
         episodes = {k: f[f"episodes/{k}"][()] for k in f.get("episodes", {})}
     return Log(attrs, columns, episodes, str(path))
+
+
+def _n_joints(path: Path, attrs: dict[str, Any]) -> int:
+    if "joint_names" not in attrs:
+        return len(JOINT_NAMES)
+    try:
+        names = json.loads(attrs["joint_names"])
+        groups = json.loads(attrs["joint_groups"])
+    except (TypeError, ValueError):
+        raise LogError(f"{path}: root attribute 'joint_names' or 'joint_groups' is not valid JSON") from None
+    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+        raise LogError(f"{path}: root attribute 'joint_names' must be a list of names")
+    flat = sorted(j for g in groups for j in g) if isinstance(groups, list) and all(
+        isinstance(g, list) for g in groups) else None  # fmt: skip
+    if flat != list(range(1, len(names) + 1)):
+        raise LogError(f"{path}: joint_groups {groups} must hold each of the {len(names)} joints once")
+    return len(names)
 
 
 def _all_datasets(f: h5py.File) -> list[str]:
@@ -215,26 +254,59 @@ def _attr(v: Any) -> Any:
     return v
 
 
+def episode_runs(episodes: Sequence[np.ndarray]) -> dict[int, tuple[int, int, int]]:
+    """Where each episode's rows lie across shards: episode -> (shard, first row, count).
+
+    The one rule by which the shards of a sweep merge (the runner's merge and a shard directory
+    read as one log): in each shard an episode's rows are contiguous; the merged log holds the
+    episodes in index order. An episode in two shards is an error.
+    """
+    where: dict[int, tuple[int, int, int]] = {}
+    for k, episode in enumerate(episodes):
+        ids, first, counts = np.unique(episode, return_index=True, return_counts=True)
+        for e, start, c in zip(ids, first, counts, strict=True):
+            if int(e) in where:
+                raise LogError(f"episode {int(e)} is in two shards (shard {where[int(e)][0]} and {k})")
+            if not np.all(episode[start : start + c] == e):
+                raise LogError(f"shard {k}: the rows of episode {int(e)} are not contiguous")
+            where[int(e)] = (k, int(start), int(c))
+    return dict(sorted(where.items()))
+
+
+def merge_columns(shards: Sequence[Any], name: str, runs: Mapping[int, tuple[int, int, int]]) -> np.ndarray:
+    """One column of the merged log, from shards (logs, h5py files or dicts) and :func:`episode_runs`."""
+    return np.concatenate([shards[k][name][a : a + c] for k, a, c in runs.values()])
+
+
 def _concat(parts: Sequence[Log], path: str) -> Log:
-    """Shards of one sweep merge by episode; shards of different sweeps are appended."""
+    """Shards of one sweep merge by episode (:func:`episode_runs`); shards of different sweeps are appended."""
     keys = set(parts[0].columns)
     for p in parts[1:]:
         if set(p.columns) != keys:
             raise LogError(f"{p.path}: datasets differ from {parts[0].path}")
         if p.attrs["joint_groups"] != parts[0].attrs["joint_groups"]:
             raise LogError(f"{p.path}: joint groups differ from {parts[0].path}")
-    same_sweep = len({p.attrs.get("sweep_id") for p in parts}) == 1
-    offset = 0
-    columns: dict[str, list[np.ndarray]] = {k: [] for k in keys}
-    for p in parts:
-        episode = p.columns["episode"] + (0 if same_sweep else offset)
-        offset = int(episode.max()) + 1 if len(episode) else offset
-        for k in keys:
-            columns[k].append(episode if k == "episode" else p.columns[k])
-    merged = {k: np.concatenate(v) for k, v in columns.items()}
-    if same_sweep:
-        order = np.argsort(merged["episode"], kind="stable")
-        merged = {k: v[order] for k, v in merged.items()}
     attrs = dict(parts[0].attrs)
-    attrs["n_samples"] = len(merged["time"])
-    return Log(attrs, merged, {}, path)
+    if len({p.attrs.get("sweep_id") for p in parts}) == 1:
+        try:
+            runs = episode_runs([p.columns["episode"] for p in parts])
+        except LogError as exc:
+            raise LogError(f"{path}: {exc}") from None
+        columns = {k: merge_columns([p.columns for p in parts], k, runs) for k in keys}
+        tables = [p.episodes for p in parts if p.episodes]
+        episodes: dict[str, np.ndarray] = {}
+        if tables and all(set(t) == set(tables[0]) for t in tables) and "index" in tables[0]:
+            order = np.argsort(np.concatenate([t["index"] for t in tables]), kind="stable")
+            episodes = {k: np.concatenate([t[k] for t in tables])[order] for k in tables[0] if k != "start_row"}
+    else:
+        offset = 0
+        pieces: dict[str, list[np.ndarray]] = {k: [] for k in keys}
+        for p in parts:
+            episode = p.columns["episode"] + offset
+            offset = int(episode.max()) + 1 if len(episode) else offset
+            for k in keys:
+                pieces[k].append(episode if k == "episode" else p.columns[k])
+        columns = {k: np.concatenate(v) for k, v in pieces.items()}
+        episodes = {}
+    attrs["n_samples"] = len(columns["time"])
+    return Log(attrs, columns, episodes, path)

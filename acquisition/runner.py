@@ -24,7 +24,16 @@ import numpy as np
 from tqdm import tqdm
 
 from racer5.acquisition.config import SweepConfig
-from racer5.acquisition.log import FLAGS, JOINT_CHANNELS, LABELS, root_attributes, sweep_id, write_log
+from racer5.acquisition.log import (
+    FLAGS,
+    JOINT_CHANNELS,
+    LABELS,
+    episode_runs,
+    merge_columns,
+    root_attributes,
+    sweep_id,
+    write_log,
+)
 from racer5.acquisition.protocol import (
     Episode,
     SweepPlan,
@@ -246,20 +255,12 @@ def merge_shards(
     files = {i: h5py.File(parts / _shard_name(i), "r") for i in range(n_batches) if i not in in_memory}
     shards: list[Any] = [in_memory[i] if i in in_memory else files[i] for i in range(n_batches)]
     try:
-        where: dict[int, tuple[Any, int, int]] = {}
-        for f in shards:
-            # within a shard, each episode's rows are contiguous, episodes in the order simulated
-            episode = f["episode"][()]
-            ids, first, counts = np.unique(episode, return_index=True, return_counts=True)
-            for e, start, c in zip(ids, first, counts, strict=True):
-                where[int(e)] = (f, int(start), int(c))
-        if sorted(where) != list(range(len(plan.episodes))):
+        runs = episode_runs([f["episode"][()] for f in shards])
+        if list(runs) != list(range(len(plan.episodes))):
             raise SweepError(f"{parts}: shards do not cover every episode")
 
         def column(name: str) -> Callable[[], np.ndarray]:  # assembled only when written: one at a time
-            return lambda: np.concatenate(
-                [where[e][0][name][where[e][1] : where[e][1] + where[e][2]] for e in range(len(plan.episodes))]
-            )
+            return lambda: merge_columns(shards, name, runs)
 
         columns = {name: column(name) for name in ["time", *LABELS, *JOINT_CHANNELS, *FLAGS]}
         table = _episode_table(plan.episodes)

@@ -13,7 +13,7 @@ Evaluated on the *measured* states of the test split, like the networks:
 * ``identified``: least-squares identification on the training rows (base inertial parameters,
   per-joint Coulomb, viscous and offset; :mod:`racer5.learn.physics`).
 
-Joint 1's angle is set to 0: the base axis is vertical, so no torque depends on it.
+An imported log has no oracle (its torque law is unknown) and physics models only with ``--mjcf``.
 """
 
 from __future__ import annotations
@@ -23,7 +23,15 @@ from typing import Any
 import numpy as np
 
 from racer5.learn.data import Dataset
-from racer5.learn.physics import NominalModel, TorqueModel, identify_rows, nominal_from_log, oracle_from_log, torque_on
+from racer5.learn.physics import (
+    NominalModel,
+    TorqueModel,
+    has_oracle,
+    identify_rows,
+    nominal_from_log,
+    oracle_from_log,
+    torque_on,
+)
 from racer5.learn.train import dataset_metrics
 
 
@@ -32,11 +40,13 @@ def physics_baselines(
 ) -> dict[str, dict[str, Any]]:
     """Metrics of each physics model on the test rows (same units as the networks)."""
     if "mjcf" not in data.attrs:
-        return {}
-    models: dict[str, TorqueModel] = {
-        "rigid-body-true": NominalModel(data.attrs["mjcf"], 1.0, 1.0),
-        "rigid-body-nominal": nominal_from_log(data.attrs),
-        "oracle": oracle_from_log(data.attrs),
-        "identified": identify_rows(data, train_rows),
-    }
+        return {}  # an imported log without --mjcf: no physics model (the report says so)
+    models: dict[str, TorqueModel] = {"rigid-body-true": NominalModel(data.attrs["mjcf"], 1.0, 1.0)}
+    if data.imported:  # the user's MJCF: what it says, and fitted to the data; the truth is unknown
+        models = {"rigid-body-mjcf": models["rigid-body-true"]}
+    else:
+        models["rigid-body-nominal"] = nominal_from_log(data.attrs)
+    if has_oracle(data):
+        models["oracle"] = oracle_from_log(data.attrs)
+    models["identified"] = identify_rows(data, train_rows)
     return {name: dataset_metrics(torque_on(m, data, test), data, test, eval_scale) for name, m in models.items()}

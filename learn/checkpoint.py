@@ -89,6 +89,8 @@ class TorquePredictor:
         self._columns = [(CHANNELS.index(c), j) for c, j in map(parse_feature, self.input_names)]
         self.prior = prior_from_dict(payload["prior"]) if payload.get("prior") else None
         self._targets = joints_of(self.target_names)
+        features = payload.get("train_config", {}).get("features", {})
+        self.n_joints: int = int(features.get("n_joints") or 6)  # 0.2 checkpoints are all Racer-5s
         # for the one-sample path: folded scaling, float32 weights, no autograd
         self._x_mean32 = torch.tensor(self.x_mean, dtype=torch.float32)
         self._x_scale32 = torch.tensor(self.x_scale, dtype=torch.float32)
@@ -124,10 +126,11 @@ class TorquePredictor:
         return Scalers(make(self.x_mean, self.x_scale), make(self.y_mean, self.y_scale))
 
     def features(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
-        """The model's input matrix from (N, 6) joint arrays."""
+        """The model's input matrix from (N, J) joint arrays (J: the joints it was trained on)."""
         state = [np.atleast_2d(np.asarray(a, dtype=np.float64)) for a in (q, qd, qdd)]
-        if any(a.shape[1] != 6 for a in state) or len({len(a) for a in state}) != 1:
-            raise LearnError(f"q, qd, qdd must be (N, 6) arrays of one length, got {[a.shape for a in state]}")
+        if any(a.shape[1] != self.n_joints for a in state) or len({len(a) for a in state}) != 1:
+            shapes = [a.shape for a in state]
+            raise LearnError(f"q, qd, qdd must be (N, {self.n_joints}) arrays of one length, got {shapes}")
         return np.stack([state[c][:, j] for c, j in self._columns], axis=1)
 
     def predict(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
@@ -144,7 +147,7 @@ class TorquePredictor:
         return self.prior.predict(np.atleast_2d(q), np.atleast_2d(qd), np.atleast_2d(qdd))[:, self._targets]
 
     def predict_one(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
-        """One sample, (6,) each -> (T,): the controller-rate path, no batching overhead."""
+        """One sample, (J,) each -> (T,): the controller-rate path, no batching overhead."""
         x = torch.tensor([(q, qd, qdd)[c][j] for c, j in self._columns], dtype=torch.float32)
         with torch.inference_mode():
             y = self.model(((x - self._x_mean32) / self._x_scale32).unsqueeze(0))[0].numpy()

@@ -15,7 +15,7 @@ import json
 import math
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -25,41 +25,71 @@ from racer5.learn.errors import LearnError
 ARCHITECTURES = ("single", "multiple", "cascade")  # the paper's three (racer5.models builds them)
 OPTIMIZER_NAMES = ("adam", "sgd", "rmsprop")
 PRIORS = ("none", "nominal", "identified")
-SPLITS = ("sample", "episode", "speed", "configuration")
+SPLITS = ("sample", "episode", "speed", "configuration", "chronological", "given")
 ACTIVATIONS = ("leaky_relu", "relu", "tanh", "gelu")
 
 CHANNELS = ("q", "qd", "qdd")
 SOURCES = ("measured", "truth")
 
 
+RACER5_DROP_INPUTS = ("q1",)  # the Racer-5's base axis is vertical: no torque depends on q1
+RACER5_JOINTS = 6
+
+
 @dataclass(frozen=True)
 class FeatureSpec:
-    """Which variables feed the networks and which torques they predict."""
+    """Which variables feed the networks and which torques they predict.
 
-    drop_inputs: tuple[str, ...] = ("q1",)
+    ``n_joints`` and ``drop_inputs`` left ``None`` come from the log (:meth:`resolve`): its joint
+    count, and its own default inputs to drop (``q1`` on a Racer-5 sweep, whose base axis is
+    vertical; nothing on an imported arm). Unresolved, the names are the Racer-5's.
+    """
+
+    drop_inputs: tuple[str, ...] | None = None
     drop_joints: tuple[int, ...] = ()  # 1-based; removes the joint's inputs and its target
     inputs: str = "measured"  # or "truth": noise-free state
     targets: str = "measured"  # or "truth": noise-free motor torque
+    n_joints: int | None = None  # None: the log's
 
     def __post_init__(self) -> None:
         for name, v in (("inputs", self.inputs), ("targets", self.targets)):
             if v not in SOURCES:
                 raise LearnError(f"{name}: {v!r} is not one of {', '.join(SOURCES)}")
-        if any(j not in range(1, 7) for j in self.drop_joints):
-            raise LearnError(f"drop_joints: {list(self.drop_joints)} must be joint numbers 1..6")
-        unknown = [f for f in self.drop_inputs if f not in all_inputs()]
-        if unknown:
-            raise LearnError(f"drop_inputs: unknown input {unknown[0]!r}; inputs are q1, qd1, qdd1, ... qdd6")
+        if self.n_joints is not None and not 1 <= self.n_joints <= 64:
+            raise LearnError(f"n_joints: {self.n_joints} must be in 1..64")
+        if any(j < 1 for j in self.drop_joints):
+            raise LearnError(f"drop_joints: {list(self.drop_joints)} must be joint numbers 1..{self.joints}")
+        for f in self.drop_inputs or ():
+            _channel, joint = parse_feature(f)
+            if f.startswith("tau") or joint >= (self.n_joints or 64):
+                raise LearnError(f"drop_inputs: unknown input {f!r}; inputs are q1, qd1, qdd1, ... qdd{self.joints}")
+        if self.n_joints is not None:
+            if any(j > self.n_joints for j in self.drop_joints):
+                raise LearnError(f"drop_joints: {list(self.drop_joints)} must be joint numbers 1..{self.n_joints}")
+            if not self.target_names():
+                raise LearnError(f"drop_joints: {list(self.drop_joints)} leaves no torque to predict")
+
+    @property
+    def joints(self) -> int:
+        return self.n_joints if self.n_joints is not None else RACER5_JOINTS
+
+    def resolve(self, n_joints: int, default_drop_inputs: Sequence[str] = ()) -> FeatureSpec:
+        """The spec for a log with ``n_joints`` joints whose default inputs to drop are given."""
+        if self.n_joints is not None and self.n_joints != n_joints:
+            raise LearnError(f"n_joints: the features are for {self.n_joints} joints, the log has {n_joints}")
+        drop = self.drop_inputs if self.drop_inputs is not None else tuple(default_drop_inputs)
+        return replace(self, n_joints=n_joints, drop_inputs=tuple(drop))
 
     def input_names(self) -> list[str]:
-        return [f for f in all_inputs() if f not in self.drop_inputs and _joint_of(f) not in self.drop_joints]
+        drop = self.drop_inputs if self.drop_inputs is not None else RACER5_DROP_INPUTS
+        return [f for f in all_inputs(self.joints) if f not in drop and _joint_of(f) not in self.drop_joints]
 
     def target_names(self) -> list[str]:
-        return [f"tau{j}" for j in range(1, 7) if j not in self.drop_joints]
+        return [f"tau{j}" for j in range(1, self.joints + 1) if j not in self.drop_joints]
 
 
-def all_inputs() -> list[str]:
-    return [f"{c}{j}" for j in range(1, 7) for c in CHANNELS]
+def all_inputs(n_joints: int = RACER5_JOINTS) -> list[str]:
+    return [f"{c}{j}" for j in range(1, n_joints + 1) for c in CHANNELS]
 
 
 _FEATURE = re.compile(r"^(q|qd|qdd|tau)([1-9][0-9]*)$")
@@ -99,7 +129,7 @@ class TrainConfig:
     epochs: int = 10
     batch_size: int = 256
     scaling: bool = True
-    split: str = "sample"
+    split: str | None = None  # None: sample (the paper's) on a sweep, episode (by trajectory) on an imported log
     test_fraction: float = 0.3
     val_fraction: float = 0.1
     patience: int = 0  # early stopping on the validation loss; 0 = off (the paper's fixed 10 epochs)
@@ -116,7 +146,7 @@ class TrainConfig:
             raise LearnError(f"optimizer: {self.optimizer!r} is not one of {', '.join(OPTIMIZER_NAMES)}")
         if self.activation not in ACTIVATIONS:
             raise LearnError(f"activation: {self.activation!r} is not one of {', '.join(ACTIVATIONS)}")
-        if self.split not in SPLITS:
+        if self.split is not None and self.split not in SPLITS:
             raise LearnError(f"split: {self.split!r} is not one of {', '.join(SPLITS)}")
         if not 0 <= self.test_fraction < 1 or not 0 <= self.val_fraction < 1:
             raise LearnError(

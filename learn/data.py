@@ -1,16 +1,18 @@
 """From logs to arrays: feature selection, splits, standardisation.
 
-Inputs are named ``q{j}``, ``qd{j}``, ``qdd{j}`` for joints j = 1..6, targets ``tau{j}``.
-The paper's default drops ``q1``: the base joint's angle cannot change any torque (its axis
-is vertical), which leaves 17 inputs. ``drop_joints=(6,)`` also removes joint 6's inputs
-and its torque target (the paper's extra experiment).
+:func:`load_dataset` is the one path from logs to arrays (training, prediction, the physics
+baselines and the generalisation tests all read through it). Inputs are named ``q{j}``,
+``qd{j}``, ``qdd{j}`` for joints j = 1..J (J from the log), targets ``tau{j}``. On a Racer-5
+sweep the default drops ``q1``: the base joint's angle cannot change any torque (its axis is
+vertical), which leaves 17 inputs; an imported arm keeps every input unless told
+(:class:`FeatureSpec`). ``drop_joints=(6,)`` also removes joint 6's inputs and its torque
+target (the paper's extra experiment).
 """
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -19,6 +21,7 @@ from sklearn.preprocessing import StandardScaler
 from racer5.acquisition.log import Log, LogError, read_log
 from racer5.learn.config import (
     CHANNELS,
+    RACER5_DROP_INPUTS,
     SOURCES,
     SPLITS,
     FeatureSpec,
@@ -28,6 +31,7 @@ from racer5.learn.config import (
     parse_feature,
 )
 from racer5.learn.errors import LearnError
+from racer5.learn.metrics import PARTS
 
 __all__ = [
     "CHANNELS",
@@ -48,7 +52,8 @@ __all__ = [
 
 
 def routing(spec: FeatureSpec, joint_groups: Sequence[Sequence[int]]) -> tuple[list[list[int]], list[list[int]]]:
-    """Column indices of each group's inputs and targets (0-based joint groups).
+    """Column indices of each group's inputs and targets (0-based joint groups; ``spec`` resolved
+    for the data, as :attr:`Dataset.spec` is).
 
     Groups left without a target (all their joints dropped) are removed.
     """
@@ -70,7 +75,7 @@ class Dataset:
     y: np.ndarray  # (N, T) targets, N m
     y_truth: np.ndarray | None  # (N, T) noise-free motor torque, when the log has it
     y_delivered: np.ndarray | None  # (N, T) what the drive delivered (truth minus the deadzone part)
-    state: np.ndarray  # (N, 3, 6) q, qd, qdd of every joint, from the inputs' source (for physics models)
+    state: np.ndarray  # (N, 3, J) q, qd, qdd of every joint, from the inputs' source (for physics models)
     episode: np.ndarray  # (N,) unique across the logs given
     speed: np.ndarray  # (N,) max |qd| over joints, rad/s (of the truth where known)
     moving_joint: np.ndarray  # (N,)
@@ -80,7 +85,19 @@ class Dataset:
     sources: list[str]
     attrs: dict[str, Any]  # the first log's root attributes (mjcf, config): what physics models need
     speed_level: np.ndarray | None = None  # (N,) where the log has it
-    start_q: np.ndarray | None = None  # (N, 6) the start configuration of each row's episode
+    start_q: np.ndarray | None = None  # (N, J) the start configuration of each row's episode
+    joint_names: list[str] = field(default_factory=list)  # the logs' names of joints 1..J
+    spec: FeatureSpec = field(default_factory=FeatureSpec)  # the features, resolved for these logs
+    truth_parts: dict[str, np.ndarray] | None = None  # part -> (N, T) truth/tau_PART, where asked and known
+    split_column: np.ndarray | None = None  # (N,) a given train/test assignment (0 train, 1 test), if any
+    imported: bool = False  # from a user's log (no truth, no sweep protocol)
+    time: np.ndarray | None = None  # (N,) s, each log's own clock
+
+    def __post_init__(self) -> None:
+        if self.spec.n_joints is None:  # a Dataset built by hand: the names it was given are the Racer-5's
+            self.spec = self.spec.resolve(self.state.shape[2], RACER5_DROP_INPUTS)
+        if not self.joint_names:
+            self.joint_names = [f"joint_{j}" for j in range(1, self.state.shape[2] + 1)]
 
     @property
     def target_joints(self) -> list[int]:
@@ -91,33 +108,40 @@ class Dataset:
         return len(self.x)
 
 
-def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None) -> Dataset:
-    """Read one or more logs (files or shard directories) into arrays."""
+def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, parts: bool = False) -> Dataset:
+    """Read one or more logs (files or shard directories) into arrays.
+
+    ``spec`` is resolved for the logs (their joint count and default inputs); ``parts`` also
+    reads the truth's decomposition (``truth/tau_PART``) where every log has it.
+    """
     spec = spec or FeatureSpec()
     paths = [paths] if isinstance(paths, str) else list(paths)
     if not paths:
         raise LearnError("data: give at least one log")
     logs = read_logs(paths)
-    groups = logs[0].joint_groups
-    names = json.loads(logs[0].attrs["joint_names"])
+    first = logs[0]
     for log in logs[1:]:
-        if json.loads(log.attrs["joint_names"]) != names:
-            raise LearnError(f"{log.path}: joints {log.attrs['joint_names']} differ from {logs[0].path}")
-        if log.joint_groups != groups:
-            raise LearnError(f"{log.path}: joint groups differ from {logs[0].path}")
-    parts = [_arrays(log, spec) for log in logs]
+        if log.joint_names != first.joint_names:
+            raise LearnError(f"{log.path}: joints {log.joint_names} differ from {first.path}'s {first.joint_names}")
+        if log.joint_groups != first.joint_groups:
+            raise LearnError(f"{log.path}: joint groups differ from {first.path}")
+    spec = spec.resolve(first.n_joints, first.default_drop_inputs)
+    arrays = [_arrays(log, spec, parts) for log in logs]
     offset = 0
     episodes = []
-    for part in parts:
+    for part in arrays:
         episodes.append(part["episode"] + offset)
         offset = int(episodes[-1].max()) + 1 if len(episodes[-1]) else offset
 
     def cat(k: str) -> np.ndarray:
-        return np.concatenate([p[k] for p in parts])
+        return np.concatenate([p[k] for p in arrays])
 
     def optional(k: str) -> np.ndarray | None:  # only where every log has it
-        return cat(k) if all(p[k] is not None for p in parts) else None
+        return cat(k) if all(p[k] is not None for p in arrays) else None
 
+    truth_parts = None
+    if parts and all(p["truth_parts"] is not None for p in arrays):
+        truth_parts = {k: np.concatenate([p["truth_parts"][k] for p in arrays]) for k in PARTS}
     return Dataset(
         x=cat("x"),
         y=cat("y"),
@@ -129,11 +153,17 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None) ->
         moving_joint=cat("moving_joint"),
         input_names=spec.input_names(),
         target_names=spec.target_names(),
-        joint_groups=groups,
+        joint_groups=first.joint_groups,
         sources=[str(p) for p in paths],
-        attrs=logs[0].attrs,
+        attrs=first.attrs,
         speed_level=optional("speed_level"),
         start_q=optional("start_q"),
+        joint_names=first.joint_names,
+        spec=spec,
+        truth_parts=truth_parts,
+        split_column=optional("split"),
+        imported=all(log.imported for log in logs),
+        time=cat("time"),
     )
 
 
@@ -145,7 +175,7 @@ def read_logs(paths: Sequence[str], channels: Sequence[str] | None = None) -> li
         raise LearnError(str(exc)) from None
 
 
-def _arrays(log: Log, spec: FeatureSpec) -> dict[str, Any]:
+def _arrays(log: Log, spec: FeatureSpec, parts: bool) -> dict[str, Any]:
     prefix = {"measured": "", "truth": "truth/"}
     cols = []
     for name in spec.input_names():
@@ -159,12 +189,13 @@ def _arrays(log: Log, spec: FeatureSpec) -> dict[str, Any]:
     if y_truth is not None and "truth/tau_deadzone" in log:
         y_delivered = y_truth - log["truth/tau_deadzone"][:, targets]
     qd = log["truth/qd"] if "truth/qd" in log else log["qd"]
-    state = np.stack([_column(log, prefix[spec.inputs] + c, list(range(6))) for c in CHANNELS], axis=1)
+    state = np.stack([_column(log, prefix[spec.inputs] + c, list(range(log.n_joints))) for c in CHANNELS], axis=1)
     for name, a in (("inputs", x), ("targets", y)):
         bad = ~np.isfinite(a)
         if bad.any():
             raise LearnError(f"{log.path}: {int(bad.sum())} NaN or inf values in the {name}")
     episode = log["episode"].astype(np.int64)
+    known = parts and all(f"truth/tau_{p}" in log for p in PARTS)
     return {
         "x": x,
         "y": y,
@@ -176,6 +207,9 @@ def _arrays(log: Log, spec: FeatureSpec) -> dict[str, Any]:
         "moving_joint": log["moving_joint"].astype(np.int64),
         "speed_level": log["speed_level"].astype(np.int64) if "speed_level" in log else None,
         "start_q": _start_q(log, episode),
+        "truth_parts": {p: log[f"truth/tau_{p}"][:, targets] for p in PARTS} if known else None,
+        "split": log["split"].astype(np.int8) if "split" in log else None,
+        "time": log["time"],
     }
 
 
@@ -190,7 +224,7 @@ def _start_q(log: Log, episode: np.ndarray) -> np.ndarray | None:
     rows = order[pos]
     if not np.array_equal(index[rows], episode):
         return None
-    return np.asarray(table["start_q"], dtype=np.float64).reshape(-1, 6)[rows]
+    return np.asarray(table["start_q"], dtype=np.float64).reshape(len(index), -1)[rows]
 
 
 def _column(log: Log, channel: str, joint: int | list[int]) -> np.ndarray:
@@ -215,7 +249,11 @@ def split(
     * ``episode``: whole episodes held out;
     * ``speed``: the highest speed level held out (unseen speeds);
     * ``configuration``: the episodes starting at ``test_fraction`` of the shoulder/elbow
-      configurations held out (unseen configurations).
+      configurations held out (unseen configurations);
+    * ``chronological``: the last ``test_fraction`` of the rows in time (log order) held out, the
+      validation rows just before them (a model is used after the data it was fitted on);
+    * ``given``: the logs' own assignment (``racer5 import --split-column`` or ``--test-files``):
+      every row marked test held out, validation from the training episodes.
 
     ``val_fraction`` of the training part is held out for validation (tuning, early stopping).
     """
@@ -241,6 +279,18 @@ def split(
         val_ep, train_ep = rest_ep[:n_val], rest_ep[n_val:]
         member = lambda eps: np.flatnonzero(np.isin(data.episode, eps))  # noqa: E731
         return Split(member(train_ep), member(val_ep), member(test_ep))
+    if how == "chronological":
+        n_test = round(test_fraction * len(data))
+        n_val = round(val_fraction * (len(data) - n_test))
+        if n_test < 1 or len(data) - n_test - n_val < 1:
+            raise LearnError(f"split: chronological leaves no test or no training rows of {len(data)}")
+        rows = np.arange(len(data))
+        cut, val_cut = len(data) - n_test, len(data) - n_test - n_val
+        return Split(rows[:val_cut], rows[val_cut:cut], rows[cut:])
+    if how == "given":
+        if data.split_column is None:
+            raise LearnError("split: given needs logs with a train/test assignment (racer5 import --split-column)")
+        return _held_out(data, np.flatnonzero(data.split_column == 1), val_fraction, rng)
     if how == "speed":
         return _held_out(data, _top_speed_rows(data), val_fraction, rng)
     if how == "configuration":

@@ -22,7 +22,7 @@ from racer5.learn.baselines import physics_baselines
 from racer5.learn.checkpoint import save_checkpoint
 from racer5.learn.data import FeatureSpec, load_dataset, read_logs
 from racer5.learn.generalisation import HELD_OUT, HYBRID, NETWORKS, rows_for_table, run_generalisation
-from racer5.learn.physics import friction_report
+from racer5.learn.physics import friction_report, has_oracle
 from racer5.learn.rendering import (
     figures,
     friction_markdown,
@@ -32,7 +32,7 @@ from racer5.learn.rendering import (
     tuning_markdown,
     write_csv,
 )
-from racer5.learn.train import TrainConfig, TrainResult, train
+from racer5.learn.train import TrainConfig, TrainResult, for_data, train
 
 
 @dataclass(frozen=True)
@@ -41,22 +41,33 @@ class Experiment:
     config: TrainConfig
 
 
-def experiments(base: TrainConfig) -> list[Experiment]:
+def experiments(base: TrainConfig, n_joints: int = 6, physics: bool = True) -> list[Experiment]:
+    """The experiments on a log with ``n_joints`` joints (``base`` resolved for it, split included).
+
+    The paper's extra experiment drops the last joint (joint 6 on the Racer-5); the hybrid needs
+    a kinematic model (``physics``), which an imported log has only with ``--mjcf``.
+    """
     out = []
     for arch in ("single", "multiple", "cascade"):
         for scaling in (False, True):
             label = f"{arch}-{'scaled' if scaling else 'raw'}"
             out.append(Experiment(label, replace(base, arch=arch, scaling=scaling, hidden=None)))
-    no6 = replace(base.features, drop_joints=(*base.features.drop_joints, 6))
-    out.append(
-        Experiment("single-scaled-no-joint6", replace(base, arch="single", scaling=True, hidden=None, features=no6))
-    )
-    # Not in the paper: a hybrid, the cascade on the residual of the identified physics model.
-    out.append(
-        Experiment(
-            "cascade-scaled-identified", replace(base, arch="cascade", scaling=True, hidden=None, prior="identified")
+    last = n_joints
+    if n_joints > 1 and last not in base.features.drop_joints:
+        dropped = replace(base.features, drop_joints=(*base.features.drop_joints, last))
+        out.append(
+            Experiment(
+                f"single-scaled-no-joint{last}",
+                replace(base, arch="single", scaling=True, hidden=None, features=dropped),
+            )
         )
-    )
+    if physics:  # Not in the paper: a hybrid, the cascade on the residual of the identified physics model.
+        out.append(
+            Experiment(
+                "cascade-scaled-identified",
+                replace(base, arch="cascade", scaling=True, hidden=None, prior="identified"),
+            )
+        )
     # Not in the paper: whole episodes held out, so no test sample has a neighbour in training.
     other = "episode" if base.split == "sample" else "sample"
     out.append(
@@ -91,10 +102,13 @@ def run_compare(
     (out / "models").mkdir(parents=True, exist_ok=True)
     rows: list[dict[str, Any]] = []
     results: dict[str, TrainResult] = {}
-    datasets: dict[FeatureSpec, Any] = {}
-    for exp in experiments(base):
+    parts = bool(test_data or held_out)  # the generalisation tables score each physics part
+    first = load_dataset(data_paths, base.features, parts=parts)
+    base = for_data(base, first)
+    datasets: dict[FeatureSpec, Any] = {base.features: first}
+    for exp in experiments(base, first.spec.joints, "mjcf" in first.attrs):
         if exp.config.features not in datasets:
-            datasets[exp.config.features] = load_dataset(data_paths, exp.config.features)
+            datasets[exp.config.features] = load_dataset(data_paths, exp.config.features, parts=parts)
         data = datasets[exp.config.features]
         res = train(data, exp.config)
         save_checkpoint(res, out / "models" / exp.name)
@@ -148,7 +162,7 @@ def _generalisation(
     (out / "results_generalisation.json").write_text(json.dumps(table, indent=2))
     generalisation_figure(table, targets, out / "generalisation.png")
     text = "\n" + generalisation_markdown(table, targets) + "\n![Generalisation](generalisation.png)\n"
-    if "config" in data.attrs:
+    if identified is not None and has_oracle(data):
         report = friction_report(identified, json.loads(data.attrs["config"]).get("effects", {}))
         (out / "identified_friction.json").write_text(json.dumps(report, indent=2))
         text += "\n" + friction_markdown(report)
@@ -157,7 +171,7 @@ def _generalisation(
 
 def _row(exp: Experiment, res: TrainResult) -> dict[str, Any]:
     m = res.metrics
-    row = _metrics_row(exp.name, exp.config.arch, exp.config.scaling, exp.config.split, res, m)
+    row = _metrics_row(exp.name, exp.config.arch, exp.config.scaling, str(res.config.split), res, m)
     row["inputs"], row["parameters"] = len(res.data.input_names), m["n_parameters"]
     row["average_test_mse"], row["train_seconds"] = m["average_test_mse"], m["train_seconds"]
     return row
@@ -165,7 +179,7 @@ def _row(exp: Experiment, res: TrainResult) -> dict[str, Any]:
 
 def _baseline_row(name: str, m: dict[str, Any], like: TrainResult) -> dict[str, Any]:
     """A physics baseline, in the row format of the experiments it is compared with."""
-    return _metrics_row(name, "physics", False, like.config.split, like, m)
+    return _metrics_row(name, "physics", False, str(like.config.split), like, m)
 
 
 def _metrics_row(
@@ -176,7 +190,7 @@ def _metrics_row(
         "arch": arch,
         "scaling": scaling,
         "split": split,
-        "inputs": 18,
+        "inputs": 3 * like.data.spec.joints,  # a physics model reads every joint's q, qd, qdd
         "outputs": len(like.data.target_names),
         "parameters": 0,
         "average_test_mse": math.nan,

@@ -32,12 +32,13 @@ from typing import Any
 
 import numpy as np
 
-from racer5.learn.data import Dataset, load_dataset, read_logs, split
+from racer5.learn.data import Dataset, load_dataset, split
 from racer5.learn.errors import LearnError
 from racer5.learn.metrics import PARTS, component_nmse, nmse, training_variance
 from racer5.learn.physics import (
     IdentifiedModel,
     TorqueModel,
+    has_oracle,
     identify_rows,
     nominal_from_log,
     oracle_from_log,
@@ -50,10 +51,12 @@ HYBRID = "cascade+identified"
 HELD_OUT = {"unseen speeds": "speed", "unseen configurations": "configuration"}
 
 
-def network_configs(base: TrainConfig) -> dict[str, TrainConfig]:
-    """The learned methods of the generalisation table (scaled, the paper's hidden sizes)."""
+def network_configs(base: TrainConfig, physics: bool = True) -> dict[str, TrainConfig]:
+    """The learned methods of the generalisation table (scaled, the paper's hidden sizes); the
+    hybrid only where the log has a kinematic model."""
     configs = {m: replace(base, arch=a, scaling=True, hidden=None, prior="none") for m, a in NETWORKS.items()}
-    configs[HYBRID] = replace(base, arch="cascade", scaling=True, hidden=None, prior="identified")
+    if physics:
+        configs[HYBRID] = replace(base, arch="cascade", scaling=True, hidden=None, prior="identified")
     return configs
 
 
@@ -66,17 +69,6 @@ class Scored:
     metrics: dict[str, Any]
     n: int
     components: dict[str, float] | None = None  # part -> nMSE against truth/tau_PART (physics models)
-
-
-def true_parts(data: Dataset, rows: np.ndarray) -> dict[str, np.ndarray] | None:
-    """The logs' exact decomposition (truth/tau_PART) on ``rows``, target columns; None without truth."""
-    try:
-        logs = read_logs(data.sources, channels=[f"truth/tau_{p}" for p in PARTS])
-    except LearnError:
-        return None
-    if not all(f"truth/tau_{p}" in log for log in logs for p in PARTS):
-        return None
-    return {p: np.concatenate([log[f"truth/tau_{p}"] for log in logs])[rows][:, data.target_joints] for p in PARTS}
 
 
 def predict_result(result: TrainResult, data: Dataset) -> np.ndarray:
@@ -100,8 +92,8 @@ def score_all(
     for method, result in learned.items():
         pred = result.predict(rows) if same_data else predict_result(result, data)[rows]
         out.append(Scored(test, method, nmse(pred, data, rows, variance), len(rows)))
-    models = {"oracle": oracle_from_log(data.attrs), **physics} if "mjcf" in data.attrs else dict(physics)
-    truth = true_parts(data, rows)
+    models = {"oracle": oracle_from_log(data.attrs), **physics} if has_oracle(data) else dict(physics)
+    truth = None if data.truth_parts is None else {k: v[rows] for k, v in data.truth_parts.items()}
     for method, model in models.items():
         parts = component_nmse(model, data, rows, truth, variance) if truth is not None else None
         out.append(Scored(test, method, nmse(torque_on(model, data, rows), data, rows, variance), len(rows), parts))
@@ -115,18 +107,21 @@ def run_generalisation(
     base: TrainConfig,
     log: Callable[[str], None] = print,
     held_out: Sequence[str] = tuple(HELD_OUT),
-) -> tuple[list[Scored], IdentifiedModel]:
+) -> tuple[list[Scored], IdentifiedModel | None]:
     """Score every method on every test. ``base_results`` are the learned methods trained on
     ``base``'s split of ``train_data`` (compare's own runs); returns the scores and the model
-    identified on that split's training rows."""
+    identified on that split's training rows (None without a kinematic model: no physics methods)."""
     reference = next(iter(base_results.values()))
     rows_train = reference.split.train
     variance = training_variance(train_data, rows_train)
-    identified = identify_rows(train_data, rows_train)
-    physics: dict[str, TorqueModel] = {"nominal": nominal_from_log(train_data.attrs), "identified": identified}
+    has_model = "mjcf" in train_data.attrs
+    identified = identify_rows(train_data, rows_train) if has_model else None
+    physics: dict[str, TorqueModel] = {}
+    if identified is not None:
+        physics = {"nominal": nominal_from_log(train_data.attrs), "identified": identified}
     scores: list[Scored] = []
     for name, paths in test_logs.items():
-        other = load_dataset(list(paths), base.features)
+        other = load_dataset(list(paths), base.features, parts=True)
         if other.target_names != train_data.target_names or other.input_names != train_data.input_names:
             raise LearnError(f"test data {name}: its joints differ from the training data's")
         scores += score_all(name, other, np.arange(len(other)), base_results, physics, variance, False)
@@ -137,22 +132,24 @@ def run_generalisation(
         except LearnError as exc:
             log(f"{name}: skipped ({exc})")
             continue
-        learned = {
-            m: train(train_data, replace(c, split=HELD_OUT[name]), parts) for m, c in network_configs(base).items()
-        }
-        split_physics = {"nominal": physics["nominal"], "identified": identify_rows(train_data, parts.train)}
+        configs = network_configs(base, has_model)
+        learned = {m: train(train_data, replace(c, split=HELD_OUT[name]), parts) for m, c in configs.items()}
+        split_physics = dict(physics)
+        if identified is not None:
+            split_physics["identified"] = identify_rows(train_data, parts.train)
         scores += score_all(name, train_data, parts.test, learned, split_physics, variance, True)
         log(_summary(name, scores))
     return scores, identified
 
 
 def _summary(test: str, scores: list[Scored]) -> str:
-    mine = [s for s in scores if s.test == test and "nmse_truth" in s.metrics]
+    mine = [s for s in scores if s.test == test]
+    key, against = ("nmse_truth", "truth") if all("nmse_truth" in s.metrics for s in mine) else ("nmse", "measured")
     if not mine:
-        return f"{test}: scored (no truth in the test data)"
-    best = min(mine, key=lambda s: float(np.mean(list(s.metrics["nmse_truth"].values()))))
-    mean = float(np.mean(list(best.metrics["nmse_truth"].values())))
-    return f"{test:24s} best {best.method} (mean nMSE vs truth {mean:.4g} over joints, {best.n} samples)"
+        return f"{test}: nothing scored"
+    best = min(mine, key=lambda s: float(np.mean(list(s.metrics[key].values()))))
+    mean = float(np.mean(list(best.metrics[key].values())))
+    return f"{test:24s} best {best.method} (mean nMSE vs {against} {mean:.4g} over joints, {best.n} samples)"
 
 
 def rows_for_table(scores: list[Scored], targets: Sequence[str]) -> list[dict[str, Any]]:

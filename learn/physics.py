@@ -60,8 +60,7 @@ def _effects(mjcf: str, effects_json: str) -> Effects:
 
 
 def _state(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    q = np.array(q, dtype=np.float64, copy=True, ndmin=2)
-    q[:, 0] = 0.0  # the base axis is vertical: no torque depends on joint 1's angle
+    q = np.array(q, dtype=np.float64, ndmin=2)
     return q, np.asarray(qd, dtype=np.float64).reshape(q.shape), np.asarray(qdd, dtype=np.float64).reshape(q.shape)
 
 
@@ -147,7 +146,8 @@ class IdentifiedModel:
     @property
     def friction(self) -> dict[str, list[float]]:
         """Identified per-joint friction (N m, N m s/rad): Coulomb by direction, viscous, offset."""
-        f = np.asarray(self.theta[-4 * 6 :]).reshape(4, 6)
+        nv = _rigid(self.mjcf).nv
+        f = np.asarray(self.theta[-4 * nv :]).reshape(4, nv)
         sym, asym, viscous, offset = f
         return {"coulomb_positive": (sym + asym).tolist(), "coulomb_negative": (sym - asym).tolist(),
                 "viscous": viscous.tolist(), "offset": offset.tolist()}  # fmt: skip
@@ -258,8 +258,7 @@ def identify(mjcf: str, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, tau: np.
 
 def identify_rows(data: Dataset, rows: np.ndarray) -> IdentifiedModel:
     """:func:`identify` on ``rows`` of a dataset (its state and targets; other joints' torques 0)."""
-    if "mjcf" not in data.attrs:
-        raise LearnError("identified: the log has no kinematic model (mjcf attribute)")
+    check_mjcf(data, "identified")
     tau = np.zeros((len(rows), data.state.shape[2]))
     tau[:, data.target_joints] = data.y[rows]
     s = data.state[rows]
@@ -272,8 +271,20 @@ def torque_on(model: TorqueModel, data: Dataset, rows: np.ndarray | None = None)
     return model.predict(s[:, 0], s[:, 1], s[:, 2])[:, data.target_joints]
 
 
+def has_oracle(data: Dataset) -> bool:
+    """The exact torque law is known: a racer5 sweep's own MJCF and effects (never an imported log)."""
+    return "mjcf" in data.attrs and not data.imported and "effects" in json.loads(data.attrs.get("config", "{}"))
+
+
+def check_mjcf(data: Dataset, what: str) -> None:
+    """Refuse a physics model where the log has no kinematic model (an imported log without --mjcf)."""
+    if "mjcf" not in data.attrs:
+        raise LearnError(f"{what}: the log has no kinematic model (import it with --mjcf ARM.xml)")
+
+
 def nominal_from_log(attrs: dict[str, Any]) -> NominalModel:
-    controller = json.loads(attrs["config"]).get("controller", {})
+    """The controller's nominal model of a sweep; the MJCF as given (scale 1) for an imported log."""
+    controller = json.loads(attrs.get("config", "{}")).get("controller", {})
     return NominalModel(
         attrs["mjcf"], controller.get("nominal_mass_scale", 1.0), controller.get("nominal_armature_scale", 1.0)
     )
@@ -303,7 +314,7 @@ def friction_report(model: IdentifiedModel, effects: dict[str, Any]) -> dict[str
     """Identified friction beside the log's true parameters (and Coulomb + deadzone threshold)."""
     true = from_mapping(EffectsConfig, effects)
     on = true.friction.enabled
-    zeros = [0.0] * 6
+    zeros = [0.0] * len(model.friction["viscous"])
     threshold = list(true.deadzone.threshold) if true.deadzone.enabled else zeros
     cp, cn = (list(true.friction.coulomb_positive), list(true.friction.coulomb_negative)) if on else (zeros, zeros)
     return {

@@ -43,20 +43,23 @@ def results_markdown(rows: list[dict[str, Any]], base: TrainConfig) -> str:
             continue
         lines.append(
             f"| {r['experiment']} | {'with' if r['scaling'] else 'without'} | {r['inputs']} | {r['split']} | "
-            f"{r['average_test_mse']:.4g} | {r['final_test_mse']:.4g} | {r['final_test_mse_truth']:.4g} |"
+            f"{r['average_test_mse']:.4g} | {r['final_test_mse']:.4g} | {_fmt(r['final_test_mse_truth'], '.4g')} |"
         )
     physics = [r for r in rows if r["arch"] == "physics"]
     if physics:
         lines += ["", "Physics baselines on the same test rows (no learning; `learn/baselines.py`):", "",
                   "| model | final test MSE | final MSE vs truth |", "|---|---|---|"]  # fmt: skip
-        lines += [
-            f"| {r['experiment']} | {r['final_test_mse']:.4g} | {r['final_test_mse_truth']:.4g} |" for r in physics
-        ]
-    joints = [f"tau{j}" for j in range(1, 7)]
-    lines += ["", "RMSE against the noise-free truth, N m:", "", "| experiment | " + " | ".join(joints) + " |",
+        for r in physics:
+            truth_mse = _fmt(r["final_test_mse_truth"], ".4g")
+            lines.append(f"| {r['experiment']} | {r['final_test_mse']:.4g} | {truth_mse} |")
+    joints = list(dict.fromkeys(k.removeprefix("rmse_nm_") for r in rows for k in r if k.startswith("rmse_nm_")))
+    truth = any(k.startswith("rmse_truth_nm_") for r in rows for k in r)
+    key = "rmse_truth_nm_" if truth else "rmse_nm_"
+    against = "the noise-free truth" if truth else "the measured torque (the log has no truth)"
+    lines += ["", f"RMSE against {against}, N m:", "", "| experiment | " + " | ".join(joints) + " |",
               "|---|" + "---|" * len(joints)]  # fmt: skip
     for r in rows:
-        cells = [f"{r[f'rmse_truth_nm_{j}']:.3g}" if f"rmse_truth_nm_{j}" in r else "-" for j in joints]
+        cells = [f"{r[f'{key}{j}']:.3g}" if f"{key}{j}" in r else "-" for j in joints]
         lines.append(f"| {r['experiment']} | " + " | ".join(cells) + " |")
     lines += [
         "",
@@ -128,8 +131,8 @@ def generalisation_markdown(rows: list[dict[str, Any]], targets: Sequence[str]) 
     return "\n".join(lines) + "\n"
 
 
-def _fmt(v: float) -> str:
-    return "-" if not math.isfinite(v) else f"{v:.3g}"
+def _fmt(v: float, spec: str = ".3g") -> str:
+    return "-" if not math.isfinite(v) else format(v, spec)
 
 
 def generalisation_figure(rows: list[dict[str, Any]], targets: Sequence[str], path: Any) -> None:

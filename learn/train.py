@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -81,7 +81,7 @@ def prior_torque(prior: TorqueModel | None, data: Dataset) -> np.ndarray | None:
 
 
 def model_for(config: TrainConfig, data: Dataset) -> tuple[nn.Module, dict[str, Any]]:
-    gi, go = routing(config.features, data.joint_groups)
+    gi, go = routing(data.spec, data.joint_groups)
     hidden = config.hidden_sizes(len(gi))
     kwargs: dict[str, Any] = {
         "n_inputs": len(data.input_names),
@@ -101,9 +101,14 @@ def train(
     parts: Split | None = None,
     on_epoch: Callable[[int, dict[str, float]], None] | None = None,
 ) -> TrainResult:
-    """Train ``config.arch`` on ``data``; returns the model, its history and test metrics."""
+    """Train ``config.arch`` on ``data``; returns the model, its history and test metrics.
+
+    ``config.features`` must be what ``data`` was loaded with; the result's config holds them
+    resolved for the data (joint count, inputs dropped), as its checkpoint does.
+    """
+    config = for_data(config, data)
     torch.manual_seed(config.seed)
-    parts = parts or split(data, config.split, config.test_fraction, config.val_fraction, config.seed)
+    parts = parts or split(data, config.split or "sample", config.test_fraction, config.val_fraction, config.seed)
     if len(parts.train) < config.batch_size and len(parts.train) < 2:
         raise LearnError(f"only {len(parts.train)} training samples")
     prior = fit_prior(config.prior, data, parts.train)
@@ -180,6 +185,16 @@ def train(
     )
     metrics["n_parameters"] = sum(p.numel() for p in model.parameters())
     return TrainResult(model, arch_kwargs, scalers, eval_scale, config, history, metrics, parts, data, prior, offset)
+
+
+def for_data(config: TrainConfig, data: Dataset) -> TrainConfig:
+    """``config`` resolved for ``data``: its features (joint count, inputs dropped) and its split
+    (``None``: the paper's shuffled samples on a sweep, whole trajectories on an imported log).
+    Refuses features the data was not loaded with."""
+    if config.features.resolve(data.spec.joints, data.spec.drop_inputs or ()) != data.spec:
+        raise LearnError(f"features: {config.features} differ from those the data was loaded with ({data.spec})")
+    how = config.split or ("episode" if data.imported else "sample")
+    return replace(config, features=data.spec, split=how)
 
 
 def make_optimizer(name: str, model: nn.Module, lr: float) -> torch.optim.Optimizer:

@@ -31,7 +31,7 @@ from racer5.learn.checkpoint import save_checkpoint
 from racer5.learn.config import OBJECTIVES, PRUNERS, SearchSpace, TrainConfig, TuneConfig
 from racer5.learn.data import Dataset, load_dataset, routing, split
 from racer5.learn.errors import LearnError
-from racer5.learn.train import train
+from racer5.learn.train import for_data, train
 
 __all__ = ["OBJECTIVES", "PRUNERS", "SearchSpace", "TuneConfig", "run_tune"]
 
@@ -119,13 +119,13 @@ class Objective:
     """Train one trial; report per-epoch losses for pruning; diverged trials are pruned."""
 
     def __init__(self, data: Dataset, config: TuneConfig) -> None:
+        config = replace(config, base=for_data(config.base, data))
         self.data, self.config = data, config
-        self.parts = split(
-            data, config.base.split, config.base.test_fraction, config.base.val_fraction, config.base.seed
-        )
+        base = config.base
+        self.parts = split(data, base.split or "sample", base.test_fraction, base.val_fraction, base.seed)
         if config.objective == "validation" and len(self.parts.val) == 0:
             raise LearnError("objective: validation needs val_fraction > 0")
-        self.n_groups = len(routing(config.base.features, data.joint_groups)[0])
+        self.n_groups = len(routing(data.spec, data.joint_groups)[0])
 
     def __call__(self, trial: optuna.Trial) -> float:
         train_config = suggest(trial, self.config, self.n_groups)
@@ -243,7 +243,7 @@ def run_tune(
     if not completed:
         raise LearnError(f"study {config.study_name!r}: no trial completed (all pruned, diverged or failed)")
     best = study.best_trial
-    n_groups = len(routing(config.base.features, data.joint_groups)[0])
+    n_groups = len(routing(data.spec, data.joint_groups)[0])
     best_config = config_from_params(best.params, config, n_groups)
     # Retrain the winner (same seed and split: the same model as its trial) and score it once on test.
     result = train(data, best_config)

@@ -391,33 +391,34 @@ def summary_lines(arch: str, m: dict[str, Any], out: Path) -> str:
 
 
 def cmd_predict(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     import h5py
 
     from racer5.acquisition.files import atomic_output
     from racer5.learn.checkpoint import TorquePredictor
-    from racer5.learn.data import joints_of, read_logs
-    from racer5.learn.train import error_metrics
+    from racer5.learn.data import load_dataset
+    from racer5.learn.metrics import dataset_metrics
 
     _quiet_torch()
     if args.out:
         check_output(args.out, [*args.data, args.model], force=args.force)
     predictor = TorquePredictor.load(args.model)
-    logs = read_logs(args.data)
-    cat = lambda k: np.concatenate([log[k] for log in logs])  # noqa: E731
-    pred = predictor.predict(cat("q"), cat("qd"), cat("qdd"))
-    joints = joints_of(predictor.target_names)
-    has_truth = all("truth/tau" in log and "truth/qd" in log for log in logs)
-    y = cat("tau")[:, joints]
-    y_truth = cat("truth/tau")[:, joints] if has_truth else None
-    speed = np.abs(cat("truth/qd" if has_truth else "qd")).max(axis=1)
-    scale = np.array(predictor.payload["eval_scale"])
-    metrics = error_metrics(pred, y, y_truth, scale, speed, predictor.target_names)
+    # the logs' measured state and torque, through the one reader the learner uses
+    features = replace(predictor.config.features, inputs="measured", targets="measured")
+    data = load_dataset(args.data, features)
+    if data.target_names != predictor.target_names or data.input_names != predictor.input_names:
+        raise LearnError(f"--data: its joints ({', '.join(data.joint_names)}) are not those the model was trained on")
+    pred = predictor.predict(data.state[:, 0], data.state[:, 1], data.state[:, 2])
+    metrics = dataset_metrics(pred, data, np.arange(len(data)), np.array(predictor.payload["eval_scale"]))
     if args.out:
         with atomic_output(args.out) as tmp, h5py.File(tmp, "w") as f:
-            f["tau_pred"] = pred
-            f["time"] = cat("time")
-            f["episode"] = cat("episode")
+            ds = f.create_dataset("tau_pred", data=pred)
+            ds.attrs["units"], ds.attrs["joint_names"] = "N m", [data.joint_names[j] for j in data.target_joints]
+            f.create_dataset("time", data=data.time).attrs["units"] = "s"
+            f["episode"] = data.episode
             f.attrs["target_names"] = json.dumps(predictor.target_names)
+            f.attrs["joint_names"] = json.dumps(data.joint_names)
             f.attrs["model"] = str(args.model)
             f.attrs["metrics"] = json.dumps(metrics)
     if args.json:

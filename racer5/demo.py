@@ -10,8 +10,8 @@ from pathlib import Path
 from racer5.acquisition.config import SweepConfig, load_config, offset_grid
 from racer5.acquisition.info import describe
 from racer5.acquisition.runner import run_sweep
-from racer5.learn.experiments import run_compare
 from racer5.learn.errors import LearnError
+from racer5.learn.experiments import run_compare
 from racer5.learn.rendering import headline
 from racer5.learn.train import TrainConfig
 

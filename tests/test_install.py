@@ -5,16 +5,37 @@ from __future__ import annotations
 import importlib.metadata
 import importlib.util
 import os
-from pathlib import PurePosixPath
+import subprocess
+import sys
+import zipfile
+from pathlib import Path, PurePosixPath
+
+import pytest
 
 
 def test_tests_import_the_installed_package() -> None:
     """CI sets RACER5_TEST_INSTALLED=1: then every layer must come from site-packages."""
+    if os.environ.get("RACER5_TEST_INSTALLED") != "1":
+        pytest.skip("an editable install imports the source tree (CI sets RACER5_TEST_INSTALLED=1)")
     from racer5 import acquisition, learn, models, sim
 
-    if os.environ.get("RACER5_TEST_INSTALLED") == "1":
-        for module in (sim, acquisition, models, learn):
-            assert "site-packages" in str(module.__file__), module.__file__
+    for module in (sim, acquisition, models, learn):
+        assert "site-packages" in str(module.__file__), module.__file__
+
+
+def test_the_wheel_holds_one_top_level_package(tmp_path) -> None:
+    """What pip would install from this tree: only racer5/ (with the assets), whatever the install here."""
+    pytest.importorskip("setuptools")
+    repo = Path(__file__).resolve().parents[1]
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation",
+                    "-w", str(tmp_path), str(repo)], check=True, capture_output=True)  # fmt: skip
+    (wheel,) = tmp_path.glob("racer5-*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    top = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
+    assert top == {"racer5"}, sorted(top)
+    for module in ("racer5/sim/simulate.py", "racer5/learn/experiments.py", "racer5/assets/racer5.xml",
+                   "racer5/acquisition/log.py", "racer5/models/architectures.py", "racer5/cli.py"):  # fmt: skip
+        assert module in names, module
 
 
 def test_only_racer5_is_installed_at_top_level() -> None:

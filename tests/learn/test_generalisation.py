@@ -45,7 +45,7 @@ def test_a_split_the_data_cannot_give_is_one_line(synthetic_log) -> None:
     data = load_dataset(str(synthetic_log()))  # one speed level, no start configurations to tell apart
     with pytest.raises(LearnError, match=r"^split: speed needs"):
         split(data, "speed")
-    with pytest.raises(LearnError, match=r"^split: 'nope' is not one of sample, episode, speed, configuration$"):
+    with pytest.raises(LearnError, match=r"^split: 'nope' is not one of sample, episode, speed, configuration, chrono"):
         split(data, "nope")
 
 
