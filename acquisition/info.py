@@ -17,8 +17,8 @@ RANGES = ("q", "qd", "qdd", "tau")
 
 
 def describe(path: str | Path) -> dict[str, Any]:
-    log = read_log(path, channels=[*RANGES, "truth/tau", *FIDELITY_CHANNELS])
-    names = json.loads(log.attrs["joint_names"])
+    log = read_log(path, channels=[*RANGES, "truth/tau", *FIDELITY_CHANNELS], missing_ok=True)
+    names = log.joint_names
     config = log.config
     t = log["time"]
     info: dict[str, Any] = {
@@ -42,7 +42,15 @@ def describe(path: str | Path) -> dict[str, Any]:
             k: log.attrs.get(k) for k in ("schema_version", "racer5_version", "mujoco_version", "created", "sweep_id")
         },
         "config": config,
+        "truth": "truth/tau" in log,
+        "mjcf": "mjcf" in log.attrs,
     }
+    if log.imported:
+        info["imported"] = {
+            k: json.loads(log.attrs[k]) for k in ("sources", "derived", "import_notes") if k in log.attrs
+        }
+        info["sample_period"] = float(log.attrs["sample_period"])
+        info["split"] = {"test_samples": int(log["split"].sum())} if "split" in log else None
     if log.attrs.get("protocol") == "grid" and all(c in log for c in FIDELITY_CHANNELS) and "mjcf" in log.attrs:
         speed = joint_limits(load_model(xml=log.attrs["mjcf"])).speed
         info["fidelity"] = fidelity(log, speed, config.get("speed_levels", []))
@@ -55,17 +63,27 @@ def format_description(info: dict[str, Any]) -> str:
         f"{info['path']}",
         f"  {info['samples']} samples, {info['duration_s']:.1f} s of robot time, "
         f"{info['episodes']} episodes, {info['segments']} segments",
-        f"  protocol {info['protocol']}, mode {info['mode']}, seed {info['seed']}, "
-        f"payload {info['payload_kg']} kg, speed levels {info['speed_levels']}",
-        f"  joint groups {info['joint_groups']}; a joint moves in {100 * info['moving_fraction']:.0f}% of samples",
-        "  measured ranges (min .. max):",
     ]
+    if "imported" in info:
+        lines += _imported_lines(info)
+    else:
+        lines += [
+            f"  protocol {info['protocol']}, mode {info['mode']}, seed {info['seed']}, "
+            f"payload {info['payload_kg']} kg, speed levels {info['speed_levels']}",
+            f"  joint groups {info['joint_groups']}; a joint moves in {100 * info['moving_fraction']:.0f}% of samples",
+        ]
+    lines.append("  measured ranges (min .. max):")
     names = list(info["ranges"]["q"])
     lines.append("    " + " " * 14 + "".join(f"{n:>22s}" for n in names))
     for c in RANGES:
         row = "".join(f"{lo:>10.3g} .. {hi:<8.3g}" for lo, hi in info["ranges"][c].values())
         lines.append(f"    {c:4s} {units[c]:9s}{row}")
     cfg = info["config"]
+    if "imported" in info:
+        prov = info["provenance"]
+        lines.append(f"  provenance: schema {prov['schema_version']}, racer5 {prov['racer5_version']}, "
+                     f"log {prov['sweep_id']}")  # fmt: skip
+        return "\n".join(lines)
     if cfg.get("protocol") == "grid" and "grid" in cfg:
         grid = ", ".join(f"{n} {g['initial']:g}..{g['final']:g} step {g['step']:g}" for n, g in cfg["grid"].items())
         lines.append(f"  grid (deg): {grid}")
@@ -85,6 +103,24 @@ def format_description(info: dict[str, Any]) -> str:
         "created {created}, sweep {sweep_id}".format(**prov)
     )
     return "\n".join(lines)
+
+
+def _imported_lines(info: dict[str, Any]) -> list[str]:
+    imp = info["imported"]
+    lines = [
+        f"  imported from {', '.join(imp.get('sources', []))} at {1e3 * info['sample_period']:.4g} ms; "
+        f"joint groups {info['joint_groups']}",
+        "  no truth: scores are against the measured torque; "
+        + ("kinematic model given (physics baselines run)" if info["mjcf"] else "no kinematic model (no physics "
+           "baselines; import with --mjcf ARM.xml)"),
+    ]  # fmt: skip
+    for k, v in imp.get("derived", {}).items():
+        lines.append(f"  derived {k} {v}")
+    for note in imp.get("import_notes", []):
+        lines.append(f"  import: {note}")
+    if info.get("split"):
+        lines.append(f"  a given train/test split: {info['split']['test_samples']} test samples")
+    return lines
 
 
 def _fidelity_lines(f: dict[str, Any], names: list[str]) -> list[str]:

@@ -171,20 +171,24 @@ class Log:
         return self.attrs.get("protocol") == "imported"
 
 
-def read_log(path: str | Path, channels: Iterable[str] | None = None) -> Log:
-    """Read a log file, or a directory of shards as one log. Raises LogError on bad input."""
+def read_log(path: str | Path, channels: Iterable[str] | None = None, missing_ok: bool = False) -> Log:
+    """Read a log file, or a directory of shards as one log. Raises LogError on bad input.
+
+    ``channels`` (default all) must all be there unless ``missing_ok``: then those the log lacks
+    (``truth/`` in an imported log) are left out.
+    """
     p = Path(path)
     if p.is_dir():
         shards = sorted(p.glob("*.h5"))
         if not shards:
             raise LogError(f"{p}: directory holds no *.h5 shards")
-        return _concat([_read_file(s, channels) for s in shards], str(p))
+        return _concat([_read_file(s, channels, missing_ok) for s in shards], str(p))
     if not p.exists():
         raise LogError(f"{p}: no such file or directory")
-    return _read_file(p, channels)
+    return _read_file(p, channels, missing_ok)
 
 
-def _read_file(path: Path, channels: Iterable[str] | None) -> Log:
+def _read_file(path: Path, channels: Iterable[str] | None, missing_ok: bool = False) -> Log:
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
@@ -198,10 +202,13 @@ def _read_file(path: Path, channels: Iterable[str] | None) -> Log:
         if version not in READABLE_SCHEMAS:
             readable = " and ".join(str(v) for v in READABLE_SCHEMAS)
             raise LogError(f"{path}: schema version {version}, this racer5 reads versions {readable}")
-        for name in ("mjcf", "config", "joint_groups"):
+        needed = ["config", "joint_groups"] + ([] if attrs.get("protocol") == "imported" else ["mjcf"])
+        for name in needed:  # an imported log has a kinematic model only where the user gave one
             if name not in attrs:
                 raise LogError(f"{path}: missing root attribute '{name}'")
         wanted = list(channels) if channels is not None else _all_datasets(f)
+        if missing_ok:
+            wanted = [c for c in wanted if c in f or c in REQUIRED]
         for name in dict.fromkeys([*REQUIRED, *wanted]):
             if name not in f:
                 raise LogError(f"{path}: missing dataset '{name}'")

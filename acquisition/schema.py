@@ -17,7 +17,7 @@ from racer5.sim.simulate import TRUTH_PARTS
 @dataclass(frozen=True)
 class Channel:
     name: str  # the HDF5 dataset path
-    kind: str  # time, measured, truth, reference, label, flag
+    kind: str  # time, measured, truth, reference, label, flag, assignment
     per_joint: bool  # (N, joints) if true, else (N,)
     dtype: type
     units: str
@@ -30,8 +30,6 @@ def _state(prefix: str, kind: str, topic: str, compressed: bool) -> tuple[Channe
     fields = (("q", "rad", "position"), ("qd", "rad/s", "velocity"), ("qdd", "rad/s^2", "acceleration"))
     return tuple(Channel(f"{prefix}{c}", kind, True, np.float64, u, compressed, topic, f) for c, u, f in fields)
 
-
-_SPARSE = ("tau_deadzone", "tau_saturation")  # mostly zeros: these parts compress well
 
 _SPARSE = ("tau_deadzone", "tau_saturation")  # mostly zeros: these parts compress well
 
@@ -48,6 +46,8 @@ CHANNELS: tuple[Channel, ...] = (
     Channel("moving_joint", "label", False, np.int8, "1", True),
     Channel("speed_level", "label", False, np.int8, "1", True),
     Channel("truth/saturated", "flag", True, np.uint8, "1", True),
+    # optional: a given train/test assignment (0 train, 1 test), from ``racer5 import``
+    Channel("split", "assignment", False, np.int8, "1", True),
 )
 BY_NAME = {c.name: c for c in CHANNELS}
 

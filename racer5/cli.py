@@ -127,6 +127,43 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="overwrite an existing output")
     p.set_defaults(run=_cmd_export)
 
+    p = sub.add_parser(
+        "import", help="a real robot's log (CSV/TSV, NPZ, MAT, HDF5, MCAP/rosbag2 JointState) as a racer5 log",
+        description="Import measured joint states and torques into a racer5 log (no truth): train, compare, "
+                    "predict, info and export then work on it. docs/bring-your-own-robot.md walks through it.",
+    )  # fmt: skip
+    p.add_argument("sources", nargs="+", type=Path, metavar="SRC", help="files (one trajectory each unless mapped)")
+    p.add_argument("--out", required=True, type=Path, help="output log, e.g. arm.h5")
+    p.add_argument("--format", choices=["csv", "tsv", "npz", "mat", "hdf5", "mcap"],
+                   help="when the extension does not say (a rosbag2 folder reads as mcap)")  # fmt: skip
+    p.add_argument("--map", action="append", metavar="CH=PATTERN",
+                   help="columns of each channel (time, q, qd, qdd, tau, current, episode, split): a glob "
+                        "(q=pos_*), names (q=a|b|c) or a 0-based range (q=1:7); default: common names")  # fmt: skip
+    p.add_argument("--no-header", action="store_true", help="CSV/TSV without a header line (else detected)")
+    p.add_argument("--topic", help="MCAP: the sensor_msgs/JointState topic, where there are several")
+    p.add_argument("--angles", choices=["rad", "deg"], help="units of q, qd, qdd in the files (default rad)")
+    p.add_argument("--time-units", choices=["s", "ms", "us", "ns"], help="units of time (default s)")
+    p.add_argument("--torque-constant", type=float, nargs="+", metavar="KT",
+                   help="N m/A per joint (or one for all): tau = current x KT x gear ratio")  # fmt: skip
+    p.add_argument("--gear-ratio", type=float, nargs="+", metavar="N", help="per joint (or one for all)")
+    p.add_argument("--signs", type=float, nargs="+", help="+1/-1 per joint, to match the model's directions")
+    p.add_argument("--offsets", type=float, nargs="+", help="rad per joint added to q: the model's zero")
+    p.add_argument("--cutoff", type=float, metavar="HZ",
+                   help="cutoff of the zero-phase low-pass that derives missing qd, qdd (default 10)")  # fmt: skip
+    p.add_argument("--resample", action="store_true",
+                   help="irregular time: interpolate onto a uniform period instead of refusing")  # fmt: skip
+    p.add_argument("--period", type=float, metavar="S", help="the log's sample period (default: the median step)")
+    p.add_argument("--drop-nan", action="store_true", help="drop rows with NaN or inf (counted) instead of refusing")
+    p.add_argument("--joint-names", help="comma-separated (default: the file's, the MJCF's, else joint_1..)")
+    p.add_argument("--groups", help='joint groups, 1-based, e.g. "1;2,3;4,5,6" (default: one per joint)')
+    p.add_argument("--mjcf", type=Path, help="the arm's MJCF (hinge joints in log order): physics baselines run")
+    p.add_argument("--test-files", nargs="+", type=Path, default=[], metavar="SRC",
+                   help="files imported as the test part (train/compare --split given)")  # fmt: skip
+    p.add_argument("--force", action="store_true", help="overwrite an existing output")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.add_argument("--quiet", action="store_true", help="no warnings on stderr")
+    p.set_defaults(run=_cmd_import)
+
     p = sub.add_parser("export-mcap", help="export a log to MCAP for Foxglove")
     p.add_argument("log", type=Path)
     p.add_argument("out", type=Path)
@@ -202,6 +239,37 @@ def _cmd_export(args: argparse.Namespace) -> int:
     fmt = args.format or ("csv" if args.out.suffix.lower() in (".csv", ".tsv") else "parquet")
     n = export_table(args.log, args.out, fmt, args.channels)
     print(f"wrote {args.out}: {n} rows ({fmt})")
+    return 0
+
+
+def _cmd_import(args: argparse.Namespace) -> int:
+    from racer5.acquisition.importer import ImportConfig, import_logs, parse_groups, parse_mapping
+
+    check_output(args.out, [*args.sources, *args.test_files, *([args.mjcf] if args.mjcf else [])], force=args.force)
+    given = {
+        "format": args.format, "angles": args.angles, "time_units": args.time_units, "topic": args.topic,
+        "cutoff_hz": args.cutoff, "period": args.period, "mjcf": str(args.mjcf) if args.mjcf else None,
+        "torque_constant": tuple(args.torque_constant) if args.torque_constant else None,
+        "gear_ratio": tuple(args.gear_ratio) if args.gear_ratio else None,
+        "signs": tuple(args.signs) if args.signs else None, "offsets": tuple(args.offsets) if args.offsets else None,
+        "joint_names": tuple(n.strip() for n in args.joint_names.split(",")) if args.joint_names else None,
+        "groups": parse_groups(args.groups),
+    }  # fmt: skip
+    config = ImportConfig(
+        mapping=parse_mapping(args.map), header=False if args.no_header else None, resample=args.resample,
+        drop_nan=args.drop_nan, test_files=tuple(str(f) for f in args.test_files),
+        **{k: v for k, v in given.items() if v is not None},
+    )  # fmt: skip
+    warn = (lambda line: None) if args.quiet else (lambda line: print(line, file=sys.stderr))
+    result = import_logs([str(s) for s in args.sources], args.out, config, log=warn)
+    summary = {"out": str(result.out), "samples": result.samples, "episodes": result.episodes,
+               "joints": result.joints, "derived": result.derived, "warnings": result.notes}  # fmt: skip
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        derived = "; ".join(f"{k} {v}" for k, v in result.derived.items()) or "none"
+        print(f"wrote {result.out}: {result.samples} samples, {result.episodes} trajectories, "
+              f"{len(result.joints)} joints ({', '.join(result.joints)}); derived: {derived}")  # fmt: skip
     return 0
 
 

@@ -1,0 +1,513 @@
+"""``racer5 import``: a user's robot log into the racer5 HDF5 format (measured channels only).
+
+The steps, in order, each refusing bad input with one line (or, where asked, fixing it and
+saying how much):
+
+1. read each source file (:mod:`racer5.acquisition.sources`) and pick the channels from its
+   columns (``--map q=pos_*,tau=effort_*``; common names are found without a map);
+2. units to SI (``--angles deg``, ``--time-units ms``), motor current to joint torque
+   (``tau = current x torque constant x gear ratio``), joint signs and zero offsets to match a model;
+3. rows with NaN or inf refused (or dropped with ``--drop-nan``, counted);
+4. trajectories: one per file, or by a trajectory column (``--map episode=run``); time must
+   increase within each; an irregular clock is refused with its count of gaps, or resampled
+   onto a uniform period by linear interpolation (``--resample``);
+5. missing channels derived: qd from q and qdd from qd (or from q): a 4th-order Butterworth
+   low-pass at ``--cutoff`` Hz run forwards and backwards (zero phase, ``scipy.signal.sosfiltfilt``),
+   then central differences (``numpy.gradient``); each trajectory on its own;
+6. written as a log: the measured channels, labels, a given train/test assignment (``split``:
+   ``--map split=COL`` or ``--test-files``), the joint names and groups, and the MJCF where given
+   (``--mjcf``: the physics baselines then run). No ``truth/`` group: the log says it is imported.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import fnmatch
+import hashlib
+import json
+import re
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from racer5 import __version__
+from racer5.acquisition.log import FORMAT, SCHEMA_VERSION, write_log
+from racer5.acquisition.sources import ImportError_, Table, read_table
+
+CHANNEL_NAMES = ("time", "q", "qd", "qdd", "tau", "current", "episode", "split")
+ANGLE_UNITS = ("rad", "deg")
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
+TEST_VALUES = {"test", "testing", "1", "1.0", "true"}
+TRAIN_VALUES = {"train", "training", "val", "validation", "0", "0.0", "false"}
+
+# Names a log commonly uses, tried in order where --map does not say (case-insensitive globs).
+DEFAULT_NAMES: dict[str, tuple[str, ...]] = {
+    "time": ("time", "t", "timestamp", "stamp", "time_s", "time [s]", "time[s]"),
+    "q": ("q", "q_*", "q[0-9]*", "pos", "pos_*", "pos[0-9]*", "position", "position_*", "position[0-9]*",
+          "joint*_pos*", "angle_*", "angle[0-9]*"),
+    "qd": ("qd", "qd_*", "qd[0-9]*", "dq", "dq_*", "dq[0-9]*", "vel", "vel_*", "vel[0-9]*", "velocity",
+           "velocity_*", "velocity[0-9]*", "joint*_vel*"),
+    "qdd": ("qdd", "qdd_*", "qdd[0-9]*", "ddq", "ddq_*", "ddq[0-9]*", "acc", "acc_*", "acc[0-9]*", "acceleration",
+            "acceleration_*", "acceleration[0-9]*", "joint*_acc*"),
+    "tau": ("tau", "tau_*", "tau[0-9]*", "effort", "effort_*", "effort[0-9]*", "torque", "torque_*", "torque[0-9]*",
+            "joint*_torque*", "joint*_eff*"),
+    "current": ("current", "current_*", "current[0-9]*", "cur_*", "cur[0-9]*", "joint*_cur*"),
+    "episode": ("episode", "trajectory", "traj", "run", "trial"),
+    "split": ("split", "set", "fold", "partition"),
+}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class ImportConfig:
+    """How a user's files become a log; stored in the log (its ``config`` attribute) as given."""
+
+    format: str | None = None  # csv, tsv, npz, mat, hdf5, mcap; None: from each file's extension
+    mapping: dict[str, str] = field(default_factory=dict)  # channel -> column pattern (see parse_mapping)
+    header: bool | None = None  # CSV/TSV: None detects a header line (a field that is not a number)
+    topic: str | None = None  # MCAP: the JointState topic, where there are several
+    angles: str = "rad"  # units of q, qd, qdd in the files: rad or deg
+    time_units: str = "s"
+    torque_constant: tuple[float, ...] | None = None  # N m/A, per joint (or one for all): tau from current
+    gear_ratio: tuple[float, ...] | None = None  # motor turns per joint turn
+    signs: tuple[float, ...] | None = None  # +1/-1 per joint, applied before offsets
+    offsets: tuple[float, ...] | None = None  # rad added to q (after units and signs): the model's zero
+    cutoff_hz: float = 10.0  # the derivation filter's cutoff
+    resample: bool = False  # irregular time: interpolate onto a uniform period instead of refusing
+    period: float | None = None  # s; None: the median time step
+    drop_nan: bool = False  # rows with NaN/inf: drop them (counted) instead of refusing
+    joint_names: tuple[str, ...] | None = None
+    groups: tuple[tuple[int, ...], ...] | None = None  # 1-based; None: one group per joint
+    mjcf: str | None = None  # path of the arm's MJCF
+    test_files: tuple[str, ...] = ()  # sources whose rows are the test part (split = 1)
+
+    def __post_init__(self) -> None:
+        unknown = [k for k in self.mapping if k not in CHANNEL_NAMES]
+        if unknown:
+            raise ImportError_(f"--map: unknown channel {unknown[0]!r}; channels are {', '.join(CHANNEL_NAMES)}")
+        if self.angles not in ANGLE_UNITS:
+            raise ImportError_(f"--angles: {self.angles!r} is not one of rad, deg")
+        if self.time_units not in TIME_UNITS:
+            raise ImportError_(f"--time-units: {self.time_units!r} is not one of {', '.join(TIME_UNITS)}")
+        if not (np.isfinite(self.cutoff_hz) and self.cutoff_hz > 0):
+            raise ImportError_(f"--cutoff: {self.cutoff_hz} must be a positive frequency in Hz")
+        if self.period is not None and not (np.isfinite(self.period) and self.period > 0):
+            raise ImportError_(f"--period: {self.period} must be a positive time in seconds")
+        for name in ("torque_constant", "gear_ratio"):
+            values = getattr(self, name)
+            if values is not None and not all(np.isfinite(v) and v > 0 for v in values):
+                raise ImportError_(f"--{name.replace('_', '-')}: {list(values)} must be positive numbers")
+        if self.signs is not None and any(s not in (1.0, -1.0) for s in self.signs):
+            raise ImportError_(f"--signs: {list(self.signs)} must each be 1 or -1")
+        if self.offsets is not None and not all(np.isfinite(v) for v in self.offsets):
+            raise ImportError_(f"--offsets: {list(self.offsets)} must be finite numbers (rad)")
+
+
+def parse_mapping(text: str | Sequence[str] | None) -> dict[str, str]:
+    """``"q=pos_*,tau=effort_*"`` (or several such strings) -> ``{"q": "pos_*", "tau": "effort_*"}``.
+
+    A pattern is a glob over column names (natural order: pos_2 before pos_10), explicit names
+    joined by ``|`` (``q=a|b|c``, that order), or a 0-based column range ``START:STOP`` (a file
+    without header). A 2-D array (NPZ, MAT, HDF5) is named as one column.
+    """
+    items = [text] if isinstance(text, str) else list(text or [])
+    out: dict[str, str] = {}
+    for item in items:
+        for part in re.split(r",(?=\s*[a-z_]+\s*=)", item):
+            if not part.strip():
+                continue
+            key, eq, value = part.partition("=")
+            if not eq or not key.strip() or not value.strip():
+                raise ImportError_(f"--map: {part.strip()!r} is not CHANNEL=PATTERN (e.g. q=pos_*)")
+            out[key.strip()] = value.strip()
+    return out
+
+
+def parse_groups(text: str | None) -> tuple[tuple[int, ...], ...] | None:
+    """``"1;2,3;4,5,6"`` -> ``((1,), (2, 3), (4, 5, 6))``."""
+    if text is None:
+        return None
+    try:
+        groups = tuple(tuple(int(j) for j in g.split(",")) for g in text.split(";") if g.strip())
+    except ValueError:
+        raise ImportError_(f'--groups: {text!r} must be joint numbers, e.g. "1;2,3;4,5,6"') from None
+    if not groups:
+        raise ImportError_("--groups: give at least one group")
+    return groups
+
+
+@dataclass
+class ImportResult:
+    out: Path
+    samples: int
+    episodes: int
+    joints: list[str]
+    derived: dict[str, str]
+    notes: list[str]  # what was fixed or assumed, with counts (printed as warnings)
+
+
+def import_logs(
+    sources: Sequence[str | Path],
+    out: str | Path,
+    config: ImportConfig | None = None,
+    log: Callable[[str], None] = lambda line: print(line, file=sys.stderr),
+) -> ImportResult:
+    """Import ``sources`` (and ``config.test_files``) into one log at ``out`` (written atomically)."""
+    config = config or ImportConfig()
+    files = [Path(s) for s in sources] + [Path(s) for s in config.test_files]
+    if not files:
+        raise ImportError_("give at least one file to import")
+    test = {str(Path(s)) for s in config.test_files}
+    notes: list[str] = []
+    trajectories: list[dict[str, np.ndarray]] = []
+    joint_names: list[str] | None = None
+    derived: dict[str, str] = {}
+    for path in files:
+        table = read_table(path, config.format, header=config.header, topic=config.topic)
+        notes += [f"{path}: {n}" for n in table.notes if n.startswith("ignored")]
+        channels = select_channels(table, config)
+        joint_names = joint_names or table.joint_names
+        _to_si(channels, config, table.path)
+        notes += _finite_rows(channels, config, table.path)
+        if str(path) in test:
+            channels["split"] = np.ones(len(channels["time"]), np.int8)
+        for traj in _trajectories(channels, table.path):
+            traj["where"] = np.array(f"{table.path} trajectory {len(trajectories)}")
+            trajectories.append(traj)
+    n_joints = {t["q"].shape[1] for t in trajectories}
+    if len(n_joints) != 1:
+        raise ImportError_(f"the files have different joint counts: {sorted(n_joints)}")
+    (nj,) = n_joints
+    for t in trajectories:
+        if len(t["time"]) < 30:
+            raise ImportError_(f"{t['where']}: {len(t['time'])} samples; a trajectory needs at least 30")
+    # one sample period for the log: the given one, else the median step over every trajectory
+    period = config.period or float(np.median([np.median(np.diff(t["time"])) for t in trajectories]))
+    for t in trajectories:
+        notes += _regular_time(t, period, config.resample, str(t.pop("where")))
+        derived |= _derive(t, period, config.cutoff_hz)
+    mjcf, model_names = _mjcf(config.mjcf, nj)
+    names = list(config.joint_names or joint_names or model_names or [f"joint_{j}" for j in range(1, nj + 1)])
+    if len(names) != nj:
+        raise ImportError_(f"--joint-names: {len(names)} names for {nj} joints")
+    racer5 = mjcf is not None and _model_name(mjcf) == "racer5"
+    groups = _groups(config.groups, nj, racer5)
+    columns, table = _assemble(trajectories, nj)
+    attrs = _attributes(config, files, names, groups, period, derived, mjcf, racer5, len(columns["time"]))
+    notes_json = json.dumps(notes)
+    attrs["import_notes"] = notes_json
+    write_log(Path(out), attrs, columns, table)
+    for note in notes:
+        log(f"racer5: warning: {note}")
+    return ImportResult(Path(out), len(columns["time"]), len(trajectories), names, derived, notes)
+
+
+def select_channels(table: Table, config: ImportConfig) -> dict[str, np.ndarray]:
+    """The channels' arrays from a table: ``config.mapping``'s patterns, else the common names."""
+    out: dict[str, np.ndarray] = {}
+    for channel in CHANNEL_NAMES:
+        pattern = config.mapping.get(channel)
+        if pattern is not None:
+            names = match(table, pattern)
+            if not names:
+                raise ImportError_(
+                    f"{table.path}: --map {channel}={pattern} matches no column; columns are {_listing(table)}"
+                )
+        else:
+            names = _default_names(table, channel)
+            if not names:
+                continue
+        out[channel] = _stack(table, names, channel)
+    if "q" not in out:
+        raise ImportError_(
+            f"{table.path}: no joint positions found; map them with --map q=PATTERN (columns: {_listing(table)})"
+        )
+    if "tau" not in out and "current" not in out:
+        raise ImportError_(
+            f"{table.path}: no joint torques found; map them with --map tau=PATTERN or current=PATTERN "
+            f"(columns: {_listing(table)})"
+        )
+    if "time" not in out:
+        raise ImportError_(
+            f"{table.path}: no time column found; map it with --map time=NAME (columns: {_listing(table)})"
+        )
+    nj = out["q"].shape[1]
+    for channel in ("qd", "qdd", "tau", "current"):
+        if channel in out and out[channel].shape[1] != nj:
+            raise ImportError_(f"{table.path}: {channel} has {out[channel].shape[1]} columns, q has {nj}")
+    for channel in ("time", "episode", "split"):
+        if channel in out and out[channel].shape[1] != 1:
+            raise ImportError_(f"{table.path}: {channel} must be one column, {channel} matched {out[channel].shape[1]}")
+        if channel in out:
+            out[channel] = out[channel][:, 0]
+    if "split" in out:
+        out["split"] = _split_values(out["split"], table.path)
+    return out
+
+
+def match(table: Table, pattern: str) -> list[str]:
+    """Column names a pattern picks, in order (see :func:`parse_mapping`)."""
+    names = list(table.columns)
+    if re.fullmatch(r"\d+:\d+", pattern):
+        start, stop = (int(v) for v in pattern.split(":"))
+        return names[start:stop] if stop <= len(names) else []
+    if "|" in pattern or pattern in table.columns:
+        picked = [p.strip() for p in pattern.split("|")]
+        return picked if all(p in table.columns for p in picked) else []
+    return sorted(fnmatch.filter(names, pattern), key=_natural)
+
+
+def _default_names(table: Table, channel: str) -> list[str]:
+    lower = {n.lower(): n for n in table.columns}
+    for pattern in DEFAULT_NAMES[channel]:
+        hits = sorted((lower[n] for n in fnmatch.filter(list(lower), pattern)), key=_natural)
+        if hits:
+            return hits
+    return []
+
+
+def _natural(name: str) -> list[Any]:
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", name)]
+
+
+def _listing(table: Table) -> str:
+    names = list(table.columns)
+    shown = ", ".join(names[:12]) + (f", ... ({len(names)} in all)" if len(names) > 12 else "")
+    return shown or "none"
+
+
+def _stack(table: Table, names: list[str], channel: str) -> np.ndarray:
+    parts = []
+    for n in names:
+        a = table.columns[n]
+        if channel not in ("episode", "split") and a.dtype.kind not in "iufb":
+            raise ImportError_(f"{table.path}: column {n!r} ({channel}) is not numeric")
+        parts.append(a.reshape(len(a), -1))
+    return np.concatenate(parts, axis=1) if len(parts) > 1 else parts[0]
+
+
+def _split_values(values: np.ndarray, path: str) -> np.ndarray:
+    text = np.char.lower(np.asarray(values).astype(str))
+    unknown = sorted(set(np.unique(text)) - TEST_VALUES - TRAIN_VALUES)
+    if unknown:
+        raise ImportError_(f"{path}: split values {unknown[:5]} are not train/test (or 0/1)")
+    return np.isin(text, list(TEST_VALUES)).astype(np.int8)
+
+
+def _per_joint(values: tuple[float, ...] | None, nj: int, flag: str, default: float) -> np.ndarray:
+    if values is None:
+        return np.full(nj, default)
+    if len(values) == 1:
+        return np.full(nj, values[0])
+    if len(values) != nj:
+        raise ImportError_(f"{flag}: {len(values)} values for {nj} joints (give one, or one per joint)")
+    return np.asarray(values, dtype=np.float64)
+
+
+def _to_si(c: dict[str, np.ndarray], config: ImportConfig, path: str) -> None:
+    nj = c["q"].shape[1]
+    c["time"] = np.asarray(c["time"], dtype=np.float64) * TIME_UNITS[config.time_units]
+    scale = np.pi / 180.0 if config.angles == "deg" else 1.0
+    signs = _per_joint(config.signs, nj, "--signs", 1.0)
+    offsets = _per_joint(config.offsets, nj, "--offsets", 0.0)
+    for k in ("q", "qd", "qdd"):
+        if k in c:
+            c[k] = c[k] * scale * signs
+    c["q"] = c["q"] + offsets
+    if "tau" not in c:
+        if config.torque_constant is None or config.gear_ratio is None:
+            raise ImportError_(
+                f"{path}: the torque comes from motor current: give --torque-constant (N m/A) and --gear-ratio"
+            )
+        kt = _per_joint(config.torque_constant, nj, "--torque-constant", 1.0)
+        gear = _per_joint(config.gear_ratio, nj, "--gear-ratio", 1.0)
+        c["tau"] = c["current"] * kt * gear
+    c["tau"] = c["tau"] * signs
+    c.pop("current", None)
+
+
+def _finite_rows(c: dict[str, np.ndarray], config: ImportConfig, path: str) -> list[str]:
+    signals = [c[k].reshape(len(c[k]), -1) for k in ("time", "q", "qd", "qdd", "tau") if k in c]
+    bad = ~np.all(np.isfinite(np.concatenate(signals, axis=1)), axis=1)
+    n_bad = int(bad.sum())
+    if not n_bad:
+        return []
+    if not config.drop_nan:
+        first = int(np.flatnonzero(bad)[0])
+        raise ImportError_(f"{path}: {n_bad} rows with NaN or inf (first at row {first}); drop them with --drop-nan")
+    if n_bad == len(bad):
+        raise ImportError_(f"{path}: every row has NaN or inf")
+    for k in list(c):
+        c[k] = c[k][~bad]
+    return [f"{path}: dropped {n_bad} rows with NaN or inf ({100 * n_bad / len(bad):.2g}%)"]
+
+
+def _trajectories(c: dict[str, np.ndarray], path: str) -> list[dict[str, np.ndarray]]:
+    """One trajectory per file, or one per value of the trajectory column (order of first appearance)."""
+    if "episode" not in c:
+        return [c]
+    values = np.asarray(c["episode"]).astype(str)
+    _, first, inverse = np.unique(values, return_index=True, return_inverse=True)
+    out = []
+    for k in np.argsort(first):
+        rows = np.flatnonzero(inverse.ravel() == k)
+        out.append({name: a[rows] for name, a in c.items() if name != "episode"})
+    return out
+
+
+def _regular_time(t: dict[str, np.ndarray], period: float, resample: bool, where: str) -> list[str]:
+    """Refuse time that does not increase; resample (or refuse) a clock off the log's period."""
+    time = t["time"]
+    step = np.diff(time)
+    repeated, backwards = int((step == 0).sum()), int((step < 0).sum())
+    if repeated or backwards:
+        raise ImportError_(
+            f"{where}: time is not increasing ({repeated} repeated and {backwards} backward steps, first at row "
+            f"{int(np.flatnonzero(step <= 0)[0]) + 1})"
+        )
+    gaps = int((step > 1.5 * period).sum())
+    jitter = int((np.abs(step - period) > 0.01 * period).sum()) - gaps
+    if not gaps and jitter <= 0:
+        return []
+    what = f"{gaps} gaps over 1.5 periods, {max(jitter, 0)} steps off the {period * 1e3:.4g} ms period by over 1%"
+    if not resample:
+        raise ImportError_(
+            f"{where}: irregular time: {what}; pass --resample (linear interpolation onto it) or fix the log"
+        )
+    grid = time[0] + period * np.arange(int(np.floor((time[-1] - time[0]) / period + 1e-9)) + 1)
+    for name, a in list(t.items()):
+        if name == "time":
+            continue
+        if name == "split":
+            t[name] = a[np.clip(np.searchsorted(time, grid), 0, len(time) - 1)]
+        else:
+            t[name] = np.stack([np.interp(grid, time, a[:, j]) for j in range(a.shape[1])], axis=1)
+    t["time"] = grid
+    return [f"{where}: resampled onto {len(grid)} samples at {period * 1e3:.4g} ms ({what})"]
+
+
+def _derive(t: dict[str, np.ndarray], period: float, cutoff: float) -> dict[str, str]:
+    """qd from q, qdd from qd (each filtered, then differentiated); returns what was derived."""
+    from scipy.signal import butter, sosfiltfilt
+
+    nyquist = 0.5 / period
+    if cutoff >= nyquist:
+        raise ImportError_(f"--cutoff: {cutoff:g} Hz is not below the Nyquist frequency {nyquist:g} Hz of the log")
+    sos = butter(4, cutoff, fs=1.0 / period, output="sos")
+    how = f"zero-phase 4th-order Butterworth low-pass at {cutoff:g} Hz, then central differences"
+    derived = {}
+    pad = min(len(t["time"]) - 1, 3 * (2 * len(sos) + 1))
+    for target, source in (("qd", "q"), ("qdd", "qd")):
+        if target in t:
+            continue
+        smooth = sosfiltfilt(sos, t[source], axis=0, padlen=pad)
+        t[target] = np.gradient(smooth, t["time"], axis=0)
+        derived[target] = f"from {source}: {how}"
+    return derived
+
+
+def _mjcf(path: str | None, nj: int) -> tuple[str | None, list[str] | None]:
+    if path is None:
+        return None, None
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ImportError_(f"--mjcf: {p}: cannot read ({getattr(exc, 'strerror', None) or 'not UTF-8 text'})") from None
+    try:
+        model = mujoco.MjModel.from_xml_string(text)
+    except ValueError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else "invalid"
+        raise ImportError_(f"--mjcf: {p}: not a self-contained MJCF ({first[:120]})") from None
+    hinges = [j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
+    if len(hinges) != model.njnt or model.nv != nj:
+        raise ImportError_(
+            f"--mjcf: {p} has {model.njnt} joints ({len(hinges)} hinges), the log has {nj} (hinges only)"
+        )
+    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint_{j + 1}" for j in range(model.njnt)]
+    return text, names
+
+
+def _model_name(mjcf: str) -> str:
+    m = re.search(r"<mujoco[^>]*\bmodel\s*=\s*\"([^\"]*)\"", mjcf)
+    return m.group(1) if m else ""
+
+
+def _groups(groups: tuple[tuple[int, ...], ...] | None, nj: int, racer5: bool) -> list[list[int]]:
+    if groups is None:
+        return [[1], [2, 3], [4, 5, 6]] if racer5 and nj == 6 else [[j] for j in range(1, nj + 1)]
+    flat = sorted(j for g in groups for j in g)
+    if flat != list(range(1, nj + 1)):
+        raise ImportError_(f"--groups: {';'.join(','.join(map(str, g)) for g in groups)} must hold each of the "
+                           f"{nj} joints once")  # fmt: skip
+    return [list(g) for g in groups]
+
+
+def _assemble(
+    trajectories: list[dict[str, np.ndarray]], nj: int
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """The log's columns and episode table from the trajectories, in order."""
+    counts = [len(t["time"]) for t in trajectories]
+    cat = lambda k: np.concatenate([t[k] for t in trajectories])  # noqa: E731
+    episode = np.concatenate([np.full(n, i, np.int32) for i, n in enumerate(counts)])
+    columns: dict[str, np.ndarray] = {
+        "time": cat("time"),
+        "q": cat("q"),
+        "qd": cat("qd"),
+        "qdd": cat("qdd"),
+        "tau": cat("tau"),
+        "episode": episode,
+        "segment": episode.copy(),
+        "moving_joint": np.full(len(episode), -1, np.int8),  # not a one-joint-at-a-time protocol
+        "speed_level": np.zeros(len(episode), np.int8),
+    }
+    if any("split" in t for t in trajectories):
+        columns["split"] = np.concatenate([t.get("split", np.zeros(len(t["time"]), np.int8)) for t in trajectories])
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    table = {
+        "index": np.arange(len(trajectories), dtype=np.int32),
+        "group": np.full(len(trajectories), -1, np.int32),
+        "speed_level": np.zeros(len(trajectories), np.int32),
+        "n_samples": np.asarray(counts, np.int64),
+        "start_time": np.array([t["time"][0] for t in trajectories]),
+        "start_q": np.stack([t["q"][0] for t in trajectories]).reshape(-1, nj),
+        "kind": np.array(["imported"] * len(trajectories)).astype("S"),
+        "start_row": start,
+    }
+    return columns, table
+
+
+def _attributes(config: ImportConfig, files: list[Path], names: list[str], groups: list[list[int]], period: float,
+                derived: dict[str, str], mjcf: str | None, racer5: bool, n: int) -> dict[str, Any]:  # fmt: skip
+    settings = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()}
+    config_json = json.dumps({"protocol": "imported", "mode": "measured", "import": settings}, sort_keys=True)
+    digest = hashlib.sha256(config_json.encode())
+    for f in files:
+        for p in sorted(f.rglob("*")) if f.is_dir() else [f]:
+            if p.is_file():
+                digest.update(p.read_bytes())
+    attrs: dict[str, Any] = {
+        "format": FORMAT,
+        "schema_version": SCHEMA_VERSION,
+        "config": config_json,
+        "seed": 0,
+        "protocol": "imported",
+        "mode": "measured",
+        "sample_period": period,
+        "joint_names": json.dumps(names),
+        "joint_groups": json.dumps(groups),
+        "drop_inputs": json.dumps(["q1"] if racer5 else []),  # an arm's own base axis may not be vertical
+        "sweep_id": digest.hexdigest()[:16],
+        "sources": json.dumps([str(f) for f in files]),
+        "derived": json.dumps(derived),
+        "imported": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "racer5_version": __version__,
+        "mujoco_version": mujoco.__version__,
+    }
+    if mjcf is not None:
+        attrs["mjcf"] = mjcf
+    return attrs

@@ -1,0 +1,284 @@
+"""Reading a user's log files into named columns: CSV/TSV, NPZ, MATLAB, HDF5, MCAP/rosbag2.
+
+Every reader returns a :class:`Table`: an ordered mapping of names to arrays of one length (1-D
+columns, or 2-D ``(N, k)`` arrays as stored), and joint names where the file carries them (a
+``sensor_msgs/JointState``'s ``name``). Choosing which columns are q, qd, qdd, tau is
+:mod:`racer5.acquisition.importer`'s job.
+
+A file that is not what its format says is a :class:`ImportError_` (one line).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from racer5.errors import UserError
+
+FORMATS = ("csv", "tsv", "npz", "mat", "hdf5", "mcap")
+EXTENSIONS = {".csv": "csv", ".txt": "csv", ".tsv": "tsv", ".tab": "tsv", ".npz": "npz", ".mat": "mat",
+              ".h5": "hdf5", ".hdf5": "hdf5", ".hdf": "hdf5", ".mcap": "mcap"}  # fmt: skip
+
+
+class ImportError_(UserError, ValueError):
+    """A user's file cannot be imported as asked. The message is one line."""
+
+
+@dataclass
+class Table:
+    """Named columns of one file, in file order, all of one length."""
+
+    columns: dict[str, np.ndarray]
+    path: str
+    joint_names: list[str] | None = None  # where the file names its joints (JointState)
+    notes: list[str] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(next(iter(self.columns.values()))) if self.columns else 0
+
+
+def format_of(path: Path, given: str | None) -> str:
+    """The file's format: ``given`` (``--format``), else its extension (a rosbag2 folder is mcap)."""
+    if given is not None:
+        if given not in FORMATS:
+            raise ImportError_(f"--format: {given!r} is not one of {', '.join(FORMATS)}")
+        return given
+    if path.is_dir():
+        if (path / "metadata.yaml").exists():
+            return "mcap"
+        raise ImportError_(f"{path}: a directory that is not a rosbag2 (no metadata.yaml)")
+    fmt = EXTENSIONS.get(path.suffix.lower())
+    if fmt is None:
+        raise ImportError_(f"{path}: unknown extension {path.suffix!r}; say which with --format {'|'.join(FORMATS)}")
+    return fmt
+
+
+def read_table(
+    path: str | Path, fmt: str | None = None, *, header: bool | None = None, topic: str | None = None
+) -> Table:
+    """One file as a :class:`Table`."""
+    p = Path(path)
+    if not p.exists():
+        raise ImportError_(f"{p}: no such file or directory")
+    kind = format_of(p, fmt)
+    readers: dict[str, Callable[[], Table]] = {
+        "csv": lambda: _read_text(p, ",", header),
+        "tsv": lambda: _read_text(p, "\t", header),
+        "npz": lambda: _read_npz(p),
+        "mat": lambda: _read_mat(p),
+        "hdf5": lambda: _read_hdf5(p),
+        "mcap": lambda: _read_mcap(p, topic),
+    }
+    table = readers[kind]()
+    if not table.columns or len(table) == 0:
+        raise ImportError_(f"{p}: no data rows")
+    return table
+
+
+def _read_text(path: Path, sep: str, header: bool | None) -> Table:
+    import pandas as pd
+
+    try:
+        with open(path, encoding="utf-8") as fh:
+            first = fh.readline()
+    except UnicodeDecodeError:
+        raise ImportError_(f"{path}: not a text file (invalid UTF-8); is it another format? (--format)") from None
+    except OSError as exc:
+        raise ImportError_(f"{path}: cannot read ({exc.strerror})") from None
+    if not first.strip():
+        raise ImportError_(f"{path}: empty first line; not a {'CSV' if sep == ',' else 'TSV'} file")
+    if sep == "," and "\t" in first and "," not in first:
+        raise ImportError_(f"{path}: tab-separated, not comma-separated; use --format tsv")
+    if header is None:  # a header is a first line with a field that is not a number
+        header = any(not _is_number(f) for f in first.strip().split(sep))
+    try:
+        frame = pd.read_csv(path, sep=sep, header=0 if header else None, comment="#", skipinitialspace=True)
+    except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
+        reason = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+        raise ImportError_(f"{path}: not a readable {'CSV' if sep == ',' else 'TSV'} file ({reason})") from None
+    names = [str(c).strip() for c in frame.columns]
+    if len(set(names)) != len(names):
+        raise ImportError_(f"{path}: repeated column names {sorted({n for n in names if names.count(n) > 1})}")
+    columns: dict[str, np.ndarray] = {}
+    for name, column in zip(names, frame.columns, strict=True):
+        values = frame[column].to_numpy()
+        if values.dtype.kind in "iufb":
+            values = values.astype(np.float64)
+        columns[name] = values
+    return Table(columns, str(path))
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return text.strip().lower() in ("", "nan")
+    return True
+
+
+def _read_npz(path: Path) -> Table:
+    import zipfile
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: np.asarray(z[k]) for k in z.files}
+    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+        raise ImportError_(f"{path}: not a readable NPZ file ({type(exc).__name__}: {str(exc)[:80]})") from None
+    return _oriented(arrays, path)
+
+
+def _read_mat(path: Path) -> Table:
+    import scipy.io
+
+    try:
+        data = scipy.io.loadmat(path, squeeze_me=False)
+    except NotImplementedError:  # MATLAB v7.3 is HDF5 (arrays stored transposed)
+        return _read_hdf5(path, matlab=True)
+    except (ValueError, TypeError, OSError) as exc:
+        raise ImportError_(f"{path}: not a readable MATLAB file ({str(exc)[:80]})") from None
+    arrays = {k: np.asarray(v) for k, v in data.items() if not k.startswith("__") and isinstance(v, np.ndarray)}
+    arrays = {k: v for k, v in arrays.items() if v.dtype.kind in "iufbUS"}
+    return _oriented(arrays, path)
+
+
+def _read_hdf5(path: Path, matlab: bool = False) -> Table:
+    import h5py
+
+    try:
+        f = h5py.File(path, "r")
+    except OSError:
+        raise ImportError_(f"{path}: not an HDF5 file{' (nor MATLAB v5)' if matlab else ''}") from None
+    arrays: dict[str, np.ndarray] = {}
+    with f:
+        if f.attrs.get("format") in (b"racer5-log", "racer5-log"):
+            raise ImportError_(f"{path}: already a racer5 log; use it directly (train, compare, info)")
+
+        def visit(name: str, obj: Any) -> None:
+            if isinstance(obj, h5py.Dataset) and obj.ndim in (1, 2) and obj.dtype.kind in "iufbS" and obj.size:
+                arrays[name] = obj[()].T if matlab else obj[()]
+
+        f.visititems(visit)
+    return _oriented(arrays, path)
+
+
+def _oriented(arrays: dict[str, np.ndarray], path: Path) -> Table:
+    """Arrays as (N,) or (N, k): the longest axis is time (MATLAB and users store either way)."""
+    out: dict[str, np.ndarray] = {}
+    for name, a in arrays.items():
+        if a.ndim == 2 and 1 in a.shape:
+            a = a.reshape(-1)
+        if a.ndim == 2 and a.shape[1] > a.shape[0]:
+            a = a.T
+        if a.ndim in (1, 2) and a.dtype.kind in "iufb":
+            out[name] = a.astype(np.float64)
+        elif a.ndim == 1 and a.dtype.kind in "US":
+            out[name] = a.astype(str)
+    if not out:
+        raise ImportError_(f"{path}: holds no numeric arrays")
+    n = max(len(a) for a in out.values())
+    kept = {k: v for k, v in out.items() if len(v) == n}  # scalars and tables of other lengths are not signals
+    return Table(
+        kept, str(path), notes=[f"ignored {k} (length {len(v)}, not {n})" for k, v in out.items() if k not in kept]
+    )
+
+
+_ROS2_JOINT_STATE = re.compile(r"(sensor_msgs/(msg/)?JointState)$")
+
+
+def _read_mcap(path: Path, topic: str | None) -> Table:
+    """``sensor_msgs/msg/JointState`` messages (ROS 2 CDR or JSON) of one topic, from an MCAP file
+    or a rosbag2 folder of MCAP files."""
+    if path.is_dir():
+        files = sorted(path.glob("*.mcap"))
+        if not files:
+            kind = " (SQLite .db3: convert it with `ros2 bag convert` to MCAP)" if list(path.glob("*.db3")) else ""
+            raise ImportError_(f"{path}: a rosbag2 without MCAP files{kind}")
+    else:
+        files = [path]
+    rows: list[tuple[float, list[str], list[float], list[float], list[float]]] = []
+    chosen: str | None = None
+    for file in files:
+        for t, names, pos, vel, eff, this_topic in _joint_states(file, topic):
+            if chosen is None:
+                chosen = this_topic
+            rows.append((t, names, pos, vel, eff))
+    if not rows:
+        raise ImportError_(f"{path}: no sensor_msgs/JointState messages{f' on {topic}' if topic else ''}")
+    names = rows[0][1]
+    if any(r[1] != names for r in rows):
+        raise ImportError_(f"{path}: the JointState messages on {chosen} name different joints")
+    columns: dict[str, np.ndarray] = {"time": np.array([r[0] for r in rows])}
+    for k, field_name in ((2, "position"), (3, "velocity"), (4, "effort")):
+        lengths = {len(r[k]) for r in rows}
+        if lengths == {len(names)}:
+            columns[field_name] = np.array([r[k] for r in rows], dtype=np.float64)
+        elif lengths - {0}:
+            raise ImportError_(
+                f"{path}: JointState {field_name} has {sorted(lengths)} values, the joints are {len(names)}"
+            )
+    return Table(columns, str(path), joint_names=list(names) or None, notes=[f"topic {chosen}"])
+
+
+def _joint_states(file: Path, topic: str | None) -> Any:
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    try:
+        fh = open(file, "rb")
+    except OSError as exc:
+        raise ImportError_(f"{file}: cannot read ({exc.strerror})") from None
+    with fh:
+        try:
+            reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+            summary = reader.get_summary()
+            channels = summary.channels.values() if summary else []
+            schemas = summary.schemas if summary else {}
+            joint_topics = sorted(
+                c.topic
+                for c in channels
+                if c.schema_id in schemas and _ROS2_JOINT_STATE.search(schemas[c.schema_id].name)
+            )
+            if topic is None:
+                if len(joint_topics) > 1:
+                    raise ImportError_(
+                        f"{file}: several JointState topics ({', '.join(joint_topics)}); pick one with --topic"
+                    )
+                topic = joint_topics[0] if joint_topics else None
+            if topic is None:
+                return
+            for schema, channel, message, decoded in reader.iter_decoded_messages(topics=[topic]):
+                if schema is None or not _ROS2_JOINT_STATE.search(schema.name):
+                    raise ImportError_(
+                        f"{file}: topic {topic} is {schema.name if schema else 'schemaless'}, not JointState"
+                    )
+                msg = json.loads(message.data) if channel.message_encoding == "json" else decoded
+                yield (_stamp(msg, message.log_time), *_fields(msg), channel.topic)
+        except McapError as exc:
+            raise ImportError_(f"{file}: not a readable MCAP file ({type(exc).__name__})") from None
+
+
+def _get(msg: Any, key: str, default: Any = None) -> Any:
+    return msg.get(key, default) if isinstance(msg, dict) else getattr(msg, key, default)
+
+
+def _stamp(msg: Any, log_time_ns: int) -> float:
+    header = _get(msg, "header")
+    stamp = _get(header, "stamp") if header is not None else None
+    if stamp is not None:
+        sec, nsec = _get(stamp, "sec", 0) or 0, _get(stamp, "nanosec", _get(stamp, "nsec", 0)) or 0
+        if sec or nsec:
+            return float(sec) + 1e-9 * float(nsec)
+    return 1e-9 * log_time_ns
+
+
+def _fields(msg: Any) -> tuple[list[str], list[float], list[float], list[float]]:
+    names = list(_get(msg, "name", None) or _get(msg, "joint_names", None) or [])
+    return (names, list(_get(msg, "position", []) or []), list(_get(msg, "velocity", []) or []),
+            list(_get(msg, "effort", []) or []))  # fmt: skip
