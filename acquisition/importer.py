@@ -196,11 +196,10 @@ def import_logs(
         raise ImportError_(f"--joint-names: {len(names)} names for {nj} joints")
     racer5 = mjcf is not None and _model_name(mjcf) == "racer5"
     groups = _groups(config.groups, nj, racer5)
-    columns, table = _assemble(trajectories, nj)
+    columns, episodes = _assemble(trajectories, nj)
     attrs = _attributes(config, files, names, groups, period, derived, mjcf, racer5, len(columns["time"]))
-    notes_json = json.dumps(notes)
-    attrs["import_notes"] = notes_json
-    write_log(Path(out), attrs, columns, table)
+    attrs["import_notes"] = json.dumps(notes)
+    write_log(Path(out), attrs, columns, episodes)
     for note in notes:
         log(f"racer5: warning: {note}")
     return ImportResult(Path(out), len(columns["time"]), len(trajectories), names, derived, notes)
@@ -378,7 +377,7 @@ def _regular_time(t: dict[str, np.ndarray], period: float, resample: bool, where
         raise ImportError_(
             f"{where}: irregular time: {what}; pass --resample (linear interpolation onto it) or fix the log"
         )
-    grid = time[0] + period * np.arange(int(np.floor((time[-1] - time[0]) / period + 1e-9)) + 1)
+    grid = time[0] + period * np.arange(int(np.floor((time[-1] - time[0]) / period + 1e-6)) + 1)
     for name, a in list(t.items()):
         if name == "time":
             continue
@@ -468,7 +467,7 @@ def _assemble(
     if any("split" in t for t in trajectories):
         columns["split"] = np.concatenate([t.get("split", np.zeros(len(t["time"]), np.int8)) for t in trajectories])
     start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
-    table = {
+    table: dict[str, np.ndarray] = {
         "index": np.arange(len(trajectories), dtype=np.int32),
         "group": np.full(len(trajectories), -1, np.int32),
         "speed_level": np.zeros(len(trajectories), np.int32),

@@ -17,7 +17,7 @@ RANGES = ("q", "qd", "qdd", "tau")
 
 
 def describe(path: str | Path) -> dict[str, Any]:
-    log = read_log(path, channels=[*RANGES, "truth/tau", *FIDELITY_CHANNELS], missing_ok=True)
+    log = read_log(path, channels=[*RANGES, "truth/tau", "split", *FIDELITY_CHANNELS], missing_ok=True)
     names = log.joint_names
     config = log.config
     t = log["time"]

@@ -1,6 +1,7 @@
 """Export a log to MCAP for Foxglove: one JSON message per sample on a few topics.
 
-Topics (all messages carry flat per-joint arrays, ordered joint_1..joint_6, SI units):
+Topics (all messages carry flat per-joint arrays in the log's joint order, SI units; a topic
+whose channels the log lacks, such as truth in an imported log, is left out):
 
 * ``/racer5/measured``: ``position``, ``velocity``, ``acceleration``, ``effort`` as the
   controller measured them (the channels a learner sees);
@@ -29,7 +30,6 @@ from racer5.acquisition.files import atomic_output
 from racer5.acquisition.log import read_log
 from racer5.acquisition.schema import topics as schema_topics
 
-_ARRAY = {"type": "array", "items": {"type": "number"}, "minItems": 6, "maxItems": 6}
 _NAMES = {"type": "array", "items": {"type": "string"}}
 
 
@@ -41,16 +41,19 @@ def export_mcap(log_path: str | Path, out: str | Path, stride: int = 1) -> int:
     """Write ``out`` (atomically) from the log; returns the number of messages written."""
     log = read_log(log_path)
     out = Path(out)
-    names = json.loads(log.attrs["joint_names"])
+    names = log.joint_names
     t_ns = np.round(log["time"] * 1e9).astype(np.int64)
-    topics = schema_topics()
+    array = {"type": "array", "items": {"type": "number"}, "minItems": len(names), "maxItems": len(names)}
+    # the channels this log has (an imported log has no truth/ and no reference/)
+    topics = {t: {f: c for f, c in fields.items() if c in log} for t, fields in schema_topics().items()}
+    topics = {t: fields for t, fields in topics.items() if fields}
     count = 0
     with atomic_output(out) as tmp, open(tmp, "wb") as fh:
         writer = Writer(fh)
         writer.start(profile="", library="racer5")
         channels = {}
         for topic, fields in topics.items():
-            properties = {"joint_names": _NAMES, **{f: _ARRAY for f in fields}}
+            properties = {"joint_names": _NAMES, **{f: array for f in fields}}
             sid = writer.register_schema(topic.rsplit("/", 1)[-1], "jsonschema", _schema(topic, properties))
             channels[topic] = writer.register_channel(topic, "json", sid)
         label_fields = ["episode", "segment", "moving_joint", "speed_level"]
@@ -78,6 +81,7 @@ def export_mcap(log_path: str | Path, out: str | Path, stride: int = 1) -> int:
             if k in log.attrs
         }
         writer.add_metadata("racer5", meta)
-        writer.add_attachment(0, 0, "racer5.xml", "application/xml", log.attrs["mjcf"].encode())
+        if "mjcf" in log.attrs:
+            writer.add_attachment(0, 0, "racer5.xml", "application/xml", log.attrs["mjcf"].encode())
         writer.finish()
     return count

@@ -201,7 +201,7 @@ def _read_mcap(path: Path, topic: str | None) -> Table:
             raise ImportError_(f"{path}: a rosbag2 without MCAP files{kind}")
     else:
         files = [path]
-    rows: list[tuple[float, list[str], list[float], list[float], list[float]]] = []
+    rows: list[tuple[int, list[str], list[float], list[float], list[float]]] = []
     chosen: str | None = None
     for file in files:
         for t, names, pos, vel, eff, this_topic in _joint_states(file, topic):
@@ -213,16 +213,18 @@ def _read_mcap(path: Path, topic: str | None) -> Table:
     names = rows[0][1]
     if any(r[1] != names for r in rows):
         raise ImportError_(f"{path}: the JointState messages on {chosen} name different joints")
-    columns: dict[str, np.ndarray] = {"time": np.array([r[0] for r in rows])}
+    origin = rows[0][0]  # integer nanoseconds: UNIX-epoch seconds in float64 would lose the microseconds
+    columns: dict[str, np.ndarray] = {"time": np.array([1e-9 * (r[0] - origin) for r in rows])}
     for k, field_name in ((2, "position"), (3, "velocity"), (4, "effort")):
-        lengths = {len(r[k]) for r in rows}
+        lengths = {len(r[k]) for r in rows}  # type: ignore[arg-type]
         if lengths == {len(names)}:
             columns[field_name] = np.array([r[k] for r in rows], dtype=np.float64)
         elif lengths - {0}:
             raise ImportError_(
                 f"{path}: JointState {field_name} has {sorted(lengths)} values, the joints are {len(names)}"
             )
-    return Table(columns, str(path), joint_names=list(names) or None, notes=[f"topic {chosen}"])
+    notes = [f"topic {chosen}", f"time from {1e-9 * origin:.9f} s (the first stamp)"]
+    return Table(columns, str(path), joint_names=list(names) or None, notes=notes)
 
 
 def _joint_states(file: Path, topic: str | None) -> Any:
@@ -268,14 +270,15 @@ def _get(msg: Any, key: str, default: Any = None) -> Any:
     return msg.get(key, default) if isinstance(msg, dict) else getattr(msg, key, default)
 
 
-def _stamp(msg: Any, log_time_ns: int) -> float:
+def _stamp(msg: Any, log_time_ns: int) -> int:
+    """The message's header stamp in integer nanoseconds (its log time where the stamp is zero)."""
     header = _get(msg, "header")
     stamp = _get(header, "stamp") if header is not None else None
     if stamp is not None:
         sec, nsec = _get(stamp, "sec", 0) or 0, _get(stamp, "nanosec", _get(stamp, "nsec", 0)) or 0
         if sec or nsec:
-            return float(sec) + 1e-9 * float(nsec)
-    return 1e-9 * log_time_ns
+            return int(sec) * 1_000_000_000 + int(nsec)
+    return int(log_time_ns)
 
 
 def _fields(msg: Any) -> tuple[list[str], list[float], list[float], list[float]]:

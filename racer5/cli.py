@@ -381,6 +381,9 @@ def _train_options(p: argparse.ArgumentParser, config_help: str | None = None) -
     p.add_argument("--patience", type=int, help=f"early stopping on validation loss; 0 = off (default {d.patience})")
     p.add_argument("--seed", type=int, help=f"(default {d.seed})")
     p.add_argument("--drop-joint", type=int, action="append", help="remove a joint's inputs and torque (repeatable)")
+    p.add_argument("--drop-inputs", nargs="*", metavar="NAME",
+                   help="inputs left out, e.g. q1 (none given: keep every input; default: the log's own, q1 on a "
+                        "Racer-5 sweep, none on an imported arm)")  # fmt: skip
     p.add_argument("--inputs", choices=SOURCES, help=f"measured or truth state (default {d.features.inputs})")
     p.add_argument("--targets", choices=SOURCES, help=f"measured or truth torque (default {d.features.targets})")
     p.add_argument("--prior", choices=PRIORS,
@@ -403,7 +406,8 @@ def train_overrides(args: argparse.Namespace, arch: str | None = None) -> dict[s
             out["hidden"] = [[int(v) for v in h.split(",")] for h in args.hidden]
         except ValueError:
             raise LearnError(f"--hidden: {' '.join(args.hidden)!r} must be integers, e.g. 30 or 5 15 30") from None
-    features = {"drop_joints": args.drop_joint, "inputs": args.inputs, "targets": args.targets}
+    features = {"drop_joints": args.drop_joint, "inputs": args.inputs, "targets": args.targets,
+                "drop_inputs": args.drop_inputs}  # fmt: skip
     if any(v is not None for v in features.values()):
         out["features"] = {k: v for k, v in features.items() if v is not None}
     return out

@@ -1,0 +1,249 @@
+"""racer5 import: every supported format gives the same log, values checked against what was written."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from racer5.acquisition.importer import ImportConfig, import_logs, parse_groups, parse_mapping
+from racer5.acquisition.log import read_log
+from racer5.acquisition.sources import ImportError_
+from racer5.cli import main
+
+sys.path.insert(0, str(Path(__file__).parents[1]))
+import byo
+
+JOINT_STATE = """std_msgs/Header header
+string[] name
+float64[] position
+float64[] velocity
+float64[] effort
+================================================================================
+MSG: std_msgs/Header
+builtin_interfaces/Time stamp
+string frame_id
+================================================================================
+MSG: builtin_interfaces/Time
+int32 sec
+uint32 nanosec
+"""
+
+
+@pytest.fixture(scope="module")
+def arm7() -> list[dict]:
+    return [byo.noisy(t, seed=k) for k, t in enumerate(byo.motion("arm7", episodes=3, seconds=1.0))]
+
+
+def _check(log_path: Path, trajectories: list[dict], *, q_tol: float = 1e-7) -> None:
+    log = read_log(log_path)
+    q = np.concatenate([t["q"] for t in trajectories])
+    tau = np.concatenate([t["tau"] for t in trajectories])
+    assert log.imported and log.n_joints == q.shape[1] and len(log) == len(q)
+    np.testing.assert_allclose(log["q"], q, atol=q_tol)
+    np.testing.assert_allclose(log["tau"], tau, atol=1e-6)
+    assert sorted(np.unique(log["episode"]).tolist()) == list(range(len(trajectories)))
+    assert "truth/tau" not in log and log.attrs["sample_period"] == pytest.approx(0.004)
+
+
+def test_csv_with_degrees_and_a_trajectory_column(tmp_path, arm7) -> None:
+    src = byo.write_csv(tmp_path / "arm.csv", arm7, degrees=True)
+    result = import_logs([src], tmp_path / "arm.h5", ImportConfig(angles="deg", mapping={"episode": "traj"}))
+    _check(tmp_path / "arm.h5", arm7)
+    log = read_log(tmp_path / "arm.h5")
+    np.testing.assert_allclose(log["qd"], np.concatenate([t["qd"] for t in arm7]), atol=1e-7)
+    assert list(result.derived) == ["qdd"] and "from qd" in result.derived["qdd"]  # qd was logged, qdd was not
+    assert log.joint_names == [f"joint_{j}" for j in range(1, 8)] and log.joint_groups == [[j] for j in range(7)]
+    assert log.default_drop_inputs == []  # an arm's base axis may not be vertical: every input is kept
+    np.testing.assert_allclose(log.episodes["start_q"][1], arm7[1]["q"][0], atol=1e-7)
+
+
+def test_derived_velocity_and_acceleration_follow_the_truth(tmp_path) -> None:
+    """qd, qdd from noisy q through the zero-phase filter: close to the exact derivatives away from the ends."""
+    exact = byo.motion("arm3", episodes=2, seconds=4.0)
+    measured = [{**byo.noisy(t), "qd": t["qd"]} for t in exact]
+    src = byo.write_csv(tmp_path / "arm3.csv", measured, velocity=False)
+    import_logs([src], tmp_path / "arm3.h5", ImportConfig(mapping={"episode": "traj"}, cutoff_hz=8.0))
+    log = read_log(tmp_path / "arm3.h5")
+    inner = np.concatenate([np.arange(100, len(t["time"]) - 100) + k * len(t["time"]) for k, t in enumerate(exact)])
+    qd, qdd = np.concatenate([t["qd"] for t in exact]), np.concatenate([t["qdd"] for t in exact])
+    assert np.abs(log["qd"][inner] - qd[inner]).max() < 0.02 * np.abs(qd).max()
+    assert np.abs(log["qdd"][inner] - qdd[inner]).max() < 0.05 * np.abs(qdd).max()
+    assert "Butterworth" in json.loads(log.attrs["derived"])["qd"]
+
+
+def test_tsv_without_header_maps_column_ranges(tmp_path, arm7) -> None:
+    src = byo.write_csv(tmp_path / "arm.tsv", arm7, sep="\t", header=False)
+    mapping = parse_mapping("time=0:1,episode=1:2,q=2:9,qd=9:16,tau=16:23")
+    import_logs([src], tmp_path / "arm.h5", ImportConfig(mapping=mapping))
+    _check(tmp_path / "arm.h5", arm7)
+
+
+def test_npz_one_file_per_trajectory_with_2d_arrays(tmp_path, arm7) -> None:
+    files = []
+    for k, t in enumerate(arm7):
+        files.append(tmp_path / f"run{k}.npz")
+        np.savez(files[-1], t=t["time"], positions=t["q"], velocities=t["qd"], torques=t["tau"])
+    cfg = ImportConfig(mapping=parse_mapping("time=t,q=positions,qd=velocities,tau=torques"))
+    import_logs(files, tmp_path / "arm.h5", cfg)
+    _check(tmp_path / "arm.h5", arm7)
+
+
+def test_matlab_v5_and_v73(tmp_path, arm7) -> None:
+    import scipy.io
+
+    t = arm7[0]
+    scipy.io.savemat(tmp_path / "v5.mat", {"time": t["time"][:, None], "q": t["q"], "qd": t["qd"], "tau": t["tau"]})
+    import_logs([tmp_path / "v5.mat"], tmp_path / "v5.h5")
+    _check(tmp_path / "v5.h5", arm7[:1])
+    # v7.3 is HDF5 behind a 512-byte MATLAB header, each array stored transposed (column-major)
+    path = tmp_path / "v73.mat"
+    with h5py.File(path, "w", userblock_size=512) as f:
+        for name, a in (("time", t["time"][:, None]), ("q", t["q"]), ("qd", t["qd"]), ("tau", t["tau"])):
+            f[name] = a.T
+    header = b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created on: Mon Dec 14 2026 HDF5 schema 1.00 ."
+    with open(path, "r+b") as fh:
+        fh.write(header.ljust(116) + b"\0" * 8 + b"\x00\x02IM")
+    import_logs([path], tmp_path / "v73.h5")
+    _check(tmp_path / "v73.h5", arm7[:1])
+
+
+def test_hdf5_with_grouped_datasets(tmp_path, arm7) -> None:
+    path = tmp_path / "robot.h5"
+    t = arm7[0]
+    with h5py.File(path, "w") as f:
+        f["log/time"], f["log/joint_pos"], f["log/joint_vel"], f["log/joint_torque"] = (
+            t["time"],
+            t["q"],
+            t["qd"],
+            t["tau"],
+        )
+    with pytest.raises(ImportError_, match="no joint positions found"):
+        import_logs([path], tmp_path / "a.h5")
+    cfg = ImportConfig(mapping=parse_mapping("time=log/time,q=log/joint_pos,qd=log/joint_vel,tau=log/joint_torque"))
+    import_logs([path], tmp_path / "a.h5", cfg)
+    _check(tmp_path / "a.h5", arm7[:1])
+
+
+def _write_joint_states(path: Path, trajectory: dict, names: list[str], topic: str = "/joint_states") -> None:
+    from mcap_ros2.writer import Writer
+
+    with open(path, "wb") as fh:
+        writer = Writer(fh)
+        schema = writer.register_msgdef("sensor_msgs/msg/JointState", JOINT_STATE)
+        for i, t in enumerate(trajectory["time"]):
+            sec = int(t)
+            msg = {"header": {"stamp": {"sec": 1_700_000_000 + sec, "nanosec": round((t - sec) * 1e9)}, "frame_id": ""},
+                   "name": names, "position": trajectory["q"][i].tolist(), "velocity": trajectory["qd"][i].tolist(),
+                   "effort": trajectory["tau"][i].tolist()}  # fmt: skip
+            writer.write_message(topic, schema, msg, log_time=i, publish_time=i)
+        writer.finish()
+
+
+def test_mcap_and_rosbag2_joint_states(tmp_path, arm7) -> None:
+    names = [f"arm_joint_{j}" for j in range(1, 8)]
+    _write_joint_states(tmp_path / "run.mcap", arm7[0], names)
+    import_logs([tmp_path / "run.mcap"], tmp_path / "run.h5")
+    _check(tmp_path / "run.h5", arm7[:1], q_tol=1e-9)
+    assert read_log(tmp_path / "run.h5").joint_names == names  # the messages name the joints
+    bag = tmp_path / "bag"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information:\n  storage_identifier: mcap\n")
+    _write_joint_states(bag / "bag_0.mcap", arm7[1], names)
+    import_logs([bag], tmp_path / "bag.h5")
+    _check(tmp_path / "bag.h5", arm7[1:2], q_tol=1e-9)
+
+
+def test_torque_from_current_signs_and_offsets(tmp_path, arm7) -> None:
+    t = arm7[0]
+    kt, gear = np.linspace(0.1, 0.4, 7), np.full(7, 100.0)
+    signs = np.array([1, -1, 1, 1, -1, 1, 1.0])
+    np.savez(tmp_path / "cur.npz", time=t["time"], q=t["q"] * signs - 0.1, qd=t["qd"] * signs,
+             current=t["tau"] * signs / (kt * gear))  # fmt: skip
+    # q_model = sign * q_file + offset
+    cfg = ImportConfig(
+        torque_constant=tuple(kt), gear_ratio=tuple(gear), signs=tuple(signs), offsets=tuple(0.1 * signs)
+    )
+    import_logs([tmp_path / "cur.npz"], tmp_path / "cur.h5", cfg)
+    _check(tmp_path / "cur.h5", arm7[:1])
+    with pytest.raises(ImportError_, match="give --torque-constant"):
+        import_logs([tmp_path / "cur.npz"], tmp_path / "x.h5")
+
+
+def test_irregular_time_is_refused_with_counts_or_resampled(tmp_path, arm7) -> None:
+    t = dict(arm7[0])
+    keep = np.ones(len(t["time"]), bool)
+    keep[[50, 51, 120]] = False  # three samples lost: two gaps
+    lossy = {k: v[keep] for k, v in t.items()}
+    src = byo.write_csv(tmp_path / "gaps.csv", [lossy])
+    with pytest.raises(ImportError_, match=r"irregular time: 2 gaps over 1.5 periods.*--resample"):
+        import_logs([src], tmp_path / "g.h5")
+    result = import_logs([src], tmp_path / "g.h5", ImportConfig(resample=True))
+    log = read_log(tmp_path / "g.h5")
+    assert len(log) == len(t["time"]) and any("resampled" in n for n in result.notes)
+    np.testing.assert_allclose(np.diff(log["time"]), 0.004, atol=1e-9)
+    np.testing.assert_allclose(log["q"][keep], t["q"][keep], atol=1e-7)  # kept samples land on the grid unchanged
+
+
+def test_nan_rows_are_refused_or_dropped_with_a_count(tmp_path, arm7) -> None:
+    t = {k: v.copy() for k, v in arm7[0].items()}
+    t["tau"][10, 3] = np.nan
+    src = byo.write_csv(tmp_path / "nan.csv", [t])
+    with pytest.raises(ImportError_, match=r"1 rows with NaN or inf \(first at row 10\); drop them with --drop-nan"):
+        import_logs([src], tmp_path / "n.h5")
+    result = import_logs([src], tmp_path / "n.h5", ImportConfig(drop_nan=True, resample=True))
+    assert any("dropped 1 rows" in n for n in result.notes)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--map", "q=nope_*"], r"--map q=nope_\* matches no column; columns are time, traj, pos_1"),
+        (["--map", "qq=pos_*"], r"--map: unknown channel 'qq'"),
+        (["--map", "tau=effort_1|effort_2"], r"tau has 2 columns, q has 7"),
+        (["--groups", "1;2,3"], r"--groups: 1;2,3 must hold each of the 7 joints once"),
+        (["--format", "npz"], r"not a readable NPZ file"),
+        (["--mjcf", "ARM3"], r"--mjcf: .*arm3.xml has 3 joints \(3 hinges\), the log has 7"),
+        (["--cutoff", "200"], r"--cutoff: 200 Hz is not below the Nyquist frequency 125 Hz"),
+        (["--joint-names", "a,b"], r"--joint-names: 2 names for 7 joints"),
+    ],
+)
+def test_bad_input_is_one_line_and_writes_nothing(tmp_path, arm7, capsys, args, message) -> None:
+    src = byo.write_csv(tmp_path / "arm.csv", arm7)
+    args = [str(byo.arm("arm3")) if a == "ARM3" else a for a in args]
+    rc = main(["import", str(src), "--out", str(tmp_path / "out.h5"), "--map", "episode=traj", *args])
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.strip().splitlines()) == 1, err
+    assert err.startswith("racer5: error: ") and __import__("re").search(message, err), err
+    assert not (tmp_path / "out.h5").exists() and not list(tmp_path.glob("out.h5*"))
+
+
+def test_time_going_backwards_is_refused(tmp_path, arm7) -> None:
+    t = {k: v.copy() for k, v in arm7[0].items()}
+    t["time"][40], t["time"][41] = t["time"][41], t["time"][40]
+    src = byo.write_csv(tmp_path / "back.csv", [t])
+    with pytest.raises(
+        ImportError_, match=r"time is not increasing \(0 repeated and 1 backward steps, first at row 41\)"
+    ):
+        import_logs([src], tmp_path / "b.h5")
+
+
+def test_a_given_split_from_test_files_and_a_column(tmp_path, arm7) -> None:
+    train = byo.write_csv(tmp_path / "train.csv", arm7[:2])
+    test = byo.write_csv(tmp_path / "test.csv", arm7[2:])
+    cfg = ImportConfig(mapping={"episode": "traj"}, test_files=(str(test),))
+    import_logs([train], tmp_path / "s.h5", cfg)
+    log = read_log(tmp_path / "s.h5")
+    n_test = len(arm7[2]["time"])
+    assert log["split"].sum() == n_test and np.all(log["split"][-n_test:] == 1)
+
+
+def test_groups_and_mapping_parsers() -> None:
+    assert parse_groups("1;2,3;4,5,6") == ((1,), (2, 3), (4, 5, 6))
+    assert parse_mapping(["q=pos_*,tau=a|b", "time=t"]) == {"q": "pos_*", "tau": "a|b", "time": "t"}
+    with pytest.raises(ImportError_, match="is not CHANNEL=PATTERN"):
+        parse_mapping("q")
