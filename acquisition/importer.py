@@ -82,7 +82,7 @@ class ImportConfig:
     drop_nan: bool = False  # rows with NaN/inf: drop them (counted) instead of refusing
     joint_names: tuple[str, ...] | None = None
     groups: tuple[tuple[int, ...], ...] | None = None  # 1-based; None: one group per joint
-    mjcf: str | None = None  # path of the arm's MJCF
+    mjcf: str | None = None  # path of the arm's MJCF; "racer5": the packaged Racer-5
     test_files: tuple[str, ...] = ()  # sources whose rows are the test part (split = 1)
 
     def __post_init__(self) -> None:
@@ -414,7 +414,12 @@ def _mjcf(path: str | None, nj: int) -> tuple[str | None, list[str] | None]:
         return None, None
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        if path == "racer5" and not p.is_file():  # the packaged model: a real Racer-5's own log
+            from racer5.sim.robot import model_xml
+
+            text = model_xml()
+        else:
+            text = p.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise ImportError_(f"--mjcf: {p}: cannot read ({getattr(exc, 'strerror', None) or 'not UTF-8 text'})") from None
     try:

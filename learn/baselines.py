@@ -36,9 +36,10 @@ from racer5.learn.train import dataset_metrics
 
 
 def physics_baselines(
-    data: Dataset, train_rows: np.ndarray, test: np.ndarray, eval_scale: np.ndarray
+    data: Dataset, train_rows: np.ndarray, test: np.ndarray, eval_scale: np.ndarray, score_on: Dataset | None = None
 ) -> dict[str, dict[str, Any]]:
-    """Metrics of each physics model on the test rows (same units as the networks)."""
+    """Metrics of each physics model on the test rows (same units as the networks), or on every
+    row of ``score_on`` (another log; the identified model is still fitted on ``train_rows``)."""
     if "mjcf" not in data.attrs:
         return {}  # an imported log without --mjcf: no physics model (the report says so)
     models: dict[str, TorqueModel] = {"rigid-body-true": NominalModel(data.attrs["mjcf"], 1.0, 1.0)}
@@ -49,4 +50,10 @@ def physics_baselines(
     if has_oracle(data):
         models["oracle"] = oracle_from_log(data.attrs)
     models["identified"] = identify_rows(data, train_rows)
+    if score_on is not None:
+        rows = np.arange(len(score_on))
+        models.pop("oracle", None)  # the other log's own exact law, where it has one
+        if has_oracle(score_on):
+            models["oracle"] = oracle_from_log(score_on.attrs)
+        return {n: dataset_metrics(torque_on(m, score_on), score_on, rows, eval_scale) for n, m in models.items()}
     return {name: dataset_metrics(torque_on(m, data, test), data, test, eval_scale) for name, m in models.items()}

@@ -245,6 +245,9 @@ def split(
 ) -> Split:
     """Split rows for training, validation and test.
 
+    ``test_fraction`` 0 trains on everything (no test rows here: the model is scored on another log,
+    ``compare --test-fraction 0 --test-data LOG``).
+
     * ``sample``: shuffled samples (the paper's 70:30): the test rows have neighbours in training;
     * ``episode``: whole episodes held out;
     * ``speed``: the highest speed level held out (unseen speeds);
@@ -257,8 +260,10 @@ def split(
 
     ``val_fraction`` of the training part is held out for validation (tuning, early stopping).
     """
-    if not 0 < test_fraction < 1:
-        raise LearnError(f"test_fraction: {test_fraction} must be in (0, 1)")
+    if not 0 <= test_fraction < 1:
+        raise LearnError(f"test_fraction: {test_fraction} must be in [0, 1)")
+    if test_fraction == 0 and how not in ("sample", "episode", "chronological"):
+        raise LearnError(f"test_fraction: 0 (everything trains; score on another log) does not apply to split {how}")
     if not 0 <= val_fraction < 1:
         raise LearnError(f"val_fraction: {val_fraction} must be in [0, 1)")
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(7,)))
@@ -272,7 +277,7 @@ def split(
         episodes = rng.permutation(np.unique(data.episode))
         if len(episodes) < 3:
             raise LearnError(f"split: episode needs at least 3 episodes, the data has {len(episodes)}")
-        n_test = max(1, round(test_fraction * len(episodes)))
+        n_test = max(1, round(test_fraction * len(episodes))) if test_fraction > 0 else 0
         test_ep, rest_ep = episodes[:n_test], episodes[n_test:]
         n_val = round(val_fraction * len(rest_ep)) if val_fraction > 0 else 0
         n_val = min(max(n_val, 1 if val_fraction > 0 else 0), len(rest_ep) - 1)
@@ -282,7 +287,7 @@ def split(
     if how == "chronological":
         n_test = round(test_fraction * len(data))
         n_val = round(val_fraction * (len(data) - n_test))
-        if n_test < 1 or len(data) - n_test - n_val < 1:
+        if (n_test < 1 and test_fraction > 0) or len(data) - n_test - n_val < 1:
             raise LearnError(f"split: chronological leaves no test or no training rows of {len(data)}")
         rows = np.arange(len(data))
         cut, val_cut = len(data) - n_test, len(data) - n_test - n_val

@@ -18,10 +18,14 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from racer5.learn.baselines import physics_baselines
 from racer5.learn.checkpoint import save_checkpoint
 from racer5.learn.data import FeatureSpec, load_dataset, read_logs
-from racer5.learn.generalisation import HELD_OUT, HYBRID, NETWORKS, rows_for_table, run_generalisation
+from racer5.learn.errors import LearnError
+from racer5.learn.generalisation import HELD_OUT, HYBRID, NETWORKS, predict_result, rows_for_table, run_generalisation
+from racer5.learn.metrics import dataset_metrics
 from racer5.learn.physics import friction_report, has_oracle
 from racer5.learn.rendering import (
     figures,
@@ -106,11 +110,18 @@ def run_compare(
     first = load_dataset(data_paths, base.features, parts=parts)
     base = for_data(base, first)
     datasets: dict[FeatureSpec, Any] = {base.features: first}
+    scored_on = _score_log(base, test_data)
     for exp in experiments(base, first.spec.joints, "mjcf" in first.attrs):
         if exp.config.features not in datasets:
             datasets[exp.config.features] = load_dataset(data_paths, exp.config.features, parts=parts)
         data = datasets[exp.config.features]
         res = train(data, exp.config)
+        if scored_on is not None:  # test_fraction 0: every row trained; the test is the first --test-data log
+            other = load_dataset(list(scored_on), exp.config.features)
+            res.metrics.update(
+                dataset_metrics(predict_result(res, other), other, np.arange(len(other)), res.eval_scale)
+            )
+            res.metrics["n_test"] = len(other)
         save_checkpoint(res, out / "models" / exp.name)
         results[exp.name] = res
         rows.append(_row(exp, res))
@@ -121,7 +132,10 @@ def run_compare(
             + f" ({m['train_seconds']:.1f} s)"
         )
     reference = results.get("single-scaled") or next(iter(results.values()))
-    baselines = physics_baselines(reference.data, reference.split.train, reference.split.test, reference.eval_scale)
+    score_data = None if scored_on is None else load_dataset(list(scored_on), reference.config.features)
+    baselines = physics_baselines(
+        reference.data, reference.split.train, reference.split.test, reference.eval_scale, score_data
+    )
     for name, m in baselines.items():
         rows.append(_baseline_row(name, m, reference))
         log(
@@ -130,6 +144,8 @@ def run_compare(
         )
     write_csv(rows, out / "results.csv")
     markdown = results_markdown(rows, base)
+    if scored_on is not None:
+        markdown += f"\nEvery row trained (test fraction 0); the test scores are on {', '.join(scored_on)}.\n"
     if test_data or held_out:
         markdown += _generalisation(results, base, out, test_data or {}, held_out, log)
     if tuning:
@@ -138,6 +154,15 @@ def run_compare(
     (out / "results.json").write_text(json.dumps(rows, indent=2))
     figures(results, out)
     return rows
+
+
+def _score_log(base: TrainConfig, test_data: Mapping[str, Sequence[str]] | None) -> Sequence[str] | None:
+    """With ``test_fraction`` 0 the main table is scored on the first ``--test-data`` log."""
+    if base.test_fraction > 0:
+        return None
+    if not test_data:
+        raise LearnError("test_fraction: 0 trains on every row; give a log to score on (--test-data LOG)")
+    return next(iter(test_data.values()))
 
 
 def _generalisation(

@@ -41,9 +41,9 @@ def results_markdown(rows: list[dict[str, Any]], base: TrainConfig) -> str:
     for r in rows:
         if r["arch"] == "physics":
             continue
+        mse = " | ".join(_fmt(r[k], ".4g") for k in ("average_test_mse", "final_test_mse", "final_test_mse_truth"))
         lines.append(
-            f"| {r['experiment']} | {'with' if r['scaling'] else 'without'} | {r['inputs']} | {r['split']} | "
-            f"{r['average_test_mse']:.4g} | {r['final_test_mse']:.4g} | {_fmt(r['final_test_mse_truth'], '.4g')} |"
+            f"| {r['experiment']} | {'with' if r['scaling'] else 'without'} | {r['inputs']} | {r['split']} | {mse} |"
         )
     physics = [r for r in rows if r["arch"] == "physics"]
     if physics:
@@ -105,8 +105,8 @@ def generalisation_markdown(rows: list[dict[str, Any]], targets: Sequence[str]) 
             vals = [r[f"nmse_truth_{t}"] for t in targets]
             ratios = [r[f"over_oracle_{t}"] for t in targets]
             lines.append(
-                f"| {r['method']} | " + " | ".join(_fmt(v) for v in vals) + f" | {_fmt(float(np.nanmean(vals)))} "
-                f"| {_fmt(float(np.nanmean(ratios)))} |"
+                f"| {r['method']} | " + " | ".join(_fmt(v) for v in vals) + f" | {_fmt(_nanmean(vals))} "
+                f"| {_fmt(_nanmean(ratios))} |"
             )
         lines.append("")
     lines += ["### Which part of the physics each model recovers", "",
@@ -129,6 +129,12 @@ def generalisation_markdown(rows: list[dict[str, Any]], targets: Sequence[str]) 
         "column beats it (it denoises what the exact model cannot). No method is told a payload."
     )
     return "\n".join(lines) + "\n"
+
+
+def _nanmean(values: Sequence[float]) -> float:
+    """Mean of the finite values; NaN (no warning) where there is none (no truth, no oracle)."""
+    finite = [v for v in values if math.isfinite(v)]
+    return float(np.mean(finite)) if finite else math.nan
 
 
 def _fmt(v: float, spec: str = ".3g") -> str:
@@ -168,7 +174,7 @@ def headline(rows: list[dict[str, Any]], targets: Sequence[str]) -> str:
     """One paragraph from measured numbers: per test, the best method, the best pure network, the oracle."""
 
     def mean(r: dict[str, Any]) -> float:
-        return float(np.nanmean([r[f"nmse_truth_{t}"] for t in targets]))
+        return _nanmean([r[f"nmse_truth_{t}"] for t in targets])
 
     parts = []
     for test in dict.fromkeys(r["test"] for r in rows):
@@ -239,7 +245,7 @@ def figures(results: dict[str, TrainResult], out: Path) -> list[Path]:
     # 1. actual versus predicted torque per joint, single NN with scaling (the paper's figure)
     res = results.get("single-scaled") or next(iter(results.values()))
     data = res.data
-    test = np.sort(res.split.test)
+    test = np.sort(res.split.test) if len(res.split.test) else np.sort(res.split.val)  # test fraction 0: val
     window = test[: min(len(test), 4000)]
     pred = res.predict(window)
     fig, axes = plt.subplots(len(data.target_names), 1, figsize=(11, 2.0 * len(data.target_names)), sharex=True)
@@ -259,8 +265,9 @@ def figures(results: dict[str, TrainResult], out: Path) -> list[Path]:
     fig, ax = plt.subplots(figsize=(7, 4))
     for i, (name, r) in enumerate(results.items()):
         ep = np.arange(1, len(r.history["train_loss"]) + 1)
-        ax.plot(ep, r.history["train_loss"], "--", color=f"C{i}", lw=1)
-        ax.plot(ep, r.history["test_loss"], "-", color=f"C{i}", lw=1.5, label=name)
+        ax.plot(ep, r.history["train_loss"], "--", color=f"C{i}", lw=1, label=None if r.history["test_loss"] else name)
+        if r.history["test_loss"]:  # none with test fraction 0 (scored on another log)
+            ax.plot(ep, r.history["test_loss"], "-", color=f"C{i}", lw=1.5, label=name)
     ax.set_yscale("log")
     ax.set_xlabel("epoch")
     ax.set_ylabel("MSE (standardised)")

@@ -174,7 +174,11 @@ def train(
     if best_state is not None:
         model.load_state_dict(best_state)
 
-    metrics = evaluate(model, scalers, eval_scale, data, parts.test, offset)
+    if len(parts.test):
+        metrics = evaluate(model, scalers, eval_scale, data, parts.test, offset)
+    else:  # test_fraction 0: scored on another log by the caller (compare --test-data)
+        nan = dict.fromkeys(data.target_names, math.nan)
+        metrics = {"test_mse": math.nan, "rmse_nm": nan, "nmse": dict(nan), "finite": True}
     metrics["average_test_mse"] = float(np.mean(history["test_loss"])) if history["test_loss"] else math.nan
     metrics["epochs_run"] = len(history["train_loss"])
     metrics["train_seconds"] = float(sum(history["epoch_seconds"]))

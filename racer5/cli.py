@@ -156,7 +156,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--drop-nan", action="store_true", help="drop rows with NaN or inf (counted) instead of refusing")
     p.add_argument("--joint-names", help="comma-separated (default: the file's, the MJCF's, else joint_1..)")
     p.add_argument("--groups", help='joint groups, 1-based, e.g. "1;2,3;4,5,6" (default: one per joint)')
-    p.add_argument("--mjcf", type=Path, help="the arm's MJCF (hinge joints in log order): physics baselines run")
+    p.add_argument("--mjcf", type=Path,
+                   help="the arm's MJCF (hinge joints in log order; racer5: the packaged Racer-5): physics "
+                        "baselines run")  # fmt: skip
     p.add_argument("--test-files", nargs="+", type=Path, default=[], metavar="SRC",
                    help="files imported as the test part (train/compare --split given)")  # fmt: skip
     p.add_argument("--force", action="store_true", help="overwrite an existing output")

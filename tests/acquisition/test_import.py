@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import sys
 from pathlib import Path
+from types import ModuleType
 
 import h5py
 import numpy as np
@@ -15,8 +17,18 @@ from racer5.acquisition.log import read_log
 from racer5.acquisition.sources import ImportError_
 from racer5.cli import main
 
-sys.path.insert(0, str(Path(__file__).parents[1]))
-import byo
+
+def _load_byo() -> ModuleType:
+    """tests/byo.py, loaded by path: putting tests/ on sys.path would make tests/sim importable as ``sim``."""
+    spec = importlib.util.spec_from_file_location("_racer5_tests_byo", Path(__file__).parents[1] / "byo.py")
+    assert spec is not None and spec.loader is not None
+    module = sys.modules.setdefault(spec.name, importlib.util.module_from_spec(spec))
+    if not hasattr(module, "motion"):
+        spec.loader.exec_module(module)
+    return module
+
+
+byo = _load_byo()
 
 JOINT_STATE = """std_msgs/Header header
 string[] name
@@ -247,3 +259,19 @@ def test_groups_and_mapping_parsers() -> None:
     assert parse_mapping(["q=pos_*,tau=a|b", "time=t"]) == {"q": "pos_*", "tau": "a|b", "time": "t"}
     with pytest.raises(ImportError_, match="is not CHANNEL=PATTERN"):
         parse_mapping("q")
+
+
+def test_a_sweep_exported_to_csv_imports_back_as_a_racer5(tmp_path, smoke_log, capsys) -> None:
+    """The round trip a user can run without a robot: export the measured channels, import them
+    with the packaged Racer-5 model; the values come back, and the Racer-5's defaults with them."""
+    csv = tmp_path / "sweep.csv"
+    assert main(["export", str(smoke_log), "--out", str(csv), "--channels", "time", "episode", "q", "qd", "tau"]) == 0
+    args = ["import", str(csv), "--map", "q=q/*,qd=qd/*,tau=tau/*,episode=episode", "--mjcf", "racer5"]
+    assert main([*args, "--out", str(tmp_path / "back.h5")]) == 0
+    capsys.readouterr()
+    sweep, back = read_log(smoke_log), read_log(tmp_path / "back.h5")
+    for c in ("time", "q", "qd", "tau"):
+        np.testing.assert_array_equal(back[c], sweep[c])  # CSV written with full precision
+    np.testing.assert_array_equal(back["episode"], sweep["episode"])
+    assert back.joint_groups == [[0], [1, 2], [3, 4, 5]] and back.default_drop_inputs == ["q1"]
+    assert back.attrs["mjcf"] == sweep.attrs["mjcf"] and back.joint_names == sweep.joint_names

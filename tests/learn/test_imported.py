@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import sys
 from dataclasses import replace
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 import pytest
@@ -18,8 +20,18 @@ from racer5.learn.errors import LearnError
 from racer5.learn.experiments import experiments, run_compare
 from racer5.learn.train import train
 
-sys.path.insert(0, str(Path(__file__).parents[1]))
-import byo
+
+def _load_byo() -> ModuleType:
+    """tests/byo.py, loaded by path: putting tests/ on sys.path would make tests/sim importable as ``sim``."""
+    spec = importlib.util.spec_from_file_location("_racer5_tests_byo", Path(__file__).parents[1] / "byo.py")
+    assert spec is not None and spec.loader is not None
+    module = sys.modules.setdefault(spec.name, importlib.util.module_from_spec(spec))
+    if not hasattr(module, "motion"):
+        spec.loader.exec_module(module)
+    return module
+
+
+byo = _load_byo()
 
 
 @pytest.fixture(scope="module")
@@ -115,3 +127,19 @@ def test_the_cli_path_from_a_csv_to_predictions(tmp_path, arm7_log, capsys) -> N
     assert main(["info", str(path)]) == 0
     text = capsys.readouterr().out
     assert "no truth: scores are against the measured torque" in text and "1000 test samples" in text
+
+
+def test_compare_with_test_fraction_zero_scores_on_the_other_log(tmp_path, arm7_log) -> None:
+    path, exact = arm7_log
+    measured = [byo.noisy(t, seed=k) for k, t in enumerate(exact)]
+    cfg = ImportConfig(angles="deg", mapping={"episode": "traj"}, mjcf=str(byo.arm("arm7")))
+    other = byo.write_csv(tmp_path / "other.csv", measured[12:], degrees=True)
+    import_logs([other], tmp_path / "other.h5", cfg)
+    base = TrainConfig(epochs=2, test_fraction=0.0)
+    with pytest.raises(LearnError, match=r"test_fraction: 0 trains on every row; give a log to score on"):
+        run_compare([str(path)], tmp_path / "none", base, log=lambda s: None, held_out=())
+    rows = run_compare([str(path)], tmp_path / "cmp", base, log=lambda s: None, held_out=(),
+                       test_data={"other": [str(tmp_path / "other.h5")]})  # fmt: skip
+    identified = next(r for r in rows if r["experiment"] == "identified")
+    assert identified["final_test_mse"] < 0.01 and all(np.isfinite(r["final_test_mse"]) for r in rows)
+    assert "the test scores are on" in (tmp_path / "cmp" / "results.md").read_text()
