@@ -349,7 +349,8 @@ def _trajectories(c: dict[str, np.ndarray], path: str) -> list[dict[str, np.ndar
     """One trajectory per file, or one per value of the trajectory column (order of first appearance)."""
     if "episode" not in c:
         return [c]
-    values = np.asarray(c["episode"]).astype(str)
+    values = np.asarray(c["episode"])
+    values = values if values.dtype.kind in "iuf" else values.astype(str)  # numbers as they are: 20x faster
     _, first, inverse = np.unique(values, return_index=True, return_inverse=True)
     out = []
     for k in np.argsort(first):

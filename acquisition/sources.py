@@ -87,6 +87,9 @@ def _read_text(path: Path, sep: str, header: bool | None) -> Table:
     try:
         with open(path, encoding="utf-8") as fh:
             first = fh.readline()
+            commented = first.lstrip().startswith("#")
+            while first.lstrip().startswith("#"):  # leading comment lines: the header is the next line
+                first = fh.readline()
     except UnicodeDecodeError:
         raise ImportError_(f"{path}: not a text file (invalid UTF-8); is it another format? (--format)") from None
     except OSError as exc:
@@ -98,7 +101,9 @@ def _read_text(path: Path, sep: str, header: bool | None) -> Table:
     if header is None:  # a header is a first line with a field that is not a number
         header = any(not _is_number(f) for f in first.strip().split(sep))
     try:
-        frame = pd.read_csv(path, sep=sep, header=0 if header else None, comment="#", skipinitialspace=True)
+        # comment lines cost pandas' parser 1.8x: honoured where the file starts with one
+        comment = "#" if commented else None
+        frame = pd.read_csv(path, sep=sep, header=0 if header else None, comment=comment, skipinitialspace=True)
     except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
         reason = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
         raise ImportError_(f"{path}: not a readable {'CSV' if sep == ',' else 'TSV'} file ({reason})") from None

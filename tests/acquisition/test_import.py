@@ -275,3 +275,10 @@ def test_a_sweep_exported_to_csv_imports_back_as_a_racer5(tmp_path, smoke_log, c
     np.testing.assert_array_equal(back["episode"], sweep["episode"])
     assert back.joint_groups == [[0], [1, 2], [3, 4, 5]] and back.default_drop_inputs == ["q1"]
     assert back.attrs["mjcf"] == sweep.attrs["mjcf"] and back.joint_names == sweep.joint_names
+
+
+def test_a_csv_that_starts_with_comment_lines(tmp_path, arm7) -> None:
+    src = byo.write_csv(tmp_path / "arm.csv", arm7[:1])
+    src.write_text("# exported by the arm's controller\n# units: rad, N m\n" + src.read_text())
+    import_logs([src], tmp_path / "c.h5")
+    _check(tmp_path / "c.h5", arm7[:1])
