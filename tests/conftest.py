@@ -11,6 +11,20 @@ from racer5.acquisition.runner import run_sweep
 
 
 @pytest.fixture(scope="session")
+def byo():
+    """tests/byo.py: real-looking logs of the test arms (tests/assets), loaded by path (with
+    --import-mode=importlib tests/ is not on sys.path, and putting it there would make tests/sim
+    importable as ``sim``)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("racer5_tests_byo", Path(__file__).parent / "byo.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="session")
 def smoke_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The smoke preset, closed loop: a few thousand samples with every effect on."""
     out = tmp_path_factory.mktemp("logs") / "smoke.h5"

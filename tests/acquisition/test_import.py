@@ -2,11 +2,8 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
-from types import ModuleType
 
 import h5py
 import numpy as np
@@ -16,19 +13,6 @@ from racer5.acquisition.importer import ImportConfig, import_logs, parse_groups,
 from racer5.acquisition.log import read_log
 from racer5.acquisition.sources import ImportError_
 from racer5.cli import main
-
-
-def _load_byo() -> ModuleType:
-    """tests/byo.py, loaded by path: putting tests/ on sys.path would make tests/sim importable as ``sim``."""
-    spec = importlib.util.spec_from_file_location("_racer5_tests_byo", Path(__file__).parents[1] / "byo.py")
-    assert spec is not None and spec.loader is not None
-    module = sys.modules.setdefault(spec.name, importlib.util.module_from_spec(spec))
-    if not hasattr(module, "motion"):
-        spec.loader.exec_module(module)
-    return module
-
-
-byo = _load_byo()
 
 JOINT_STATE = """std_msgs/Header header
 string[] name
@@ -47,7 +31,7 @@ uint32 nanosec
 
 
 @pytest.fixture(scope="module")
-def arm7() -> list[dict]:
+def arm7(byo) -> list[dict]:
     return [byo.noisy(t, seed=k) for k, t in enumerate(byo.motion("arm7", episodes=3, seconds=1.0))]
 
 
@@ -62,7 +46,7 @@ def _check(log_path: Path, trajectories: list[dict], *, q_tol: float = 1e-7) -> 
     assert "truth/tau" not in log and log.attrs["sample_period"] == pytest.approx(0.004)
 
 
-def test_csv_with_degrees_and_a_trajectory_column(tmp_path, arm7) -> None:
+def test_csv_with_degrees_and_a_trajectory_column(tmp_path, arm7, byo) -> None:
     src = byo.write_csv(tmp_path / "arm.csv", arm7, degrees=True)
     result = import_logs([src], tmp_path / "arm.h5", ImportConfig(angles="deg", mapping={"episode": "traj"}))
     _check(tmp_path / "arm.h5", arm7)
@@ -74,7 +58,7 @@ def test_csv_with_degrees_and_a_trajectory_column(tmp_path, arm7) -> None:
     np.testing.assert_allclose(log.episodes["start_q"][1], arm7[1]["q"][0], atol=1e-7)
 
 
-def test_derived_velocity_and_acceleration_follow_the_truth(tmp_path) -> None:
+def test_derived_velocity_and_acceleration_follow_the_truth(tmp_path, byo) -> None:
     """qd, qdd from noisy q through the zero-phase filter: close to the exact derivatives away from the ends."""
     exact = byo.motion("arm3", episodes=2, seconds=4.0)
     measured = [{**byo.noisy(t), "qd": t["qd"]} for t in exact]
@@ -88,7 +72,7 @@ def test_derived_velocity_and_acceleration_follow_the_truth(tmp_path) -> None:
     assert "Butterworth" in json.loads(log.attrs["derived"])["qd"]
 
 
-def test_tsv_without_header_maps_column_ranges(tmp_path, arm7) -> None:
+def test_tsv_without_header_maps_column_ranges(tmp_path, arm7, byo) -> None:
     src = byo.write_csv(tmp_path / "arm.tsv", arm7, sep="\t", header=False)
     mapping = parse_mapping("time=0:1,episode=1:2,q=2:9,qd=9:16,tau=16:23")
     import_logs([src], tmp_path / "arm.h5", ImportConfig(mapping=mapping))
@@ -186,7 +170,7 @@ def test_torque_from_current_signs_and_offsets(tmp_path, arm7) -> None:
         import_logs([tmp_path / "cur.npz"], tmp_path / "x.h5")
 
 
-def test_irregular_time_is_refused_with_counts_or_resampled(tmp_path, arm7) -> None:
+def test_irregular_time_is_refused_with_counts_or_resampled(tmp_path, arm7, byo) -> None:
     t = dict(arm7[0])
     keep = np.ones(len(t["time"]), bool)
     keep[[50, 51, 120]] = False  # three samples lost: two gaps
@@ -201,7 +185,7 @@ def test_irregular_time_is_refused_with_counts_or_resampled(tmp_path, arm7) -> N
     np.testing.assert_allclose(log["q"][keep], t["q"][keep], atol=1e-7)  # kept samples land on the grid unchanged
 
 
-def test_nan_rows_are_refused_or_dropped_with_a_count(tmp_path, arm7) -> None:
+def test_nan_rows_are_refused_or_dropped_with_a_count(tmp_path, arm7, byo) -> None:
     t = {k: v.copy() for k, v in arm7[0].items()}
     t["tau"][10, 3] = np.nan
     src = byo.write_csv(tmp_path / "nan.csv", [t])
@@ -224,7 +208,7 @@ def test_nan_rows_are_refused_or_dropped_with_a_count(tmp_path, arm7) -> None:
         (["--joint-names", "a,b"], r"--joint-names: 2 names for 7 joints"),
     ],
 )
-def test_bad_input_is_one_line_and_writes_nothing(tmp_path, arm7, capsys, args, message) -> None:
+def test_bad_input_is_one_line_and_writes_nothing(tmp_path, arm7, capsys, args, message, byo) -> None:
     src = byo.write_csv(tmp_path / "arm.csv", arm7)
     args = [str(byo.arm("arm3")) if a == "ARM3" else a for a in args]
     rc = main(["import", str(src), "--out", str(tmp_path / "out.h5"), "--map", "episode=traj", *args])
@@ -234,7 +218,7 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, arm7, capsys, args, 
     assert not (tmp_path / "out.h5").exists() and not list(tmp_path.glob("out.h5*"))
 
 
-def test_time_going_backwards_is_refused(tmp_path, arm7) -> None:
+def test_time_going_backwards_is_refused(tmp_path, arm7, byo) -> None:
     t = {k: v.copy() for k, v in arm7[0].items()}
     t["time"][40], t["time"][41] = t["time"][41], t["time"][40]
     src = byo.write_csv(tmp_path / "back.csv", [t])
@@ -244,7 +228,7 @@ def test_time_going_backwards_is_refused(tmp_path, arm7) -> None:
         import_logs([src], tmp_path / "b.h5")
 
 
-def test_a_given_split_from_test_files_and_a_column(tmp_path, arm7) -> None:
+def test_a_given_split_from_test_files_and_a_column(tmp_path, arm7, byo) -> None:
     train = byo.write_csv(tmp_path / "train.csv", arm7[:2])
     test = byo.write_csv(tmp_path / "test.csv", arm7[2:])
     cfg = ImportConfig(mapping={"episode": "traj"}, test_files=(str(test),))
@@ -277,7 +261,7 @@ def test_a_sweep_exported_to_csv_imports_back_as_a_racer5(tmp_path, smoke_log, c
     assert back.attrs["mjcf"] == sweep.attrs["mjcf"] and back.joint_names == sweep.joint_names
 
 
-def test_a_csv_that_starts_with_comment_lines(tmp_path, arm7) -> None:
+def test_a_csv_that_starts_with_comment_lines(tmp_path, arm7, byo) -> None:
     src = byo.write_csv(tmp_path / "arm.csv", arm7[:1])
     src.write_text("# exported by the arm's controller\n# units: rad, N m\n" + src.read_text())
     import_logs([src], tmp_path / "c.h5")

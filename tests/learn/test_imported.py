@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from dataclasses import replace
 from pathlib import Path
-from types import ModuleType
 
 import numpy as np
 import pytest
@@ -21,21 +18,8 @@ from racer5.learn.experiments import experiments, run_compare
 from racer5.learn.train import train
 
 
-def _load_byo() -> ModuleType:
-    """tests/byo.py, loaded by path: putting tests/ on sys.path would make tests/sim importable as ``sim``."""
-    spec = importlib.util.spec_from_file_location("_racer5_tests_byo", Path(__file__).parents[1] / "byo.py")
-    assert spec is not None and spec.loader is not None
-    module = sys.modules.setdefault(spec.name, importlib.util.module_from_spec(spec))
-    if not hasattr(module, "motion"):
-        spec.loader.exec_module(module)
-    return module
-
-
-byo = _load_byo()
-
-
 @pytest.fixture(scope="module")
-def arm7_log(tmp_path_factory) -> tuple[Path, list[dict]]:
+def arm7_log(tmp_path_factory, byo) -> tuple[Path, list[dict]]:
     """A 7-joint arm, 13 trajectories of 4 s (degrees): 12 in one CSV, the last one given as test."""
     root = tmp_path_factory.mktemp("arm7")
     exact = byo.motion("arm7", episodes=13, seconds=4.0)
@@ -129,7 +113,7 @@ def test_the_cli_path_from_a_csv_to_predictions(tmp_path, arm7_log, capsys) -> N
     assert "no truth: scores are against the measured torque" in text and "1000 test samples" in text
 
 
-def test_compare_with_test_fraction_zero_scores_on_the_other_log(tmp_path, arm7_log) -> None:
+def test_compare_with_test_fraction_zero_scores_on_the_other_log(tmp_path, arm7_log, byo) -> None:
     path, exact = arm7_log
     measured = [byo.noisy(t, seed=k) for k, t in enumerate(exact)]
     cfg = ImportConfig(angles="deg", mapping={"episode": "traj"}, mjcf=str(byo.arm("arm7")))
