@@ -89,7 +89,8 @@ def _numeric(model: mujoco.MjModel, name: str) -> np.ndarray:
 
 
 class Racer5:
-    """A thin owner of one MjModel and MjData with named joints and a divergence guard.
+    """The robot: one MjModel and MjData with named joints, limits and a divergence guard (the
+    Simulator holds one; nothing else loads the model for simulation).
 
     >>> robot = Racer5()
     >>> robot.set_state(HOME_QPOS)

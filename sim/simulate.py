@@ -30,7 +30,7 @@ from mujoco import rollout
 from racer5.config import JOINT_NAMES, ConfigError, check_joint_range
 from racer5.sim.dynamics import RigidBodyModel, RigidBodyTorques
 from racer5.sim.effects import Effects, EffectsConfig
-from racer5.sim.robot import SimulationDiverged, check_finite, joint_limits, load_model
+from racer5.sim.robot import Racer5, SimulationDiverged, check_finite
 from racer5.sim.sensors import Sensors
 from racer5.sim.servo import ControllerConfig, Servo
 
@@ -99,10 +99,11 @@ class Simulator:
         self.torque_model = torque_model
         self.effects_config = effects if effects is not None else EffectsConfig()
         self.controller = controller if controller is not None else ControllerConfig()
-        self.model = load_model(payload_kg, xml=xml)
+        self.robot = Racer5(payload_kg, xml=xml)  # the one owner of the model, its joints and limits
+        self.model = self.robot.model
         self.dt = self.controller.servo_period
         self.model.opt.timestep = self.dt / self.controller.physics_substeps
-        self.limits = joint_limits(self.model)
+        self.limits = self.robot.limits
         self.effects = Effects(self.effects_config, self.limits.torque)
         self.sensors = Sensors(self.effects_config.sensors, self.dt)
         self.rigid = RigidBodyModel.from_mujoco(self.model)
