@@ -16,6 +16,7 @@ import shutil
 import signal
 import sys
 from collections.abc import Callable
+from concurrent.futures import as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -47,6 +48,7 @@ from racer5.config import ConfigError
 from racer5.errors import UserError
 from racer5.sim.robot import model_xml
 from racer5.sim.simulate import Record, Simulator, TorqueFunction
+from racer5.workers import worker_pool
 
 
 class SweepError(UserError, RuntimeError):
@@ -143,9 +145,10 @@ def run_sweep(
             # fork: workers inherit the imported modules and start at once (they use no torch
             # and no threads); spawn where fork does not exist.
             ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-            with ctx.Pool(min(workers, len(jobs)), initializer=_init_worker, initargs=(config, torque_model)) as pool:
-                for n in pool.imap(_run_batch, jobs):
-                    bar.update(n)
+            hint = f"the finished batches are kept in {parts}: run the same command with --resume"
+            with worker_pool(min(workers, len(jobs)), ctx, "sweep", hint, _init_worker, (config, torque_model)) as pool:
+                for done in as_completed([pool.submit(_run_batch, job) for job in jobs]):
+                    bar.update(done.result())
     merge_shards(plan, len(plan_batches), parts, out, attrs, in_memory)
     shutil.rmtree(parts)
     return SweepResult(out, plan.n_samples, len(plan.episodes), len(todo), reused)

@@ -32,6 +32,7 @@ from racer5.learn.config import OBJECTIVES, PRUNERS, SearchSpace, TrainConfig, T
 from racer5.learn.data import Dataset, load_dataset, routing, split
 from racer5.learn.errors import LearnError
 from racer5.learn.train import for_data, train
+from racer5.workers import WorkerDied, worker_pool
 
 __all__ = ["OBJECTIVES", "PRUNERS", "SearchSpace", "TuneConfig", "run_tune"]
 
@@ -231,12 +232,19 @@ def run_tune(
             torch.set_num_threads(1)
             jobs = [(config, list(data_paths), str(out), i, n) for i, n in enumerate(shares) if n and i > 0]
             ctx = mp.get_context("spawn")
-            with ctx.Pool(len(jobs)) as pool:
-                others = pool.map_async(_worker, jobs)
-                study.optimize(
-                    Objective(data, config), n_trials=shares[0], catch=(RuntimeError, ValueError), callbacks=callbacks
-                )
-                others.get()
+            try:
+                with worker_pool(len(jobs), ctx, "tune") as pool:
+                    others = [pool.submit(_worker, job) for job in jobs]
+                    study.optimize(
+                        Objective(data, config), n_trials=shares[0], catch=(RuntimeError, ValueError),
+                        callbacks=callbacks,
+                    )  # fmt: skip
+                    for other in others:
+                        other.result()
+            except WorkerDied as exc:  # its trial would stay RUNNING: fail it, keep every finished one
+                lost = _fail_running(open_study(config, storage_for(config, out)))
+                raise LearnError(f"{exc}; {lost} running trial(s) marked failed, the finished ones are kept: "
+                                 "run the same command again to finish the study") from None  # fmt: skip
             study = open_study(config, storage_for(config, out))
     search_seconds = time.perf_counter() - t0
     completed = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))

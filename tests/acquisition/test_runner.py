@@ -282,3 +282,35 @@ def test_every_dataset_follows_the_one_channel_table(smoke_log: Path) -> None:
             if c.per_joint:
                 assert list(d.attrs["joint_names"]) == [f"joint_{j}" for j in range(1, 7)], c.name
             assert f"`{c.name}`" in doc or f"`{c.name.split('/')[0]}/" in doc, c.name
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
+    except OSError:
+        return []
+    return [int(c) for c in text.split()]
+
+
+def test_a_killed_worker_stops_the_sweep_in_one_line_and_resume_completes_it(tmp_path: Path, racer5_exe: Path,
+                                                                              racer5) -> None:  # fmt: skip
+    """kill -9 of one pool worker: the parent says so and exits 2 (no hang); --resume finishes identically."""
+    cfg = tmp_path / "resume.toml"
+    cfg.write_text(RESUME_TOML)
+    out = tmp_path / "w.h5"
+    cmd = [str(racer5_exe), "sweep", "--config", str(cfg), "--out", str(out), "--quiet", "--workers", "2"]
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while len(_children(proc.pid)) < 2 and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.005)
+    workers = _children(proc.pid)
+    assert workers, "no worker started"
+    os.kill(workers[0], signal.SIGKILL)
+    _, err = proc.communicate(timeout=120)  # a hang fails here
+    assert proc.returncode == 2, err
+    assert err.startswith("racer5: error: a sweep worker process died") and "--resume" in err, err
+    assert len(err.strip().splitlines()) == 1 and not out.exists()
+    assert racer5(*cmd[1:], "--resume").returncode == 0
+    clean = tmp_path / "clean.h5"
+    assert racer5("sweep", "--config", str(cfg), "--out", str(clean), "--quiet").returncode == 0
+    assert_same_log(out, clean)
