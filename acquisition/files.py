@@ -1,11 +1,55 @@
-"""Writing outputs so that a killed or failed run never leaves a file that looks finished."""
+"""Writing outputs so that a killed or failed run never leaves a file that looks finished.
+
+Every output is written to ``OUT.tmp-PID`` and renamed when whole (:func:`atomic_output`); a
+failed write (no space, a file-size limit, a read-only or missing directory) is one line
+(:class:`OutputError`) and leaves nothing; ``.tmp-PID`` files of dead processes are removed by
+the next write to the same path. HDF5 files are built in memory and written by Python
+(:func:`write_hdf5`): the HDF5 library crashes the process (a segfault) when a write to disk
+fails, so it must never write to a disk that can fill.
+"""
 
 from __future__ import annotations
 
+import errno
 import os
-from collections.abc import Iterable, Iterator
+import resource
+import shutil
+import uuid
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
+
+from racer5.errors import UserError
+
+_REASONS = {
+    errno.ENOSPC: "no space left on the device",
+    errno.EDQUOT: "disk quota exceeded",
+    errno.EFBIG: "file too large (a file-size limit: ulimit -f)",
+    errno.EROFS: "read-only file system",
+    errno.EACCES: "permission denied",
+    errno.EPERM: "permission denied",
+    errno.ENOENT: "no such directory",
+    errno.ENOTDIR: "a parent is not a directory",
+    errno.EISDIR: "is a directory",
+}
+IN_MEMORY_LIMIT = 1 << 30  # HDF5 files up to this size are built in memory (every log of the smoke and demo presets)
+
+
+class OutputError(UserError, OSError):
+    """An output cannot be written. The message is one line."""
+
+
+def describe(exc: OSError) -> str:
+    return _REASONS.get(exc.errno or 0, exc.strerror or type(exc).__name__)
+
+
+def environment_error(exc: OSError) -> str | None:
+    """One line for an OSError the machine caused (no space, permissions, a missing directory), else None."""
+    if exc.errno not in _REASONS:
+        return None
+    where = exc.filename if exc.filename is not None else "a file"
+    return f"{where}: {describe(exc)}"
 
 
 @contextmanager
@@ -15,12 +59,94 @@ def atomic_output(path: Path) -> Iterator[Path]:
     >>> with atomic_output(Path("out.json")) as tmp:   # doctest: +SKIP
     ...     tmp.write_text("{}")
     """
+    path = Path(path)
+    if path.is_dir():
+        raise OutputError(f"{path}: is a directory; give a file name")
+    if not path.parent.is_dir():
+        raise OutputError(f"{path.parent}: no such directory")
+    remove_stale_temporaries(path)
     tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
     try:
         yield tmp
         os.replace(tmp, path)
+    except OutputError:
+        raise
+    except OSError as exc:
+        if exc.errno not in _REASONS:
+            raise
+        raise OutputError(f"{path}: cannot write it: {describe(exc)}") from None
     finally:
-        tmp.unlink(missing_ok=True)
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+
+
+def remove_stale_temporaries(path: Path) -> list[Path]:
+    """``PATH.tmp-PID`` files whose process is gone (a killed run): removed, returned."""
+    removed: list[Path] = []
+    try:
+        candidates = list(path.parent.glob(f"{path.name}.tmp-*"))
+    except OSError:
+        return removed
+    for tmp in candidates:
+        pid = tmp.name.rsplit("-", 1)[-1]
+        if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
+            try:
+                if tmp.is_dir():
+                    shutil.rmtree(tmp)
+                else:
+                    tmp.unlink()
+                removed.append(tmp)
+            except OSError:
+                pass
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def ensure_space(path: Path, nbytes: int) -> None:
+    """Refuse, before writing, an output of ``nbytes`` that the disk or the file-size limit cannot take."""
+    parent = Path(path).parent
+    try:
+        free = shutil.disk_usage(parent).free
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write there: {describe(exc)}") from None
+    limit, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
+    mb = lambda n: f"{n / 1e6:,.1f} MB"  # noqa: E731
+    if limit != resource.RLIM_INFINITY and nbytes > limit:
+        raise OutputError(f"{path}: needs about {mb(nbytes)}, over the file-size limit of {mb(limit)} (ulimit -f)")
+    if nbytes > free:
+        raise OutputError(f"{path}: needs about {mb(nbytes)}, {mb(free)} free on its disk")
+
+
+def write_hdf5(path: Path, build: Callable[[Any], None], size_hint: int) -> None:
+    """Write an HDF5 file atomically. Built in memory (HDF5's core driver) and written by Python
+    where it is at most :data:`IN_MEMORY_LIMIT`; larger files are written directly after a free
+    space check (then only a disk filled by someone else during the write can still crash HDF5)."""
+    import h5py
+
+    with atomic_output(path) as tmp:
+        if size_hint <= IN_MEMORY_LIMIT:
+            with h5py.File(f"racer5-{uuid.uuid4().hex}.h5", "w", driver="core", backing_store=False) as f:
+                build(f)
+                f.flush()
+                image = f.id.get_file_image()
+            ensure_space(path, len(image))
+            with open(tmp, "wb") as fh:
+                fh.write(image)
+        else:
+            ensure_space(path, size_hint)
+            with h5py.File(tmp, "w") as f:
+                build(f)
 
 
 def check_output(

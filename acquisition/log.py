@@ -23,7 +23,7 @@ import mujoco
 import numpy as np
 
 from racer5 import __version__
-from racer5.acquisition.files import atomic_output
+from racer5.acquisition.files import write_hdf5
 from racer5.acquisition.schema import BY_NAME, CHANNELS, names
 from racer5.config import JOINT_NAMES
 from racer5.errors import UserError
@@ -91,18 +91,40 @@ def write_log(
     A column may be a function returning the array, called when that dataset is written, so a
     large log is assembled one dataset at a time (then pass ``n_samples``).
     """
-    with atomic_output(path) as tmp, h5py.File(tmp, "w") as f:
+    n = n_samples if n_samples is not None else len(_value(columns["time"]))
+
+    def build(f: h5py.File) -> None:
         for k, v in attrs.items():
             f.attrs[k] = v
         f.attrs["created"] = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
-        time = columns["time"]
-        f.attrs["n_samples"] = n_samples if n_samples is not None else len(time() if callable(time) else time)
+        f.attrs["n_samples"] = n
         f.attrs["n_episodes"] = len(episodes["index"])
         joints = json.loads(attrs["joint_names"]) if "joint_names" in attrs else list(JOINT_NAMES)
         for name, data in columns.items():
-            _dataset(f, name, data() if callable(data) else data, compress, joints)
+            _dataset(f, name, _value(data), compress, joints)
         for name, data in episodes.items():
             f.create_dataset(f"episodes/{name}", data=data)
+
+    joints = len(json.loads(attrs["joint_names"])) if "joint_names" in attrs else len(JOINT_NAMES)
+    write_hdf5(path, build, _size_bound(columns, n, episodes, joints))
+
+
+def _value(column: np.ndarray | Callable[[], np.ndarray]) -> np.ndarray:
+    return column() if callable(column) else column
+
+
+def _size_bound(columns: Mapping[str, Any], n: int, episodes: Mapping[str, np.ndarray], joints: int) -> int:
+    """An upper bound of the file size: every column uncompressed, plus HDF5's overhead."""
+    per_row = 0
+    for name, data in columns.items():
+        if callable(data):
+            channel = BY_NAME.get(name)
+            width = joints if channel is not None and channel.per_joint else 1
+            per_row += width * (np.dtype(channel.dtype).itemsize if channel is not None else 8)
+        else:
+            per_row += data.dtype.itemsize * int(np.prod(data.shape[1:], dtype=np.int64))
+    table = sum(a.nbytes for a in episodes.values() if hasattr(a, "nbytes"))
+    return int(per_row * n * 1.02 + table + (1 << 20))
 
 
 def _dataset(f: h5py.File, name: str, data: np.ndarray, compress: bool, joints: Sequence[str]) -> None:

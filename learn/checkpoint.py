@@ -10,6 +10,7 @@ history; ``DIR/metrics.json`` repeats the metrics for people and scripts.
 
 from __future__ import annotations
 
+import io
 import json
 from dataclasses import replace
 from pathlib import Path
@@ -62,8 +63,10 @@ def save_checkpoint(result: TrainResult, out: str | Path) -> Path:
         # a hybrid's physics prior as plain data (no code): predict adds it to the network's residual
         "prior": None if result.prior is None else result.prior.to_dict(),
     }
+    buffer = io.BytesIO()  # serialised in memory, written by Python: a full disk is an OutputError, not
+    torch.save(payload, buffer)  # torch's RuntimeError from inside its zip writer
     with atomic_output(out / "model.pt") as tmp:
-        torch.save(payload, tmp)
+        tmp.write_bytes(buffer.getvalue())
     summary = {"arch": result.config.arch, "metrics": result.metrics, "history": result.history,
                "train_config": resolved_config(result)}  # fmt: skip
     with atomic_output(out / "metrics.json") as tmp:

@@ -58,6 +58,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f"racer5: error: {flag_message(message, argv)}", file=sys.stderr)
         return EXIT_USAGE
+    except OSError as exc:  # the machine's, not the code's: a full disk, a read-only or missing directory
+        from racer5.acquisition.files import environment_error
+
+        line = environment_error(exc)
+        if line is None:
+            raise
+        print(f"racer5: error: {line}", file=sys.stderr)
+        return EXIT_USAGE
 
 
 # Config fields whose flag is not the field's name with dashes.
@@ -467,9 +475,7 @@ def summary_lines(arch: str, m: dict[str, Any], out: Path) -> str:
 def cmd_predict(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    import h5py
-
-    from racer5.acquisition.files import atomic_output
+    from racer5.acquisition.files import write_hdf5
     from racer5.learn.checkpoint import TorquePredictor
     from racer5.learn.data import load_dataset
     from racer5.learn.metrics import dataset_metrics
@@ -486,7 +492,8 @@ def cmd_predict(args: argparse.Namespace) -> int:
     pred = predictor.predict(data.state[:, 0], data.state[:, 1], data.state[:, 2])
     metrics = dataset_metrics(pred, data, np.arange(len(data)), np.array(predictor.payload["eval_scale"]))
     if args.out:
-        with atomic_output(args.out) as tmp, h5py.File(tmp, "w") as f:
+
+        def build(f: Any) -> None:
             ds = f.create_dataset("tau_pred", data=pred)
             ds.attrs["units"], ds.attrs["joint_names"] = "N m", [data.joint_names[j] for j in data.target_joints]
             f.create_dataset("time", data=data.time).attrs["units"] = "s"
@@ -495,6 +502,8 @@ def cmd_predict(args: argparse.Namespace) -> int:
             f.attrs["joint_names"] = json.dumps(data.joint_names)
             f.attrs["model"] = str(args.model)
             f.attrs["metrics"] = json.dumps(metrics)
+
+        write_hdf5(args.out, build, pred.nbytes + 16 * len(pred) + (1 << 20))
     if args.json:
         print(json.dumps({"samples": len(pred), "out": str(args.out) if args.out else None, **metrics}))
     else:

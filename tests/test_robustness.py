@@ -1,0 +1,121 @@
+"""Writing where it cannot be written: a file-size limit, a full disk, a missing directory, the
+leftovers of a killed run. Each is one line, exit 2, and nothing half-written (for real: the
+limit is the kernel's RLIMIT_FSIZE and the disk a small tmpfs, not a monkeypatch)."""
+
+from __future__ import annotations
+
+import os
+import resource
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from racer5.acquisition.files import OutputError, atomic_output, remove_stale_temporaries
+
+
+def _run_limited(racer5_exe: Path, args: list[str], limit_bytes: int, cwd: Path) -> subprocess.CompletedProcess:
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
+
+    return subprocess.run([str(racer5_exe), *args], cwd=cwd, capture_output=True, text=True, preexec_fn=limit,
+                          timeout=300)  # fmt: skip
+
+
+def _leftovers(root: Path) -> list[str]:
+    return sorted(p.name for p in root.rglob("*") if ".tmp-" in p.name)
+
+
+def _one_line(r: subprocess.CompletedProcess) -> str:
+    """The error: exit 2, one ``racer5: error:`` line, last (after any progress lines), no traceback."""
+    assert r.returncode == 2, (r.returncode, r.stderr[-2000:])  # 139 was HDF5's segfault
+    lines = r.stderr.strip().splitlines()
+    errors = [line for line in lines if line.startswith("racer5: error: ")]
+    assert errors == lines[-1:] and "Traceback" not in r.stderr, r.stderr[-2000:]
+    return lines[-1]
+
+
+def test_a_file_size_limit_during_a_sweep_is_one_line_and_leaves_only_resumable_parts(tmp_path, racer5_exe) -> None:
+    r = _run_limited(racer5_exe, ["sweep", "--preset", "smoke", "--out", "s.h5", "--quiet"], 2_000_000, tmp_path)
+    assert "over the file-size limit" in _one_line(r)
+    assert not (tmp_path / "s.h5").exists() and not _leftovers(tmp_path)
+
+
+def test_a_file_size_limit_on_export_and_predict(tmp_path, racer5_exe, smoke_log) -> None:
+    r = _run_limited(racer5_exe, ["export-mcap", str(smoke_log), "s.mcap"], 1_000_000, tmp_path)
+    assert "s.mcap: cannot write it: file too large" in _one_line(r)
+    r = _run_limited(racer5_exe, ["export", str(smoke_log), "--out", "s.parquet"], 100_000, tmp_path)
+    assert "s.parquet" in _one_line(r)
+    assert not list(tmp_path.iterdir()), sorted(p.name for p in tmp_path.iterdir())
+
+
+@pytest.fixture()
+def small_disk(tmp_path):
+    """A 6 MB tmpfs (needs root and mount; skipped where the machine does not allow it)."""
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=6m", "tmpfs", str(mount)], capture_output=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here ({r.stderr.decode().strip()[:80]})")
+    try:
+        yield mount
+    finally:
+        subprocess.run(["umount", str(mount)], check=False)
+
+
+def test_a_full_disk_is_one_line_for_every_writing_command(small_disk, racer5_exe, smoke_log) -> None:
+    r = _run_limited(racer5_exe, ["sweep", "--preset", "smoke", "--out", "s.h5", "--quiet"], -1, small_disk)
+    assert "free on its disk" in _one_line(r) and not (small_disk / "s.h5").exists()
+    subprocess.run(["rm", "-rf", str(small_disk / "s.h5.parts")], check=True)  # resumable parts: removed by hand
+    r = _run_limited(racer5_exe, ["export-mcap", str(smoke_log), "s.mcap"], -1, small_disk)
+    assert "no space left on the device" in _one_line(r)
+    with open(small_disk / "ballast", "wb") as fh:  # fill the disk to the last byte
+        try:
+            while True:
+                fh.write(b"\0" * 65536)
+        except OSError:
+            pass
+    for args in (["train", "--data", str(smoke_log), "--epochs", "1", "--out", "model"],
+                 ["import", str(smoke_log), "--format", "hdf5", "--out", "i.h5"]):  # fmt: skip
+        line = _one_line(_run_limited(racer5_exe, args, -1, small_disk))
+        assert "no space left on the device" in line or "already a racer5 log" in line, line
+    assert not _leftovers(small_disk) and {p.name for p in small_disk.iterdir()} <= {"ballast", "model"}
+    assert not list((small_disk / "model").iterdir()) if (small_disk / "model").exists() else True
+
+
+def test_outputs_in_a_missing_directory_or_on_a_directory(tmp_path, racer5, smoke_log) -> None:
+    for args in (
+        ["sweep", "--preset", "smoke", "--out", str(tmp_path / "no" / "s.h5"), "--quiet"],
+        ["export-mcap", str(smoke_log), str(tmp_path / "no" / "s.mcap")],
+        ["export", str(smoke_log), "--out", str(tmp_path / "no" / "s.csv")],
+    ):
+        r = racer5(*args)
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+        assert "no such directory" in r.stderr, r.stderr
+    (tmp_path / "d.mcap").mkdir()
+    r = racer5("export-mcap", str(smoke_log), str(tmp_path / "d.mcap"), "--force")
+    assert r.returncode == 2 and "is a directory" in r.stderr, r.stderr
+
+
+def test_temporaries_of_dead_processes_are_removed_by_the_next_write(tmp_path) -> None:
+    out = tmp_path / "x.h5"
+    stale = tmp_path / f"x.h5.tmp-{_dead_pid()}"
+    stale.write_bytes(b"half")
+    mine = tmp_path / f"x.h5.tmp-{os.getppid()}"  # a live process's: left alone
+    mine.write_bytes(b"live")
+    with atomic_output(out) as tmp:
+        tmp.write_text("whole")
+    assert out.read_text() == "whole" and not stale.exists() and mine.exists()
+    assert remove_stale_temporaries(out) == []
+
+
+def _dead_pid() -> int:
+    p = subprocess.Popen(["true"])
+    p.wait()
+    return p.pid
+
+
+def test_a_failed_write_raises_output_error_not_oserror(tmp_path) -> None:
+    with pytest.raises(OutputError, match=r"is a directory"):
+        with atomic_output(tmp_path):
+            pass
