@@ -113,6 +113,45 @@ def _alive(pid: int) -> bool:
     return True
 
 
+@contextmanager
+def exclusive(target: Path, what: str) -> Iterator[None]:
+    """Hold ``TARGET.lock`` for the block: a second run writing the same target refuses in one line."""
+    import fcntl
+
+    lock = Path(target).with_name(Path(target).name + ".lock")
+    try:
+        fh = open(lock, "a+")
+    except OSError as exc:
+        raise OutputError(f"{target}: cannot write there: {describe(exc)}") from None
+    with fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.seek(0)
+            holder = fh.read().strip() or "another process"
+            message = f"{target}: another {what} is writing it ({holder}); wait for it or choose another --out"
+            raise OutputError(message) from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"pid {os.getpid()}")
+        fh.flush()
+        try:
+            yield
+        finally:
+            lock.unlink(missing_ok=True)
+
+
+def available_memory() -> int:
+    """Bytes the kernel says a new allocation can have (MemAvailable), else free pages."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+
+
 def ensure_space(path: Path, nbytes: int) -> None:
     """Refuse, before writing, an output of ``nbytes`` that the disk or the file-size limit cannot take."""
     parent = Path(path).parent

@@ -25,6 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from racer5.acquisition.config import SweepConfig
+from racer5.acquisition.files import IN_MEMORY_LIMIT, available_memory, exclusive
 from racer5.acquisition.log import (
     FLAGS,
     JOINT_CHANNELS,
@@ -90,11 +91,15 @@ def run_sweep(
     resume: bool = False,
     progress: bool | None = None,
     torque_model: TorqueFunction | None = None,
+    max_gb: float | None = None,
+    say: Callable[[str], None] | None = None,
 ) -> SweepResult:
     """Run the sweep described by ``config`` into the HDF5 file ``out``.
 
     ``torque_model`` is the servo's feedforward where ``config.controller.feedforward`` names a
     trained model (the caller loads it; the config records which, so the sweep's identity does).
+    Before simulating, the sweep's size is estimated (``say`` gets it in one line) and refused
+    where it exceeds the free disk, the memory the merge needs, or ``max_gb`` of disk.
     """
     out = Path(out)
     if workers < 1:
@@ -103,55 +108,104 @@ def run_sweep(
         raise SweepError(f"{out} exists; pass --force to overwrite it")
     if not out.parent.exists():
         raise SweepError(f"{out.parent}: no such directory")
-    parts = out.with_name(out.name + ".parts")
-    sim = make_simulator(config, torque_model)  # validates effects/controller against the robot
-    mjcf = model_xml(config.payload_kg)
-    config_json = config.to_json()
-    identity = sweep_id(config_json, mjcf)
-    if parts.exists():
-        if resume:
-            _check_resumable(parts, identity)
-        elif force:
-            shutil.rmtree(parts)
-        else:
-            raise SweepError(f"{parts} holds an interrupted sweep; pass --resume to continue it or --force to restart")
-    parts.mkdir(exist_ok=True)
-    (parts / "sweep.json").write_text(json.dumps({"sweep_id": identity, "config": json.loads(config_json)}))
+    # Two sweeps on one --out: the second refuses (so its --force cannot delete the first's parts).
+    with exclusive(out, "sweep"):
+        parts = out.with_name(out.name + ".parts")
+        sim = make_simulator(config, torque_model)  # validates effects/controller against the robot
+        mjcf = model_xml(config.payload_kg)
+        config_json = config.to_json()
+        identity = sweep_id(config_json, mjcf)
+        plan = plan_sweep(config, sim.limits)
+        estimate = size_estimate(plan.n_samples, parts)
+        if say is not None:
+            say(estimate.line(plan.n_samples, len(plan.episodes)))
+        check_size(estimate, out, max_gb)
+        if parts.exists():
+            if resume:
+                _check_resumable(parts, identity)
+            elif force:
+                shutil.rmtree(parts)
+            else:
+                raise SweepError(
+                    f"{parts} holds an interrupted sweep; pass --resume to continue it or --force to restart"
+                )
+        parts.mkdir(exist_ok=True)
+        (parts / "sweep.json").write_text(json.dumps({"sweep_id": identity, "config": json.loads(config_json)}))
 
-    plan = plan_sweep(config, sim.limits)
-    plan_batches = batches(plan)
-    todo = [(i, b) for i, b in enumerate(plan_batches) if not (parts / _shard_name(i)).exists()]
-    reused = len(plan_batches) - len(todo)
-    done_samples = plan.n_samples - sum(plan.episodes[e].n_samples for _, b in todo for e in b)
-    bar = tqdm(
-        total=plan.n_samples, initial=done_samples, unit="sample", unit_scale=True, desc="sweep",
-        disable=(not sys.stderr.isatty()) if progress is None else not progress, file=sys.stderr,
-    )  # fmt: skip
-    attrs = root_attributes(config_json, mjcf, config.seed)
-    jobs = [(config, attrs, i, [plan.episodes[e] for e in b], str(parts)) for i, b in todo]
-    in_memory: dict[int, dict[str, np.ndarray]] = {}  # batches simulated here, kept for the merge
-    keep = plan.n_samples * _BYTES_PER_SAMPLE <= _MERGE_IN_MEMORY_BYTES
-    with bar:
-        if workers == 1 or len(jobs) <= 1:
-            global _WORKER_SIM
-            _WORKER_SIM = sim
-            for job in jobs:
-                columns = _simulate_batch(job)
-                _write_shard(job, columns)
-                if keep:
-                    in_memory[job[2]] = columns
-                bar.update(len(columns["time"]))
-        else:
-            # fork: workers inherit the imported modules and start at once (they use no torch
-            # and no threads); spawn where fork does not exist.
-            ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-            hint = f"the finished batches are kept in {parts}: run the same command with --resume"
-            with worker_pool(min(workers, len(jobs)), ctx, "sweep", hint, _init_worker, (config, torque_model)) as pool:
-                for done in as_completed([pool.submit(_run_batch, job) for job in jobs]):
-                    bar.update(done.result())
-    merge_shards(plan, len(plan_batches), parts, out, attrs, in_memory)
-    shutil.rmtree(parts)
-    return SweepResult(out, plan.n_samples, len(plan.episodes), len(todo), reused)
+        plan_batches = batches(plan)
+        todo = [(i, b) for i, b in enumerate(plan_batches) if not (parts / _shard_name(i)).exists()]
+        reused = len(plan_batches) - len(todo)
+        done_samples = plan.n_samples - sum(plan.episodes[e].n_samples for _, b in todo for e in b)
+        bar = tqdm(
+            total=plan.n_samples, initial=done_samples, unit="sample", unit_scale=True, desc="sweep",
+            disable=(not sys.stderr.isatty()) if progress is None else not progress, file=sys.stderr,
+        )  # fmt: skip
+        attrs = root_attributes(config_json, mjcf, config.seed)
+        jobs = [(config, attrs, i, [plan.episodes[e] for e in b], str(parts)) for i, b in todo]
+        in_memory: dict[int, dict[str, np.ndarray]] = {}  # batches simulated here, kept for the merge
+        keep = plan.n_samples * _BYTES_PER_SAMPLE <= _MERGE_IN_MEMORY_BYTES
+        with bar:
+            if workers == 1 or len(jobs) <= 1:
+                global _WORKER_SIM
+                _WORKER_SIM = sim
+                for job in jobs:
+                    columns = _simulate_batch(job)
+                    _write_shard(job, columns)
+                    if keep:
+                        in_memory[job[2]] = columns
+                    bar.update(len(columns["time"]))
+            else:
+                # fork: workers inherit the imported modules and start at once (they use no torch
+                # and no threads); spawn where fork does not exist.
+                ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+                hint = f"the finished batches are kept in {parts}: run the same command with --resume"
+                with worker_pool(
+                    min(workers, len(jobs)), ctx, "sweep", hint, _init_worker, (config, torque_model)
+                ) as pool:
+                    for done in as_completed([pool.submit(_run_batch, job) for job in jobs]):
+                        bar.update(done.result())
+        merge_shards(plan, len(plan_batches), parts, out, attrs, in_memory)
+        shutil.rmtree(parts)
+        return SweepResult(out, plan.n_samples, len(plan.episodes), len(todo), reused)
+
+
+@dataclass(frozen=True)
+class SizeEstimate:
+    disk_bytes: int  # peak, while the shards and the merged log both exist
+    final_bytes: int  # the log once merged
+    memory_bytes: int  # peak of the merge: the largest dataset assembled, plus the in-memory file image
+    free_bytes: int
+    available_memory: int
+
+    def line(self, samples: int, episodes: int) -> str:
+        gb = lambda n: f"{n / 1e9:.2f} GB"  # noqa: E731
+        return (f"sweep: {samples:,} samples in {episodes:,} episodes; about {gb(self.final_bytes)} when done, "
+                f"{gb(self.disk_bytes)} on disk while it runs ({gb(self.free_bytes)} free), "
+                f"{gb(self.memory_bytes)} of memory to merge")  # fmt: skip
+
+
+def size_estimate(n_samples: int, parts: Path) -> SizeEstimate:
+    """Upper bounds from the sample count: every channel uncompressed (the float64 signals are
+    stored so), shards and the merged log side by side during the merge."""
+    final = int(n_samples * _BYTES_PER_SAMPLE * 1.02) + (1 << 20)
+    widest = n_samples * 8 * 6  # one (N, 6) float64 dataset at a time
+    image = final if final <= IN_MEMORY_LIMIT else 0
+    in_memory = min(n_samples * _BYTES_PER_SAMPLE, _MERGE_IN_MEMORY_BYTES)  # batches kept for the merge
+    done = sum(f.stat().st_size for f in parts.glob("batch_*.h5")) if parts.exists() else 0
+    free = shutil.disk_usage(parts.parent).free
+    return SizeEstimate(2 * final - done, final, widest + image + in_memory, free, available_memory())
+
+
+def check_size(estimate: SizeEstimate, out: Path, max_gb: float | None) -> None:
+    gb = lambda n: f"{n / 1e9:.2f} GB"  # noqa: E731
+    if max_gb is not None and estimate.disk_bytes > max_gb * 1e9:
+        raise SweepError(f"{out}: the sweep needs about {gb(estimate.disk_bytes)} of disk, over --max-gb {max_gb:g}")
+    if estimate.disk_bytes > estimate.free_bytes:
+        raise SweepError(f"{out}: the sweep needs about {gb(estimate.disk_bytes)} of disk, "
+                         f"{gb(estimate.free_bytes)} free; free space or make the grid coarser")  # fmt: skip
+    if estimate.memory_bytes > estimate.available_memory:
+        raise SweepError(f"{out}: merging the sweep needs about {gb(estimate.memory_bytes)} of memory, "
+                         f"{gb(estimate.available_memory)} available; make the grid coarser")  # fmt: skip
 
 
 def _check_resumable(parts: Path, identity: str) -> None:

@@ -119,7 +119,10 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     p.add_argument("--force", action="store_true", help="overwrite an existing output")
     p.add_argument("--resume", action="store_true", help="continue an interrupted sweep from its finished batches")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", action="store_true", help="no size estimate, no progress bar")
+    p.add_argument("--max-gb", type=float, metavar="GB",
+                   help="refuse a sweep whose estimated disk use exceeds this (it is always refused beyond the free "
+                        "disk and the memory its merge needs)")  # fmt: skip
     p.set_defaults(run=_cmd_sweep)
 
     p = sub.add_parser("info", help="summarize a log: samples, episodes, ranges, configuration")
@@ -224,7 +227,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     progress = False if args.quiet else None
     result = run_sweep(
         config, args.out, workers=args.workers, force=args.force, resume=args.resume, progress=progress,
-        torque_model=torque_model,
+        torque_model=torque_model, max_gb=args.max_gb,
+        say=None if args.quiet else (lambda line: print(line, file=sys.stderr)),
     )  # fmt: skip
     reused = f", {result.batches_reused} batches reused" if result.batches_reused else ""
     print(

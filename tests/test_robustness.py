@@ -7,11 +7,13 @@ from __future__ import annotations
 import os
 import resource
 import subprocess
+import time
 from pathlib import Path
 
 import pytest
 
 from racer5.acquisition.files import OutputError, atomic_output, remove_stale_temporaries
+from racer5.acquisition.log import read_log
 
 
 def _run_limited(racer5_exe: Path, args: list[str], limit_bytes: int, cwd: Path) -> subprocess.CompletedProcess:
@@ -65,7 +67,7 @@ def small_disk(tmp_path):
 
 def test_a_full_disk_is_one_line_for_every_writing_command(small_disk, racer5_exe, smoke_log) -> None:
     r = _run_limited(racer5_exe, ["sweep", "--preset", "smoke", "--out", "s.h5", "--quiet"], -1, small_disk)
-    assert "free on its disk" in _one_line(r) and not (small_disk / "s.h5").exists()
+    assert "of disk, 0.01 GB free" in _one_line(r) and not (small_disk / "s.h5").exists()  # refused before it ran
     subprocess.run(["rm", "-rf", str(small_disk / "s.h5.parts")], check=True)  # resumable parts: removed by hand
     r = _run_limited(racer5_exe, ["export-mcap", str(smoke_log), "s.mcap"], -1, small_disk)
     assert "no space left on the device" in _one_line(r)
@@ -119,3 +121,25 @@ def test_a_failed_write_raises_output_error_not_oserror(tmp_path) -> None:
     with pytest.raises(OutputError, match=r"is a directory"):
         with atomic_output(tmp_path):
             pass
+
+
+def test_two_sweeps_on_one_output_the_second_refuses(tmp_path, racer5_exe, racer5) -> None:
+    out = tmp_path / "s.h5"
+    first = subprocess.Popen([str(racer5_exe), "sweep", "--preset", "demo", "--out", str(out), "--quiet"],
+                             stderr=subprocess.PIPE, text=True)  # fmt: skip
+    lock = tmp_path / "s.h5.lock"
+    deadline = time.monotonic() + 60
+    while not lock.exists() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    second = racer5("sweep", "--preset", "demo", "--out", str(out), "--quiet", "--force")
+    assert first.wait(timeout=300) == 0, first.stderr.read() if first.stderr else ""
+    assert second.returncode == 2 and f"another sweep is writing it (pid {first.pid})" in second.stderr, second.stderr
+    assert read_log(out) is not None and not lock.exists() and not (tmp_path / "s.h5.parts").exists()
+
+
+def test_a_sweep_says_its_size_first_and_refuses_beyond_max_gb(tmp_path, racer5) -> None:
+    out = tmp_path / "s.h5"
+    r = racer5("sweep", "--preset", "smoke", "--out", str(out), "--max-gb", "0.001")
+    assert r.returncode == 2 and "over --max-gb 0.001" in r.stderr and not out.exists(), r.stderr
+    assert r.stderr.splitlines()[0].startswith("sweep: 8,042 samples in 6 episodes; about 0.01 GB when done")
+    assert not list(tmp_path.iterdir())  # refused before anything was written
