@@ -224,30 +224,87 @@ def _read_file(path: Path, channels: Iterable[str] | None, missing_ok: bool = Fa
         if version not in READABLE_SCHEMAS:
             readable = " and ".join(str(v) for v in READABLE_SCHEMAS)
             raise LogError(f"{path}: schema version {version}, this racer5 reads versions {readable}")
-        needed = ["config", "joint_groups"] + ([] if attrs.get("protocol") == "imported" else ["mjcf"])
-        for name in needed:  # an imported log has a kinematic model only where the user gave one
-            if name not in attrs:
-                raise LogError(f"{path}: missing root attribute '{name}'")
+        _check_attributes(path, attrs)
         wanted = list(channels) if channels is not None else _all_datasets(f)
         if missing_ok:
             wanted = [c for c in wanted if c in f or c in REQUIRED]
         for name in dict.fromkeys([*REQUIRED, *wanted]):
             if name not in f:
                 raise LogError(f"{path}: missing dataset '{name}'")
-        n = f["time"].shape[0]
         n_joints = _n_joints(path, attrs)
         columns: dict[str, np.ndarray] = {}
-        for name in dict.fromkeys(["time", *LABELS, *wanted]):
-            ds = f[name]
+        n = _dataset_of(f, "time", path).shape[0]
+        if n == 0:
+            raise LogError(f"{path}: the log holds no samples")
+        for name in dict.fromkeys(["time", *REQUIRED, *wanted]):
+            ds = _dataset_of(f, name, path)
             expected = (n, n_joints) if name in JOINT_CHANNELS or name in FLAGS else (n,)
             if ds.shape != expected:
                 raise LogError(f"{path}: dataset '{name}' has shape {ds.shape}, expected {expected}")
+            _check_dtype(path, name, ds.dtype)
             try:
                 columns[name] = ds[()]
             except OSError:
                 raise LogError(f"{path}: dataset '{name}' is truncated or corrupt") from None
+            if columns[name].dtype.kind == "f":
+                bad = ~np.isfinite(columns[name])
+                if bad.any():
+                    row = int(np.flatnonzero(bad.any(axis=1) if bad.ndim == 2 else bad)[0])
+                    raise LogError(
+                        f"{path}: dataset '{name}' holds {int(bad.sum())} NaN or inf values (first at row {row})"
+                    )
+        table = f.get("episodes", getlink=True)
+        if table is not None and not isinstance(f.get("episodes"), h5py.Group):
+            raise LogError(f"{path}: 'episodes' must be a group (the per-episode table)")
         episodes = {k: f[f"episodes/{k}"][()] for k in f.get("episodes", {})}
     return Log(attrs, columns, episodes, str(path))
+
+
+def _check_attributes(path: Path, attrs: dict[str, Any]) -> None:
+    """Root attributes present and well formed (an imported log has an MJCF only where one was given)."""
+    needed = ["config", "joint_groups", "protocol", "sample_period"]
+    if attrs.get("protocol") != "imported":
+        needed.append("mjcf")
+    for name in needed:
+        if name not in attrs:
+            raise LogError(f"{path}: missing root attribute '{name}'")
+    for name in ("config", "drop_inputs", "sources", "derived"):
+        if name in attrs:
+            try:
+                json.loads(attrs[name])
+            except (TypeError, ValueError):
+                raise LogError(f"{path}: root attribute '{name}' is not valid JSON") from None
+    if not isinstance(json.loads(attrs["config"]), dict):
+        raise LogError(f"{path}: root attribute 'config' must be a JSON object")
+    period = attrs["sample_period"]
+    if isinstance(period, bool) or not isinstance(period, int | float) or not 0 < period < float("inf"):
+        raise LogError(f"{path}: root attribute 'sample_period' must be a positive number of seconds, got {period!r}")
+    if not isinstance(attrs.get("mjcf", ""), str):
+        raise LogError(f"{path}: root attribute 'mjcf' must be the MJCF text")
+
+
+def _dataset_of(f: h5py.File, name: str, path: Path) -> h5py.Dataset:
+    link = f.get(name, getlink=True)
+    if isinstance(link, h5py.ExternalLink):
+        raise LogError(f"{path}: '{name}' is not a dataset (an external link to {link.filename})")
+    try:
+        obj = f.get(name)
+    except (KeyError, OSError):
+        obj = None
+    if not isinstance(obj, h5py.Dataset):
+        raise LogError(f"{path}: '{name}' is not a dataset")
+    return obj
+
+
+def _check_dtype(path: Path, name: str, dtype: np.dtype) -> None:
+    channel = BY_NAME.get(name)
+    if channel is None:
+        return
+    want = np.dtype(channel.dtype).kind
+    if want == "f" and dtype.kind != "f":
+        raise LogError(f"{path}: dataset '{name}' has type {dtype}, expected a float")
+    if want in "iu" and dtype.kind not in "iu":
+        raise LogError(f"{path}: dataset '{name}' has type {dtype}, expected an integer")
 
 
 def _n_joints(path: Path, attrs: dict[str, Any]) -> int:
@@ -270,7 +327,7 @@ def _n_joints(path: Path, attrs: dict[str, Any]) -> int:
 def _all_datasets(f: h5py.File) -> list[str]:
     names: list[str] = []
     f.visititems(
-        lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) and not n.startswith("episodes/") else None
+        lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) and n.split("/")[0] != "episodes" else None
     )
     return names
 

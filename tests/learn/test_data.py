@@ -71,7 +71,7 @@ def _missing(columns, attrs):
 @pytest.mark.parametrize(
     ("edit", "message"),
     [
-        (_nan, "NaN or inf values in the inputs"),
+        (_nan, "dataset 'qd' holds 1 NaN or inf values (first at row 5)"),
         (_version, "schema version 0"),
         (_joints, "dataset 'q' has shape (600, 5), expected (600, 6)"),
         (_missing, "missing dataset 'qdd'"),
