@@ -114,7 +114,7 @@ def _alive(pid: int) -> bool:
 
 
 @contextmanager
-def exclusive(target: Path, what: str) -> Iterator[None]:
+def exclusive(target: Path, what: str, hint: str = "wait for it or choose another --out") -> Iterator[None]:
     """Hold ``TARGET.lock`` for the block: a second run writing the same target refuses in one line."""
     import fcntl
 
@@ -129,7 +129,7 @@ def exclusive(target: Path, what: str) -> Iterator[None]:
         except BlockingIOError:
             fh.seek(0)
             holder = fh.read().strip() or "another process"
-            message = f"{target}: another {what} is writing it ({holder}); wait for it or choose another --out"
+            message = f"{target}: another {what} is writing it ({holder}); {hint}"
             raise OutputError(message) from None
         fh.seek(0)
         fh.truncate()

@@ -11,7 +11,6 @@ history; ``DIR/metrics.json`` repeats the metrics for people and scripts.
 from __future__ import annotations
 
 import io
-import json
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -20,7 +19,7 @@ import numpy as np
 import torch
 from sklearn.preprocessing import StandardScaler
 
-from racer5 import __version__
+from racer5 import __version__, jsonio
 from racer5.acquisition.files import atomic_output
 from racer5.learn.config import TrainConfig, train_config_from_mapping
 from racer5.learn.data import CHANNELS, Scalers, joints_of, parse_feature
@@ -70,7 +69,7 @@ def save_checkpoint(result: TrainResult, out: str | Path) -> Path:
     summary = {"arch": result.config.arch, "metrics": result.metrics, "history": result.history,
                "train_config": resolved_config(result)}  # fmt: skip
     with atomic_output(out / "metrics.json") as tmp:
-        tmp.write_text(json.dumps(summary, indent=2))
+        tmp.write_text(jsonio.dumps(summary, indent=2))
     return out
 
 

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from racer5 import jsonio
 from racer5.learn.baselines import physics_baselines
 from racer5.learn.checkpoint import save_checkpoint
 from racer5.learn.data import FeatureSpec, load_dataset, read_logs
@@ -151,7 +152,7 @@ def run_compare(
     if tuning:
         markdown += tuning_markdown(run_tuning(data_paths, out, tuning, log), rows)
     (out / "results.md").write_text(markdown)
-    (out / "results.json").write_text(json.dumps(rows, indent=2))
+    (out / "results.json").write_text(jsonio.dumps(rows, indent=2))
     figures(results, out)
     return rows
 
@@ -184,12 +185,12 @@ def _generalisation(
     targets = data.target_names
     table = rows_for_table(scores, targets)
     write_csv(table, out / "results_generalisation.csv")
-    (out / "results_generalisation.json").write_text(json.dumps(table, indent=2))
+    (out / "results_generalisation.json").write_text(jsonio.dumps(table, indent=2))
     generalisation_figure(table, targets, out / "generalisation.png")
     text = "\n" + generalisation_markdown(table, targets) + "\n![Generalisation](generalisation.png)\n"
     if identified is not None and has_oracle(data):
         report = friction_report(identified, json.loads(data.attrs["config"]).get("effects", {}))
-        (out / "identified_friction.json").write_text(json.dumps(report, indent=2))
+        (out / "identified_friction.json").write_text(jsonio.dumps(report, indent=2))
         text += "\n" + friction_markdown(report)
     return text
 

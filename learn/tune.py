@@ -14,6 +14,7 @@ search continues until ``trials`` trials have finished (COMPLETE or PRUNED).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import multiprocessing as mp
 import time
@@ -27,6 +28,7 @@ import torch
 from optuna.storages.journal import JournalFileBackend
 from optuna.trial import TrialState
 
+from racer5.acquisition.files import exclusive
 from racer5.learn.checkpoint import save_checkpoint
 from racer5.learn.config import OBJECTIVES, PRUNERS, SearchSpace, TrainConfig, TuneConfig
 from racer5.learn.data import Dataset, load_dataset, routing, split
@@ -155,7 +157,7 @@ def _worker(args: tuple[TuneConfig, list[str], str, int, int]) -> int:
     import torch
 
     torch.set_num_threads(1)
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    optuna.logging.set_verbosity(optuna.logging.ERROR)
     data = load_dataset(data_paths, config.base.features)
     study = open_study(config, storage_for(config, Path(out)), worker)
     study.optimize(Objective(data, config), n_trials=n_trials, catch=(RuntimeError, ValueError))
@@ -168,7 +170,12 @@ def _progress(wanted: int, say: Callable[[str], None]) -> Callable[[optuna.Study
         complete = [t.value for t in finished if t.state == TrialState.COMPLETE and t.value is not None]
         value = f"{trial.value:.4g}" if trial.value is not None else "-"
         best = f"{min(complete):.4g}" if complete else "-"
-        say(f"trial {trial.number}: {trial.state.name.lower()} {value}; {len(finished)}/{wanted} finished, best {best}")
+        why = ""
+        if trial.state == TrialState.FAIL:  # Optuna's own log of it is off (with its traceback)
+            reason = str(trial.system_attrs.get("fail_reason", "")).strip().splitlines()
+            why = f" ({reason[-1][:160]})" if reason else ""
+        say(f"trial {trial.number}: {trial.state.name.lower()} {value}{why}; {len(finished)}/{wanted} finished, "
+            f"best {best}")  # fmt: skip
 
     return callback
 
@@ -204,11 +211,22 @@ def run_tune(
     """Run (or resume) the study until ``config.trials`` trials have finished.
 
     ``on_trial`` gets one line per trial this process finishes: its state and value, the study's
-    finished count and best value so far (trials of other workers count as they land).
+    finished count and best value so far (trials of other workers count as they land). A second
+    ``run_tune`` on the same ``out`` refuses while this one runs, unless it ``join`` s the study.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    hint = "wait for it, pass --join to work on the same study, or choose another --out"
+    with contextlib.nullcontext() if config.join else exclusive(out / "study", "tune", hint):
+        return _run_tune(data_paths, out, config, on_trial)
+
+
+def _run_tune(
+    data_paths: Sequence[str], out: Path, config: TuneConfig, on_trial: Callable[[str], None] | None
+) -> TuneResult:
+    # ERROR, not WARNING: Optuna logs every failed trial with its traceback (a Ctrl-C's too); the
+    # progress lines say which trials failed, and why, in one line each
+    optuna.logging.set_verbosity(optuna.logging.ERROR)
     data = load_dataset(list(data_paths), config.base.features)
     storage = storage_for(config, out)
     study = open_study(config, storage)

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from racer5 import jsonio
 from racer5.errors import UserError
 from racer5.learn.config import (
     ACTIVATIONS,
@@ -242,7 +243,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
     from racer5.acquisition.info import describe, format_description
 
     info = describe(args.log)
-    print(json.dumps(info, indent=None if args.json else 2) if args.json else format_description(info))
+    print(jsonio.dumps(info, indent=None if args.json else 2) if args.json else format_description(info))
     return 0
 
 
@@ -279,7 +280,7 @@ def _cmd_import(args: argparse.Namespace) -> int:
     summary = {"out": str(result.out), "samples": result.samples, "episodes": result.episodes,
                "joints": result.joints, "derived": result.derived, "warnings": result.notes}  # fmt: skip
     if args.json:
-        print(json.dumps(summary))
+        print(jsonio.dumps(summary))
     else:
         derived = "; ".join(f"{k} {v}" for k, v in result.derived.items()) or "none"
         print(f"wrote {result.out}: {result.samples} samples, {result.episodes} trajectories, "
@@ -458,7 +459,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     save_checkpoint(result, out)
     m = result.metrics
     if args.json:
-        print(json.dumps({"arch": config.arch, "checkpoint": str(out), **m}))
+        print(jsonio.dumps({"arch": config.arch, "checkpoint": str(out), **m}))
     else:
         print(summary_lines(config.arch, m, out))
     return 0 if m["finite"] else 1
@@ -505,11 +506,11 @@ def cmd_predict(args: argparse.Namespace) -> int:
             f.attrs["target_names"] = json.dumps(predictor.target_names)
             f.attrs["joint_names"] = json.dumps(data.joint_names)
             f.attrs["model"] = str(args.model)
-            f.attrs["metrics"] = json.dumps(metrics)
+            f.attrs["metrics"] = jsonio.dumps(metrics)
 
         write_hdf5(args.out, build, pred.nbytes + 16 * len(pred) + (1 << 20))
     if args.json:
-        print(json.dumps({"samples": len(pred), "out": str(args.out) if args.out else None, **metrics}))
+        print(jsonio.dumps({"samples": len(pred), "out": str(args.out) if args.out else None, **metrics}))
     else:
         m = {**metrics, "average_test_mse": metrics["test_mse"], "epochs_run": 0, "train_seconds": 0.0}
         print(f"{len(pred)} samples" + (f", wrote {args.out}" if args.out else ""))
@@ -568,9 +569,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
         "figures": [str(f) for f in figures],
         "test_score_optimistic": result.optimistic,
     }
-    (out / "tune.json").write_text(json.dumps(summary, indent=2))
+    (out / "tune.json").write_text(jsonio.dumps(summary, indent=2))
     if args.json:
-        print(json.dumps(summary))
+        print(jsonio.dumps(summary))
         return 0
     print(f"{config.arch}: best {config.objective} loss {result.best_value:.4g} with {result.best_params}")
     print(f"  trials: {result.counts['complete']} complete, {result.counts['pruned']} pruned, "

@@ -228,3 +228,19 @@ def test_a_killed_tune_worker_is_an_error_not_a_hang(regression_log: Path, tmp_p
     again = racer5(*cmd[1:], "--json")
     assert again.returncode == 0, again.stderr
     assert_landed_once(journal_study(tmp_path, "racer5-single"), 8)
+
+
+def test_a_second_tune_on_a_running_study_refuses_unless_it_joins(regression_log: Path, tmp_path: Path, racer5,
+                                                                  racer5_exe) -> None:  # fmt: skip
+    cmd = [str(racer5_exe), "tune", "--data", str(regression_log), "--trials", "4", "--epochs", "25",
+           "--pruner", "none", "--out", str(tmp_path)]  # fmt: skip
+    first = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while not (tmp_path / "study.lock").exists() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    second = racer5(*cmd[1:])
+    assert first.poll() is None, "the first tune ended before the second started: make it longer"
+    assert first.wait(timeout=300) == 0
+    assert second.returncode == 2 and "another tune is writing it" in second.stderr and "--join" in second.stderr
+    assert len(second.stderr.strip().splitlines()) == 1, second.stderr
+    assert_landed_once(journal_study(tmp_path, "racer5-single"), 4)  # the first's trials were left alone
