@@ -52,6 +52,8 @@ def save_checkpoint(result: TrainResult, out: str | Path) -> Path:
         "input_names": result.data.input_names,
         "target_names": result.data.target_names,
         "joint_groups": result.data.joint_groups,
+        "joint_names": result.data.joint_names,  # the robot it was trained on (predict warns on others)
+        "sweep_id": result.data.attrs.get("sweep_id"),
         "scalers": result.scalers.state(),
         "scaling": result.config.scaling,
         "eval_scale": [float(v) for v in result.eval_scale],
@@ -116,7 +118,14 @@ class TorquePredictor:
             raise LearnError(f"{file}: not a racer5 checkpoint")
         if payload.get("version") != VERSION:
             raise LearnError(f"{file}: checkpoint version {payload.get('version')}, this racer5 reads {VERSION}")
-        return cls(payload)
+        try:
+            _check_manifest(payload)
+            return cls(payload)
+        except LearnError as exc:
+            raise LearnError(f"{file}: not a valid racer5 checkpoint ({exc})") from None
+        except (KeyError, TypeError, ValueError, RuntimeError, IndexError) as exc:
+            reason = " ".join(line.strip() for line in str(exc).splitlines() if line.strip())[:160]
+            raise LearnError(f"{file}: not a valid racer5 checkpoint ({type(exc).__name__}: {reason})") from None
 
     def scalers(self) -> Scalers:
         def make(mean: np.ndarray, scale: np.ndarray) -> StandardScaler:
@@ -155,6 +164,34 @@ class TorquePredictor:
             y = self.model(((x - self._x_mean32) / self._x_scale32).unsqueeze(0))[0].numpy()
         prior = 0.0 if self.prior is None else np.asarray(self._prior(q, qd, qdd))[0]
         return y * self.y_scale + self.y_mean + prior
+
+
+def _check_manifest(payload: dict[str, Any]) -> None:
+    """The checkpoint agrees with itself: names, scalers and the network's sizes (before building it)."""
+    for key in ("arch", "arch_kwargs", "state_dict", "input_names", "target_names", "scalers", "eval_scale"):
+        if key not in payload:
+            raise LearnError(f"no {key!r}")
+    inputs, targets, kwargs = payload["input_names"], payload["target_names"], payload["arch_kwargs"]
+    if not isinstance(kwargs, dict) or kwargs.get("n_inputs") != len(inputs) or kwargs.get("n_outputs") != len(targets):
+        raise LearnError(f"arch_kwargs do not match its {len(inputs)} inputs and {len(targets)} targets")
+    scalers = payload["scalers"]
+    for key, n in (
+        ("x_mean", len(inputs)),
+        ("x_scale", len(inputs)),
+        ("y_mean", len(targets)),
+        ("y_scale", len(targets)),
+    ):
+        values = np.asarray(scalers.get(key, []), dtype=np.float64)
+        if values.shape != (n,) or not np.all(np.isfinite(values)):
+            raise LearnError(f"scaler {key} has {values.size} values for {n} (or a NaN)")
+        if key.endswith("scale") and np.any(values <= 0):
+            raise LearnError(f"scaler {key} is not positive")
+    if len(payload["eval_scale"]) != len(targets):
+        raise LearnError(f"eval_scale has {len(payload['eval_scale'])} values for {len(targets)} targets")
+    joints = int(((payload.get("train_config") or {}).get("features") or {}).get("n_joints") or 6)
+    for name in (*inputs, *targets):
+        if parse_feature(name)[1] >= joints:
+            raise LearnError(f"{name!r} is beyond its {joints} joints")
 
 
 def _sha256(path: Path) -> str:

@@ -494,6 +494,10 @@ def cmd_predict(args: argparse.Namespace) -> int:
     data = load_dataset(args.data, features)
     if data.target_names != predictor.target_names or data.input_names != predictor.input_names:
         raise LearnError(f"--data: its joints ({', '.join(data.joint_names)}) are not those the model was trained on")
+    trained_on = predictor.payload.get("joint_names")
+    if trained_on and list(trained_on) != data.joint_names:
+        print(f"racer5: warning: the model was trained on joints {', '.join(trained_on)}, --data names them "
+              f"{', '.join(data.joint_names)}", file=sys.stderr)  # fmt: skip
     pred = predictor.predict(data.state[:, 0], data.state[:, 1], data.state[:, 2])
     metrics = dataset_metrics(pred, data, np.arange(len(data)), np.array(predictor.payload["eval_scale"]))
     if args.out:

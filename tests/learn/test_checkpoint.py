@@ -6,10 +6,12 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from racer5.learn.checkpoint import TorquePredictor, save_checkpoint
 from racer5.learn.data import load_dataset
+from racer5.learn.errors import LearnError
 from racer5.learn.train import TrainConfig, train
 
 torch.set_num_threads(1)
@@ -54,3 +56,39 @@ def test_train_and_predict_from_the_command_line(smoke_log: Path, tmp_path: Path
         assert f["tau_pred"].shape == (predicted["samples"], 6)
     bad = racer5("predict", "--model", str(tmp_path / "nothing"), "--data", str(smoke_log))
     assert bad.returncode == 2 and "no checkpoint" in bad.stderr
+
+
+@pytest.fixture(scope="module")
+def trained_checkpoint(smoke_log: Path, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("ckpt") / "m"
+    save_checkpoint(train(load_dataset(str(smoke_log)), TrainConfig(arch="single", epochs=1)), out)
+    return out
+
+
+TAMPERED = {
+    "unknown architecture": (lambda p: p.__setitem__("arch", "transformer"), "unknown architecture 'transformer'"),
+    "wrong weight shape": (
+        lambda p: p["state_dict"].__setitem__(next(iter(p["state_dict"])), torch.zeros(3, 3)),
+        "size mismatch",
+    ),
+    "missing scalers": (lambda p: p.pop("scalers"), "no 'scalers'"),
+    "short scaler": (lambda p: p["scalers"].__setitem__("x_mean", [0.0]), "scaler x_mean has 1 values for 17"),
+    "zero scale": (lambda p: p["scalers"].__setitem__("y_scale", [0.0] * 6), "scaler y_scale is not positive"),
+    "foreign input name": (lambda p: p.__setitem__("input_names", ["foo"] * 17), "'foo' is not a feature name"),
+    "input beyond the joints": (lambda p: p["input_names"].__setitem__(0, "q9"), "'q9' is beyond its 6 joints"),
+    "arch sizes": (lambda p: p["arch_kwargs"].__setitem__("n_inputs", 3), "arch_kwargs do not match its 17 inputs"),
+    "unknown prior": (lambda p: p.__setitem__("prior", {"kind": "oracle"}), "not a valid saved torque model"),
+}
+
+
+@pytest.mark.parametrize("case", list(TAMPERED))
+def test_a_tampered_checkpoint_is_refused_in_one_line(case, tmp_path, trained_checkpoint) -> None:
+    edit, message = TAMPERED[case]
+    payload = torch.load(trained_checkpoint / "model.pt", weights_only=True)
+    edit(payload)
+    (tmp_path / "m").mkdir()
+    torch.save(payload, tmp_path / "m" / "model.pt")
+    with pytest.raises(LearnError) as info:
+        TorquePredictor.load(tmp_path / "m")
+    text = str(info.value)
+    assert "not a valid racer5 checkpoint" in text and message in text and "\n" not in text, text
