@@ -128,8 +128,8 @@ class SweepConfig:
             raise ConfigError(f"configurations: {self.configurations} is out of range, allowed [1, 10000]")
         if not 1 <= self.batch_size <= 1024:
             raise ConfigError(f"batch_size: {self.batch_size} is out of range, allowed [1, 1024]")
-        if self.seed < 0:
-            raise ConfigError(f"seed: {self.seed} must be >= 0")
+        if not 0 <= self.seed < 2**63:  # stored as an HDF5 int64
+            raise ConfigError(f"seed: {self.seed} must be in [0, 2**63)")
         flat = [j for g in self.joint_groups for j in g]
         if any(len(g) == 0 for g in self.joint_groups) or sorted(flat) != list(range(1, 7)):
             raise ConfigError(

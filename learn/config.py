@@ -154,8 +154,8 @@ class TrainConfig:
             )
         if self.patience < 0:
             raise LearnError(f"patience: {self.patience} must be >= 0")
-        if self.seed < 0:
-            raise LearnError(f"seed: {self.seed} must be >= 0")
+        if not 0 <= self.seed < 2**63:
+            raise LearnError(f"seed: {self.seed} must be in [0, 2**63)")
         if not 1 <= self.epochs <= 100000:
             raise LearnError(f"epochs: {self.epochs} must be >= 1")
         if not 1 <= self.batch_size <= 1 << 20:
@@ -201,8 +201,10 @@ class SearchSpace:
     def __post_init__(self) -> None:
         if not 1 <= self.hidden_min <= self.hidden_max:
             raise LearnError(f"search space: hidden {self.hidden_min}..{self.hidden_max} is not a range")
-        if not 0 < self.lr_min < self.lr_max:
-            raise LearnError(f"search space: lr {self.lr_min}..{self.lr_max} is not a range")
+        if not 0 < self.lr_min < self.lr_max < math.inf:
+            raise LearnError(f"search space: lr {self.lr_min}..{self.lr_max} is not a range of finite rates")
+        if any(b < 1 or b > 1 << 20 for b in self.batch_sizes):
+            raise LearnError(f"search space: batch_sizes {list(self.batch_sizes)} must be in 1..{1 << 20}")
         if not self.optimizers or any(o not in ("sgd", "adam", "rmsprop") for o in self.optimizers):
             raise LearnError(f"search space: optimizers {list(self.optimizers)} must be among sgd, adam, rmsprop")
         if self.max_layers < 1 or not 0 <= self.max_dropout < 1:
@@ -229,6 +231,8 @@ class TuneConfig:
     def __post_init__(self) -> None:
         if self.trials < 1:
             raise LearnError(f"trials: {self.trials} must be >= 1")
+        if not 0 <= self.seed < 2**32:  # Optuna's samplers take a 32-bit seed
+            raise LearnError(f"seed: {self.seed} must be in [0, 2**32)")
         if self.workers < 1:
             raise LearnError(f"workers: {self.workers} must be >= 1")
         if self.objective not in OBJECTIVES:

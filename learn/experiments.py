@@ -102,16 +102,16 @@ def run_compare(
     """
     base = base or TrainConfig()
     out = Path(out)
+    scored_on = _score_log(base, test_data)
     for paths in (test_data or {}).values():  # refuse a bad test log before minutes of training
         read_logs(list(paths), channels=["q"])
-    (out / "models").mkdir(parents=True, exist_ok=True)
     rows: list[dict[str, Any]] = []
     results: dict[str, TrainResult] = {}
     parts = bool(test_data or held_out)  # the generalisation tables score each physics part
     first = load_dataset(data_paths, base.features, parts=parts)
+    (out / "models").mkdir(parents=True, exist_ok=True)  # only once the inputs have been read
     base = for_data(base, first)
     datasets: dict[FeatureSpec, Any] = {base.features: first}
-    scored_on = _score_log(base, test_data)
     for exp in experiments(base, first.spec.joints, "mjcf" in first.attrs):
         if exp.config.features not in datasets:
             datasets[exp.config.features] = load_dataset(data_paths, exp.config.features, parts=parts)

@@ -42,7 +42,10 @@ EXIT_USAGE = 2
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version, a bad argument (already printed in one line)
+        return int(exc.code or 0) if not isinstance(exc.code, str) else EXIT_USAGE
     if not hasattr(args, "run"):
         parser.print_help()
         return EXIT_USAGE

@@ -143,3 +143,36 @@ def test_a_sweep_says_its_size_first_and_refuses_beyond_max_gb(tmp_path, racer5)
     assert r.returncode == 2 and "over --max-gb 0.001" in r.stderr and not out.exists(), r.stderr
     assert r.stderr.splitlines()[0].startswith("sweep: 8,042 samples in 6 episodes; about 0.01 GB when done")
     assert not list(tmp_path.iterdir())  # refused before anything was written
+
+
+BAD_ARGUMENTS = [
+    (["sweep", "--preset", "smoke", "--out", "{tmp}/s.h5", "--seed", "99999999999999999999999"], "in [0, 2**63)"),
+    (["sweep", "--preset", "smoke", "--out", "{tmp}/s.h5", "--seed", "-1"], "--seed: -1 must be in [0, 2**63)"),
+    (["train", "--data", "{log}", "--seed", "-1", "--out", "{tmp}/m"], "--seed: -1 must be in [0, 2**63)"),
+    (["train", "--data", "{log}", "--patience", "-1", "--out", "{tmp}/m"], "--patience: -1 must be >= 0"),
+    (["train", "--data", "{log}", "--activation", "swish", "--out", "{tmp}/m"], "invalid choice: 'swish'"),
+    (["train", "--data", "{log}", "--epochs", "0", "--out", "{tmp}/m"], "--epochs: 0 must be >= 1"),
+    (["train", "--data", "{log}", "--out", "{tmp}/m"] + [a for j in range(1, 7) for a in ("--drop-joint", str(j))],
+     "leaves no torque to predict"),
+    (["train", "--data", "{log}", "--drop-inputs", "qd9", "--out", "{tmp}/m"], "unknown input 'qd9'"),
+    (["tune", "--data", "{log}", "--lr-range", "1e-3", "inf", "--out", "{tmp}/t"], "not a range of finite rates"),
+    (["tune", "--data", "{log}", "--batch-sizes", "-5", "64", "--out", "{tmp}/t"], "batch_sizes [-5, 64] must be"),
+    (["tune", "--data", "{log}", "--seed", "99999999999", "--out", "{tmp}/t"], "--seed: 99999999999 must be in"),
+    (["predict", "--model", "{tmp}", "--data", "{log}"], "no checkpoint (model.pt) there"),
+    (["import", "{log}", "--out", "{tmp}/i.h5"], "already a racer5 log"),
+    (["export", "{log}", "--out", "{log}", "--force"], "is an input of this command"),
+    (["compare", "--data", "{log}", "--out", "{tmp}/c", "--test-fraction", "0", "--held-out"],
+     "0 trains on every row; give a log to score on"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("args", "message"), BAD_ARGUMENTS, ids=[" ".join(a[:3]) for a, _ in BAD_ARGUMENTS])
+def test_bad_arguments_are_one_line_and_write_nothing(args, message, tmp_path, smoke_log, capsys) -> None:
+    from racer5.cli import main
+
+    args = [a.format(tmp=tmp_path, log=smoke_log) for a in args]
+    rc = main(args)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and err and err[-1].startswith("racer5: error: ") and message in err[-1], err
+    assert not [line for line in err[:-1] if line.startswith("racer5: error")], err
+    assert not list(tmp_path.iterdir()), sorted(p.name for p in tmp_path.iterdir())
