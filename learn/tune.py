@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import math
 import multiprocessing as mp
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
@@ -46,13 +47,36 @@ def storage_for(config: TuneConfig, out: Path) -> optuna.storages.BaseStorage:
     if config.storage is None or "://" not in config.storage:  # journal:PATH, or a bare path as optuna-dashboard takes
         path = out / "study.journal" if config.storage is None else Path(config.storage.removeprefix("journal:"))
         path.parent.mkdir(parents=True, exist_ok=True)
+        _mend_torn_journal(path, repair=not config.join)
         backend = JournalFileBackend(str(path))
-        return optuna.storages.JournalStorage(backend)
+        try:
+            return optuna.storages.JournalStorage(backend)
+        except ValueError as exc:  # a record in the middle that is not JSON: not Optuna's file, or damaged
+            raise LearnError(f"{path}: not a readable Optuna journal ({str(exc)[:120]})") from None
     try:
         return optuna.storages.RDBStorage(config.storage, engine_kwargs={"pool_pre_ping": True})
     except Exception as exc:
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise LearnError(f"storage {_redact(config.storage)}: cannot connect ({reason[:160]})") from None
+
+
+def _mend_torn_journal(path: Path, repair: bool) -> None:
+    """A process killed while appending leaves a last record without its newline: drop it (no
+    other process writes here while this one holds the study's lock), or refuse with --join."""
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read()
+    except FileNotFoundError:
+        return
+    if not data or data.endswith(b"\n"):
+        return
+    cut = data.rfind(b"\n") + 1
+    if not repair:
+        raise LearnError(f"{path}: its last record is torn (a killed process); run once without --join to mend it")
+    with open(path, "r+b") as fh:
+        fh.truncate(cut)
+    print(f"racer5: warning: {path}: dropped a torn last record ({len(data) - cut} bytes) left by a killed process",
+          file=sys.stderr)  # fmt: skip
 
 
 def _redact(url: str) -> str:

@@ -244,3 +244,18 @@ def test_a_second_tune_on_a_running_study_refuses_unless_it_joins(regression_log
     assert second.returncode == 2 and "another tune is writing it" in second.stderr and "--join" in second.stderr
     assert len(second.stderr.strip().splitlines()) == 1, second.stderr
     assert_landed_once(journal_study(tmp_path, "racer5-single"), 4)  # the first's trials were left alone
+
+
+def test_a_torn_journal_is_mended_or_refused_in_one_line(smoke_log: Path, tmp_path: Path, racer5) -> None:
+    args = ["tune", "--data", str(smoke_log), "--epochs", "1", "--out", str(tmp_path)]
+    assert racer5(*args, "--trials", "2").returncode == 0
+    journal = tmp_path / "study.journal"
+    with open(journal, "ab") as fh:  # a process killed while appending a record
+        fh.write(b'{"op_code":4,"worker_id":"killed","study_id":0,"datetime_st')
+    r = racer5(*args, "--trials", "3")
+    assert r.returncode == 0 and "dropped a torn last record (59 bytes)" in r.stderr, r.stderr
+    assert_landed_once(journal_study(tmp_path, "racer5-single"), 3)
+    lines = journal.read_bytes().splitlines(keepends=True)
+    journal.write_bytes(b"".join([lines[0], b"{torn\n", *lines[1:]]))  # damage in the middle: refused
+    r = racer5(*args, "--trials", "4")
+    assert r.returncode == 2 and "not a readable Optuna journal" in r.stderr and r.stderr.count("\n") == 1, r.stderr
