@@ -181,10 +181,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no warnings on stderr")
     p.set_defaults(run=_cmd_import)
 
-    p = sub.add_parser("export-mcap", help="export a log to MCAP for Foxglove")
+    p = sub.add_parser("export-mcap", help="export a log to MCAP for Foxglove and ROS 2 (JointState)")
     p.add_argument("log", type=Path)
     p.add_argument("out", type=Path)
     p.add_argument("--stride", type=int, default=1, help="keep every N-th sample")
+    p.add_argument("--schema", choices=["ros2", "json"], default="ros2",
+                   help="ros2: sensor_msgs/msg/JointState (CDR) per state and torque part (default); json: racer5 "
+                        "0.2's JSON topics, with accelerations and labels")  # fmt: skip
     p.add_argument("--force", action="store_true", help="overwrite an existing output")
     p.set_defaults(run=_cmd_export_mcap)
 
@@ -299,7 +302,7 @@ def _cmd_export_mcap(args: argparse.Namespace) -> int:
         from racer5.config import ConfigError
 
         raise ConfigError(f"--stride: {args.stride} must be >= 1")
-    n = export_mcap(args.log, args.out, stride=args.stride)
+    n = export_mcap(args.log, args.out, stride=args.stride, schema=args.schema)
     print(f"wrote {args.out}: {n} messages")
     return 0
 

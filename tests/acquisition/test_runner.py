@@ -211,7 +211,7 @@ def test_directory_of_shards_reads_as_one_log(tmp_path: Path, smoke_log: Path) -
 
 def test_mcap_export_reads_back(tmp_path: Path, smoke_log: Path, racer5) -> None:
     out = tmp_path / "smoke.mcap"
-    r = racer5("export-mcap", str(smoke_log), str(out), "--stride", "10")
+    r = racer5("export-mcap", str(smoke_log), str(out), "--stride", "10", "--schema", "json")
     assert r.returncode == 0, r.stderr
     log = read_log(smoke_log)
     with open(out, "rb") as fh:
@@ -229,6 +229,43 @@ def test_mcap_export_reads_back(tmp_path: Path, smoke_log: Path, racer5) -> None
     np.testing.assert_allclose(first["/racer5/measured"]["position"], log["q"][0])
     assert json.loads(metadata["racer5"]["config"]) == log.config
     assert summary.statistics.message_count == 4 * len(range(0, len(log), 10))
+
+
+def test_mcap_joint_states_for_ros_and_foxglove_read_back(tmp_path: Path, smoke_log: Path, racer5) -> None:
+    """The default encoding: sensor_msgs/msg/JointState in CDR, decoded by mcap-ros2-support,
+    stamped at the log's creation time; racer5 import reads the measured topic back exactly."""
+    import datetime as dt
+
+    from mcap_ros2.decoder import DecoderFactory
+
+    out = tmp_path / "smoke.mcap"
+    assert racer5("export-mcap", str(smoke_log), str(out)).returncode == 0
+    log = read_log(smoke_log)
+    with open(out, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        assert reader.get_header().profile == "ros2"
+        topics = {c.topic for c in summary.channels.values()}
+        parts = {f"/racer5/truth/tau_{p}" for p in ("inertial", "coriolis", "gravity", "friction", "deadzone",
+                                                      "saturation")}  # fmt: skip
+        assert topics == {"/racer5/measured/joint_states", "/racer5/truth/joint_states",
+                          "/racer5/reference/joint_states", *parts}  # fmt: skip
+        assert {s.name for s in summary.schemas.values()} == {"sensor_msgs/msg/JointState"}
+        first = {}
+        for _schema, channel, message, msg in reader.iter_decoded_messages():
+            first.setdefault(channel.topic, (message, msg))
+            if len(first) == len(topics):
+                break
+    message, msg = first["/racer5/truth/joint_states"]
+    np.testing.assert_array_equal(msg.effort, log["truth/tau"][0])
+    assert list(msg.name) == log.joint_names and list(first["/racer5/truth/tau_gravity"][1].position) == []
+    created = dt.datetime.fromisoformat(log.attrs["created"]).timestamp()
+    assert msg.header.stamp.sec == int(created) and message.log_time == int(created) * 10**9
+    back = tmp_path / "back.h5"
+    assert racer5("import", str(out), "--topic", "/racer5/measured/joint_states", "--out", str(back)).returncode == 0
+    again = read_log(back)
+    np.testing.assert_array_equal(again["q"], log["q"])
+    np.testing.assert_array_equal(again["tau"], log["tau"])
 
 
 def test_resume_refuses_parts_of_another_configuration(tmp_path: Path, racer5) -> None:
