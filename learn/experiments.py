@@ -107,6 +107,7 @@ def run_compare(
         read_logs(list(paths), channels=["q"])
     rows: list[dict[str, Any]] = []
     results: dict[str, TrainResult] = {}
+    warnings: list[str] = []
     parts = bool(test_data or held_out)  # the generalisation tables score each physics part
     first = load_dataset(data_paths, base.features, parts=parts)
     (out / "models").mkdir(parents=True, exist_ok=True)  # only once the inputs have been read
@@ -132,6 +133,10 @@ def run_compare(
             + (f", vs truth {m['test_mse_truth']:.4g}" if "test_mse_truth" in m else "")
             + f" ({m['train_seconds']:.1f} s)"
         )
+        warning = degenerate(exp.name, m)
+        if warning:
+            warnings.append(warning)
+            log(f"racer5: warning: {warning}")
     reference = results.get("single-scaled") or next(iter(results.values()))
     score_data = None if scored_on is None else load_dataset(list(scored_on), reference.config.features)
     baselines = physics_baselines(
@@ -144,7 +149,7 @@ def run_compare(
             + (f", vs truth {m['test_mse_truth']:.4g}" if "test_mse_truth" in m else "")
         )
     write_csv(rows, out / "results.csv")
-    markdown = results_markdown(rows, base)
+    markdown = results_markdown(rows, base, warnings)
     if scored_on is not None:
         markdown += f"\nEvery row trained (test fraction 0); the test scores are on {', '.join(scored_on)}.\n"
     if test_data or held_out:
@@ -155,6 +160,22 @@ def run_compare(
     (out / "results.json").write_text(jsonio.dumps(rows, indent=2))
     figures(results, out)
     return rows
+
+
+DEGENERATE_MSE = 2.0  # standardised units: predicting the training mean scores about 1
+
+
+def degenerate(name: str, metrics: dict[str, Any]) -> str | None:
+    """A result no one should read as a model: not finite, or worse than predicting the mean."""
+    mse = metrics.get("test_mse", math.nan)
+    if not metrics.get("finite", True) or (isinstance(mse, float) and math.isinf(mse)):
+        return f"{name}: its predictions are not finite (the training diverged)"
+    if isinstance(mse, float) and mse > DEGENERATE_MSE:
+        worst = max(metrics.get("rmse_nm", {}).items(), key=lambda kv: kv[1], default=("-", math.nan))
+        return (f"{name}: final test MSE {mse:.4g}, {mse:.3g}x that of predicting the training mean (about 1); "
+                f"worst joint {worst[0]} at RMSE {worst[1]:.4g} N m: diverged, unscaled or undertrained, "
+                "not a model to compare")  # fmt: skip
+    return None
 
 
 def _score_log(base: TrainConfig, test_data: Mapping[str, Sequence[str]] | None) -> Sequence[str] | None:

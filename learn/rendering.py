@@ -32,7 +32,7 @@ def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
         w.writerows(rows)
 
 
-def results_markdown(rows: list[dict[str, Any]], base: TrainConfig) -> str:
+def results_markdown(rows: list[dict[str, Any]], base: TrainConfig, warnings: Sequence[str] = ()) -> str:
     lines = [
         f"| experiment | scaling | inputs | split | average test MSE ({base.epochs} epochs) "
         "| final test MSE | final MSE vs truth |",
@@ -45,6 +45,8 @@ def results_markdown(rows: list[dict[str, Any]], base: TrainConfig) -> str:
         lines.append(
             f"| {r['experiment']} | {'with' if r['scaling'] else 'without'} | {r['inputs']} | {r['split']} | {mse} |"
         )
+    if warnings:
+        lines += ["", "**Not models to compare:**", ""] + [f"- {w}" for w in warnings]
     physics = [r for r in rows if r["arch"] == "physics"]
     if physics:
         lines += ["", "Physics baselines on the same test rows (no learning; `learn/baselines.py`):", "",

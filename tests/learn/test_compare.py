@@ -71,3 +71,19 @@ def test_rigid_body_baseline_is_exact_on_ideal_data_without_effects(tmp_path: Pa
     assert got["oracle"]["test_mse_truth"] < 1e-20  # ... and so is the exact law with its effects off
     assert got["identified"]["test_mse_truth"] < 1e-12  # least squares recovers the base parameters
     assert got["rigid-body-nominal"]["test_mse_truth"] > 1e-4  # the nominal model is 10% off
+
+
+def test_a_degenerate_result_is_called_out_not_tabled_silently() -> None:
+    from racer5.learn.config import TrainConfig
+    from racer5.learn.experiments import degenerate
+    from racer5.learn.rendering import results_markdown
+
+    bad = {"test_mse": 2.3e7, "rmse_nm": {"tau1": 3.0, "tau4": 2550.0}, "finite": True}
+    text = degenerate("multiple-raw", bad)
+    assert text is not None and "2.3e+07" in text and "worst joint tau4 at RMSE 2550 N m" in text
+    assert degenerate("x", {"test_mse": 0.4, "rmse_nm": {}, "finite": True}) is None
+    assert "not finite" in (degenerate("y", {"test_mse": float("nan"), "finite": False}) or "")
+    row = {"experiment": "multiple-raw", "arch": "multiple", "scaling": False, "inputs": 17, "split": "sample",
+           "average_test_mse": 2.3e7, "final_test_mse": 2.3e7, "final_test_mse_truth": float("nan")}  # fmt: skip
+    md = results_markdown([row], TrainConfig(split="sample"), [text])
+    assert "**Not models to compare:**" in md and "- multiple-raw: final test MSE" in md
