@@ -15,6 +15,7 @@ search continues until ``trials`` trials have finished (COMPLETE or PRUNED).
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import multiprocessing as mp
 import sys
@@ -30,6 +31,7 @@ from optuna.storages.journal import JournalFileBackend
 from optuna.trial import TrialState
 
 from racer5.acquisition.files import exclusive
+from racer5.config import to_mapping
 from racer5.learn.checkpoint import save_checkpoint
 from racer5.learn.config import OBJECTIVES, PRUNERS, SearchSpace, TrainConfig, TuneConfig
 from racer5.learn.data import Dataset, load_dataset, routing, split
@@ -94,7 +96,19 @@ def _pruner(name: str) -> optuna.pruners.BasePruner:
     return optuna.pruners.NopPruner()
 
 
-def open_study(config: TuneConfig, storage: optuna.storages.BaseStorage, worker: int = 0) -> optuna.Study:
+def study_identity(config: TuneConfig, data: Dataset | None = None) -> dict[str, str]:
+    """What the trials of one study must share: the search, the training they run, the data."""
+    identity = {"arch": config.arch, "space": config.space.key(), "objective": config.objective}
+    if data is not None:
+        base = to_mapping(for_data(config.base, data))
+        identity["training"] = json.dumps({k: v for k, v in base.items() if k not in ("arch", "seed")}, sort_keys=True)
+        identity["data"] = f"sweep {data.attrs.get('sweep_id')}, {len(data)} rows of {len(data.sources)} log(s)"
+    return identity
+
+
+def open_study(
+    config: TuneConfig, storage: optuna.storages.BaseStorage, worker: int = 0, data: Dataset | None = None
+) -> optuna.Study:
     sampler = optuna.samplers.TPESampler(
         seed=config.seed + worker, n_startup_trials=min(10, max(2, config.trials // 3))
     )
@@ -106,16 +120,20 @@ def open_study(config: TuneConfig, storage: optuna.storages.BaseStorage, worker:
         direction="minimize",
         load_if_exists=True,
     )
-    identity = {"arch": config.arch, "space": config.space.key(), "objective": config.objective}
+    identity = study_identity(config, data)
     attrs = study.user_attrs
     if "racer5" not in attrs:
         study.set_user_attr("racer5", identity)
-    elif attrs["racer5"] != identity:
-        old = attrs["racer5"]
-        what = "architecture" if old.get("arch") != config.arch else "search space or objective"
-        raise LearnError(
-            f"study {config.study_name!r} exists with a different {what} ({old.get('arch')}); use another --study name"
-        )
+        return study
+    old = attrs["racer5"]
+    differ = [k for k in identity if k in old and old[k] != identity[k]]  # a 0.2 study has no training/data
+    if differ:
+        what = {"arch": "architecture", "space": "search space", "objective": "objective",
+                "training": "training configuration (epochs, batch size, split, features, ...)",
+                "data": "data"}[differ[0]]  # fmt: skip
+        was = old.get("arch") if differ[0] == "arch" else old[differ[0]][:80] if differ[0] == "data" else None
+        raise LearnError(f"study {config.study_name!r} exists with a different {what}"
+                         + (f" ({was})" if was else "") + "; use another --study name or --out")  # fmt: skip
     return study
 
 
@@ -183,7 +201,7 @@ def _worker(args: tuple[TuneConfig, list[str], str, int, int]) -> int:
     torch.set_num_threads(1)
     optuna.logging.set_verbosity(optuna.logging.ERROR)
     data = load_dataset(data_paths, config.base.features)
-    study = open_study(config, storage_for(config, Path(out)), worker)
+    study = open_study(config, storage_for(config, Path(out)), worker, data)
     study.optimize(Objective(data, config), n_trials=n_trials, catch=(RuntimeError, ValueError))
     return n_trials
 
@@ -253,7 +271,7 @@ def _run_tune(
     optuna.logging.set_verbosity(optuna.logging.ERROR)
     data = load_dataset(list(data_paths), config.base.features)
     storage = storage_for(config, out)
-    study = open_study(config, storage)
+    study = open_study(config, storage, data=data)
     stale = 0 if config.join else _fail_running(study)
     done = len(study.get_trials(deepcopy=False, states=FINISHED))
     remaining = max(0, config.trials - done)

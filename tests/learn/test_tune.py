@@ -122,15 +122,21 @@ def test_objective_test_says_the_score_is_optimistic(regression_log: Path, tmp_p
         (["--storage", "postgresql+psycopg2://u:p@127.0.0.1:9/none"], "cannot connect"),
         (["--arch", "cascade", "--study", "racer5-single"], "exists with a different architecture"),
         (["--hidden-range", "5", "20", "--study", "racer5-single"], "exists with a different search space"),
+        (["--batch-size", "64", "--study", "racer5-single"], "exists with a different training configuration"),
+        (["--data-other", "--study", "racer5-single"], "exists with a different data (sweep"),
     ],
-    ids=["no-trials", "unreachable-storage", "other-arch", "other-space"],
+    ids=["no-trials", "unreachable-storage", "other-arch", "other-space", "other-training", "other-data"],
 )
 def test_bad_tune_input_is_a_one_line_error(
-    regression_log: Path, tmp_path: Path, extra: list, message: str, racer5
+    regression_log: Path, smoke_log: Path, tmp_path: Path, extra: list, message: str, racer5
 ) -> None:
     if "racer5-single" in extra:
         run_tune([str(regression_log)], tmp_path, TuneConfig(trials=1, base=TrainConfig(epochs=1)))
-    r = racer5("tune", "--data", str(regression_log), "--epochs", "1", "--out", str(tmp_path), *extra)
+    data = str(regression_log)
+    if "--data-other" in extra:  # the same study resumed on other data: its trials would not compare
+        extra = [e for e in extra if e != "--data-other"]
+        data = str(smoke_log)
+    r = racer5("tune", "--data", data, "--epochs", "1", "--out", str(tmp_path), *extra)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and message in r.stderr, r.stderr
     assert "p@" not in r.stderr  # the password is not echoed
 
