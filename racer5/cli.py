@@ -124,6 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="overwrite an existing output")
     p.add_argument("--resume", action="store_true", help="continue an interrupted sweep from its finished batches")
     p.add_argument("--quiet", action="store_true", help="no size estimate, no progress bar")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout (implies --quiet)")
     p.add_argument("--max-gb", type=float, metavar="GB",
                    help="refuse a sweep whose estimated disk use exceeds this (it is always refused beyond the free "
                         "disk and the memory its merge needs)")  # fmt: skip
@@ -140,6 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--format", choices=["parquet", "csv"], help="default: from --out's extension (else parquet)")
     p.add_argument("--channels", nargs="+", help="only these channels (default all), e.g. q qd qdd tau truth/tau")
     p.add_argument("--force", action="store_true", help="overwrite an existing output")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.set_defaults(run=_cmd_export)
 
     p = sub.add_parser(
@@ -188,6 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--schema", choices=["ros2", "json"], default="ros2",
                    help="ros2: sensor_msgs/msg/JointState (CDR) per state and torque part (default); json: racer5 "
                         "0.2's JSON topics, with accelerations and labels")  # fmt: skip
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.add_argument("--force", action="store_true", help="overwrite an existing output")
     p.set_defaults(run=_cmd_export_mcap)
 
@@ -231,12 +234,17 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             config = replace(config, controller=replace(config.controller, feedforward=label))
         else:
             torque_model = feedforward_from_label(config.controller.feedforward)
-    progress = False if args.quiet else None
+    quiet = args.quiet or args.json
     result = run_sweep(
-        config, args.out, workers=args.workers, force=args.force, resume=args.resume, progress=progress,
-        torque_model=torque_model, max_gb=args.max_gb,
-        say=None if args.quiet else (lambda line: print(line, file=sys.stderr)),
+        config, args.out, workers=args.workers, force=args.force, resume=args.resume,
+        progress=False if quiet else None, torque_model=torque_model, max_gb=args.max_gb,
+        say=None if quiet else (lambda line: print(line, file=sys.stderr)),
     )  # fmt: skip
+    if args.json:
+        print(jsonio.dumps({"out": str(result.path), "samples": result.n_samples, "episodes": result.n_episodes,
+                            "robot_seconds": result.n_samples * config.sample_period,
+                            "batches_run": result.batches_run, "batches_reused": result.batches_reused}))  # fmt: skip
+        return 0
     reused = f", {result.batches_reused} batches reused" if result.batches_reused else ""
     print(
         f"wrote {result.path}: {result.n_samples} samples, {result.n_episodes} episodes, "
@@ -259,7 +267,11 @@ def _cmd_export(args: argparse.Namespace) -> int:
     check_output(args.out, [args.log], force=args.force)
     fmt = args.format or ("csv" if args.out.suffix.lower() in (".csv", ".tsv") else "parquet")
     n = export_table(args.log, args.out, fmt, args.channels)
-    print(f"wrote {args.out}: {n} rows ({fmt})")
+    print(
+        jsonio.dumps({"out": str(args.out), "rows": n, "format": fmt})
+        if args.json
+        else f"wrote {args.out}: {n} rows ({fmt})"
+    )
     return 0
 
 
@@ -303,7 +315,8 @@ def _cmd_export_mcap(args: argparse.Namespace) -> int:
 
         raise ConfigError(f"--stride: {args.stride} must be >= 1")
     n = export_mcap(args.log, args.out, stride=args.stride, schema=args.schema)
-    print(f"wrote {args.out}: {n} messages")
+    print(jsonio.dumps({"out": str(args.out), "messages": n, "schema": args.schema}) if args.json
+          else f"wrote {args.out}: {n} messages")  # fmt: skip
     return 0
 
 
@@ -313,6 +326,7 @@ def _add_learn_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--arch", choices=ARCHITECTURES, help=f"architecture (default {TrainConfig().arch})")
     p.add_argument("--out", type=Path, help="checkpoint directory (default runs/ARCH)")
     p.add_argument("--json", action="store_true", help="print one JSON object with the metrics")
+    p.add_argument("--quiet", action="store_true", help="no line per epoch")
     p.add_argument("--force", action="store_true", help="overwrite a checkpoint already in --out")
     p.set_defaults(run=cmd_train)
 
@@ -338,6 +352,8 @@ def _add_learn_commands(sub: argparse._SubParsersAction) -> None:
         help="generalisation tests held out of --data, each retraining every method (none: --held-out)",
     )  # fmt: skip
     p.add_argument("--force", action="store_true", help="overwrite an earlier comparison in --out")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout: every result row")
+    p.add_argument("--quiet", action="store_true", help="no line per experiment")
     p.set_defaults(run=cmd_compare)
 
     p = sub.add_parser("tune", help="Optuna search over hidden sizes, optimizer and learning rate")
@@ -365,7 +381,8 @@ def _add_learn_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-dropout", type=float, help=f"search dropout in [0, X] (default {space.max_dropout:g})")
     p.add_argument("--batch-sizes", type=int, nargs="*", help="search among these batch sizes (default: the base's)")
     p.add_argument("--out", type=Path, help="output directory (default runs/tune-ARCH)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.add_argument("--quiet", action="store_true", help="no line per trial")
     p.set_defaults(run=cmd_tune)
 
     p = sub.add_parser("demo", help="the main job: a demo sweep, compare, and report.md")
@@ -457,9 +474,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     check_output(out, args.data, force=args.force, marker="model.pt")
 
     def progress(epoch: int, h: dict[str, float]) -> None:
-        if not args.json:
+        if not (args.json or args.quiet):
             print(f"epoch {epoch + 1:3d}/{config.epochs}: train {h['train_loss']:.4g}, "
-                  f"val {h.get('val_loss', float('nan')):.4g}, test {h['test_loss']:.4g}", file=sys.stderr)  # fmt: skip
+                  f"val {h.get('val_loss', float('nan')):.4g}, test {h.get('test_loss', float('nan')):.4g}",
+                  file=sys.stderr)  # fmt: skip
 
     result = train(data, config, on_epoch=progress)
     save_checkpoint(result, out)
@@ -562,7 +580,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     _quiet_torch()
     config = tune_config(args)
     out = args.out or Path("runs") / f"tune-{config.arch}"
-    say = None if args.json else (lambda line: print("  " + line, file=sys.stderr, flush=True))
+    say = None if (args.json or args.quiet) else (lambda line: print("  " + line, file=sys.stderr, flush=True))
     result = run_tune(args.data, out, config, on_trial=say)
     figures = plots(result.study, out)
     summary = {
@@ -606,11 +624,15 @@ def cmd_compare(args: argparse.Namespace) -> int:
             arch: TuneConfig(arch=arch, trials=args.tune_trials, seed=seed, base=train_config(args, arch))
             for arch in ("single", "multiple", "cascade")
         }
-    run_compare(
-        args.data, args.out, train_config(args), tuning=tuning,
+    quiet = args.quiet or args.json
+    rows = run_compare(
+        args.data, args.out, train_config(args), tuning=tuning, log=(lambda line: None) if quiet else print,
         test_data=test_data_names(args.test_data), held_out=[HELD_OUT_NAMES[h] for h in args.held_out],
     )  # fmt: skip
-    print(f"wrote {args.out}/results.md, results.csv and figures")
+    if args.json:
+        print(jsonio.dumps({"out": str(args.out), "results": rows}))
+    elif not args.quiet:
+        print(f"wrote {args.out}/results.md, results.csv and figures")
     return 0
 
 

@@ -68,3 +68,30 @@ def test_no_command_destroys_its_input_or_an_earlier_result(racer5, smoke_log, t
     assert log.read_bytes() == before
     again = racer5("train", "--data", str(log), "--epochs", "1", "--out", str(model), "--force")
     assert again.returncode == 0, again.stderr
+
+
+def test_every_command_speaks_json_on_request(tmp_path, smoke_log, capsys) -> None:
+    """``--json``: one line on stdout, valid JSON (no bare NaN), for every command that reports."""
+    import json as json_
+
+    from racer5.cli import main
+
+    log, m = str(smoke_log), str(tmp_path / "m")
+    commands = [
+        ["sweep", "--preset", "smoke", "--out", str(tmp_path / "s.h5")],
+        ["info", log],
+        ["export", log, "--out", str(tmp_path / "s.csv"), "--channels", "time", "episode", "q", "qd", "tau"],
+        ["export-mcap", log, str(tmp_path / "s.mcap"), "--stride", "50"],
+        ["train", "--data", log, "--epochs", "1", "--out", m],
+        ["predict", "--model", m, "--data", log],
+        ["import", str(tmp_path / "s.csv"), "--map", "q=q/*,qd=qd/*,tau=tau/*,episode=episode", "--out",
+         str(tmp_path / "i.h5")],
+        ["tune", "--data", log, "--trials", "1", "--epochs", "1", "--out", str(tmp_path / "t")],
+        ["compare", "--data", log, "--epochs", "1", "--held-out", "--out", str(tmp_path / "c")],
+    ]  # fmt: skip
+    for args in commands:
+        capsys.readouterr()
+        assert main([*args, "--json"]) == 0, args
+        out = capsys.readouterr().out.strip().splitlines()
+        assert len(out) == 1, (args[0], out[:3])
+        json_.loads(out[0], parse_constant=lambda c: (_ for _ in ()).throw(ValueError(f"bare {c} in JSON")))
