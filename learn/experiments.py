@@ -156,9 +156,13 @@ def run_compare(
         markdown += _generalisation(results, base, out, test_data or {}, held_out, log)
     if tuning:
         markdown += tuning_markdown(run_tuning(data_paths, out, tuning, log), rows)
-    (out / "results.md").write_text(markdown)
     (out / "results.json").write_text(jsonio.dumps(rows, indent=2))
-    figures(results, out)
+    drawn = {f.name for f in figures(results, out)}
+    titles = {"actual_vs_predicted.png": "Actual and predicted torque", "parity.png": "Parity",
+              "error_by_part.png": "Error by part of the true torque", "mse_per_epoch.png": "MSE per epoch",
+              "error_vs_speed.png": "Error versus speed"}  # fmt: skip
+    shown = [f"![{title}]({name})" for name, title in titles.items() if name in drawn]
+    (out / "results.md").write_text(markdown + "\n### Figures\n\n" + "\n\n".join(shown) + "\n")
     return rows
 
 

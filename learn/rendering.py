@@ -237,6 +237,14 @@ def tuning_markdown(results: dict[str, Any], rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines + table4 + note)
 
 
+def best_result(results: dict[str, TrainResult]) -> tuple[str, TrainResult]:
+    """The experiment with the lowest final test MSE (finite), else the first."""
+    scored = [(r.metrics.get("test_mse", math.nan), k) for k, r in results.items()]
+    finite = [(v, k) for v, k in scored if isinstance(v, float) and math.isfinite(v)]
+    name = min(finite)[1] if finite else next(iter(results))
+    return name, results[name]
+
+
 def figures(results: dict[str, TrainResult], out: Path) -> list[Path]:
     import matplotlib
 
@@ -244,24 +252,72 @@ def figures(results: dict[str, TrainResult], out: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     paths = []
-    # 1. actual versus predicted torque per joint, single NN with scaling (the paper's figure)
-    res = results.get("single-scaled") or next(iter(results.values()))
+    # 1. actual versus predicted torque per joint against time (the paper's figure), for the best model
+    name, res = best_result(results)
     data = res.data
-    test = np.sort(res.split.test) if len(res.split.test) else np.sort(res.split.val)  # test fraction 0: val
-    window = test[: min(len(test), 4000)]
+    rows = res.split.test if len(res.split.test) else res.split.val  # test fraction 0: validation rows
+    episode = int(np.bincount(data.episode[rows]).argmax())  # the episode with the most of them
+    window = np.sort(rows[data.episode[rows] == episode])[:5000]
+    t = data.time[window] - data.time[window][0] if data.time is not None else np.arange(len(window)) * 1.0
     pred = res.predict(window)
-    fig, axes = plt.subplots(len(data.target_names), 1, figsize=(11, 2.0 * len(data.target_names)), sharex=True)
-    for i, (ax, name) in enumerate(zip(np.atleast_1d(axes), data.target_names, strict=True)):
-        ax.plot(data.y[window, i], lw=0.8, label="measured", color="0.6")
+    n = len(data.target_names)
+    fig, axes = plt.subplots(n, 1, figsize=(11, 2.0 * n), sharex=True, squeeze=False)
+    for i, (ax, target) in enumerate(zip(axes[:, 0], data.target_names, strict=True)):
+        ax.plot(t, data.y[window, i], ".", ms=1.5, label="measured", color="0.6")
         if data.y_truth is not None:
-            ax.plot(data.y_truth[window, i], lw=0.8, label="truth", color="k")
-        ax.plot(pred[:, i], lw=0.8, label="predicted", color="C3")
-        ax.set_ylabel(f"{name} [N m]")
-    np.atleast_1d(axes)[0].legend(loc="upper right", ncol=3, fontsize=8)
-    np.atleast_1d(axes)[-1].set_xlabel("test sample (in time order)")
-    fig.suptitle("Actual and predicted torques, single NN with scaling")
+            ax.plot(t, data.y_truth[window, i], ".", ms=1.5, label="truth", color="k")
+        ax.plot(t, pred[:, i], ".", ms=1.5, label="predicted", color="C3")
+        ax.set_ylabel(f"{target} [N m]")
+    axes[0, 0].legend(loc="upper right", ncol=3, fontsize=8, markerscale=6)
+    axes[-1, 0].set_xlabel(f"time in episode {episode} [s] (its held-out samples)")
+    fig.suptitle(f"Actual and predicted torques: {name} (best final test MSE, split {res.config.split})")
     fig.tight_layout()
     paths.append(_save(fig, out / "actual_vs_predicted.png"))
+
+    # 1b. parity: predicted against measured (and true) torque on every held-out sample, per joint
+    sample = np.sort(rows)[:: max(1, len(rows) // 6000)]
+    pred_all = res.predict(sample)
+    cols = min(n, 4)
+    fig, axes = plt.subplots(-(-n // cols), cols, figsize=(3.2 * cols, 3.0 * -(-n // cols)), squeeze=False)
+    for i, target in enumerate(data.target_names):
+        ax = axes[i // cols, i % cols]
+        ref = data.y_truth if data.y_truth is not None else data.y
+        ax.plot(ref[sample, i], pred_all[:, i], ".", ms=1.0, alpha=0.4, color="C3")
+        lo, hi = (
+            float(min(ref[sample, i].min(), pred_all[:, i].min())),
+            float(max(ref[sample, i].max(), pred_all[:, i].max())),
+        )
+        ax.plot([lo, hi], [lo, hi], "k-", lw=0.7)
+        ax.set_title(target, fontsize=9)
+        ax.set_xlabel(("true" if data.y_truth is not None else "measured") + " [N m]", fontsize=8)
+        ax.set_ylabel("predicted [N m]", fontsize=8)
+    for k in range(n, axes.size):
+        axes[k // cols, k % cols].axis("off")
+    fig.suptitle(f"Parity, {name}, {len(sample)} held-out samples (on the line: exact)", fontsize=10)
+    fig.tight_layout()
+    paths.append(_save(fig, out / "parity.png"))
+
+    # 1c. where the best model's error comes from: its correlation with each part of the true torque
+    if data.truth_parts is not None and data.y_truth is not None:
+        parts = [p for p in (*PARTS, "deadzone") if p in data.truth_parts]
+        err = pred_all - data.y_truth[sample]
+        corr = np.zeros((len(parts), n))
+        for a, part in enumerate(parts):
+            x = data.truth_parts[part][sample]
+            for j in range(n):
+                sx, se = x[:, j].std(), err[:, j].std()
+                corr[a, j] = 0.0 if sx == 0 or se == 0 else float(np.corrcoef(x[:, j], err[:, j])[0, 1])
+        fig, ax = plt.subplots(figsize=(1.0 + 0.9 * n, 0.6 + 0.5 * len(parts)))
+        im = ax.imshow(corr, cmap="RdBu_r", vmin=-1, vmax=1, aspect="auto")
+        ax.set_xticks(range(n), data.target_names)
+        ax.set_yticks(range(len(parts)), parts)
+        for a in range(len(parts)):
+            for j in range(n):
+                ax.text(j, a, f"{corr[a, j]:.2f}", ha="center", va="center", fontsize=7)
+        fig.colorbar(im, ax=ax, label="correlation")
+        ax.set_title(f"{name}: its error (prediction - truth) against each true part", fontsize=9)
+        fig.tight_layout()
+        paths.append(_save(fig, out / "error_by_part.png"))
 
     # 2. train and test MSE per epoch
     fig, ax = plt.subplots(figsize=(7, 4))

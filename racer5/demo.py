@@ -149,6 +149,13 @@ def run_demo(
         "",
         "![Actual and predicted torque](actual_vs_predicted.png)",
         "",
+        "![Parity: predicted against true torque](parity.png)",
+        "",
+        "Where the best model's error comes from: its correlation with each part of the true torque "
+        "(a part it has not learned shows as a strong correlation):",
+        "",
+        "![Error by part of the true torque](error_by_part.png)",
+        "",
         "![MSE per epoch](mse_per_epoch.png)",
         "",
         "![Error versus speed](error_vs_speed.png)",

@@ -11,7 +11,7 @@ were, with ``--force`` where the output exists), and compare with the reference:
 * export-mcap: the MCAP file byte for byte.
 
 Also: no ``.tmp-PID`` file or ``.parts`` directory left behind. On demand, never in CI (CI runs
-one kill per command in the tests). Run: ``python tools/kill_test.py [KILLS_PER_COMMAND]``.
+one kill per command in the tests). Run: ``python tools/kill_test.py [KILLS_PER_COMMAND [COMMAND...]]``.
 """
 
 from __future__ import annotations
@@ -100,6 +100,7 @@ def leftovers(root: Path) -> list[str]:
 
 def main() -> None:
     kills = int(sys.argv[1]) if len(sys.argv) > 1 else 20
+    only = set(sys.argv[2:])  # command names, default all
     rng = random.Random(0)
     root = Path(tempfile.mkdtemp(prefix="racer5-kill-"))
     data = root / "data.h5"
@@ -117,6 +118,8 @@ def main() -> None:
     }  # fmt: skip
     summary = {}
     for name, (template, target, again, check) in commands.items():
+        if only and name not in only:
+            continue
         ref_dir = root / f"{name}-ref"
         ref_dir.mkdir()
         ref = ref_dir / target

@@ -39,8 +39,10 @@ def test_compare_writes_the_papers_tables_and_figures(
     assert "Physics baselines" in text and "Generalisation" in text and "Identified friction" in text
     assert "Which part of the physics each model recovers" in text
     for name in ("results.md", "results.csv", "actual_vs_predicted.png", "mse_per_epoch.png", "error_vs_speed.png",
-                 "generalisation.png", "results_generalisation.csv", "identified_friction.json"):  # fmt: skip
+                 "generalisation.png", "results_generalisation.csv", "identified_friction.json", "parity.png",
+                 "error_by_part.png"):  # fmt: skip
         assert (tmp_path / name).stat().st_size > 100, name
+    assert "![Parity](parity.png)" in text and "![Error by part of the true torque](error_by_part.png)" in text
     for row in rows[:9]:
         assert TorquePredictor.load(tmp_path / "models" / row["experiment"]).arch == row["arch"]
     gen = json.loads((tmp_path / "results_generalisation.json").read_text())
