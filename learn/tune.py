@@ -278,7 +278,7 @@ def _run_tune(
     t0 = time.perf_counter()
     callbacks = [_progress(config.trials, on_trial)] if on_trial else []
     if remaining:
-        if config.workers == 1:
+        if min(config.workers, remaining) == 1:  # one trial left of a resumed study: no pool for nobody
             study.optimize(
                 Objective(data, config), n_trials=remaining, catch=(RuntimeError, ValueError), callbacks=callbacks
             )

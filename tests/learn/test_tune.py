@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import optuna
@@ -265,3 +266,11 @@ def test_a_torn_journal_is_mended_or_refused_in_one_line(smoke_log: Path, tmp_pa
     journal.write_bytes(b"".join([lines[0], b"{torn\n", *lines[1:]]))  # damage in the middle: refused
     r = racer5(*args, "--trials", "4")
     assert r.returncode == 2 and "not a readable Optuna journal" in r.stderr and r.stderr.count("\n") == 1, r.stderr
+
+
+def test_resuming_with_more_workers_than_trials_left(regression_log: Path, tmp_path: Path) -> None:
+    """Found by tools/kill_test.py: one trial left and --workers 2 asked for a pool of no worker."""
+    config = TuneConfig(trials=2, workers=2, base=FAST, pruner="none")
+    run_tune([str(regression_log)], tmp_path, replace(config, trials=1, workers=1))
+    result = run_tune([str(regression_log)], tmp_path, config)
+    assert result.counts["complete"] == 2
