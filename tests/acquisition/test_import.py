@@ -11,23 +11,9 @@ import pytest
 
 from racer5.acquisition.importer import ImportConfig, import_logs, parse_groups, parse_mapping
 from racer5.acquisition.log import read_log
+from racer5.acquisition.mcap_export import JOINT_STATE
 from racer5.acquisition.sources import ImportError_
 from racer5.cli import main
-
-JOINT_STATE = """std_msgs/Header header
-string[] name
-float64[] position
-float64[] velocity
-float64[] effort
-================================================================================
-MSG: std_msgs/Header
-builtin_interfaces/Time stamp
-string frame_id
-================================================================================
-MSG: builtin_interfaces/Time
-int32 sec
-uint32 nanosec
-"""
 
 
 @pytest.fixture(scope="module")
