@@ -69,9 +69,11 @@ def test_a_full_disk_is_one_line_for_every_writing_command(small_disk, racer5_ex
     r = _run_limited(racer5_exe, ["sweep", "--preset", "smoke", "--out", "s.h5", "--quiet"], -1, small_disk)
     assert "of disk, 0.01 GB free" in _one_line(r) and not (small_disk / "s.h5").exists()  # refused before it ran
     subprocess.run(["rm", "-rf", str(small_disk / "s.h5.parts")], check=True)  # resumable parts: removed by hand
+    with open(small_disk / "ballast", "wb") as fh:  # leave 1 MB: the MCAP export (about 5 MB) cannot fit
+        fh.write(b"\0" * (os.statvfs(small_disk).f_bavail * os.statvfs(small_disk).f_frsize - 1_000_000))
     r = _run_limited(racer5_exe, ["export-mcap", str(smoke_log), "s.mcap"], -1, small_disk)
     assert "no space left on the device" in _one_line(r)
-    with open(small_disk / "ballast", "wb") as fh:  # fill the disk to the last byte
+    with open(small_disk / "ballast", "ab") as fh:  # fill the disk to the last byte
         try:
             while True:
                 fh.write(b"\0" * 65536)
