@@ -15,7 +15,7 @@ import multiprocessing as mp
 import shutil
 import signal
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -133,6 +133,9 @@ def run_sweep(
         (parts / "sweep.json").write_text(json.dumps({"sweep_id": identity, "config": json.loads(config_json)}))
 
         plan_batches = batches(plan)
+        damaged = [i for i in range(len(plan_batches)) if not _shard_whole(parts / _shard_name(i), plan_batches[i])]
+        if damaged and say is not None:
+            say(f"sweep: {len(damaged)} damaged shard(s) in {parts} are simulated again")
         todo = [(i, b) for i, b in enumerate(plan_batches) if not (parts / _shard_name(i)).exists()]
         reused = len(plan_batches) - len(todo)
         done_samples = plan.n_samples - sum(plan.episodes[e].n_samples for _, b in todo for e in b)
@@ -216,6 +219,26 @@ def _check_resumable(parts: Path, identity: str) -> None:
         raise SweepError(f"{parts}: not a racer5 sweep in progress (no readable sweep.json)") from None
     if previous != identity:
         raise SweepError(f"{parts}: the interrupted sweep had another configuration; use --force to restart")
+
+
+def _shard_whole(path: Path, episodes: Sequence[int]) -> bool:
+    """A shard is reused on --resume only if it reads and holds its batch's episodes; a damaged one
+    (truncated by a dying disk, edited) is removed, to be simulated again. Missing: True."""
+    if not path.exists():
+        return True
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            ids = np.unique(f["episode"][()])
+            whole = np.array_equal(ids, np.sort(np.asarray(episodes))) and all(
+                f[name].shape[0] == f["time"].shape[0] for name in ("q", "tau", "truth/tau")
+            )
+    except (OSError, KeyError, ValueError):
+        whole = False
+    if not whole:
+        path.unlink()
+    return whole
 
 
 def _shard_name(batch: int) -> str:

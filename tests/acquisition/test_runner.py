@@ -351,3 +351,24 @@ def test_a_killed_worker_stops_the_sweep_in_one_line_and_resume_completes_it(tmp
     clean = tmp_path / "clean.h5"
     assert racer5("sweep", "--config", str(cfg), "--out", str(clean), "--quiet").returncode == 0
     assert_same_log(out, clean)
+
+
+def test_a_damaged_shard_is_simulated_again_on_resume(tmp_path: Path, racer5, racer5_exe: Path) -> None:
+    cfg = tmp_path / "resume.toml"
+    cfg.write_text(RESUME_TOML)
+    out, parts = tmp_path / "d.h5", tmp_path / "d.h5.parts"
+    proc = subprocess.Popen([str(racer5_exe), "sweep", "--config", str(cfg), "--out", str(out), "--quiet"])
+    deadline = time.monotonic() + 60
+    while len(list(parts.glob("batch_*.h5"))) < 2 and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.005)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    shard = sorted(parts.glob("batch_*.h5"))[0]
+    with open(shard, "r+b") as fh:  # a dying disk, a bad copy: the shard is cut short
+        fh.truncate(1000)
+    r = racer5("sweep", "--config", str(cfg), "--out", str(out), "--resume")
+    assert r.returncode == 0, r.stderr
+    assert "1 damaged shard(s)" in r.stderr and "simulated again" in r.stderr
+    clean = tmp_path / "clean.h5"
+    assert racer5("sweep", "--config", str(cfg), "--out", str(clean), "--quiet").returncode == 0
+    assert_same_log(out, clean)
