@@ -62,6 +62,19 @@ def storage_for(config: TuneConfig, out: Path) -> optuna.storages.BaseStorage:
         raise LearnError(f"storage {_redact(config.storage)}: cannot connect ({reason[:160]})") from None
 
 
+def _storage_failure(exc: BaseException) -> BaseException | None:
+    """The database error behind ``exc``, if any: Optuna wraps it (StorageInternalError) and can
+    then fail in its own clean-up (an UnboundLocalError whose context is the storage's error)."""
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        if type(exc).__module__.startswith("sqlalchemy") or isinstance(exc, optuna.exceptions.StorageInternalError):
+            inner = exc.__cause__ or exc.__context__
+            return inner if inner is not None and type(inner).__module__.startswith("sqlalchemy") else exc
+        exc = exc.__cause__ or exc.__context__  # type: ignore[assignment]
+    return None
+
+
 def _mend_torn_journal(path: Path, repair: bool) -> None:
     """A process killed while appending leaves a last record without its newline: drop it (no
     other process writes here while this one holds the study's lock), or refuse with --join."""
@@ -260,7 +273,16 @@ def run_tune(
     out.mkdir(parents=True, exist_ok=True)
     hint = "wait for it, pass --join to work on the same study, or choose another --out"
     with contextlib.nullcontext() if config.join else exclusive(out / "study", "tune", hint):
-        return _run_tune(data_paths, out, config, on_trial)
+        try:
+            return _run_tune(data_paths, out, config, on_trial)
+        except Exception as exc:  # the database (PostgreSQL, SQLite) failed under the study
+            cause = _storage_failure(exc)
+            if cause is None:
+                raise
+            reason = " ".join(str(cause).split())[:160] or type(cause).__name__
+            where = _redact(config.storage or "")
+            raise LearnError(f"storage {where}: the database failed ({reason}); the trials it holds are kept: "
+                             "run the same command again once it is back") from None  # fmt: skip
 
 
 def _run_tune(

@@ -274,3 +274,24 @@ def test_resuming_with_more_workers_than_trials_left(regression_log: Path, tmp_p
     run_tune([str(regression_log)], tmp_path, replace(config, trials=1, workers=1))
     result = run_tune([str(regression_log)], tmp_path, config)
     assert result.counts["complete"] == 2
+
+
+def test_a_database_failing_under_the_study_is_recognised_behind_optunas_wrapping() -> None:
+    """What Optuna raised when SQLite's file was overwritten mid-study (seen by hand): its
+    StorageInternalError from sqlalchemy's, then an UnboundLocalError in its own clean-up."""
+    import sqlalchemy.exc
+
+    from racer5.learn.tune import _storage_failure
+
+    try:
+        try:
+            try:
+                raise sqlalchemy.exc.DatabaseError("COMMIT", {}, Exception("file is not a database"))
+            except sqlalchemy.exc.DatabaseError as db:
+                raise optuna.exceptions.StorageInternalError("An exception is raised during the commit.") from db
+        except optuna.exceptions.StorageInternalError:
+            raise UnboundLocalError("cannot access local variable 'updated_state'")  # noqa: B904
+    except UnboundLocalError as exc:
+        cause = _storage_failure(exc)
+    assert isinstance(cause, sqlalchemy.exc.DatabaseError) and "file is not a database" in str(cause)
+    assert _storage_failure(ValueError("a bug of ours")) is None
