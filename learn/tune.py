@@ -32,6 +32,7 @@ from optuna.trial import TrialState
 
 from racer5.acquisition.files import exclusive
 from racer5.config import to_mapping
+from racer5.errors import UserError
 from racer5.learn.checkpoint import save_checkpoint
 from racer5.learn.config import OBJECTIVES, PRUNERS, SearchSpace, TrainConfig, TuneConfig
 from racer5.learn.data import Dataset, load_dataset, routing, split
@@ -65,13 +66,15 @@ def storage_for(config: TuneConfig, out: Path) -> optuna.storages.BaseStorage:
 def _storage_failure(exc: BaseException) -> BaseException | None:
     """The database error behind ``exc``, if any: Optuna wraps it (StorageInternalError) and can
     then fail in its own clean-up (an UnboundLocalError whose context is the storage's error)."""
+    if isinstance(exc, UserError):  # already one line of ours (e.g. "cannot connect")
+        return None
     seen: set[int] = set()
     while exc is not None and id(exc) not in seen:
         seen.add(id(exc))
         if type(exc).__module__.startswith("sqlalchemy") or isinstance(exc, optuna.exceptions.StorageInternalError):
             inner = exc.__cause__ or exc.__context__
             return inner if inner is not None and type(inner).__module__.startswith("sqlalchemy") else exc
-        exc = exc.__cause__ or exc.__context__  # type: ignore[assignment]
+        exc = exc.__cause__ or (None if exc.__suppress_context__ else exc.__context__)  # type: ignore[assignment]
     return None
 
 
