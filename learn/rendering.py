@@ -321,11 +321,11 @@ def figures(results: dict[str, TrainResult], out: Path) -> list[Path]:
 
     # 2. train and test MSE per epoch
     fig, ax = plt.subplots(figsize=(7, 4))
-    for i, (name, r) in enumerate(results.items()):
+    for i, (exp, r) in enumerate(results.items()):
         ep = np.arange(1, len(r.history["train_loss"]) + 1)
-        ax.plot(ep, r.history["train_loss"], "--", color=f"C{i}", lw=1, label=None if r.history["test_loss"] else name)
+        ax.plot(ep, r.history["train_loss"], "--", color=f"C{i}", lw=1, label=None if r.history["test_loss"] else exp)
         if r.history["test_loss"]:  # none with test fraction 0 (scored on another log)
-            ax.plot(ep, r.history["test_loss"], "-", color=f"C{i}", lw=1.5, label=name)
+            ax.plot(ep, r.history["test_loss"], "-", color=f"C{i}", lw=1.5, label=exp)
     ax.set_yscale("log")
     ax.set_xlabel("epoch")
     ax.set_ylabel("MSE (standardised)")
@@ -334,20 +334,30 @@ def figures(results: dict[str, TrainResult], out: Path) -> list[Path]:
     fig.tight_layout()
     paths.append(_save(fig, out / "mse_per_epoch.png"))
 
-    # 3. error versus speed, against the truth
+    # 3. error versus speed, against the truth: every model (mean over joints), the best one per joint
     if all("by_speed" in r.metrics for r in results.values()):
-        fig, ax = plt.subplots(figsize=(7, 4))
+        fig, (ax, ax_joint) = plt.subplots(1, 2, figsize=(13, 4.2))
         labels = [b[0] for b in SPEED_BINS]
+        ticks = [f"{b[0]}\n{b[1]:g}-{b[2]:g} rad/s" for b in SPEED_BINS]
         width = 0.8 / len(results)
-        for i, (name, r) in enumerate(results.items()):
-            vals = [np.nanmean(list(r.metrics["by_speed"][b]["rmse_truth_nm"].values())) for b in labels]
-            ax.bar(np.arange(len(labels)) + i * width, vals, width, label=name, color=f"C{i}")
-        ax.set_xticks(
-            np.arange(len(labels)) + 0.4 - width / 2, [f"{b[0]}\n{b[1]:g}-{b[2]:g} rad/s" for b in SPEED_BINS]
-        )
+        for i, (exp, r) in enumerate(results.items()):
+            vals = [_nanmean(list(r.metrics["by_speed"][b]["rmse_truth_nm"].values())) for b in labels]
+            ax.bar(np.arange(len(labels)) + i * width, vals, width, label=exp, color=f"C{i}")
+        ax.set_xticks(np.arange(len(labels)) + 0.4 - width / 2, ticks)
+        ax.set_yscale("log")  # a degenerate model would flatten the others
         ax.set_ylabel("RMSE vs truth, mean over joints [N m]")
-        ax.set_title("Where the error lives: by speed (max |qd| over joints)")
+        ax.set_title("Where the error lives: by speed (max |qd| over joints)", fontsize=10)
         ax.legend(fontsize=7)
+        by = res.metrics["by_speed"]
+        targets = list(by[labels[0]]["rmse_truth_nm"])
+        width = 0.8 / len(targets)
+        for j, target in enumerate(targets):
+            vals = [by[b]["rmse_truth_nm"][target] for b in labels]
+            ax_joint.bar(np.arange(len(labels)) + j * width, vals, width, label=target, color=f"C{j}")
+        ax_joint.set_xticks(np.arange(len(labels)) + 0.4 - width / 2, ticks)
+        ax_joint.set_ylabel("RMSE vs truth [N m]")
+        ax_joint.set_title(f"{name}, per joint", fontsize=10)
+        ax_joint.legend(fontsize=7, ncol=2)
         fig.tight_layout()
         paths.append(_save(fig, out / "error_vs_speed.png"))
     return paths
