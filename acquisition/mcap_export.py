@@ -74,13 +74,14 @@ uint32 nanosec
 """
 
 
-def _start_ns(log: Any) -> int:
-    """The log's ``created`` time (UTC) in ns: where its timeline starts."""
+def _stamps_ns(log: Any) -> np.ndarray:
+    """Each sample's time in ns on the log's own date: its ``created`` time (UTC) plus the sample time."""
     created = log.attrs.get("created") or log.attrs.get("imported")
     try:
-        return int(dt.datetime.fromisoformat(str(created)).timestamp()) * 1_000_000_000
+        start = int(dt.datetime.fromisoformat(str(created)).timestamp()) * 1_000_000_000
     except (TypeError, ValueError):
-        return 0
+        start = 0
+    return start + np.round((log["time"] - log["time"][0]) * 1e9).astype(np.int64)
 
 
 def export_mcap(log_path: str | Path, out: str | Path, stride: int = 1, schema: str = "ros2") -> int:
@@ -92,7 +93,7 @@ def export_mcap(log_path: str | Path, out: str | Path, stride: int = 1, schema: 
     if schema == "ros2":
         return _export_ros2(log, out, stride)
     names = log.joint_names
-    t_ns = _start_ns(log) + np.round((log["time"] - log["time"][0]) * 1e9).astype(np.int64)
+    t_ns = _stamps_ns(log)
     array = {"type": "array", "items": {"type": "number"}, "minItems": len(names), "maxItems": len(names)}
     # the channels this log has (an imported log has no truth/ and no reference/)
     topics = {t: {f: c for f, c in fields.items() if c in log} for t, fields in schema_topics().items()}
@@ -142,7 +143,7 @@ def _export_ros2(log: Any, out: Path, stride: int) -> int:
 
     names = log.joint_names
     empty: list[float] = []
-    t_ns = _start_ns(log) + np.round((log["time"] - log["time"][0]) * 1e9).astype(np.int64)
+    t_ns = _stamps_ns(log)
     states = {
         "/racer5/measured/joint_states": ("q", "qd", "tau"),
         "/racer5/truth/joint_states": ("truth/q", "truth/qd", "truth/tau"),

@@ -93,8 +93,7 @@ class TorquePredictor:
         self._columns = [(CHANNELS.index(c), j) for c, j in map(parse_feature, self.input_names)]
         self.prior = prior_from_dict(payload["prior"]) if payload.get("prior") else None
         self._targets = joints_of(self.target_names)
-        features = payload.get("train_config", {}).get("features", {})
-        self.n_joints: int = int(features.get("n_joints") or 6)  # 0.2 checkpoints are all Racer-5s
+        self.n_joints: int = trained_joints(payload)
         # for the one-sample path: folded scaling, float32 weights, no autograd
         self._x_mean32 = torch.tensor(self.x_mean, dtype=torch.float32)
         self._x_scale32 = torch.tensor(self.x_scale, dtype=torch.float32)
@@ -166,6 +165,11 @@ class TorquePredictor:
         return y * self.y_scale + self.y_mean + prior
 
 
+def trained_joints(payload: dict[str, Any]) -> int:
+    """The joint count the checkpoint was trained on (0.2 checkpoints, which lack it, are all Racer-5s)."""
+    return int(((payload.get("train_config") or {}).get("features") or {}).get("n_joints") or 6)
+
+
 def _check_manifest(payload: dict[str, Any]) -> None:
     """The checkpoint agrees with itself: names, scalers and the network's sizes (before building it)."""
     for key in ("arch", "arch_kwargs", "state_dict", "input_names", "target_names", "scalers", "eval_scale"):
@@ -188,7 +192,7 @@ def _check_manifest(payload: dict[str, Any]) -> None:
             raise LearnError(f"scaler {key} is not positive")
     if len(payload["eval_scale"]) != len(targets):
         raise LearnError(f"eval_scale has {len(payload['eval_scale'])} values for {len(targets)} targets")
-    joints = int(((payload.get("train_config") or {}).get("features") or {}).get("n_joints") or 6)
+    joints = trained_joints(payload)
     for name in (*inputs, *targets):
         if parse_feature(name)[1] >= joints:
             raise LearnError(f"{name!r} is beyond its {joints} joints")

@@ -113,13 +113,20 @@ def run_compare(
     (out / "models").mkdir(parents=True, exist_ok=True)  # only once the inputs have been read
     base = for_data(base, first)
     datasets: dict[FeatureSpec, Any] = {base.features: first}
+    scored: dict[FeatureSpec, Any] = {}  # the log scored on with test fraction 0, read once per feature set
+
+    def score_log(features: FeatureSpec) -> Any:
+        if features not in scored:
+            scored[features] = load_dataset(list(scored_on or ()), features)
+        return scored[features]
+
     for exp in experiments(base, first.spec.joints, "mjcf" in first.attrs):
         if exp.config.features not in datasets:
             datasets[exp.config.features] = load_dataset(data_paths, exp.config.features, parts=parts)
         data = datasets[exp.config.features]
         res = train(data, exp.config)
         if scored_on is not None:  # test_fraction 0: every row trained; the test is the first --test-data log
-            other = load_dataset(list(scored_on), exp.config.features)
+            other = score_log(exp.config.features)
             res.metrics.update(
                 dataset_metrics(predict_result(res, other), other, np.arange(len(other)), res.eval_scale)
             )
@@ -138,7 +145,7 @@ def run_compare(
             warnings.append(warning)
             log(f"racer5: warning: {warning}")
     reference = results.get("single-scaled") or next(iter(results.values()))
-    score_data = None if scored_on is None else load_dataset(list(scored_on), reference.config.features)
+    score_data = None if scored_on is None else score_log(reference.config.features)
     baselines = physics_baselines(
         reference.data, reference.split.train, reference.split.test, reference.eval_scale, score_data
     )
