@@ -10,6 +10,31 @@ from racer5.acquisition.config import load_config
 from racer5.acquisition.runner import run_sweep
 
 
+def _child_pids(pid: int, running: bytes | None = None) -> list[int]:
+    """Live child processes of ``pid`` (Linux /proc), only those whose command line holds ``running``."""
+    try:
+        children = [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
+    if running is None:
+        return children
+    out = []
+    for c in children:
+        try:
+            cmdline = Path(f"/proc/{c}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if running in cmdline:
+            out.append(c)
+    return out
+
+
+@pytest.fixture(scope="session")
+def child_pids():
+    """``child_pids(pid, running=None)``: the worker processes a test is about to kill."""
+    return _child_pids
+
+
 @pytest.fixture(scope="session")
 def byo():
     """tests/byo.py: real-looking logs of the test arms (tests/assets), loaded by path (with

@@ -54,19 +54,14 @@ def _episodes_dataset(f: h5py.File) -> None:
 
 
 def _zero_samples(f: h5py.File) -> None:
-    for name in list(f):
-        if isinstance(f[name], h5py.Dataset):
-            data = f[name][()]
-            del f[name]
-            f.create_dataset(name, data=data[:0])
-    for name in list(f["truth"]):
-        data = f["truth"][name][()]
-        del f["truth"][name]
-        f["truth"].create_dataset(name, data=data[:0])
-    for name in list(f["reference"]):
-        data = f["reference"][name][()]
-        del f["reference"][name]
-        f["reference"].create_dataset(name, data=data[:0])
+    names: list[str] = []
+    f.visititems(
+        lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) and not n.startswith("episodes/") else None
+    )
+    for name in names:
+        data = f[name][()]
+        del f[name]
+        f.create_dataset(name, data=data[:0])
 
 
 CASES: dict[str, tuple[Callable[[h5py.File], None], str]] = {

@@ -321,16 +321,9 @@ def test_every_dataset_follows_the_one_channel_table(smoke_log: Path) -> None:
             assert f"`{c.name}`" in doc or f"`{c.name.split('/')[0]}/" in doc, c.name
 
 
-def _children(pid: int) -> list[int]:
-    try:
-        text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
-    except OSError:
-        return []
-    return [int(c) for c in text.split()]
-
-
-def test_a_killed_worker_stops_the_sweep_in_one_line_and_resume_completes_it(tmp_path: Path, racer5_exe: Path,
-                                                                              racer5) -> None:  # fmt: skip
+def test_a_killed_worker_stops_the_sweep_in_one_line_and_resume_completes_it(
+    tmp_path: Path, racer5_exe: Path, child_pids, racer5
+) -> None:
     """kill -9 of one pool worker: the parent says so and exits 2 (no hang); --resume finishes identically."""
     cfg = tmp_path / "resume.toml"
     cfg.write_text(RESUME_TOML)
@@ -338,9 +331,9 @@ def test_a_killed_worker_stops_the_sweep_in_one_line_and_resume_completes_it(tmp
     cmd = [str(racer5_exe), "sweep", "--config", str(cfg), "--out", str(out), "--quiet", "--workers", "2"]
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
-    while len(_children(proc.pid)) < 2 and time.monotonic() < deadline and proc.poll() is None:
+    while len(child_pids(proc.pid)) < 2 and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.005)
-    workers = _children(proc.pid)
+    workers = child_pids(proc.pid)
     assert workers, "no worker started"
     os.kill(workers[0], signal.SIGKILL)
     _, err = proc.communicate(timeout=120)  # a hang fails here

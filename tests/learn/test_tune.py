@@ -180,23 +180,6 @@ def test_tune_shows_each_trial_as_it_lands(racer5, smoke_log: Path, tmp_path: Pa
     assert len(lines) == 2 and lines[-1].startswith("trial 1: ") and "2/2 finished, best " in lines[-1]
 
 
-def _spawned_workers(pid: int) -> list[int]:
-    """Children of ``pid`` that run a spawned worker (not the resource tracker)."""
-    try:
-        children = [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
-    except OSError:
-        return []
-    out = []
-    for c in children:
-        try:
-            cmdline = Path(f"/proc/{c}/cmdline").read_bytes().replace(b"\0", b" ")
-        except OSError:
-            continue
-        if b"spawn_main" in cmdline:
-            out.append(c)
-    return out
-
-
 def _trial_creators(journal: Path) -> set[str]:
     """Worker ids that have started a trial (CREATE_TRIAL records of the journal)."""
     creators = set()
@@ -210,7 +193,9 @@ def _trial_creators(journal: Path) -> set[str]:
     return creators
 
 
-def test_a_killed_tune_worker_is_an_error_not_a_hang(regression_log: Path, tmp_path: Path, racer5, racer5_exe) -> None:
+def test_a_killed_tune_worker_is_an_error_not_a_hang(
+    regression_log: Path, tmp_path: Path, racer5, racer5_exe, child_pids
+) -> None:
     """kill -9 of the spawned worker: the parent finishes its own share, fails the dead worker's
     running trial, says so in one line and exits 2; the same command again finishes the study."""
     cmd = [str(racer5_exe), "tune", "--data", str(regression_log), "--trials", "8", "--epochs", "3",
@@ -220,10 +205,10 @@ def test_a_killed_tune_worker_is_an_error_not_a_hang(regression_log: Path, tmp_p
     deadline = time.monotonic() + 120
     # wait until the worker is in a trial (the journal holds a trial it started)
     while time.monotonic() < deadline and proc.poll() is None:
-        if _spawned_workers(proc.pid) and len(_trial_creators(journal)) >= 2:
+        if child_pids(proc.pid, running=b"spawn_main") and len(_trial_creators(journal)) >= 2:
             break
         time.sleep(0.05)
-    workers = _spawned_workers(proc.pid)
+    workers = child_pids(proc.pid, running=b"spawn_main")
     assert workers, "no spawned worker"
     os.kill(workers[0], signal.SIGKILL)
     _, err = proc.communicate(timeout=300)  # a hang fails here
