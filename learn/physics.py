@@ -28,7 +28,9 @@ Models serialise to plain JSON (``to_dict``/``prior_from_dict``): a checkpoint n
 from __future__ import annotations
 
 import functools
+import hashlib
 import json
+import weakref
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -256,13 +258,29 @@ def identify(mjcf: str, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, tau: np.
     return IdentifiedModel(mjcf, (theta0 + delta).tolist(), rigid_rank, [START_MASS_SCALE, START_ARMATURE_SCALE])
 
 
+# identify_rows' last fits: (id of the dataset, digest of the rows) -> (a weak reference to it, the model).
+# compare fits the same training rows for the baselines, the hybrid's prior and the generalisation
+# tables (2 s each on the demo log); a weak reference keeps no dataset alive and tells a reused id.
+_IDENTIFIED: dict[tuple[int, str], tuple[weakref.ref, IdentifiedModel]] = {}
+
+
 def identify_rows(data: Dataset, rows: np.ndarray) -> IdentifiedModel:
-    """:func:`identify` on ``rows`` of a dataset (its state and targets; other joints' torques 0)."""
+    """:func:`identify` on ``rows`` of a dataset (its state and targets; other joints' torques 0).
+
+    The same rows of the same dataset object are fitted once (the fit is deterministic)."""
     check_mjcf(data, "identified")
+    key = (id(data), hashlib.sha1(np.ascontiguousarray(rows, dtype=np.int64).tobytes()).hexdigest())
+    cached = _IDENTIFIED.get(key)
+    if cached is not None and cached[0]() is data:
+        return cached[1]
     tau = np.zeros((len(rows), data.state.shape[2]))
     tau[:, data.target_joints] = data.y[rows]
     s = data.state[rows]
-    return identify(data.attrs["mjcf"], s[:, 0], s[:, 1], s[:, 2], tau)
+    model = identify(data.attrs["mjcf"], s[:, 0], s[:, 1], s[:, 2], tau)
+    for stale in [k for k, (ref, _) in _IDENTIFIED.items() if ref() is None]:
+        del _IDENTIFIED[stale]
+    _IDENTIFIED[key] = (weakref.ref(data), model)
+    return model
 
 
 def torque_on(model: TorqueModel, data: Dataset, rows: np.ndarray | None = None) -> np.ndarray:
