@@ -4,12 +4,20 @@ Angles in the file are in **degrees** (as an operator would type them on the tea
 everything inside the code is in radians. Joint groups are written with the paper's 1-based
 joint numbers, ``[[1], [2, 3], [4, 5, 6]]``. Every field has a default; unknown fields are
 errors. ``racer5 sweep --preset smoke|demo|paper`` picks a built-in grid.
+
+The robot is the Racer-5 unless ``robot`` names an MJCF arm (``racer5 sweep --robot ARM.xml``).
+For such an arm every per-joint value has one entry per joint of the arm (tables are keyed by
+its joint names), and where the config is silent the defaults come from the arm
+(:func:`arm_defaults`): a 3-point grid per joint inside its range, one group per joint,
+friction from its MJCF damping/frictionloss or scaled to its torque limits, limits from
+``limits`` or its MJCF.
 """
 
 from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -17,10 +25,26 @@ from typing import Any
 import numpy as np
 
 from racer5.acquisition.profiles import PROFILES, distance_to_reach, reachable_speed
-from racer5.config import JOINT_NAMES, ConfigError, check_range, from_mapping, merge_mappings, read_toml, to_mapping
-from racer5.sim.effects import EffectsConfig
-from racer5.sim.robot import DEFAULT_JOINT_GROUPS, MAX_PAYLOAD_KG, JointLimits, joint_limits, load_model
-from racer5.sim.simulate import ControllerConfig
+from racer5.config import (
+    JOINT_NAMES,
+    ConfigError,
+    JointVector,
+    check_joint_counts,
+    check_joint_range,
+    check_range,
+    current_joints,
+    from_mapping,
+    joint_context,
+    merge_mappings,
+    read_toml,
+    to_mapping,
+)
+from racer5.sim.arm import ArmInfo, inspect_arm, prepare_arm, resolve_limits
+from racer5.sim.effects import DeadzoneConfig, EffectsConfig, FrictionConfig, SensorConfig
+from racer5.sim.robot import DEFAULT_JOINT_GROUPS, MAX_PAYLOAD_KG, JointLimits, joint_limits, load_model, model_xml
+from racer5.sim.simulate import ControllerConfig, min_joint_inertia
+
+RACER5 = "racer5"  # SweepConfig.robot of the built-in robot
 
 MODES = ("closed-loop", "ideal")
 PROTOCOLS = ("grid", "excitation")
@@ -49,18 +73,92 @@ class JointGrid:
         return np.radians(pts)
 
 
-@dataclass(frozen=True)
-class GridConfig:
-    joint_1: JointGrid = field(default_factory=lambda: JointGrid(-45, 45, 45))
-    joint_2: JointGrid = field(default_factory=lambda: JointGrid(-10, 50, 30))
-    joint_3: JointGrid = field(default_factory=lambda: JointGrid(-120, -60, 30))
-    joint_4: JointGrid = field(default_factory=lambda: JointGrid(-60, 60, 60))
-    joint_5: JointGrid = field(default_factory=lambda: JointGrid(30, 110, 40))
-    joint_6: JointGrid = field(default_factory=lambda: JointGrid(-90, 90, 90))
+_DEMO_GRID = {
+    "joint_1": JointGrid(-45, 45, 45),
+    "joint_2": JointGrid(-10, 50, 30),
+    "joint_3": JointGrid(-120, -60, 30),
+    "joint_4": JointGrid(-60, 60, 60),
+    "joint_5": JointGrid(30, 110, 40),
+    "joint_6": JointGrid(-90, 90, 90),
+}
+
+
+class GridConfig(Mapping[str, JointGrid]):
+    """One :class:`JointGrid` per joint, by joint name, in the robot's joint order.
+
+    ``GridConfig()`` is the Racer-5's demo grid; ``GridConfig(joint_1=JointGrid(...), ...)``
+    or ``GridConfig({name: JointGrid(...)})`` any other. In TOML: ``[grid.joint_1]`` tables.
+    """
+
+    def __init__(self, grids: Mapping[str, JointGrid] | None = None, **by_name: JointGrid) -> None:
+        items = dict(grids or {}) | by_name
+        self._grids: dict[str, JointGrid] = items if items else dict(_DEMO_GRID)
+
+    def __getitem__(self, name: str) -> JointGrid:
+        return self._grids[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._grids)
+
+    def __len__(self) -> int:
+        return len(self._grids)
+
+    def __hash__(self) -> int:
+        return hash(tuple(self._grids.items()))
+
+    def __repr__(self) -> str:
+        return f"GridConfig({self._grids!r})"
+
+    def __getattr__(self, name: str) -> JointGrid:  # grid.joint_1, as in racer5 0.2
+        grids = self.__dict__.get("_grids", {})
+        if name in grids:
+            return grids[name]
+        raise AttributeError(name)
 
     def joint(self, i: int) -> JointGrid:
-        grid: JointGrid = getattr(self, JOINT_NAMES[i])
-        return grid
+        """The grid of the i-th joint (0-based) in the order the grid was given."""
+        return list(self._grids.values())[i]
+
+    @classmethod
+    def from_table(cls, value: Any, path: str, default: Any) -> GridConfig:
+        """Joint tables over ``default``'s, keyed by the robot's joint names (in its order)."""
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{path}: expected a table of joints, got {type(value).__name__}")
+        names = current_joints()
+        base = dict(default) if isinstance(default, Mapping) else {}
+        for key in value:
+            if key not in names:
+                raise ConfigError(f"{path}.{key}: unknown joint; joints are {', '.join(names)}")
+        grids = {}
+        for name in names:
+            if name in value:
+                grids[name] = from_mapping(JointGrid, value[name], f"{path}.{name}", base.get(name))
+            elif name in base:
+                grids[name] = base[name]
+            else:
+                raise ConfigError(f"{path}.{name}: missing; every joint needs a grid")
+        return cls(grids)
+
+    def to_table(self) -> dict[str, Any]:
+        return {k: to_mapping(v) for k, v in self._grids.items()}
+
+
+@dataclass(frozen=True)
+class LimitsConfig:
+    """Joint limits of a ``--robot`` arm, overriding (or supplying) its MJCF's: rad/s, rad/s^2, N m.
+
+    The Racer-5's limits are its datasheet's (``assets/racer5.xml``); these apply to other arms.
+    """
+
+    speed: JointVector | None = None
+    acceleration: JointVector | None = None
+    torque: JointVector | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("speed", "acceleration", "torque"):
+            values = getattr(self, name)
+            if values is not None:
+                check_joint_range(f"limits.{name}", values, 0.0, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -87,6 +185,9 @@ class ExcitationConfig:
 class SweepConfig:
     """Everything that defines a sweep; saved, resolved, in every log."""
 
+    robot: str = RACER5  # or the path of an MJCF arm (racer5 sweep --robot ARM.xml)
+    # the robot's joints, in order (resolved from it; a config file need not give them)
+    joint_names: tuple[str, ...] = JOINT_NAMES
     protocol: str = "grid"
     mode: str = "closed-loop"
     seed: int = 0
@@ -106,6 +207,7 @@ class SweepConfig:
     excitation: ExcitationConfig = field(default_factory=ExcitationConfig)
     effects: EffectsConfig = field(default_factory=EffectsConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
 
     def __post_init__(self) -> None:
         _one_of("protocol", self.protocol, PROTOCOLS)
@@ -130,11 +232,27 @@ class SweepConfig:
             raise ConfigError(f"batch_size: {self.batch_size} is out of range, allowed [1, 1024]")
         if not 0 <= self.seed < 2**63:  # stored as an HDF5 int64
             raise ConfigError(f"seed: {self.seed} must be in [0, 2**63)")
+        n = len(self.joint_names)
+        if not isinstance(self.robot, str) or not self.robot:
+            raise ConfigError(f"robot: {self.robot!r} is not 'racer5' or the path of an MJCF file")
+        if self.robot == RACER5 and tuple(self.joint_names) != JOINT_NAMES:
+            raise ConfigError(f"joint_names: the Racer-5's joints are {', '.join(JOINT_NAMES)}")
+        if self.robot != RACER5 and self.payload_kg != 0:
+            raise ConfigError("payload_kg: only the Racer-5's model has a payload body; use 0 with --robot")
+        if self.robot == RACER5 and any(v is not None for v in (self.limits.speed, self.limits.acceleration,
+                                                                 self.limits.torque)):  # fmt: skip
+            raise ConfigError("limits: the Racer-5's limits are its datasheet's; limits apply to --robot arms")
         flat = [j for g in self.joint_groups for j in g]
-        if any(len(g) == 0 for g in self.joint_groups) or sorted(flat) != list(range(1, 7)):
+        if any(len(g) == 0 for g in self.joint_groups) or sorted(flat) != list(range(1, n + 1)):
             raise ConfigError(
-                f"joint_groups: {[list(g) for g in self.joint_groups]} must use each joint 1..6 exactly once"
+                f"joint_groups: {[list(g) for g in self.joint_groups]} must use each joint 1..{n} exactly once"
             )
+        if list(self.grid) != list(self.joint_names):
+            missing = [j for j in self.joint_names if j not in self.grid]
+            extra = [j for j in self.grid if j not in self.joint_names]
+            what = f"no grid for {missing[0]}" if missing else f"{extra[0]} is not a joint" if extra else "out of order"
+            raise ConfigError(f"grid: {what}; joints are {', '.join(self.joint_names)}")
+        check_joint_counts(self, n)
         if self.controller.servo_period != self.sample_period:
             object.__setattr__(self, "controller", replace(self.controller, servo_period=self.sample_period))
 
@@ -143,13 +261,33 @@ class SweepConfig:
         """Joint groups as 0-based joint indices."""
         return tuple(tuple(j - 1 for j in g) for g in self.joint_groups)
 
+    @property
+    def n_joints(self) -> int:
+        return len(self.joint_names)
+
+    def joint_grid(self, i: int) -> JointGrid:
+        """The grid of joint ``i`` (0-based)."""
+        return self.grid[self.joint_names[i]]
+
+    def robot_xml(self) -> str:
+        """The exact MJCF the sweep simulates (and stores in its log)."""
+        if self.robot == RACER5:
+            return model_xml(self.payload_kg)
+        lim = self.limits
+        return prepare_arm(self.robot, lim.speed, lim.acceleration, lim.torque).xml
+
+    def robot_limits(self) -> JointLimits:
+        return joint_limits(load_model(xml=self.robot_xml()))
+
     def validate_against_robot(self) -> None:
         """Grid angles inside the joint ranges, and every speed level reachable on every move."""
-        lim = joint_limits(load_model(self.payload_kg))
+        lim = self.robot_limits()
+        if lim.position_lower.shape != (self.n_joints,):
+            raise ConfigError(f"joint_names: {self.n_joints} joints for a robot of {len(lim.position_lower)}")
         if self.protocol != "grid":
             return
-        for i, name in enumerate(JOINT_NAMES):
-            points = self.grid.joint(i).points(name)
+        for i, name in enumerate(self.joint_names):
+            points = self.joint_grid(i).points(name)
             for p in points:
                 if not lim.position_lower[i] <= p <= lim.position_upper[i]:
                     lo, hi = np.degrees([lim.position_lower[i], lim.position_upper[i]])
@@ -175,7 +313,7 @@ class SweepConfig:
         need_accel = distance_to_reach(v, limits.acceleration[joint], self.profile) / step
         fix_accel = f"an acceleration_fraction of at least {need_accel:.2f}, " if need_accel <= 1 else ""
         raise ConfigError(
-            f"speed_levels: {top:g} is not reached on {JOINT_NAMES[joint]}: its {math.degrees(step):g} deg grid step "
+            f"speed_levels: {top:g} is not reached on {self.joint_names[joint]}: its {math.degrees(step):g} deg grid step "
             f"under the {self.profile} profile at acceleration_fraction {self.acceleration_fraction:g} reaches at "
             f"most {reach:.3f} of its max speed; use a step of at least {need_step:.1f} deg, {fix_accel}"
             f"or levels up to {math.floor(reach * 1000) / 1000:g}"
@@ -183,6 +321,12 @@ class SweepConfig:
 
     def to_json(self) -> str:
         return json.dumps(to_mapping(self), sort_keys=True)
+
+    def dropped_inputs(self) -> list[str]:
+        """Positions no torque depends on: q1 where the first joint turns about gravity's axis."""
+        from racer5.sim.arm import vertical_base
+
+        return ["q1"] if vertical_base(load_model(xml=self.robot_xml())) else []
 
 
 def _one_of(name: str, value: str, allowed: tuple[str, ...]) -> None:
@@ -215,20 +359,112 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
-def load_config(path: str | Path | None = None, preset: str | None = None, **overrides: Any) -> SweepConfig:
-    """Resolve preset, then file, then command-line overrides into one validated config."""
+# Grid points per joint of a --robot arm's derived grid, by preset (the demo's is the default).
+ARM_GRID_POINTS = {"smoke": 2, "demo": 3, "paper": 7}
+
+
+def load_config(
+    path: str | Path | None = None, preset: str | None = None, robot: str | None = None, **overrides: Any
+) -> SweepConfig:
+    """Resolve preset, then file, then command-line overrides into one validated config.
+
+    ``robot`` (``--robot``) is an MJCF path, or ``racer5``; a relative ``robot`` written in the
+    file is relative to the file. For an arm, the preset's grid (the Racer-5's) is replaced by
+    one derived from the arm's ranges, and its other fields apply.
+    """
     if preset is not None and preset not in PRESETS:
         raise ConfigError(f"preset: {preset!r} is not one of {', '.join(PRESETS)}")
-    # a file overrides the preset it names, or the defaults (which are the demo preset)
+    top = read_toml(path) if path is not None else {}
+    if isinstance(top.get("robot"), str) and top["robot"] != RACER5:
+        top["robot"] = str(Path(path).parent / top["robot"])  # type: ignore[arg-type]
+    name = robot if robot is not None else top.get("robot", RACER5)
+    if not isinstance(name, str):
+        raise ConfigError(f"robot: expected a string, got {name!r}")
+    # a file overrides the preset it names, or the defaults (which are the demo preset); an
+    # arm's grid is derived from its ranges, not the preset's (the Racer-5's)
     data: dict[str, Any] = json.loads(json.dumps(PRESETS[preset])) if preset else {}
-    if path is not None:
-        data = merge_mappings(data, read_toml(path))
+    if name != RACER5:
+        data.pop("grid", None)
+    data = merge_mappings(data, top)
+    data["robot"] = name
     for key, value in overrides.items():
         if value is not None:
             data[key] = value
-    config = from_mapping(SweepConfig, data)
+    if name == RACER5:
+        config = from_mapping(SweepConfig, data)
+    else:
+        info = inspect_arm(name)
+        with joint_context(info.joint_names):
+            limits = from_mapping(LimitsConfig, data.get("limits"), "limits")
+            speed, acceleration, torque = resolve_limits(info, limits.speed, limits.acceleration, limits.torque)
+            defaults = arm_defaults(info, speed, acceleration, torque, ARM_GRID_POINTS.get(preset or "demo", 3))
+            if "joint_names" in data and tuple(data["joint_names"]) != info.joint_names:
+                raise ConfigError(f"joint_names: {name}'s joints are {', '.join(info.joint_names)}")
+            config = from_mapping(SweepConfig, data, defaults=defaults)
     config.validate_against_robot()
     return config
+
+
+def _sig(x: float, digits: int = 3) -> float:
+    """``x`` rounded to ``digits`` significant digits (derived defaults a user can read back)."""
+    return float(f"{x:.{digits}g}")
+
+
+def arm_defaults(
+    info: ArmInfo,
+    speed: np.ndarray,
+    acceleration: np.ndarray,
+    torque: np.ndarray,
+    points: int = 3,
+    sample_period: float = 0.002,
+) -> SweepConfig:
+    """The sweep of an arm where its config is silent, derived from the arm (documented rules).
+
+    * grid: ``points`` angles per joint from 15% inside either end of its range;
+    * groups: one per joint (the first swept alone, the second alone, every later one at
+      ``configurations`` configurations of the one before);
+    * friction: Coulomb = the MJCF's ``frictionloss``, else 2% of the torque limit; viscous =
+      the MJCF's ``damping``, else 2% of the torque limit at max speed; the Racer-5's Stribeck
+      shape; the smoothing velocity raised where a light joint would make the explicit step unstable;
+    * deadzone 25% of Coulomb (compensation band 30% of that), torque noise 12% of Coulomb,
+      the Racer-5's encoders; servo bandwidth 8 Hz on every joint.
+    """
+    names, n = info.joint_names, len(info.joint_names)
+    lo, hi = np.degrees(info.position_lower), np.degrees(info.position_upper)
+    grids = {}
+    for j, name in enumerate(names):
+        a, b = round(lo[j] + 0.15 * (hi[j] - lo[j]), 1), round(hi[j] - 0.15 * (hi[j] - lo[j]), 1)
+        step = round((b - a) / max(points - 1, 1), 1) if points > 1 else (b - a) or 1.0
+        grids[name] = JointGrid(a, b, step)
+    coulomb = np.where(info.frictionloss > 0, info.frictionloss, 0.02 * torque)
+    viscous = np.where(info.damping > 0, info.damping, 0.02 * torque / speed)
+    ratio = 1.4
+    controller = ControllerConfig(bandwidth_hz=(8.0,) * n, gain_schedule=True)
+    # the explicit step stays stable where h (ratio Fc / v_c + Fv + kv) / I <= 0.9 (the check allows 1.8)
+    arm_xml = prepare_arm(info.path, speed, acceleration, torque).xml
+    inertia, _home = min_joint_inertia(load_model(xml=arm_xml))
+    kv = 2 * controller.damping_ratio * inertia * controller.nominal_mass_scale * 2 * np.pi * 8.0  # scheduled
+    slack = 0.9 * inertia / sample_period - viscous - kv
+    smoothing = np.where(slack > 0, np.maximum(0.05, ratio * coulomb / np.where(slack > 0, slack, 1.0)), 0.05)
+    vec = lambda x: tuple(_sig(float(v)) for v in np.broadcast_to(x, (n,)))  # noqa: E731
+    threshold = 0.25 * coulomb
+    effects = EffectsConfig(
+        friction=FrictionConfig(
+            coulomb_positive=vec(coulomb), coulomb_negative=vec(coulomb), stribeck_ratio=vec(ratio),
+            stribeck_velocity=vec(0.15), viscous=vec(viscous), smoothing_velocity=vec(np.ceil(smoothing * 1000) / 1000),
+        ),
+        deadzone=DeadzoneConfig(threshold=vec(threshold), compensation_band=vec(0.3 * threshold)),
+        sensors=SensorConfig(encoder_resolution=vec(6e-6), position_noise=vec(2e-6), torque_noise=vec(0.12 * coulomb)),
+    )  # fmt: skip
+    return SweepConfig(
+        robot=info.path,
+        joint_names=names,
+        joint_groups=tuple((j + 1,) for j in range(n)),
+        grid=GridConfig(grids),
+        effects=effects,
+        controller=controller,
+        limits=LimitsConfig(speed=vec(speed), acceleration=vec(acceleration), torque=vec(torque)),
+    )
 
 
 def offset_grid(config: SweepConfig, seed_offset: int = 1) -> SweepConfig:
@@ -238,18 +474,21 @@ def offset_grid(config: SweepConfig, seed_offset: int = 1) -> SweepConfig:
     allows, else down; the seed moves by ``seed_offset`` so the shuffled wrist configurations are
     new too. Another seed alone would repeat most configurations and all of joint 1's motion.
     """
-    lim = joint_limits(load_model(config.payload_kg))
+    lim = config.robot_limits()
     grids = {}
-    for i, name in enumerate(JOINT_NAMES):
-        g = config.grid.joint(i)
+    for i, name in enumerate(config.joint_names):
+        g = config.joint_grid(i)
         half = 0.5 * g.step
         lo, hi = np.degrees([lim.position_lower[i], lim.position_upper[i]])
         moved = JointGrid(g.initial + half, g.final + half, g.step)
         if not (lo <= min(moved.initial, moved.final) and max(moved.initial, moved.final) <= hi):
             moved = JointGrid(g.initial - half, g.final - half, g.step)
         grids[name] = moved
-    return replace(config, grid=GridConfig(**grids), seed=config.seed + seed_offset)
+    return replace(config, grid=GridConfig(grids), seed=config.seed + seed_offset)
 
 
 def config_from_json(text: str) -> SweepConfig:
-    return from_mapping(SweepConfig, json.loads(text))
+    """A resolved config as stored in a log (its joints are its own ``joint_names``)."""
+    data = json.loads(text)
+    with joint_context(data.get("joint_names", JOINT_NAMES) if isinstance(data, dict) else JOINT_NAMES):
+        return from_mapping(SweepConfig, data)

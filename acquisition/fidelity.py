@@ -32,7 +32,7 @@ def speeds_reached(log: Log, max_speed: np.ndarray, levels: list[float]) -> list
             rows = (moving == j) & (level == i)
             if not rows.any():
                 continue
-            name = f"joint_{j + 1}"
+            name = log.joint_names[j]
             row["reference"][name] = float(np.abs(log["reference/qd"][rows, j]).max() / max_speed[j])
             row["truth"][name] = float(np.abs(log["truth/qd"][rows, j]).max() / max_speed[j])
         out.append(row)
@@ -44,7 +44,8 @@ def boundary_jumps(log: Log) -> dict[str, Any]:
     episode = log["episode"]
     first = np.flatnonzero(np.diff(episode) != 0) + 1
     if not len(first):
-        return {"boundaries": 0, "max_jump": [0.0] * 6, "max_speed": [0.0] * 6}
+        nj = log["truth/q"].shape[1]
+        return {"boundaries": 0, "max_jump": [0.0] * nj, "max_speed": [0.0] * nj}
     q, qd = log["truth/q"], log["truth/qd"]
     jump = np.abs(q[first] - q[first - 1]).max(axis=0)
     speed = np.maximum(np.abs(qd[first]), np.abs(qd[first - 1])).max(axis=0)
@@ -62,14 +63,15 @@ def settling(log: Log) -> dict[str, Any]:
     ends = _segment_ends(log)
     ends = ends[np.abs(log["reference/qd"][ends]).max(axis=1) == 0] if len(ends) else ends
     if not len(ends):
-        return {"moves": 0, "median": [0.0] * 6, "max": [0.0] * 6}
+        nj = log["truth/q"].shape[1]
+        return {"moves": 0, "median": [0.0] * nj, "max": [0.0] * nj}
     err = np.abs(log["truth/q"][ends] - log["reference/q"][ends])
     return {"moves": len(ends), "median": np.median(err, axis=0).tolist(), "max": err.max(axis=0).tolist()}
 
 
 def creep(log: Log) -> dict[str, Any]:
     """Per joint, the fraction of its held samples with true |qd| < REST_SPEED."""
-    held = (log["moving_joint"][:, None] != np.arange(6)[None, :]) & (log["reference/qd"] == 0)
+    held = (log["moving_joint"][:, None] != np.arange(log["truth/q"].shape[1])[None, :]) & (log["reference/qd"] == 0)
     still = np.abs(log["truth/qd"]) < REST_SPEED
     n = held.sum(axis=0)
     frac = np.where(n > 0, (held & still).sum(axis=0) / np.maximum(n, 1), 1.0)
@@ -80,7 +82,7 @@ def tracking(log: Log) -> dict[str, Any]:
     """The moving joint's |truth q - reference q| (rad) while its reference moves: RMS and max."""
     moving = log["moving_joint"]
     rms, worst = [], []
-    for j in range(6):
+    for j in range(log["truth/q"].shape[1]):
         rows = (moving == j) & (log["reference/qd"][:, j] != 0)
         err = (log["truth/q"][rows, j] - log["reference/q"][rows, j]) if rows.any() else np.zeros(1)
         rms.append(float(np.sqrt(np.mean(err**2))))

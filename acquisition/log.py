@@ -57,7 +57,13 @@ def sweep_id(config_json: str, mjcf: str) -> str:
     return hashlib.sha256((config_json + "\0" + mjcf).encode()).hexdigest()[:16]
 
 
-def root_attributes(config_json: str, mjcf: str, seed: int) -> dict[str, Any]:
+def root_attributes(
+    config_json: str,
+    mjcf: str,
+    seed: int,
+    joint_names: Sequence[str] = JOINT_NAMES,
+    drop_inputs: Sequence[str] = ("q1",),  # the Racer-5's base axis is vertical: no torque depends on q1
+) -> dict[str, Any]:
     config = json.loads(config_json)
     return {
         "format": FORMAT,
@@ -68,9 +74,9 @@ def root_attributes(config_json: str, mjcf: str, seed: int) -> dict[str, Any]:
         "protocol": config["protocol"],
         "mode": config["mode"],
         "sample_period": config["sample_period"],
-        "joint_names": json.dumps(list(JOINT_NAMES)),
+        "joint_names": json.dumps(list(joint_names)),
         "joint_groups": json.dumps(config["joint_groups"]),
-        "drop_inputs": json.dumps(["q1"]),  # the Racer-5's base axis is vertical: no torque depends on q1
+        "drop_inputs": json.dumps(list(drop_inputs)),
         "sweep_id": sweep_id(config_json, mjcf),
         "racer5_version": __version__,
         "mujoco_version": mujoco.__version__,

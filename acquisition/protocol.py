@@ -49,9 +49,9 @@ class Episode:
     kind: str  # e.g. "group 1 sweep", "group 3 at configuration 2", "excitation"
     group: int  # index into the joint groups of the group that is swept (-1: excitation)
     speed_level: int
-    start: np.ndarray  # (6,) rad, at rest
+    start: np.ndarray  # (joints,) rad, at rest
     moves: list[Move] = field(default_factory=list)
-    fourier: np.ndarray | None = None  # excitation only: (6, 2, harmonics) coefficients
+    fourier: np.ndarray | None = None  # excitation only: (joints, 2, harmonics) coefficients
     first_segment: int = 0
     start_time: float = 0.0
     n_samples: int = 0
@@ -93,13 +93,14 @@ def plan_sweep(config: SweepConfig, limits: JointLimits) -> SweepPlan:
 
 def _plan_grid(config: SweepConfig) -> list[Episode]:
     groups = config.groups
-    grids = [config.grid.joint(j).points(f"joint_{j + 1}") for j in range(6)]
-    index = [0] * 6  # current grid index of every joint; the sweep starts at the initial angles
+    nj = config.n_joints
+    grids = [config.joint_grid(j).points(config.joint_names[j]) for j in range(nj)]
+    index = [0] * nj  # current grid index of every joint; the sweep starts at the initial angles
     rng = np.random.default_rng(np.random.SeedSequence(config.seed, spawn_key=(0,)))
     episodes: list[Episode] = []
 
     def configuration() -> np.ndarray:
-        return np.array([grids[j][index[j]] for j in range(6)])
+        return np.array([grids[j][index[j]] for j in range(nj)])
 
     def new_episode(kind: str, group: int, level: int) -> Episode:
         ep = Episode(len(episodes), kind, group, level, configuration())
@@ -160,12 +161,13 @@ def _serpentine(sizes: Sequence[int]) -> Iterator[tuple[int, ...]]:
 def _plan_excitation(config: SweepConfig, limits: JointLimits) -> list[Episode]:
     exc = config.excitation
     rng = np.random.default_rng(np.random.SeedSequence(config.seed, spawn_key=(0,)))
-    box = np.array([[config.grid.joint(j).points()[0], config.grid.joint(j).points()[-1]] for j in range(6)])
+    nj = config.n_joints
+    box = np.array([[config.joint_grid(j).points()[0], config.joint_grid(j).points()[-1]] for j in range(nj)])
     lo, hi = box.min(axis=1), box.max(axis=1)
     episodes = []
     for e in range(exc.episodes):
         centre = rng.uniform(lo, hi) if config.shuffle else 0.5 * (lo + hi)
-        coeffs = rng.standard_normal((6, 2, exc.harmonics)) / np.arange(1, exc.harmonics + 1)
+        coeffs = rng.standard_normal((nj, 2, exc.harmonics)) / np.arange(1, exc.harmonics + 1)
         level = e % len(config.speed_levels)
         episodes.append(Episode(e, "excitation", -1, level, centre, fourier=coeffs))
     return episodes
@@ -207,7 +209,8 @@ def episode_reference(
     v = level * limits.speed
     a = config.acceleration_fraction * limits.acceleration
     dwell = round(config.dwell / dt)
-    q_parts, qd_parts, qdd_parts = [ep.start[None]], [np.zeros((1, 6))], [np.zeros((1, 6))]
+    nj = len(ep.start)
+    q_parts, qd_parts, qdd_parts = [ep.start[None]], [np.zeros((1, nj))], [np.zeros((1, nj))]
     seg_parts, joint_parts = [np.zeros(1, np.int32)], [np.full(1, -1, np.int8)]
     current = ep.start.copy()
     for s, move in enumerate(ep.moves):
@@ -216,7 +219,7 @@ def episode_reference(
         q = np.tile(current, (n, 1))
         q[: len(p), move.joint] += p
         q[len(p) :, move.joint] = move.target
-        qd, qdd = np.zeros((n, 6)), np.zeros((n, 6))
+        qd, qdd = np.zeros((n, nj)), np.zeros((n, nj))
         qd[: len(p), move.joint], qdd[: len(p), move.joint] = pd, pdd
         current = q[-1].copy()
         q_parts.append(q)
@@ -252,7 +255,7 @@ def _excitation_reference(
     w0 = 2 * np.pi / exc.duration
     k = np.arange(1, exc.harmonics + 1)
     s, c = np.sin(w0 * np.outer(t, k)), np.cos(w0 * np.outer(t, k))
-    a, b = ep.fourier[:, 0], ep.fourier[:, 1]  # (6, H)
+    a, b = ep.fourier[:, 0], ep.fourier[:, 1]  # (joints, H)
     f = s @ (a / (w0 * k)).T - c @ (b / (w0 * k)).T
     f -= f[0]  # starts at the centre
     fd = c @ a.T + s @ b.T
@@ -267,7 +270,7 @@ def _excitation_reference(
     v = config.speed_levels[ep.speed_level] * limits.speed
     acc = config.acceleration_fraction * limits.acceleration
     with np.errstate(divide="ignore"):
-        scale = np.min([np.ones(6), room / np.abs(q).max(0), v / np.abs(qd).max(0), acc / np.abs(qdd).max(0)], axis=0)
+        scale = np.min([np.ones(len(ep.start)), room / np.abs(q).max(0), v / np.abs(qd).max(0), acc / np.abs(qdd).max(0)], axis=0)
     ref = Reference(ep.start + scale * q, scale * qd, scale * qdd)
     return ref, np.zeros(len(t), np.int32), np.full(len(t), EXCITATION_ALL_JOINTS, np.int8)
 

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from racer5.acquisition.config import SweepConfig
+from racer5.acquisition.config import RACER5, SweepConfig
 from racer5.acquisition.files import IN_MEMORY_LIMIT, available_memory, exclusive
 from racer5.acquisition.log import (
     FLAGS,
@@ -47,7 +47,6 @@ from racer5.acquisition.protocol import (
 )
 from racer5.config import ConfigError
 from racer5.errors import UserError
-from racer5.sim.robot import model_xml
 from racer5.sim.simulate import Record, Simulator, TorqueFunction
 from racer5.workers import worker_pool
 
@@ -74,7 +73,8 @@ def make_simulator(config: SweepConfig, torque_model: TorqueFunction | None = No
             else "a torque model was given but controller.feedforward is 'nominal'"
         )
     try:
-        return Simulator(config.effects, config.controller, config.payload_kg, torque_model=torque_model)
+        xml = None if config.robot == RACER5 else config.robot_xml()
+        return Simulator(config.effects, config.controller, config.payload_kg, xml=xml, torque_model=torque_model)
     except ConfigError as exc:  # name the field as it is written in the sweep's TOML
         message = str(exc)
         if message.startswith(("friction.", "deadzone.", "saturation.", "sensors.")):
@@ -112,11 +112,11 @@ def run_sweep(
     with exclusive(out, "sweep"):
         parts = out.with_name(out.name + ".parts")
         sim = make_simulator(config, torque_model)  # validates effects/controller against the robot
-        mjcf = model_xml(config.payload_kg)
+        mjcf = config.robot_xml()
         config_json = config.to_json()
         identity = sweep_id(config_json, mjcf)
         plan = plan_sweep(config, sim.limits)
-        estimate = size_estimate(plan.n_samples, parts)
+        estimate = size_estimate(plan.n_samples, parts, config.n_joints)
         if say is not None:
             say(estimate.line(plan.n_samples, len(plan.episodes)))
         check_size(estimate, out, max_gb)
@@ -143,10 +143,10 @@ def run_sweep(
             total=plan.n_samples, initial=done_samples, unit="sample", unit_scale=True, desc="sweep",
             disable=(not sys.stderr.isatty()) if progress is None else not progress, file=sys.stderr,
         )  # fmt: skip
-        attrs = root_attributes(config_json, mjcf, config.seed)
+        attrs = root_attributes(config_json, mjcf, config.seed, config.joint_names, config.dropped_inputs())
         jobs = [(config, attrs, i, [plan.episodes[e] for e in b], str(parts)) for i, b in todo]
         in_memory: dict[int, dict[str, np.ndarray]] = {}  # batches simulated here, kept for the merge
-        keep = plan.n_samples * _BYTES_PER_SAMPLE <= _MERGE_IN_MEMORY_BYTES
+        keep = plan.n_samples * bytes_per_sample(config.n_joints) <= _MERGE_IN_MEMORY_BYTES
         with bar:
             if workers == 1 or len(jobs) <= 1:
                 global _WORKER_SIM
@@ -187,13 +187,14 @@ class SizeEstimate:
                 f"{gb(self.memory_bytes)} of memory to merge")  # fmt: skip
 
 
-def size_estimate(n_samples: int, parts: Path) -> SizeEstimate:
+def size_estimate(n_samples: int, parts: Path, joints: int = 6) -> SizeEstimate:
     """Upper bounds from the sample count: every channel uncompressed (the float64 signals are
     stored so), shards and the merged log side by side during the merge."""
-    final = int(n_samples * _BYTES_PER_SAMPLE * 1.02) + (1 << 20)
-    widest = n_samples * 8 * 6  # one (N, 6) float64 dataset at a time
+    per_sample = bytes_per_sample(joints)
+    final = int(n_samples * per_sample * 1.02) + (1 << 20)
+    widest = n_samples * 8 * joints  # one (N, joints) float64 dataset at a time
     image = final if final <= IN_MEMORY_LIMIT else 0
-    in_memory = min(n_samples * _BYTES_PER_SAMPLE, _MERGE_IN_MEMORY_BYTES)  # batches kept for the merge
+    in_memory = min(n_samples * per_sample, _MERGE_IN_MEMORY_BYTES)  # batches kept for the merge
     done = sum(f.stat().st_size for f in parts.glob("batch_*.h5")) if parts.exists() else 0
     free = shutil.disk_usage(parts.parent).free
     return SizeEstimate(2 * final - done, final, widest + image + in_memory, free, available_memory())
@@ -256,7 +257,12 @@ def _init_worker(config: SweepConfig, torque_model: TorqueFunction | None) -> No
 
 # The merge keeps batches simulated in this process in memory up to this size (else re-reads shards).
 _MERGE_IN_MEMORY_BYTES = 2 << 30
-_BYTES_PER_SAMPLE = 8 * 6 * len(JOINT_CHANNELS) + 6 * len(FLAGS) + 8 + 10
+
+
+def bytes_per_sample(joints: int) -> int:
+    """A log's bytes per sample, uncompressed: the joint channels, the flags, time and labels."""
+    return 8 * joints * len(JOINT_CHANNELS) + joints * len(FLAGS) + 8 + 10
+
 
 Job = tuple[SweepConfig, dict, int, list[Episode], str]
 
@@ -315,7 +321,7 @@ def _episode_table(episodes: list) -> dict[str, np.ndarray]:
         "speed_level": np.array([e.speed_level for e in episodes], np.int32),
         "n_samples": np.array([e.n_samples for e in episodes], np.int64),
         "start_time": np.array([e.start_time for e in episodes]),
-        "start_q": np.array([e.start for e in episodes]).reshape(-1, 6),
+        "start_q": np.array([e.start for e in episodes]).reshape(len(episodes), -1),
         "kind": np.array([e.kind for e in episodes], dtype=object).astype("S"),
     }
 

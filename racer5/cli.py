@@ -109,6 +109,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, type=Path, help="output log, e.g. sweep.h5")
     p.add_argument("--config", type=Path, help="sweep configuration (TOML)")
     p.add_argument("--preset", choices=["smoke", "demo", "paper"], help="built-in sweep (default: demo)")
+    p.add_argument(
+        "--robot", metavar="ARM.xml",
+        help="sweep another MJCF serial arm instead of the Racer-5 (hinge joints; grid, groups, effects and limits "
+             "from the config, else derived from the arm: docs/bring-your-own-robot.md)",
+    )  # fmt: skip
     p.add_argument("--workers", type=int, default=1, help="worker processes (the file is the same for any N)")
     p.add_argument("--seed", type=int, help="override the configuration's seed")
     p.add_argument("--mode", choices=["closed-loop", "ideal"], help="override the configuration's mode")
@@ -217,7 +222,15 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     from racer5.acquisition.config import load_config
     from racer5.acquisition.runner import run_sweep
 
-    config = load_config(args.config, args.preset, seed=args.seed, mode=args.mode, protocol=args.protocol)
+    config = load_config(
+        args.config, args.preset, robot=args.robot, seed=args.seed, mode=args.mode, protocol=args.protocol
+    )
+    if config.robot != "racer5" and not (args.quiet or args.json):
+        from racer5.sim.arm import prepare_arm
+
+        arm = prepare_arm(config.robot, config.limits.speed, config.limits.acceleration, config.limits.torque)
+        print(f"robot: {config.robot}: {config.n_joints} joints ({', '.join(config.joint_names)}); "
+              + "; ".join(arm.notes), file=sys.stderr)  # fmt: skip
     if args.offset_grid:
         from racer5.acquisition.config import offset_grid
 

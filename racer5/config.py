@@ -6,21 +6,25 @@ rejecting unknown fields and values of the wrong type, and each class validates 
 the field by its dotted path and the allowed range, e.g.
 ``effects.friction.viscous.joint_2: -1.0 is out of range, allowed >= 0``.
 
-Per-joint values are tuples of six floats. In a mapping they may be written as a list of six
-numbers, as one number (used for every joint), or as a table keyed by joint name
-(``{joint_2 = 4.0}``), which overrides only the joints it names.
+Per-joint values are tuples of one float per joint of the robot (six for the Racer-5; as many
+as a ``racer5 sweep --robot ARM.xml`` arm has). In a mapping they may be written as a list of
+one number per joint, as one number (used for every joint), or as a table keyed by joint name
+(``{joint_2 = 4.0}``), which overrides only the joints it names. Which joints there are is
+:func:`joint_context`'s (the Racer-5's ``joint_1`` .. ``joint_6`` unless a robot says otherwise).
 """
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import dataclasses
 import math
 import tomllib
 import types
 import typing
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Annotated, Any, TypeVar
 
 import numpy as np
 
@@ -29,7 +33,32 @@ from racer5.errors import UserError
 JOINT_NAMES: tuple[str, ...] = tuple(f"joint_{i}" for i in range(1, 7))
 NJ = len(JOINT_NAMES)
 
-JointVector = tuple[float, float, float, float, float, float]
+# One float per joint. The annotation marks the field as per-joint for the parser (a plain
+# ``tuple[float, ...]`` such as ``speed_levels`` is a list of any length).
+PER_JOINT = "per-joint"
+JointVector = Annotated[tuple[float, ...], PER_JOINT]
+
+_JOINTS: contextvars.ContextVar[tuple[str, ...]] = contextvars.ContextVar("racer5_joints", default=JOINT_NAMES)
+
+
+def current_joints() -> tuple[str, ...]:
+    """The joint names per-joint values refer to (the Racer-5's unless in a :func:`joint_context`)."""
+    return _JOINTS.get()
+
+
+@contextlib.contextmanager
+def joint_context(names: Sequence[str]) -> Iterator[None]:
+    """Parse and check per-joint values of a robot with these joints (in order)."""
+    token = _JOINTS.set(tuple(names))
+    try:
+        yield
+    finally:
+        _JOINTS.reset(token)
+
+
+def joint_label(i: int) -> str:
+    names = current_joints()
+    return names[i] if i < len(names) else f"joint_{i + 1}"
 
 T = TypeVar("T")
 
@@ -51,7 +80,7 @@ def check_joint_range(
     los = [None] * n if lo is None else np.broadcast_to(np.asarray(lo, dtype=float), (n,)).tolist()
     his = [None] * n if hi is None else np.broadcast_to(np.asarray(hi, dtype=float), (n,)).tolist()
     for i, v in enumerate(values):
-        check_range(f"{path}.{JOINT_NAMES[i]}", float(v), los[i], his[i], lo_open=lo_open)
+        check_range(f"{path}.{joint_label(i)}", float(v), los[i], his[i], lo_open=lo_open)
 
 
 def check_range(
@@ -80,22 +109,27 @@ def _describe(lo: float | None, hi: float | None, lo_open: bool) -> str:
     return f"<= {hi:g}"
 
 
-def from_mapping(cls: type[T], data: Mapping[str, Any] | None, path: str = "") -> T:
-    """Build the dataclass ``cls`` from a mapping, recursively; unknown keys are errors."""
+def from_mapping(cls: type[T], data: Mapping[str, Any] | None, path: str = "", defaults: T | None = None) -> T:
+    """Build the dataclass ``cls`` from a mapping, recursively; unknown keys are errors.
+
+    A field the mapping does not name takes its value from ``defaults`` (an instance; by default
+    ``cls()``, whose every field has a default), and a table of per-joint values or a nested
+    table overrides only what it names, over that default.
+    """
     data = {} if data is None else data
     if not isinstance(data, Mapping):
         raise ConfigError(f"{path or 'config'}: expected a table, got {type(data).__name__}")
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}  # type: ignore[arg-type]
-    hints = typing.get_type_hints(cls)
+    hints = typing.get_type_hints(cls, include_extras=True)
     unknown = sorted(set(data) - set(fields))
     if unknown:
         where = f"{path}." if path else ""
         raise ConfigError(f"{where}{unknown[0]}: unknown field; known fields are {', '.join(sorted(fields))}")
-    kwargs: dict[str, Any] = {}
-    defaults = cls()  # every field has a default
+    base = defaults if defaults is not None else cls()
+    kwargs: dict[str, Any] = {name: getattr(base, name) for name in fields} if defaults is not None else {}
     for name, value in data.items():
         sub = f"{path}.{name}" if path else name
-        kwargs[name] = _coerce(hints[name], value, sub, getattr(defaults, name))
+        kwargs[name] = _coerce(hints[name], value, sub, getattr(base, name))
     try:
         return cls(**kwargs)
     except ConfigError as exc:
@@ -119,17 +153,21 @@ def qualify(path: str, message: str) -> str:
 
 
 def _coerce(hint: Any, value: Any, path: str, default: Any) -> Any:
+    if typing.get_origin(hint) is Annotated:
+        if PER_JOINT in hint.__metadata__:
+            return _joint_vector_from(value, path, default)
+        hint = typing.get_args(hint)[0]
     origin = typing.get_origin(hint)
     args = typing.get_args(hint)
+    if isinstance(hint, type) and hasattr(hint, "from_table"):  # a table type that parses itself
+        return hint.from_table(value, path, default)
     if dataclasses.is_dataclass(hint):
-        return from_mapping(hint, value, path)  # type: ignore[arg-type]
+        return from_mapping(hint, value, path, default if isinstance(default, hint) else None)  # type: ignore[arg-type]
     if origin in (typing.Union, types.UnionType):
         if value is None and type(None) in args:
             return None
         non_none = [a for a in args if a is not type(None)]
         return _coerce(non_none[0], value, path, default)
-    if hint is JointVector or (origin is tuple and len(args) == NJ and all(a is float for a in args)):
-        return _joint_vector_from(value, path, default)
     if origin is tuple:
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{path}: expected a list, got {type(value).__name__}")
@@ -155,18 +193,36 @@ def _coerce(hint: Any, value: Any, path: str, default: Any) -> Any:
 
 
 def _joint_vector_from(value: Any, path: str, default: Any) -> JointVector:
+    names = current_joints()
     if isinstance(value, Mapping):
-        base = list(default) if default is not None else [0.0] * NJ
+        if default is None or len(default) != len(names):
+            raise ConfigError(f"{path}: give all {len(names)} joints' values (a list or one number), not a table")
+        base = list(default)
         for key, v in value.items():
-            if key not in JOINT_NAMES:
-                raise ConfigError(f"{path}.{key}: unknown joint; joints are {', '.join(JOINT_NAMES)}")
-            base[JOINT_NAMES.index(key)] = _number(v, f"{path}.{key}")
-        return tuple(base)  # type: ignore[return-value]
+            if key not in names:
+                raise ConfigError(f"{path}.{key}: unknown joint; joints are {', '.join(names)}")
+            base[names.index(key)] = _number(v, f"{path}.{key}")
+        return tuple(base)
     if isinstance(value, (list, tuple)):
-        if len(value) != NJ:
-            raise ConfigError(f"{path}: expected {NJ} per-joint values, got {len(value)}")
-        return tuple(_number(v, f"{path}.{JOINT_NAMES[i]}") for i, v in enumerate(value))  # type: ignore[return-value]
-    return (_number(value, path),) * NJ  # type: ignore[return-value]
+        if len(value) != len(names):
+            raise ConfigError(f"{path}: expected {len(names)} per-joint values, got {len(value)}")
+        return tuple(_number(v, f"{path}.{names[i]}") for i, v in enumerate(value))
+    return (_number(value, path),) * len(names)
+
+
+def check_joint_counts(config: Any, n: int, path: str = "") -> None:
+    """Raise ConfigError where a per-joint field of ``config`` (recursively) does not hold ``n`` values."""
+    hints = typing.get_type_hints(type(config), include_extras=True)
+    for f in dataclasses.fields(config):
+        value, sub = getattr(config, f.name), f"{path}.{f.name}" if path else f.name
+        hint = hints[f.name]
+        per_joint = any(
+            typing.get_origin(h) is Annotated and PER_JOINT in h.__metadata__ for h in (hint, *typing.get_args(hint))
+        )
+        if per_joint and value is not None and len(value) != n:
+            raise ConfigError(f"{sub}: {len(value)} per-joint values for a robot of {n} joints")
+        if dataclasses.is_dataclass(value):
+            check_joint_counts(value, n, sub)
 
 
 def _number(value: Any, path: str) -> float:
@@ -177,11 +233,16 @@ def _number(value: Any, path: str) -> float:
 
 def to_mapping(config: Any) -> dict[str, Any]:
     """The dataclass as plain JSON-ready data (tuples become lists)."""
-    return _plain(dataclasses.asdict(config))
+    plain: dict[str, Any] = _plain(config)
+    return plain
 
 
 def _plain(x: Any) -> Any:
-    if isinstance(x, dict):
+    if hasattr(x, "to_table"):
+        return _plain(x.to_table())
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return {f.name: _plain(getattr(x, f.name)) for f in dataclasses.fields(x)}
+    if isinstance(x, Mapping):
         return {k: _plain(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
         return [_plain(v) for v in x]

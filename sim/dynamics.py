@@ -134,6 +134,17 @@ class RigidBodyModel:
         gravity = self._rnea(kin, None, None, self.gravity)
         return self._rnea(kin, qd, None, self.gravity) - gravity, gravity
 
+    def inertia_diagonal(self, q: np.ndarray) -> np.ndarray:
+        """(N, nv) diagonal of M(q), armature included: one RNEA pass per joint with a unit acceleration."""
+        zeros = np.zeros_like(q)
+        gravity = self.bias(q, zeros)[1]
+        out = np.empty_like(q)
+        for j in range(q.shape[1]):
+            unit = zeros.copy()
+            unit[:, j] = 1.0
+            out[:, j] = self.inverse(q, zeros, unit)[:, j] - gravity[:, j]
+        return out
+
     def inverse(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         """Total rigid-body torque M(q) qdd + c(q, qd) + g(q), (N, nv)."""
         q, qd, qdd = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (q, qd, qdd))

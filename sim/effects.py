@@ -129,11 +129,12 @@ class EffectsConfig:
 
 
 class Effects:
-    """The effects as vectorized functions over (..., 6) arrays."""
+    """The effects as vectorized functions over (..., joints) arrays."""
 
     def __init__(self, config: EffectsConfig, torque_limit: np.ndarray) -> None:
         config.validate_against(torque_limit)
         self.config = config
+        nj = len(torque_limit)
         f = config.friction
         self._fc_mean = 0.5 * (np.array(f.coulomb_positive) + np.array(f.coulomb_negative))
         self._fc_half_diff = 0.5 * (np.array(f.coulomb_positive) - np.array(f.coulomb_negative))
@@ -142,14 +143,14 @@ class Effects:
         self._fv = np.array(f.viscous)
         self._vc = np.array(f.smoothing_velocity)
         self._inv_vc, self._inv_vs, self._ratio_m1 = 1.0 / self._vc, 1.0 / self._vs, self._ratio - 1.0
-        self.deadzone_threshold = np.array(config.deadzone.threshold) if config.deadzone.enabled else np.zeros(6)
+        self.deadzone_threshold = np.array(config.deadzone.threshold) if config.deadzone.enabled else np.zeros(nj)
         band = np.array(config.deadzone.compensation_band)
         # a zero band is the sharp inverse: u * 1e300 saturates the ramp at +-1 for any u != 0
         self._inv_band = np.where(band > 0, 1.0 / np.where(band > 0, band, 1.0), 1e300)
         limit = config.saturation.limit
         self.torque_limit = np.array(limit) if limit is not None else np.asarray(torque_limit, dtype=float)
         if not config.saturation.enabled:
-            self.torque_limit = np.full(6, np.inf)
+            self.torque_limit = np.full(nj, np.inf)
 
     def friction(self, qd: np.ndarray) -> np.ndarray:
         """Friction torque at joint velocity ``qd`` (it opposes motion: same sign as qd)."""
@@ -163,7 +164,7 @@ class Effects:
     def max_friction_slope(self) -> np.ndarray:
         """An upper bound of d tau_f / d qd (per joint), for the explicit-step stability check."""
         if not self.config.friction.enabled:
-            return np.zeros(6)
+            return np.zeros(len(self.torque_limit))
         fc_max = self._fc_mean + np.abs(self._fc_half_diff)
         return self._ratio * fc_max / self._vc + self._fv
 

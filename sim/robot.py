@@ -73,48 +73,75 @@ class JointLimits:
 
 
 def joint_limits(model: mujoco.MjModel) -> JointLimits:
-    """Limits as the MJCF states them (ranges, custom speed/acceleration numerics, torque)."""
-    rng = model.jnt_range[:6]
+    """Limits as the MJCF states them (ranges, custom speed/acceleration numerics, torque).
+
+    The model is the Racer-5's or an arm prepared by :func:`racer5.sim.arm.prepare_arm` (one
+    motor per joint, the speed and acceleration numerics set).
+    """
+    n = model.nv
+    rng = model.jnt_range[:n]
+    torque = model.actuator_ctrlrange[:n, 1].copy()
+    limited = model.jnt_actfrclimited[:n].astype(bool)
+    torque[limited] = np.minimum(torque[limited], model.jnt_actfrcrange[:n, 1][limited])
     return JointLimits(
         position_lower=rng[:, 0].copy(),
         position_upper=rng[:, 1].copy(),
         speed=_numeric(model, "racer5/max_joint_speed"),
         acceleration=_numeric(model, "racer5/max_joint_acceleration"),
-        torque=np.minimum(model.jnt_actfrcrange[:6, 1], model.actuator_ctrlrange[:6, 1]).copy(),
+        torque=torque,
     )
 
 
 def _numeric(model: mujoco.MjModel, name: str) -> np.ndarray:
-    return np.array(model.numeric(name).data, dtype=float)
+    try:
+        return np.array(model.numeric(name).data, dtype=float)
+    except KeyError:
+        raise ConfigError(f"the model has no <numeric name={name!r}>: prepare an arm with racer5 sweep --robot") from None
 
 
-class Racer5:
-    """The robot: one MjModel and MjData with named joints, limits and a divergence guard (the
-    Simulator holds one; nothing else loads the model for simulation).
+def home_pose(model: mujoco.MjModel) -> np.ndarray:
+    """The ``home`` keyframe's pose (the range's centre where the model has none)."""
+    try:
+        return model.key("home").qpos.copy()
+    except KeyError:
+        return 0.5 * (model.jnt_range[:, 0] + model.jnt_range[:, 1])
 
-    >>> robot = Racer5()
-    >>> robot.set_state(HOME_QPOS)
-    >>> robot.flange_position().round(5).tolist()
-    [0.43594, 0.0, 0.705]
+
+def joint_names_of(model: mujoco.MjModel) -> tuple[str, ...]:
+    return tuple(mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint_{j + 1}" for j in range(model.njnt))
+
+
+class Robot:
+    """An arm: one MjModel and MjData with named joints, limits and a divergence guard (the
+    Simulator holds one; nothing else loads the model for simulation). ``xml`` is the Racer-5's
+    or an arm prepared by :func:`racer5.sim.arm.prepare_arm`.
     """
 
-    joint_names = JOINT_NAMES
-
-    def __init__(self, payload_kg: float = 0.0, xml: str | None = None) -> None:
-        self.xml = xml if xml is not None else model_xml(payload_kg)
+    def __init__(self, xml: str) -> None:
+        self.xml = xml
         self.model = load_model(xml=self.xml)
         self.data = mujoco.MjData(self.model)
-        if self.model.nv != len(JOINT_NAMES):
-            raise ConfigError(f"model has {self.model.nv} joints, expected {len(JOINT_NAMES)}")
+        if self.model.nu != self.model.nv or self.model.njnt != self.model.nv:
+            raise ConfigError(f"model has {self.model.nv} dofs, {self.model.njnt} joints, {self.model.nu} motors: "
+                              "one hinge and one motor per joint expected")  # fmt: skip
+        self.joint_names = joint_names_of(self.model)
+
+    @property
+    def n_joints(self) -> int:
+        return int(self.model.nv)
 
     @cached_property
     def limits(self) -> JointLimits:
         return joint_limits(self.model)
 
+    @property
+    def home(self) -> np.ndarray:
+        return home_pose(self.model)
+
     def joint_index(self, name: str) -> int:
-        if name not in JOINT_NAMES:
-            raise KeyError(f"unknown joint {name!r}; joints are {', '.join(JOINT_NAMES)}")
-        return JOINT_NAMES.index(name)
+        if name not in self.joint_names:
+            raise KeyError(f"unknown joint {name!r}; joints are {', '.join(self.joint_names)}")
+        return self.joint_names.index(name)
 
     def set_state(self, qpos: np.ndarray, qvel: np.ndarray | None = None) -> None:
         """Set positions (and velocities) and recompute kinematics."""
@@ -122,19 +149,34 @@ class Racer5:
         self.data.qvel[:] = 0.0 if qvel is None else qvel
         mujoco.mj_forward(self.model, self.data)
 
-    def flange_position(self) -> np.ndarray:
-        return self.data.site(FLANGE_SITE).xpos.copy()
-
-    def total_mass(self) -> float:
-        """Mass of the robot including the base (and the payload, if any), kg."""
-        return float(self.model.body_subtreemass[0])
-
     def check(self) -> None:
         """Raise SimulationDiverged if the state is not finite or MuJoCo flagged instability."""
         check_finite(self.data.qpos, self.data.qvel, self.data.qacc, time=float(self.data.time))
         bad = self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
         if bad:
             raise SimulationDiverged(f"MuJoCo reported a bad qacc at t={self.data.time:.4f} s")
+
+
+class Racer5(Robot):
+    """The Racer-5-0.80, with a payload at the flange.
+
+    >>> robot = Racer5()
+    >>> robot.set_state(HOME_QPOS)
+    >>> robot.flange_position().round(5).tolist()
+    [0.43594, 0.0, 0.705]
+    """
+
+    def __init__(self, payload_kg: float = 0.0, xml: str | None = None) -> None:
+        super().__init__(xml if xml is not None else model_xml(payload_kg))
+        if self.model.nv != len(JOINT_NAMES):
+            raise ConfigError(f"model has {self.model.nv} joints, expected {len(JOINT_NAMES)}")
+
+    def flange_position(self) -> np.ndarray:
+        return self.data.site(FLANGE_SITE).xpos.copy()
+
+    def total_mass(self) -> float:
+        """Mass of the robot including the base (and the payload, if any), kg."""
+        return float(self.model.body_subtreemass[0])
 
 
 def check_finite(*arrays: np.ndarray, time: float | None = None) -> None:

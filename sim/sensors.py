@@ -36,7 +36,7 @@ def differentiate(x: np.ndarray, dt: float, cutoff_hz: float) -> np.ndarray:
 
 
 class Sensors:
-    """The sensor model of one robot, vectorized over (..., 6) arrays."""
+    """The sensor model of one robot, vectorized over (..., joints) arrays."""
 
     def __init__(self, config: SensorConfig, dt: float) -> None:
         self.config = config
@@ -51,15 +51,17 @@ class Sensors:
         return self.config.enabled
 
     def position_noise(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        """(n, 6) position noise draws (zeros when sensors are off)."""
+        """(n, joints) position noise draws (zeros when sensors are off)."""
+        nj = len(self.config.position_noise)
         if not self.enabled:
-            return np.zeros((n, 6))
-        return rng.standard_normal((n, 6)) * np.array(self.config.position_noise)
+            return np.zeros((n, nj))
+        return rng.standard_normal((n, nj)) * np.array(self.config.position_noise)
 
     def torque_noise(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        nj = len(self.config.torque_noise)
         if not self.enabled:
-            return np.zeros((n, 6))
-        return rng.standard_normal((n, 6)) * np.array(self.config.torque_noise)
+            return np.zeros((n, nj))
+        return rng.standard_normal((n, nj)) * np.array(self.config.torque_noise)
 
     def encode(self, q: np.ndarray, noise: np.ndarray) -> np.ndarray:
         """Measured position: noisy angle rounded to whole encoder counts."""
@@ -79,7 +81,7 @@ class Sensors:
         qdd: np.ndarray,
         tau: np.ndarray,
     ) -> dict[str, np.ndarray]:
-        """Measured q, qd, qdd, tau for a whole (N, 6) record (used by the ideal mode)."""
+        """Measured q, qd, qdd, tau for a whole (N, joints) record (used by the ideal mode)."""
         n = len(q)
         if not self.enabled:
             return {"q": q.copy(), "qd": qd.copy(), "qdd": qdd.copy(), "tau": tau.copy()}

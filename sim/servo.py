@@ -62,6 +62,11 @@ class ControllerConfig:
     # "checkpoint:PATH#sha256:HASH" (racer5 sweep --feedforward DIR sets it and loads the model)
     feedforward: str = "nominal"
     max_tracking_error: float = 0.2  # rad; beyond it the run is declared diverged
+    # Velocity (and integral) gains scaled by the nominal model's joint inertia at the reference
+    # pose, so every pose gets the design bandwidth; off: gains fixed at the home pose's inertia
+    # (the Racer-5's servo). A --robot arm's default is on: an arm whose joint inertia varies by
+    # 40x over its range has no one gain that is both stable folded and damped stretched out.
+    gain_schedule: bool = False
 
     def __post_init__(self) -> None:
         check_range("controller.servo_period", self.servo_period, 1e-4, 0.016)
@@ -111,12 +116,19 @@ class Servo:
         ff: np.ndarray,
         qm: np.ndarray,
         vm: np.ndarray,
+        inertia_scale: np.ndarray | None = None,
     ) -> np.ndarray:
-        """The drive command for one servo period; updates ``integral`` in place."""
+        """The drive command for one servo period; updates ``integral`` in place.
+
+        ``inertia_scale`` (gain scheduling) multiplies the velocity and integral gains: the
+        nominal inertia at the reference pose over the one the gains were designed for.
+        """
         error = q_ref - qm
         ev = qd_ref + self.kp * error - vm
-        u = self.effects.saturate(self.effects.compensate_deadzone(ff + self.kv * ev + integral))
+        kv, ki_dt = (self.kv, self.ki * self.dt) if inertia_scale is None else (
+            self.kv * inertia_scale, (self.ki * self.dt) * inertia_scale)  # fmt: skip
+        u = self.effects.saturate(self.effects.compensate_deadzone(ff + kv * ev + integral))
         frozen = ~ref_at_rest | (np.abs(error) < self.config.in_position_window)  # standstill, outside window
         winding = (np.abs(u) >= self.effects.torque_limit) & (ev * u > 0)
-        integral += np.where(frozen | winding, 0.0, (self.ki * self.dt) * ev)
+        integral += np.where(frozen | winding, 0.0, ki_dt * ev)
         return u

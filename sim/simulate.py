@@ -27,10 +27,10 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
-from racer5.config import JOINT_NAMES, ConfigError, check_joint_range
+from racer5.config import ConfigError, check_joint_counts, check_joint_range, joint_context
 from racer5.sim.dynamics import RigidBodyModel, RigidBodyTorques
 from racer5.sim.effects import Effects, EffectsConfig
-from racer5.sim.robot import Racer5, SimulationDiverged, check_finite
+from racer5.sim.robot import Racer5, Robot, SimulationDiverged, check_finite, home_pose
 from racer5.sim.sensors import Sensors
 from racer5.sim.servo import ControllerConfig, Servo
 
@@ -46,7 +46,7 @@ TRUTH_PARTS = (
 
 @dataclass(frozen=True)
 class Reference:
-    """A reference trajectory sampled at the servo period: (N, 6) arrays, rad, rad/s, rad/s^2."""
+    """A reference trajectory sampled at the servo period: (N, joints) arrays, rad, rad/s, rad/s^2."""
 
     q: np.ndarray
     qd: np.ndarray
@@ -54,9 +54,9 @@ class Reference:
 
     def __post_init__(self) -> None:
         shapes = {a.shape for a in (self.q, self.qd, self.qdd)}
-        if len(shapes) != 1 or self.q.ndim != 2 or self.q.shape[1] != len(JOINT_NAMES):
+        if len(shapes) != 1 or self.q.ndim != 2 or self.q.shape[1] < 1:
             raise ValueError(
-                f"reference arrays must all be (N, 6), got {[a.shape for a in (self.q, self.qd, self.qdd)]}"
+                f"reference arrays must all be (N, joints), got {[a.shape for a in (self.q, self.qd, self.qdd)]}"
             )
         if not all(np.all(np.isfinite(a)) for a in (self.q, self.qd, self.qdd)):
             raise ValueError("reference holds NaN or inf")
@@ -67,7 +67,7 @@ class Reference:
 
 @dataclass
 class Record:
-    """One simulated episode: channel name -> (N, 6) array (``time`` is (N,))."""
+    """One simulated episode: channel name -> (N, joints) array (``time`` is (N,))."""
 
     channels: dict[str, np.ndarray] = field(default_factory=dict)
 
@@ -79,7 +79,8 @@ class Record:
 
 
 class Simulator:
-    """The simulated Racer-5 with its effects, sensors and controller.
+    """The simulated Racer-5 (or any arm prepared by ``racer5.sim.arm.prepare_arm``, given as
+    ``xml``) with its effects, sensors and controller.
 
     >>> sim = Simulator()
     >>> q = np.tile([0.0, 0.0, -np.pi / 2, 0.0, np.pi / 2, 0.0], (100, 1))
@@ -99,45 +100,41 @@ class Simulator:
         self.torque_model = torque_model
         self.effects_config = effects if effects is not None else EffectsConfig()
         self.controller = controller if controller is not None else ControllerConfig()
-        self.robot = Racer5(payload_kg, xml=xml)  # the one owner of the model, its joints and limits
+        # the one owner of the model, its joints and limits
+        self.robot: Robot = Racer5(payload_kg) if xml is None else Robot(xml)
         self.model = self.robot.model
+        self.nj = self.robot.n_joints
         self.dt = self.controller.servo_period
         self.model.opt.timestep = self.dt / self.controller.physics_substeps
         self.limits = self.robot.limits
-        self.effects = Effects(self.effects_config, self.limits.torque)
-        self.sensors = Sensors(self.effects_config.sensors, self.dt)
-        self.rigid = RigidBodyModel.from_mujoco(self.model)
-        c = self.controller
-        self.nominal = self.rigid.scaled(c.nominal_mass_scale, c.nominal_armature_scale)
-        self.servo = Servo(c, self._joint_inertia(self.model.key("home").qpos) * c.nominal_mass_scale, self.effects)
-        self._check_step_stability()
+        with joint_context(self.robot.joint_names):
+            check_joint_counts(self.effects_config, self.nj, "effects")
+            check_joint_counts(self.controller, self.nj, "controller")
+            self.effects = Effects(self.effects_config, self.limits.torque)
+            self.sensors = Sensors(self.effects_config.sensors, self.dt)
+            self.rigid = RigidBodyModel.from_mujoco(self.model)
+            c = self.controller
+            self.nominal = self.rigid.scaled(c.nominal_mass_scale, c.nominal_armature_scale)
+            self.servo_inertia = self._joint_inertia(self.robot.home) * c.nominal_mass_scale
+            self.servo = Servo(c, self.servo_inertia, self.effects)
+            self._check_step_stability()
 
     # ---- gains and checks ---------------------------------------------------------------
     def _joint_inertia(self, qpos: np.ndarray) -> np.ndarray:
-        """Diagonal of the joint-space inertia matrix M(q), armature included."""
-        data = mujoco.MjData(self.model)
-        data.qpos[:] = qpos
-        mujoco.mj_forward(self.model, data)
-        full = np.zeros((self.model.nv, self.model.nv))
-        mujoco.mj_fullM(self.model, data, full)
-        return np.diag(full).copy()
+        return joint_inertia(self.model, qpos)
 
     def _check_step_stability(self) -> None:
         """Friction and the velocity loop act explicitly over a physics step: keep them stable."""
         h = self.model.opt.timestep
         slope = self.effects.max_friction_slope() + self.servo.kv
-        # The smallest joint inertia over a few extreme poses (candle, home, elbow folded).
-        poses = [
-            np.zeros(6),
-            self.model.key("home").qpos,
-            np.array([0, 0, self.limits.position_lower[2], 0, 0, 0]),
-        ]
-        inertia = np.min([self._joint_inertia(p) for p in poses], axis=0)
+        inertia = min_joint_inertia(self.model)[0]
+        if self.controller.gain_schedule:  # the velocity gain follows the (nominal) inertia
+            slope = slope - self.servo.kv + self.servo.kv * inertia * self.controller.nominal_mass_scale / self.servo_inertia
         ratio = h * slope / inertia
         if np.any(ratio >= 1.8):
             j = int(np.argmax(ratio))
             raise ConfigError(
-                f"{JOINT_NAMES[j]}: friction and damping too stiff for a {h * 1e3:g} ms physics step "
+                f"{self.robot.joint_names[j]}: friction and damping too stiff for a {h * 1e3:g} ms physics step "
                 f"(h*slope/inertia = {ratio[j]:.2f} >= 1.8); raise friction.smoothing_velocity "
                 "or controller.physics_substeps"
             )
@@ -145,13 +142,16 @@ class Simulator:
     def check_reference(self, ref: Reference, name: str = "reference") -> None:
         """Reject a reference outside the joint range or above the speed/acceleration limits."""
         lim = self.limits
+        if ref.q.shape[1] != self.nj:
+            raise ValueError(f"{name}: {ref.q.shape[1]} joints for a robot of {self.nj}")
         for label, arr, lo, hi in (
             ("position", ref.q, lim.position_lower, lim.position_upper),
             ("speed", ref.qd, -lim.speed * (1 + 1e-9), lim.speed * (1 + 1e-9)),
             ("acceleration", ref.qdd, -lim.acceleration * (1 + 1e-9), lim.acceleration * (1 + 1e-9)),
         ):
-            check_joint_range(f"{name}.{label}", arr.min(axis=0), lo, hi)
-            check_joint_range(f"{name}.{label}", arr.max(axis=0), lo, hi)
+            with joint_context(self.robot.joint_names):
+                check_joint_range(f"{name}.{label}", arr.min(axis=0), lo, hi)
+                check_joint_range(f"{name}.{label}", arr.max(axis=0), lo, hi)
 
     # ---- ideal mode -----------------------------------------------------------------------
     def ideal(self, ref: Reference, rng: np.random.Generator) -> Record:
@@ -245,7 +245,7 @@ class Simulator:
         each episode without its first ``skip`` samples (the pre-roll), episodes one after
         another in the callers' order.
         """
-        b, n = len(refs), max(len(r) for r in refs)
+        b, n, nj = len(refs), max(len(r) for r in refs), self.nj
         eff, sen, servo, dt = self.effects, self.sensors, self.servo, self.dt
         substeps = self.controller.physics_substeps
         lengths = np.array([len(r) for r in refs])
@@ -254,8 +254,8 @@ class Simulator:
         order = np.argsort(-lengths, kind="stable")
         active = (lengths[order][None, :] > np.arange(n)[:, None]).sum(axis=1)
 
-        def stack(arrays: Sequence[np.ndarray]) -> np.ndarray:  # (n, b, 6) in simulation order
-            out = np.zeros((n, b, 6), dtype=arrays[0].dtype)
+        def stack(arrays: Sequence[np.ndarray]) -> np.ndarray:  # (n, b, joints) in simulation order
+            out = np.zeros((n, b, nj), dtype=arrays[0].dtype)
             for row, i in enumerate(order):
                 out[: len(arrays[i]), row] = arrays[i]
             return out
@@ -264,6 +264,10 @@ class Simulator:
         at_rest = stack([(r.qd == 0) & (r.qdd == 0) for r in refs])
         ff = stack(_split(self.feedforward(_concat(refs)), lengths))
         noise = stack(noise_q)
+        schedule = None
+        if self.controller.gain_schedule:  # the nominal inertia along the reference over the design one
+            inertia = self.nominal.inertia_diagonal(_concat(refs).q) / self.servo_inertia
+            schedule = stack(_split(inertia, lengths))
 
         spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
         data = mujoco.MjData(self.model)
@@ -273,33 +277,34 @@ class Simulator:
             data.qpos[:] = starts[row]
             data.qvel[:] = 0.0
             mujoco.mj_getState(self.model, data, state[row], spec)
-        iq, iv = slice(1, 7), slice(7, 13)  # layout: time, qpos, qvel
+        iq, iv = slice(1, 1 + nj), slice(1 + nj, 1 + 2 * nj)  # layout: time, qpos, qvel
         # the integrator of a servo that has been holding the start pose: the static torque its
         # feedforward misses there (the pre-roll settles what this leaves, e.g. inside the deadzone)
         integral = self.rigid.bias(starts, 0 * starts)[1] - ff[0]
         if self.controller.integral_hz == 0:
             integral[:] = 0.0
 
-        control = np.zeros((b, substeps, 12))
+        control = np.zeros((b, substeps, 2 * nj))  # layout: ctrl (one motor per joint), qfrc_applied
         out = np.zeros((b, substeps, state.shape[1]))
         no_sensors = np.zeros((b, substeps, 0))
         models = [self.model] * b
         stepper = rollout.Rollout(nthread=0)  # steps on this thread; one object, reused every step
         names = ("q", "qd", "qd_next", "qm", "vm", "command", "delivered", "friction")
-        logs = {c: np.zeros((n, b, 6)) for c in names}
+        logs = {c: np.zeros((n, b, nj)) for c in names}
         qm_prev = sen.encode(state[:, iq], noise[0])
-        vm = np.zeros((b, 6))
+        vm = np.zeros((b, nj))
         for k in range(n):
             a = int(active[k])
             q, qd = state[:a, iq], state[:a, iv]
             qm = sen.encode(q, noise[k, :a])
             vm = sen.velocity_step(vm[:a], qm, qm_prev[:a]) if sen.enabled else qd.copy()
             qm_prev = qm
-            u = servo.command(integral[:a], q_ref[k, :a], qd_ref[k, :a], at_rest[k, :a], ff[k, :a], qm, vm)
+            scale = None if schedule is None else schedule[k, :a]
+            u = servo.command(integral[:a], q_ref[k, :a], qd_ref[k, :a], at_rest[k, :a], ff[k, :a], qm, vm, scale)
             tf = eff.friction(qd)
             delivered = eff.deadzone(u)
-            control[:a, :, :6] = delivered[:, None, :]
-            control[:a, :, 6:] = -tf[:, None, :]
+            control[:a, :, :nj] = delivered[:, None, :]
+            control[:a, :, nj:] = -tf[:, None, :]
             stepper.rollout(
                 models[:a], [data], state[:a], control[:a], control_spec=_CONTROL_SPEC, skip_checks=True,
                 nstep=substeps, state=out[:a], sensordata=no_sensors[:a],
@@ -337,7 +342,7 @@ class Simulator:
         if np.any(err > tol):
             k, row, j = np.unravel_index(np.argmax(err), err.shape)
             raise SimulationDiverged(
-                f"{JOINT_NAMES[j]} tracking error {err[k, row, j]:.3f} rad exceeds {tol:g} rad "
+                f"{self.robot.joint_names[j]} tracking error {err[k, row, j]:.3f} rad exceeds {tol:g} rad "
                 f"at t={(k0 + k) * dt:.3f} s"
             )
 
@@ -349,7 +354,34 @@ class Simulator:
         return Record(channels)
 
 
-TorqueFunction = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]  # (q, qd, qdd) -> tau, (N, 6)
+def joint_inertia(model: mujoco.MjModel, qpos: np.ndarray) -> np.ndarray:
+    """Diagonal of the joint-space inertia matrix M(q), armature included."""
+    data = mujoco.MjData(model)
+    data.qpos[:] = qpos
+    mujoco.mj_forward(model, data)
+    full = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, full)
+    return np.diag(full).copy()
+
+
+def min_joint_inertia(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
+    """The smallest joint inertia over a few extreme poses, and the inertia at home.
+
+    The poses: straight (clipped into the range), home, and home with each joint at either end
+    of its range (for the Racer-5 this includes the elbow folded, its lightest wrist).
+    """
+    lo, hi = model.jnt_range[:, 0], model.jnt_range[:, 1]
+    home = home_pose(model)
+    poses = [np.clip(np.zeros(model.nv), lo, hi), home]
+    for j in range(model.nv):
+        for end in (lo[j], hi[j]):
+            pose = home.copy()
+            pose[j] = end
+            poses.append(pose)
+    return np.min([joint_inertia(model, p) for p in poses], axis=0), joint_inertia(model, home)
+
+
+TorqueFunction = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]  # (q, qd, qdd) -> tau, (N, joints)
 
 _CONTROL_SPEC = mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_QFRC_APPLIED
 
