@@ -313,7 +313,8 @@ class SweepConfig:
         need_accel = distance_to_reach(v, limits.acceleration[joint], self.profile) / step
         fix_accel = f"an acceleration_fraction of at least {need_accel:.2f}, " if need_accel <= 1 else ""
         raise ConfigError(
-            f"speed_levels: {top:g} is not reached on {self.joint_names[joint]}: its {math.degrees(step):g} deg grid step "
+            f"speed_levels: {top:g} is not reached on {self.joint_names[joint]}: its {math.degrees(step):g} deg "
+            "grid step "
             f"under the {self.profile} profile at acceleration_fraction {self.acceleration_fraction:g} reaches at "
             f"most {reach:.3f} of its max speed; use a step of at least {need_step:.1f} deg, {fix_accel}"
             f"or levels up to {math.floor(reach * 1000) / 1000:g}"

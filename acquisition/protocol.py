@@ -270,7 +270,9 @@ def _excitation_reference(
     v = config.speed_levels[ep.speed_level] * limits.speed
     acc = config.acceleration_fraction * limits.acceleration
     with np.errstate(divide="ignore"):
-        scale = np.min([np.ones(len(ep.start)), room / np.abs(q).max(0), v / np.abs(qd).max(0), acc / np.abs(qdd).max(0)], axis=0)
+        scale = np.min(
+            [np.ones(len(ep.start)), room / np.abs(q).max(0), v / np.abs(qd).max(0), acc / np.abs(qdd).max(0)], axis=0
+        )
     ref = Reference(ep.start + scale * q, scale * qd, scale * qdd)
     return ref, np.zeros(len(t), np.int32), np.full(len(t), EXCITATION_ALL_JOINTS, np.int8)
 

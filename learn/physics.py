@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from racer5.config import from_mapping
+from racer5.config import from_mapping, joint_context
 from racer5.learn.data import Dataset
 from racer5.learn.errors import LearnError
 from racer5.sim.dynamics import RigidBodyModel
@@ -55,10 +55,16 @@ def _rigid(mjcf: str) -> RigidBodyModel:
     return RigidBodyModel.from_mujoco(load_model(xml=mjcf))
 
 
+def _effects_config(effects: dict[str, Any], n_joints: int) -> EffectsConfig:
+    """A log's stored effects (its per-joint lists are as long as its robot has joints)."""
+    with joint_context([f"joint_{j + 1}" for j in range(n_joints)]):
+        return from_mapping(EffectsConfig, effects)
+
+
 @functools.lru_cache(maxsize=8)
 def _effects(mjcf: str, effects_json: str) -> Effects:
-    config = from_mapping(EffectsConfig, json.loads(effects_json))
-    return Effects(config, joint_limits(load_model(xml=mjcf)).torque)
+    model = load_model(xml=mjcf)
+    return Effects(_effects_config(json.loads(effects_json), model.nv), joint_limits(model).torque)
 
 
 def _state(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -330,7 +336,7 @@ def prior_from_dict(d: dict[str, Any]) -> TorqueModel:
 
 def friction_report(model: IdentifiedModel, effects: dict[str, Any]) -> dict[str, Any]:
     """Identified friction beside the log's true parameters (and Coulomb + deadzone threshold)."""
-    true = from_mapping(EffectsConfig, effects)
+    true = _effects_config(effects, len(model.friction["viscous"]))
     on = true.friction.enabled
     zeros = [0.0] * len(model.friction["viscous"])
     threshold = list(true.deadzone.threshold) if true.deadzone.enabled else zeros

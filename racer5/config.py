@@ -60,6 +60,7 @@ def joint_label(i: int) -> str:
     names = current_joints()
     return names[i] if i < len(names) else f"joint_{i + 1}"
 
+
 T = TypeVar("T")
 
 

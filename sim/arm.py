@@ -103,7 +103,7 @@ def _check_structure(model: mujoco.MjModel, path: str, names: Sequence[str]) -> 
             kind = mujoco.mjtJoint(model.jnt_type[j]).name.removeprefix("mjJNT_").lower()
             raise _fail(path, f"joint {names[j]!r} is a {kind} joint; the sweep drives hinge joints only")
         if not model.jnt_limited[j]:
-            raise _fail(path, f"joint {names[j]!r} has no range; give it range=\"LO HI\"")
+            raise _fail(path, f'joint {names[j]!r} has no range; give it range="LO HI"')
         if model.jnt_stiffness[j] != 0:
             raise _fail(path, f"joint {names[j]!r} has stiffness {model.jnt_stiffness[j]:g}; springs are not modelled")
     if model.ntendon:
@@ -199,9 +199,9 @@ def inspect_arm(path: str | Path) -> ArmInfo:
 
 def resolve_limits(
     info: ArmInfo,
-    speed: Sequence[float] | None = None,
-    acceleration: Sequence[float] | None = None,
-    torque: Sequence[float] | None = None,
+    speed: Sequence[float] | np.ndarray | None = None,
+    acceleration: Sequence[float] | np.ndarray | None = None,
+    torque: Sequence[float] | np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Speed, acceleration and torque limits: the config's where given, else the MJCF's; missing is an error."""
     out = []
@@ -225,7 +225,11 @@ def resolve_limits(
 
 @functools.lru_cache(maxsize=16)
 def _prepare(
-    path: str, stamp: tuple[int, int], speed: tuple[float, ...], acceleration: tuple[float, ...], torque: tuple[float, ...]
+    path: str,
+    stamp: tuple[int, int],
+    speed: tuple[float, ...],
+    acceleration: tuple[float, ...],
+    torque: tuple[float, ...],
 ) -> PreparedArm:
     info = _inspect(path, stamp)
     spec = _spec(path)
@@ -247,6 +251,12 @@ def _prepare(
         joint.damping = np.zeros_like(np.asarray(joint.damping, dtype=float))
         joint.frictionloss = 0.0
     meshes = [g for g in spec.geoms if g.type == mujoco.mjtGeom.mjGEOM_MESH]
+    mode = spec.compiler.inertiafromgeom
+    for g in meshes:
+        if mode == mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_TRUE or (
+            mode == mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_AUTO and not g.parent.explicitinertial
+        ):
+            raise _fail(path, f"body {g.parent.name!r} takes its inertia from mesh geoms; give it an <inertial>")
     for g in meshes:
         spec.delete(g)
     for m in list(spec.meshes):
@@ -306,9 +316,9 @@ def _prepare(
 
 def prepare_arm(
     path: str | Path,
-    speed: Sequence[float] | None = None,
-    acceleration: Sequence[float] | None = None,
-    torque: Sequence[float] | None = None,
+    speed: Sequence[float] | np.ndarray | None = None,
+    acceleration: Sequence[float] | np.ndarray | None = None,
+    torque: Sequence[float] | np.ndarray | None = None,
 ) -> PreparedArm:
     """The MJCF at ``path`` as the exact model a sweep simulates (see the module's docstring)."""
     info = inspect_arm(path)

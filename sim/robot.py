@@ -96,7 +96,9 @@ def _numeric(model: mujoco.MjModel, name: str) -> np.ndarray:
     try:
         return np.array(model.numeric(name).data, dtype=float)
     except KeyError:
-        raise ConfigError(f"the model has no <numeric name={name!r}>: prepare an arm with racer5 sweep --robot") from None
+        raise ConfigError(
+            f"the model has no <numeric name={name!r}>: prepare an arm with racer5 sweep --robot"
+        ) from None
 
 
 def home_pose(model: mujoco.MjModel) -> np.ndarray:

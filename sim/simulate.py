@@ -129,7 +129,11 @@ class Simulator:
         slope = self.effects.max_friction_slope() + self.servo.kv
         inertia = min_joint_inertia(self.model)[0]
         if self.controller.gain_schedule:  # the velocity gain follows the (nominal) inertia
-            slope = slope - self.servo.kv + self.servo.kv * inertia * self.controller.nominal_mass_scale / self.servo_inertia
+            slope = (
+                slope
+                - self.servo.kv
+                + self.servo.kv * inertia * self.controller.nominal_mass_scale / self.servo_inertia
+            )
         ratio = h * slope / inertia
         if np.any(ratio >= 1.8):
             j = int(np.argmax(ratio))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.metadata
 import importlib.util
 import os
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -27,8 +28,13 @@ def test_the_wheel_holds_one_top_level_package(tmp_path) -> None:
     """What pip would install from this tree: only racer5/ (with the assets), whatever the install here."""
     pytest.importorskip("setuptools")
     repo = Path(__file__).resolve().parents[1]
+    # built from a copy: a build in the tree leaves build/ and racer5.egg-info/ there, which
+    # `python -m pytest` (the current directory on sys.path) would then find as the installed racer5
+    source = tmp_path / "src"
+    shutil.copytree(repo, source, ignore=shutil.ignore_patterns(
+        ".git", ".venv", "build", "*.egg-info", "__pycache__", ".*_cache", "racer5-demo", "*.h5"))  # fmt: skip
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation",
-                    "-w", str(tmp_path), str(repo)], check=True, capture_output=True)  # fmt: skip
+                    "-w", str(tmp_path), str(source)], check=True, capture_output=True)  # fmt: skip
     (wheel,) = tmp_path.glob("racer5-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     top = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
