@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 import typing
 from collections.abc import Sequence
@@ -199,6 +200,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="overwrite an existing output")
     p.set_defaults(run=_cmd_export_mcap)
 
+    p = sub.add_parser("replay", help="render one episode's motion to a clip (.mp4, .gif) or a frame (.png)")
+    p.add_argument("log", type=Path)
+    p.add_argument("--episode", type=int, default=0, help="episode index (default 0)")
+    p.add_argument("--out", type=Path, required=True, help="clip.mp4, clip.gif or frame.png")
+    p.add_argument("--fps", type=float, default=30.0, help="frames per second of episode time (default 30)")
+    p.add_argument("--size", default="640x480", metavar="WxH", help="frame size in pixels (default 640x480)")
+    p.add_argument("--start", type=float, default=0.0, help="seconds into the episode (a .png's moment; default 0)")
+    p.add_argument("--duration", type=float, help="seconds to render (default: to the episode's end)")
+    p.add_argument("--ghost", action="store_true", help="the reference pose as a translucent second arm")
+    p.add_argument("--torque", action="store_true", help="a side plot of the joint torques with a time cursor")
+    p.add_argument("--force", action="store_true", help="overwrite an existing output")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.epilog = ("Renders offscreen with MUJOCO_GL=egl (set by default where it is unset) or MUJOCO_GL=osmesa; "
+                "no display needed.")  # fmt: skip
+    p.set_defaults(run=_cmd_replay)
+
+    p = sub.add_parser("view", help="play one episode in MuJoCo's interactive viewer (needs a display)")
+    p.add_argument("log", type=Path)
+    p.add_argument("--episode", type=int, default=0, help="episode index (default 0)")
+    p.add_argument("--speed", type=float, default=1.0, help="playback speed, x real time (default 1)")
+    p.set_defaults(run=_cmd_view)
+
     _add_learn_commands(sub)
     return parser
 
@@ -330,6 +354,36 @@ def _cmd_export_mcap(args: argparse.Namespace) -> int:
     n = export_mcap(args.log, args.out, stride=args.stride, schema=args.schema)
     print(jsonio.dumps({"out": str(args.out), "messages": n, "schema": args.schema}) if args.json
           else f"wrote {args.out}: {n} messages")  # fmt: skip
+    return 0
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco: headless rendering
+    from racer5.acquisition.replay import ReplayError
+
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", args.size)
+    if m is None:
+        raise ReplayError(f"--size: {args.size!r} is not WxH, e.g. 640x480")
+    check_output(args.out, [args.log], force=args.force)
+    from racer5.acquisition.replay import replay
+
+    n = replay(
+        args.log, args.out, args.episode, fps=args.fps, width=int(m.group(1)), height=int(m.group(2)),
+        start=args.start, duration=args.duration, ghost=args.ghost, torque=args.torque,
+        progress=not (args.quiet or args.json) and sys.stderr.isatty(),
+    )  # fmt: skip
+    print(jsonio.dumps({"out": str(args.out), "frames": n, "episode": args.episode}) if args.json
+          else f"wrote {args.out}: {n} frame(s) of episode {args.episode}")  # fmt: skip
+    return 0
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    from racer5.acquisition.replay import ReplayError, view
+
+    if not args.speed > 0:
+        raise ReplayError(f"--speed: {args.speed:g} must be > 0")
+    view(args.log, args.episode, speed=args.speed)
     return 0
 
 

@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
+
+# Offscreen rendering (racer5 replay) without a display: set before anything imports mujoco.
+if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+    os.environ.setdefault("MUJOCO_GL", "egl")
 
 from racer5.acquisition.config import load_config
 from racer5.acquisition.runner import run_sweep
