@@ -12,6 +12,16 @@ maintained ``mcap-ros2-support`` encoder, on
 * ``/racer5/truth/tau_inertial``, ``.../tau_coriolis``, ... : each part of the true torque as a
   JointState's ``effort`` (position and velocity empty).
 
+and, where the log holds its MJCF, for Foxglove's 3D panel (protobuf, the maintained
+``foxglove-schemas-protobuf`` messages):
+
+* ``/tf``: ``foxglove.FrameTransforms``, every body's pose in ``world`` from MuJoCo's forward
+  kinematics of the true angles (the measured ones in an imported log), at ``pose_rate`` Hz
+  (default 50; ``--pose-rate 0`` leaves them out);
+* ``/racer5/scene``: one ``foxglove.SceneUpdate`` at the start: each body's capsules, cylinders,
+  boxes and spheres as primitives locked to its frame (``frame_locked``), so the arm moves with
+  ``/tf``. Add a 3D panel, pick the ``world`` frame, and press play.
+
 Accelerations and labels have no place in a JointState: they are in the ``json`` encoding.
 Every message's header stamp and log time is the log's ``created`` time plus the sample time, so
 the timeline reads as a date, not 1970. ``racer5 import`` reads these files back.
@@ -84,14 +94,18 @@ def _stamps_ns(log: Any) -> np.ndarray:
     return start + np.round((log["time"] - log["time"][0]) * 1e9).astype(np.int64)
 
 
-def export_mcap(log_path: str | Path, out: str | Path, stride: int = 1, schema: str = "ros2") -> int:
+def export_mcap(
+    log_path: str | Path, out: str | Path, stride: int = 1, schema: str = "ros2", pose_rate: float = 50.0
+) -> int:
     """Write ``out`` (atomically) from the log; returns the number of messages written."""
     if schema not in SCHEMAS:
         raise LogError(f"schema: {schema!r} is not one of {', '.join(SCHEMAS)}")
+    if not (pose_rate >= 0 and np.isfinite(pose_rate)):
+        raise LogError(f"--pose-rate: {pose_rate:g} must be a rate in Hz >= 0")
     log = read_log(log_path)
     out = Path(out)
     if schema == "ros2":
-        return _export_ros2(log, out, stride)
+        return _export_ros2(log, out, stride, pose_rate)
     names = log.joint_names
     t_ns = _stamps_ns(log)
     array = {"type": "array", "items": {"type": "number"}, "minItems": len(names), "maxItems": len(names)}
@@ -138,7 +152,104 @@ def export_mcap(log_path: str | Path, out: str | Path, stride: int = 1, schema: 
     return count
 
 
-def _export_ros2(log: Any, out: Path, stride: int) -> int:
+class _Scene:
+    """Foxglove 3D messages of an arm: its bodies' frames and link primitives (protobuf)."""
+
+    def __init__(self, mjcf: str) -> None:
+        import mujoco
+
+        self.mujoco = mujoco
+        self.model = mujoco.MjModel.from_xml_string(mjcf)
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        self.bodies = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) or f"body_{b}" for b in range(m.nbody)]
+        self.bodies[0] = "world"
+
+    def transforms(self, q: np.ndarray, ts: int) -> Any:
+        from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+
+        mujoco, m, d = self.mujoco, self.model, self.data
+        d.qpos[: len(q)] = q
+        mujoco.mj_kinematics(m, d)
+        msg = FrameTransforms()
+        for b in range(1, m.nbody):
+            t = msg.transforms.add()
+            t.timestamp.FromNanoseconds(ts)
+            t.parent_frame_id, t.child_frame_id = "world", self.bodies[b]
+            t.translation.x, t.translation.y, t.translation.z = (float(v) for v in d.xpos[b])
+            w, x, y, z = (float(v) for v in d.xquat[b])
+            t.rotation.x, t.rotation.y, t.rotation.z, t.rotation.w = x, y, z, w
+        return msg
+
+    def update(self, ts: int) -> Any:
+        from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+
+        mujoco, m = self.mujoco, self.model
+        kinds = mujoco.mjtGeom
+        msg = SceneUpdate()
+        entities: dict[int, Any] = {}
+        for g in range(m.ngeom):
+            b, kind = int(m.geom_bodyid[g]), int(m.geom_type[g])
+            if b == 0 or kind not in (
+                kinds.mjGEOM_CAPSULE,
+                kinds.mjGEOM_CYLINDER,
+                kinds.mjGEOM_BOX,
+                kinds.mjGEOM_SPHERE,
+            ):
+                continue
+            if b not in entities:
+                e = msg.entities.add()
+                e.timestamp.FromNanoseconds(ts)
+                e.frame_id = e.id = self.bodies[b]
+                e.frame_locked = True
+                entities[b] = e
+            rgba = m.mat_rgba[m.geom_matid[g]] if m.geom_matid[g] >= 0 else m.geom_rgba[g]
+            size, pos, quat = m.geom_size[g], m.geom_pos[g], m.geom_quat[g]
+            e = entities[b]
+            if kind in (kinds.mjGEOM_CAPSULE, kinds.mjGEOM_CYLINDER):
+                c = e.cylinders.add()
+                _pose(c.pose, pos, quat)
+                c.size.x = c.size.y = 2 * float(size[0])
+                c.size.z = 2 * float(size[1])
+                c.bottom_scale = c.top_scale = 1.0
+                _color(c.color, rgba)
+                if kind == kinds.mjGEOM_CAPSULE:  # a capsule: the cylinder and a sphere at either end
+                    axis = _rotate(quat, np.array([0.0, 0.0, float(size[1])]))
+                    for end in (pos + axis, pos - axis):
+                        sp = e.spheres.add()
+                        _pose(sp.pose, end, quat)
+                        sp.size.x = sp.size.y = sp.size.z = 2 * float(size[0])
+                        _color(sp.color, rgba)
+            elif kind == kinds.mjGEOM_BOX:
+                c = e.cubes.add()
+                _pose(c.pose, pos, quat)
+                c.size.x, c.size.y, c.size.z = (2 * float(v) for v in size)
+                _color(c.color, rgba)
+            else:
+                sp = e.spheres.add()
+                _pose(sp.pose, pos, quat)
+                sp.size.x = sp.size.y = sp.size.z = 2 * float(size[0])
+                _color(sp.color, rgba)
+        return msg
+
+
+def _pose(pose: Any, pos: np.ndarray, quat: np.ndarray) -> None:
+    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in pos)
+    w, x, y, z = (float(v) for v in quat)
+    pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = x, y, z, w
+
+
+def _color(color: Any, rgba: np.ndarray) -> None:
+    color.r, color.g, color.b, color.a = (float(v) for v in rgba)
+
+
+def _rotate(quat: np.ndarray, v: np.ndarray) -> np.ndarray:
+    w, u = float(quat[0]), np.asarray(quat[1:], dtype=float)
+    return v + 2 * w * np.cross(u, v) + 2 * np.cross(u, np.cross(u, v))
+
+
+def _export_ros2(log: Any, out: Path, stride: int, pose_rate: float = 50.0) -> int:
+    from mcap_protobuf.schema import register_schema
     from mcap_ros2.writer import Writer as Ros2Writer
 
     names = log.joint_names
@@ -157,13 +268,30 @@ def _export_ros2(log: Any, out: Path, stride: int) -> int:
             topics[f"/racer5/{channel}"] = (None, None, channel)
     arrays = {c: log[c] for cols in topics.values() for c in cols if c is not None}
     count = 0
+    scene = _Scene(str(log.attrs["mjcf"])) if "mjcf" in log.attrs and pose_rate > 0 else None
+    pose_q = log["truth/q" if "truth/q" in log else "q"]
+    period = float(log.attrs.get("sample_period", np.median(np.diff(log["time"])) if len(log) > 1 else 1.0))
+    pose_every = max(1, round(1.0 / (pose_rate * period))) if pose_rate > 0 else 0
     with atomic_output(out) as tmp, open(tmp, "wb") as fh:
         writer = Ros2Writer(fh)
         schema = writer.register_msgdef("sensor_msgs/msg/JointState", JOINT_STATE)
+        if scene is not None:
+            from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+            from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+
+            raw = writer._writer  # the mcap writer under the ROS 2 one: one file, both encodings
+            tf = raw.register_channel("/tf", "protobuf", register_schema(raw, FrameTransforms))
+            scene_channel = raw.register_channel("/racer5/scene", "protobuf", register_schema(raw, SceneUpdate))
+            t0 = int(t_ns[0])
+            raw.add_message(scene_channel, t0, scene.update(t0).SerializeToString(), t0, 0)
+            count += 1
         rows = range(0, len(t_ns), stride)
         bar = tqdm(rows, unit="sample", unit_scale=True, desc="export", disable=not sys.stderr.isatty())
         for i in bar:
             ts = int(t_ns[i])
+            if scene is not None and i % pose_every == 0:
+                raw.add_message(tf, ts, scene.transforms(pose_q[i], ts).SerializeToString(), ts, i)
+                count += 1
             header = {"stamp": {"sec": ts // 1_000_000_000, "nanosec": ts % 1_000_000_000}, "frame_id": ""}
             for topic, (q, qd, tau) in topics.items():
                 msg = {"header": header, "name": names,

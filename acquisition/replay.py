@@ -84,7 +84,7 @@ def _column(log: Log, name: str, rows: np.ndarray) -> np.ndarray:
     return np.asarray(log[name][rows], dtype=np.float64)
 
 
-def scene_model(mjcf: str, width: int = 640, height: int = 480):  # noqa: ANN201 (mujoco.MjModel)
+def scene_model(mjcf: str, width: int = 640, height: int = 480):
     """The arm of ``mjcf`` on a checkered floor, with a skybox, a headlight and a top light."""
     import mujoco
 
@@ -115,7 +115,7 @@ def scene_model(mjcf: str, width: int = 640, height: int = 480):  # noqa: ANN201
     return spec.compile()
 
 
-def _camera(mjcf: str):  # noqa: ANN202
+def _camera(mjcf: str):
     """A free camera aimed at the arm (its bounding statistics), from the front-right, above."""
     import mujoco
 
@@ -133,7 +133,7 @@ def frame_rows(time: np.ndarray, fps: float, start: float = 0.0, duration: float
     end = time[-1] if duration is None else min(time[-1], start + duration)
     if start > time[-1]:
         raise ReplayError(f"--start: {start:g} s is past the episode's end ({time[-1]:.2f} s)")
-    count = max(1, int(math.floor((end - start) * fps + 1e-9)) + 1)
+    count = max(1, math.floor((end - start) * fps + 1e-9) + 1)
     t = start + np.arange(count) / fps
     return np.clip(np.searchsorted(time, t + 1e-12, side="right") - 1, 0, len(time) - 1)
 
@@ -149,8 +149,7 @@ class TorquePlot:
         fig = Figure(figsize=(width / dpi, height / dpi), dpi=dpi)
         canvas = FigureCanvasAgg(fig)
         n = ep.tau.shape[1]
-        axes = fig.subplots(n, 1, sharex=True)
-        axes = np.atleast_1d(axes)
+        axes = list(np.ravel(np.asarray(fig.subplots(n, 1, sharex=True, squeeze=False), dtype=object)))
         for j, ax in enumerate(axes):
             ax.plot(ep.time, ep.tau[:, j], lw=0.8, color="C0")
             if ep.tau_truth is not None:
@@ -169,7 +168,7 @@ class TorquePlot:
 
     def at(self, t: float) -> np.ndarray:
         x0, x1, t0, t1 = self._x
-        col = int(round(x0 + (t - t0) / (t1 - t0) * (x1 - x0)))
+        col = round(x0 + (t - t0) / (t1 - t0) * (x1 - x0))
         out = self.image.copy()
         top, bottom = self._rows
         out[top:bottom, max(col - 1, 0) : col + 1] = (230, 120, 0)
@@ -199,7 +198,7 @@ def frames(
         raise ReplayError("--ghost: the log has no reference/q")
     try:
         renderer = mujoco.Renderer(model, height=height, width=width)
-    except Exception as exc:  # noqa: BLE001 (GL back-ends raise anything: RuntimeError, AttributeError, ...)
+    except Exception as exc:
         backend = os.environ.get("MUJOCO_GL", "glfw")
         raise ReplayError(
             f"offscreen rendering is unavailable (MUJOCO_GL={backend}: {type(exc).__name__}); "
@@ -317,7 +316,9 @@ class _Writer:
 def view(log: str | Path, episode: int = 0, *, speed: float = 1.0) -> None:
     """Play the episode in MuJoCo's interactive viewer, in real time (needs a display)."""
     if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) and sys.platform.startswith("linux"):
-        raise ReplayError("view: no display (DISPLAY is unset); render a clip instead: racer5 replay LOG --out clip.mp4")
+        raise ReplayError(
+            "view: no display (DISPLAY is unset); render a clip instead: racer5 replay LOG --out clip.mp4"
+        )
     import time
 
     import mujoco

@@ -196,6 +196,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--schema", choices=["ros2", "json"], default="ros2",
                    help="ros2: sensor_msgs/msg/JointState (CDR) per state and torque part (default); json: racer5 "
                         "0.2's JSON topics, with accelerations and labels")  # fmt: skip
+    p.add_argument("--pose-rate", type=float, default=50.0, metavar="HZ",
+                   help="foxglove.FrameTransforms of every body on /tf at this rate, for the 3D panel (ros2 schema, "
+                        "logs with an MJCF; 0: none; default 50)")  # fmt: skip
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.add_argument("--force", action="store_true", help="overwrite an existing output")
     p.set_defaults(run=_cmd_export_mcap)
@@ -351,7 +354,7 @@ def _cmd_export_mcap(args: argparse.Namespace) -> int:
         from racer5.config import ConfigError
 
         raise ConfigError(f"--stride: {args.stride} must be >= 1")
-    n = export_mcap(args.log, args.out, stride=args.stride, schema=args.schema)
+    n = export_mcap(args.log, args.out, stride=args.stride, schema=args.schema, pose_rate=args.pose_rate)
     print(jsonio.dumps({"out": str(args.out), "messages": n, "schema": args.schema}) if args.json
           else f"wrote {args.out}: {n} messages")  # fmt: skip
     return 0

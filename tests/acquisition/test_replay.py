@@ -19,7 +19,7 @@ def can_render() -> None:
     try:
         with mujoco.Renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 16, 16) as r:
             r.render()
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         pytest.skip(f"no offscreen OpenGL here (MUJOCO_GL=egl or osmesa): {type(exc).__name__}")
 
 

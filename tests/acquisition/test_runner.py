@@ -249,12 +249,15 @@ def test_mcap_joint_states_for_ros_and_foxglove_read_back(tmp_path: Path, smoke_
         parts = {f"/racer5/truth/tau_{p}" for p in ("inertial", "coriolis", "gravity", "friction", "deadzone",
                                                       "saturation")}  # fmt: skip
         assert topics == {"/racer5/measured/joint_states", "/racer5/truth/joint_states",
-                          "/racer5/reference/joint_states", *parts}  # fmt: skip
-        assert {s.name for s in summary.schemas.values()} == {"sensor_msgs/msg/JointState"}
+                          "/racer5/reference/joint_states", *parts, "/tf", "/racer5/scene"}  # fmt: skip
+        assert {s.name for s in summary.schemas.values()} == {"sensor_msgs/msg/JointState", "foxglove.FrameTransforms",
+                                                              "foxglove.SceneUpdate"}  # fmt: skip
         first = {}
-        for _schema, channel, message, msg in reader.iter_decoded_messages():
+        for _schema, channel, message, msg in reader.iter_decoded_messages(
+            topics=sorted(topics - {"/tf", "/racer5/scene"})
+        ):
             first.setdefault(channel.topic, (message, msg))
-            if len(first) == len(topics):
+            if len(first) == len(topics) - 2:
                 break
     message, msg = first["/racer5/truth/joint_states"]
     np.testing.assert_array_equal(msg.effort, log["truth/tau"][0])
@@ -266,6 +269,55 @@ def test_mcap_joint_states_for_ros_and_foxglove_read_back(tmp_path: Path, smoke_
     again = read_log(back)
     np.testing.assert_array_equal(again["q"], log["q"])
     np.testing.assert_array_equal(again["tau"], log["tau"])
+
+
+def test_mcap_3d_topics_move_the_arm_as_mujoco_does(tmp_path: Path, smoke_log: Path) -> None:
+    """/tf: every body's world pose from MuJoCo's kinematics of the true angles, at --pose-rate;
+    /racer5/scene: the links as primitives locked to their frames (decoded with mcap-protobuf)."""
+    import collections
+
+    import mujoco
+    from mcap_protobuf.decoder import DecoderFactory
+
+    from racer5.cli import main
+
+    out = tmp_path / "smoke.mcap"
+    assert main(["export-mcap", str(smoke_log), str(out), "--pose-rate", "25"]) == 0
+    log = read_log(smoke_log)
+    model = mujoco.MjModel.from_xml_string(log.attrs["mjcf"])
+    data = mujoco.MjData(model)
+    with open(out, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        decoded = [(m, d) for _s, _c, m, d in reader.iter_decoded_messages(topics=["/tf", "/racer5/scene"])]
+    (scene,) = [d for _m, d in decoded if hasattr(d, "entities")]
+    tfs = [(m, d) for m, d in decoded if hasattr(d, "transforms")]
+    assert len(tfs) == len(range(0, len(log), 20))  # 25 Hz of a 2 ms log: every 20th sample
+    message, tf = tfs[7]
+    row = message.sequence
+    assert row == 140
+    data.qpos[:] = log["truth/q"][row]
+    mujoco.mj_kinematics(model, data)
+    by_name = {t.child_frame_id: t for t in tf.transforms}
+    assert len(by_name) == model.nbody - 1 and {t.parent_frame_id for t in tf.transforms} == {"world"}
+    for b in range(1, model.nbody):
+        t = by_name[mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b)]
+        np.testing.assert_allclose([t.translation.x, t.translation.y, t.translation.z], data.xpos[b], atol=1e-12)
+        np.testing.assert_allclose([t.rotation.w, t.rotation.x, t.rotation.y, t.rotation.z], data.xquat[b], atol=1e-12)
+    kinds = collections.Counter(mujoco.mjtGeom(t).name for t in model.geom_type[model.geom_bodyid > 0])
+    capsules = [g for g in range(model.ngeom) if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE]
+    assert sum(len(e.cylinders) for e in scene.entities) == kinds["mjGEOM_CAPSULE"] + kinds["mjGEOM_CYLINDER"] > 0
+    # a capsule is a cylinder with a sphere at either end
+    assert sum(len(e.spheres) for e in scene.entities) == 2 * kinds["mjGEOM_CAPSULE"] + kinds["mjGEOM_SPHERE"]
+    assert all(e.frame_locked and e.frame_id == e.id for e in scene.entities)
+    g = capsules[0]
+    entity = next(e for e in scene.entities if e.frame_id == mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY,
+                                                                                model.geom_bodyid[g]))  # fmt: skip
+    sizes = [(c.size.x, c.size.z, c.pose.position.z) for c in entity.cylinders]
+    assert (2 * model.geom_size[g, 0], 2 * model.geom_size[g, 1], model.geom_pos[g, 2]) in sizes
+    none = tmp_path / "none.mcap"
+    assert main(["export-mcap", str(smoke_log), str(none), "--pose-rate", "0"]) == 0
+    with open(none, "rb") as fh:
+        assert {c.topic for c in make_reader(fh).get_summary().channels.values()}.isdisjoint({"/tf", "/racer5/scene"})
 
 
 def test_resume_refuses_parts_of_another_configuration(tmp_path: Path, racer5) -> None:
