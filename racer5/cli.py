@@ -400,6 +400,15 @@ def _add_learn_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force", action="store_true", help="overwrite a checkpoint already in --out")
     p.set_defaults(run=cmd_train)
 
+    p = sub.add_parser(
+        "export-model", help="a checkpoint as TorchScript and torch.export files, for use outside Python"
+    )
+    p.add_argument("model", type=Path, help="checkpoint directory (or its model.pt)")
+    p.add_argument("--out", type=Path, help="output directory (default MODEL/exported)")
+    p.add_argument("--force", action="store_true", help="overwrite exported files already there")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.set_defaults(run=cmd_export_model)
+
     p = sub.add_parser("predict", help="torques for a log from a checkpoint, with metrics if it has targets")
     p.add_argument("--model", required=True, type=Path, help="checkpoint directory")
     p.add_argument("--data", required=True, nargs="+", help="log file(s) or shard directory")
@@ -569,6 +578,19 @@ def summary_lines(arch: str, m: dict[str, Any], out: Path) -> str:
         lines.append("  RMSE vs truth    [N m]: " + ", ".join(f"{k} {v:.3g}" for k, v in m["rmse_truth_nm"].items()))
         lines.append("  nMSE vs truth         : " + ", ".join(f"{k} {v:.3g}" for k, v in m["nmse_truth"].items()))
     return "\n".join(lines)
+
+
+def cmd_export_model(args: argparse.Namespace) -> int:
+    from racer5.learn.export import export_model
+
+    manifest = export_model(args.model, args.out, force=args.force)
+    if args.json:
+        print(jsonio.dumps(manifest))
+    else:
+        out = manifest["out"]
+        print(f"wrote {out}/torchscript.pt (TorchScript), {out}/model.pt2 (torch.export) and {out}/model.json: "
+              f"forward(q, qd, qdd) -> {', '.join(manifest['targets'])} in N m")  # fmt: skip
+    return 0
 
 
 def cmd_predict(args: argparse.Namespace) -> int:

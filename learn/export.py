@@ -1,0 +1,141 @@
+"""A trained model for use outside Python: ``racer5 export-model DIR [--out OUT]``.
+
+Writes, into ``OUT`` (default ``DIR/exported``):
+
+* ``torchscript.pt``: TorchScript (``torch.jit.trace``; any batch size), loadable from C++ with
+  ``torch::jit::load`` (libtorch) or from Python without racer5 (``torch.jit.load``);
+* ``model.pt2``: the same module through ``torch.export`` (``torch.export.load``), with a
+  dynamic batch size, for AOTInductor/ExecuTorch tool chains;
+* ``model.json``: what goes in and out: ``forward(q, qd, qdd)`` takes three ``(N, J)``
+  float64 tensors in rad, rad/s, rad/s^2 for the ``J`` joints named there, and returns ``(N, T)``
+  float64 torques in N m for the targets named there (``tau1`` ...).
+
+The module holds everything between the joint state and the torque: which inputs the model
+uses (e.g. no q1), the standardisation fitted on its training rows, the network, and the
+inverse standardisation. It computes exactly what :meth:`TorquePredictor.predict` does (the
+test compares them). ONNX is not written: it needs the ``onnx`` package, which is not a
+dependency. A physics-informed hybrid (``--prior``) is refused: its prior is numpy code (the
+rigid-body model), which has no TorchScript form here.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from racer5.acquisition.files import atomic_output
+from racer5.learn.checkpoint import TorquePredictor
+from racer5.learn.config import parse_feature
+from racer5.learn.data import CHANNELS
+from racer5.learn.errors import LearnError
+
+FILES = ("torchscript.pt", "model.pt2", "model.json")
+
+
+class ExportedTorqueModel(nn.Module):
+    """Joint state (q, qd, qdd), each (N, J) float64, to torques (N, T) float64 in N m."""
+
+    columns: torch.Tensor
+    x_mean: torch.Tensor
+    x_scale: torch.Tensor
+    y_mean: torch.Tensor
+    y_scale: torch.Tensor
+
+    def __init__(self, predictor: TorquePredictor) -> None:
+        super().__init__()
+        n = predictor.n_joints
+        columns = [CHANNELS.index(c) * n + j for c, j in map(parse_feature, predictor.input_names)]
+        self.n_joints = n
+        self.register_buffer("columns", torch.tensor(columns, dtype=torch.long))
+        self.register_buffer("x_mean", torch.tensor(predictor.x_mean, dtype=torch.float64))
+        self.register_buffer("x_scale", torch.tensor(predictor.x_scale, dtype=torch.float64))
+        self.register_buffer("y_mean", torch.tensor(predictor.y_mean, dtype=torch.float64))
+        self.register_buffer("y_scale", torch.tensor(predictor.y_scale, dtype=torch.float64))
+        self.network = predictor.model
+
+    def forward(self, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor) -> torch.Tensor:
+        state = torch.cat([q, qd, qdd], dim=1)  # (N, 3 J): channel-major, as the feature names index it
+        x = torch.index_select(state, 1, self.columns)
+        z = ((x - self.x_mean) / self.x_scale).to(torch.float32)
+        y = self.network(z).to(torch.float64)
+        return y * self.y_scale + self.y_mean
+
+
+@contextlib.contextmanager
+def _jit() -> Iterator[None]:
+    """TorchScript without torch's deprecation notices (it prefers torch.export, also written)."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*torch.jit.* is deprecated", category=DeprecationWarning)
+        yield
+
+
+def export_model(checkpoint: str | Path, out: str | Path | None = None, *, force: bool = False) -> dict[str, Any]:
+    """Write the exported forms of the checkpoint into ``out``; returns the manifest."""
+    predictor = TorquePredictor.load(checkpoint)
+    if predictor.prior is not None:
+        raise LearnError(
+            f"{checkpoint}: a hybrid (prior {predictor.config.prior!r}) adds a numpy physics model, which does not "
+            "export; export a network trained without --prior"
+        )
+    out = Path(out) if out is not None else (Path(checkpoint) if Path(checkpoint).is_dir() else
+                                             Path(checkpoint).parent) / "exported"  # fmt: skip
+    if out.exists() and not out.is_dir():
+        raise LearnError(f"--out: {out} is a file; give a directory")
+    existing = [f for f in FILES if (out / f).exists()]
+    if existing and not force:
+        raise LearnError(f"{out / existing[0]} exists; pass --force to overwrite it")
+    out.mkdir(parents=True, exist_ok=True)
+    module = ExportedTorqueModel(predictor).eval()
+    n = predictor.n_joints
+    example = tuple(torch.zeros(2, n, dtype=torch.float64) for _ in range(3))
+    # traced (the networks' routing loops are fixed at build time, not data-dependent); torch marks
+    # TorchScript deprecated in favour of torch.export, but libtorch's torch::jit::load still reads it
+    with torch.no_grad(), _jit():
+        scripted = torch.jit.trace(module, example, check_trace=False)
+    batch = torch.export.Dim("batch", min=1)
+    with torch.no_grad():
+        exported = torch.export.export(module, example, dynamic_shapes=({0: batch}, {0: batch}, {0: batch}))
+    manifest = {
+        "format": "racer5-exported-model",
+        "forward": "forward(q, qd, qdd) -> tau; q, qd, qdd: (N, J) float64 in rad, rad/s, rad/s^2; tau: (N, T) "
+        "float64 in N m",
+        "joint_names": predictor.payload.get("joint_names") or [f"joint_{j + 1}" for j in range(n)],
+        "inputs_used": predictor.input_names,
+        "targets": predictor.target_names,
+        "units": {"q": "rad", "qd": "rad/s", "qdd": "rad/s^2", "tau": "N m"},
+        "arch": predictor.arch,
+        "sweep_id": predictor.payload.get("sweep_id"),
+        "files": {"torchscript": "torchscript.pt", "torch.export": "model.pt2"},
+        "torch_version": torch.__version__,
+    }
+    with atomic_output(out / "torchscript.pt") as tmp, _jit():
+        torch.jit.save(scripted, str(tmp))
+    with atomic_output(out / "model.pt2") as tmp:
+        with open(tmp, "wb") as fh:
+            torch.export.save(exported, fh)
+    with atomic_output(out / "model.json") as tmp:
+        tmp.write_text(json.dumps(manifest, indent=2) + "\n")
+    return {"out": str(out), **manifest}
+
+
+def check_export(checkpoint: str | Path, out: str | Path, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> float:
+    """Largest |exported - TorquePredictor| (N m) over the given states, both exported forms."""
+    predictor = TorquePredictor.load(checkpoint)
+    expected = predictor.predict(q, qd, qdd)
+    args = tuple(torch.from_numpy(np.ascontiguousarray(a, dtype=np.float64)) for a in (q, qd, qdd))
+    worst = 0.0
+    with torch.no_grad():
+        with _jit():
+            scripted = torch.jit.load(str(Path(out) / "torchscript.pt"))
+        worst = max(worst, float(np.abs(scripted(*args).numpy() - expected).max()))
+        exported = torch.export.load(str(Path(out) / "model.pt2")).module()
+        worst = max(worst, float(np.abs(exported(*args).numpy() - expected).max()))
+    return worst
