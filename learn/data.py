@@ -118,7 +118,7 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
     paths = [paths] if isinstance(paths, str) else list(paths)
     if not paths:
         raise LearnError("data: give at least one log")
-    logs = read_logs(paths)
+    logs = read_logs(paths, needed_channels(spec, parts), missing_ok=True)
     first = logs[0]
     for log in logs[1:]:
         if log.joint_names != first.joint_names:
@@ -167,10 +167,23 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
     )
 
 
-def read_logs(paths: Sequence[str], channels: Sequence[str] | None = None) -> list[Log]:
+def needed_channels(spec: FeatureSpec, parts: bool) -> list[str]:
+    """The datasets a learner reads (besides the measured signals and labels every log has): the
+    inputs' and targets' channels, the truth it is scored against, and the parts if asked. Of the
+    demo log's 23 datasets (217 MB) that is 13 without parts: the references, flags and other
+    truth parts stay on disk."""
+    prefix = {"measured": "", "truth": "truth/"}
+    wanted = [prefix[spec.inputs] + c for c in CHANNELS]
+    wanted += [prefix[spec.targets] + "tau", "truth/tau", "truth/tau_deadzone", "truth/qd", "split"]
+    if parts:
+        wanted += [f"truth/tau_{p}" for p in PARTS]
+    return list(dict.fromkeys(wanted))
+
+
+def read_logs(paths: Sequence[str], channels: Sequence[str] | None = None, missing_ok: bool = False) -> list[Log]:
     """Read logs for learning; a bad file is a LearnError (one line), like every learner input."""
     try:
-        return [read_log(p, channels) for p in paths]
+        return [read_log(p, channels, missing_ok=missing_ok) for p in paths]
     except LogError as exc:
         raise LearnError(str(exc)) from None
 
