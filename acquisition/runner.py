@@ -93,8 +93,13 @@ def run_sweep(
     torque_model: TorqueFunction | None = None,
     max_gb: float | None = None,
     say: Callable[[str], None] | None = None,
+    shard: tuple[int, int] | None = None,
 ) -> SweepResult:
     """Run the sweep described by ``config`` into the HDF5 file ``out``.
+
+    ``shard=(i, n)`` runs only the i-th of n shares of the batches (batch b where b % n == i, the
+    batches being fixed by the plan) into ``out`` as a shard log; :func:`merge_sweep` assembles n
+    shards into the file one host would have written (``racer5 sweep --shard I/N``, ``racer5 merge``).
 
     ``torque_model`` is the servo's feedforward where ``config.controller.feedforward`` names a
     trained model (the caller loads it; the config records which, so the sweep's identity does).
@@ -104,6 +109,8 @@ def run_sweep(
     out = Path(out)
     if workers < 1:
         raise SweepError(f"workers: {workers} must be >= 1")
+    if shard is not None and not (shard[1] >= 1 and 0 <= shard[0] < shard[1]):
+        raise SweepError(f"--shard: {shard[0]}/{shard[1]} must be I/N with 0 <= I < N")
     if out.exists() and not force:
         raise SweepError(f"{out} exists; pass --force to overwrite it")
     if not out.parent.exists():
@@ -116,9 +123,17 @@ def run_sweep(
         config_json = config.to_json()
         identity = sweep_id(config_json, mjcf)
         plan = plan_sweep(config, sim.limits)
-        estimate = size_estimate(plan.n_samples, parts, config.n_joints)
+        plan_batches = batches(plan)
+        if shard is not None and shard[1] > len(plan_batches):
+            raise SweepError(f"--shard: {shard[0]}/{shard[1]}: the sweep has {len(plan_batches)} batches, so at most "
+                             f"{len(plan_batches)} shards (a smaller batch_size makes more)")  # fmt: skip
+        mine = [i for i in range(len(plan_batches)) if shard is None or i % shard[1] == shard[0]]
+        my_episodes = sorted(e for i in mine for e in plan_batches[i])
+        my_samples = sum(plan.episodes[e].n_samples for e in my_episodes)
+        estimate = size_estimate(my_samples, parts, config.n_joints)
         if say is not None:
-            say(estimate.line(plan.n_samples, len(plan.episodes)))
+            line = estimate.line(my_samples, len(my_episodes))
+            say(line if shard is None else line.replace("sweep:", f"sweep shard {shard[0]}/{shard[1]}:", 1))
         check_size(estimate, out, max_gb)
         if parts.exists():
             if resume:
@@ -132,21 +147,20 @@ def run_sweep(
         parts.mkdir(exist_ok=True)
         (parts / "sweep.json").write_text(json.dumps({"sweep_id": identity, "config": json.loads(config_json)}))
 
-        plan_batches = batches(plan)
-        damaged = [i for i in range(len(plan_batches)) if not _shard_whole(parts / _shard_name(i), plan_batches[i])]
+        damaged = [i for i in mine if not _shard_whole(parts / _shard_name(i), plan_batches[i])]
         if damaged and say is not None:
             say(f"sweep: {len(damaged)} damaged shard(s) in {parts} are simulated again")
-        todo = [(i, b) for i, b in enumerate(plan_batches) if not (parts / _shard_name(i)).exists()]
-        reused = len(plan_batches) - len(todo)
-        done_samples = plan.n_samples - sum(plan.episodes[e].n_samples for _, b in todo for e in b)
+        todo = [(i, plan_batches[i]) for i in mine if not (parts / _shard_name(i)).exists()]
+        reused = len(mine) - len(todo)
+        done_samples = my_samples - sum(plan.episodes[e].n_samples for _, b in todo for e in b)
         bar = tqdm(
-            total=plan.n_samples, initial=done_samples, unit="sample", unit_scale=True, desc="sweep",
+            total=my_samples, initial=done_samples, unit="sample", unit_scale=True, desc="sweep",
             disable=(not sys.stderr.isatty()) if progress is None else not progress, file=sys.stderr,
         )  # fmt: skip
         attrs = root_attributes(config_json, mjcf, config.seed, config.joint_names, config.dropped_inputs())
         jobs = [(config, attrs, i, [plan.episodes[e] for e in b], str(parts)) for i, b in todo]
         in_memory: dict[int, dict[str, np.ndarray]] = {}  # batches simulated here, kept for the merge
-        keep = plan.n_samples * bytes_per_sample(config.n_joints) <= _MERGE_IN_MEMORY_BYTES
+        keep = my_samples * bytes_per_sample(config.n_joints) <= _MERGE_IN_MEMORY_BYTES
         with bar:
             if workers == 1 or len(jobs) <= 1:
                 global _WORKER_SIM
@@ -167,9 +181,13 @@ def run_sweep(
                 ) as pool:
                     for done in as_completed([pool.submit(_run_batch, job) for job in jobs]):
                         bar.update(done.result())
-        merge_shards(plan, len(plan_batches), parts, out, attrs, in_memory)
+        if shard is None:
+            merge_shards(plan, len(plan_batches), parts, out, attrs, in_memory)
+        else:
+            shard_attrs = {**attrs, "shard": f"{shard[0]}/{shard[1]}", "shard_batches": json.dumps(mine)}
+            merge_shards(plan, len(plan_batches), parts, out, shard_attrs, in_memory, batch_ids=mine)
         shutil.rmtree(parts)
-        return SweepResult(out, plan.n_samples, len(plan.episodes), len(todo), reused)
+        return SweepResult(out, my_samples, len(my_episodes), len(todo), reused)
 
 
 @dataclass(frozen=True)
@@ -333,29 +351,98 @@ def merge_shards(
     out: Path,
     attrs: dict,
     in_memory: dict[int, dict[str, np.ndarray]] | None = None,
+    batch_ids: Sequence[int] | None = None,
 ) -> None:
-    """Write the final log from the batch shards (or their in-memory copies), in plan order."""
+    """Write the log from the batch shards (or their in-memory copies), in plan order: the whole
+    sweep, or (``batch_ids``) one host's share of it as a shard log."""
     import h5py
 
     in_memory = in_memory or {}
-    files = {i: h5py.File(parts / _shard_name(i), "r") for i in range(n_batches) if i not in in_memory}
-    shards: list[Any] = [in_memory[i] if i in in_memory else files[i] for i in range(n_batches)]
+    ids = list(range(n_batches)) if batch_ids is None else list(batch_ids)
+    files = {i: h5py.File(parts / _shard_name(i), "r") for i in ids if i not in in_memory}
     try:
-        runs = episode_runs([f["episode"][()] for f in shards])
-        if list(runs) != list(range(len(plan.episodes))):
-            raise SweepError(f"{parts}: shards do not cover every episode")
-
-        def column(name: str) -> Callable[[], np.ndarray]:  # assembled only when written: one at a time
-            return lambda: merge_columns(shards, name, runs)
-
-        columns = {name: column(name) for name in ["time", *LABELS, *JOINT_CHANNELS, *FLAGS]}
-        table = _episode_table(plan.episodes)
-        start = np.concatenate([[0], np.cumsum(table["n_samples"])[:-1]])
-        table["start_row"] = start.astype(np.int64)
-        write_log(out, attrs, columns, table, compress=True, n_samples=plan.n_samples)
+        write_merged(plan, [in_memory[i] if i in in_memory else files[i] for i in ids], out, attrs,
+                     where=str(parts), whole=batch_ids is None)  # fmt: skip
     finally:
         for f in files.values():
             f.close()
 
 
-__all__ = ["ConfigError", "SweepError", "SweepResult", "run_sweep"]
+def write_merged(plan: SweepPlan, shards: Sequence[Any], out: Path, attrs: dict, *, where: str, whole: bool) -> None:
+    """The one merge: shards (h5py files or mappings) into a log of their episodes, in index order;
+    ``whole``: they must be every episode of the plan."""
+    runs = episode_runs([f["episode"][()] for f in shards])
+    if whole and list(runs) != list(range(len(plan.episodes))):
+        missing = sorted(set(range(len(plan.episodes))) - set(runs))
+        raise SweepError(f"{where}: shards do not cover every episode ({len(missing)} missing, first {missing[:1]})")
+
+    def column(name: str) -> Callable[[], np.ndarray]:  # assembled only when written: one at a time
+        return lambda: merge_columns(shards, name, runs)
+
+    columns = {name: column(name) for name in ["time", *LABELS, *JOINT_CHANNELS, *FLAGS]}
+    table = _episode_table([plan.episodes[e] for e in runs])
+    start = np.concatenate([[0], np.cumsum(table["n_samples"])[:-1]])
+    table["start_row"] = start.astype(np.int64)
+    write_log(out, attrs, columns, table, compress=True, n_samples=int(table["n_samples"].sum()))
+
+
+def merge_sweep(inputs: Sequence[str | Path], out: str | Path, *, force: bool = False) -> SweepResult:
+    """Assemble the shard logs of ``racer5 sweep --shard I/N`` (all N) into one log, equal to the
+    file one host would have written: every dataset and attribute bit for bit, ``created`` aside."""
+    import h5py
+
+    from racer5.acquisition.config import config_from_json
+    from racer5.acquisition.log import LogError, read_log
+    from racer5.sim.robot import joint_limits, load_model
+
+    out = Path(out)
+    if out.exists() and not force:
+        raise SweepError(f"{out} exists; pass --force to overwrite it")
+    if not inputs:
+        raise SweepError("merge: give the shard logs of one sweep")
+    infos = []
+    for path in inputs:
+        try:
+            log = read_log(path, channels=[])
+        except LogError as exc:
+            raise SweepError(str(exc)) from None
+        if "shard" not in log.attrs:
+            raise SweepError(f"{path}: not a sweep shard (racer5 sweep --shard I/N writes them)")
+        i, n = (int(v) for v in str(log.attrs["shard"]).split("/"))
+        infos.append((Path(path), i, n, log.attrs))
+    first = infos[0][3]
+    for path, _i, n, attrs in infos[1:]:
+        for key in ("sweep_id", "racer5_version", "mujoco_version"):
+            if attrs.get(key) != first.get(key):
+                raise SweepError(f"{path}: {key} {attrs.get(key)} differs from {infos[0][0]}'s {first.get(key)}")
+        if n != infos[0][2]:
+            raise SweepError(f"{path}: a shard of {n}, {infos[0][0]} one of {infos[0][2]}")
+    n = infos[0][2]
+    seen: dict[int, Path] = {}
+    for path, i, _n, _a in infos:
+        if i in seen:
+            raise SweepError(f"{path}: shard {i}/{n} given twice (also {seen[i]})")
+        seen[i] = path
+    missing = [f"{i}/{n}" for i in range(n) if i not in seen]
+    if missing:
+        raise SweepError(f"merge: missing shard(s) {', '.join(missing)} of sweep {first.get('sweep_id')}")
+    config_json, mjcf = str(first["config"]), str(first["mjcf"])
+    if sweep_id(config_json, mjcf) != first.get("sweep_id"):
+        raise SweepError(f"{infos[0][0]}: its configuration and model do not give its sweep_id (edited?)")
+    config = config_from_json(config_json)
+    plan = plan_sweep(config, joint_limits(load_model(xml=mjcf)))
+    attrs = root_attributes(config_json, mjcf, config.seed, config.joint_names,
+                            json.loads(str(first["drop_inputs"])))  # fmt: skip
+    attrs["racer5_version"], attrs["mujoco_version"] = first["racer5_version"], first["mujoco_version"]
+    files = [h5py.File(path, "r") for path, *_ in sorted(infos, key=lambda x: x[1])]
+    try:
+        write_merged(plan, files, out, attrs, where="merge", whole=True)
+    except LogError as exc:
+        raise SweepError(f"merge: {exc}") from None
+    finally:
+        for f in files:
+            f.close()
+    return SweepResult(out, plan.n_samples, len(plan.episodes), 0, len(infos))
+
+
+__all__ = ["ConfigError", "SweepError", "SweepResult", "merge_sweep", "run_sweep"]

@@ -116,6 +116,11 @@ def build_parser() -> argparse.ArgumentParser:
              "from the config, else derived from the arm: docs/bring-your-own-robot.md)",
     )  # fmt: skip
     p.add_argument("--workers", type=int, default=1, help="worker processes (the file is the same for any N)")
+    p.add_argument(
+        "--shard", metavar="I/N",
+        help="run only the I-th of N shares of the sweep (0-based) into --out, for N hosts (SLURM array jobs ...); "
+             "racer5 merge assembles the N files into the one-host log",
+    )  # fmt: skip
     p.add_argument("--seed", type=int, help="override the configuration's seed")
     p.add_argument("--mode", choices=["closed-loop", "ideal"], help="override the configuration's mode")
     p.add_argument("--protocol", choices=["grid", "excitation"], help="override the protocol")
@@ -135,6 +140,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="refuse a sweep whose estimated disk use exceeds this (it is always refused beyond the free "
                         "disk and the memory its merge needs)")  # fmt: skip
     p.set_defaults(run=_cmd_sweep)
+
+    p = sub.add_parser("merge", help="assemble the N shard logs of racer5 sweep --shard I/N into one log")
+    p.add_argument("shards", nargs="+", type=Path, help="the shard logs, any order")
+    p.add_argument("--out", required=True, type=Path, help="the merged log")
+    p.add_argument("--force", action="store_true", help="overwrite an existing output")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.set_defaults(run=_cmd_merge)
 
     p = sub.add_parser("info", help="summarize a log: samples, episodes, ranges, configuration")
     p.add_argument("log", type=Path)
@@ -247,7 +259,17 @@ def check_output(
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from racer5.acquisition.config import load_config
-    from racer5.acquisition.runner import run_sweep
+    from racer5.acquisition.runner import SweepError, run_sweep
+
+    shard = None
+    if args.shard is not None:
+        m = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", args.shard)
+        if m is None:
+            raise SweepError(f"--shard: {args.shard!r} is not I/N, e.g. 0/4 (0-based I)")
+        shard = (int(m.group(1)), int(m.group(2)))
+        if not 0 <= shard[0] < shard[1]:
+            raise SweepError(f"--shard: {args.shard} must be I/N with 0 <= I < N")
+        check_output(args.out, force=args.force)
 
     config = load_config(
         args.config, args.preset, robot=args.robot, seed=args.seed, mode=args.mode, protocol=args.protocol
@@ -278,7 +300,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     result = run_sweep(
         config, args.out, workers=args.workers, force=args.force, resume=args.resume,
         progress=False if quiet else None, torque_model=torque_model, max_gb=args.max_gb,
-        say=None if quiet else (lambda line: print(line, file=sys.stderr)),
+        say=None if quiet else (lambda line: print(line, file=sys.stderr)), shard=shard,
     )  # fmt: skip
     if args.json:
         print(jsonio.dumps({"out": str(result.path), "samples": result.n_samples, "episodes": result.n_episodes,
@@ -290,6 +312,20 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         f"wrote {result.path}: {result.n_samples} samples, {result.n_episodes} episodes, "
         f"{result.n_samples * config.sample_period:.1f} s of robot time{reused}"
     )
+    return 0
+
+
+def _cmd_merge(args: argparse.Namespace) -> int:
+    from racer5.acquisition.runner import merge_sweep
+
+    check_output(args.out, args.shards, force=args.force)
+    result = merge_sweep(args.shards, args.out, force=args.force)
+    if args.json:
+        print(jsonio.dumps({"out": str(result.path), "samples": result.n_samples, "episodes": result.n_episodes,
+                            "shards": result.batches_reused}))  # fmt: skip
+    else:
+        print(f"wrote {result.path}: {result.n_samples} samples, {result.n_episodes} episodes from "
+              f"{result.batches_reused} shards")  # fmt: skip
     return 0
 
 
