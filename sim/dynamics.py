@@ -2,7 +2,8 @@
 
 ``RigidBodyModel`` reads the kinematic tree and inertials of a compiled MjModel (hinge
 joints, one or none per body, as in the Racer-5) and evaluates the recursive Newton-Euler
-algorithm for N samples at once with numpy. It returns the torque's parts,
+algorithm for N samples in one compiled loop (``racer5.sim.kernels.rnea``, numba; several
+passes share each sample's kinematics). It returns the torque's parts,
 
     tau_rigid = M(q) qdd  +  c(q, qd)  +  g(q)
                 inertial     Coriolis/     gravity
@@ -15,21 +16,12 @@ A ``scaled`` copy with wrong masses is the controller's *nominal* model.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import functools
 from dataclasses import dataclass, replace
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import mujoco
 import numpy as np
-
-_CHUNK = 8192  # samples per vectorized pass
-
-
-class _BodyKinematics(NamedTuple):
-    rot: np.ndarray  # (N, 3, 3) body orientation, world frame
-    origin: np.ndarray  # (N, 3) body origin, world frame
-    axis: np.ndarray | None  # (N, 3) hinge axis, world frame; None if welded
-    com: np.ndarray  # (N, 3) CoM minus origin, world frame
 
 
 class RigidBodyTorques(NamedTuple):
@@ -111,14 +103,10 @@ class RigidBodyModel:
 
     def torques(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> RigidBodyTorques:
         """Inertial, Coriolis/centrifugal and gravity torques for (N, nv) arrays."""
-        q, qd, qdd = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (q, qd, qdd))
-        if len(q) > _CHUNK:
-            return RigidBodyTorques(*_in_chunks(self.torques, q, qd, qdd))
-        kin = self._kinematics(q)
-        inertial = self._rnea(kin, None, qdd, None) + self.armature * qdd
-        coriolis = self._rnea(kin, qd, None, None)
-        gravity = self._rnea(kin, None, None, self.gravity)
-        return RigidBodyTorques(inertial, coriolis, gravity)
+        q, qd, qdd = _state(q, qd, qdd)
+        zero = np.zeros_like(q)
+        inertial, coriolis, gravity = self._passes(q, [zero, qd, zero], [qdd, zero, zero], [False, False, True])
+        return RigidBodyTorques(inertial + self.armature * qdd, coriolis, gravity)
 
     def bias(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Coriolis/centrifugal and gravity torques (N, nv) in one velocity pass and one static.
@@ -126,143 +114,50 @@ class RigidBodyModel:
         Cheaper than :meth:`torques` when the total is known (a simulator knows the torque it
         applied, so the inertial part is that total minus these two).
         """
-        q, qd = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (q, qd))
-        if len(q) > _CHUNK:
-            coriolis, gravity = _in_chunks(self.bias, q, qd)
-            return coriolis, gravity
-        kin = self._kinematics(q)
-        gravity = self._rnea(kin, None, None, self.gravity)
-        return self._rnea(kin, qd, None, self.gravity) - gravity, gravity
+        q, qd, _ = _state(q, qd, qd)
+        zero = np.zeros_like(q)
+        moving, gravity = self._passes(q, [qd, zero], [zero, zero], [True, True])
+        return moving - gravity, gravity
 
     def inertia_diagonal(self, q: np.ndarray) -> np.ndarray:
-        """(N, nv) diagonal of M(q), armature included: one RNEA pass per joint with a unit acceleration."""
-        zeros = np.zeros_like(q)
-        gravity = self.bias(q, zeros)[1]
-        out = np.empty_like(q)
+        """(N, nv) diagonal of M(q), armature included: a pass per joint with a unit acceleration."""
+        q, _, _ = _state(q, q, q)
+        zero = np.zeros_like(q)
+        units = []
         for j in range(q.shape[1]):
-            unit = zeros.copy()
+            unit = zero.copy()
             unit[:, j] = 1.0
-            out[:, j] = self.inverse(q, zeros, unit)[:, j] - gravity[:, j]
-        return out
+            units.append(unit)
+        passes = self._passes(q, [zero] * len(units), units, [False] * len(units))
+        return np.stack([passes[j][:, j] for j in range(len(units))], axis=1) + self.armature
 
     def inverse(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         """Total rigid-body torque M(q) qdd + c(q, qd) + g(q), (N, nv)."""
-        q, qd, qdd = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (q, qd, qdd))
-        if len(q) > _CHUNK:
-            return np.concatenate([self.inverse(*(a[i : i + _CHUNK] for a in (q, qd, qdd))) for i in _starts(q)])
-        kin = self._kinematics(q)
-        return self._rnea(kin, qd, qdd, self.gravity) + self.armature * qdd
+        q, qd, qdd = _state(q, qd, qdd)
+        return self._passes(q, [qd], [qdd], [True])[0] + self.armature * qdd
 
-    def _kinematics(self, q: np.ndarray) -> list[_BodyKinematics]:
-        """World pose, hinge axis and CoM offset of every body, for each sample.
+    def _passes(self, q: np.ndarray, qd: list[np.ndarray], qdd: list[np.ndarray], gravity: list[bool]) -> np.ndarray:
+        """Newton-Euler passes sharing one kinematics per sample (compiled: ``racer5.sim.kernels.rnea``)."""
+        from racer5.sim import kernels
 
-        Products with constant 3x3 matrices are done as one (3N, 3) @ (3, 3) BLAS call;
-        numpy's batched matmul on (N, 3, 3) stacks is several times slower.
-        """
-        n = q.shape[0]
-        eye = np.broadcast_to(np.eye(3), (n, 3, 3))
-        out = [_BodyKinematics(eye, np.zeros((n, 3)), None, np.zeros((n, 3)))]
-        for b in range(1, len(self.parent)):
-            rp, xp = out[self.parent[b]].rot, out[self.parent[b]].origin
-            x = xp + _apply(rp, self.pos[b])
-            r = _compose(rp, self.rot[b])
-            z = None
-            if self.dof[b] >= 0:
-                k = _skew(self.axis[b])
-                s, c = np.sin(q[:, self.dof[b]]), np.cos(q[:, self.dof[b]])
-                # r @ Rot(axis, q) with Rodrigues' formula: r + sin q (r K) + (1 - cos q) (r K^2)
-                r = r + s[:, None, None] * _compose(r, k) + (1 - c)[:, None, None] * _compose(r, k @ k)
-                z = _apply(r, self.axis[b])
-            out.append(_BodyKinematics(r, x, z, _apply(r, self.com[b])))
+        out = np.zeros((len(qd), *q.shape))
+        g = np.array([self.gravity if on else np.zeros(3) for on in gravity], dtype=np.float64)
+        rnea: Any = kernels.rnea  # a numba dispatcher
+        rnea(q, np.stack(qd), np.stack(qdd), g, *self._compiled, out)
         return out
 
-    def _inertia_times(self, b: int, rot: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """World-frame inertia of body ``b`` times vectors v: R I R^T v."""
-        local = np.einsum("nji,nj->ni", rot, v) @ self.inertia[b]
-        return np.einsum("nij,nj->ni", rot, local)
-
-    def _rnea(
-        self,
-        kin: list[_BodyKinematics],
-        qd: np.ndarray | None,
-        qdd: np.ndarray | None,
-        gravity: np.ndarray | None,
-    ) -> np.ndarray:
-        """Newton-Euler; a term given as None is zero and skipped."""
-        n, nb = kin[0].origin.shape[0], len(self.parent)
-        w = np.zeros((nb, n, 3))  # angular velocity, world frame
-        dw = np.zeros((nb, n, 3))  # angular acceleration
-        a = np.zeros((nb, n, 3))  # linear acceleration of the body origin
-        if gravity is not None:
-            a[0] = -gravity  # the base accelerates upwards: gravity at no extra cost
-        force = np.zeros((nb, n, 3))
-        moment = np.zeros((nb, n, 3))  # about the body origin
-        moving = qd is not None or qdd is not None
-        for b in range(1, nb):
-            p, k = self.parent[b], kin[b]
-            c = k.com
-            if not moving:  # statics: every body accelerates with the base
-                force[b] = self.mass[b] * a[0]
-                moment[b] = _cross(c, force[b])
-                continue
-            rel = k.origin - kin[p].origin
-            a[b] = a[p] + _cross(dw[p], rel)
-            if qd is not None:
-                a[b] += _cross(w[p], _cross(w[p], rel))
-            w[b], dw[b] = w[p], dw[p]
-            if k.axis is not None:
-                if qd is not None:
-                    wz = k.axis * qd[:, self.dof[b], None]
-                    w[b] += wz
-                    dw[b] += _cross(w[p], wz)
-                if qdd is not None:
-                    dw[b] += k.axis * qdd[:, self.dof[b], None]
-            ac = a[b] + _cross(dw[b], c)
-            if qd is not None:
-                ac += _cross(w[b], _cross(w[b], c))
-            force[b] = self.mass[b] * ac
-            moment[b] = _cross(c, force[b]) + self._inertia_times(b, k.rot, dw[b])
-            if qd is not None:
-                moment[b] += _cross(w[b], self._inertia_times(b, k.rot, w[b]))
-        tau = np.zeros((n, self.nv))
-        for b in range(nb - 1, 0, -1):
-            p, k = self.parent[b], kin[b]
-            if k.axis is not None:
-                tau[:, self.dof[b]] = np.einsum("ni,ni->n", k.axis, moment[b])
-            if p > 0:
-                force[p] += force[b]
-                moment[p] += moment[b] + _cross(k.origin - kin[p].origin, force[b])
-        return tau
+    @functools.cached_property
+    def _compiled(self) -> tuple[np.ndarray, ...]:
+        """The tree as contiguous arrays for the kernel."""
+        as_f = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+        return (
+            np.ascontiguousarray(self.parent, dtype=np.int64), np.ascontiguousarray(self.dof, dtype=np.int64),
+            as_f(self.pos), as_f(self.rot), as_f(self.axis), as_f(self.mass), as_f(self.com), as_f(self.inertia),
+        )  # fmt: skip
 
 
-def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of (N, 3) arrays (np.cross is several times slower)."""
-    out = np.empty(np.broadcast_shapes(u.shape, v.shape))
-    out[..., 0] = u[..., 1] * v[..., 2] - u[..., 2] * v[..., 1]
-    out[..., 1] = u[..., 2] * v[..., 0] - u[..., 0] * v[..., 2]
-    out[..., 2] = u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
-    return out
-
-
-def _starts(q: np.ndarray) -> range:
-    return range(0, len(q), _CHUNK)
-
-
-def _in_chunks(fn: Callable[..., tuple[np.ndarray, ...]], *arrays: np.ndarray) -> list[np.ndarray]:
-    """Apply ``fn`` to row chunks of ``arrays`` (bounded temporaries stay in cache); join each output."""
-    parts = [fn(*(a[i : i + _CHUNK] for a in arrays)) for i in _starts(arrays[0])]
-    return [np.concatenate(p) for p in zip(*parts, strict=True)]
-
-
-def _compose(r: np.ndarray, m: np.ndarray) -> np.ndarray:
-    """r @ m for a stack r (N, 3, 3) and one matrix m (3, 3)."""
-    return (r.reshape(-1, 3) @ m).reshape(r.shape)
-
-
-def _apply(r: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """r @ v for a stack r (N, 3, 3) and one vector v (3,)."""
-    return (r.reshape(-1, 3) @ v).reshape(r.shape[:-1])
-
-
-def _skew(a: np.ndarray) -> np.ndarray:
-    return np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+def _state(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    q, qd, qdd = (np.ascontiguousarray(np.atleast_2d(np.asarray(a, dtype=np.float64))) for a in (q, qd, qdd))
+    if q.shape != qd.shape or q.shape != qdd.shape:
+        raise ValueError(f"q, qd, qdd must be arrays of one shape (N, nv), got {q.shape}, {qd.shape}, {qdd.shape}")
+    return q, qd, qdd
