@@ -7,7 +7,12 @@ repo=$(cd "$(dirname "$0")/.." && pwd)
 python=$(command -v "${PYTHON:-python}")
 stage=$(mktemp -d)
 trap 'rm -rf "$stage"' EXIT
+# setuptools builds in the source tree: leave no build/ or racer5.egg-info/ behind (a later
+# `python -m pytest` from the repository root would find that egg-info as the installed racer5)
+leftovers=()
+for d in build racer5.egg-info; do [[ -e "$repo/$d" ]] || leftovers+=("$repo/$d"); done
 "$python" -m pip install --quiet --no-deps --target "$stage" "$repo" 2>/dev/null
+[[ ${#leftovers[@]} -eq 0 ]] || rm -rf "${leftovers[@]}"
 cd "$stage"
 status=0
 "$python" -m mypy --config-file "$repo/pyproject.toml" -p racer5 > "$stage/mypy.out" 2>&1 || status=$?
