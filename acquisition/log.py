@@ -13,7 +13,7 @@ from __future__ import annotations
 import datetime as dt
 import hashlib
 import json
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -150,7 +150,7 @@ class Log:
     """A log in memory: attributes, columns (name -> array) and the episode table."""
 
     attrs: dict[str, Any]
-    columns: dict[str, np.ndarray]
+    columns: Mapping[str, np.ndarray]  # a dict, or datasets read on access (read_log(..., lazy=True))
     episodes: dict[str, np.ndarray]
     path: str
 
@@ -199,11 +199,16 @@ class Log:
         return self.attrs.get("protocol") == "imported"
 
 
-def read_log(path: str | Path, channels: Iterable[str] | None = None, missing_ok: bool = False) -> Log:
+def read_log(
+    path: str | Path, channels: Iterable[str] | None = None, missing_ok: bool = False, lazy: bool = False
+) -> Log:
     """Read a log file, or a directory of shards as one log. Raises LogError on bad input.
 
     ``channels`` (default all) must all be there unless ``missing_ok``: then those the log lacks
-    (``truth/`` in an imported log) are left out.
+    (``truth/`` in an imported log) are left out. ``lazy`` (a file, not a shard directory):
+    attributes, shapes and types are checked now, and each dataset is read (and checked for
+    NaN) when it is used, so a reader that takes what it needs column by column never holds the
+    whole log (the learner: ``racer5.learn.data.load_dataset``). Only 1-D columns are kept.
     """
     p = Path(path)
     if p.is_dir():
@@ -213,10 +218,52 @@ def read_log(path: str | Path, channels: Iterable[str] | None = None, missing_ok
         return _concat([_read_file(s, channels, missing_ok) for s in shards], str(p))
     if not p.exists():
         raise LogError(f"{p}: no such file or directory")
-    return _read_file(p, channels, missing_ok)
+    return _read_file(p, channels, missing_ok, lazy)
 
 
-def _read_file(path: Path, channels: Iterable[str] | None, missing_ok: bool = False) -> Log:
+class _LazyColumns(Mapping[str, np.ndarray]):
+    """Datasets of a log file read on access (checked then); 1-D ones (time, labels) are kept."""
+
+    def __init__(self, path: Path, names: Sequence[str]) -> None:
+        self.path, self.names = path, list(names)
+        self._kept: dict[str, np.ndarray] = {}
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name not in self.names:
+            raise KeyError(name)
+        if name in self._kept:
+            return self._kept[name]
+        try:
+            with h5py.File(self.path, "r") as f:
+                data = _load_dataset(f, name, self.path)
+        except OSError as exc:
+            raise LogError(f"{self.path}: cannot read dataset '{name}' ({str(exc).split('(')[0].strip()})") from None
+        if data.ndim == 1:
+            self._kept[name] = data
+        return data
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.names)
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+
+def _load_dataset(f: h5py.File, name: str, path: Path) -> np.ndarray:
+    """One dataset's values, refused where truncated or holding NaN/inf."""
+    try:
+        data = _dataset_of(f, name, path)[()]
+    except OSError:
+        raise LogError(f"{path}: dataset '{name}' is truncated or corrupt") from None
+    if data.dtype.kind == "f":
+        bad = ~np.isfinite(data)
+        if bad.any():
+            row = int(np.flatnonzero(bad.any(axis=1) if bad.ndim == 2 else bad)[0])
+            raise LogError(f"{path}: dataset '{name}' holds {int(bad.sum())} NaN or inf values (first at row {row})")
+    return data
+
+
+def _read_file(path: Path, channels: Iterable[str] | None, missing_ok: bool = False, lazy: bool = False) -> Log:
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
@@ -238,27 +285,19 @@ def _read_file(path: Path, channels: Iterable[str] | None, missing_ok: bool = Fa
             if name not in f:
                 raise LogError(f"{path}: missing dataset '{name}'")
         n_joints = _n_joints(path, attrs)
-        columns: dict[str, np.ndarray] = {}
         n = _dataset_of(f, "time", path).shape[0]
         if n == 0:
             raise LogError(f"{path}: the log holds no samples")
-        for name in dict.fromkeys(["time", *REQUIRED, *wanted]):
+        names = list(dict.fromkeys(["time", *REQUIRED, *wanted]))
+        for name in names:
             ds = _dataset_of(f, name, path)
             expected = (n, n_joints) if name in JOINT_CHANNELS or name in FLAGS else (n,)
             if ds.shape != expected:
                 raise LogError(f"{path}: dataset '{name}' has shape {ds.shape}, expected {expected}")
             _check_dtype(path, name, ds.dtype)
-            try:
-                columns[name] = ds[()]
-            except OSError:
-                raise LogError(f"{path}: dataset '{name}' is truncated or corrupt") from None
-            if columns[name].dtype.kind == "f":
-                bad = ~np.isfinite(columns[name])
-                if bad.any():
-                    row = int(np.flatnonzero(bad.any(axis=1) if bad.ndim == 2 else bad)[0])
-                    raise LogError(
-                        f"{path}: dataset '{name}' holds {int(bad.sum())} NaN or inf values (first at row {row})"
-                    )
+        columns: Mapping[str, np.ndarray] = (
+            _LazyColumns(path, names) if lazy else {name: _load_dataset(f, name, path) for name in names}
+        )
         table = f.get("episodes", getlink=True)
         if table is not None and not isinstance(f.get("episodes"), h5py.Group):
             raise LogError(f"{path}: 'episodes' must be a group (the per-episode table)")

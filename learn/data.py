@@ -118,7 +118,8 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
     paths = [paths] if isinstance(paths, str) else list(paths)
     if not paths:
         raise LearnError("data: give at least one log")
-    logs = read_logs(paths, needed_channels(spec, parts), missing_ok=True)
+    # lazily: each dataset is read when its columns are taken, so the whole log is never in memory
+    logs = read_logs(paths, needed_channels(spec, parts), missing_ok=True, lazy=True)
     first = logs[0]
     for log in logs[1:]:
         if log.joint_names != first.joint_names:
@@ -126,15 +127,18 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
         if log.joint_groups != first.joint_groups:
             raise LearnError(f"{log.path}: joint groups differ from {first.path}")
     spec = spec.resolve(first.n_joints, first.default_drop_inputs)
-    arrays = [_arrays(log, spec, parts) for log in logs]
+    try:
+        arrays = [_arrays(log, spec, parts) for log in logs]
+    except LogError as exc:  # a dataset found damaged when read
+        raise LearnError(str(exc)) from None
     offset = 0
     episodes = []
     for part in arrays:
         episodes.append(part["episode"] + offset)
         offset = int(episodes[-1].max()) + 1 if len(episodes[-1]) else offset
 
-    def cat(k: str) -> np.ndarray:
-        return np.concatenate([p[k] for p in arrays])
+    def cat(k: str) -> np.ndarray:  # one log: its arrays as they are (a copy would double the peak)
+        return arrays[0][k] if len(arrays) == 1 else np.concatenate([p[k] for p in arrays])
 
     def optional(k: str) -> np.ndarray | None:  # only where every log has it
         return cat(k) if all(p[k] is not None for p in arrays) else None
@@ -142,13 +146,14 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
     truth_parts = None
     if parts and all(p["truth_parts"] is not None for p in arrays):
         truth_parts = {k: np.concatenate([p["truth_parts"][k] for p in arrays]) for k in PARTS}
+    arrays_episode = episodes[0] if len(episodes) == 1 else np.concatenate(episodes)
     return Dataset(
         x=cat("x"),
         y=cat("y"),
         y_truth=optional("y_truth"),
         y_delivered=optional("y_delivered"),
         state=cat("state"),
-        episode=np.concatenate(episodes),
+        episode=arrays_episode,
         speed=cat("speed"),
         moving_joint=cat("moving_joint"),
         input_names=spec.input_names(),
@@ -180,29 +185,29 @@ def needed_channels(spec: FeatureSpec, parts: bool) -> list[str]:
     return list(dict.fromkeys(wanted))
 
 
-def read_logs(paths: Sequence[str], channels: Sequence[str] | None = None, missing_ok: bool = False) -> list[Log]:
+def read_logs(
+    paths: Sequence[str], channels: Sequence[str] | None = None, missing_ok: bool = False, lazy: bool = False
+) -> list[Log]:
     """Read logs for learning; a bad file is a LearnError (one line), like every learner input."""
     try:
-        return [read_log(p, channels, missing_ok=missing_ok) for p in paths]
+        return [read_log(p, channels, missing_ok=missing_ok, lazy=lazy) for p in paths]
     except LogError as exc:
         raise LearnError(str(exc)) from None
 
 
 def _arrays(log: Log, spec: FeatureSpec, parts: bool) -> dict[str, Any]:
     prefix = {"measured": "", "truth": "truth/"}
-    cols = []
-    for name in spec.input_names():
-        channel, joint = parse_feature(name)
-        cols.append(_column(log, prefix[spec.inputs] + channel, joint))
-    x = np.stack(cols, axis=1) if cols else np.zeros((len(log), 0))
+    state = np.stack([_column(log, prefix[spec.inputs] + c, list(range(log.n_joints))) for c in CHANNELS], axis=1)
+    features = [parse_feature(name) for name in spec.input_names()]
+    channels, joints = [CHANNELS.index(c) for c, _ in features], [j for _, j in features]
+    x = np.ascontiguousarray(state[:, channels, joints]) if features else np.zeros((len(log), 0))
     targets = joints_of(spec.target_names())
     y = _column(log, prefix[spec.targets] + "tau", targets)
-    y_truth = log["truth/tau"][:, targets] if "truth/tau" in log else None
+    y_truth = np.ascontiguousarray(log["truth/tau"][:, targets]) if "truth/tau" in log else None
     y_delivered = None
     if y_truth is not None and "truth/tau_deadzone" in log:
         y_delivered = y_truth - log["truth/tau_deadzone"][:, targets]
     qd = log["truth/qd"] if "truth/qd" in log else log["qd"]
-    state = np.stack([_column(log, prefix[spec.inputs] + c, list(range(log.n_joints))) for c in CHANNELS], axis=1)
     for name, a in (("inputs", x), ("targets", y)):
         bad = ~np.isfinite(a)
         if bad.any():

@@ -95,6 +95,15 @@ def model_for(config: TrainConfig, data: Dataset) -> tuple[nn.Module, dict[str, 
     return build_model(config.arch, **kwargs), kwargs
 
 
+def _standardised(scaler: Any, values: np.ndarray, rows: np.ndarray, chunk: int = 1 << 16) -> torch.Tensor:
+    """``scaler.transform(values[rows])`` as float32, a chunk of rows at a time: the same numbers
+    without the float64 copies of the whole split (three of them at the paper's scale: 2 GB)."""
+    out = np.empty((len(rows), values.shape[1]), dtype=np.float32)
+    for i in range(0, len(rows), chunk):
+        out[i : i + chunk] = scaler.transform(values[rows[i : i + chunk]])
+    return torch.from_numpy(out)
+
+
 def train(
     data: Dataset,
     config: TrainConfig,
@@ -120,9 +129,7 @@ def train(
     model, arch_kwargs = model_for(config, data)
 
     def tensors(rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-        x = torch.from_numpy(scalers.x.transform(data.x[rows]).astype(np.float32))
-        y = torch.from_numpy(scalers.y.transform(target[rows]).astype(np.float32))
-        return x, y
+        return _standardised(scalers.x, data.x, rows), _standardised(scalers.y, target, rows)
 
     x_train, y_train = tensors(parts.train)
     evals = {name: rows for name, rows in (("val", parts.val), ("test", parts.test)) if len(rows)}

@@ -28,7 +28,6 @@ import numpy as np
 from mujoco import rollout
 
 from racer5.config import ConfigError, check_joint_counts, check_joint_range, joint_context
-from racer5.sim import kernels
 from racer5.sim.dynamics import RigidBodyModel, RigidBodyTorques
 from racer5.sim.effects import Effects, EffectsConfig
 from racer5.sim.robot import Racer5, Robot, SimulationDiverged, check_finite, home_pose
@@ -300,6 +299,8 @@ class Simulator:
         logs = {c: np.zeros((n, b, nj)) for c in names}
         qm_prev = sen.encode(state[:, iq], noise[0])
         vm = np.zeros((b, nj))
+        from racer5.sim import kernels  # numba: imported where a simulation runs (100 MB a process)
+
         params = kernels.parameters(sen, servo, eff)  # the per-step work is one compiled call (sim/kernels.py)
         ones = np.ones((b, nj))
         for k in range(n):
