@@ -68,8 +68,9 @@ def main() -> None:
             train_s, train_peak = measured([racer5, "train", "--data", str(log), "--arch", "cascade", "--epochs",
                                             str(args.epochs), "--out", str(work / f"model-{preset}"), "--force",
                                             "--quiet"])  # fmt: skip
-            row = {"preset": preset, "samples": n, "log_bytes": size, "sweep_s": sweep_s, "sweep_peak_bytes": sweep_peak,
-                   "train_s": train_s, "train_peak_bytes": train_peak, "epochs": args.epochs}  # fmt: skip
+            row = {"preset": preset, "samples": n, "log_bytes": size, "sweep_s": sweep_s,
+                   "sweep_peak_bytes": sweep_peak, "train_s": train_s, "train_peak_bytes": train_peak,
+                   "epochs": args.epochs}  # fmt: skip
             rows.append(row)
             print(f"{preset:6s} {n:>10,d} samples  log {size / 1e9:6.2f} GB  sweep {sweep_s:7.1f} s "
                   f"{sweep_peak / 1e9:5.2f} GB peak  train({args.epochs} ep) {train_s:7.1f} s "
