@@ -411,6 +411,12 @@ def _sig(x: float, digits: int = 3) -> float:
     return float(f"{x:.{digits}g}")
 
 
+def arm_grid_margin(points: int) -> float:
+    """Fraction of a joint's range left free at either end of a derived grid of ``points`` angles:
+    15%, or 1/(2 points) + 1% where a half-step shift (``--offset-grid``) needs more."""
+    return max(0.15, 1.0 / (2 * max(points, 1)) + 0.01)
+
+
 def arm_defaults(
     info: ArmInfo,
     speed: np.ndarray,
@@ -421,7 +427,8 @@ def arm_defaults(
 ) -> SweepConfig:
     """The sweep of an arm where its config is silent, derived from the arm (documented rules).
 
-    * grid: ``points`` angles per joint from 15% inside either end of its range;
+    * grid: ``points`` angles per joint, from :func:`arm_grid_margin` inside either end of its
+      range (at least 15%, and enough that ``--offset-grid``'s half-step shift stays inside);
     * groups: one per joint (the first swept alone, the second alone, every later one at
       ``configurations`` configurations of the one before);
     * friction: Coulomb = the MJCF's ``frictionloss``, else 2% of the torque limit; viscous =
@@ -433,8 +440,9 @@ def arm_defaults(
     names, n = info.joint_names, len(info.joint_names)
     lo, hi = np.degrees(info.position_lower), np.degrees(info.position_upper)
     grids = {}
+    margin = arm_grid_margin(points)
     for j, name in enumerate(names):
-        a, b = round(lo[j] + 0.15 * (hi[j] - lo[j]), 1), round(hi[j] - 0.15 * (hi[j] - lo[j]), 1)
+        a, b = round(lo[j] + margin * (hi[j] - lo[j]), 1), round(hi[j] - margin * (hi[j] - lo[j]), 1)
         step = round((b - a) / max(points - 1, 1), 1) if points > 1 else (b - a) or 1.0
         grids[name] = JointGrid(a, b, step)
     coulomb = np.where(info.frictionloss > 0, info.frictionloss, 0.02 * torque)
@@ -481,9 +489,15 @@ def offset_grid(config: SweepConfig, seed_offset: int = 1) -> SweepConfig:
         g = config.joint_grid(i)
         half = 0.5 * g.step
         lo, hi = np.degrees([lim.position_lower[i], lim.position_upper[i]])
+        inside = lambda m: lo <= min(m.initial, m.final) and max(m.initial, m.final) <= hi  # noqa: E731
         moved = JointGrid(g.initial + half, g.final + half, g.step)
-        if not (lo <= min(moved.initial, moved.final) and max(moved.initial, moved.final) <= hi):
+        if not inside(moved):
             moved = JointGrid(g.initial - half, g.final - half, g.step)
+        if not inside(moved):
+            raise ConfigError(
+                f"grid.{name}: shifted by half its step ({abs(half):g} deg) the grid {g.initial:g}..{g.final:g} leaves "
+                f"the joint range [{lo:g}, {hi:g}] deg either way; --offset-grid needs a finer step or a narrower grid"
+            )
         grids[name] = moved
     return replace(config, grid=GridConfig(grids), seed=config.seed + seed_offset)
 

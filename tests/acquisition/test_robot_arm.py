@@ -40,10 +40,16 @@ def test_an_arm_config_is_derived_from_the_arm_where_the_file_is_silent() -> Non
     config = load_config(robot=ARM7, limits=LIMITS7)
     assert config.joint_names == ("j1", "j2", "j3", "j4", "j5", "j6", "j7")
     assert config.joint_groups == tuple((j,) for j in range(1, 8))  # one group per joint
-    lo, hi = -170.0, 170.0
-    for name in config.joint_names:  # the demo's 3 points, 15% inside the range
+    lo, hi, m = -170.0, 170.0, 1 / 6 + 0.01  # the demo's 3 points, room for --offset-grid's half step
+    for name in config.joint_names:
         g = config.grid[name]
-        assert (g.initial, g.final, g.step) == (round(lo + 0.15 * 340, 1), round(hi - 0.15 * 340, 1), 119.0)
+        assert (g.initial, g.final) == (round(lo + m * 340, 1), round(hi - m * 340, 1))
+        assert g.step == round((g.final - g.initial) / 2, 1) and g.final + g.step / 2 <= hi
+    from racer5.acquisition.config import offset_grid
+
+    shifted = offset_grid(config)  # a test sweep of unseen configurations fits the derived grid
+    shifted.validate_against_robot()
+    assert shifted.grid["j1"].initial == config.grid["j1"].initial + config.grid["j1"].step / 2
     assert config.limits.torque == tuple(LIMITS7["torque"])
     assert config.effects.friction.coulomb_positive == tuple(0.02 * t for t in LIMITS7["torque"])  # 2% of the limit
     assert config.effects.deadzone.threshold == pytest.approx([0.25 * 0.02 * t for t in LIMITS7["torque"]])
@@ -72,7 +78,7 @@ viscous = {{j3 = 0.5}}
 """,
     )
     config = load_config(path)
-    assert config.grid["j2"].initial == -30 and config.grid["j1"].initial == -119.0
+    assert config.grid["j2"].initial == -30 and config.grid["j1"].initial == -109.9  # derived: 17.7% inside
     assert config.limits.speed == (2.0, 2.5, 3.0)
     derived = load_config(robot=ARM3, limits={**LIMITS3, "speed": [2.0, 2.5, 3.0]}).effects.friction.viscous
     assert config.effects.friction.viscous == (*derived[:2], 0.5)
