@@ -204,7 +204,7 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
 
 
-def feedforward_model(path: str | Path) -> tuple[str, Any]:
+def feedforward_model(path: str | Path, n_joints: int = 6) -> tuple[str, Any]:
     """A checkpoint as the servo's feedforward: its label for the sweep config and the function.
 
     The label, ``checkpoint:PATH#sha256:HASH``, goes into ``controller.feedforward``: the log
@@ -212,16 +212,17 @@ def feedforward_model(path: str | Path) -> tuple[str, Any]:
     """
     p = Path(path).resolve()
     predictor = TorquePredictor.load(p)
-    if predictor.target_names != [f"tau{j}" for j in range(1, 7)]:
-        raise LearnError(f"{path}: predicts {predictor.target_names}; a feedforward needs all six torques")
+    if predictor.n_joints != n_joints or predictor.target_names != [f"tau{j}" for j in range(1, n_joints + 1)]:
+        raise LearnError(f"{path}: predicts {predictor.target_names} of a {predictor.n_joints}-joint robot; a "
+                         f"feedforward needs every torque of this {n_joints}-joint one")  # fmt: skip
     file = p / "model.pt" if p.is_dir() else p
     return f"checkpoint:{p}#sha256:{_sha256(file)}", predictor.predict
 
 
-def feedforward_from_label(label: str) -> Any:
+def feedforward_from_label(label: str, n_joints: int = 6) -> Any:
     """The torque function a config's ``controller.feedforward`` label names (hash checked)."""
     path, _, digest = label.removeprefix("checkpoint:").partition("#sha256:")
-    again, function = feedforward_model(path)
+    again, function = feedforward_model(path, n_joints)
     if not again.endswith(f"#sha256:{digest}"):
         raise LearnError(f"controller.feedforward: {path} has changed since the sweep was configured (sha256)")
     return function

@@ -126,7 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--protocol", choices=["grid", "excitation"], help="override the protocol")
     p.add_argument(
         "--feedforward", type=Path, metavar="MODEL_DIR",
-        help="a trained torque model as the servo's feedforward instead of the nominal model (all six joints)",
+        help="a trained torque model as the servo's feedforward instead of the nominal model (every joint's torque)",
     )  # fmt: skip
     p.add_argument(
         "--offset-grid", action="store_true",
@@ -292,10 +292,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         from racer5.learn.checkpoint import feedforward_from_label, feedforward_model
 
         if args.feedforward is not None:
-            label, torque_model = feedforward_model(args.feedforward)
+            label, torque_model = feedforward_model(args.feedforward, config.n_joints)
             config = replace(config, controller=replace(config.controller, feedforward=label))
         else:
-            torque_model = feedforward_from_label(config.controller.feedforward)
+            torque_model = feedforward_from_label(config.controller.feedforward, config.n_joints)
     quiet = args.quiet or args.json
     result = run_sweep(
         config, args.out, workers=args.workers, force=args.force, resume=args.resume,
