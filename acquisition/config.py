@@ -489,17 +489,20 @@ def offset_grid(config: SweepConfig, seed_offset: int = 1) -> SweepConfig:
         g = config.joint_grid(i)
         half = 0.5 * g.step
         lo, hi = np.degrees([lim.position_lower[i], lim.position_upper[i]])
-        inside = lambda m: lo <= min(m.initial, m.final) and max(m.initial, m.final) <= hi  # noqa: E731
         moved = JointGrid(g.initial + half, g.final + half, g.step)
-        if not inside(moved):
+        if not _inside(moved, lo, hi):
             moved = JointGrid(g.initial - half, g.final - half, g.step)
-        if not inside(moved):
+        if not _inside(moved, lo, hi):
             raise ConfigError(
                 f"grid.{name}: shifted by half its step ({abs(half):g} deg) the grid {g.initial:g}..{g.final:g} leaves "
                 f"the joint range [{lo:g}, {hi:g}] deg either way; --offset-grid needs a finer step or a narrower grid"
             )
         grids[name] = moved
     return replace(config, grid=GridConfig(grids), seed=config.seed + seed_offset)
+
+
+def _inside(grid: JointGrid, lo: float, hi: float) -> bool:
+    return bool(lo <= min(grid.initial, grid.final) and max(grid.initial, grid.final) <= hi)
 
 
 def config_from_json(text: str) -> SweepConfig:
