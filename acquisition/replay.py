@@ -25,7 +25,7 @@ import math
 import os
 import sys
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -175,19 +175,36 @@ class TorquePlot:
         return out
 
 
-def frames(
-    ep: Episode,
-    *,
-    fps: float = 30.0,
-    width: int = 640,
-    height: int = 480,
-    start: float = 0.0,
-    duration: float | None = None,
-    ghost: bool = False,
-    torque: bool = False,
-) -> Iterator[np.ndarray]:
+@dataclass(frozen=True)
+class View:
+    """How an episode is rendered: frame rate and size, the stretch of it, and the overlays."""
+
+    fps: float = 30.0
+    width: int = 640
+    height: int = 480
+    start: float = 0.0  # s into the episode (a .png's moment)
+    duration: float | None = None  # s; None: to the episode's end
+    ghost: bool = False  # the reference pose as a translucent second arm
+    torque: bool = False  # a torque plot beside, with a time cursor
+
+    def __post_init__(self) -> None:
+        if not (1 <= self.fps <= 240):
+            raise ReplayError(f"--fps: {self.fps:g} is out of range, allowed [1, 240]")
+        if not (16 <= self.width <= 4096 and 16 <= self.height <= 4096):
+            raise ReplayError(f"--size: {self.width}x{self.height} is out of range, allowed 16..4096 per side")
+        if self.duration is not None and not self.duration > 0:
+            raise ReplayError(f"--duration: {self.duration:g} must be > 0")
+        if self.start < 0:
+            raise ReplayError(f"--start: {self.start:g} must be >= 0")
+
+
+def frames(ep: Episode, view: View | None = None) -> Iterator[np.ndarray]:
     """RGB frames (height, width [+ plot], 3) of the episode, one per 1/fps s of its time."""
     import mujoco
+
+    view = view or View()
+    fps, width, height, start, duration = view.fps, view.width, view.height, view.start, view.duration
+    ghost, torque = view.ghost, view.torque
 
     model = scene_model(ep.mjcf, width, height)
     data, ref = mujoco.MjData(model), mujoco.MjData(model)
@@ -223,38 +240,20 @@ def frames(
 
 
 def replay(
-    log: str | Path,
-    out: str | Path,
-    episode: int = 0,
-    *,
-    fps: float = 30.0,
-    width: int = 640,
-    height: int = 480,
-    start: float = 0.0,
-    duration: float | None = None,
-    ghost: bool = False,
-    torque: bool = False,
-    progress: bool = False,
+    log: str | Path, out: str | Path, episode: int = 0, view: View | None = None, *, progress: bool = False
 ) -> int:
     """Write the episode as a clip (.mp4, .gif) or one frame (.png); returns the frame count."""
     out = Path(out)
+    view = view or View()
     suffix = out.suffix.lower()
     if suffix not in FORMATS:
         raise ReplayError(f"--out: {out.name} must end in {', '.join(FORMATS)}")
-    if not (1 <= fps <= 240):
-        raise ReplayError(f"--fps: {fps:g} is out of range, allowed [1, 240]")
-    if not (16 <= width <= 4096 and 16 <= height <= 4096):
-        raise ReplayError(f"--size: {width}x{height} is out of range, allowed 16..4096 per side")
-    if duration is not None and not duration > 0:
-        raise ReplayError(f"--duration: {duration:g} must be > 0")
-    if start < 0:
-        raise ReplayError(f"--start: {start:g} must be >= 0")
     ep = load_episode(log, episode)
     if suffix == ".png":
-        duration, fps = 1e-9, 1.0
-    stream = frames(ep, fps=fps, width=width, height=height, start=start, duration=duration, ghost=ghost,
-                    torque=torque)  # fmt: skip
-    total = len(frame_rows(ep.time, fps, start, duration))
+        view = replace(view, duration=1e-9, fps=1.0)
+    stream = frames(ep, view)
+    fps = view.fps
+    total = len(frame_rows(ep.time, view.fps, view.start, view.duration))
     count = 0
     with atomic_output(out) as tmp:
         if suffix == ".png":
@@ -339,4 +338,4 @@ def view(log: str | Path, episode: int = 0, *, speed: float = 1.0) -> None:
             time.sleep(1 / 60)
 
 
-__all__ = ["FORMATS", "ReplayError", "frames", "load_episode", "replay", "scene_model", "view"]
+__all__ = ["FORMATS", "ReplayError", "View", "frames", "load_episode", "replay", "scene_model", "view"]

@@ -405,13 +405,11 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     if m is None:
         raise ReplayError(f"--size: {args.size!r} is not WxH, e.g. 640x480")
     check_output(args.out, [args.log], force=args.force)
-    from racer5.acquisition.replay import replay
+    from racer5.acquisition.replay import View, replay
 
-    n = replay(
-        args.log, args.out, args.episode, fps=args.fps, width=int(m.group(1)), height=int(m.group(2)),
-        start=args.start, duration=args.duration, ghost=args.ghost, torque=args.torque,
-        progress=not (args.quiet or args.json) and sys.stderr.isatty(),
-    )  # fmt: skip
+    view = View(fps=args.fps, width=int(m.group(1)), height=int(m.group(2)), start=args.start,
+                duration=args.duration, ghost=args.ghost, torque=args.torque)  # fmt: skip
+    n = replay(args.log, args.out, args.episode, view, progress=not (args.quiet or args.json) and sys.stderr.isatty())
     print(jsonio.dumps({"out": str(args.out), "frames": n, "episode": args.episode}) if args.json
           else f"wrote {args.out}: {n} frame(s) of episode {args.episode}")  # fmt: skip
     return 0

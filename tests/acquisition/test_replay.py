@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from racer5.acquisition.log import read_log
-from racer5.acquisition.replay import ReplayError, frame_rows, frames, load_episode
+from racer5.acquisition.replay import ReplayError, View, frame_rows, frames, load_episode
 from racer5.cli import main
 
 
@@ -39,14 +39,14 @@ def test_frames_follow_the_logged_motion(can_render, smoke_log: Path) -> None:
     np.testing.assert_array_equal(ep.q, log["truth/q"][rows])  # the true angles, not the noisy ones
     moving = np.abs(np.diff(ep.q, axis=0)).max(axis=1) > 0
     still, mid = 0, int(np.flatnonzero(moving)[len(np.flatnonzero(moving)) // 2])
-    a, b, a_again = (next(frames(ep, width=160, height=120, start=float(ep.time[r]), duration=1e-9))
+    a, b, a_again = (next(frames(ep, View(width=160, height=120, start=float(ep.time[r]), duration=1e-9)))
                      for r in (still, mid, still))  # fmt: skip
     assert a.shape == (120, 160, 3) and a.dtype == np.uint8
     np.testing.assert_array_equal(a, a_again)  # deterministic
     assert (np.abs(a.astype(int) - b).sum(axis=2) > 30).mean() > 0.005  # the arm moved on screen
-    ghost = next(frames(ep, width=160, height=120, start=float(ep.time[mid]), duration=1e-9, ghost=True))
+    ghost = next(frames(ep, View(width=160, height=120, start=float(ep.time[mid]), duration=1e-9, ghost=True)))
     assert not np.array_equal(ghost, b)  # the reference drawn over it
-    plotted = next(frames(ep, width=160, height=120, duration=1e-9, torque=True))
+    plotted = next(frames(ep, View(width=160, height=120, duration=1e-9, torque=True)))
     assert plotted.shape == (120, 160 + 120, 3)  # the torque plot beside, 3/4 of the width
 
 
