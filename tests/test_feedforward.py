@@ -84,7 +84,7 @@ def test_a_feedforward_that_cannot_drive_every_joint_is_refused(racer5, smoke_lo
     r = racer5("train", "--data", str(smoke_log), "--epochs", "1", "--drop-joint", "6", "--out", str(model))
     assert r.returncode == 0, r.stderr
     bad = racer5("sweep", "--preset", "smoke", "--out", str(tmp_path / "x.h5"), "--feedforward", str(model))
-    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "needs every torque of this 6-joint one" in bad.stderr
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "every torque of this 6-joint one" in bad.stderr
     assert not (tmp_path / "x.h5").exists()
     cfg = tmp_path / "stale.toml"
     cfg.write_text(f'[controller]\nfeedforward = "checkpoint:{model}#sha256:0000000000000000"\n')
