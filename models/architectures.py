@@ -90,6 +90,10 @@ class _GroupNets(nn.Module):
         for k, idx in enumerate(group_inputs):
             self.register_buffer(f"in_{k}", torch.tensor(list(idx), dtype=torch.long), persistent=False)
             self.register_buffer(f"out_{k}", torch.tensor(list(group_outputs[k]), dtype=torch.long), persistent=False)
+        # the group outputs, concatenated in group order, put back in target order by one gather
+        # (out of place: torch.func.vmap can batch it, as it cannot batch an indexed assignment)
+        order = torch.argsort(torch.tensor([i for g in group_outputs for i in g], dtype=torch.long))
+        self.register_buffer("order", order, persistent=False)
         extra = [len(group_outputs[k - 1]) if self.feeds_previous and k else 0 for k in range(len(group_inputs))]
         self.nets = nn.ModuleList(
             MLP(len(idx) + extra[k], len(group_outputs[k]), sizes[k], **mlp) for k, idx in enumerate(group_inputs)
@@ -106,10 +110,8 @@ class MultipleNN(_GroupNets):
     default_hidden = (5, 15, 30)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = x.new_empty(x.shape[0], self.n_outputs)
-        for k, net in enumerate(self.nets):
-            y[:, self._index("out", k)] = net(x[:, self._index("in", k)])
-        return y
+        outs = [net(x[:, self._index("in", k)]) for k, net in enumerate(self.nets)]
+        return torch.cat(outs, dim=1).index_select(1, self.order)
 
 
 class CascadeNN(_GroupNets):
@@ -118,15 +120,13 @@ class CascadeNN(_GroupNets):
     feeds_previous = True
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = x.new_empty(x.shape[0], self.n_outputs)
-        previous: torch.Tensor | None = None
+        outs: list[torch.Tensor] = []
         for k, net in enumerate(self.nets):
             z = x[:, self._index("in", k)]
-            if previous is not None:
-                z = torch.cat([z, previous], dim=1)
-            previous = net(z)
-            y[:, self._index("out", k)] = previous
-        return y
+            if outs:
+                z = torch.cat([z, outs[-1]], dim=1)
+            outs.append(net(z))
+        return torch.cat(outs, dim=1).index_select(1, self.order)
 
 
 def build_model(arch: str, **kwargs: Any) -> nn.Module:
