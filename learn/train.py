@@ -180,7 +180,23 @@ def train(
                     break
     if best_state is not None:
         model.load_state_dict(best_state)
+    return finish(model, arch_kwargs, scalers, eval_scale, config, history, parts, data, prior, offset)
 
+
+def finish(
+    model: nn.Module,
+    arch_kwargs: dict[str, Any],
+    scalers: Scalers,
+    eval_scale: np.ndarray,
+    config: TrainConfig,
+    history: dict[str, list[float]],
+    parts: Split,
+    data: Dataset,
+    prior: TorqueModel | None = None,
+    offset: np.ndarray | None = None,
+) -> TrainResult:
+    """A trained network's result: its test metrics and the run's figures (one network of a
+    side-by-side run too: ``racer5.learn.batched``)."""
     if len(parts.test):
         metrics = evaluate(model, scalers, eval_scale, data, parts.test, offset)
     else:  # test_fraction 0: scored on another log by the caller (compare --test-data)

@@ -1,0 +1,212 @@
+"""Networks of one architecture trained side by side, as one batched computation.
+
+:func:`train_side_by_side` trains K training configurations that share the architecture, the
+data, the split, the batch size, the epochs and the seed, and differ in hidden sizes, learning
+rate and optimizer (a tuning search's trials): their parameters are stacked
+(``torch.func.stack_module_state``) and every step runs one ``vmap``-ed forward and backward for
+all K networks on the same batch, then one functional optimizer step with a learning rate per
+network.
+
+Different hidden sizes share one shape: each network is padded to the largest size at every
+layer with zero weights. That is exact, not approximate: a padded unit has zero input weights
+and bias, so its activation is 0 (leaky_relu, relu, tanh and gelu all map 0 to 0), and zero
+output weights, so it changes nothing; both its gradients are zero, so SGD, Adam and RMSprop
+leave it at zero. Each network starts from the weights it would have alone (built with the same
+seed), sees the same batches in the same order, and so trains as it would alone, up to float32
+rounding of the batched matrix products. Networks must share the number of layers and have no
+dropout (its random draws depend on the tensor size); early stopping (``patience``) is per
+network. Each result is a normal :class:`~racer5.learn.train.TrainResult` of the network at its
+own size.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import replace
+
+import numpy as np
+import torch
+from torch import nn
+from torch.func import functional_call, stack_module_state, vmap
+
+from racer5.learn.config import TrainConfig
+from racer5.learn.data import Dataset, Scalers, Split, split
+from racer5.learn.errors import LearnError
+from racer5.learn.metrics import scaled_mse
+from racer5.learn.train import TrainResult, _standardised, finish, for_data, model_for, predict_array
+
+# what the networks of one side-by-side run may differ in
+_FREE = ("hidden", "lr", "optimizer")
+_BETAS, _EPS, _ALPHA = (0.9, 0.999), 1e-8, 0.99  # torch's defaults for Adam and RMSprop
+
+
+def _shared(configs: Sequence[TrainConfig]) -> TrainConfig:
+    first = replace(configs[0], hidden=None, lr=1e-3, optimizer="adam")
+    for c in configs[1:]:
+        if replace(c, hidden=None, lr=1e-3, optimizer="adam") != first:
+            diff = [
+                f for f in TrainConfig.__dataclass_fields__ if f not in _FREE and getattr(c, f) != getattr(first, f)
+            ]
+            raise LearnError(f"side by side: the networks differ in {', '.join(diff)} (only {', '.join(_FREE)} may)")
+    if first.dropout > 0:
+        raise LearnError("side by side: dropout > 0 (its random draws depend on the padded size)")
+    if first.prior != "none":
+        raise LearnError("side by side: a physics prior (train hybrids one at a time)")
+    return first
+
+
+def _embed(small: nn.Module, big: nn.Module) -> None:
+    """``small``'s weights into the top-left corner of ``big``'s (zeros elsewhere)."""
+    with torch.no_grad():
+        sp = dict(small.named_parameters())
+        for name, p in big.named_parameters():
+            s = sp[name]
+            p.zero_()
+            p[tuple(slice(0, d) for d in s.shape)] = s
+
+
+def _cut(stacked: dict[str, torch.Tensor], i: int, small: nn.Module) -> None:
+    """Network ``i`` of the stacked parameters into ``small`` (its own sizes)."""
+    with torch.no_grad():
+        for name, p in small.named_parameters():
+            p.copy_(stacked[name][i][tuple(slice(0, d) for d in p.shape)])
+
+
+def train_side_by_side(data: Dataset, configs: Sequence[TrainConfig], parts: Split | None = None) -> list[TrainResult]:
+    """Train every configuration at once; results in the order given (see the module's docstring)."""
+    if not configs:
+        return []
+    configs = [for_data(c, data) for c in configs]
+    base = _shared(configs)
+    parts = parts or split(data, base.split or "sample", base.test_fraction, base.val_fraction, base.seed)
+    if len(parts.train) < 2:
+        raise LearnError(f"only {len(parts.train)} training samples")
+    smalls, kwargs_list = [], []
+    for c in configs:  # each network as it would start alone
+        torch.manual_seed(c.seed)
+        model, kwargs = model_for(c, data)
+        smalls.append(model)
+        kwargs_list.append(kwargs)
+    shapes = [[list(h) for h in c.hidden_sizes(len(kwargs_list[0].get("group_inputs", [0])))] for c in configs]
+    depth = {tuple(len(h) for h in s) for s in shapes}
+    if len(depth) != 1:
+        raise LearnError("side by side: the networks differ in their number of layers")
+    widest = [[max(s[g][layer] for s in shapes) for layer in range(len(shapes[0][g]))] for g in range(len(shapes[0]))]
+    big_config = replace(base, hidden=tuple(tuple(h) for h in widest))
+    bigs = []
+    for small in smalls:
+        big, _ = model_for(big_config, data)
+        _embed(small, big)
+        bigs.append(big)
+    params, buffers = stack_module_state(bigs)  # type: ignore[arg-type]
+    skeleton = copy.deepcopy(bigs[0]).to("meta")
+
+    def forward(p: dict[str, torch.Tensor], b: dict[str, torch.Tensor], x: torch.Tensor) -> torch.Tensor:
+        out: torch.Tensor = functional_call(skeleton, (p, b), (x,))
+        return out
+
+    batched = vmap(forward, in_dims=(0, 0, None))
+    k = len(configs)
+    scalers = Scalers.fit(data.x[parts.train], data.y[parts.train], enabled=base.scaling)
+    eval_scale = data.y[parts.train].std(axis=0)
+    eval_scale = np.where(eval_scale > 0, eval_scale, 1.0)
+    x_train, y_train = _standardised(scalers.x, data.x, parts.train), _standardised(scalers.y, data.y, parts.train)
+    unit = None if base.scaling else torch.from_numpy(eval_scale.astype(np.float32))
+    lr = torch.tensor([c.lr for c in configs], dtype=torch.float32)
+    kind = {name: torch.tensor([c.optimizer == name for c in configs]) for name in ("adam", "sgd", "rmsprop")}
+    state = {n: (torch.zeros_like(p), torch.zeros_like(p)) for n, p in params.items()}
+    active = torch.ones(k, dtype=torch.bool)  # early stopping per network: a stopped one gets lr 0
+    gen = torch.Generator().manual_seed(base.seed)
+    histories: list[dict[str, list[float]]] = [
+        {"train_loss": [], "val_loss": [], "test_loss": [], "epoch_seconds": []} for _ in range(k)
+    ]
+    best = [math.inf] * k
+    best_state: list[dict[str, torch.Tensor] | None] = [None] * k
+    stale = [0] * k
+    evals = {name: rows for name, rows in (("val", parts.val), ("test", parts.test)) if len(rows)}
+    n, bs, step = len(x_train), base.batch_size, 0
+    for epoch in range(base.epochs):
+        t0 = time.perf_counter()
+        total = torch.zeros(k)
+        perm = torch.randperm(n, generator=gen)
+        xs, ys = x_train[perm], y_train[perm]
+        for i in range(0, n, bs):
+            xb, yb = xs[i : i + bs], ys[i : i + bs]
+            for p in params.values():
+                p.grad = None
+            pred = batched(params, buffers, xb)  # (K, B, T)
+            losses = ((pred - yb) ** 2).mean(dim=(1, 2))
+            losses.sum().backward()
+            step += 1
+            _step(params, state, lr * active, kind, step)
+            with torch.no_grad():
+                if unit is None:
+                    total += losses.detach() * len(xb)
+                else:
+                    total += (((pred.detach() - yb) / unit) ** 2).mean(dim=(1, 2)) * len(xb)
+        seconds = (time.perf_counter() - t0) / k  # each network's share of the batched pass
+        for j in range(k):
+            if not bool(active[j]):
+                continue
+            h = histories[j]
+            h["train_loss"].append(float(total[j]) / n)
+            h["epoch_seconds"].append(seconds)
+            _cut(params, j, smalls[j])
+            for name, rows in evals.items():
+                h[f"{name}_loss"].append(scaled_mse(predict_array(smalls[j], scalers, data.x[rows]), data.y[rows],
+                                                    eval_scale))  # fmt: skip
+            if not math.isfinite(h["train_loss"][-1]):
+                active[j] = False
+                continue
+            if base.patience and h["val_loss"]:
+                if h["val_loss"][-1] < best[j]:
+                    best[j], stale[j] = h["val_loss"][-1], 0
+                    best_state[j] = {name: v.clone() for name, v in smalls[j].state_dict().items()}
+                else:
+                    stale[j] += 1
+                    if stale[j] >= base.patience:
+                        active[j] = False
+        if not bool(active.any()):
+            break
+    results = []
+    for j, c in enumerate(configs):
+        _cut(params, j, smalls[j]) if best_state[j] is None else smalls[j].load_state_dict(best_state[j])
+        results.append(finish(smalls[j], kwargs_list[j], scalers, eval_scale, c, histories[j], parts, data))
+    return results
+
+
+def _step(
+    params: dict[str, torch.Tensor],
+    state: dict[str, tuple[torch.Tensor, torch.Tensor]],
+    lr: torch.Tensor,
+    kind: dict[str, torch.Tensor],
+    step: int,
+) -> None:
+    """One optimizer step of every network (torch's SGD, Adam and RMSprop formulas, defaults)."""
+    b1, b2 = _BETAS
+    with torch.no_grad():
+        for name, p in params.items():
+            g = p.grad
+            if g is None:
+                continue
+            shape = (-1,) + (1,) * (p.dim() - 1)
+            m, v = state[name]
+            rate = lr.view(shape)
+            adam, sgd, rms = (kind[key].view(shape) for key in ("adam", "sgd", "rmsprop"))
+            # Adam's moments, and RMSprop's running square in the second slot
+            m.copy_(torch.where(adam, m.lerp(g, 1 - b1), m))
+            v.copy_(
+                torch.where(adam, v * b2 + (1 - b2) * g * g, torch.where(rms, v * _ALPHA + (1 - _ALPHA) * g * g, v))
+            )
+            c1, c2 = 1 - b1**step, math.sqrt(1 - b2**step)
+            update = torch.where(
+                adam, (rate / c1) * m / (v.sqrt() / c2 + _EPS),
+                torch.where(rms, rate * g / (v.sqrt() + _EPS), torch.where(sgd, rate * g, torch.zeros_like(g))),
+            )  # fmt: skip
+            p.sub_(update)
+
+
+__all__ = ["train_side_by_side"]
