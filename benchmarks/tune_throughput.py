@@ -1,4 +1,5 @@
-"""Tuning throughput: trials per minute with 1 and 2 worker processes, measured in one run.
+"""Tuning throughput: trials per minute with 1 and 2 worker processes, and with 1 worker training
+10 trials side by side (``--side-by-side 10``), measured in one run (single and cascade).
 
 Demo log (made in a temporary directory unless given), single NN, the paper's search space,
 pruning off so every trial does the same work, 10 trials of 10 epochs (the paper's search), journal storage.
@@ -30,20 +31,26 @@ def main(log: str | None = None) -> None:
         if log is None:
             log = str(Path(tmp) / "demo.h5")
             run_sweep(load_config(preset="demo"), log, workers=2, progress=False)
-        rates = {}
-        for workers in (1, 2):
-            config = TuneConfig(trials=TRIALS, workers=workers, pruner="none", base=TrainConfig(epochs=EPOCHS))
-            result = run_tune([log], Path(tmp) / f"w{workers}", config)
-            rates[workers] = TRIALS / (result.search_seconds / 60)
+        rates: dict[str, float] = {}
+        for arch in ("single", "cascade"):
+            for name, workers, side in (("1 worker", 1, 1), ("2 workers", 2, 1), ("side by side", 1, TRIALS)):
+                if arch == "cascade" and workers == 2:
+                    continue
+                config = TuneConfig(arch=arch, trials=TRIALS, workers=workers, pruner="none", side_by_side=side,
+                                    base=TrainConfig(arch=arch, epochs=EPOCHS))  # fmt: skip
+                result = run_tune([log], Path(tmp) / f"{arch}-{workers}-{side}", config)
+                rates[f"{arch} {name}"] = TRIALS / (result.search_seconds / 60)
     report(
         "tune_throughput",
         {
             "trials": TRIALS,
             "epochs_per_trial": EPOCHS,
-            "trials_per_min_1_worker": rates[1],
-            "trials_per_min_2_workers": rates[2],
-            "speedup_2_over_1": rates[2] / rates[1],
+            **{f"trials_per_min {k}": v for k, v in rates.items()},
+            "speedup_2_over_1": rates["single 2 workers"] / rates["single 1 worker"],
+            "single_side_by_side_over_1": rates["single side by side"] / rates["single 1 worker"],
+            "cascade_side_by_side_over_1": rates["cascade side by side"] / rates["cascade 1 worker"],
             "target_speedup": 1.7,
+            "target_side_by_side": 4.0,
         },
     )
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 import copy
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 
 import numpy as np
@@ -75,8 +75,18 @@ def _cut(stacked: dict[str, torch.Tensor], i: int, small: nn.Module) -> None:
             p.copy_(stacked[name][i][tuple(slice(0, d) for d in p.shape)])
 
 
-def train_side_by_side(data: Dataset, configs: Sequence[TrainConfig], parts: Split | None = None) -> list[TrainResult]:
-    """Train every configuration at once; results in the order given (see the module's docstring)."""
+# on_epoch(network, epoch, losses) -> False stops that network (pruned); its result is None
+EpochHook = Callable[[int, int, dict[str, float]], bool]
+
+
+def train_side_by_side(
+    data: Dataset, configs: Sequence[TrainConfig], parts: Split | None = None, on_epoch: EpochHook | None = None
+) -> list[TrainResult | None]:
+    """Train every configuration at once; results in the order given (see the module's docstring).
+
+    ``on_epoch`` gets each running network's losses after every epoch; where it returns False the
+    network stops there and its result is None (a pruned trial).
+    """
     if not configs:
         return []
     configs = [for_data(c, data) for c in configs]
@@ -124,6 +134,7 @@ def train_side_by_side(data: Dataset, configs: Sequence[TrainConfig], parts: Spl
         {"train_loss": [], "val_loss": [], "test_loss": [], "epoch_seconds": []} for _ in range(k)
     ]
     best = [math.inf] * k
+    pruned = [False] * k
     best_state: list[dict[str, torch.Tensor] | None] = [None] * k
     stale = [0] * k
     evals = {name: rows for name, rows in (("val", parts.val), ("test", parts.test)) if len(rows)}
@@ -158,6 +169,9 @@ def train_side_by_side(data: Dataset, configs: Sequence[TrainConfig], parts: Spl
             for name, rows in evals.items():
                 h[f"{name}_loss"].append(scaled_mse(predict_array(smalls[j], scalers, data.x[rows]), data.y[rows],
                                                     eval_scale))  # fmt: skip
+            if on_epoch is not None and not on_epoch(j, epoch, {key: v[-1] for key, v in h.items() if v}):
+                active[j], pruned[j] = False, True
+                continue
             if not math.isfinite(h["train_loss"][-1]):
                 active[j] = False
                 continue
@@ -171,9 +185,16 @@ def train_side_by_side(data: Dataset, configs: Sequence[TrainConfig], parts: Spl
                         active[j] = False
         if not bool(active.any()):
             break
-    results = []
+    results: list[TrainResult | None] = []
     for j, c in enumerate(configs):
-        _cut(params, j, smalls[j]) if best_state[j] is None else smalls[j].load_state_dict(best_state[j])
+        if pruned[j]:
+            results.append(None)
+            continue
+        kept = best_state[j]
+        if kept is None:
+            _cut(params, j, smalls[j])
+        else:
+            smalls[j].load_state_dict(kept)
         results.append(finish(smalls[j], kwargs_list[j], scalers, eval_scale, c, histories[j], parts, data))
     return results
 

@@ -225,6 +225,9 @@ class TuneConfig:
     storage: str | None = None  # None: a journal file in the output directory
     study: str | None = None  # None: racer5-ARCH
     join: bool = False  # another host joining a running study: leave RUNNING trials alone
+    # trials trained at once in each process, as one batched computation (learn/batched.py);
+    # 1: one at a time. Asked of the sampler together (TPE with constant_liar).
+    side_by_side: int = 1
     space: SearchSpace = field(default_factory=SearchSpace)
     base: TrainConfig = field(default_factory=TrainConfig)
 
@@ -235,6 +238,8 @@ class TuneConfig:
             raise LearnError(f"seed: {self.seed} must be in [0, 2**32)")
         if self.workers < 1:
             raise LearnError(f"workers: {self.workers} must be >= 1")
+        if not 1 <= self.side_by_side <= 256:
+            raise LearnError(f"side_by_side: {self.side_by_side} is out of range, allowed [1, 256]")
         if self.objective not in OBJECTIVES:
             raise LearnError(f"objective: {self.objective!r} is not one of {', '.join(OBJECTIVES)}")
         if self.pruner not in PRUNERS:

@@ -126,8 +126,9 @@ def open_study(
     config: TuneConfig, storage: optuna.storages.BaseStorage, worker: int = 0, data: Dataset | None = None
 ) -> optuna.Study:
     sampler = optuna.samplers.TPESampler(
-        seed=config.seed + worker, n_startup_trials=min(10, max(2, config.trials // 3))
-    )
+        seed=config.seed + worker, n_startup_trials=min(10, max(2, config.trials // 3)),
+        constant_liar=config.side_by_side > 1,  # trials asked together: each sees the others as running
+    )  # fmt: skip
     study = optuna.create_study(
         storage=storage,
         study_name=config.study_name,
@@ -209,6 +210,75 @@ class Objective:
             raise optuna.TrialPruned("diverged")
         return float(value)
 
+    def _alone(self, trial: optuna.Trial) -> tuple[int, TrialState, float | None]:
+        try:
+            return trial.number, TrialState.COMPLETE, self(trial)
+        except optuna.TrialPruned:
+            return trial.number, TrialState.PRUNED, None
+        except (RuntimeError, ValueError) as exc:
+            trial.set_user_attr("fail_reason", f"{type(exc).__name__}: {exc}"[:300])
+            return trial.number, TrialState.FAIL, None
+
+    def side_by_side(self, trials: Sequence[optuna.Trial]) -> list[tuple[int, TrialState, float | None]]:
+        """Train asked trials together where they can share a pass (same batch size and depth, no
+        dropout; others one by one); report per epoch for pruning. (trial number, state, value)."""
+        from racer5.learn.batched import train_side_by_side
+
+        key = "val_loss" if self.config.objective == "validation" else "test_loss"
+        configs = [suggest(t, self.config, self.n_groups) for t in trials]
+        groups: dict[tuple, list[int]] = {}
+        out: list[tuple[int, TrialState, float | None]] = []
+        for i, c in enumerate(configs):
+            if c.dropout > 0:  # its random draws depend on the padded size: alone
+                out.append(self._alone(trials[i]))
+                continue
+            groups.setdefault((c.batch_size, tuple(len(h) for h in c.hidden_sizes(self.n_groups))), []).append(i)
+        for members in groups.values():
+
+            def report(j: int, epoch: int, losses: dict[str, float], members: list[int] = members) -> bool:
+                trial = trials[members[j]]
+                value = losses.get(key, math.nan)
+                if not math.isfinite(value) or not math.isfinite(losses["train_loss"]):
+                    trial.set_user_attr("diverged", True)
+                    return False
+                trial.report(value, epoch)
+                return not trial.should_prune()
+
+            try:
+                results = train_side_by_side(self.data, [configs[i] for i in members], self.parts, report)
+            except (RuntimeError, ValueError) as exc:
+                for i in members:
+                    trials[i].set_user_attr("fail_reason", f"{type(exc).__name__}: {exc}"[:300])
+                    out.append((trials[i].number, TrialState.FAIL, None))
+                continue
+            for i, result in zip(members, results, strict=True):
+                trial = trials[i]
+                value = math.nan if result is None else result.history[key][-1]
+                if result is not None:
+                    trial.set_user_attr("test_mse", result.metrics["test_mse"])
+                if result is None or not math.isfinite(value):
+                    out.append((trial.number, TrialState.PRUNED, None))
+                else:
+                    out.append((trial.number, TrialState.COMPLETE, float(value)))
+        return out
+
+
+def optimize(
+    study: optuna.Study, objective: Objective, n_trials: int, callbacks: Sequence[Callable[..., None]] = ()
+) -> None:
+    """``n_trials`` trials of the study: one at a time, or ``side_by_side`` at once."""
+    if objective.config.side_by_side == 1:
+        study.optimize(objective, n_trials=n_trials, catch=(RuntimeError, ValueError), callbacks=list(callbacks))
+        return
+    left = n_trials
+    while left > 0:
+        trials = [study.ask() for _ in range(min(objective.config.side_by_side, left))]
+        left -= len(trials)
+        for number, state, value in objective.side_by_side(trials):
+            frozen = study.tell(number, value if state == TrialState.COMPLETE else None, state=state)
+            for callback in callbacks:
+                callback(study, frozen)
+
 
 def _worker(args: tuple[TuneConfig, list[str], str, int, int]) -> int:
     config, data_paths, out, worker, n_trials = args
@@ -218,7 +288,7 @@ def _worker(args: tuple[TuneConfig, list[str], str, int, int]) -> int:
     optuna.logging.set_verbosity(optuna.logging.ERROR)
     data = load_dataset(data_paths, config.base.features)
     study = open_study(config, storage_for(config, Path(out)), worker, data)
-    study.optimize(Objective(data, config), n_trials=n_trials, catch=(RuntimeError, ValueError))
+    optimize(study, Objective(data, config), n_trials)
     return n_trials
 
 
@@ -304,9 +374,7 @@ def _run_tune(
     callbacks = [_progress(config.trials, on_trial)] if on_trial else []
     if remaining:
         if min(config.workers, remaining) == 1:  # one trial left of a resumed study: no pool for nobody
-            study.optimize(
-                Objective(data, config), n_trials=remaining, catch=(RuntimeError, ValueError), callbacks=callbacks
-            )
+            optimize(study, Objective(data, config), remaining, callbacks)
         else:
             shares = [
                 remaining // config.workers + (1 if i < remaining % config.workers else 0)
@@ -320,10 +388,7 @@ def _run_tune(
             try:
                 with worker_pool(len(jobs), ctx, "tune") as pool:
                     others = [pool.submit(_worker, job) for job in jobs]
-                    study.optimize(
-                        Objective(data, config), n_trials=shares[0], catch=(RuntimeError, ValueError),
-                        callbacks=callbacks,
-                    )  # fmt: skip
+                    optimize(study, Objective(data, config), shares[0], callbacks)
                     for other in others:
                         other.result()
             except WorkerDied as exc:  # its trial would stay RUNNING: fail it, keep every finished one

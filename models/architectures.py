@@ -65,6 +65,7 @@ class _GroupNets(nn.Module):
 
     feeds_previous = False
     default_hidden: tuple[int, ...] = (30, 30, 30)
+    order: torch.Tensor  # the concatenated group outputs back in target order
 
     def __init__(
         self,

@@ -481,6 +481,9 @@ def _add_learn_commands(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--study", help="study name (default racer5-ARCH)")
     p.add_argument("--workers", type=int, help=f"worker processes on this machine (default {t.workers})")
+    p.add_argument("--side-by-side", type=int, metavar="K",
+                   help="train K trials at once in each process, as one batched computation (default 1: one at a "
+                        "time; trials that differ in batch size, depth or dropout still train apart)")  # fmt: skip
     p.add_argument("--objective", choices=OBJECTIVES, help=f"selected on (default {t.objective}; test: the paper's)")
     p.add_argument("--pruner", choices=PRUNERS, help=f"trial pruning (default {t.pruner})")
     p.add_argument("--join", action="store_true", default=None, help="join a study other hosts are running")
@@ -677,7 +680,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
 def tune_config(args: argparse.Namespace) -> Any:
     """Defaults < ``--config`` (TuneConfig fields, ``[space]``, ``[base]``) < flags."""
     given = {name: getattr(args, name) for name in ("arch", "trials", "objective", "pruner", "seed", "workers",
-                                                    "storage", "study", "join")}  # fmt: skip
+                                                    "storage", "study", "join", "side_by_side")}  # fmt: skip
     out: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
     space: dict[str, Any] = {}
     if args.hidden_range is not None:

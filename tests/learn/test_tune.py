@@ -280,3 +280,24 @@ def test_a_database_failing_under_the_study_is_recognised_behind_optunas_wrappin
         cause = _storage_failure(exc)
     assert isinstance(cause, sqlalchemy.exc.DatabaseError) and "file is not a database" in str(cause)
     assert _storage_failure(ValueError("a bug of ours")) is None
+
+
+def test_trials_side_by_side_score_as_they_would_alone(regression_log: Path, tmp_path: Path) -> None:
+    """--side-by-side K: K trials asked together, trained in one batched pass; each trial's value is
+    the one it gets trained alone with its parameters (same seed, split and batches)."""
+    from racer5.learn.data import load_dataset
+    from racer5.learn.train import train
+    from racer5.learn.tune import config_from_params
+
+    config = TuneConfig(arch="cascade", trials=5, base=FAST, pruner="none", side_by_side=3,
+                        space=SearchSpace(max_dropout=0.0))  # fmt: skip
+    result = run_tune([str(regression_log)], tmp_path / "side", config)
+    assert_landed_once(result.study, 5)
+    data = load_dataset([str(regression_log)])
+    complete = [t for t in result.study.trials if t.state == TrialState.COMPLETE]
+    assert len(complete) == 5 and len({t.params["lr"] for t in complete}) == 5  # the liar spread them
+    for trial in complete[:2]:
+        alone = train(data, replace(config_from_params(trial.params, config, 3), features=data.spec))
+        assert trial.value == pytest.approx(alone.history["val_loss"][-1], rel=1e-4)
+        assert trial.user_attrs["test_mse"] == pytest.approx(alone.metrics["test_mse"], rel=1e-4)
+    assert TorquePredictor.load(result.checkpoint).arch == "cascade"
