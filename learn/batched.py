@@ -36,7 +36,7 @@ from racer5.learn.config import TrainConfig
 from racer5.learn.data import Dataset, Scalers, Split, split
 from racer5.learn.errors import LearnError
 from racer5.learn.metrics import scaled_mse
-from racer5.learn.train import TrainResult, _standardised, finish, for_data, model_for, predict_array
+from racer5.learn.train import TrainResult, _standardised, finish, for_data, model_for
 
 # what the networks of one side-by-side run may differ in
 _FREE = ("hidden", "lr", "optimizer")
@@ -138,6 +138,15 @@ def train_side_by_side(
     best_state: list[dict[str, torch.Tensor] | None] = [None] * k
     stale = [0] * k
     evals = {name: rows for name, rows in (("val", parts.val), ("test", parts.test)) if len(rows)}
+    eval_x = {name: _standardised(scalers.x, data.x, rows) for name, rows in evals.items()}
+
+    def evaluated(name: str) -> np.ndarray:
+        """Every network's torques (K, rows, T) in N m on an evaluation split, in one batched pass."""
+        with torch.no_grad():
+            x = eval_x[name]
+            z = torch.cat([batched(params, buffers, x[i : i + 65536]) for i in range(0, len(x), 65536)], dim=1)
+        return np.stack([scalers.y.inverse_transform(z[j].numpy().astype(np.float64)) for j in range(k)])
+
     n, bs, step = len(x_train), base.batch_size, 0
     for epoch in range(base.epochs):
         t0 = time.perf_counter()
@@ -159,16 +168,17 @@ def train_side_by_side(
                 else:
                     total += (((pred.detach() - yb) / unit) ** 2).mean(dim=(1, 2)) * len(xb)
         seconds = (time.perf_counter() - t0) / k  # each network's share of the batched pass
+        predictions = {name: evaluated(name) for name in evals}
         for j in range(k):
             if not bool(active[j]):
                 continue
             h = histories[j]
             h["train_loss"].append(float(total[j]) / n)
             h["epoch_seconds"].append(seconds)
-            _cut(params, j, smalls[j])
             for name, rows in evals.items():
-                h[f"{name}_loss"].append(scaled_mse(predict_array(smalls[j], scalers, data.x[rows]), data.y[rows],
-                                                    eval_scale))  # fmt: skip
+                h[f"{name}_loss"].append(scaled_mse(predictions[name][j], data.y[rows], eval_scale))
+            if base.patience:
+                _cut(params, j, smalls[j])
             if on_epoch is not None and not on_epoch(j, epoch, {key: v[-1] for key, v in h.items() if v}):
                 active[j], pruned[j] = False, True
                 continue
