@@ -301,3 +301,29 @@ def test_trials_side_by_side_score_as_they_would_alone(regression_log: Path, tmp
         assert trial.value == pytest.approx(alone.history["val_loss"][-1], rel=1e-4)
         assert trial.user_attrs["test_mse"] == pytest.approx(alone.metrics["test_mse"], rel=1e-4)
     assert TorquePredictor.load(result.checkpoint).arch == "cascade"
+
+
+def test_a_killed_side_by_side_batch_is_failed_and_the_study_finished(
+    regression_log: Path, tmp_path: Path, racer5, racer5_exe
+) -> None:
+    args = ["tune", "--data", str(regression_log), "--trials", "6", "--epochs", "6", "--pruner", "none",
+            "--side-by-side", "3", "--out", str(tmp_path), "--json"]  # fmt: skip
+    proc = subprocess.Popen([str(racer5_exe), *args], stdout=subprocess.DEVNULL)
+    journal = tmp_path / "study.journal"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if journal.exists():
+            states = [t.state for t in journal_study(tmp_path, "racer5-single").get_trials(deepcopy=False)]
+            if states.count(TrialState.RUNNING) == 3:  # a batch of three asked and training
+                break
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    running = [t for t in journal_study(tmp_path, "racer5-single").get_trials(deepcopy=False)
+               if t.state == TrialState.RUNNING]  # fmt: skip
+    assert len(running) == 3, "the kill did not land mid-batch"
+    r = racer5(*args)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    assert summary["stale_trials_failed"] == 3
+    assert summary["trials"]["complete"] + summary["trials"]["pruned"] == 6 and summary["trials"]["running"] == 0
