@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -70,20 +71,25 @@ def test_two_workers_on_one_postgresql_study(regression_log: Path, tmp_path: Pat
     assert_landed_once(optuna.load_study(study_name=name, storage=url), 6)
 
 
-def test_killed_study_resumes_with_the_same_command(regression_log: Path, tmp_path: Path, racer5, racer5_exe) -> None:
-    args = ["tune", "--data", str(regression_log), "--trials", "5", "--epochs", "6", "--pruner", "none",
-            "--out", str(tmp_path), "--json"]  # fmt: skip
+def kill_tune_when(racer5_exe: Path, args: list[str], out: Path, ready: Callable[[list], bool]) -> None:
+    """Start ``racer5 ARGS``, SIGKILL it once its study's trial states satisfy ``ready`` (2 min at most)."""
     proc = subprocess.Popen([str(racer5_exe), *args], stdout=subprocess.DEVNULL)
-    journal = tmp_path / "study.journal"
+    journal = out / "study.journal"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
         if journal.exists():
-            states = [t.state for t in journal_study(tmp_path, "racer5-single").get_trials(deepcopy=False)]
-            if TrialState.COMPLETE in states and TrialState.RUNNING in states:
+            if ready([t.state for t in journal_study(out, "racer5-single").get_trials(deepcopy=False)]):
                 break
         time.sleep(0.05)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
+
+
+def test_killed_study_resumes_with_the_same_command(regression_log: Path, tmp_path: Path, racer5, racer5_exe) -> None:
+    args = ["tune", "--data", str(regression_log), "--trials", "5", "--epochs", "6", "--pruner", "none",
+            "--out", str(tmp_path), "--json"]  # fmt: skip
+    kill_tune_when(racer5_exe, args, tmp_path, lambda states: TrialState.COMPLETE in states and
+                   TrialState.RUNNING in states)  # fmt: skip
     before = journal_study(tmp_path, "racer5-single").get_trials(deepcopy=False)
     finished_before = {t.number: t.params for t in before if t.state == TrialState.COMPLETE}
     assert finished_before and any(t.state == TrialState.RUNNING for t in before), "the kill did not land mid-trial"
@@ -308,17 +314,8 @@ def test_a_killed_side_by_side_batch_is_failed_and_the_study_finished(
 ) -> None:
     args = ["tune", "--data", str(regression_log), "--trials", "6", "--epochs", "6", "--pruner", "none",
             "--side-by-side", "3", "--out", str(tmp_path), "--json"]  # fmt: skip
-    proc = subprocess.Popen([str(racer5_exe), *args], stdout=subprocess.DEVNULL)
-    journal = tmp_path / "study.journal"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and proc.poll() is None:
-        if journal.exists():
-            states = [t.state for t in journal_study(tmp_path, "racer5-single").get_trials(deepcopy=False)]
-            if states.count(TrialState.RUNNING) == 3:  # a batch of three asked and training
-                break
-        time.sleep(0.05)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
+    # kill once a batch of three is asked and training
+    kill_tune_when(racer5_exe, args, tmp_path, lambda states: states.count(TrialState.RUNNING) == 3)
     running = [t for t in journal_study(tmp_path, "racer5-single").get_trials(deepcopy=False)
                if t.state == TrialState.RUNNING]  # fmt: skip
     assert len(running) == 3, "the kill did not land mid-batch"
