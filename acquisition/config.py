@@ -39,7 +39,7 @@ from racer5.config import (
     read_toml,
     to_mapping,
 )
-from racer5.sim.arm import ArmInfo, inspect_arm, prepare_arm, resolve_limits
+from racer5.sim.arm import ArmInfo, inspect_arm, prepare_arm, resolve_limits, vertical_base
 from racer5.sim.effects import DeadzoneConfig, EffectsConfig, FrictionConfig, SensorConfig
 from racer5.sim.robot import DEFAULT_JOINT_GROUPS, MAX_PAYLOAD_KG, JointLimits, joint_limits, load_model, model_xml
 from racer5.sim.simulate import ControllerConfig, min_joint_inertia
@@ -325,8 +325,6 @@ class SweepConfig:
 
     def dropped_inputs(self) -> list[str]:
         """Positions no torque depends on: q1 where the first joint turns about gravity's axis."""
-        from racer5.sim.arm import vertical_base
-
         return ["q1"] if vertical_base(load_model(xml=self.robot_xml())) else []
 
 
@@ -451,7 +449,7 @@ def arm_defaults(
     controller = ControllerConfig(bandwidth_hz=(8.0,) * n, gain_schedule=True)
     # the explicit step stays stable where h (ratio Fc / v_c + Fv + kv) / I <= 0.9 (the check allows 1.8)
     arm_xml = prepare_arm(info.path, speed, acceleration, torque).xml
-    inertia, _home = min_joint_inertia(load_model(xml=arm_xml))
+    inertia = min_joint_inertia(load_model(xml=arm_xml))
     kv = 2 * controller.damping_ratio * inertia * controller.nominal_mass_scale * 2 * np.pi * 8.0  # scheduled
     slack = 0.9 * inertia / sample_period - viscous - kv
     smoothing = np.where(slack > 0, np.maximum(0.05, ratio * coulomb / np.where(slack > 0, slack, 1.0)), 0.05)

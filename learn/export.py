@@ -27,7 +27,6 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from torch import nn
 
@@ -124,18 +123,3 @@ def export_model(checkpoint: str | Path, out: str | Path | None = None, *, force
     with atomic_output(out / "model.json") as tmp:
         tmp.write_text(json.dumps(manifest, indent=2) + "\n")
     return {"out": str(out), **manifest}
-
-
-def check_export(checkpoint: str | Path, out: str | Path, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> float:
-    """Largest |exported - TorquePredictor| (N m) over the given states, both exported forms."""
-    predictor = TorquePredictor.load(checkpoint)
-    expected = predictor.predict(q, qd, qdd)
-    args = tuple(torch.from_numpy(np.ascontiguousarray(a, dtype=np.float64)) for a in (q, qd, qdd))
-    worst = 0.0
-    with torch.no_grad():
-        with _jit():
-            scripted = torch.jit.load(str(Path(out) / "torchscript.pt"))
-        worst = max(worst, float(np.abs(scripted(*args).numpy() - expected).max()))
-        exported = torch.export.load(str(Path(out) / "model.pt2")).module()
-        worst = max(worst, float(np.abs(exported(*args).numpy() - expected).max()))
-    return worst

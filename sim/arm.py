@@ -58,7 +58,6 @@ class ArmInfo:
     acceleration: np.ndarray
     damping: np.ndarray  # the MJCF's joint damping, N m s/rad
     frictionloss: np.ndarray  # the MJCF's dry friction, N m
-    vertical_base: bool  # the first joint turns about gravity's axis from the world: no torque depends on it
 
 
 @dataclass(frozen=True)
@@ -180,7 +179,6 @@ def _inspect(path: str, stamp: tuple[int, int]) -> ArmInfo:
         acceleration=_numeric(model, ACCELERATION_NUMERIC, model.njnt),
         damping=model.dof_damping.copy(),
         frictionloss=model.dof_frictionloss.copy(),
-        vertical_base=vertical_base(model),
     )
 
 

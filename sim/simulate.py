@@ -115,19 +115,16 @@ class Simulator:
             self.rigid = RigidBodyModel.from_mujoco(self.model)
             c = self.controller
             self.nominal = self.rigid.scaled(c.nominal_mass_scale, c.nominal_armature_scale)
-            self.servo_inertia = self._joint_inertia(self.robot.home) * c.nominal_mass_scale
+            self.servo_inertia = joint_inertia(self.model, self.robot.home) * c.nominal_mass_scale
             self.servo = Servo(c, self.servo_inertia, self.effects)
             self._check_step_stability()
 
     # ---- gains and checks ---------------------------------------------------------------
-    def _joint_inertia(self, qpos: np.ndarray) -> np.ndarray:
-        return joint_inertia(self.model, qpos)
-
     def _check_step_stability(self) -> None:
         """Friction and the velocity loop act explicitly over a physics step: keep them stable."""
         h = self.model.opt.timestep
         slope = self.effects.max_friction_slope() + self.servo.kv
-        inertia = min_joint_inertia(self.model)[0]
+        inertia = min_joint_inertia(self.model)
         if self.controller.gain_schedule:  # the velocity gain follows the (nominal) inertia
             slope = (
                 slope
@@ -372,8 +369,8 @@ def joint_inertia(model: mujoco.MjModel, qpos: np.ndarray) -> np.ndarray:
     return np.diag(full).copy()
 
 
-def min_joint_inertia(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
-    """The smallest joint inertia over a few extreme poses, and the inertia at home.
+def min_joint_inertia(model: mujoco.MjModel) -> np.ndarray:
+    """The smallest joint inertia over a few extreme poses.
 
     The poses: straight (clipped into the range), home, and home with each joint at either end
     of its range (for the Racer-5 this includes the elbow folded, its lightest wrist).
@@ -386,7 +383,7 @@ def min_joint_inertia(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
             pose = home.copy()
             pose[j] = end
             poses.append(pose)
-    return np.min([joint_inertia(model, p) for p in poses], axis=0), joint_inertia(model, home)
+    return np.min([joint_inertia(model, p) for p in poses], axis=0)
 
 
 TorqueFunction = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]  # (q, qd, qdd) -> tau, (N, joints)
