@@ -454,6 +454,7 @@ def arm_defaults(
     slack = 0.9 * inertia / sample_period - viscous - kv
     smoothing = np.where(slack > 0, np.maximum(0.05, ratio * coulomb / np.where(slack > 0, slack, 1.0)), 0.05)
     vec = lambda x: tuple(_sig(float(v)) for v in np.broadcast_to(x, (n,)))  # noqa: E731
+    exact = lambda x: tuple(float(v) for v in x)  # noqa: E731
     threshold = 0.25 * coulomb
     effects = EffectsConfig(
         friction=FrictionConfig(
@@ -470,7 +471,8 @@ def arm_defaults(
         grid=GridConfig(grids),
         effects=effects,
         controller=controller,
-        limits=LimitsConfig(speed=vec(speed), acceleration=vec(acceleration), torque=vec(torque)),
+        # exact, not rounded like the derived values above: they are the MJCF's or the user's
+        limits=LimitsConfig(speed=exact(speed), acceleration=exact(acceleration), torque=exact(torque)),
     )
 
 
