@@ -33,10 +33,10 @@ from torch import nn
 from torch.func import functional_call, stack_module_state, vmap
 
 from racer5.learn.config import TrainConfig
-from racer5.learn.data import Dataset, Scalers, Split, split
+from racer5.learn.data import Dataset, Split, split
 from racer5.learn.errors import LearnError
 from racer5.learn.metrics import scaled_mse
-from racer5.learn.train import TrainResult, _standardised, finish, for_data, model_for
+from racer5.learn.train import TrainResult, _standardised, finish, fit_scales, for_data, model_for, new_history
 
 # what the networks of one side-by-side run may differ in
 _FREE = ("hidden", "lr", "optimizer")
@@ -120,9 +120,7 @@ def train_side_by_side(
 
     batched = vmap(forward, in_dims=(0, 0, None))
     k = len(configs)
-    scalers = Scalers.fit(data.x[parts.train], data.y[parts.train], enabled=base.scaling)
-    eval_scale = data.y[parts.train].std(axis=0)
-    eval_scale = np.where(eval_scale > 0, eval_scale, 1.0)
+    scalers, eval_scale = fit_scales(data, data.y, parts.train, base.scaling)
     x_train, y_train = _standardised(scalers.x, data.x, parts.train), _standardised(scalers.y, data.y, parts.train)
     unit = None if base.scaling else torch.from_numpy(eval_scale.astype(np.float32))
     lr = torch.tensor([c.lr for c in configs], dtype=torch.float32)
@@ -130,9 +128,7 @@ def train_side_by_side(
     state = {n: (torch.zeros_like(p), torch.zeros_like(p)) for n, p in params.items()}
     active = torch.ones(k, dtype=torch.bool)  # early stopping per network: a stopped one gets lr 0
     gen = torch.Generator().manual_seed(base.seed)
-    histories: list[dict[str, list[float]]] = [
-        {"train_loss": [], "val_loss": [], "test_loss": [], "epoch_seconds": []} for _ in range(k)
-    ]
+    histories = [new_history() for _ in range(k)]
     best = [math.inf] * k
     pruned = [False] * k
     best_state: list[dict[str, torch.Tensor] | None] = [None] * k

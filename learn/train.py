@@ -95,6 +95,19 @@ def model_for(config: TrainConfig, data: Dataset) -> tuple[nn.Module, dict[str, 
     return build_model(config.arch, **kwargs), kwargs
 
 
+def fit_scales(data: Dataset, target: np.ndarray, rows: np.ndarray, scaling: bool) -> tuple[Scalers, np.ndarray]:
+    """The standardisation fitted on the training rows, and the metrics' per-target scale (the
+    training torques' std; 1 where a torque is constant)."""
+    scalers = Scalers.fit(data.x[rows], target[rows], enabled=scaling)
+    eval_scale = data.y[rows].std(axis=0)
+    return scalers, np.where(eval_scale > 0, eval_scale, 1.0)
+
+
+def new_history() -> dict[str, list[float]]:
+    """Per-epoch figures of one network's training run."""
+    return {"train_loss": [], "val_loss": [], "test_loss": [], "epoch_seconds": []}
+
+
 def _standardised(scaler: Any, values: np.ndarray, rows: np.ndarray, chunk: int = 1 << 16) -> torch.Tensor:
     """``scaler.transform(values[rows])`` as float32, a chunk of rows at a time: the same numbers
     without the float64 copies of the whole split (three of them at the paper's scale: 2 GB)."""
@@ -123,9 +136,7 @@ def train(
     prior = fit_prior(config.prior, data, parts.train)
     offset = prior_torque(prior, data)
     target = data.y if offset is None else data.y - offset  # a hybrid's network learns the residual
-    scalers = Scalers.fit(data.x[parts.train], target[parts.train], enabled=config.scaling)
-    eval_scale = data.y[parts.train].std(axis=0)
-    eval_scale = np.where(eval_scale > 0, eval_scale, 1.0)
+    scalers, eval_scale = fit_scales(data, target, parts.train, config.scaling)
     model, arch_kwargs = model_for(config, data)
 
     def tensors(rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
@@ -136,7 +147,7 @@ def train(
     opt = make_optimizer(config.optimizer, model, config.lr)
     loss_fn = nn.MSELoss()
     gen = torch.Generator().manual_seed(config.seed)
-    history: dict[str, list[float]] = {"train_loss": [], "val_loss": [], "test_loss": [], "epoch_seconds": []}
+    history = new_history()
     best, best_state, stale = math.inf, None, 0
     n, bs = len(x_train), config.batch_size
     # Report the training loss in metric units: with scaling they are the loss's own units

@@ -188,27 +188,37 @@ class Objective:
         if config.objective == "validation" and len(self.parts.val) == 0:
             raise LearnError("objective: validation needs val_fraction > 0")
         self.n_groups = len(routing(data.spec, data.joint_groups)[0])
+        self.key = "val_loss" if config.objective == "validation" else "test_loss"  # the objective's loss
 
     def __call__(self, trial: optuna.Trial) -> float:
         train_config = suggest(trial, self.config, self.n_groups)
-        key = "val_loss" if self.config.objective == "validation" else "test_loss"
 
         def report(epoch: int, losses: dict[str, float]) -> None:
-            value = losses.get(key, math.nan)
-            if not math.isfinite(value) or not math.isfinite(losses["train_loss"]):
-                trial.set_user_attr("diverged", True)
-                raise optuna.TrialPruned(f"diverged at epoch {epoch + 1}")
-            trial.report(value, epoch)
-            if trial.should_prune():
-                raise optuna.TrialPruned(f"pruned at epoch {epoch + 1}")
+            stop = self._verdict(trial, epoch, losses)
+            if stop is not None:
+                raise optuna.TrialPruned(stop)
 
         result = train(self.data, train_config, self.parts, on_epoch=report)
         trial.set_user_attr("test_mse", result.metrics["test_mse"])
-        value = result.history[key][-1]
+        value = result.history[self.key][-1]
         if not math.isfinite(value):
             trial.set_user_attr("diverged", True)
             raise optuna.TrialPruned("diverged")
         return float(value)
+
+    def _verdict(self, trial: optuna.Trial, epoch: int, losses: dict[str, float]) -> str | None:
+        """Report the epoch's objective; why the trial stops here (diverged, pruned), or None."""
+        value = losses.get(self.key, math.nan)
+        if not math.isfinite(value) or not math.isfinite(losses["train_loss"]):
+            trial.set_user_attr("diverged", True)
+            return f"diverged at epoch {epoch + 1}"
+        trial.report(value, epoch)
+        return f"pruned at epoch {epoch + 1}" if trial.should_prune() else None
+
+    @staticmethod
+    def _failed(trial: optuna.Trial, exc: Exception) -> tuple[int, TrialState, float | None]:
+        trial.set_user_attr("fail_reason", f"{type(exc).__name__}: {exc}"[:300])
+        return trial.number, TrialState.FAIL, None
 
     def _alone(self, trial: optuna.Trial) -> tuple[int, TrialState, float | None]:
         try:
@@ -216,15 +226,13 @@ class Objective:
         except optuna.TrialPruned:
             return trial.number, TrialState.PRUNED, None
         except (RuntimeError, ValueError) as exc:
-            trial.set_user_attr("fail_reason", f"{type(exc).__name__}: {exc}"[:300])
-            return trial.number, TrialState.FAIL, None
+            return self._failed(trial, exc)
 
     def side_by_side(self, trials: Sequence[optuna.Trial]) -> list[tuple[int, TrialState, float | None]]:
         """Train asked trials together where they can share a pass (same batch size and depth, no
         dropout; others one by one); report per epoch for pruning. (trial number, state, value)."""
         from racer5.learn.batched import train_side_by_side
 
-        key = "val_loss" if self.config.objective == "validation" else "test_loss"
         configs = [suggest(t, self.config, self.n_groups) for t in trials]
         groups: dict[tuple, list[int]] = {}
         out: list[tuple[int, TrialState, float | None]] = []
@@ -236,24 +244,16 @@ class Objective:
         for members in groups.values():
 
             def report(j: int, epoch: int, losses: dict[str, float], members: list[int] = members) -> bool:
-                trial = trials[members[j]]
-                value = losses.get(key, math.nan)
-                if not math.isfinite(value) or not math.isfinite(losses["train_loss"]):
-                    trial.set_user_attr("diverged", True)
-                    return False
-                trial.report(value, epoch)
-                return not trial.should_prune()
+                return self._verdict(trials[members[j]], epoch, losses) is None
 
             try:
                 results = train_side_by_side(self.data, [configs[i] for i in members], self.parts, report)
             except (RuntimeError, ValueError) as exc:
-                for i in members:
-                    trials[i].set_user_attr("fail_reason", f"{type(exc).__name__}: {exc}"[:300])
-                    out.append((trials[i].number, TrialState.FAIL, None))
+                out.extend(self._failed(trials[i], exc) for i in members)
                 continue
             for i, result in zip(members, results, strict=True):
                 trial = trials[i]
-                value = math.nan if result is None else result.history[key][-1]
+                value = math.nan if result is None else result.history[self.key][-1]
                 if result is not None:
                     trial.set_user_attr("test_mse", result.metrics["test_mse"])
                 if result is None or not math.isfinite(value):
