@@ -403,7 +403,7 @@ def merge_sweep(inputs: Sequence[str | Path], out: str | Path, *, force: bool = 
     infos = []
     for path in inputs:
         try:
-            log = read_log(path, channels=[])
+            log = read_log(path, channels=[], lazy=True)  # attributes, shapes and types; no data read
         except LogError as exc:
             raise SweepError(str(exc)) from None
         if "shard" not in log.attrs:

@@ -266,10 +266,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         m = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", args.shard)
         if m is None:
             raise SweepError(f"--shard: {args.shard!r} is not I/N, e.g. 0/4 (0-based I)")
-        shard = (int(m.group(1)), int(m.group(2)))
-        if not 0 <= shard[0] < shard[1]:
-            raise SweepError(f"--shard: {args.shard} must be I/N with 0 <= I < N")
-        check_output(args.out, force=args.force)
+        shard = (int(m.group(1)), int(m.group(2)))  # its range is run_sweep's to check
 
     config = load_config(
         args.config, args.preset, robot=args.robot, seed=args.seed, mode=args.mode, protocol=args.protocol
