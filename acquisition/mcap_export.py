@@ -51,7 +51,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.writer import Writer
 from tqdm import tqdm
 
@@ -156,9 +159,6 @@ class _Scene:
     """Foxglove 3D messages of an arm: its bodies' frames and link primitives (protobuf)."""
 
     def __init__(self, mjcf: str) -> None:
-        import mujoco
-
-        self.mujoco = mujoco
         self.model = mujoco.MjModel.from_xml_string(mjcf)
         self.data = mujoco.MjData(self.model)
         m = self.model
@@ -166,9 +166,7 @@ class _Scene:
         self.bodies[0] = "world"
 
     def transforms(self, q: np.ndarray, ts: int) -> Any:
-        from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
-
-        mujoco, m, d = self.mujoco, self.model, self.data
+        m, d = self.model, self.data
         d.qpos[: len(q)] = q
         mujoco.mj_kinematics(m, d)
         msg = FrameTransforms()
@@ -182,9 +180,7 @@ class _Scene:
         return msg
 
     def update(self, ts: int) -> Any:
-        from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
-
-        mujoco, m = self.mujoco, self.model
+        m = self.model
         kinds = mujoco.mjtGeom
         msg = SceneUpdate()
         entities: dict[int, Any] = {}
@@ -214,7 +210,8 @@ class _Scene:
                 c.bottom_scale = c.top_scale = 1.0
                 _color(c.color, rgba)
                 if kind == kinds.mjGEOM_CAPSULE:  # a capsule: the cylinder and a sphere at either end
-                    axis = _rotate(quat, np.array([0.0, 0.0, float(size[1])]))
+                    axis = np.zeros(3)
+                    mujoco.mju_rotVecQuat(axis, np.array([0.0, 0.0, float(size[1])]), quat)
                     for end in (pos + axis, pos - axis):
                         sp = e.spheres.add()
                         _pose(sp.pose, end, quat)
@@ -241,11 +238,6 @@ def _pose(pose: Any, pos: np.ndarray, quat: np.ndarray) -> None:
 
 def _color(color: Any, rgba: np.ndarray) -> None:
     color.r, color.g, color.b, color.a = (float(v) for v in rgba)
-
-
-def _rotate(quat: np.ndarray, v: np.ndarray) -> np.ndarray:
-    w, u = float(quat[0]), np.asarray(quat[1:], dtype=float)
-    return v + 2 * w * np.cross(u, v) + 2 * np.cross(u, np.cross(u, v))
 
 
 def _export_ros2(log: Any, out: Path, stride: int, pose_rate: float = 50.0) -> int:
@@ -276,9 +268,6 @@ def _export_ros2(log: Any, out: Path, stride: int, pose_rate: float = 50.0) -> i
         writer = Ros2Writer(fh)
         schema = writer.register_msgdef("sensor_msgs/msg/JointState", JOINT_STATE)
         if scene is not None:
-            from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
-            from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
-
             raw = writer._writer  # the mcap writer under the ROS 2 one: one file, both encodings
             tf = raw.register_channel("/tf", "protobuf", register_schema(raw, FrameTransforms))
             scene_channel = raw.register_channel("/racer5/scene", "protobuf", register_schema(raw, SceneUpdate))
