@@ -157,6 +157,20 @@ class Log:
     def __getitem__(self, name: str) -> np.ndarray:
         return self.columns[name]
 
+    def take(
+        self, name: str, joints: Sequence[int] | None = None, dtype: Any = None, rows: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Columns ``joints`` of a per-joint dataset (all where ``None``) as ``dtype``, of ``rows``
+        (sorted; all where ``None``), read a block of rows at a time from a lazy log, so the whole
+        dataset in its stored type is never in memory (a float32 copy of 6 of a float64
+        dataset's columns needs a sixth of it)."""
+        if isinstance(self.columns, _LazyColumns):
+            return self.columns.take(name, joints, dtype, rows)
+        values = self.columns[name]
+        values = values if rows is None else values[rows]
+        values = values if joints is None else values[:, list(joints)]
+        return np.ascontiguousarray(values, dtype=dtype)
+
     def __contains__(self, name: str) -> bool:
         return name in self.columns
 
@@ -242,6 +256,51 @@ class _LazyColumns(Mapping[str, np.ndarray]):
             self._kept[name] = data
         return data
 
+    def take(
+        self,
+        name: str,
+        joints: Sequence[int] | None,
+        dtype: Any,
+        rows: np.ndarray | None = None,
+        block: int = 1 << 18,
+    ) -> np.ndarray:
+        """:meth:`Log.take` for a file: blocks of rows, each checked for NaN/inf as it is read;
+        with ``rows``, only the blocks that hold some of them."""
+        if name not in self.names:
+            raise KeyError(name)
+        if name in self._kept:
+            kept = self._kept[name]
+            return np.asarray(kept if rows is None else kept[rows], dtype=dtype)
+        try:
+            with h5py.File(self.path, "r") as f:
+                ds = _dataset_of(f, name, self.path)
+                cols: slice | list[int] = slice(None) if joints is None else list(joints)
+                width = ds.shape[1] if ds.ndim == 2 and joints is None else len(joints or ())
+                n = ds.shape[0] if rows is None else len(rows)
+                out = np.empty((n,) if ds.ndim == 1 else (n, width), dtype=dtype or ds.dtype)
+                first = 0 if rows is None or not len(rows) else int(rows[0]) // block * block
+                last = ds.shape[0] if rows is None or not len(rows) else int(rows[-1]) + 1
+                for start in range(first, last if n else first, block):
+                    try:
+                        values = ds[start : min(start + block, last)]
+                    except OSError:
+                        raise LogError(f"{self.path}: dataset '{name}' is truncated or corrupt") from None
+                    if values.dtype.kind == "f" and not np.isfinite(values).all():
+                        _refuse_nonfinite(ds, name, self.path, start, block)
+                    pick: slice | np.ndarray
+                    if rows is None:
+                        at, pick = slice(start, start + len(values)), slice(None)
+                    else:
+                        lo, hi = np.searchsorted(rows, [start, start + len(values)])
+                        at, pick = slice(lo, hi), rows[lo:hi] - start
+                    out[at] = values[pick] if ds.ndim == 1 else values[pick][:, cols]
+        except OSError as exc:
+            raise LogError(f"{self.path}: cannot read dataset '{name}' ({str(exc).split('(')[0].strip()})") from None
+        return out
+
+    def __contains__(self, name: object) -> bool:  # Mapping's would read the dataset to find out
+        return name in self.names
+
     def __iter__(self) -> Iterator[str]:
         return iter(self.names)
 
@@ -255,12 +314,29 @@ def _load_dataset(f: h5py.File, name: str, path: Path) -> np.ndarray:
         data = _dataset_of(f, name, path)[()]
     except OSError:
         raise LogError(f"{path}: dataset '{name}' is truncated or corrupt") from None
+    _check_finite(data, name, path)
+    return data
+
+
+def _check_finite(data: np.ndarray, name: str, path: Path) -> None:
+    """Refuse NaN/inf in a float dataset."""
     if data.dtype.kind == "f":
         bad = ~np.isfinite(data)
         if bad.any():
             row = int(np.flatnonzero(bad.any(axis=1) if bad.ndim == 2 else bad)[0])
             raise LogError(f"{path}: dataset '{name}' holds {int(bad.sum())} NaN or inf values (first at row {row})")
-    return data
+
+
+def _refuse_nonfinite(ds: h5py.Dataset, name: str, path: Path, start: int, block: int) -> None:
+    """The error for a dataset read block by block whose block at ``start`` holds NaN/inf: the
+    same line as :func:`_check_finite`'s (the rest of the dataset is read to count them)."""
+    first, count = None, 0
+    for at in range(start, ds.shape[0], block):
+        bad = ~np.isfinite(ds[at : at + block])
+        if first is None and bad.any():
+            first = at + int(np.flatnonzero(bad.any(axis=1) if bad.ndim == 2 else bad)[0])
+        count += int(bad.sum())
+    raise LogError(f"{path}: dataset '{name}' holds {count} NaN or inf values (first at row {first})")
 
 
 def _read_file(path: Path, channels: Iterable[str] | None, missing_ok: bool = False, lazy: bool = False) -> Log:

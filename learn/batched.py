@@ -35,8 +35,17 @@ from torch.func import functional_call, stack_module_state, vmap
 from racer5.learn.config import TrainConfig
 from racer5.learn.data import Dataset, Split, split
 from racer5.learn.errors import LearnError
-from racer5.learn.metrics import scaled_mse
-from racer5.learn.train import TrainResult, _standardised, finish, fit_scales, for_data, model_for, new_history
+from racer5.learn.train import (
+    _BLOCK,
+    TrainResult,
+    _standardised,
+    finish,
+    fit_scales,
+    for_data,
+    model_for,
+    new_history,
+    shuffled_batches,
+)
 
 # what the networks of one side-by-side run may differ in
 _FREE = ("hidden", "lr", "optimizer")
@@ -121,7 +130,6 @@ def train_side_by_side(
     batched = vmap(forward, in_dims=(0, 0, None))
     k = len(configs)
     scalers, eval_scale = fit_scales(data, data.y, parts.train, base.scaling)
-    x_train, y_train = _standardised(scalers.x, data.x, parts.train), _standardised(scalers.y, data.y, parts.train)
     unit = None if base.scaling else torch.from_numpy(eval_scale.astype(np.float32))
     lr = torch.tensor([c.lr for c in configs], dtype=torch.float32)
     kind = {name: torch.tensor([c.optimizer == name for c in configs]) for name in ("adam", "sgd", "rmsprop")}
@@ -134,23 +142,25 @@ def train_side_by_side(
     best_state: list[dict[str, torch.Tensor] | None] = [None] * k
     stale = [0] * k
     evals = {name: rows for name, rows in (("val", parts.val), ("test", parts.test)) if len(rows)}
-    eval_x = {name: _standardised(scalers.x, data.x, rows) for name, rows in evals.items()}
 
-    def evaluated(name: str) -> np.ndarray:
-        """Every network's torques (K, rows, T) in N m on an evaluation split, in one batched pass."""
+    def losses_on(rows: np.ndarray) -> np.ndarray:
+        """Every network's scaled MSE on ``rows``, in batched passes a block of rows at a time."""
+        total = np.zeros(k)
         with torch.no_grad():
-            x = eval_x[name]
-            z = torch.cat([batched(params, buffers, x[i : i + 65536]) for i in range(0, len(x), 65536)], dim=1)
-        return np.stack([scalers.y.inverse_transform(z[j].numpy().astype(np.float64)) for j in range(k)])
+            for i in range(0, len(rows), _BLOCK):
+                r = rows[i : i + _BLOCK]
+                z = batched(params, buffers, _standardised(scalers.x, data.x, r)).numpy().astype(np.float64)
+                y = data.y[r]
+                for j in range(k):
+                    total[j] += float((((scalers.y.inverse_transform(z[j]) - y) / eval_scale) ** 2).sum())
+        return total / (len(rows) * len(eval_scale))
 
-    n, bs, step = len(x_train), base.batch_size, 0
+    n, bs, step = len(parts.train), base.batch_size, 0
     for epoch in range(base.epochs):
         t0 = time.perf_counter()
         total = torch.zeros(k)
         perm = torch.randperm(n, generator=gen)
-        xs, ys = x_train[perm], y_train[perm]
-        for i in range(0, n, bs):
-            xb, yb = xs[i : i + bs], ys[i : i + bs]
+        for xb, yb in shuffled_batches(scalers, data.x, data.y, parts.train, perm, bs):
             for p in params.values():
                 p.grad = None
             pred = batched(params, buffers, xb)  # (K, B, T)
@@ -164,15 +174,15 @@ def train_side_by_side(
                 else:
                     total += (((pred.detach() - yb) / unit) ** 2).mean(dim=(1, 2)) * len(xb)
         seconds = (time.perf_counter() - t0) / k  # each network's share of the batched pass
-        predictions = {name: evaluated(name) for name in evals}
+        losses_of = {name: losses_on(rows) for name, rows in evals.items()}
         for j in range(k):
             if not bool(active[j]):
                 continue
             h = histories[j]
             h["train_loss"].append(float(total[j]) / n)
             h["epoch_seconds"].append(seconds)
-            for name, rows in evals.items():
-                h[f"{name}_loss"].append(scaled_mse(predictions[name][j], data.y[rows], eval_scale))
+            for name in evals:
+                h[f"{name}_loss"].append(float(losses_of[name][j]))
             if base.patience:
                 _cut(params, j, smalls[j])
             if on_epoch is not None and not on_epoch(j, epoch, {key: v[-1] for key, v in h.items() if v}):

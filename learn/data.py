@@ -11,7 +11,7 @@ target (the paper's extra experiment).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -69,13 +69,47 @@ def routing(spec: FeatureSpec, joint_groups: Sequence[Sequence[int]]) -> tuple[l
     return gi, go
 
 
+class Deferred:
+    """A :class:`Dataset` column read from its logs the first time it is used, then kept;
+    ``rows(r)`` (if given) reads just rows ``r`` of it instead (:meth:`Dataset.rows_of`)."""
+
+    def __init__(
+        self, load: Callable[[], np.ndarray | None], rows: Callable[[np.ndarray], np.ndarray] | None = None
+    ) -> None:
+        self.load, self.rows = load, rows
+
+
+class _Column:
+    """A :class:`Dataset` field that may hold a :class:`Deferred` (a dataclass descriptor field:
+    the dataclass stores and reads it through here, its default is None). Reading it gives an
+    array or None (typed Any: a Deferred is never seen outside)."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.slot = "_" + name
+
+    def __get__(self, obj: object, owner: type | None = None) -> Any:
+        if obj is None:
+            return None  # the field's default
+        value = obj.__dict__.get(self.slot)
+        if isinstance(value, Deferred):
+            value = obj.__dict__[self.slot] = value.load()
+        return value
+
+    def __set__(self, obj: object, value: Any) -> None:
+        obj.__dict__[self.slot] = value
+
+
 @dataclass
 class Dataset:
+    """A learner's rows. The network's arrays (inputs, targets, the truth it is scored against)
+    are float32, as the networks compute; the float64 joint state the physics models need, the
+    delivered torque and the clock are read from the logs when first used (:class:`Deferred`), so
+    training a network holds 120 bytes per sample (the paper preset's 8.3M samples: 1.0 GB) and
+    at most 24 more when it is scored."""
+
     x: np.ndarray  # (N, F) inputs
     y: np.ndarray  # (N, T) targets, N m
     y_truth: np.ndarray | None  # (N, T) noise-free motor torque, when the log has it
-    y_delivered: np.ndarray | None  # (N, T) what the drive delivered (truth minus the deadzone part)
-    state: np.ndarray  # (N, 3, J) q, qd, qdd of every joint, from the inputs' source (for physics models)
     episode: np.ndarray  # (N,) unique across the logs given
     speed: np.ndarray  # (N,) max |qd| over joints, rad/s (of the truth where known)
     moving_joint: np.ndarray  # (N,)
@@ -84,20 +118,58 @@ class Dataset:
     joint_groups: list[list[int]]  # 0-based, from the logs' configuration
     sources: list[str]
     attrs: dict[str, Any]  # the first log's root attributes (mjcf, config): what physics models need
+    # (N, 3, J) float64 q, qd, qdd of every joint, from the inputs' source (for physics models)
+    state: _Column = _Column()
+    # (N, T) what the drive delivered (truth minus the deadzone part), when the log has it
+    y_delivered: _Column = _Column()
     speed_level: np.ndarray | None = None  # (N,) where the log has it
-    start_q: np.ndarray | None = None  # (N, J) the start configuration of each row's episode
+    start_table: tuple[np.ndarray, np.ndarray] | None = None  # episode ids (sorted), their start q (E, J)
     joint_names: list[str] = field(default_factory=list)  # the logs' names of joints 1..J
     spec: FeatureSpec = field(default_factory=FeatureSpec)  # the features, resolved for these logs
     truth_parts: dict[str, np.ndarray] | None = None  # part -> (N, T) truth/tau_PART, where asked and known
     split_column: np.ndarray | None = None  # (N,) a given train/test assignment (0 train, 1 test), if any
     imported: bool = False  # from a user's log (no truth, no sweep protocol)
-    time: np.ndarray | None = None  # (N,) s, each log's own clock
+    time: _Column = _Column()  # (N,) s, each log's own clock
 
     def __post_init__(self) -> None:
         if self.spec.n_joints is None:  # a Dataset built by hand: the names it was given are the Racer-5's
+            if self.state is None:
+                raise LearnError("Dataset: give the state (or a resolved spec)")
             self.spec = self.spec.resolve(self.state.shape[2], RACER5_DROP_INPUTS)
         if not self.joint_names:
-            self.joint_names = [f"joint_{j}" for j in range(1, self.state.shape[2] + 1)]
+            self.joint_names = [f"joint_{j}" for j in range(1, self.n_joints + 1)]
+
+    @property
+    def n_joints(self) -> int:
+        return int(self.spec.n_joints or 0)
+
+    def has(self, name: str) -> bool:
+        """Whether column ``name`` is known, without reading a deferred one."""
+        slot = "_" + name
+        return (self.__dict__[slot] if slot in self.__dict__ else getattr(self, name)) is not None
+
+    def rows_of(self, name: str, rows: np.ndarray) -> np.ndarray | None:
+        """``getattr(self, name)[rows]``; a deferred column not read yet is read for these rows
+        only (the delivered torque of a block of test rows when a model is scored)."""
+        raw = self.__dict__.get("_" + name)
+        if isinstance(raw, Deferred) and raw.rows is not None:
+            return raw.rows(rows)
+        values = getattr(self, name)
+        return None if values is None else values[rows]
+
+    def joint_state(self, rows: np.ndarray | None = None) -> np.ndarray:
+        """(N, 3, J) float64 q, qd, qdd of every joint (of ``rows``, or of all rows)."""
+        if self.state is None:
+            raise LearnError("Dataset: no joint state")
+        return self.state if rows is None else self.state[rows]
+
+    @property
+    def start_q(self) -> np.ndarray | None:
+        """(N, J) the start configuration of each row's episode (from the episode table), or None."""
+        if self.start_table is None:
+            return None
+        ids, table = self.start_table
+        return table[np.searchsorted(ids, self.episode)]
 
     @property
     def target_joints(self) -> list[int]:
@@ -135,6 +207,7 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
     episodes = []
     for part in arrays:
         episodes.append(part["episode"] + offset)
+        part["start_ids"] = None if part["start_ids"] is None else part["start_ids"] + offset
         offset = int(episodes[-1].max()) + 1 if len(episodes[-1]) else offset
 
     def cat(k: str) -> np.ndarray:  # one log: its arrays as they are (a copy would double the peak)
@@ -146,29 +219,86 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
     truth_parts = None
     if parts and all(p["truth_parts"] is not None for p in arrays):
         truth_parts = {k: np.concatenate([p["truth_parts"][k] for p in arrays]) for k in PARTS}
-    arrays_episode = episodes[0] if len(episodes) == 1 else np.concatenate(episodes)
+    episode = episodes[0] if len(episodes) == 1 else np.concatenate(episodes)
+    start_ids, start_q = optional("start_ids"), optional("start_q")
+    start_table = None
+    if start_ids is not None and start_q is not None and _covers(start_ids, episode):
+        order = np.argsort(start_ids, kind="stable")
+        start_table = (start_ids[order], start_q[order])
+
+    channels = needed_channels(spec, parts)
+    targets = joints_of(spec.target_names())
+
+    def reread(read: Callable[[Log], np.ndarray]) -> Deferred:
+        """A column read again from the logs when first used (the Log objects are not kept:
+        they hold their 1-D columns)."""
+
+        def load() -> np.ndarray:
+            try:
+                pieces = [read(log) for log in read_logs(paths, channels, missing_ok=True, lazy=True)]
+            except LogError as exc:
+                raise LearnError(str(exc)) from None
+            return pieces[0] if len(pieces) == 1 else np.concatenate(pieces)
+
+        return Deferred(load)
+
+    y_truth = optional("y_truth")
+    y_delivered = None
+    if y_truth is not None and all("truth/tau_deadzone" in log for log in logs):
+        bounds = np.cumsum([0] + [len(p["x"]) for p in arrays])
+
+        def deadzone(r: np.ndarray | None) -> np.ndarray:
+            """truth/tau_deadzone of sorted rows ``r`` of the logs (all: None), float32, read for those rows."""
+            out = np.empty((len(y_truth) if r is None else len(r), len(targets)), dtype=np.float32)
+            try:
+                logs_ = read_logs(paths, channels, missing_ok=True, lazy=True)
+                for log, lo, hi in zip(logs_, bounds[:-1], bounds[1:], strict=True):
+                    if r is None:
+                        out[lo:hi] = log.take("truth/tau_deadzone", targets, np.float32)
+                        continue
+                    a, b = np.searchsorted(r, [lo, hi])
+                    if b > a:
+                        out[a:b] = log.take("truth/tau_deadzone", targets, np.float32, r[a:b] - lo)
+            except LogError as exc:
+                raise LearnError(str(exc)) from None
+            return out
+
+        def delivered_rows(r: np.ndarray) -> np.ndarray:
+            order = np.argsort(r, kind="stable")
+            out = np.empty((len(r), len(targets)), dtype=np.float32)
+            out[order] = deadzone(r[order])
+            return np.subtract(y_truth[r], out, out=out)
+
+        def delivered() -> np.ndarray:  # truth minus the deadzone part, in place (no second copy)
+            out = deadzone(None)
+            return np.subtract(y_truth, out, out=out)
+
+        y_delivered = Deferred(delivered, delivered_rows)
+    imported = all(log.imported for log in logs)
+    joint_groups, attrs, joint_names = first.joint_groups, first.attrs, first.joint_names
+    del logs, first  # they keep their 1-D columns (the clock, the labels) in memory
     return Dataset(
         x=cat("x"),
         y=cat("y"),
-        y_truth=optional("y_truth"),
-        y_delivered=optional("y_delivered"),
-        state=cat("state"),
-        episode=arrays_episode,
+        y_truth=y_truth,
+        y_delivered=y_delivered,
+        state=reread(lambda log: _state(log, spec)),
+        episode=episode,
         speed=cat("speed"),
         moving_joint=cat("moving_joint"),
         input_names=spec.input_names(),
         target_names=spec.target_names(),
-        joint_groups=first.joint_groups,
+        joint_groups=joint_groups,
         sources=[str(p) for p in paths],
-        attrs=first.attrs,
+        attrs=attrs,
         speed_level=optional("speed_level"),
-        start_q=optional("start_q"),
-        joint_names=first.joint_names,
+        start_table=start_table,
+        joint_names=joint_names,
         spec=spec,
         truth_parts=truth_parts,
         split_column=optional("split"),
-        imported=all(log.imported for log in logs),
-        time=cat("time"),
+        imported=imported,
+        time=reread(lambda log: log["time"]),
     )
 
 
@@ -196,59 +326,66 @@ def read_logs(
 
 
 def _arrays(log: Log, spec: FeatureSpec, parts: bool) -> dict[str, Any]:
+    """One log's learner arrays, each read a block of rows at a time into its final type."""
     prefix = {"measured": "", "truth": "truth/"}
-    state = np.stack([_column(log, prefix[spec.inputs] + c, list(range(log.n_joints))) for c in CHANNELS], axis=1)
+    for c in CHANNELS:  # the joint state (read later, for physics models) must be there too
+        _require(log, prefix[spec.inputs] + c)
+    # the speed first, while nothing else is held: its float32 joint velocities are a transient
+    qd = _column(log, "truth/qd" if "truth/qd" in log else "qd", list(range(log.n_joints)))
+    speed = np.abs(qd, out=qd).max(axis=1)
+    del qd
     features = [parse_feature(name) for name in spec.input_names()]
-    channels, joints = [CHANNELS.index(c) for c, _ in features], [j for _, j in features]
-    x = np.ascontiguousarray(state[:, channels, joints]) if features else np.zeros((len(log), 0))
+    x = np.empty((len(log), len(features)), dtype=np.float32)
+    for c in CHANNELS:
+        cols = [i for i, (ch, _) in enumerate(features) if ch == c]
+        if cols:
+            x[:, cols] = _column(log, prefix[spec.inputs] + c, [features[i][1] for i in cols])
     targets = joints_of(spec.target_names())
     y = _column(log, prefix[spec.targets] + "tau", targets)
-    y_truth = np.ascontiguousarray(log["truth/tau"][:, targets]) if "truth/tau" in log else None
-    y_delivered = None
-    if y_truth is not None and "truth/tau_deadzone" in log:
-        y_delivered = y_truth - log["truth/tau_deadzone"][:, targets]
-    qd = log["truth/qd"] if "truth/qd" in log else log["qd"]
-    for name, a in (("inputs", x), ("targets", y)):
-        bad = ~np.isfinite(a)
-        if bad.any():
-            raise LearnError(f"{log.path}: {int(bad.sum())} NaN or inf values in the {name}")
+    y_truth = _column(log, "truth/tau", targets) if "truth/tau" in log else None
     episode = log["episode"].astype(np.int64)
     known = parts and all(f"truth/tau_{p}" in log for p in PARTS)
+    table = log.episodes
+    has_table = "index" in table and "start_q" in table
     return {
         "x": x,
         "y": y,
         "y_truth": y_truth,
-        "y_delivered": y_delivered,
-        "state": state,
         "episode": episode,
-        "speed": np.abs(qd).max(axis=1),
-        "moving_joint": log["moving_joint"].astype(np.int64),
-        "speed_level": log["speed_level"].astype(np.int64) if "speed_level" in log else None,
-        "start_q": _start_q(log, episode),
-        "truth_parts": {p: log[f"truth/tau_{p}"][:, targets] for p in PARTS} if known else None,
+        "speed": speed,
+        "moving_joint": log["moving_joint"].astype(np.int8),
+        "speed_level": log["speed_level"].astype(np.int8) if "speed_level" in log else None,
+        "start_ids": np.asarray(table["index"], dtype=np.int64) if has_table else None,
+        "start_q": np.asarray(table["start_q"], dtype=np.float64).reshape(len(table["index"]), -1)
+        if has_table
+        else None,
+        "truth_parts": {p: log.take(f"truth/tau_{p}", targets, np.float64) for p in PARTS} if known else None,
         "split": log["split"].astype(np.int8) if "split" in log else None,
-        "time": log["time"],
     }
 
 
-def _start_q(log: Log, episode: np.ndarray) -> np.ndarray | None:
-    """Each row's episode start configuration, from the episode table."""
-    table = log.episodes
-    if "index" not in table or "start_q" not in table or not len(episode):
-        return None
-    index = np.asarray(table["index"])
-    order = np.argsort(index, kind="stable")
-    pos = np.clip(np.searchsorted(index[order], episode), 0, len(index) - 1)
-    rows = order[pos]
-    if not np.array_equal(index[rows], episode):
-        return None
-    return np.asarray(table["start_q"], dtype=np.float64).reshape(len(index), -1)[rows]
+def _state(log: Log, spec: FeatureSpec) -> np.ndarray:
+    """(N, 3, J) float64 q, qd, qdd of the inputs' source: what physics models compute from."""
+    prefix = {"measured": "", "truth": "truth/"}[spec.inputs]
+    return np.stack([log.take(prefix + c, dtype=np.float64) for c in CHANNELS], axis=1)
 
 
-def _column(log: Log, channel: str, joint: int | list[int]) -> np.ndarray:
+def _covers(ids: np.ndarray, episode: np.ndarray) -> bool:
+    """Whether the episode table has a row for every row's episode (ids unique)."""
+    if not len(ids) or len(np.unique(ids)) != len(ids):
+        return False
+    return bool(np.isin(np.unique(episode), ids).all())
+
+
+def _require(log: Log, channel: str) -> None:
     if channel not in log:
         raise LearnError(f"{log.path}: missing dataset '{channel}'")
-    return np.asarray(log[channel][:, joint], dtype=np.float64)
+
+
+def _column(log: Log, channel: str, joints: list[int]) -> np.ndarray:
+    """Columns ``joints`` of a per-joint dataset, float32."""
+    _require(log, channel)
+    return log.take(channel, joints, np.float32)
 
 
 @dataclass
@@ -340,15 +477,17 @@ def _top_speed_rows(data: Dataset) -> np.ndarray:
 def _configuration_rows(data: Dataset, fraction: float, rng: np.random.Generator) -> np.ndarray:
     """Unseen configurations: the episodes starting at a held-out share of the shoulder/elbow
     configurations (the start angles of the joints of the second group) are held out."""
-    if data.start_q is None:
+    if data.start_table is None:
         raise LearnError("split: configuration needs the logs' episode table (start_q)")
     joints = data.joint_groups[1] if len(data.joint_groups) > 1 else data.joint_groups[0]
-    key = np.round(data.start_q[:, joints], 6)
+    ids, table = data.start_table
+    present = np.unique(data.episode)
+    key = np.round(table[np.searchsorted(ids, present)][:, joints], 6)
     configs, which = np.unique(key, axis=0, return_inverse=True)
     if len(configs) < 3:
         raise LearnError(f"split: configuration needs at least 3 start configurations, the data has {len(configs)}")
     held = rng.permutation(len(configs))[: max(1, round(fraction * len(configs)))]
-    return np.flatnonzero(np.isin(which.ravel(), held))
+    return np.flatnonzero(np.isin(data.episode, present[np.isin(which.ravel(), held)]))
 
 
 @dataclass

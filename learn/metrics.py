@@ -8,7 +8,7 @@ of the true (else measured) torque on the training rows, one scale for every tes
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -27,10 +27,25 @@ def scaled_mse(pred: np.ndarray, y: np.ndarray, scale: np.ndarray) -> float:
 
 
 def dataset_metrics(pred: np.ndarray, data: Dataset, rows: np.ndarray, eval_scale: np.ndarray) -> dict[str, Any]:
-    """:func:`error_metrics` of predictions for ``rows`` of ``data`` (truth and delivered where known)."""
-    pick = lambda a: None if a is None else a[rows]  # noqa: E731
-    return error_metrics(pred, data.y[rows], pick(data.y_truth), eval_scale, data.speed[rows], data.target_names,
-                         y_delivered=pick(data.y_delivered))  # fmt: skip
+    """:func:`error_metrics` of predictions ``pred`` for ``rows`` of ``data`` (truth and delivered
+    where known)."""
+    return streamed_metrics(lambda start, r: pred[start : start + len(r)], data, rows, eval_scale)
+
+
+def streamed_metrics(
+    predict: Callable[[int, np.ndarray], np.ndarray], data: Dataset, rows: np.ndarray, eval_scale: np.ndarray
+) -> dict[str, Any]:
+    """:func:`dataset_metrics` of a model's torques taken a block of rows at a time:
+    ``predict(start, block)`` gives them for ``block = rows[start:start + len(block)]``. Neither
+    the predictions nor the references are ever in memory for all rows (at the paper's scale
+    the test rows' predictions and three torque sets would be 0.5 GB)."""
+    errors = _Errors(data.target_names, eval_scale)
+    pick = lambda a, r: None if a is None else a[r]  # noqa: E731
+    for i in range(0, len(rows), _BLOCK):
+        r = rows[i : i + _BLOCK]
+        delivered = data.rows_of("y_delivered", r)  # read for these rows only where not in memory
+        errors.add(predict(i, r), data.y[r], pick(data.y_truth, r), data.speed[r], delivered)
+    return errors.result(data.y_truth is not None, data.has("y_delivered"))
 
 
 def error_metrics(
@@ -42,42 +57,112 @@ def error_metrics(
     names: Sequence[str],
     y_delivered: np.ndarray | None = None,
 ) -> dict[str, Any]:
-    err = pred - y
-    var = y.var(axis=0)
-    m: dict[str, Any] = {
-        "test_mse": scaled_mse(pred, y, eval_scale),
-        "rmse_nm": dict(zip(names, map(float, np.sqrt((err**2).mean(axis=0))), strict=True)),
-        "nmse": dict(zip(names, map(float, (err**2).mean(axis=0) / np.where(var > 0, var, 1)), strict=True)),
-        "finite": bool(np.all(np.isfinite(pred))),
-    }
-    if y_truth is not None:
-        et = pred - y_truth
-        vt = y_truth.var(axis=0)
-        m["test_mse_truth"] = scaled_mse(pred, y_truth, eval_scale)
-        m["rmse_truth_nm"] = dict(zip(names, map(float, np.sqrt((et**2).mean(axis=0))), strict=True))
-        m["nmse_truth"] = dict(zip(names, map(float, (et**2).mean(axis=0) / np.where(vt > 0, vt, 1)), strict=True))
-        m["noise_rmse_nm"] = dict(zip(names, map(float, np.sqrt(((y - y_truth) ** 2).mean(axis=0))), strict=True))
-        by_speed = {}
-        for label, lo, hi in SPEED_BINS:
-            sel = (speed >= lo) & (speed < hi)
-            by_speed[label] = {
-                "n": int(sel.sum()),
-                "rmse_truth_nm": dict(
-                    zip(
-                        names,
-                        map(
-                            float,
-                            np.sqrt((et[sel] ** 2).mean(axis=0)) if sel.any() else [math.nan] * len(names),
-                        ),
-                        strict=True,
-                    )
-                ),
+    """Test metrics of predictions ``pred`` (N, T) in N m against the measured torque ``y`` and,
+    where given, the truth and the delivered torque: the paper's scaled MSE, RMSE and nMSE per
+    target, the noise's RMSE, and the truth's RMSE by speed bin (:data:`SPEED_BINS`)."""
+    errors = _Errors(names, eval_scale)
+    pick = lambda a, b: None if a is None else a[b]  # noqa: E731
+    for i in range(0, len(pred), _BLOCK):
+        block = slice(i, i + _BLOCK)
+        errors.add(pred[block], y[block], pick(y_truth, block), speed[block], pick(y_delivered, block))
+    return errors.result(y_truth is not None, y_delivered is not None)
+
+
+_BLOCK = 1 << 16  # rows whose errors are summed at a time
+
+
+class _Moments:
+    """Per-column count, mean and sum of squared deviations, merged block by block (Chan et al.),
+    so the variance is that of the whole column to rounding."""
+
+    def __init__(self, n_cols: int) -> None:
+        self.n, self.mean, self.m2 = 0, np.zeros(n_cols), np.zeros(n_cols)
+
+    def add(self, values: np.ndarray) -> None:
+        k = len(values)
+        if not k:
+            return
+        v = values.astype(np.float64, copy=False)
+        mean = v.mean(axis=0)
+        m2 = ((v - mean) ** 2).sum(axis=0)
+        n = self.n + k
+        delta = mean - self.mean
+        self.mean = self.mean + delta * (k / n)
+        self.m2 = self.m2 + m2 + delta**2 * (self.n * k / n)
+        self.n = n
+
+    def var(self) -> np.ndarray:
+        return self.m2 / self.n if self.n else np.full(len(self.mean), math.nan)
+
+
+class _Errors:
+    """Sums of squared errors against each reference, taken a block of rows at a time."""
+
+    def __init__(self, names: Sequence[str], eval_scale: np.ndarray) -> None:
+        t = len(names)
+        self.names, self.scale = list(names), np.asarray(eval_scale, dtype=np.float64)
+        self.n, self.finite = 0, True
+        self.sq = {key: np.zeros(t) for key in ("measured", "truth", "delivered", "noise")}
+        self.moments = {key: _Moments(t) for key in ("measured", "truth", "delivered")}
+        self.bin_n = dict.fromkeys((label for label, _, _ in SPEED_BINS), 0)
+        self.bin_sq = {label: np.zeros(t) for label, _, _ in SPEED_BINS}
+
+    def add(
+        self,
+        pred: np.ndarray,
+        y: np.ndarray,
+        y_truth: np.ndarray | None,
+        speed: np.ndarray,
+        y_delivered: np.ndarray | None,
+    ) -> None:
+        self.n += len(pred)
+        self.finite &= bool(np.all(np.isfinite(pred)))
+        self.sq["measured"] += ((pred - y) ** 2).sum(axis=0)
+        self.moments["measured"].add(y)
+        if y_truth is not None:
+            et2 = (pred - y_truth) ** 2
+            self.sq["truth"] += et2.sum(axis=0)
+            self.sq["noise"] += ((y.astype(np.float64) - y_truth) ** 2).sum(axis=0)
+            self.moments["truth"].add(y_truth)
+            for label, lo, hi in SPEED_BINS:
+                sel = (speed >= lo) & (speed < hi)
+                self.bin_n[label] += int(sel.sum())
+                self.bin_sq[label] += et2[sel].sum(axis=0)
+        if y_delivered is not None:
+            self.sq["delivered"] += ((pred - y_delivered) ** 2).sum(axis=0)
+            self.moments["delivered"].add(y_delivered)
+
+    def result(self, truth: bool, delivered: bool) -> dict[str, Any]:
+        n, names = self.n or math.nan, self.names
+        named = lambda values: dict(zip(names, map(float, values), strict=True))  # noqa: E731
+
+        def nmse(key: str) -> dict[str, float]:
+            var = self.moments[key].var()
+            return named(self.sq[key] / n / np.where(var > 0, var, 1))
+
+        mse = self.sq["measured"] / n
+        m: dict[str, Any] = {
+            "test_mse": float(np.mean(mse / self.scale**2)),
+            "rmse_nm": named(np.sqrt(mse)),
+            "nmse": nmse("measured"),
+            "finite": self.finite,
+        }
+        if truth:
+            mse_t = self.sq["truth"] / n
+            m["test_mse_truth"] = float(np.mean(mse_t / self.scale**2))
+            m["rmse_truth_nm"] = named(np.sqrt(mse_t))
+            m["nmse_truth"] = nmse("truth")
+            m["noise_rmse_nm"] = named(np.sqrt(self.sq["noise"] / n))
+            m["by_speed"] = {
+                label: {
+                    "n": count,
+                    "rmse_truth_nm": named(np.sqrt(self.bin_sq[label] / count) if count else [math.nan] * len(names)),
+                }
+                for label, count in self.bin_n.items()
             }
-        m["by_speed"] = by_speed
-    if y_delivered is not None:
-        ed, vd = pred - y_delivered, y_delivered.var(axis=0)
-        m["nmse_delivered"] = dict(zip(names, map(float, (ed**2).mean(axis=0) / np.where(vd > 0, vd, 1)), strict=True))
-    return m
+        if delivered:
+            m["nmse_delivered"] = nmse("delivered")
+        return m
 
 
 def nmse(pred: np.ndarray, data: Dataset, rows: np.ndarray, variance: np.ndarray) -> dict[str, Any]:
@@ -103,7 +188,7 @@ def component_nmse(
 ) -> dict[str, float]:
     """Mean over joints of each recovered part's MSE against the true part, over the variance of
     the whole true torque (the tables' scale: the share of the torque a model puts in the wrong part)."""
-    s = data.state[rows]
+    s = data.joint_state(rows)
     parts = model.parts(s[:, 0], s[:, 1], s[:, 2])
     return {
         p: float(np.mean(((parts[p][:, data.target_joints] - truth[p]) ** 2).mean(axis=0) / variance)) for p in PARTS

@@ -279,9 +279,9 @@ def identify_rows(data: Dataset, rows: np.ndarray) -> IdentifiedModel:
     cached = _IDENTIFIED.get(key)
     if cached is not None and cached[0]() is data:
         return cached[1]
-    tau = np.zeros((len(rows), data.state.shape[2]))
+    tau = np.zeros((len(rows), data.n_joints))
     tau[:, data.target_joints] = data.y[rows]
-    s = data.state[rows]
+    s = data.joint_state(rows)
     model = identify(data.attrs["mjcf"], s[:, 0], s[:, 1], s[:, 2], tau)
     for stale in [k for k, (ref, _) in _IDENTIFIED.items() if ref() is None]:
         del _IDENTIFIED[stale]
@@ -291,7 +291,7 @@ def identify_rows(data: Dataset, rows: np.ndarray) -> IdentifiedModel:
 
 def torque_on(model: TorqueModel, data: Dataset, rows: np.ndarray | None = None) -> np.ndarray:
     """A model's torque on ``rows`` (default all) of a dataset, target columns only."""
-    s = data.state if rows is None else data.state[rows]
+    s = data.joint_state(rows)
     return model.predict(s[:, 0], s[:, 1], s[:, 2])[:, data.target_joints]
 
 

@@ -13,18 +13,19 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 import torch
+from sklearn.preprocessing import StandardScaler
 from torch import nn
 
 from racer5.learn.config import DEFAULT_HIDDEN, FeatureSpec, TrainConfig, config_dict, train_config_from_mapping
 from racer5.learn.data import Dataset, Scalers, Split, routing, split
 from racer5.learn.errors import LearnError
-from racer5.learn.metrics import SPEED_BINS, dataset_metrics, error_metrics, scaled_mse
+from racer5.learn.metrics import SPEED_BINS, dataset_metrics, error_metrics, streamed_metrics
 from racer5.learn.physics import TorqueModel, identify_rows, nominal_from_log, torque_on
 from racer5.models import build_model
 
@@ -40,6 +41,9 @@ __all__ = [
     "train",
     "train_config_from_mapping",
 ]
+
+_BLOCK = 1 << 16  # rows standardised or predicted at a time
+_FIT_BLOCK = 1 << 16  # rows a scaler's mean and variance take at a time
 
 OPTIMIZERS = {"adam": torch.optim.Adam, "sgd": torch.optim.SGD, "rmsprop": torch.optim.RMSprop}
 
@@ -60,7 +64,7 @@ class TrainResult:
 
     def predict(self, rows: np.ndarray) -> np.ndarray:
         """Torques (N m) of the whole model, prior included, on rows of its own data."""
-        pred = predict_array(self.model, self.scalers, self.data.x[rows])
+        pred = predict_array(self.model, self.scalers, self.data.x, rows)
         return pred if self.offset is None else pred + self.offset[rows]
 
 
@@ -97,10 +101,18 @@ def model_for(config: TrainConfig, data: Dataset) -> tuple[nn.Module, dict[str, 
 
 def fit_scales(data: Dataset, target: np.ndarray, rows: np.ndarray, scaling: bool) -> tuple[Scalers, np.ndarray]:
     """The standardisation fitted on the training rows, and the metrics' per-target scale (the
-    training torques' std; 1 where a torque is constant)."""
-    scalers = Scalers.fit(data.x[rows], target[rows], enabled=scaling)
-    eval_scale = data.y[rows].std(axis=0)
+    training torques' std; 1 where a torque is constant). Both are fitted a block of rows at a
+    time (float64 sums), so the training rows are never copied whole."""
+    scalers = Scalers(_fitted(data.x, rows, scaling), _fitted(target, rows, scaling))
+    eval_scale = np.sqrt(_fitted(data.y, rows, True).var_)
     return scalers, np.where(eval_scale > 0, eval_scale, 1.0)
+
+
+def _fitted(values: np.ndarray, rows: np.ndarray, enabled: bool) -> StandardScaler:
+    scaler = StandardScaler(with_mean=enabled, with_std=enabled)
+    for i in range(0, len(rows), _FIT_BLOCK):
+        scaler.partial_fit(values[rows[i : i + _FIT_BLOCK]])
+    return scaler
 
 
 def new_history() -> dict[str, list[float]]:
@@ -108,13 +120,28 @@ def new_history() -> dict[str, list[float]]:
     return {"train_loss": [], "val_loss": [], "test_loss": [], "epoch_seconds": []}
 
 
-def _standardised(scaler: Any, values: np.ndarray, rows: np.ndarray, chunk: int = 1 << 16) -> torch.Tensor:
+def _standardised(scaler: Any, values: np.ndarray, rows: np.ndarray, chunk: int = _BLOCK) -> torch.Tensor:
     """``scaler.transform(values[rows])`` as float32, a chunk of rows at a time: the same numbers
     without the float64 copies of the whole split (three of them at the paper's scale: 2 GB)."""
     out = np.empty((len(rows), values.shape[1]), dtype=np.float32)
     for i in range(0, len(rows), chunk):
         out[i : i + chunk] = scaler.transform(values[rows[i : i + chunk]])
     return torch.from_numpy(out)
+
+
+def shuffled_batches(
+    scalers: Scalers, x: np.ndarray, y: np.ndarray, rows: np.ndarray, perm: torch.Tensor, batch_size: int
+) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+    """One epoch's batches: ``rows[perm]`` in that order, ``batch_size`` at a time, standardised
+    a block of whole batches at a time. The batches are those of one shuffled copy of the
+    standardised training set, without that copy (0.5 GB per epoch at the paper's scale)."""
+    block = batch_size * max(1, _BLOCK // batch_size)
+    perm_ = perm.numpy()
+    for start in range(0, len(perm_), block):
+        part = rows[perm_[start : start + block]]
+        xs, ys = _standardised(scalers.x, x, part), _standardised(scalers.y, y, part)
+        for i in range(0, len(part), batch_size):
+            yield xs[i : i + batch_size], ys[i : i + batch_size]
 
 
 def train(
@@ -139,17 +166,13 @@ def train(
     scalers, eval_scale = fit_scales(data, target, parts.train, config.scaling)
     model, arch_kwargs = model_for(config, data)
 
-    def tensors(rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-        return _standardised(scalers.x, data.x, rows), _standardised(scalers.y, target, rows)
-
-    x_train, y_train = tensors(parts.train)
     evals = {name: rows for name, rows in (("val", parts.val), ("test", parts.test)) if len(rows)}
     opt = make_optimizer(config.optimizer, model, config.lr)
     loss_fn = nn.MSELoss()
     gen = torch.Generator().manual_seed(config.seed)
     history = new_history()
     best, best_state, stale = math.inf, None, 0
-    n, bs = len(x_train), config.batch_size
+    n, bs = len(parts.train), config.batch_size
     # Report the training loss in metric units: with scaling they are the loss's own units
     # (StandardScaler's scale_ is the same training std); without, divide by that std.
     unit = None if config.scaling else torch.from_numpy(eval_scale.astype(np.float32))
@@ -158,11 +181,9 @@ def train(
         t0 = time.perf_counter()
         model.train()
         total = torch.zeros(())
-        # One shuffled copy per epoch, then contiguous slices: no per-batch gather.
+        # Shuffled once per epoch, standardised a block at a time: no per-batch gather, no copy.
         perm = torch.randperm(n, generator=gen)
-        xs, ys = x_train[perm], y_train[perm]
-        for i in range(0, n, bs):
-            xb, yb = xs[i : i + bs], ys[i : i + bs]
+        for xb, yb in shuffled_batches(scalers, data.x, target, parts.train, perm, bs):
             pred = model(xb)
             loss = loss_fn(pred, yb)
             opt.zero_grad(set_to_none=True)
@@ -175,8 +196,7 @@ def train(
         history["train_loss"].append(float(total) / n)
         history["epoch_seconds"].append(time.perf_counter() - t0)  # the training pass alone
         for name, rows in evals.items():
-            pred = predict_array(model, scalers, data.x[rows]) + (0.0 if offset is None else offset[rows])
-            history[f"{name}_loss"].append(scaled_mse(pred, data.y[rows], eval_scale))
+            history[f"{name}_loss"].append(split_loss(model, scalers, eval_scale, data, rows, offset))
         if on_epoch:
             on_epoch(epoch, {k: v[-1] for k, v in history.items() if v})
         if not math.isfinite(history["train_loss"][-1]):
@@ -243,16 +263,40 @@ def make_optimizer(name: str, model: nn.Module, lr: float) -> torch.optim.Optimi
     return OPTIMIZERS[name](model.parameters(), lr=lr, foreach=True)
 
 
-def predict_array(model: nn.Module, scalers: Scalers, x: np.ndarray, batch: int = 65536) -> np.ndarray:
-    """Torques in N m for raw inputs ``x`` (N, F)."""
+def predict_array(
+    model: nn.Module, scalers: Scalers, x: np.ndarray, rows: np.ndarray | None = None, batch: int = _BLOCK
+) -> np.ndarray:
+    """Torques in N m (float64) for raw inputs ``x`` (N, F), or for its ``rows`` (gathered a batch
+    at a time, so a split's inputs are never copied whole)."""
     model.eval()
-    out = []
+    n = len(x) if rows is None else len(rows)
+    out = np.empty((n, scalers.y.n_features_in_))
     with torch.no_grad():
-        for i in range(0, len(x), batch):
-            xb = torch.from_numpy(scalers.x.transform(x[i : i + batch]).astype(np.float32))
-            out.append(model(xb).numpy().astype(np.float64))
-    y = np.concatenate(out) if out else np.zeros((0, scalers.y.n_features_in_))
-    return scalers.y.inverse_transform(y)
+        for i in range(0, n, batch):
+            chunk = x[i : i + batch] if rows is None else x[rows[i : i + batch]]
+            xb = torch.from_numpy(np.asarray(scalers.x.transform(chunk), dtype=np.float32))
+            out[i : i + len(xb)] = scalers.y.inverse_transform(model(xb).numpy().astype(np.float64))
+    return out
+
+
+def split_loss(
+    model: nn.Module,
+    scalers: Scalers,
+    eval_scale: np.ndarray,
+    data: Dataset,
+    rows: np.ndarray,
+    offset: np.ndarray | None = None,
+) -> float:
+    """The paper's scaled MSE of the model (prior ``offset`` included) on ``rows``, predicted and
+    summed a block at a time: :func:`scaled_mse` without the split's predictions in memory."""
+    total = 0.0
+    for i in range(0, len(rows), _BLOCK):
+        r = rows[i : i + _BLOCK]
+        pred = predict_array(model, scalers, data.x, r)
+        if offset is not None:
+            pred += offset[r]
+        total += float((((pred - data.y[r]) / eval_scale) ** 2).sum())
+    return total / (len(rows) * len(eval_scale)) if len(rows) else math.nan
 
 
 def evaluate(
@@ -264,8 +308,12 @@ def evaluate(
     offset: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """Test metrics: scaled MSE (the paper's), RMSE in N m and nMSE per joint, vs truth too."""
-    pred = predict_array(model, scalers, data.x[rows]) + (0.0 if offset is None else offset[rows])
-    return dataset_metrics(pred, data, rows, eval_scale)
+
+    def predict(_: int, r: np.ndarray) -> np.ndarray:
+        pred = predict_array(model, scalers, data.x, r)
+        return pred if offset is None else pred + offset[r]
+
+    return streamed_metrics(predict, data, rows, eval_scale)
 
 
 def config_from_dict(d: dict[str, Any]) -> TrainConfig:

@@ -453,6 +453,9 @@ def _add_learn_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--tune", action="store_true", help="add the paper's Tables 3 and 4 (Optuna per architecture)")
     p.add_argument("--tune-trials", type=int, default=10)
+    p.add_argument("--side-by-side", type=int, default=1, metavar="K",
+                   help="with --tune: train K trials of each search at once, as one batched computation "
+                        "(racer5 tune --side-by-side; default 1)")  # fmt: skip
     p.add_argument(
         "--test-data", nargs="+", action="append", default=[], metavar="LOG",
         help="score every method on other logs too (another sweep, protocol or payload); repeat for several tests",
@@ -648,7 +651,8 @@ def cmd_predict(args: argparse.Namespace) -> int:
     if trained_on and list(trained_on) != data.joint_names:
         print(f"racer5: warning: the model was trained on joints {', '.join(trained_on)}, --data names them "
               f"{', '.join(data.joint_names)}", file=sys.stderr)  # fmt: skip
-    pred = predictor.predict(data.state[:, 0], data.state[:, 1], data.state[:, 2])
+    s = data.joint_state()
+    pred = predictor.predict(s[:, 0], s[:, 1], s[:, 2])
     metrics = dataset_metrics(pred, data, np.arange(len(data)), np.array(predictor.payload["eval_scale"]))
     if args.out:
 
@@ -747,7 +751,13 @@ def cmd_compare(args: argparse.Namespace) -> int:
         # the paper's search (TuneConfig's defaults: its space, validation objective, median pruning)
         seed = train_config(args).seed
         tuning = {
-            arch: TuneConfig(arch=arch, trials=args.tune_trials, seed=seed, base=train_config(args, arch))
+            arch: TuneConfig(
+                arch=arch,
+                trials=args.tune_trials,
+                seed=seed,
+                base=train_config(args, arch),
+                side_by_side=args.side_by_side,
+            )
             for arch in ("single", "multiple", "cascade")
         }
     quiet = args.quiet or args.json

@@ -69,8 +69,17 @@ def test_rigid_body_baseline_is_exact_on_ideal_data_without_effects(tmp_path: Pa
     rows = np.arange(0, len(data), 3)
     train_rows = np.setdiff1d(np.arange(len(data)), rows)
     got = physics_baselines(data, train_rows, rows, data.y.std(axis=0))
-    assert got["rigid-body-true"]["test_mse_truth"] < 1e-20  # the truth is rigid-body dynamics here
-    assert got["oracle"]["test_mse_truth"] < 1e-20  # ... and so is the exact law with its effects off
+    # the Dataset's torques are float32 (2**-24 relative: a scaled MSE of about 1e-15) ...
+    assert got["rigid-body-true"]["test_mse_truth"] < 1e-13  # the truth is rigid-body dynamics here
+    assert got["oracle"]["test_mse_truth"] < 1e-13  # ... and so is the exact law with its effects off
+    # ... against the log's float64 truth, the rigid-body model from the float64 joint state is exact
+    from racer5.acquisition.log import read_log
+    from racer5.learn.physics import NominalModel, torque_on
+
+    truth = read_log(log)["truth/tau"][rows]
+    scale = truth.std(axis=0)
+    exact = torque_on(NominalModel(data.attrs["mjcf"], 1.0, 1.0), data, rows)
+    assert np.mean(((exact - truth) / scale) ** 2) < 1e-20
     assert got["identified"]["test_mse_truth"] < 1e-12  # least squares recovers the base parameters
     assert got["rigid-body-nominal"]["test_mse_truth"] > 1e-4  # the nominal model is 10% off
 

@@ -85,3 +85,61 @@ def test_bad_logs_give_one_line_errors(synthetic_log, tmp_path: Path, edit, mess
     assert r.stderr.startswith("racer5: error: ") and r.stderr.count("\n") == 1, r.stderr
     assert message in r.stderr
     assert not (tmp_path / "m").exists()
+
+
+def test_training_holds_float32_learner_columns_and_never_reads_the_deferred_ones(smoke_log: Path) -> None:
+    """The memory contract (benchmarks/scaling.py measures it): the network's columns are the
+    log's values in float32; the float64 joint state, the clock and the delivered torque are read
+    only when used, and scoring reads the delivered torque for the test rows alone."""
+    from racer5.acquisition.log import read_log
+    from racer5.learn.data import Deferred
+
+    log = read_log(smoke_log)
+    data = load_dataset(str(smoke_log))
+    assert data.x.dtype == data.y.dtype == data.y_truth.dtype == np.float32
+    np.testing.assert_array_equal(data.y, log["tau"].astype(np.float32))
+    np.testing.assert_array_equal(data.x[:, data.input_names.index("qd3")], log["qd"][:, 2].astype(np.float32))
+    deferred = ("_state", "_time", "_y_delivered")
+    assert all(isinstance(data.__dict__[k], Deferred) for k in deferred)
+    result = train(data, TrainConfig(arch="single", hidden=((8,),), epochs=1))
+    assert all(isinstance(data.__dict__[k], Deferred) for k in deferred)  # scored without reading them whole
+    assert np.isfinite(result.metrics["nmse_delivered"]["tau2"])
+    delivered = (log["truth/tau"] - log["truth/tau_deadzone"]).astype(np.float32)
+    rows = np.random.default_rng(1).choice(len(data), 500, replace=False)  # unsorted
+    np.testing.assert_allclose(data.rows_of("y_delivered", rows), delivered[rows], rtol=0, atol=1e-5)
+    assert isinstance(data.__dict__["_y_delivered"], Deferred)
+    np.testing.assert_allclose(data.y_delivered, delivered, rtol=0, atol=1e-5)  # read whole on first use
+    assert not isinstance(data.__dict__["_y_delivered"], Deferred)
+    np.testing.assert_array_equal(data.state, np.stack([log["q"], log["qd"], log["qdd"]], axis=1))  # float64
+    np.testing.assert_array_equal(data.time, log["time"])
+
+
+def test_log_take_reads_rows_across_blocks(smoke_log: Path) -> None:
+    from racer5.acquisition.log import read_log
+
+    full = read_log(smoke_log)["truth/tau"]
+    lazy = read_log(smoke_log, lazy=True)
+    rng = np.random.default_rng(2)
+    for rows in (np.sort(rng.choice(len(full), 300, replace=False)), np.array([], dtype=np.int64), np.array([0, 5])):
+        got = lazy.columns.take("truth/tau", [1, 4], np.float64, rows, block=97)  # type: ignore[attr-defined]
+        np.testing.assert_array_equal(got, full[rows][:, [1, 4]])
+    np.testing.assert_array_equal(lazy.take("truth/tau", None, np.float32), full.astype(np.float32))
+
+
+def test_streamed_metrics_equal_the_textbook_formulas() -> None:
+    from racer5.learn.metrics import SPEED_BINS, error_metrics
+
+    rng = np.random.default_rng(3)
+    n, names = 200_003, ["tau1", "tau2"]  # several blocks and a ragged last one
+    truth = rng.normal(40, 5, (n, 2))
+    y, pred = truth + rng.normal(0, 0.5, (n, 2)), truth + rng.normal(0, 1.0, (n, 2))
+    speed, scale = rng.uniform(0, 1, n), np.array([2.0, 3.0])
+    m = error_metrics(pred, y, truth, scale, speed, names)
+    assert m["test_mse"] == pytest.approx(np.mean(((pred - y) / scale) ** 2), rel=1e-12)
+    assert m["nmse_truth"]["tau2"] == pytest.approx(np.mean((pred - truth)[:, 1] ** 2) / truth[:, 1].var(), rel=1e-12)
+    assert m["noise_rmse_nm"]["tau1"] == pytest.approx(np.sqrt(np.mean((y - truth)[:, 0] ** 2)), rel=1e-12)
+    label, lo, hi = SPEED_BINS[1]
+    sel = (speed >= lo) & (speed < hi)
+    assert m["by_speed"][label]["n"] == int(sel.sum())
+    want = np.sqrt(np.mean((pred - truth)[sel, 0] ** 2))
+    assert m["by_speed"][label]["rmse_truth_nm"]["tau1"] == pytest.approx(want, rel=1e-12)

@@ -43,7 +43,7 @@ def test_the_regressor_is_linear_and_exact_for_the_robot() -> None:
 
 def test_identification_recovers_the_true_friction(friction_only_log: Path) -> None:
     data = load_dataset(str(friction_only_log), TRUTH)
-    s = data.state
+    s = data.joint_state()
     model = identify(data.attrs["mjcf"], s[:, 0], s[:, 1], s[:, 2], data.y)
     import json
 
@@ -55,7 +55,7 @@ def test_identification_recovers_the_true_friction(friction_only_log: Path) -> N
 
 def test_the_oracle_is_the_ideal_modes_exact_law(smoke_ideal_log: Path) -> None:
     data = load_dataset(str(smoke_ideal_log), TRUTH)
-    s = data.state
+    s = data.joint_state()
     pred = oracle_from_log(data.attrs).predict(s[:, 0], s[:, 1], s[:, 2])
     np.testing.assert_allclose(pred, data.y, atol=1e-9)
 
@@ -67,7 +67,7 @@ def test_a_hybrid_checkpoint_predicts_prior_plus_residual(tmp_path: Path, smoke_
     predictor = TorquePredictor.load(tmp_path / "hybrid")
     assert predictor.prior is not None and predictor.prior.name == "identified"
     rows = result.split.test[:200]
-    s = data.state[rows]
+    s = data.joint_state(rows)
     np.testing.assert_allclose(predictor.predict(s[:, 0], s[:, 1], s[:, 2]), result.predict(rows), atol=1e-4)
     one = predictor.predict_one(s[0, 0], s[0, 1], s[0, 2])
     np.testing.assert_allclose(one, result.predict(rows[:1])[0], atol=1e-3)
@@ -87,7 +87,7 @@ def test_the_oracle_splits_its_torque_as_the_truth_does(smoke_ideal_log: Path) -
 
     data = load_dataset(str(smoke_ideal_log), TRUTH)
     log = read_log(smoke_ideal_log, channels=[f"truth/tau_{p}" for p in ("inertial", "coriolis", "gravity")])
-    s = data.state
+    s = data.joint_state()
     parts = oracle_from_log(data.attrs).parts(s[:, 0], s[:, 1], s[:, 2])
     for p in ("inertial", "coriolis", "gravity"):
         np.testing.assert_allclose(parts[p], log[f"truth/tau_{p}"], atol=1e-9, err_msg=p)
