@@ -2,7 +2,9 @@
 
 Same data (the demo sweep's features), model (single NN, 30 hidden), batch size, optimizer and
 epochs; the plain loop is the textbook one: a ``DataLoader`` over a ``TensorDataset`` with
-``shuffle=True``. Reports training samples per second and the test MSE each reaches, the latency
+``shuffle=True``. Also ten such networks trained side by side (``racer5.learn.batched``, at ten
+learning rates, the first the same as the others'), counted in network-samples per second.
+Reports training samples per second and the test MSE each reaches, the latency
 of one-sample prediction (``TorquePredictor.predict_one``) and batch prediction throughput.
 
 Targets (issue 4): >= 5x the plain loop at equal accuracy on 2 cores; one sample well under
@@ -16,6 +18,7 @@ import statistics
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -26,11 +29,13 @@ from torch.utils.data import DataLoader, TensorDataset
 
 from racer5.acquisition.config import load_config
 from racer5.acquisition.runner import run_sweep
+from racer5.learn.batched import train_side_by_side
 from racer5.learn.checkpoint import TorquePredictor, save_checkpoint
 from racer5.learn.data import load_dataset
 from racer5.learn.train import TrainConfig, model_for, predict_array, train
 
 EPOCHS = 3
+SIDE_BY_SIDE = 10  # networks trained at once (the paper's search has 10 trials)
 
 
 def plain_loop(data, result_split, config: TrainConfig) -> tuple[float, float]:
@@ -68,13 +73,21 @@ def main(log: str | None = None) -> None:
             run_sweep(load_config(preset="demo"), log, workers=2, progress=False)
         data = load_dataset(log)
         config = TrainConfig(epochs=EPOCHS)
-        ours_rates, plain_rates = [], []
-        for _ in range(3):  # interleaved: ours, plain, ours, plain, ...
+        ours_rates, plain_rates, stacked_rates = [], [], []
+        # the same network ten times over at ten learning rates, the first one's being ``config``'s
+        configs = [replace(config, lr=config.lr * (1 + 0.1 * i)) for i in range(SIDE_BY_SIDE)]
+        for _ in range(3):  # interleaved: ours, plain, side by side, ours, plain, ...
             ours = train(data, config)
             ours_rates.append(len(ours.split.train) * EPOCHS / sum(ours.history["epoch_seconds"]))
             plain_sps, plain_mse = plain_loop(data, ours.split, config)
             plain_rates.append(plain_sps)
+            stacked = train_side_by_side(data, configs, ours.split)
+            seconds = sum(sum(r.history["epoch_seconds"]) for r in stacked if r is not None)  # their shares
+            stacked_rates.append(len(ours.split.train) * EPOCHS * SIDE_BY_SIDE / seconds)
         ours_sps, plain_sps = statistics.median(ours_rates), statistics.median(plain_rates)
+        stacked_sps = statistics.median(stacked_rates)
+        first = stacked[0]
+        assert first is not None
 
         save_checkpoint(ours, Path(tmp) / "ckpt")
         predictor = TorquePredictor.load(Path(tmp) / "ckpt")
@@ -98,6 +111,10 @@ def main(log: str | None = None) -> None:
             "ours_samples_per_s": ours_sps,
             "plain_dataloader_samples_per_s": plain_sps,
             "speedup": ours_sps / plain_sps,
+            "side_by_side_networks": SIDE_BY_SIDE,
+            "side_by_side_network_samples_per_s": stacked_sps,
+            "side_by_side_speedup": stacked_sps / plain_sps,
+            "side_by_side_first_test_mse": first.metrics["test_mse"],
             "ours_test_mse": ours.metrics["test_mse"],
             "plain_test_mse": plain_mse,
             "predict_one_median_us": statistics.median(lat) * 1e6,

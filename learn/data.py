@@ -69,6 +69,9 @@ def routing(spec: FeatureSpec, joint_groups: Sequence[Sequence[int]]) -> tuple[l
     return gi, go
 
 
+_READ_WHOLE = 64 << 20  # bytes: a deferred column up to this size is read whole when rows of it are asked
+
+
 class Deferred:
     """A :class:`Dataset` column read from its logs the first time it is used, then kept;
     ``rows(r)`` (if given) reads just rows ``r`` of it instead (:meth:`Dataset.rows_of`)."""
@@ -104,7 +107,7 @@ class Dataset:
     """A learner's rows. The network's arrays (inputs, targets, the truth it is scored against)
     are float32, as the networks compute; the float64 joint state the physics models need, the
     delivered torque and the clock are read from the logs when first used (:class:`Deferred`), so
-    training a network holds 120 bytes per sample (the paper preset's 8.3M samples: 1.0 GB) and
+    training a network holds 130 bytes per sample (the paper preset's 8.3M samples: 1.1 GB) and
     at most 24 more when it is scored."""
 
     x: np.ndarray  # (N, F) inputs
@@ -149,10 +152,12 @@ class Dataset:
         return (self.__dict__[slot] if slot in self.__dict__ else getattr(self, name)) is not None
 
     def rows_of(self, name: str, rows: np.ndarray) -> np.ndarray | None:
-        """``getattr(self, name)[rows]``; a deferred column not read yet is read for these rows
-        only (the delivered torque of a block of test rows when a model is scored)."""
+        """``getattr(self, name)[rows]``; a deferred column not read yet and larger than
+        :data:`_READ_WHOLE` is read for these rows only (the delivered torque of a block of test
+        rows when a model is scored); a smaller one is read whole once (several models are
+        scored on the same rows)."""
         raw = self.__dict__.get("_" + name)
-        if isinstance(raw, Deferred) and raw.rows is not None:
+        if isinstance(raw, Deferred) and raw.rows is not None and len(self) * 4 * len(self.target_names) > _READ_WHOLE:
             return raw.rows(rows)
         values = getattr(self, name)
         return None if values is None else values[rows]

@@ -87,12 +87,18 @@ def test_bad_logs_give_one_line_errors(synthetic_log, tmp_path: Path, edit, mess
     assert not (tmp_path / "m").exists()
 
 
-def test_training_holds_float32_learner_columns_and_never_reads_the_deferred_ones(smoke_log: Path) -> None:
+def test_training_holds_float32_learner_columns_and_never_reads_the_deferred_ones(
+    smoke_log: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """The memory contract (benchmarks/scaling.py measures it): the network's columns are the
     log's values in float32; the float64 joint state, the clock and the delivered torque are read
-    only when used, and scoring reads the delivered torque for the test rows alone."""
+    only when used, and scoring reads the delivered torque for the test rows alone (where it is
+    larger than _READ_WHOLE: here, every log is)."""
     from racer5.acquisition.log import read_log
+    from racer5.learn import data as data_module
     from racer5.learn.data import Deferred
+
+    monkeypatch.setattr(data_module, "_READ_WHOLE", 0)
 
     log = read_log(smoke_log)
     data = load_dataset(str(smoke_log))
