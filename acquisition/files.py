@@ -33,7 +33,8 @@ _REASONS = {
     errno.ENOTDIR: "a parent is not a directory",
     errno.EISDIR: "is a directory",
 }
-IN_MEMORY_LIMIT = 1 << 30  # HDF5 files up to this size are built in memory (every log of the smoke and demo presets)
+IN_MEMORY_LIMIT = 1 << 30  # HDF5 files up to this size may be built in memory (every log of the smoke and demo presets)
+DIRECT_MARGIN = 4  # ... and are, unless the disk has this many times their size free (and no file-size limit)
 
 
 class OutputError(UserError, OSError):
@@ -168,13 +169,19 @@ def ensure_space(path: Path, nbytes: int) -> None:
 
 
 def write_hdf5(path: Path, build: Callable[[Any], None], size_hint: int) -> None:
-    """Write an HDF5 file atomically. Built in memory (HDF5's core driver) and written by Python
-    where it is at most :data:`IN_MEMORY_LIMIT`; larger files are written directly after a free
-    space check (then only a disk filled by someone else during the write can still crash HDF5)."""
+    """Write an HDF5 file atomically (``size_hint``: an upper bound of its size).
+
+    HDF5 crashes the process where the disk fills or a file-size limit is hit while it writes, so
+    where either could happen (a file-size limit is set, or the disk has less than
+    :data:`DIRECT_MARGIN` times the bound free) a file of at most :data:`IN_MEMORY_LIMIT` is built
+    in memory (HDF5's core driver) and written by Python, which fails in one line. Otherwise HDF5
+    writes it directly, after the free space check: 4x faster (the image is neither copied nor
+    written twice), and only a disk filled by someone else during the write can still crash it.
+    """
     import h5py
 
     with atomic_output(path) as tmp:
-        if size_hint <= IN_MEMORY_LIMIT:
+        if size_hint <= IN_MEMORY_LIMIT and not _room_to_write_directly(path, size_hint):
             with h5py.File(f"racer5-{uuid.uuid4().hex}.h5", "w", driver="core", backing_store=False) as f:
                 build(f)
                 f.flush()
@@ -186,6 +193,16 @@ def write_hdf5(path: Path, build: Callable[[Any], None], size_hint: int) -> None
             ensure_space(path, size_hint)
             with h5py.File(tmp, "w") as f:
                 build(f)
+
+
+def _room_to_write_directly(path: Path, size_hint: int) -> bool:
+    """No file-size limit, and :data:`DIRECT_MARGIN` times ``size_hint`` free on the disk."""
+    if resource.getrlimit(resource.RLIMIT_FSIZE)[0] != resource.RLIM_INFINITY:
+        return False
+    try:
+        return shutil.disk_usage(Path(path).parent).free >= DIRECT_MARGIN * size_hint
+    except OSError:
+        return False  # the in-memory path reports why in one line
 
 
 def check_output(

@@ -161,26 +161,40 @@ def run_sweep(
         jobs = [(config, attrs, i, [plan.episodes[e] for e in b], str(parts)) for i, b in todo]
         in_memory: dict[int, dict[str, np.ndarray]] = {}  # batches simulated here, kept for the merge
         keep = my_samples * bytes_per_sample(config.n_joints) <= _MERGE_IN_MEMORY_BYTES
+        global _WORKER_SIM
+        _WORKER_SIM = sim
+
+        def here(job: Job) -> None:
+            """A batch simulated in this process: its shard written, its columns kept for the merge."""
+            columns = _simulate_batch(job)
+            _write_shard(job, columns)
+            if keep:
+                in_memory[job[2]] = columns
+            bar.update(len(columns["time"]))
+
         with bar:
             if workers == 1 or len(jobs) <= 1:
-                global _WORKER_SIM
-                _WORKER_SIM = sim
                 for job in jobs:
-                    columns = _simulate_batch(job)
-                    _write_shard(job, columns)
-                    if keep:
-                        in_memory[job[2]] = columns
-                    bar.update(len(columns["time"]))
+                    here(job)
             else:
-                # fork: workers inherit the imported modules and start at once (they use no torch
-                # and no threads); spawn where fork does not exist.
+                # This process is one of the workers: it takes every W-th batch (the merge then
+                # has them in memory) while W - 1 worker processes take the others. fork: they
+                # inherit the imported modules and start at once (they use no torch and no
+                # threads); spawn where fork does not exist.
                 ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
                 hint = f"the finished batches are kept in {parts}: run the same command with --resume"
-                with worker_pool(
-                    min(workers, len(jobs)), ctx, "sweep", hint, _init_worker, (config, torque_model)
-                ) as pool:
-                    for done in as_completed([pool.submit(_run_batch, job) for job in jobs]):
-                        bar.update(done.result())
+                n = min(workers, len(jobs))
+                with worker_pool(n - 1, ctx, "sweep", hint, _init_worker, (config, torque_model)) as pool:
+                    futures = [pool.submit(_run_batch, job) for k, job in enumerate(jobs) if k % n]
+                    counted: set[Any] = set()
+                    for job in jobs[::n]:
+                        here(job)
+                        for f in futures:  # the workers' batches finished meanwhile
+                            if f.done() and f not in counted:
+                                counted.add(f)
+                                bar.update(f.result())
+                    for f in as_completed([f for f in futures if f not in counted]):
+                        bar.update(f.result())
         if shard is None:
             merge_shards(plan, len(plan_batches), parts, out, attrs, in_memory)
         else:

@@ -383,7 +383,7 @@ def test_a_killed_worker_stops_the_sweep_in_one_line_and_resume_completes_it(
     cmd = [str(racer5_exe), "sweep", "--config", str(cfg), "--out", str(out), "--quiet", "--workers", "2"]
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
-    while len(child_pids(proc.pid)) < 2 and time.monotonic() < deadline and proc.poll() is None:
+    while not child_pids(proc.pid) and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.005)
     workers = child_pids(proc.pid)
     assert workers, "no worker started"
