@@ -171,10 +171,22 @@ class Log:
         values = values if joints is None else values[:, list(joints)]
         return np.ascontiguousarray(values, dtype=dtype)
 
+    def blocks(self, names: Sequence[str], rows: int = 1 << 14) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
+        """Datasets ``names`` a block of ``rows`` rows at a time: (first row, name -> its rows).
+        A lazy log reads each block from the file (checked for NaN/inf), so a reader that streams
+        (``export-mcap``) holds one block of the log, not the log."""
+        if isinstance(self.columns, _LazyColumns):
+            yield from self.columns.blocks(names, rows)
+            return
+        for start in range(0, len(self), rows):
+            yield start, {name: self.columns[name][start : start + rows] for name in names}
+
     def __contains__(self, name: str) -> bool:
         return name in self.columns
 
     def __len__(self) -> int:
+        if isinstance(self.columns, _LazyColumns):
+            return self.columns.n_rows  # without reading the clock
         return len(self.columns["time"])
 
     @property
@@ -238,8 +250,8 @@ def read_log(
 class _LazyColumns(Mapping[str, np.ndarray]):
     """Datasets of a log file read on access (checked then); 1-D ones (time, labels) are kept."""
 
-    def __init__(self, path: Path, names: Sequence[str]) -> None:
-        self.path, self.names = path, list(names)
+    def __init__(self, path: Path, names: Sequence[str], n_rows: int) -> None:
+        self.path, self.names, self.n_rows = path, list(names), n_rows
         self._kept: dict[str, np.ndarray] = {}
 
     def __getitem__(self, name: str) -> np.ndarray:
@@ -297,6 +309,27 @@ class _LazyColumns(Mapping[str, np.ndarray]):
         except OSError as exc:
             raise LogError(f"{self.path}: cannot read dataset '{name}' ({str(exc).split('(')[0].strip()})") from None
         return out
+
+    def blocks(self, names: Sequence[str], rows: int) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
+        """:meth:`Log.blocks` for a file, opened once."""
+        for name in names:
+            if name not in self.names:
+                raise KeyError(name)
+        try:
+            with h5py.File(self.path, "r") as f:
+                datasets = {name: _dataset_of(f, name, self.path) for name in names}
+                for start in range(0, self.n_rows, rows):
+                    block = {}
+                    for name, ds in datasets.items():
+                        try:
+                            block[name] = ds[start : start + rows]
+                        except OSError:
+                            raise LogError(f"{self.path}: dataset '{name}' is truncated or corrupt") from None
+                        if block[name].dtype.kind == "f" and not np.isfinite(block[name]).all():
+                            _refuse_nonfinite(ds, name, self.path, start, rows)
+                    yield start, block
+        except OSError as exc:
+            raise LogError(f"{self.path}: cannot read dataset ({str(exc).split('(')[0].strip()})") from None
 
     def __contains__(self, name: object) -> bool:  # Mapping's would read the dataset to find out
         return name in self.names
@@ -372,7 +405,7 @@ def _read_file(path: Path, channels: Iterable[str] | None, missing_ok: bool = Fa
                 raise LogError(f"{path}: dataset '{name}' has shape {ds.shape}, expected {expected}")
             _check_dtype(path, name, ds.dtype)
         columns: Mapping[str, np.ndarray] = (
-            _LazyColumns(path, names) if lazy else {name: _load_dataset(f, name, path) for name in names}
+            _LazyColumns(path, names, n) if lazy else {name: _load_dataset(f, name, path) for name in names}
         )
         table = f.get("episodes", getlink=True)
         if table is not None and not isinstance(f.get("episodes"), h5py.Group):

@@ -48,6 +48,7 @@ from __future__ import annotations
 import datetime as dt
 import json
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -87,14 +88,25 @@ uint32 nanosec
 """
 
 
-def _stamps_ns(log: Any) -> np.ndarray:
-    """Each sample's time in ns on the log's own date: its ``created`` time (UTC) plus the sample time."""
+def _strided(log: Any, names: list[str], stride: int) -> Iterator[tuple[int, int, int, dict[str, np.ndarray]]]:
+    """Every ``stride``-th row of the log as (row, row in its block, its time stamp in ns, the
+    block of ``names``), read a block at a time, with a progress bar on a terminal. The stamps
+    are the log's own date: its ``created`` time (UTC) plus the sample time."""
     created = log.attrs.get("created") or log.attrs.get("imported")
     try:
-        start = int(dt.datetime.fromisoformat(str(created)).timestamp()) * 1_000_000_000
+        epoch = int(dt.datetime.fromisoformat(str(created)).timestamp()) * 1_000_000_000
     except (TypeError, ValueError):
-        start = 0
-    return start + np.round((log["time"] - log["time"][0]) * 1e9).astype(np.int64)
+        epoch = 0
+    t0 = None
+    with tqdm(total=len(range(0, len(log), stride)), unit="sample", unit_scale=True, desc="export",
+              disable=not sys.stderr.isatty()) as bar:  # fmt: skip
+        for start, block in log.blocks([*names, "time"]):
+            t0 = block["time"][0] if t0 is None else t0
+            stamps = epoch + np.round((block["time"] - t0) * 1e9).astype(np.int64)
+            first = start + (-start) % stride
+            for i in range(first, start + len(stamps), stride):
+                yield i, i - start, int(stamps[i - start]), block
+            bar.update(len(range(first, start + len(stamps), stride)))
 
 
 def export_mcap(
@@ -105,12 +117,11 @@ def export_mcap(
         raise LogError(f"schema: {schema!r} is not one of {', '.join(SCHEMAS)}")
     if not (pose_rate >= 0 and np.isfinite(pose_rate)):
         raise LogError(f"--pose-rate: {pose_rate:g} must be a rate in Hz >= 0")
-    log = read_log(log_path)
+    log = read_log(log_path, lazy=True)  # streamed: a block of rows at a time (Log.blocks)
     out = Path(out)
     if schema == "ros2":
         return _export_ros2(log, out, stride, pose_rate)
     names = log.joint_names
-    t_ns = _stamps_ns(log)
     array = {"type": "array", "items": {"type": "number"}, "minItems": len(names), "maxItems": len(names)}
     # the channels this log has (an imported log has no truth/ and no reference/)
     topics = {t: {f: c for f, c in fields.items() if c in log} for t, fields in schema_topics().items()}
@@ -128,19 +139,13 @@ def export_mcap(
         integer = {"type": "integer"}
         sid = writer.register_schema("labels", "jsonschema", _schema("labels", {f: integer for f in label_fields}))
         labels_channel = writer.register_channel("/racer5/labels", "json", sid)
-        arrays: dict[str, dict[str, np.ndarray]] = {
-            t: {f: log[c] for f, c in fields.items()} for t, fields in topics.items()
-        }
-        labels = {f: log[f] for f in label_fields}
-        rows = range(0, len(t_ns), stride)
-        bar = tqdm(rows, unit="sample", unit_scale=True, desc="export", disable=not sys.stderr.isatty())
-        for i in bar:
-            ts = int(t_ns[i])
-            for topic, columns in arrays.items():
-                msg = {"joint_names": names, **{f: a[i].tolist() for f, a in columns.items()}}
+        needed = list(dict.fromkeys([*(c for fields in topics.values() for c in fields.values()), *label_fields]))
+        for i, j, ts, block in _strided(log, needed, stride):
+            for topic, fields in topics.items():
+                msg = {"joint_names": names, **{f: block[c][j].tolist() for f, c in fields.items()}}
                 writer.add_message(channels[topic], ts, json.dumps(msg, separators=(",", ":")).encode(), ts, i)
                 count += 1
-            lab = {f: int(a[i]) for f, a in labels.items()}
+            lab = {f: int(block[f][j]) for f in label_fields}
             writer.add_message(labels_channel, ts, json.dumps(lab).encode(), ts, i)
             count += 1
         meta: dict[str, str] = {
@@ -246,7 +251,6 @@ def _export_ros2(log: Any, out: Path, stride: int, pose_rate: float = 50.0) -> i
 
     names = log.joint_names
     empty: list[float] = []
-    t_ns = _stamps_ns(log)
     states = {
         "/racer5/measured/joint_states": ("q", "qd", "tau"),
         "/racer5/truth/joint_states": ("truth/q", "truth/qd", "truth/tau"),
@@ -258,11 +262,14 @@ def _export_ros2(log: Any, out: Path, stride: int, pose_rate: float = 50.0) -> i
     for channel in schema_topics().get("/racer5/truth", {}).values():
         if channel.startswith("truth/tau_") and channel in log:
             topics[f"/racer5/{channel}"] = (None, None, channel)
-    arrays = {c: log[c] for cols in topics.values() for c in cols if c is not None}
     count = 0
     scene = _Scene(str(log.attrs["mjcf"])) if "mjcf" in log.attrs and pose_rate > 0 else None
-    pose_q = log["truth/q" if "truth/q" in log else "q"]
-    period = float(log.attrs.get("sample_period", np.median(np.diff(log["time"])) if len(log) > 1 else 1.0))
+    pose_q = "truth/q" if "truth/q" in log else "q"
+    needed = list(dict.fromkeys([*(c for cols in topics.values() for c in cols if c is not None), pose_q]))
+    if "sample_period" in log.attrs:
+        period = float(log.attrs["sample_period"])
+    else:
+        period = float(np.median(np.diff(log["time"]))) if len(log) > 1 else 1.0
     pose_every = max(1, round(1.0 / (pose_rate * period))) if pose_rate > 0 else 0
     with atomic_output(out) as tmp, open(tmp, "wb") as fh:
         writer = Ros2Writer(fh)
@@ -271,22 +278,19 @@ def _export_ros2(log: Any, out: Path, stride: int, pose_rate: float = 50.0) -> i
             raw = writer._writer  # the mcap writer under the ROS 2 one: one file, both encodings
             tf = raw.register_channel("/tf", "protobuf", register_schema(raw, FrameTransforms))
             scene_channel = raw.register_channel("/racer5/scene", "protobuf", register_schema(raw, SceneUpdate))
-            t0 = int(t_ns[0])
-            raw.add_message(scene_channel, t0, scene.update(t0).SerializeToString(), t0, 0)
-            count += 1
-        rows = range(0, len(t_ns), stride)
-        bar = tqdm(rows, unit="sample", unit_scale=True, desc="export", disable=not sys.stderr.isatty())
-        for i in bar:
-            ts = int(t_ns[i])
+        for i, j, ts, block in _strided(log, needed, stride):
+            if scene is not None and i == 0:  # the links, once, at the first sample's time
+                raw.add_message(scene_channel, ts, scene.update(ts).SerializeToString(), ts, 0)
+                count += 1
             if scene is not None and i % pose_every == 0:
-                raw.add_message(tf, ts, scene.transforms(pose_q[i], ts).SerializeToString(), ts, i)
+                raw.add_message(tf, ts, scene.transforms(block[pose_q][j], ts).SerializeToString(), ts, i)
                 count += 1
             header = {"stamp": {"sec": ts // 1_000_000_000, "nanosec": ts % 1_000_000_000}, "frame_id": ""}
             for topic, (q, qd, tau) in topics.items():
                 msg = {"header": header, "name": names,
-                       "position": arrays[q][i].tolist() if q else empty,
-                       "velocity": arrays[qd][i].tolist() if qd else empty,
-                       "effort": arrays[tau][i].tolist() if tau else empty}  # fmt: skip
+                       "position": block[q][j].tolist() if q else empty,
+                       "velocity": block[qd][j].tolist() if qd else empty,
+                       "effort": block[tau][j].tolist() if tau else empty}  # fmt: skip
                 writer.write_message(topic, schema, msg, log_time=ts, publish_time=ts, sequence=i)
                 count += 1
         meta = {k: str(log.attrs[k]) for k in ("config", "seed", "sweep_id", "racer5_version", "mujoco_version",

@@ -149,3 +149,19 @@ def test_streamed_metrics_equal_the_textbook_formulas() -> None:
     assert m["by_speed"][label]["n"] == int(sel.sum())
     want = np.sqrt(np.mean((pred - truth)[sel, 0] ** 2))
     assert m["by_speed"][label]["rmse_truth_nm"]["tau1"] == pytest.approx(want, rel=1e-12)
+
+
+def test_log_blocks_stream_every_row(smoke_log: Path) -> None:
+    from racer5.acquisition.log import read_log
+
+    full = read_log(smoke_log)
+    names = ["q", "truth/tau", "episode"]
+    for log in (read_log(smoke_log, lazy=True), full):
+        starts, pieces = [], {n: [] for n in names}
+        for start, block in log.blocks(names, rows=1000):  # several blocks and a ragged last one
+            starts.append(start)
+            for n in names:
+                pieces[n].append(block[n])
+        assert starts == list(range(0, len(full), 1000))
+        for n in names:
+            np.testing.assert_array_equal(np.concatenate(pieces[n]), full[n])
