@@ -7,7 +7,8 @@ cascade --epochs E`` (the cascade is the paper's best network). Writes a JSON li
 ``docs/scaling.png`` (time and memory against samples, log-log).
 
 Run: ``python benchmarks/scaling.py [--presets smoke demo paper] [--epochs 2] [--dir DIR]``.
-The paper preset needs about 15 GB of disk while it runs and 11 GB of memory to train.
+The paper preset needs about 15 GB of disk while it runs, 3.3 GB of memory per sweep worker and
+1.8 GB to train.
 """
 
 from __future__ import annotations

@@ -64,8 +64,7 @@ class TrainResult:
 
     def predict(self, rows: np.ndarray) -> np.ndarray:
         """Torques (N m) of the whole model, prior included, on rows of its own data."""
-        pred = predict_array(self.model, self.scalers, self.data.x, rows)
-        return pred if self.offset is None else pred + self.offset[rows]
+        return model_torque(self.model, self.scalers, self.data, self.offset)(rows)
 
 
 def fit_prior(kind: str, data: Dataset, rows: np.ndarray) -> TorqueModel | None:
@@ -195,8 +194,9 @@ def train(
                 total += torch.mean(((pred.detach() - yb) / unit) ** 2) * len(xb)
         history["train_loss"].append(float(total) / n)
         history["epoch_seconds"].append(time.perf_counter() - t0)  # the training pass alone
+        torque = model_torque(model, scalers, data, offset)
         for name, rows in evals.items():
-            history[f"{name}_loss"].append(split_loss(model, scalers, eval_scale, data, rows, offset))
+            history[f"{name}_loss"].append(split_loss(torque, data, rows, eval_scale))
         if on_epoch:
             on_epoch(epoch, {k: v[-1] for k, v in history.items() if v})
         if not math.isfinite(history["train_loss"][-1]):
@@ -279,24 +279,26 @@ def predict_array(
     return out
 
 
-def split_loss(
-    model: nn.Module,
-    scalers: Scalers,
-    eval_scale: np.ndarray,
-    data: Dataset,
-    rows: np.ndarray,
-    offset: np.ndarray | None = None,
-) -> float:
-    """The paper's scaled MSE of the model (prior ``offset`` included) on ``rows``, predicted and
-    summed a block at a time: :func:`scaled_mse` without the split's predictions in memory."""
+def model_torque(
+    model: nn.Module, scalers: Scalers, data: Dataset, offset: np.ndarray | None = None
+) -> Callable[[np.ndarray], np.ndarray]:
+    """The model's torques in N m (prior ``offset`` included) on rows of ``data``, as a function of the rows."""
+
+    def torque(rows: np.ndarray) -> np.ndarray:
+        pred = predict_array(model, scalers, data.x, rows)
+        return pred if offset is None else pred + offset[rows]
+
+    return torque
+
+
+def split_loss(torque: Callable[[np.ndarray], np.ndarray], data: Dataset, rows: np.ndarray, scale: np.ndarray) -> float:
+    """The paper's scaled MSE of ``torque`` (:func:`model_torque`) on ``rows``, predicted and summed
+    a block at a time: :func:`scaled_mse` without the split's predictions in memory."""
     total = 0.0
     for i in range(0, len(rows), _BLOCK):
         r = rows[i : i + _BLOCK]
-        pred = predict_array(model, scalers, data.x, r)
-        if offset is not None:
-            pred += offset[r]
-        total += float((((pred - data.y[r]) / eval_scale) ** 2).sum())
-    return total / (len(rows) * len(eval_scale)) if len(rows) else math.nan
+        total += float((((torque(r) - data.y[r]) / scale) ** 2).sum())
+    return total / (len(rows) * len(scale)) if len(rows) else math.nan
 
 
 def evaluate(
@@ -308,12 +310,8 @@ def evaluate(
     offset: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """Test metrics: scaled MSE (the paper's), RMSE in N m and nMSE per joint, vs truth too."""
-
-    def predict(_: int, r: np.ndarray) -> np.ndarray:
-        pred = predict_array(model, scalers, data.x, r)
-        return pred if offset is None else pred + offset[r]
-
-    return streamed_metrics(predict, data, rows, eval_scale)
+    torque = model_torque(model, scalers, data, offset)
+    return streamed_metrics(lambda _, r: torque(r), data, rows, eval_scale)
 
 
 def config_from_dict(d: dict[str, Any]) -> TrainConfig:
