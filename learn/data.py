@@ -108,7 +108,8 @@ class Dataset:
     are float32, as the networks compute; the float64 joint state the physics models need, the
     delivered torque and the clock are read from the logs when first used (:class:`Deferred`), so
     training a network holds 130 bytes per sample (the paper preset's 8.3M samples: 1.1 GB) and
-    at most 24 more when it is scored."""
+    at most 24 more when it is scored. A deferred column is read from the files the Dataset was
+    loaded from: they must still be there (else a one-line LearnError says which is not)."""
 
     x: np.ndarray  # (N, F) inputs
     y: np.ndarray  # (N, T) targets, N m
@@ -233,6 +234,16 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
 
     channels = needed_channels(spec, parts)
     targets = joints_of(spec.target_names())
+    lengths = [len(p["x"]) for p in arrays]
+    identities = [log.attrs.get("sweep_id") for log in logs]
+
+    def reopen() -> list[Log]:
+        """The logs again (lazily), refused where one changed since it was loaded."""
+        again = read_logs(paths, channels, missing_ok=True, lazy=True)
+        for log, n, identity in zip(again, lengths, identities, strict=True):
+            if len(log) != n or log.attrs.get("sweep_id") != identity:
+                raise LearnError(f"{log.path}: the log changed since it was loaded; load it again")
+        return again
 
     def reread(read: Callable[[Log], np.ndarray]) -> Deferred:
         """A column read again from the logs when first used (the Log objects are not kept:
@@ -240,7 +251,7 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
 
         def load() -> np.ndarray:
             try:
-                pieces = [read(log) for log in read_logs(paths, channels, missing_ok=True, lazy=True)]
+                pieces = [read(log) for log in reopen()]
             except LogError as exc:
                 raise LearnError(str(exc)) from None
             return pieces[0] if len(pieces) == 1 else np.concatenate(pieces)
@@ -250,14 +261,13 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
     y_truth = optional("y_truth")
     y_delivered = None
     if y_truth is not None and all("truth/tau_deadzone" in log for log in logs):
-        bounds = np.cumsum([0] + [len(p["x"]) for p in arrays])
+        bounds = np.cumsum([0, *lengths])
 
         def deadzone(r: np.ndarray | None) -> np.ndarray:
             """truth/tau_deadzone of sorted rows ``r`` of the logs (all: None), float32, read for those rows."""
             out = np.empty((len(y_truth) if r is None else len(r), len(targets)), dtype=np.float32)
             try:
-                logs_ = read_logs(paths, channels, missing_ok=True, lazy=True)
-                for log, lo, hi in zip(logs_, bounds[:-1], bounds[1:], strict=True):
+                for log, lo, hi in zip(reopen(), bounds[:-1], bounds[1:], strict=True):
                     if r is None:
                         out[lo:hi] = log.take("truth/tau_deadzone", targets, np.float32)
                         continue

@@ -165,3 +165,21 @@ def test_log_blocks_stream_every_row(smoke_log: Path) -> None:
         assert starts == list(range(0, len(full), 1000))
         for n in names:
             np.testing.assert_array_equal(np.concatenate(pieces[n]), full[n])
+
+
+def test_a_log_changed_after_loading_is_refused_when_a_deferred_column_is_read(
+    smoke_log: Path, synthetic_log, tmp_path: Path
+) -> None:
+    import shutil
+
+    from racer5.learn.errors import LearnError
+
+    path = tmp_path / "mine.h5"
+    shutil.copy(smoke_log, path)
+    data = load_dataset(str(path))
+    shutil.copy(synthetic_log(), path)  # another log under the same name
+    with pytest.raises(LearnError, match="the log changed since it was loaded"):
+        _ = data.state
+    path.unlink()
+    with pytest.raises(LearnError, match="no such file"):
+        _ = data.time
