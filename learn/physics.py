@@ -240,6 +240,12 @@ def regressor(model: RigidBodyModel, q: np.ndarray, qd: np.ndarray, qdd: np.ndar
     return np.concatenate([rigid, armature, friction], axis=2)
 
 
+def _evenly_spaced(n: int) -> np.ndarray:
+    """The rows of ``n`` the least squares uses: at most :data:`_IDENTIFY_ROWS`, evenly spaced (all of
+    them where ``n`` is smaller, so taking them twice changes nothing)."""
+    return np.unique(np.linspace(0, n - 1, min(n, _IDENTIFY_ROWS)).astype(int))
+
+
 def identify(mjcf: str, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, tau: np.ndarray) -> IdentifiedModel:
     """Least-squares fit of :func:`regressor` to measured torques (all joints stacked).
 
@@ -249,7 +255,7 @@ def identify(mjcf: str, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, tau: np.
     """
     if len(q) < 100:
         raise LearnError(f"identified: {len(q)} training rows, at least 100 are needed")
-    rows = np.unique(np.linspace(0, len(q) - 1, min(len(q), _IDENTIFY_ROWS)).astype(int))
+    rows = _evenly_spaced(len(q))
     q, qd, qdd = _state(q[rows], qd[rows], qdd[rows])
     rigid = _rigid(mjcf)
     start = rigid.scaled(START_MASS_SCALE, START_ARMATURE_SCALE)
@@ -279,6 +285,7 @@ def identify_rows(data: Dataset, rows: np.ndarray) -> IdentifiedModel:
     cached = _IDENTIFIED.get(key)
     if cached is not None and cached[0]() is data:
         return cached[1]
+    rows = rows[_evenly_spaced(len(rows))]  # identify's own subsample, taken before the state is gathered
     tau = np.zeros((len(rows), data.n_joints))
     tau[:, data.target_joints] = data.y[rows]
     s = data.joint_state(rows)
