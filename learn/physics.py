@@ -296,10 +296,21 @@ def identify_rows(data: Dataset, rows: np.ndarray) -> IdentifiedModel:
     return model
 
 
+_TORQUE_BLOCK = 1 << 16  # rows a physics model's torque is computed for at a time
+
+
 def torque_on(model: TorqueModel, data: Dataset, rows: np.ndarray | None = None) -> np.ndarray:
-    """A model's torque on ``rows`` (default all) of a dataset, target columns only."""
-    s = data.joint_state(rows)
-    return model.predict(s[:, 0], s[:, 1], s[:, 2])[:, data.target_joints]
+    """A model's torque on ``rows`` (default all) of a dataset, target columns only; computed a
+    block of rows at a time (each row's torque is its own: the same numbers), so the rows' joint
+    state and the model's intermediate arrays are never held for all of them (2.5 GB for the
+    paper preset's test rows)."""
+    n = len(data) if rows is None else len(rows)
+    out = np.empty((n, len(data.target_joints)))
+    for i in range(0, n, _TORQUE_BLOCK):
+        r = np.arange(i, min(i + _TORQUE_BLOCK, n)) if rows is None else rows[i : i + _TORQUE_BLOCK]
+        s = data.joint_state(r)
+        out[i : i + len(r)] = model.predict(s[:, 0], s[:, 1], s[:, 2])[:, data.target_joints]
+    return out
 
 
 def has_oracle(data: Dataset) -> bool:
