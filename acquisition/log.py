@@ -293,12 +293,7 @@ class _LazyColumns(Mapping[str, np.ndarray]):
                 first = 0 if rows is None or not len(rows) else int(rows[0]) // block * block
                 last = ds.shape[0] if rows is None or not len(rows) else int(rows[-1]) + 1
                 for start in range(first, last if n else first, block):
-                    try:
-                        values = ds[start : min(start + block, last)]
-                    except OSError:
-                        raise LogError(f"{self.path}: dataset '{name}' is truncated or corrupt") from None
-                    if values.dtype.kind == "f" and not np.isfinite(values).all():
-                        _refuse_nonfinite(ds, name, self.path, start, block)
+                    values = _read_rows(ds, name, self.path, start, min(start + block, last), block)
                     pick: slice | np.ndarray
                     if rows is None:
                         at, pick = slice(start, start + len(values)), slice(None)
@@ -319,15 +314,11 @@ class _LazyColumns(Mapping[str, np.ndarray]):
             with h5py.File(self.path, "r") as f:
                 datasets = {name: _dataset_of(f, name, self.path) for name in names}
                 for start in range(0, self.n_rows, rows):
-                    block = {}
-                    for name, ds in datasets.items():
-                        try:
-                            block[name] = ds[start : start + rows]
-                        except OSError:
-                            raise LogError(f"{self.path}: dataset '{name}' is truncated or corrupt") from None
-                        if block[name].dtype.kind == "f" and not np.isfinite(block[name]).all():
-                            _refuse_nonfinite(ds, name, self.path, start, rows)
-                    yield start, block
+                    stop = start + rows
+                    yield (
+                        start,
+                        {name: _read_rows(ds, name, self.path, start, stop, rows) for name, ds in datasets.items()},
+                    )
         except OSError as exc:
             raise LogError(f"{self.path}: cannot read dataset ({str(exc).split('(')[0].strip()})") from None
 
@@ -358,6 +349,18 @@ def _check_finite(data: np.ndarray, name: str, path: Path) -> None:
         if bad.any():
             row = int(np.flatnonzero(bad.any(axis=1) if bad.ndim == 2 else bad)[0])
             raise LogError(f"{path}: dataset '{name}' holds {int(bad.sum())} NaN or inf values (first at row {row})")
+
+
+def _read_rows(ds: h5py.Dataset, name: str, path: Path, start: int, stop: int, block: int) -> np.ndarray:
+    """Rows ``start:stop`` of a dataset read block by block (``block`` rows at a time), refused
+    where truncated or holding NaN/inf (:func:`_load_dataset`'s errors)."""
+    try:
+        values = ds[start:stop]
+    except OSError:
+        raise LogError(f"{path}: dataset '{name}' is truncated or corrupt") from None
+    if values.dtype.kind == "f" and not np.isfinite(values).all():
+        _refuse_nonfinite(ds, name, path, start, block)
+    return values
 
 
 def _refuse_nonfinite(ds: h5py.Dataset, name: str, path: Path, start: int, block: int) -> None:

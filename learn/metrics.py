@@ -12,6 +12,7 @@ from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from sklearn.preprocessing import StandardScaler
 
 if TYPE_CHECKING:
     from racer5.learn.data import Dataset
@@ -71,28 +72,9 @@ def error_metrics(
 _BLOCK = 1 << 16  # rows whose errors are summed at a time
 
 
-class _Moments:
-    """Per-column count, mean and sum of squared deviations, merged block by block (Chan et al.),
-    so the variance is that of the whole column to rounding."""
-
-    def __init__(self, n_cols: int) -> None:
-        self.n, self.mean, self.m2 = 0, np.zeros(n_cols), np.zeros(n_cols)
-
-    def add(self, values: np.ndarray) -> None:
-        k = len(values)
-        if not k:
-            return
-        v = values.astype(np.float64, copy=False)
-        mean = v.mean(axis=0)
-        m2 = ((v - mean) ** 2).sum(axis=0)
-        n = self.n + k
-        delta = mean - self.mean
-        self.mean = self.mean + delta * (k / n)
-        self.m2 = self.m2 + m2 + delta**2 * (self.n * k / n)
-        self.n = n
-
-    def var(self) -> np.ndarray:
-        return self.m2 / self.n if self.n else np.full(len(self.mean), math.nan)
+def _variance(moments: StandardScaler, n_cols: int) -> np.ndarray:
+    """The per-column variance of everything ``moments`` was ``partial_fit`` on (NaN for nothing)."""
+    return moments.var_ if hasattr(moments, "var_") else np.full(n_cols, math.nan)
 
 
 class _Errors:
@@ -103,7 +85,8 @@ class _Errors:
         self.names, self.scale = list(names), np.asarray(eval_scale, dtype=np.float64)
         self.n, self.finite = 0, True
         self.sq = {key: np.zeros(t) for key in ("measured", "truth", "delivered", "noise")}
-        self.moments = {key: _Moments(t) for key in ("measured", "truth", "delivered")}
+        # the references' variances, merged block by block (Chan et al.) in float64 sums
+        self.moments = {key: StandardScaler() for key in ("measured", "truth", "delivered")}
         self.bin_n = dict.fromkeys((label for label, _, _ in SPEED_BINS), 0)
         self.bin_sq = {label: np.zeros(t) for label, _, _ in SPEED_BINS}
 
@@ -118,26 +101,26 @@ class _Errors:
         self.n += len(pred)
         self.finite &= bool(np.all(np.isfinite(pred)))
         self.sq["measured"] += ((pred - y) ** 2).sum(axis=0)
-        self.moments["measured"].add(y)
+        self.moments["measured"].partial_fit(y)
         if y_truth is not None:
             et2 = (pred - y_truth) ** 2
             self.sq["truth"] += et2.sum(axis=0)
             self.sq["noise"] += ((y.astype(np.float64) - y_truth) ** 2).sum(axis=0)
-            self.moments["truth"].add(y_truth)
+            self.moments["truth"].partial_fit(y_truth)
             for label, lo, hi in SPEED_BINS:
                 sel = (speed >= lo) & (speed < hi)
                 self.bin_n[label] += int(sel.sum())
                 self.bin_sq[label] += et2[sel].sum(axis=0)
         if y_delivered is not None:
             self.sq["delivered"] += ((pred - y_delivered) ** 2).sum(axis=0)
-            self.moments["delivered"].add(y_delivered)
+            self.moments["delivered"].partial_fit(y_delivered)
 
     def result(self, truth: bool, delivered: bool) -> dict[str, Any]:
         n, names = self.n or math.nan, self.names
         named = lambda values: dict(zip(names, map(float, values), strict=True))  # noqa: E731
 
         def nmse(key: str) -> dict[str, float]:
-            var = self.moments[key].var()
+            var = _variance(self.moments[key], len(names))
             return named(self.sq[key] / n / np.where(var > 0, var, 1))
 
         mse = self.sq["measured"] / n
