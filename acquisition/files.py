@@ -169,7 +169,15 @@ def ensure_space(path: Path, nbytes: int) -> None:
 
 
 def write_hdf5(path: Path, build: Callable[[Any], None], size_hint: int) -> None:
-    """Write an HDF5 file atomically (``size_hint``: an upper bound of its size).
+    """Write an HDF5 file atomically: ``build(f)`` fills it (``size_hint``: an upper bound of its
+    size). :func:`hdf5_output` says how."""
+    with hdf5_output(path, size_hint) as f:
+        build(f)
+
+
+@contextmanager
+def hdf5_output(path: Path, size_hint: int) -> Iterator[Any]:
+    """An HDF5 file open for writing (h5py.File) that becomes ``path`` only if the block succeeds.
 
     HDF5 crashes the process where the disk fills or a file-size limit is hit while it writes, so
     where either could happen (a file-size limit is set, or the disk has less than
@@ -183,7 +191,7 @@ def write_hdf5(path: Path, build: Callable[[Any], None], size_hint: int) -> None
     with atomic_output(path) as tmp:
         if size_hint <= IN_MEMORY_LIMIT and not _room_to_write_directly(path, size_hint):
             with h5py.File(f"racer5-{uuid.uuid4().hex}.h5", "w", driver="core", backing_store=False) as f:
-                build(f)
+                yield f
                 f.flush()
                 image = f.id.get_file_image()
             ensure_space(path, len(image))
@@ -192,7 +200,7 @@ def write_hdf5(path: Path, build: Callable[[Any], None], size_hint: int) -> None
         else:
             ensure_space(path, size_hint)
             with h5py.File(tmp, "w") as f:
-                build(f)
+                yield f
 
 
 def _room_to_write_directly(path: Path, size_hint: int) -> bool:

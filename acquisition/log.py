@@ -133,16 +133,199 @@ def _size_bound(columns: Mapping[str, Any], n: int, episodes: Mapping[str, np.nd
     return int(per_row * n * 1.02 + table + (1 << 20))
 
 
-def _dataset(f: h5py.File, name: str, data: np.ndarray, compress: bool, joints: Sequence[str]) -> None:
-    rows = max(1, min(CHUNK_ROWS, len(data)))
-    chunks = (rows, *data.shape[1:])
-    opts: dict[str, Any] = {"compression": "lzf", "shuffle": True} if compress and name not in INCOMPRESSIBLE else {}
-    dataset = f.create_dataset(name, data=data, chunks=chunks, **opts)
+def chunk_rows(n_rows: int) -> int:
+    """The rows of one chunk of a log of ``n_rows`` samples (every dataset of a log shares them)."""
+    return max(1, min(CHUNK_ROWS, n_rows))
+
+
+def column_layout(joints: Sequence[str]) -> dict[str, tuple[Any, tuple[int, ...]]]:
+    """A sweep log's datasets, in the order they are written: name -> (dtype, shape of one row)."""
+    layout: dict[str, tuple[Any, tuple[int, ...]]] = {}
+    for name in ["time", *LABELS, *JOINT_CHANNELS, *FLAGS]:
+        channel = BY_NAME[name]
+        layout[name] = (np.dtype(channel.dtype), (len(joints),) if channel.per_joint else ())
+    return layout
+
+
+def _storage(name: str, compress: bool) -> dict[str, Any]:
+    """How a dataset is stored: LZF unless it is one of :data:`INCOMPRESSIBLE`, after the shuffle
+    filter for one-column datasets only. Measured on the demo sweep: shuffle made LZF on the
+    per-joint channels slower and worse (``reference/q`` 41 ms for 3.5x with it, 29 ms for 5.6x
+    without; ``truth/tau_deadzone`` 52 ms for 2.0x, 34 ms for 3.1x), while ``time`` needs it
+    (21x with it, 1.9x without)."""
+    if not compress or name in INCOMPRESSIBLE:
+        return {}
+    channel = BY_NAME.get(name)
+    return {"compression": "lzf", "shuffle": channel is None or not channel.per_joint}
+
+
+def _describe(dataset: h5py.Dataset, name: str, joints: Sequence[str]) -> None:
     channel = BY_NAME.get(name)
     if channel is not None:  # self-describing: units, and the column order of per-joint channels
         dataset.attrs["units"] = channel.units
         if channel.per_joint:
             dataset.attrs["joint_names"] = list(joints)
+
+
+def _dataset(f: h5py.File, name: str, data: np.ndarray, compress: bool, joints: Sequence[str]) -> None:
+    chunks = (chunk_rows(len(data)), *data.shape[1:])
+    _describe(f.create_dataset(name, data=data, chunks=chunks, **_storage(name, compress)), name, joints)
+
+
+# A batch of a sweep in progress (OUT.h5.parts/batch_NNNNN.h5): not a log (read_log refuses it).
+PART_FORMAT = "racer5-sweep-part"
+PART_VERSION = 2  # 1 (racer5 <= session 5): the batch's rows uncompressed, on its own chunk grid
+
+
+def write_part(
+    path: Path,
+    attrs: Mapping[str, Any],
+    columns: Mapping[str, np.ndarray],
+    episodes: Mapping[str, np.ndarray],
+    *,
+    first_row: int,
+    grid_rows: int,
+) -> None:
+    """Write a batch of a sweep as a part: its rows where they lie on the final log's chunk grid.
+
+    The batch holds rows ``first_row`` ... of the final log, whose chunks are ``grid_rows`` rows.
+    Each dataset here starts at the final chunk that holds ``first_row`` (its first ``lead`` rows
+    are padding), is chunked and compressed as the final log's, so every chunk this batch fills
+    whole is already the bytes the log will store: :func:`write_from_parts` copies it. Atomic.
+    """
+    n = len(columns["time"])
+    lead = first_row % grid_rows
+
+    def build(f: h5py.File) -> None:
+        for k, v in attrs.items():
+            f.attrs[k] = v
+        f.attrs.update(format=PART_FORMAT, part_version=PART_VERSION, first_row=first_row, n_rows=n, lead=lead,
+                       grid_rows=grid_rows)  # fmt: skip
+        for name, data in columns.items():
+            tail = data.shape[1:]
+            ds = f.create_dataset(name, shape=(lead + n, *tail), maxshape=(None, *tail), dtype=data.dtype,
+                                  chunks=(grid_rows, *tail), **_storage(name, True))  # fmt: skip
+            ds[lead:] = data
+        for name, data in episodes.items():
+            f.create_dataset(f"episodes/{name}", data=data)
+
+    joints = len(json.loads(attrs["joint_names"])) if "joint_names" in attrs else len(JOINT_NAMES)
+    write_hdf5(path, build, _size_bound(columns, n + grid_rows, episodes, joints))
+
+
+class PartRows:
+    """A part read as its batch's rows (the padding left out): ``part[name][a:b]``, ``part[name][()]``."""
+
+    def __init__(self, f: h5py.File) -> None:
+        self.f, self.lead = f, int(f.attrs["lead"])
+
+    def __getitem__(self, name: str) -> _Rows:
+        return _Rows(self.f[name], self.lead)
+
+
+class _Rows:
+    def __init__(self, ds: h5py.Dataset, lead: int) -> None:
+        self.ds, self.lead = ds, lead
+
+    def __getitem__(self, key: Any) -> np.ndarray:
+        if key == ():
+            return self.ds[self.lead :]
+        if not isinstance(key, slice) or key.step not in (None, 1):
+            raise TypeError("a part's rows are read by a slice")
+        start, stop, _ = key.indices(self.ds.shape[0] - self.lead)
+        return self.ds[self.lead + start : self.lead + stop]
+
+
+class LogAssembler:
+    """The log of a whole sweep, written into an open HDF5 file as its batches arrive, in any order.
+
+    ``spans`` are the batches' (first row, rows): consecutive blocks tiling the log, whose chunks
+    are :func:`chunk_rows` rows. A batch arrives as a part file (:meth:`add_part`: each chunk it
+    holds whole is copied as stored, ``read_direct_chunk`` then ``write_direct_chunk``, neither
+    decompressed nor compressed again) or as its columns (:meth:`add_columns`: compressed here).
+    A chunk that straddles two batches is written once both have arrived. The values and storage
+    are those of :func:`write_log` of the rows in order, bit for bit. :meth:`finish` writes the
+    attributes and the episode table.
+    """
+
+    def __init__(
+        self, f: h5py.File, columns: Mapping[str, tuple[Any, tuple[int, ...]]], spans: Sequence[tuple[int, int]],
+        joints: Sequence[str],
+    ) -> None:  # fmt: skip
+        self.f, self.n = f, sum(n for _, n in spans)
+        self.grid = chunk_rows(self.n)
+        self.spans = list(spans)
+        self.datasets: dict[str, h5py.Dataset] = {}
+        for name, (dtype, tail) in columns.items():
+            ds = f.create_dataset(name, shape=(self.n, *tail), dtype=dtype, chunks=(self.grid, *tail),
+                                  **_storage(name, True))  # fmt: skip
+            _describe(ds, name, joints)
+            self.datasets[name] = ds
+        self.waiting: dict[int, list[tuple[int, dict[str, np.ndarray]]]] = {}  # straddling chunk -> its pieces
+        self.arrived: set[int] = set()
+
+    def _chunks(self, batch: int) -> tuple[int, int, range]:
+        """A batch's rows and the chunks it holds whole."""
+        first, n = self.spans[batch]
+        end = first + n
+        whole = range(-(-first // self.grid), end // self.grid + (end == self.n and end % self.grid > 0))
+        return first, end, whole
+
+    def add_part(self, batch: int, path: Path) -> None:
+        """Batch ``batch`` from its part file (:func:`write_part`)."""
+        first, end, whole = self._chunks(batch)
+        with h5py.File(path, "r") as part:
+            if (int(part.attrs["first_row"]), int(part.attrs["n_rows"]), int(part.attrs["grid_rows"])) != (
+                first, end - first, self.grid
+            ):  # fmt: skip
+                raise LogError(f"{path}: not the part of batch {batch} (rows {first}:{end} on a grid of {self.grid})")
+            base = first - int(part.attrs["lead"])  # the log's row of the part's first row
+            for name, ds in self.datasets.items():
+                source = part[name]
+                zeros = (0,) * (ds.ndim - 1)
+                for c in whole:
+                    mask, raw = source.id.read_direct_chunk((c * self.grid - base, *zeros))
+                    ds.id.write_direct_chunk((c * self.grid, *zeros), raw, mask)
+            self._edges(batch, first, end, whole, lambda name, a, b: part[name][a - base : b - base])
+
+    def add_columns(self, batch: int, columns: Mapping[str, np.ndarray]) -> None:
+        """Batch ``batch`` from its columns (rows in order), compressed here."""
+        first, end, whole = self._chunks(batch)
+        if len(columns["time"]) != end - first:
+            raise LogError(f"batch {batch}: {len(columns['time'])} rows, its span holds {end - first}")
+        if len(whole):
+            lo, hi = whole.start * self.grid, min(whole.stop * self.grid, self.n)
+            for name, ds in self.datasets.items():
+                ds[lo:hi] = columns[name][lo - first : hi - first]
+        self._edges(batch, first, end, whole, lambda name, a, b: columns[name][a - first : b - first])
+
+    def _edges(self, batch: int, first: int, end: int, whole: range, rows: Callable[[str, int, int], Any]) -> None:
+        """The batch's rows in the chunks it shares with its neighbours; a chunk is written when whole."""
+        if batch in self.arrived:
+            raise LogError(f"batch {batch} given twice")
+        self.arrived.add(batch)
+        for c in {first // self.grid, (end - 1) // self.grid} - set(whole):
+            a, b = max(first, c * self.grid), min(end, (c + 1) * self.grid)
+            pieces = self.waiting.setdefault(c, [])
+            pieces.append((a, {name: np.asarray(rows(name, a, b)) for name in self.datasets}))
+            lo, hi = c * self.grid, min((c + 1) * self.grid, self.n)
+            if sum(len(p["time"]) for _, p in pieces) == hi - lo:
+                pieces.sort(key=lambda p: p[0])
+                for name, ds in self.datasets.items():
+                    ds[lo:hi] = np.concatenate([p[name] for _, p in pieces])
+                del self.waiting[c]
+
+    def finish(self, attrs: Mapping[str, Any], episodes: Mapping[str, np.ndarray]) -> None:
+        missing = sorted(set(range(len(self.spans))) - self.arrived)
+        if missing or self.waiting:
+            raise LogError(f"the log misses batch(es) {missing[:3]} ({len(missing)} in all)")
+        for k, v in attrs.items():
+            self.f.attrs[k] = v
+        self.f.attrs["created"] = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
+        self.f.attrs["n_samples"] = self.n
+        self.f.attrs["n_episodes"] = len(episodes["index"])
+        for name, data in episodes.items():
+            self.f.create_dataset(f"episodes/{name}", data=data)
 
 
 @dataclass
@@ -383,6 +566,9 @@ def _read_file(path: Path, channels: Iterable[str] | None, missing_ok: bool = Fa
         raise LogError(f"{path}: not an HDF5 file or truncated ({reason})") from None
     with f:
         attrs = {k: _attr(v) for k, v in f.attrs.items()}
+        if attrs.get("format") == PART_FORMAT:
+            raise LogError(f"{path}: one batch of a sweep that has not finished, not a log; "
+                           "run that sweep again with --resume to finish it")  # fmt: skip
         if attrs.get("format") != FORMAT:
             raise LogError(f"{path}: not a racer5 log (no format='{FORMAT}' attribute)")
         version = attrs.get("schema_version")

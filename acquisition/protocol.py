@@ -302,15 +302,28 @@ def _window(t: np.ndarray, ramp: float, duration: float) -> tuple[np.ndarray, np
 
 
 def batches(plan: SweepPlan) -> list[list[int]]:
-    """Episode indices grouped for lock-step simulation, at most ``batch_size`` per batch.
+    """Consecutive runs of episodes for lock-step simulation, at most ``batch_size`` per batch.
 
-    Episodes are dealt longest first, round-robin, into ceil(E / batch_size) batches, so the
-    batches carry about equal work (workers finish together). Depends only on the plan, never
-    on the worker count: every episode is simulated in the same batch whatever the parallelism.
+    ceil(E / batch_size) batches, each a run of consecutive episode indices, cut where the
+    running sample count is nearest an equal share, so the batches carry about equal work
+    (workers finish together) and each batch's rows are one contiguous block of the log (its
+    workers compress the log's chunks themselves; the merge copies them). Depends only on the
+    plan, never on the worker count: every episode is simulated in the same batch whatever the
+    parallelism.
     """
-    order = sorted(range(len(plan.episodes)), key=lambda i: (-plan.episodes[i].n_samples, i))
-    k = max(1, math.ceil(len(order) / plan.config.batch_size))
-    return [sorted(order[j::k]) for j in range(k)]
+    n = len(plan.episodes)
+    size = max(1, plan.config.batch_size)
+    k = max(1, math.ceil(n / size))
+    done = np.cumsum([e.n_samples for e in plan.episodes])
+    out, start = [], 0
+    for j in range(1, k):
+        # the cut leaves each later batch at least one episode and at most batch_size
+        cuts = range(max(start + 1, n - (k - j) * size), min(start + size, n - (k - j)) + 1)
+        cut = min(cuts, key=lambda c: (abs(float(done[c - 1]) - j * float(done[-1]) / k), c))
+        out.append(list(range(start, cut)))
+        start = cut
+    out.append(list(range(start, n)))
+    return out
 
 
 def grid_points_visited(plan: SweepPlan) -> dict[int, set[tuple[float, ...]]]:

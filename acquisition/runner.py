@@ -1,22 +1,25 @@
 """Run a sweep: plan, simulate in batches (optionally in parallel), write the log atomically.
 
-Each batch of episodes is simulated in one process and written as a shard,
-``OUT.h5.parts/batch_NNNNN.h5`` (itself written atomically). When every batch is done the
-shards are merged, in episode order, into ``OUT.h5.tmp-PID``, which is renamed to ``OUT.h5``
-and the parts are removed. So a killed sweep never leaves a file that looks finished, and
+Each batch of episodes (a run of consecutive episodes, so a contiguous block of the log's
+rows) is simulated in one process and written as a part, ``OUT.h5.parts/batch_NNNNN.h5``
+(itself written atomically), compressed on the final log's chunk grid by the process that
+simulated it. When every batch is done the parts are merged, in episode order, into
+``OUT.h5.tmp-PID`` (the chunks a part holds whole are copied as stored, not compressed again),
+which is renamed to ``OUT.h5`` and the parts are removed. So a killed sweep never leaves a file that looks finished, and
 ``resume=True`` reuses the completed shards: the result is the same file as an uninterrupted
 run (same bits in every dataset; only the ``created`` attribute differs).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing as mp
 import shutil
 import signal
 import sys
-from collections.abc import Callable, Sequence
-from concurrent.futures import as_completed
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,16 +28,29 @@ import numpy as np
 from tqdm import tqdm
 
 from racer5.acquisition.config import RACER5, SweepConfig
-from racer5.acquisition.files import IN_MEMORY_LIMIT, available_memory, exclusive
+from racer5.acquisition.files import (
+    IN_MEMORY_LIMIT,
+    available_memory,
+    exclusive,
+    hdf5_output,
+    remove_stale_temporaries,
+)
 from racer5.acquisition.log import (
     FLAGS,
     JOINT_CHANNELS,
     LABELS,
+    PART_FORMAT,
+    PART_VERSION,
+    LogAssembler,
+    PartRows,
+    chunk_rows,
+    column_layout,
     episode_runs,
     merge_columns,
     root_attributes,
     sweep_id,
     write_log,
+    write_part,
 )
 from racer5.acquisition.protocol import (
     Episode,
@@ -117,6 +133,7 @@ def run_sweep(
         raise SweepError(f"{out.parent}: no such directory")
     # Two sweeps on one --out: the second refuses (so its --force cannot delete the first's parts).
     with exclusive(out, "sweep"):
+        remove_stale_temporaries(out)  # a killed run's half-written log: its space counts below
         parts = out.with_name(out.name + ".parts")
         sim = make_simulator(config, torque_model)  # validates effects/controller against the robot
         mjcf = config.robot_xml()
@@ -147,7 +164,10 @@ def run_sweep(
         parts.mkdir(exist_ok=True)
         (parts / "sweep.json").write_text(json.dumps({"sweep_id": identity, "config": json.loads(config_json)}))
 
-        damaged = [i for i in mine if not _shard_whole(parts / _shard_name(i), plan_batches[i])]
+        grid = chunk_rows(plan.n_samples)
+        first_rows = np.concatenate([[0], np.cumsum([e.n_samples for e in plan.episodes])])
+        places = {i: (int(first_rows[plan_batches[i][0]]), grid) for i in mine}  # where each batch's rows go
+        damaged = [i for i in mine if not _shard_whole(parts / _shard_name(i), plan_batches[i], places[i])]
         if damaged and say is not None:
             say(f"sweep: {len(damaged)} damaged shard(s) in {parts} are simulated again")
         todo = [(i, plan_batches[i]) for i in mine if not (parts / _shard_name(i)).exists()]
@@ -158,57 +178,132 @@ def run_sweep(
             disable=(not sys.stderr.isatty()) if progress is None else not progress, file=sys.stderr,
         )  # fmt: skip
         attrs = root_attributes(config_json, mjcf, config.seed, config.joint_names, config.dropped_inputs())
-        jobs = [(config, attrs, i, [plan.episodes[e] for e in b], str(parts)) for i, b in todo]
-        in_memory: dict[int, dict[str, np.ndarray]] = {}  # batches simulated here, kept for the merge
-        keep = my_samples * bytes_per_sample(config.n_joints) <= _MERGE_IN_MEMORY_BYTES
+        jobs = [(config, attrs, i, [plan.episodes[e] for e in b], str(parts), places[i]) for i, b in todo]
+        kept = [i for i in mine if i not in {j for j, _ in todo}]
         global _WORKER_SIM
         _WORKER_SIM = sim
-
-        def here(job: Job) -> None:
-            """A batch simulated in this process: its shard written, its columns kept for the merge."""
-            columns = _simulate_batch(job)
-            _write_shard(job, columns)
-            if keep:
-                in_memory[job[2]] = columns
-            bar.update(len(columns["time"]))
-
         with bar:
-            if workers == 1 or len(jobs) <= 1:
-                for job in jobs:
-                    here(job)
+            if shard is None:  # the log is assembled while the batches run (the chunks of finished parts copied)
+                spans = [(int(first_rows[b[0]]), sum(plan.episodes[e].n_samples for e in b)) for b in plan_batches]
+                with hdf5_output(out, estimate.final_bytes) as f:
+                    log = LogAssembler(f, column_layout(config.joint_names), spans, config.joint_names)
+                    _simulate(jobs, kept, workers, parts, bar, (config, torque_model), log)
+                    table = _episode_table(plan.episodes)
+                    table["start_row"] = first_rows[:-1].astype(np.int64)
+                    log.finish(attrs, table)
             else:
-                # This process is one of the workers: it takes every W-th batch (the merge then
-                # has them in memory) while W - 1 worker processes take the others. fork: they
-                # inherit the imported modules and start at once (they use no torch and no
-                # threads); spawn where fork does not exist.
-                ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-                hint = f"the finished batches are kept in {parts}: run the same command with --resume"
-                n = min(workers, len(jobs))
-                with worker_pool(n - 1, ctx, "sweep", hint, _init_worker, (config, torque_model)) as pool:
-                    futures = [pool.submit(_run_batch, job) for k, job in enumerate(jobs) if k % n]
-                    counted: set[Any] = set()
-                    for job in jobs[::n]:
-                        here(job)
-                        for f in futures:  # the workers' batches finished meanwhile
-                            if f.done() and f not in counted:
-                                counted.add(f)
-                                bar.update(f.result())
-                    for f in as_completed([f for f in futures if f not in counted]):
-                        bar.update(f.result())
-        if shard is None:
-            merge_shards(plan, len(plan_batches), parts, out, attrs, in_memory)
-        else:
-            shard_attrs = {**attrs, "shard": f"{shard[0]}/{shard[1]}", "shard_batches": json.dumps(mine)}
-            merge_shards(plan, len(plan_batches), parts, out, shard_attrs, in_memory, batch_ids=mine)
+                _simulate(jobs, kept, workers, parts, bar, (config, torque_model), None)
+                shard_attrs = {**attrs, "shard": f"{shard[0]}/{shard[1]}", "shard_batches": json.dumps(mine)}
+                merge_shards(plan, parts, out, shard_attrs, mine)
         shutil.rmtree(parts)
         return SweepResult(out, my_samples, len(my_episodes), len(todo), reused)
+
+
+def _simulate(
+    jobs: list[Job],
+    kept: list[int],
+    workers: int,
+    parts: Path,
+    bar: tqdm,
+    init: tuple[SweepConfig, TorqueFunction | None],
+    log: LogAssembler | None,
+) -> None:
+    """Simulate ``jobs`` in this process and ``workers - 1`` worker processes.
+
+    Each finished batch goes to ``log`` (a whole sweep's, assembled on one writer thread: HDF5
+    releases the GIL while it compresses, so a batch simulated here is written while the next
+    one simulates) after its part is written for --resume, except the last batch simulated here
+    when nothing else runs: the log is finished next, so it goes to the log without a part.
+    ``kept`` are the batches whose parts a previous run left (--resume). ``log`` None (a --shard
+    run): every batch stays a part, merged afterwards.
+    """
+    writes: list[Future[None]] = []
+    waiting: list[Future[None]] = []  # the batch simulated here that the writer has not finished
+    running: dict[Future[int], Job] = {}  # the worker processes' batches
+
+    with _writer() as writer:
+
+        def post(fn: Callable[..., None], *args: Any) -> Future[None]:
+            for w in writes:  # a failed write (a full disk) stops the sweep at the next batch
+                if w.done():
+                    w.result()
+            writes.append(writer.submit(fn, *args))
+            return writes[-1]
+
+        def add_kept() -> None:
+            for i in kept:
+                if log is not None:
+                    post(log.add_part, i, parts / _shard_name(i))
+
+        def here(job: Job, final: bool) -> None:
+            """Simulate a batch here; ``final``: the last one this process runs."""
+            columns = _simulate_batch(job)
+            bar.update(len(columns["time"]))
+            while waiting:  # at most one batch simulated here waits for the writer
+                waiting.pop().result()
+            if log is not None and final and all(f.done() for f in running):
+                waiting.append(post(log.add_columns, job[2], columns))
+            else:
+                waiting.append(post(_write_and_add, job, columns, log))
+
+        if workers == 1 or len(jobs) <= 1:
+            add_kept()
+            for k, job in enumerate(jobs):
+                here(job, k == len(jobs) - 1)
+        else:
+            # The batches are dealt longest first to whichever of the W lanes (this process and
+            # W - 1 workers) has the fewest samples so far, ties to a worker: this process then
+            # has about its share, the shortest batches last, and is free to write at the end.
+            # The workers' batches are all submitted at once (the pool feeds them as they
+            # finish). fork: the workers inherit the imported modules and start at once (they use
+            # no torch), all at the first submit, before the writer thread starts; spawn where
+            # fork does not exist.
+            ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+            hint = f"the finished batches are kept in {parts}: run the same command with --resume"
+            n = min(workers, len(jobs))
+            lanes: list[list[Job]] = [[] for _ in range(n)]  # lane 0: this process
+            load = [0] * n
+            for job in sorted(jobs, key=lambda j: -sum(e.n_samples for e in j[3])):
+                lane = min(range(n), key=lambda k: (load[k], k == 0))
+                lanes[lane].append(job)
+                load[lane] += sum(e.n_samples for e in job[3])
+            mine = lanes[0]
+            with worker_pool(n - 1, ctx, "sweep", hint, _init_worker, init) as pool:
+                running.update({pool.submit(_run_batch, job): job for lane in lanes[1:] for job in lane})
+
+                def collect(timeout: float | None) -> None:
+                    for done in wait(running, timeout, FIRST_COMPLETED).done:
+                        job = running.pop(done)
+                        bar.update(done.result())
+                        if log is not None:
+                            post(log.add_part, job[2], parts / _shard_name(job[2]))
+
+                add_kept()
+                for k, job in enumerate(mine):
+                    here(job, k == len(mine) - 1)
+                    collect(0)
+                while running:
+                    collect(None)
+        for w in writes:
+            w.result()
+
+
+@contextlib.contextmanager
+def _writer() -> Iterator[ThreadPoolExecutor]:
+    """One writer thread (it starts at the first task), waited for when the block ends: an
+    interrupted run still finishes the part being written, which --resume then reuses."""
+    pool = ThreadPoolExecutor(1, thread_name_prefix="racer5-writer")
+    try:
+        yield pool
+    finally:
+        pool.shutdown(wait=True)
 
 
 @dataclass(frozen=True)
 class SizeEstimate:
     disk_bytes: int  # peak, while the shards and the merged log both exist
     final_bytes: int  # the log once merged
-    memory_bytes: int  # peak of the merge: the largest dataset assembled, plus the in-memory file image
+    memory_bytes: int  # peak of the merge: the in-memory file image where one is built, one dataset
     free_bytes: int
     available_memory: int
 
@@ -224,12 +319,11 @@ def size_estimate(n_samples: int, parts: Path, joints: int = 6) -> SizeEstimate:
     stored so), shards and the merged log side by side during the merge."""
     per_sample = bytes_per_sample(joints)
     final = int(n_samples * per_sample * 1.02) + (1 << 20)
-    widest = n_samples * 8 * joints  # one (N, joints) float64 dataset at a time
+    widest = n_samples * 8 * joints  # one (N, joints) float64 dataset at a time (a --shard log's merge)
     image = final if final <= IN_MEMORY_LIMIT else 0
-    in_memory = min(n_samples * per_sample, _MERGE_IN_MEMORY_BYTES)  # batches kept for the merge
     done = sum(f.stat().st_size for f in parts.glob("batch_*.h5")) if parts.exists() else 0
     free = shutil.disk_usage(parts.parent).free
-    return SizeEstimate(2 * final - done, final, widest + image + in_memory, free, available_memory())
+    return SizeEstimate(2 * final - done, final, widest + image, free, available_memory())
 
 
 def check_size(estimate: SizeEstimate, out: Path, max_gb: float | None) -> None:
@@ -254,20 +348,27 @@ def _check_resumable(parts: Path, identity: str) -> None:
         raise SweepError(f"{parts}: the interrupted sweep had another configuration; use --force to restart")
 
 
-def _shard_whole(path: Path, episodes: Sequence[int]) -> bool:
-    """A shard is reused on --resume only if it reads and holds its batch's episodes; a damaged one
-    (truncated by a dying disk, edited) is removed, to be simulated again. Missing: True."""
+def _shard_whole(path: Path, episodes: Sequence[int], place: tuple[int, int]) -> bool:
+    """A part is reused on --resume only if it reads, is a part of this racer5's format at the
+    batch's place on the final grid, and holds its batch's episodes; a damaged one (truncated by a
+    dying disk, edited, from an older racer5) is removed, to be simulated again. Missing: True."""
     if not path.exists():
         return True
     import h5py
 
     try:
         with h5py.File(path, "r") as f:
-            ids = np.unique(f["episode"][()])
-            whole = np.array_equal(ids, np.sort(np.asarray(episodes))) and all(
-                f[name].shape[0] == f["time"].shape[0] for name in ("q", "tau", "truth/tau")
-            )
-    except (OSError, KeyError, ValueError):
+            a = f.attrs
+            lead = int(a["lead"])
+            whole = (a.get("format") == PART_FORMAT and int(a["part_version"]) == PART_VERSION
+                     and (int(a["first_row"]), int(a["grid_rows"])) == place)  # fmt: skip
+            if whole:
+                ids = np.unique(f["episode"][lead:])
+                rows = lead + int(a["n_rows"])
+                whole = np.array_equal(ids, np.sort(np.asarray(episodes))) and all(
+                    f[name].shape[0] == rows for name in ("time", "q", "tau", "truth/tau")
+                )
+    except (OSError, KeyError, ValueError, TypeError):
         whole = False
     if not whole:
         path.unlink()
@@ -287,32 +388,36 @@ def _init_worker(config: SweepConfig, torque_model: TorqueFunction | None) -> No
     _WORKER_SIM = make_simulator(config, torque_model)
 
 
-# The merge keeps batches simulated in this process in memory up to this size (else re-reads shards).
-_MERGE_IN_MEMORY_BYTES = 2 << 30
-
-
 def bytes_per_sample(joints: int) -> int:
     """A log's bytes per sample, uncompressed: the joint channels, the flags, time and labels."""
     return 8 * joints * len(JOINT_CHANNELS) + joints * len(FLAGS) + 8 + 10
 
 
-Job = tuple[SweepConfig, dict, int, list[Episode], str]
+# config, the log's attributes, batch index, its episodes, the parts directory, (first row, grid rows)
+Job = tuple[SweepConfig, dict, int, list[Episode], str, tuple[int, int]]
 
 
 def _run_batch(job: Job) -> int:
-    """Simulate one batch and write its shard; returns the number of samples."""
-    columns = _simulate_batch(job)
-    _write_shard(job, columns)
+    """Simulate one batch and write its part; returns the number of samples."""
+    return _write_batch(job, _simulate_batch(job))
+
+
+def _write_batch(job: Job, columns: dict[str, np.ndarray]) -> int:
+    _config, attrs, index, episodes, parts, (first_row, grid) = job
+    path = Path(parts) / _shard_name(index)
+    write_part(path, attrs, columns, _episode_table(episodes), first_row=first_row, grid_rows=grid)
     return len(columns["time"])
 
 
-def _write_shard(job: Job, columns: dict[str, np.ndarray]) -> None:
-    _config, attrs, index, episodes, parts = job
-    write_log(Path(parts) / _shard_name(index), attrs, columns, _episode_table(episodes), compress=False)
+def _write_and_add(job: Job, columns: dict[str, np.ndarray], log: LogAssembler | None) -> None:
+    """A batch simulated in this process: its part written, then (a whole sweep) copied into the log."""
+    _write_batch(job, columns)
+    if log is not None:
+        log.add_part(job[2], Path(job[4]) / _shard_name(job[2]))
 
 
 def _simulate_batch(job: Job) -> dict[str, np.ndarray]:
-    config, _attrs, _index, episodes, _parts = job
+    config, _attrs, _index, episodes, _parts, _place = job
     sim = _WORKER_SIM
     assert sim is not None
     refs, labels = [], []
@@ -358,27 +463,16 @@ def _episode_table(episodes: list) -> dict[str, np.ndarray]:
     }
 
 
-def merge_shards(
-    plan: SweepPlan,
-    n_batches: int,
-    parts: Path,
-    out: Path,
-    attrs: dict,
-    in_memory: dict[int, dict[str, np.ndarray]] | None = None,
-    batch_ids: Sequence[int] | None = None,
-) -> None:
-    """Write the log from the batch shards (or their in-memory copies), in plan order: the whole
-    sweep, or (``batch_ids``) one host's share of it as a shard log."""
+def merge_shards(plan: SweepPlan, parts: Path, out: Path, attrs: dict, batch_ids: Sequence[int]) -> None:
+    """Write one host's share of a sweep (``batch_ids``, a --shard run) as a shard log, from the
+    parts' rows in plan order (a whole sweep's log is assembled while it runs: :func:`run_sweep`)."""
     import h5py
 
-    in_memory = in_memory or {}
-    ids = list(range(n_batches)) if batch_ids is None else list(batch_ids)
-    files = {i: h5py.File(parts / _shard_name(i), "r") for i in ids if i not in in_memory}
+    files = [h5py.File(parts / _shard_name(i), "r") for i in batch_ids]
     try:
-        write_merged(plan, [in_memory[i] if i in in_memory else files[i] for i in ids], out, attrs,
-                     where=str(parts), whole=batch_ids is None)  # fmt: skip
+        write_merged(plan, [PartRows(f) for f in files], out, attrs, where=str(parts), whole=False)
     finally:
-        for f in files.values():
+        for f in files:
             f.close()
 
 

@@ -69,8 +69,9 @@ def test_log_carries_provenance_and_is_compressed(smoke_log: Path) -> None:
             "created",
         ):
             assert key in f.attrs, key
-        for name in ("reference/q", "episode", "truth/tau_deadzone", "truth/saturated"):
-            assert f[name].compression == "lzf" and f[name].shuffle, name
+        for name in ("reference/q", "episode", "time", "truth/tau_deadzone", "truth/saturated"):
+            assert f[name].compression == "lzf", name
+            assert f[name].shuffle == (f[name].ndim == 1), name  # shuffled where one column (faster, smaller)
         assert all(f[name].chunks is not None for name in ("q", "truth/tau", "reference/qd"))
         assert '<mujoco model="racer5">' in f.attrs["mjcf"]
         assert json.loads(f.attrs["config"])["mode"] == "closed-loop"
@@ -383,9 +384,11 @@ def test_a_killed_worker_stops_the_sweep_in_one_line_and_resume_completes_it(
     cmd = [str(racer5_exe), "sweep", "--config", str(cfg), "--out", str(out), "--quiet", "--workers", "2"]
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
-    while not child_pids(proc.pid) and time.monotonic() < deadline and proc.poll() is None:
+    # the worker is a fork of the sweep (its command line); imports run short-lived children too
+    # (h5py's `uname -p`, glfw's probe), which are not it
+    while not child_pids(proc.pid, running=b"sweep") and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.005)
-    workers = child_pids(proc.pid)
+    workers = child_pids(proc.pid, running=b"sweep")
     assert workers, "no worker started"
     os.kill(workers[0], signal.SIGKILL)
     _, err = proc.communicate(timeout=120)  # a hang fails here
