@@ -169,7 +169,8 @@ def run_sweep(
         places = {i: (int(first_rows[plan_batches[i][0]]), grid) for i in mine}  # where each batch's rows go
         damaged = [i for i in mine if not _shard_whole(parts / _shard_name(i), plan_batches[i], places[i])]
         if damaged and say is not None:
-            say(f"sweep: {len(damaged)} damaged shard(s) in {parts} are simulated again")
+            say(f"sweep: {len(damaged)} damaged shard(s) in {parts} (cut short, edited or from another racer5 "
+                "version) are simulated again")  # fmt: skip
         todo = [(i, plan_batches[i]) for i in mine if not (parts / _shard_name(i)).exists()]
         reused = len(mine) - len(todo)
         done_samples = my_samples - sum(plan.episodes[e].n_samples for _, b in todo for e in b)

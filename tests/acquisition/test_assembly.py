@@ -191,3 +191,22 @@ def test_any_worker_count_gives_the_same_file(tmp_path: Path) -> None:
         with h5py.File(other) as f, h5py.File(files[0]) as g:
             assert np.array_equal(f["episodes/start_row"][()], g["episodes/start_row"][()])
     assert not any(".parts" in p.name or ".tmp-" in p.name for p in tmp_path.iterdir())
+
+
+def test_a_part_left_by_an_older_racer5_is_simulated_again(tmp_path: Path, smoke_log: Path) -> None:
+    """Before parts sat on the final grid, a batch's part was a plain uncompressed log: a --resume
+    that finds one simulates that batch again, and the log is the one a clean run writes."""
+    from racer5.acquisition.log import sweep_id
+
+    config = load_config(preset="smoke")
+    out, parts = tmp_path / "s.h5", tmp_path / "s.h5.parts"
+    parts.mkdir()
+    identity = sweep_id(config.to_json(), config.robot_xml())
+    (parts / "sweep.json").write_text(json.dumps({"sweep_id": identity, "config": json.loads(config.to_json())}))
+    old = read_log(smoke_log)
+    write_log(parts / "batch_00000.h5", old.attrs, dict(old.columns), old.episodes, compress=False)
+    said: list[str] = []
+    result = run_sweep(config, out, resume=True, progress=False, say=said.append)
+    assert result.batches_run == 1 and result.batches_reused == 0
+    assert any("1 damaged shard(s)" in line and "another racer5" in line for line in said), said
+    assert _chunks(out) == _chunks(smoke_log) and not parts.exists()
