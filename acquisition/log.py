@@ -174,7 +174,7 @@ def _dataset(f: h5py.File, name: str, data: np.ndarray, compress: bool, joints: 
 
 # A batch of a sweep in progress (OUT.h5.parts/batch_NNNNN.h5): not a log (read_log refuses it).
 PART_FORMAT = "racer5-sweep-part"
-PART_VERSION = 2  # 1 (racer5 <= session 5): the batch's rows uncompressed, on its own chunk grid
+PART_VERSION = 2  # earlier racer5 wrote a batch as a plain uncompressed log: simulated again on --resume
 
 
 def write_part(
@@ -191,7 +191,7 @@ def write_part(
     The batch holds rows ``first_row`` ... of the final log, whose chunks are ``grid_rows`` rows.
     Each dataset here starts at the final chunk that holds ``first_row`` (its first ``lead`` rows
     are padding), is chunked and compressed as the final log's, so every chunk this batch fills
-    whole is already the bytes the log will store: :func:`write_from_parts` copies it. Atomic.
+    whole is already the bytes the log will store: :meth:`LogAssembler.add_part` copies it. Atomic.
     """
     n = len(columns["time"])
     lead = first_row % grid_rows
