@@ -40,6 +40,7 @@ JOINT_CHANNELS = MEASURED + TRUTH + REFERENCE
 LABELS = {c.name: c.dtype for c in CHANNELS if c.kind == "label"}
 FLAGS = names("flag")
 REQUIRED = ("time", *MEASURED, *LABELS)
+SWEEP_COLUMNS = ("time", *LABELS, *JOINT_CHANNELS, *FLAGS)  # a sweep log's datasets, in the order written
 CHUNK_ROWS = 8192
 # Datasets stored chunked but *not* compressed: full-precision float64 signals whose low bits
 # are noise. Measured on the demo sweep, shuffle + LZF shrinks these by 4% to 55% (ratio 1.04
@@ -141,7 +142,7 @@ def chunk_rows(n_rows: int) -> int:
 def column_layout(joints: Sequence[str]) -> dict[str, tuple[Any, tuple[int, ...]]]:
     """A sweep log's datasets, in the order they are written: name -> (dtype, shape of one row)."""
     layout: dict[str, tuple[Any, tuple[int, ...]]] = {}
-    for name in ["time", *LABELS, *JOINT_CHANNELS, *FLAGS]:
+    for name in SWEEP_COLUMNS:
         channel = BY_NAME[name]
         layout[name] = (np.dtype(channel.dtype), (len(joints),) if channel.per_joint else ())
     return layout
@@ -265,7 +266,10 @@ class LogAssembler:
         self.arrived: set[int] = set()
 
     def _chunks(self, batch: int) -> tuple[int, int, range]:
-        """A batch's rows and the chunks it holds whole."""
+        """A batch's rows and the chunks it holds whole; refused before anything of it is written
+        where it arrived already."""
+        if batch in self.arrived:
+            raise LogError(f"batch {batch} given twice")
         first, n = self.spans[batch]
         end = first + n
         whole = range(-(-first // self.grid), end // self.grid + (end == self.n and end % self.grid > 0))
@@ -301,8 +305,6 @@ class LogAssembler:
 
     def _edges(self, batch: int, first: int, end: int, whole: range, rows: Callable[[str, int, int], Any]) -> None:
         """The batch's rows in the chunks it shares with its neighbours; a chunk is written when whole."""
-        if batch in self.arrived:
-            raise LogError(f"batch {batch} given twice")
         self.arrived.add(batch)
         for c in {first // self.grid, (end - 1) // self.grid} - set(whole):
             a, b = max(first, c * self.grid), min(end, (c + 1) * self.grid)

@@ -3,11 +3,12 @@
 Each batch of episodes (a run of consecutive episodes, so a contiguous block of the log's
 rows) is simulated in one process and written as a part, ``OUT.h5.parts/batch_NNNNN.h5``
 (itself written atomically), compressed on the final log's chunk grid by the process that
-simulated it. When every batch is done the parts are merged, in episode order, into
-``OUT.h5.tmp-PID`` (the chunks a part holds whole are copied as stored, not compressed again),
-which is renamed to ``OUT.h5`` and the parts are removed. So a killed sweep never leaves a file that looks finished, and
-``resume=True`` reuses the completed shards: the result is the same file as an uninterrupted
-run (same bits in every dataset; only the ``created`` attribute differs).
+simulated it. While the sweep runs the parts are assembled, in episode order, into
+``OUT.h5.tmp-PID`` (the chunks a part holds whole are copied as stored, not compressed again);
+once every batch is in, it is renamed to ``OUT.h5`` and the parts are removed. So a killed
+sweep never leaves a file that looks finished, and ``resume=True`` reuses the completed parts:
+the result is the same file as an uninterrupted run (same bits in every dataset; only the
+``created`` attribute differs).
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ from racer5.acquisition.log import (
     LABELS,
     PART_FORMAT,
     PART_VERSION,
+    SWEEP_COLUMNS,
     LogAssembler,
     PartRows,
     chunk_rows,
@@ -180,7 +182,8 @@ def run_sweep(
         )  # fmt: skip
         attrs = root_attributes(config_json, mjcf, config.seed, config.joint_names, config.dropped_inputs())
         jobs = [(config, attrs, i, [plan.episodes[e] for e in b], str(parts), places[i]) for i, b in todo]
-        kept = [i for i in mine if i not in {j for j, _ in todo}]
+        to_run = {i for i, _ in todo}
+        kept = [i for i in mine if i not in to_run]  # parts a previous run left
         global _WORKER_SIM
         _WORKER_SIM = sim
         with bar:
@@ -264,10 +267,11 @@ def _simulate(
             n = min(workers, len(jobs))
             lanes: list[list[Job]] = [[] for _ in range(n)]  # lane 0: this process
             load = [0] * n
-            for job in sorted(jobs, key=lambda j: -sum(e.n_samples for e in j[3])):
+            samples = {job[2]: sum(e.n_samples for e in job[3]) for job in jobs}
+            for job in sorted(jobs, key=lambda j: -samples[j[2]]):
                 lane = min(range(n), key=lambda k: (load[k], k == 0))
                 lanes[lane].append(job)
-                load[lane] += sum(e.n_samples for e in job[3])
+                load[lane] += samples[job[2]]
             mine = lanes[0]
             with worker_pool(n - 1, ctx, "sweep", hint, _init_worker, init) as pool:
                 running.update({pool.submit(_run_batch, job): job for lane in lanes[1:] for job in lane})
@@ -488,7 +492,7 @@ def write_merged(plan: SweepPlan, shards: Sequence[Any], out: Path, attrs: dict,
     def column(name: str) -> Callable[[], np.ndarray]:  # assembled only when written: one at a time
         return lambda: merge_columns(shards, name, runs)
 
-    columns = {name: column(name) for name in ["time", *LABELS, *JOINT_CHANNELS, *FLAGS]}
+    columns = {name: column(name) for name in SWEEP_COLUMNS}
     table = _episode_table([plan.episodes[e] for e in runs])
     start = np.concatenate([[0], np.cumsum(table["n_samples"])[:-1]])
     table["start_row"] = start.astype(np.int64)

@@ -21,9 +21,7 @@ class Channel:
     per_joint: bool  # (N, joints) if true, else (N,)
     dtype: type
     units: str
-    compressed: (
-        bool  # LZF (shuffled first where one column); the full-precision float64 signals are stored uncompressed
-    )
+    compressed: bool  # LZF (after shuffle where one column); the float64 signals are stored uncompressed
     topic: str | None = None  # MCAP topic the channel is published on
     field: str | None = None  # its field name in that topic's messages
 
