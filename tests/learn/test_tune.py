@@ -78,7 +78,11 @@ def kill_tune_when(racer5_exe: Path, args: list[str], out: Path, ready: Callable
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
         if journal.exists():
-            if ready([t.state for t in journal_study(out, "racer5-single").get_trials(deepcopy=False)]):
+            try:
+                states = [t.state for t in journal_study(out, "racer5-single").get_trials(deepcopy=False)]
+            except KeyError:  # the journal is there, the study's record not yet (a loaded machine)
+                states = []
+            if states and ready(states):
                 break
         time.sleep(0.05)
     os.kill(proc.pid, signal.SIGKILL)
