@@ -15,28 +15,43 @@ from racer5.acquisition.config import load_config
 from racer5.acquisition.runner import run_sweep
 
 
-def _child_pids(pid: int, running: bytes | None = None) -> list[int]:
-    """Live child processes of ``pid`` (Linux /proc), only those whose command line holds ``running``."""
+def _child_pids(pid: int, running: bytes | None = None, min_age: float = 0.0) -> list[int]:
+    """Live child processes of ``pid`` (Linux /proc), only those whose command line holds ``running``
+    and that have been alive for ``min_age`` seconds.
+
+    ``min_age`` tells a worker (a fork that keeps its parent's command line) from a child that
+    ``subprocess`` starts (glfw's version probe at ``import mujoco``, h5py's ``uname -p``): that
+    one shows its parent's command line too, for the moment between its fork and its exec.
+    """
     try:
         children = [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
     except OSError:
         return []
-    if running is None:
-        return children
     out = []
     for c in children:
         try:
             cmdline = Path(f"/proc/{c}/cmdline").read_bytes()
+            # field 22 of stat: the start time in clock ticks since boot (the name may hold spaces)
+            started = int(Path(f"/proc/{c}/stat").read_text().rsplit(")", 1)[1].split()[19])
+            uptime = float(Path("/proc/uptime").read_text().split()[0])
+        except (OSError, IndexError, ValueError):
+            continue
+        if running is not None and running not in cmdline:
+            continue
+        if uptime - started / os.sysconf("SC_CLK_TCK") < min_age:
+            continue
+        try:  # it may have exec'd since (or ended: a zombie's command line is empty)
+            if running is not None and running not in Path(f"/proc/{c}/cmdline").read_bytes():
+                continue
         except OSError:
             continue
-        if running in cmdline:
-            out.append(c)
+        out.append(c)
     return out
 
 
 @pytest.fixture(scope="session")
 def child_pids():
-    """``child_pids(pid, running=None)``: the worker processes a test is about to kill."""
+    """``child_pids(pid, running=None, min_age=0.0)``: the worker processes a test is about to kill."""
     return _child_pids
 
 

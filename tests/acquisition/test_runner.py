@@ -29,6 +29,9 @@ final = 60.0
 step = 60.0
 """
 
+# the killed-worker test's sweep: 8 batches, so the worker still has about 2 s of work when it is killed
+WORKER_TOML = RESUME_TOML.replace("configurations = 2", "configurations = 4")
+
 
 def assert_same_log(a: Path, b: Path) -> None:
     with h5py.File(a) as fa, h5py.File(b) as fb:
@@ -379,16 +382,18 @@ def test_a_killed_worker_stops_the_sweep_in_one_line_and_resume_completes_it(
 ) -> None:
     """kill -9 of one pool worker: the parent says so and exits 2 (no hang); --resume finishes identically."""
     cfg = tmp_path / "resume.toml"
-    cfg.write_text(RESUME_TOML)
+    cfg.write_text(WORKER_TOML)
     out = tmp_path / "w.h5"
     cmd = [str(racer5_exe), "sweep", "--config", str(cfg), "--out", str(out), "--quiet", "--workers", "2"]
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
     # the worker is a fork of the sweep (its command line); imports run short-lived children too
-    # (h5py's `uname -p`, glfw's probe), which are not it
-    while not child_pids(proc.pid, running=b"sweep") and time.monotonic() < deadline and proc.poll() is None:
+    # (h5py's `uname -p`, glfw's probe) that show it until they exec: the worker is the one that lasts
+    found = []
+    while not found and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.005)
-    workers = child_pids(proc.pid, running=b"sweep")
+        found = child_pids(proc.pid, running=b"sweep", min_age=0.1)
+    workers = found
     assert workers, "no worker started"
     os.kill(workers[0], signal.SIGKILL)
     _, err = proc.communicate(timeout=120)  # a hang fails here
