@@ -22,6 +22,7 @@ import torch
 from sklearn.preprocessing import StandardScaler
 from torch import nn
 
+from racer5.learn.backprop import training_step
 from racer5.learn.config import DEFAULT_HIDDEN, FeatureSpec, TrainConfig, config_dict, train_config_from_mapping
 from racer5.learn.data import Dataset, Scalers, Split, routing, split
 from racer5.learn.errors import LearnError
@@ -167,7 +168,7 @@ def train(
 
     evals = {name: rows for name, rows in (("val", parts.val), ("test", parts.test)) if len(rows)}
     opt = make_optimizer(config.optimizer, model, config.lr)
-    loss_fn = nn.MSELoss()
+    step = training_step(model, opt)  # forward, backward and the optimizer's step, written out
     gen = torch.Generator().manual_seed(config.seed)
     history = new_history()
     best, best_state, stale = math.inf, None, 0
@@ -183,15 +184,11 @@ def train(
         # Shuffled once per epoch, standardised a block at a time: no per-batch gather, no copy.
         perm = torch.randperm(n, generator=gen)
         for xb, yb in shuffled_batches(scalers, data.x, target, parts.train, perm, bs):
-            pred = model(xb)
-            loss = loss_fn(pred, yb)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
+            pred, loss = step(xb, yb)
             if unit is None:
-                total += loss.detach() * len(xb)
+                total += loss * len(xb)
             else:
-                total += torch.mean(((pred.detach() - yb) / unit) ** 2) * len(xb)
+                total += torch.mean(((pred - yb) / unit) ** 2) * len(xb)
         history["train_loss"].append(float(total) / n)
         history["epoch_seconds"].append(time.perf_counter() - t0)  # the training pass alone
         torque = model_torque(model, scalers, data, offset)

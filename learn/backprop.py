@@ -1,0 +1,245 @@
+"""One training step of an architecture written out: forward, backward and Adam, without autograd.
+
+The networks here are small (700 to 10,000 weights) and a step on a batch of 256 rows is mostly
+PyTorch's per-operation bookkeeping, not arithmetic: on one core, autograd's forward and
+backward of the single NN take about 250 us where the same ATen kernels called in a row take
+about 70 us, and ``Optimizer.step`` adds about 90 us of Python around a 4 us fused Adam kernel
+(benchmarks/train_throughput.py). :func:`training_step` returns a step that calls the kernels
+autograd itself would call, in the order it would call them (``addmm`` forward, ``mm`` and
+``sum`` backward, the activations' own ``*_backward`` kernels, ``mse_loss_backward``), and Adam's
+``_fused_adam_`` on the optimizer's own state: the gradients and the weights are those of
+``loss.backward(); opt.step()`` (tests/learn/test_backprop.py compares them bit for bit and
+within 1e-6 after many steps).
+
+What it covers: the three architectures of :mod:`racer5.models` (an :class:`~racer5.models.MLP`
+per group; the multiple NN's groups side by side; the cascade's torques of group k-1 fed to
+group k, their gradient carried back), every activation, no dropout. Anything else (dropout's
+random masks, a network from elsewhere) gets the autograd step, which gives the same numbers
+more slowly. So does Adam where the optimizer is not the fused one of
+:func:`racer5.learn.train.make_optimizer` (SGD and RMSprop: ``opt.step()`` after the
+hand-written backward).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import torch
+from torch import nn
+
+from racer5.models.architectures import MLP, CascadeNN, MultipleNN, SingleNN
+
+# (batch inputs, batch targets) -> (predictions, mean squared error), the weights updated
+Step = Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
+
+_aten = torch.ops.aten
+
+
+def training_step(model: nn.Module, opt: torch.optim.Optimizer) -> Step:
+    """A step that trains ``model`` with ``opt`` on the mean squared error of one batch: the
+    hand-written one where :func:`supported`, else ``zero_grad(); loss.backward(); opt.step()``."""
+    if supported(model):
+        return _HandStep(model, opt)
+    loss_fn = nn.MSELoss()
+
+    def autograd_step(xb: torch.Tensor, yb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        pred = model(xb)
+        loss = loss_fn(pred, yb)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        return pred.detach(), loss.detach()
+
+    return autograd_step
+
+
+def supported(model: nn.Module) -> bool:
+    """Whether the hand-written step covers ``model``: one of the three architectures, built of
+    MLPs of Linear layers and the activations of :data:`_BACKWARD`, with no dropout."""
+    if isinstance(model, SingleNN):
+        nets: Sequence[nn.Module] = [model.net]
+    elif isinstance(model, (MultipleNN, CascadeNN)):
+        nets = list(model.nets)
+    else:
+        return False
+    for net in nets:
+        if not isinstance(net, MLP):
+            return False
+        for i, layer in enumerate(net):
+            if i % 2 == 0 and not isinstance(layer, nn.Linear):
+                return False
+            if i % 2 == 1 and type(layer) not in _BACKWARD:
+                return False  # dropout among them shifts the pattern too
+    return len(list(model.parameters())) == sum(len(list(n.parameters())) for n in nets)
+
+
+def _leaky_relu_backward(grad: torch.Tensor, pre: torch.Tensor, post: torch.Tensor, layer: nn.Module) -> torch.Tensor:
+    assert isinstance(layer, nn.LeakyReLU)
+    return _aten.leaky_relu_backward(grad, pre, layer.negative_slope, False)
+
+
+def _relu_backward(grad: torch.Tensor, pre: torch.Tensor, post: torch.Tensor, layer: nn.Module) -> torch.Tensor:
+    return _aten.threshold_backward(grad, post, 0)
+
+
+def _tanh_backward(grad: torch.Tensor, pre: torch.Tensor, post: torch.Tensor, layer: nn.Module) -> torch.Tensor:
+    return _aten.tanh_backward(grad, post)
+
+
+def _gelu_backward(grad: torch.Tensor, pre: torch.Tensor, post: torch.Tensor, layer: nn.Module) -> torch.Tensor:
+    assert isinstance(layer, nn.GELU)
+    return _aten.gelu_backward(grad, pre, approximate=layer.approximate)
+
+
+# each activation's backward, as autograd computes it (from its input or its output)
+_BACKWARD: dict[type, Callable[[torch.Tensor, torch.Tensor, torch.Tensor, nn.Module], torch.Tensor]] = {
+    nn.LeakyReLU: _leaky_relu_backward,
+    nn.ReLU: _relu_backward,
+    nn.Tanh: _tanh_backward,
+    nn.GELU: _gelu_backward,
+}
+
+
+class _Net:
+    """One MLP's forward (keeping what its backward needs) and backward (into the grads)."""
+
+    def __init__(self, mlp: MLP) -> None:
+        layers = list(mlp)
+        self.linears = [layer for layer in layers if isinstance(layer, nn.Linear)]
+        self.acts = [layer for layer in layers if not isinstance(layer, nn.Linear)]
+        self.weights = [lin.weight.detach() for lin in self.linears]
+        self.biases = [lin.bias.detach() for lin in self.linears]
+        for lin in self.linears:  # the gradients live in .grad, where the optimizer reads them
+            lin.weight.grad = torch.zeros_like(lin.weight)
+            lin.bias.grad = torch.zeros_like(lin.bias)
+        self.weight_grads = [lin.weight.grad for lin in self.linears]
+        self.bias_grads = [lin.bias.grad for lin in self.linears]
+        self.saved: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        self.inputs = [z]
+        self.saved = []
+        for k, act in enumerate(self.acts):
+            pre = _aten.addmm(self.biases[k], z, self.weights[k].t())
+            z = act(pre)
+            self.saved.append((pre, z, torch.empty(0)))
+            self.inputs.append(z)
+        return _aten.addmm(self.biases[-1], z, self.weights[-1].t())
+
+    def backward(self, grad: torch.Tensor, need_input: bool) -> torch.Tensor | None:
+        """The weights' gradients from the output's ``grad``; the input's gradient if asked."""
+        for k in range(len(self.linears) - 1, -1, -1):
+            torch.mm(grad.t(), self.inputs[k], out=self.weight_grads[k])
+            torch.sum(grad, 0, out=self.bias_grads[k])
+            if k == 0 and not need_input:
+                return None
+            grad = torch.mm(grad, self.weights[k])
+            if k:
+                pre, post, _ = self.saved[k - 1]
+                act = self.acts[k - 1]
+                grad = _BACKWARD[type(act)](grad, pre, post, act)
+        return grad
+
+
+class _HandStep:
+    """:func:`training_step`'s hand-written step (see the module's docstring)."""
+
+    def __init__(self, model: nn.Module, opt: torch.optim.Optimizer) -> None:
+        self.model, self.opt = model, opt
+        if isinstance(model, SingleNN):
+            self.nets = [_Net(model.net)]
+            self.groups: list[tuple[torch.Tensor, torch.Tensor]] = []
+            self.cascade = False
+        else:
+            assert isinstance(model, (MultipleNN, CascadeNN))
+            self.nets = [_Net(net) for net in model.nets]  # type: ignore[arg-type]
+            self.groups = [(model._index("in", k), model._index("out", k)) for k in range(len(self.nets))]
+            self.order = model.order
+            widths = [len(out) for _, out in self.groups]
+            self.offsets = [sum(widths[:k]) for k in range(len(widths))]
+            self.cascade = isinstance(model, CascadeNN)
+        self.adam = _FusedAdam.of(opt)
+
+    def __call__(self, xb: torch.Tensor, yb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        with torch.no_grad():
+            pred = self._forward(xb)
+            loss = _aten.mse_loss(pred, yb, 1)
+            grad = _aten.mse_loss_backward(torch.ones((), dtype=pred.dtype), pred, yb, 1)
+            self._backward(grad)
+            if self.adam is not None:
+                self.adam.step()
+            else:
+                self.opt.step()
+        return pred, loss
+
+    def _forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.groups:
+            return self.nets[0].forward(x)
+        outs: list[torch.Tensor] = []
+        for net, (inputs, _) in zip(self.nets, self.groups, strict=True):
+            z = x[:, inputs]
+            if self.cascade and outs:
+                z = torch.cat([z, outs[-1]], dim=1)
+            outs.append(net.forward(z))
+        return torch.cat(outs, dim=1).index_select(1, self.order)
+
+    def _backward(self, grad: torch.Tensor) -> None:
+        if not self.groups:
+            self.nets[0].backward(grad, need_input=False)
+            return
+        # as autograd does it: the concatenated outputs' gradient (index_select's backward), then
+        # each group's columns of it as a view (a copy would be summed in another order)
+        cat = torch.zeros_like(grad).index_add_(1, self.order, grad)
+        fed: torch.Tensor | None = None  # the gradient group k+1's input gives group k's torques
+        for k in range(len(self.nets) - 1, -1, -1):
+            g = cat.narrow(1, self.offsets[k], len(self.groups[k][1]))
+            if fed is not None:
+                g = g + fed
+            dz = self.nets[k].backward(g, need_input=self.cascade and k > 0)
+            fed = None if dz is None else dz[:, len(self.groups[k][0]) :]
+
+
+class _FusedAdam:
+    """``opt.step()`` of a fused Adam without its Python around the kernel: the same
+    ``_foreach_add_`` of the step counts and ``_fused_adam_`` call, on the optimizer's own state."""
+
+    def __init__(self, opt: torch.optim.Optimizer) -> None:
+        self.opt = opt
+        group = opt.param_groups[0]
+        self.params = [p for p in group["params"]]
+        self.lists: tuple[list[torch.Tensor], ...] | None = None
+        self.kwargs = dict(
+            lr=float(group["lr"]), beta1=float(group["betas"][0]), beta2=float(group["betas"][1]),
+            weight_decay=0.0, eps=float(group["eps"]), amsgrad=False, maximize=False,
+        )  # fmt: skip
+
+    @classmethod
+    def of(cls, opt: torch.optim.Optimizer) -> _FusedAdam | None:
+        """The fast step of ``opt``, or None where it is not a plain fused Adam of one group."""
+        if type(opt) is not torch.optim.Adam or len(opt.param_groups) != 1 or not hasattr(torch, "_fused_adam_"):
+            return None
+        g = opt.param_groups[0]
+        if not g.get("fused") or g["amsgrad"] or g["weight_decay"] or g["maximize"] or g.get("decoupled_weight_decay"):
+            return None
+        if isinstance(g["lr"], torch.Tensor) or g.get("capturable") or g.get("differentiable"):
+            return None
+        return cls(opt)
+
+    def step(self) -> None:
+        if self.lists is None:  # the first step through the optimizer: it creates its state
+            self.opt.step()
+            state = [self.opt.state[p] for p in self.params]
+            self.lists = (
+                self.params,
+                [p.grad for p in self.params],  # type: ignore[misc]
+                [s["exp_avg"] for s in state],
+                [s["exp_avg_sq"] for s in state],
+                [s["step"] for s in state],
+            )
+            return
+        params, grads, exp_avgs, exp_avg_sqs, steps = self.lists
+        torch._foreach_add_(steps, 1)
+        torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, **self.kwargs)  # type: ignore[arg-type]
+
+
+__all__ = ["Step", "supported", "training_step"]
