@@ -229,16 +229,21 @@ class _FusedAdam:
         if self.lists is None:  # the first step through the optimizer: it creates its state
             self.opt.step()
             state = [self.opt.state[p] for p in self.params]
+            # every parameter's step count is the same number: one tensor counts for all of them
+            # (one add instead of a _foreach_add_ over the list, 17 us a step on one core)
+            self.count = state[0]["step"]
+            for s in state:
+                s["step"] = self.count
             self.lists = (
                 self.params,
                 [p.grad for p in self.params],  # type: ignore[misc]
                 [s["exp_avg"] for s in state],
                 [s["exp_avg_sq"] for s in state],
-                [s["step"] for s in state],
+                [self.count] * len(state),
             )
             return
         params, grads, exp_avgs, exp_avg_sqs, steps = self.lists
-        torch._foreach_add_(steps, 1)
+        self.count.add_(1)
         torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, **self.kwargs)  # type: ignore[arg-type]
 
 
