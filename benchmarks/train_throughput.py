@@ -4,6 +4,7 @@ Same data (the demo sweep's features), model (single NN, 30 hidden), batch size,
 epochs; the plain loop is the textbook one: a ``DataLoader`` over a ``TensorDataset`` with
 ``shuffle=True``. Also ten such networks trained side by side (``racer5.learn.batched``, at ten
 learning rates, the first the same as the others'), counted in network-samples per second.
+Our loop is timed with its hand-written step (``racer5.learn.backprop``) and with autograd's.
 Reports training samples per second and the test MSE each reaches, the latency
 of one-sample prediction (``TorquePredictor.predict_one``) and batch prediction throughput.
 
@@ -27,8 +28,10 @@ from _common import report
 from torch import nn
 from torch.utils.data import DataLoader, TensorDataset
 
+import racer5.learn.train as train_module
 from racer5.acquisition.config import load_config
 from racer5.acquisition.runner import run_sweep
+from racer5.learn.backprop import autograd_step
 from racer5.learn.batched import train_side_by_side
 from racer5.learn.checkpoint import TorquePredictor, save_checkpoint
 from racer5.learn.data import load_dataset
@@ -73,18 +76,27 @@ def main(log: str | None = None) -> None:
             run_sweep(load_config(preset="demo"), log, workers=2, progress=False)
         data = load_dataset(log)
         config = TrainConfig(epochs=EPOCHS)
-        ours_rates, plain_rates, stacked_rates = [], [], []
+        ours_rates, plain_rates, stacked_rates, autograd_rates = [], [], [], []
         # the same network ten times over at ten learning rates, the first one's being ``config``'s
         configs = [replace(config, lr=config.lr * (1 + 0.1 * i)) for i in range(SIDE_BY_SIDE)]
         for _ in range(3):  # interleaved: ours, plain, side by side, ours, plain, ...
             ours = train(data, config)
             ours_rates.append(len(ours.split.train) * EPOCHS / sum(ours.history["epoch_seconds"]))
+            hand_step = train_module.training_step
+            train_module.training_step = autograd_step  # our loop with autograd's step (before session 7)
+            try:
+                with_autograd = train(data, config)
+            finally:
+                train_module.training_step = hand_step
+            autograd_rates.append(len(ours.split.train) * EPOCHS / sum(with_autograd.history["epoch_seconds"]))
             plain_sps, plain_mse = plain_loop(data, ours.split, config)
             plain_rates.append(plain_sps)
             stacked = train_side_by_side(data, configs, ours.split)
             seconds = sum(sum(r.history["epoch_seconds"]) for r in stacked if r is not None)  # their shares
             stacked_rates.append(len(ours.split.train) * EPOCHS * SIDE_BY_SIDE / seconds)
         ours_sps, plain_sps = statistics.median(ours_rates), statistics.median(plain_rates)
+        autograd_sps = statistics.median(autograd_rates)
+        speedups = [o / p for o, p in zip(ours_rates, plain_rates, strict=True)]
         stacked_sps = statistics.median(stacked_rates)
         first = stacked[0]
         assert first is not None
@@ -111,6 +123,11 @@ def main(log: str | None = None) -> None:
             "ours_samples_per_s": ours_sps,
             "plain_dataloader_samples_per_s": plain_sps,
             "speedup": ours_sps / plain_sps,
+            "speedup_range": f"{min(speedups):.2f}-{max(speedups):.2f}",
+            "autograd_step_samples_per_s": autograd_sps,
+            "autograd_step_speedup": autograd_sps / plain_sps,
+            "hand_over_autograd_step": ours_sps / autograd_sps,
+            "autograd_step_test_mse": with_autograd.metrics["test_mse"],
             "side_by_side_networks": SIDE_BY_SIDE,
             "side_by_side_network_samples_per_s": stacked_sps,
             "side_by_side_speedup": stacked_sps / plain_sps,

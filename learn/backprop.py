@@ -38,11 +38,14 @@ _aten = torch.ops.aten
 def training_step(model: nn.Module, opt: torch.optim.Optimizer) -> Step:
     """A step that trains ``model`` with ``opt`` on the mean squared error of one batch: the
     hand-written one where :func:`supported`, else ``zero_grad(); loss.backward(); opt.step()``."""
-    if supported(model):
-        return _HandStep(model, opt)
+    return _HandStep(model, opt) if supported(model) else autograd_step(model, opt)
+
+
+def autograd_step(model: nn.Module, opt: torch.optim.Optimizer) -> Step:
+    """The textbook step: ``zero_grad(); loss.backward(); opt.step()`` (any network)."""
     loss_fn = nn.MSELoss()
 
-    def autograd_step(xb: torch.Tensor, yb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def step(xb: torch.Tensor, yb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         pred = model(xb)
         loss = loss_fn(pred, yb)
         opt.zero_grad(set_to_none=True)
@@ -50,7 +53,7 @@ def training_step(model: nn.Module, opt: torch.optim.Optimizer) -> Step:
         opt.step()
         return pred.detach(), loss.detach()
 
-    return autograd_step
+    return step
 
 
 def supported(model: nn.Module) -> bool:
@@ -208,10 +211,8 @@ class _FusedAdam:
         group = opt.param_groups[0]
         self.params = [p for p in group["params"]]
         self.lists: tuple[list[torch.Tensor], ...] | None = None
-        self.kwargs = dict(
-            lr=float(group["lr"]), beta1=float(group["betas"][0]), beta2=float(group["betas"][1]),
-            weight_decay=0.0, eps=float(group["eps"]), amsgrad=False, maximize=False,
-        )  # fmt: skip
+        self.lr, self.eps = float(group["lr"]), float(group["eps"])
+        self.betas = float(group["betas"][0]), float(group["betas"][1])
 
     @classmethod
     def of(cls, opt: torch.optim.Optimizer) -> _FusedAdam | None:
@@ -244,7 +245,10 @@ class _FusedAdam:
             return
         params, grads, exp_avgs, exp_avg_sqs, steps = self.lists
         self.count.add_(1)
-        torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, **self.kwargs)  # type: ignore[arg-type]
+        torch._fused_adam_(
+            params, grads, exp_avgs, exp_avg_sqs, [], steps, lr=self.lr, beta1=self.betas[0], beta2=self.betas[1],
+            weight_decay=0.0, eps=self.eps, amsgrad=False, maximize=False,
+        )  # fmt: skip
 
 
-__all__ = ["Step", "supported", "training_step"]
+__all__ = ["Step", "autograd_step", "supported", "training_step"]

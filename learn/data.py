@@ -77,7 +77,7 @@ class Deferred:
     ``rows(r)`` (if given) reads just rows ``r`` of it instead (:meth:`Dataset.rows_of`)."""
 
     def __init__(
-        self, load: Callable[[], np.ndarray | None], rows: Callable[[np.ndarray], np.ndarray] | None = None
+        self, load: Callable[[], Any], rows: Callable[[np.ndarray], Any] | None = None
     ) -> None:
         self.load, self.rows = load, rows
 
@@ -130,7 +130,8 @@ class Dataset:
     start_table: tuple[np.ndarray, np.ndarray] | None = None  # episode ids (sorted), their start q (E, J)
     joint_names: list[str] = field(default_factory=list)  # the logs' names of joints 1..J
     spec: FeatureSpec = field(default_factory=FeatureSpec)  # the features, resolved for these logs
-    truth_parts: dict[str, np.ndarray] | None = None  # part -> (N, T) truth/tau_PART, where asked and known
+    # part -> (N, T) float64 truth/tau_PART, where asked and known (read per rows: :meth:`parts_of`)
+    truth_parts: _Column = _Column()
     split_column: np.ndarray | None = None  # (N,) a given train/test assignment (0 train, 1 test), if any
     imported: bool = False  # from a user's log (no truth, no sweep protocol)
     time: _Column = _Column()  # (N,) s, each log's own clock
@@ -164,10 +165,27 @@ class Dataset:
         return None if values is None else values[rows]
 
     def joint_state(self, rows: np.ndarray | None = None) -> np.ndarray:
-        """(N, 3, J) float64 q, qd, qdd of every joint (of ``rows``, or of all rows)."""
+        """(N, 3, J) float64 q, qd, qdd of every joint (of ``rows``, or of all rows). Rows of a
+        state not read yet and larger than :data:`_READ_WHOLE` are read for those rows only and
+        not kept (144 bytes a sample: 1.2 GB on the paper preset, which no caller needs at once)."""
+        raw = self.__dict__.get("_state")
+        if rows is not None and isinstance(raw, Deferred) and raw.rows is not None and self._large(144):
+            return raw.rows(rows)
         if self.state is None:
             raise LearnError("Dataset: no joint state")
         return self.state if rows is None else self.state[rows]
+
+    def parts_of(self, rows: np.ndarray) -> dict[str, np.ndarray] | None:
+        """The truth's decomposition (``truth/tau_PART``, target columns) of ``rows``, or None where
+        the dataset has none; read for those rows only where it is large (:meth:`joint_state`)."""
+        raw = self.__dict__.get("_truth_parts")
+        if isinstance(raw, Deferred) and raw.rows is not None and self._large(8 * len(PARTS) * len(self.target_names)):
+            return raw.rows(rows)
+        parts = self.truth_parts
+        return None if parts is None else {k: v[rows] for k, v in parts.items()}
+
+    def _large(self, bytes_per_row: int) -> bool:
+        return len(self) * bytes_per_row > _READ_WHOLE
 
     @property
     def start_q(self) -> np.ndarray | None:
@@ -222,9 +240,6 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
     def optional(k: str) -> np.ndarray | None:  # only where every log has it
         return cat(k) if all(p[k] is not None for p in arrays) else None
 
-    truth_parts = None
-    if parts and all(p["truth_parts"] is not None for p in arrays):
-        truth_parts = {k: np.concatenate([p["truth_parts"][k] for p in arrays]) for k in PARTS}
     episode = episodes[0] if len(episodes) == 1 else np.concatenate(episodes)
     start_ids, start_q = optional("start_ids"), optional("start_q")
     start_table = None
@@ -245,23 +260,47 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
                 raise LearnError(f"{log.path}: the log changed since it was loaded; load it again")
         return again
 
-    def reread(read: Callable[[Log], np.ndarray]) -> Deferred:
-        """A column read again from the logs when first used (the Log objects are not kept:
-        they hold their 1-D columns)."""
+    bounds = np.cumsum([0, *lengths])
 
-        def load() -> np.ndarray:
-            try:
-                pieces = [read(log) for log in reopen()]
-            except LogError as exc:
-                raise LearnError(str(exc)) from None
+    def reread(read: Callable[[Log, np.ndarray | None], Any], rows: bool = False) -> Deferred:
+        """A column read again from the logs when first used (the Log objects are not kept:
+        they hold their 1-D columns); ``rows``: also readable for some rows only (in any order),
+        ``read(log, sorted rows of that log)``. A column may be a dict of arrays (the parts)."""
+
+        def join(pieces: list[Any]) -> Any:
+            if isinstance(pieces[0], dict):
+                return {k: join([p[k] for p in pieces]) for k in pieces[0]}
             return pieces[0] if len(pieces) == 1 else np.concatenate(pieces)
 
-        return Deferred(load)
+        def load() -> Any:
+            try:
+                return join([read(log, None) for log in reopen()])
+            except LogError as exc:
+                raise LearnError(str(exc)) from None
+
+        def of_rows(r: np.ndarray) -> Any:
+            order = np.argsort(r, kind="stable")
+            ordered = np.asarray(r)[order]
+            try:
+                pieces = []
+                for log, lo, hi in zip(reopen(), bounds[:-1], bounds[1:], strict=True):
+                    a, b = np.searchsorted(ordered, [lo, hi])
+                    pieces.append(read(log, ordered[a:b] - lo))
+            except LogError as exc:
+                raise LearnError(str(exc)) from None
+            return _unsort(join(pieces), order)
+
+        return Deferred(load, of_rows if rows else None)
+
+    truth_parts = None
+    if parts and all(all(f"truth/tau_{p}" in log for p in PARTS) for log in logs):
+        truth_parts = reread(
+            lambda log, r: {p: log.take(f"truth/tau_{p}", targets, np.float64, r) for p in PARTS}, rows=True
+        )
 
     y_truth = optional("y_truth")
     y_delivered = None
     if y_truth is not None and all("truth/tau_deadzone" in log for log in logs):
-        bounds = np.cumsum([0, *lengths])
 
         def deadzone(r: np.ndarray | None) -> np.ndarray:
             """truth/tau_deadzone of sorted rows ``r`` of the logs (all: None), float32, read for those rows."""
@@ -297,7 +336,7 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
         y=cat("y"),
         y_truth=y_truth,
         y_delivered=y_delivered,
-        state=reread(lambda log: _state(log, spec)),
+        state=reread(lambda log, r: _state(log, spec, r), rows=True),
         episode=episode,
         speed=cat("speed"),
         moving_joint=cat("moving_joint"),
@@ -313,7 +352,7 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
         truth_parts=truth_parts,
         split_column=optional("split"),
         imported=imported,
-        time=reread(lambda log: log["time"]),
+        time=reread(lambda log, r: log["time"]),
     )
 
 
@@ -359,7 +398,6 @@ def _arrays(log: Log, spec: FeatureSpec, parts: bool) -> dict[str, Any]:
     y = _column(log, prefix[spec.targets] + "tau", targets)
     y_truth = _column(log, "truth/tau", targets) if "truth/tau" in log else None
     episode = log["episode"].astype(np.int64)
-    known = parts and all(f"truth/tau_{p}" in log for p in PARTS)
     table = log.episodes
     has_table = "index" in table and "start_q" in table
     return {
@@ -374,15 +412,23 @@ def _arrays(log: Log, spec: FeatureSpec, parts: bool) -> dict[str, Any]:
         "start_q": np.asarray(table["start_q"], dtype=np.float64).reshape(len(table["index"]), -1)
         if has_table
         else None,
-        "truth_parts": {p: log.take(f"truth/tau_{p}", targets, np.float64) for p in PARTS} if known else None,
         "split": log["split"].astype(np.int8) if "split" in log else None,
     }
 
 
-def _state(log: Log, spec: FeatureSpec) -> np.ndarray:
-    """(N, 3, J) float64 q, qd, qdd of the inputs' source: what physics models compute from."""
+def _state(log: Log, spec: FeatureSpec, rows: np.ndarray | None = None) -> np.ndarray:
+    """(N, 3, J) float64 q, qd, qdd of the inputs' source (of sorted ``rows``): what physics models compute from."""
     prefix = {"measured": "", "truth": "truth/"}[spec.inputs]
-    return np.stack([log.take(prefix + c, dtype=np.float64) for c in CHANNELS], axis=1)
+    return np.stack([log.take(prefix + c, dtype=np.float64, rows=rows) for c in CHANNELS], axis=1)
+
+
+def _unsort(values: Any, order: np.ndarray) -> Any:
+    """Rows read in sorted order (``r[order]``) back in the order of ``r`` (arrays or a dict of them)."""
+    if isinstance(values, dict):
+        return {k: _unsort(v, order) for k, v in values.items()}
+    out = np.empty_like(values)
+    out[order] = values
+    return out
 
 
 def _covers(ids: np.ndarray, episode: np.ndarray) -> bool:

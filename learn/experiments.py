@@ -23,7 +23,7 @@ import numpy as np
 from racer5 import jsonio
 from racer5.learn.baselines import physics_baselines
 from racer5.learn.checkpoint import save_checkpoint
-from racer5.learn.data import FeatureSpec, load_dataset, read_logs
+from racer5.learn.data import Dataset, FeatureSpec, Split, load_dataset, read_logs, split
 from racer5.learn.errors import LearnError
 from racer5.learn.generalisation import HELD_OUT, HYBRID, NETWORKS, predict_result, rows_for_table, run_generalisation
 from racer5.learn.metrics import dataset_metrics
@@ -115,6 +115,16 @@ def run_compare(
     datasets: dict[FeatureSpec, Any] = {base.features: first}
     scored: dict[FeatureSpec, Any] = {}  # the log scored on with test fraction 0, read once per feature set
 
+    splits: dict[tuple[int, str | None, float, float, int], Split] = {}
+
+    def shared_split(data: Dataset, config: TrainConfig) -> Split:
+        """The experiments with one split of one dataset share its row indices (8 bytes a row each)."""
+        how = for_data(config, data).split
+        key = (id(data), how, config.test_fraction, config.val_fraction, config.seed)
+        if key not in splits:
+            splits[key] = split(data, how or "sample", config.test_fraction, config.val_fraction, config.seed)
+        return splits[key]
+
     def score_log(features: FeatureSpec) -> Any:
         if features not in scored:
             scored[features] = load_dataset(list(scored_on or ()), features)
@@ -124,7 +134,7 @@ def run_compare(
         if exp.config.features not in datasets:
             datasets[exp.config.features] = load_dataset(data_paths, exp.config.features, parts=parts)
         data = datasets[exp.config.features]
-        res = train(data, exp.config)
+        res = train(data, exp.config, shared_split(data, exp.config))
         if scored_on is not None:  # test_fraction 0: every row trained; the test is the first --test-data log
             other = score_log(exp.config.features)
             res.metrics.update(

@@ -93,9 +93,8 @@ def score_all(
         pred = result.predict(rows) if same_data else predict_result(result, data)[rows]
         out.append(Scored(test, method, nmse(pred, data, rows, variance), len(rows)))
     models = {"oracle": oracle_from_log(data.attrs), **physics} if has_oracle(data) else dict(physics)
-    truth = None if data.truth_parts is None else {k: v[rows] for k, v in data.truth_parts.items()}
     for method, model in models.items():
-        parts = component_nmse(model, data, rows, truth, variance) if truth is not None else None
+        parts = component_nmse(model, data, rows, variance)
         out.append(Scored(test, method, nmse(torque_on(model, data, rows), data, rows, variance), len(rows), parts))
     return out
 

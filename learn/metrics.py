@@ -70,6 +70,7 @@ def error_metrics(
 
 
 _BLOCK = 1 << 16  # rows whose errors are summed at a time
+_PART_BLOCK = 1 << 15  # rows whose torque parts a physics model computes at a time
 
 
 def _variance(moments: StandardScaler, n_cols: int) -> np.ndarray:
@@ -167,12 +168,24 @@ def training_variance(data: Dataset, rows: np.ndarray) -> np.ndarray:
 
 
 def component_nmse(
-    model: TorqueModel, data: Dataset, rows: np.ndarray, truth: dict[str, np.ndarray], variance: np.ndarray
-) -> dict[str, float]:
+    model: TorqueModel, data: Dataset, rows: np.ndarray, variance: np.ndarray
+) -> dict[str, float] | None:
     """Mean over joints of each recovered part's MSE against the true part, over the variance of
-    the whole true torque (the tables' scale: the share of the torque a model puts in the wrong part)."""
-    s = data.joint_state(rows)
-    parts = model.parts(s[:, 0], s[:, 1], s[:, 2])
-    return {
-        p: float(np.mean(((parts[p][:, data.target_joints] - truth[p]) ** 2).mean(axis=0) / variance)) for p in PARTS
-    }
+    the whole true torque (the tables' scale: the share of the torque a model puts in the wrong
+    part); None where the data has no parts. Computed a block of rows at a time: the rows' state,
+    the model's parts and the true parts are never held for all of them (on the paper preset's
+    held-out configurations, 2.3M rows, that was 2 GB)."""
+    if not data.has("truth_parts"):
+        return None
+    joints = data.target_joints
+    sums = {p: np.zeros(len(joints)) for p in PARTS}
+    for i in range(0, len(rows), _PART_BLOCK):
+        r = rows[i : i + _PART_BLOCK]
+        truth = data.parts_of(r)
+        assert truth is not None
+        s = data.joint_state(r)
+        parts = model.parts(s[:, 0], s[:, 1], s[:, 2])
+        for p in PARTS:
+            sums[p] += ((parts[p][:, joints] - truth[p]) ** 2).sum(axis=0)
+    n = len(rows) if len(rows) else math.nan
+    return {p: float(np.mean(sums[p] / n / variance)) for p in PARTS}

@@ -298,12 +298,13 @@ def figures(results: dict[str, TrainResult], out: Path) -> list[Path]:
     paths.append(_save(fig, out / "parity.png"))
 
     # 1c. where the best model's error comes from: its correlation with each part of the true torque
-    if data.truth_parts is not None and data.y_truth is not None:
-        parts = [p for p in (*PARTS, "deadzone") if p in data.truth_parts]
+    truth_parts = data.parts_of(sample)
+    if truth_parts is not None and data.y_truth is not None:
+        parts = [p for p in (*PARTS, "deadzone") if p in truth_parts]
         err = pred_all - data.y_truth[sample]
         corr = np.zeros((len(parts), n))
         for a, part in enumerate(parts):
-            x = data.truth_parts[part][sample]
+            x = truth_parts[part]
             for j in range(n):
                 sx, se = x[:, j].std(), err[:, j].std()
                 corr[a, j] = 0.0 if sx == 0 or se == 0 else float(np.corrcoef(x[:, j], err[:, j])[0, 1])

@@ -20,7 +20,9 @@ HIDDEN = {"single": [24, 12], "multiple": [[5], [7, 6], [9]], "cascade": [[4, 3]
 def _model(arch: str, activation: str, dropout: float = 0.0) -> nn.Module:
     torch.manual_seed(3)
     extra = {} if arch == "single" else GROUPS
-    return build_model(arch, n_inputs=17, n_outputs=6, hidden=HIDDEN[arch], activation=activation, dropout=dropout, **extra)
+    return build_model(
+        arch, n_inputs=17, n_outputs=6, hidden=HIDDEN[arch], activation=activation, dropout=dropout, **extra
+    )
 
 
 def _autograd_step(model: nn.Module, opt: torch.optim.Optimizer, xb: torch.Tensor, yb: torch.Tensor) -> torch.Tensor:

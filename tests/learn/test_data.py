@@ -183,3 +183,47 @@ def test_a_log_changed_after_loading_is_refused_when_a_deferred_column_is_read(
     path.unlink()
     with pytest.raises(LearnError, match="no such file"):
         _ = data.time
+
+
+def test_a_large_datasets_state_and_parts_are_read_for_the_rows_asked_and_never_whole(
+    smoke_log: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Above _READ_WHOLE (here 0) the float64 joint state and the truth's parts are read for the
+    rows a caller asks (in any order, across logs) and never kept whole: a hybrid trains, the
+    physics parts are scored and the numbers equal those from the arrays read whole."""
+    import shutil
+
+    from racer5.acquisition.log import read_log
+    from racer5.learn import data as data_module
+    from racer5.learn.data import PARTS, Deferred
+    from racer5.learn.metrics import component_nmse
+    from racer5.learn.physics import oracle_from_log
+
+    second = tmp_path / "second.h5"
+    shutil.copy(smoke_log, second)
+    paths = [str(smoke_log), str(second)]
+    whole = load_dataset(paths, parts=True)  # the default threshold: these logs are read whole
+    log = read_log(smoke_log)
+    n = len(log["q"])
+    monkeypatch.setattr(data_module, "_READ_WHOLE", 0)
+    data = load_dataset(paths, parts=True)
+    rows = np.random.default_rng(4).choice(len(data), 700, replace=False)  # unsorted, in both logs
+    assert (rows < n).any() and (rows >= n).any()
+    state = np.stack([log["q"], log["qd"], log["qdd"]], axis=1)
+    np.testing.assert_array_equal(data.joint_state(rows), np.concatenate([state, state])[rows])
+    parts = data.parts_of(rows)
+    assert parts is not None and set(parts) == set(PARTS)
+    for p in PARTS:
+        np.testing.assert_array_equal(parts[p], np.concatenate([log[f"truth/tau_{p}"]] * 2)[rows])
+    oracle = oracle_from_log(data.attrs)
+    variance = np.ones(len(data.target_names))
+    sorted_rows = np.sort(rows)
+    got = component_nmse(oracle, data, sorted_rows, variance)
+    want = component_nmse(oracle, whole, sorted_rows, variance)
+    assert got is not None and want is not None
+    for p in PARTS:
+        assert got[p] == pytest.approx(want[p], rel=1e-12, abs=1e-15)
+    hybrid = train(data, TrainConfig(arch="cascade", prior="identified", epochs=1))
+    reference = train(whole, TrainConfig(arch="cascade", prior="identified", epochs=1))
+    assert hybrid.metrics["test_mse"] == reference.metrics["test_mse"]  # the same numbers
+    assert isinstance(data.__dict__["_state"], Deferred) and isinstance(data.__dict__["_truth_parts"], Deferred)
