@@ -103,103 +103,159 @@ _BACKWARD: dict[type, Callable[[torch.Tensor, torch.Tensor, torch.Tensor, nn.Mod
 }
 
 
-class _Net:
-    """One MLP's forward (keeping what its backward needs) and backward (into the grads)."""
+def mlps(model: nn.Module) -> list[tuple[str, MLP]]:
+    """The MLPs of one of the three architectures, with their parameters' name prefixes, in
+    forward order (the single NN's one; one per group)."""
+    if isinstance(model, SingleNN):
+        return [("net.", model.net)]
+    assert isinstance(model, (MultipleNN, CascadeNN))
+    return [(f"nets.{k}.", net) for k, net in enumerate(model.nets)]  # type: ignore[misc]
 
-    def __init__(self, mlp: MLP) -> None:
-        layers = list(mlp)
-        self.linears = [layer for layer in layers if isinstance(layer, nn.Linear)]
-        self.acts = [layer for layer in layers if not isinstance(layer, nn.Linear)]
-        self.weights = [lin.weight.detach() for lin in self.linears]
-        self.biases = [lin.bias.detach() for lin in self.linears]
-        for lin in self.linears:  # the gradients live in .grad, where the optimizer reads them
+
+class _Net:
+    """One MLP's forward (keeping what its backward needs) and backward (into the gradients).
+
+    ``stacked``: K networks of one shape at once, every weight (K, out, in) and bias (K, out),
+    activations (K, B, width); the input may be shared, (B, in) expanded to (K, B, in)."""
+
+    def __init__(
+        self,
+        acts: Sequence[nn.Module],
+        weights: Sequence[torch.Tensor],
+        biases: Sequence[torch.Tensor],
+        weight_grads: Sequence[torch.Tensor],
+        bias_grads: Sequence[torch.Tensor],
+        stacked: bool = False,
+    ) -> None:
+        self.acts, self.stacked = list(acts), stacked
+        self.weights, self.biases = list(weights), list(biases)
+        self.weight_grads, self.bias_grads = list(weight_grads), list(bias_grads)
+        self.inputs: list[torch.Tensor] = []
+        self.saved: list[tuple[torch.Tensor, torch.Tensor]] = []
+
+    @classmethod
+    def of(cls, mlp: MLP) -> _Net:
+        """An MLP module's own network, its gradients in ``.grad`` (where its optimizer reads them)."""
+        linears = [layer for layer in mlp if isinstance(layer, nn.Linear)]
+        for lin in linears:
             lin.weight.grad = torch.zeros_like(lin.weight)
             lin.bias.grad = torch.zeros_like(lin.bias)
-        self.weight_grads = [lin.weight.grad for lin in self.linears]
-        self.bias_grads = [lin.bias.grad for lin in self.linears]
-        self.saved: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
+        return cls(
+            [layer for layer in mlp if not isinstance(layer, nn.Linear)],
+            [lin.weight.detach() for lin in linears],
+            [lin.bias.detach() for lin in linears],
+            [lin.weight.grad for lin in linears],  # type: ignore[misc]
+            [lin.bias.grad for lin in linears],  # type: ignore[misc]
+        )
+
+    def _linear(self, k: int, z: torch.Tensor) -> torch.Tensor:
+        if self.stacked:
+            return torch.baddbmm(self.biases[k].unsqueeze(1), z, self.weights[k].transpose(1, 2))
+        return _aten.addmm(self.biases[k], z, self.weights[k].t())
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         self.inputs = [z]
         self.saved = []
         for k, act in enumerate(self.acts):
-            pre = _aten.addmm(self.biases[k], z, self.weights[k].t())
+            pre = self._linear(k, z)
             z = act(pre)
-            self.saved.append((pre, z, torch.empty(0)))
+            self.saved.append((pre, z))
             self.inputs.append(z)
-        return _aten.addmm(self.biases[-1], z, self.weights[-1].t())
+        return self._linear(len(self.acts), z)
 
     def backward(self, grad: torch.Tensor, need_input: bool) -> torch.Tensor | None:
         """The weights' gradients from the output's ``grad``; the input's gradient if asked."""
-        for k in range(len(self.linears) - 1, -1, -1):
-            torch.mm(grad.t(), self.inputs[k], out=self.weight_grads[k])
-            torch.sum(grad, 0, out=self.bias_grads[k])
+        for k in range(len(self.weights) - 1, -1, -1):
+            if self.stacked:
+                torch.bmm(grad.transpose(1, 2), self.inputs[k], out=self.weight_grads[k])
+                torch.sum(grad, 1, out=self.bias_grads[k])
+            else:
+                torch.mm(grad.t(), self.inputs[k], out=self.weight_grads[k])
+                torch.sum(grad, 0, out=self.bias_grads[k])
             if k == 0 and not need_input:
                 return None
-            grad = torch.mm(grad, self.weights[k])
+            grad = torch.bmm(grad, self.weights[k]) if self.stacked else torch.mm(grad, self.weights[k])
             if k:
-                pre, post, _ = self.saved[k - 1]
+                pre, post = self.saved[k - 1]
                 act = self.acts[k - 1]
                 grad = _BACKWARD[type(act)](grad, pre, post, act)
         return grad
+
+
+class Passes:
+    """The forward and backward passes of a whole architecture (:func:`supported`) over its
+    networks: one model's (:meth:`of`), or K stacked copies of one shape (``racer5.learn.batched``).
+    The columns are the last dimension, so the same code serves (B, F) and (K, B, F)."""
+
+    def __init__(self, model: nn.Module, nets: Sequence[_Net]) -> None:
+        self.nets = list(nets)
+        self.stacked = self.nets[0].stacked
+        if isinstance(model, SingleNN):
+            self.groups: list[tuple[torch.Tensor, torch.Tensor]] = []
+            self.cascade = False
+        else:
+            assert isinstance(model, (MultipleNN, CascadeNN))
+            self.groups = [(model._index("in", k), model._index("out", k)) for k in range(len(self.nets))]
+            self.order = model.order
+            self.cascade = isinstance(model, CascadeNN)
+            widths = [len(out) for _, out in self.groups]
+            self.offsets = [sum(widths[:k]) for k in range(len(widths))]
+
+    @classmethod
+    def of(cls, model: nn.Module) -> Passes:
+        return cls(model, [_Net.of(mlp) for _, mlp in mlps(model)])
+
+    def forward(self, x: torch.Tensor, k: int = 0) -> torch.Tensor:
+        """The prediction for inputs ``x`` (B, F); stacked: ``k`` networks' (K, B, T)."""
+        if not self.groups:
+            return self.nets[0].forward(self._shared(x, k))
+        outs: list[torch.Tensor] = []
+        for net, (inputs, _) in zip(self.nets, self.groups, strict=True):
+            z = self._shared(x[:, inputs], k)
+            if self.cascade and outs:
+                z = torch.cat([z, outs[-1]], dim=-1)
+            outs.append(net.forward(z))
+        return torch.cat(outs, dim=-1).index_select(-1, self.order)
+
+    def _shared(self, z: torch.Tensor, k: int) -> torch.Tensor:
+        return z.expand(k, *z.shape) if self.stacked else z
+
+    def backward(self, grad: torch.Tensor) -> None:
+        """Every weight's gradient from the prediction's ``grad`` (after :meth:`forward`)."""
+        if not self.groups:
+            self.nets[0].backward(grad, need_input=False)
+            return
+        # as autograd does it: the concatenated outputs' gradient (index_select's backward), then
+        # each group's columns of it as a view (a copy would be summed in another order)
+        cat = torch.zeros_like(grad).index_add_(grad.dim() - 1, self.order, grad)
+        fed: torch.Tensor | None = None  # the gradient group k+1's input gives group k's torques
+        for k in range(len(self.nets) - 1, -1, -1):
+            g = cat.narrow(-1, self.offsets[k], len(self.groups[k][1]))
+            if fed is not None:
+                g = g + fed
+            dz = self.nets[k].backward(g, need_input=self.cascade and k > 0)
+            fed = None if dz is None else dz.narrow(-1, len(self.groups[k][0]), dz.shape[-1] - len(self.groups[k][0]))
 
 
 class _HandStep:
     """:func:`training_step`'s hand-written step (see the module's docstring)."""
 
     def __init__(self, model: nn.Module, opt: torch.optim.Optimizer) -> None:
-        self.model, self.opt = model, opt
-        if isinstance(model, SingleNN):
-            self.nets = [_Net(model.net)]
-            self.groups: list[tuple[torch.Tensor, torch.Tensor]] = []
-            self.cascade = False
-        else:
-            assert isinstance(model, (MultipleNN, CascadeNN))
-            self.nets = [_Net(net) for net in model.nets]  # type: ignore[arg-type]
-            self.groups = [(model._index("in", k), model._index("out", k)) for k in range(len(self.nets))]
-            self.order = model.order
-            widths = [len(out) for _, out in self.groups]
-            self.offsets = [sum(widths[:k]) for k in range(len(widths))]
-            self.cascade = isinstance(model, CascadeNN)
+        self.opt = opt
+        self.passes = Passes.of(model)
         self.adam = _FusedAdam.of(opt)
 
     def __call__(self, xb: torch.Tensor, yb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         with torch.no_grad():
-            pred = self._forward(xb)
+            pred = self.passes.forward(xb)
             loss = _aten.mse_loss(pred, yb, 1)
             grad = _aten.mse_loss_backward(torch.ones((), dtype=pred.dtype), pred, yb, 1)
-            self._backward(grad)
+            self.passes.backward(grad)
             if self.adam is not None:
                 self.adam.step()
             else:
                 self.opt.step()
         return pred, loss
-
-    def _forward(self, x: torch.Tensor) -> torch.Tensor:
-        if not self.groups:
-            return self.nets[0].forward(x)
-        outs: list[torch.Tensor] = []
-        for net, (inputs, _) in zip(self.nets, self.groups, strict=True):
-            z = x[:, inputs]
-            if self.cascade and outs:
-                z = torch.cat([z, outs[-1]], dim=1)
-            outs.append(net.forward(z))
-        return torch.cat(outs, dim=1).index_select(1, self.order)
-
-    def _backward(self, grad: torch.Tensor) -> None:
-        if not self.groups:
-            self.nets[0].backward(grad, need_input=False)
-            return
-        # as autograd does it: the concatenated outputs' gradient (index_select's backward), then
-        # each group's columns of it as a view (a copy would be summed in another order)
-        cat = torch.zeros_like(grad).index_add_(1, self.order, grad)
-        fed: torch.Tensor | None = None  # the gradient group k+1's input gives group k's torques
-        for k in range(len(self.nets) - 1, -1, -1):
-            g = cat.narrow(1, self.offsets[k], len(self.groups[k][1]))
-            if fed is not None:
-                g = g + fed
-            dz = self.nets[k].backward(g, need_input=self.cascade and k > 0)
-            fed = None if dz is None else dz[:, len(self.groups[k][0]) :]
 
 
 class _FusedAdam:
@@ -251,4 +307,4 @@ class _FusedAdam:
         )  # fmt: skip
 
 
-__all__ = ["Step", "autograd_step", "supported", "training_step"]
+__all__ = ["Passes", "Step", "autograd_step", "mlps", "supported", "training_step"]

@@ -2,10 +2,11 @@
 
 :func:`train_side_by_side` trains K training configurations that share the architecture, the
 data, the split, the batch size, the epochs and the seed, and differ in hidden sizes, learning
-rate and optimizer (a tuning search's trials): their parameters are stacked
-(``torch.func.stack_module_state``) and every step runs one ``vmap``-ed forward and backward for
-all K networks on the same batch, then one functional optimizer step with a learning rate per
-network.
+rate and optimizer (a tuning search's trials): their parameters are stacked (views of one
+(K, P) tensor) and every step runs the hand-written forward and backward of
+:mod:`racer5.learn.backprop` for all K networks at once as batched matrix products (``baddbmm``,
+``bmm``) on the same batch, then one optimizer step with a learning rate per network on the
+(K, P) tensor (a few operations, whatever the number of layers).
 
 Different hidden sizes share one shape: each network is padded to the largest size at every
 layer with zero weights. That is exact, not approximate: a padded unit has zero input weights
@@ -21,7 +22,6 @@ own size.
 
 from __future__ import annotations
 
-import copy
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -30,8 +30,8 @@ from dataclasses import replace
 import numpy as np
 import torch
 from torch import nn
-from torch.func import functional_call, stack_module_state, vmap
 
+from racer5.learn.backprop import Passes, _Net, mlps
 from racer5.learn.config import TrainConfig
 from racer5.learn.data import Dataset, Split, split
 from racer5.learn.errors import LearnError
@@ -120,20 +120,14 @@ def train_side_by_side(
         big, _ = model_for(big_config, data)
         _embed(small, big)
         bigs.append(big)
-    params, buffers = stack_module_state(bigs)  # type: ignore[arg-type]
-    skeleton = copy.deepcopy(bigs[0]).to("meta")
-
-    def forward(p: dict[str, torch.Tensor], b: dict[str, torch.Tensor], x: torch.Tensor) -> torch.Tensor:
-        out: torch.Tensor = functional_call(skeleton, (p, b), (x,))
-        return out
-
-    batched = vmap(forward, in_dims=(0, 0, None))
     k = len(configs)
+    params, flat, grad_views, grads = _stacked(bigs)
+    passes = _passes(bigs[0], params, grad_views)
     scalers, eval_scale = fit_scales(data, data.y, parts.train, base.scaling)
     unit = None if base.scaling else torch.from_numpy(eval_scale.astype(np.float32))
     lr = torch.tensor([c.lr for c in configs], dtype=torch.float32)
     kind = {name: torch.tensor([c.optimizer == name for c in configs]) for name in ("adam", "sgd", "rmsprop")}
-    state = {n: (torch.zeros_like(p), torch.zeros_like(p)) for n, p in params.items()}
+    state = (torch.zeros_like(flat), torch.zeros_like(flat))
     active = torch.ones(k, dtype=torch.bool)  # early stopping per network: a stopped one gets lr 0
     gen = torch.Generator().manual_seed(base.seed)
     histories = [new_history() for _ in range(k)]
@@ -146,10 +140,11 @@ def train_side_by_side(
     def losses_on(rows: np.ndarray) -> np.ndarray:
         """Every network's scaled MSE on ``rows``, in batched passes a block of rows at a time."""
         total = np.zeros(k)
+        block = max(1024, _BLOCK // k)  # the K networks' activations of a block: as one network's of _BLOCK rows
         with torch.no_grad():
-            for i in range(0, len(rows), _BLOCK):
-                r = rows[i : i + _BLOCK]
-                z = batched(params, buffers, _standardised(scalers.x, data.x, r)).numpy().astype(np.float64)
+            for i in range(0, len(rows), block):
+                r = rows[i : i + block]
+                z = passes.forward(_standardised(scalers.x, data.x, r), k).numpy().astype(np.float64)
                 y = data.y[r]
                 for j in range(k):
                     total[j] += float((((scalers.y.inverse_transform(z[j]) - y) / eval_scale) ** 2).sum())
@@ -161,18 +156,17 @@ def train_side_by_side(
         total = torch.zeros(k)
         perm = torch.randperm(n, generator=gen)
         for xb, yb in shuffled_batches(scalers, data.x, data.y, parts.train, perm, bs):
-            for p in params.values():
-                p.grad = None
-            pred = batched(params, buffers, xb)  # (K, B, T)
-            losses = ((pred - yb) ** 2).mean(dim=(1, 2))
-            losses.sum().backward()
-            step += 1
-            _step(params, state, lr * active, kind, step)
             with torch.no_grad():
+                pred = passes.forward(xb, k)  # (K, B, T)
+                diff = pred - yb
+                losses = (diff**2).mean(dim=(1, 2))
+                passes.backward(diff.mul_(2.0 / yb.numel()))  # the gradient of the losses' sum
+                step += 1
+                _step(flat, grads, state, lr * active, kind, step)
                 if unit is None:
-                    total += losses.detach() * len(xb)
+                    total += losses * len(xb)
                 else:
-                    total += (((pred.detach() - yb) / unit) ** 2).mean(dim=(1, 2)) * len(xb)
+                    total += (((pred - yb) / unit) ** 2).mean(dim=(1, 2)) * len(xb)
         seconds = (time.perf_counter() - t0) / k  # each network's share of the batched pass
         losses_of = {name: losses_on(rows) for name, rows in evals.items()}
         for j in range(k):
@@ -215,35 +209,75 @@ def train_side_by_side(
     return results
 
 
+def _stacked(
+    bigs: Sequence[nn.Module],
+) -> tuple[dict[str, torch.Tensor], torch.Tensor, dict[str, torch.Tensor], torch.Tensor]:
+    """The K networks' parameters stacked: name -> (K, ...) views of one (K, P) tensor, that
+    tensor, and the same two for the gradients. The optimizer's step is then a few
+    operations on two tensors, whatever the number of layers."""
+    k = len(bigs)
+    named = [dict(big.named_parameters()) for big in bigs]
+    names = list(named[0])
+    sizes = [named[0][n].numel() for n in names]
+    flat = torch.empty(k, sum(sizes))
+    grads = torch.zeros_like(flat)
+    params, grad_views, at = {}, {}, 0
+    for name, size in zip(names, sizes, strict=True):
+        shape = (k, *named[0][name].shape)
+        params[name] = flat[:, at : at + size].view(shape)
+        grad_views[name] = grads[:, at : at + size].view(shape)
+        with torch.no_grad():
+            for j in range(k):
+                params[name][j] = named[j][name]
+        at += size
+    return params, flat, grad_views, grads
+
+
+def _passes(model: nn.Module, params: dict[str, torch.Tensor], grads: dict[str, torch.Tensor]) -> Passes:
+    """The hand-written passes (:mod:`racer5.learn.backprop`) of K stacked copies of ``model``."""
+    nets = []
+    for prefix, mlp in mlps(model):
+        linear = [f"{prefix}{i}." for i, layer in enumerate(mlp) if isinstance(layer, nn.Linear)]
+        acts = [layer for layer in mlp if not isinstance(layer, nn.Linear)]
+        nets.append(
+            _Net(
+                acts, [params[n + "weight"] for n in linear], [params[n + "bias"] for n in linear],
+                [grads[n + "weight"] for n in linear], [grads[n + "bias"] for n in linear], stacked=True,
+            )
+        )  # fmt: skip
+    return Passes(model, nets)
+
+
 def _step(
-    params: dict[str, torch.Tensor],
-    state: dict[str, tuple[torch.Tensor, torch.Tensor]],
+    flat: torch.Tensor,
+    grads: torch.Tensor,
+    state: tuple[torch.Tensor, torch.Tensor],
     lr: torch.Tensor,
     kind: dict[str, torch.Tensor],
     step: int,
 ) -> None:
-    """One optimizer step of every network (torch's SGD, Adam and RMSprop formulas, defaults)."""
+    """One optimizer step of every network (torch's SGD, Adam and RMSprop formulas, defaults),
+    on the (K, P) parameters with their (K, P) gradients; the rows of one optimizer only where
+    all are (the common case of a search: no where() over the others' formulas)."""
     b1, b2 = _BETAS
-    with torch.no_grad():
-        for name, p in params.items():
-            g = p.grad
-            if g is None:
-                continue
-            shape = (-1,) + (1,) * (p.dim() - 1)
-            m, v = state[name]
-            rate = lr.view(shape)
-            adam, sgd, rms = (kind[key].view(shape) for key in ("adam", "sgd", "rmsprop"))
-            # Adam's moments, and RMSprop's running square in the second slot
-            m.copy_(torch.where(adam, m.lerp(g, 1 - b1), m))
-            v.copy_(
-                torch.where(adam, v * b2 + (1 - b2) * g * g, torch.where(rms, v * _ALPHA + (1 - _ALPHA) * g * g, v))
-            )
-            c1, c2 = 1 - b1**step, math.sqrt(1 - b2**step)
-            update = torch.where(
-                adam, (rate / c1) * m / (v.sqrt() / c2 + _EPS),
-                torch.where(rms, rate * g / (v.sqrt() + _EPS), torch.where(sgd, rate * g, torch.zeros_like(g))),
-            )  # fmt: skip
-            p.sub_(update)
+    m, v = state
+    rate = lr.view(-1, 1)
+    adam, sgd, rms = (kind[key].view(-1, 1) for key in ("adam", "sgd", "rmsprop"))
+    g = grads
+    c1, c2 = 1 - b1**step, math.sqrt(1 - b2**step)
+    if bool(adam.all()):
+        m.lerp_(g, 1 - b1)
+        v.mul_(b2).addcmul_(g, g, value=1 - b2)
+        flat.sub_((rate / c1) * m / (v.sqrt() / c2 + _EPS))
+        return
+    # Adam's moments, and RMSprop's running square in the second slot
+    m.copy_(torch.where(adam, m.lerp(g, 1 - b1), m))
+    v.copy_(torch.where(adam, v * b2 + (1 - b2) * g * g, torch.where(rms, v * _ALPHA + (1 - _ALPHA) * g * g, v)))
+    update = torch.where(
+        adam, (rate / c1) * m / (v.sqrt() / c2 + _EPS),
+        torch.where(rms, rate * g / (v.sqrt() + _EPS), torch.where(sgd, rate * g, torch.zeros_like(g))),
+    )  # fmt: skip
+    flat.sub_(update)
 
 
 __all__ = ["train_side_by_side"]

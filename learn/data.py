@@ -76,9 +76,7 @@ class Deferred:
     """A :class:`Dataset` column read from its logs the first time it is used, then kept;
     ``rows(r)`` (if given) reads just rows ``r`` of it instead (:meth:`Dataset.rows_of`)."""
 
-    def __init__(
-        self, load: Callable[[], Any], rows: Callable[[np.ndarray], Any] | None = None
-    ) -> None:
+    def __init__(self, load: Callable[[], Any], rows: Callable[[np.ndarray], Any] | None = None) -> None:
         self.load, self.rows = load, rows
 
 
