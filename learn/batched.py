@@ -88,6 +88,9 @@ def _cut(stacked: dict[str, torch.Tensor], i: int, small: nn.Module) -> None:
 EpochHook = Callable[[int, int, dict[str, float]], bool]
 
 
+_OPTIMIZERS = ("adam", "rmsprop", "sgd")
+
+
 def train_side_by_side(
     data: Dataset, configs: Sequence[TrainConfig], parts: Split | None = None, on_epoch: EpochHook | None = None
 ) -> list[TrainResult | None]:
@@ -98,6 +101,21 @@ def train_side_by_side(
     """
     if not configs:
         return []
+    # stacked by optimizer, so that each optimizer's networks are one block of rows of the (K, P)
+    # tensors and its step runs on that block alone
+    order = sorted(range(len(configs)), key=lambda i: _OPTIMIZERS.index(configs[i].optimizer))
+    hook = None if on_epoch is None else (lambda j, epoch, losses: on_epoch(order[j], epoch, losses))
+    results = _train_stacked(data, [configs[i] for i in order], parts, hook)
+    out: list[TrainResult | None] = [None] * len(configs)
+    for j, i in enumerate(order):
+        out[i] = results[j]
+    return out
+
+
+def _train_stacked(
+    data: Dataset, configs: Sequence[TrainConfig], parts: Split | None, on_epoch: EpochHook | None
+) -> list[TrainResult | None]:
+    """:func:`train_side_by_side` of configurations ordered by optimizer."""
     configs = [for_data(c, data) for c in configs]
     base = _shared(configs)
     parts = parts or split(data, base.split or "sample", base.test_fraction, base.val_fraction, base.seed)
@@ -125,8 +143,12 @@ def train_side_by_side(
     passes = _passes(bigs[0], params, grad_views)
     scalers, eval_scale = fit_scales(data, data.y, parts.train, base.scaling)
     unit = None if base.scaling else torch.from_numpy(eval_scale.astype(np.float32))
+    y_scale = torch.from_numpy(np.asarray(scalers.y.scale_ if scalers.y.scale_ is not None else 1.0, dtype=np.float64))
+    y_mean = torch.from_numpy(np.asarray(scalers.y.mean_ if scalers.y.mean_ is not None else 0.0, dtype=np.float64))
+    metric_scale = torch.from_numpy(np.asarray(eval_scale, dtype=np.float64))
     lr = torch.tensor([c.lr for c in configs], dtype=torch.float32)
-    kind = {name: torch.tensor([c.optimizer == name for c in configs]) for name in ("adam", "sgd", "rmsprop")}
+    kinds = [c.optimizer for c in configs]
+    rows_of = {name: slice(kinds.index(name), len(kinds) - kinds[::-1].index(name)) for name in set(kinds)}
     state = (torch.zeros_like(flat), torch.zeros_like(flat))
     active = torch.ones(k, dtype=torch.bool)  # early stopping per network: a stopped one gets lr 0
     gen = torch.Generator().manual_seed(base.seed)
@@ -139,16 +161,16 @@ def train_side_by_side(
 
     def losses_on(rows: np.ndarray) -> np.ndarray:
         """Every network's scaled MSE on ``rows``, in batched passes a block of rows at a time."""
-        total = np.zeros(k)
+        total = torch.zeros(k, dtype=torch.float64)
         block = max(1024, _BLOCK // k)  # the K networks' activations of a block: as one network's of _BLOCK rows
         with torch.no_grad():
             for i in range(0, len(rows), block):
                 r = rows[i : i + block]
-                z = passes.forward(_standardised(scalers.x, data.x, r), k).numpy().astype(np.float64)
-                y = data.y[r]
-                for j in range(k):
-                    total[j] += float((((scalers.y.inverse_transform(z[j]) - y) / eval_scale) ** 2).sum())
-        return total / (len(rows) * len(eval_scale))
+                z = passes.forward(_standardised(scalers.x, data.x, r), k).double()
+                # the scaler's inverse_transform (x * scale + mean, float64) for all K at once
+                err = (z.mul_(y_scale).add_(y_mean).sub_(torch.from_numpy(data.y[r]).double())).div_(metric_scale)
+                total += err.square_().sum(dim=(1, 2))
+        return total.numpy() / (len(rows) * len(eval_scale))
 
     n, bs, step = len(parts.train), base.batch_size, 0
     for epoch in range(base.epochs):
@@ -162,7 +184,7 @@ def train_side_by_side(
                 losses = (diff**2).mean(dim=(1, 2))
                 passes.backward(diff.mul_(2.0 / yb.numel()))  # the gradient of the losses' sum
                 step += 1
-                _step(flat, grads, state, lr * active, kind, step)
+                _step(flat, grads, state, lr * active, rows_of, step)
                 if unit is None:
                     total += losses * len(xb)
                 else:
@@ -253,31 +275,27 @@ def _step(
     grads: torch.Tensor,
     state: tuple[torch.Tensor, torch.Tensor],
     lr: torch.Tensor,
-    kind: dict[str, torch.Tensor],
+    rows_of: dict[str, slice],
     step: int,
 ) -> None:
-    """One optimizer step of every network (torch's SGD, Adam and RMSprop formulas, defaults),
-    on the (K, P) parameters with their (K, P) gradients; the rows of one optimizer only where
-    all are (the common case of a search: no where() over the others' formulas)."""
+    """One optimizer step of every network on the (K, P) parameters with their (K, P) gradients:
+    torch's SGD, Adam and RMSprop (defaults; the in-place formulas of their single-tensor forms),
+    each on its own block of rows (``rows_of``: optimizer -> rows)."""
     b1, b2 = _BETAS
-    m, v = state
+    m, v = state  # Adam's moments; RMSprop's running square in the second
     rate = lr.view(-1, 1)
-    adam, sgd, rms = (kind[key].view(-1, 1) for key in ("adam", "sgd", "rmsprop"))
-    g = grads
-    c1, c2 = 1 - b1**step, math.sqrt(1 - b2**step)
-    if bool(adam.all()):
-        m.lerp_(g, 1 - b1)
-        v.mul_(b2).addcmul_(g, g, value=1 - b2)
-        flat.sub_((rate / c1) * m / (v.sqrt() / c2 + _EPS))
-        return
-    # Adam's moments, and RMSprop's running square in the second slot
-    m.copy_(torch.where(adam, m.lerp(g, 1 - b1), m))
-    v.copy_(torch.where(adam, v * b2 + (1 - b2) * g * g, torch.where(rms, v * _ALPHA + (1 - _ALPHA) * g * g, v)))
-    update = torch.where(
-        adam, (rate / c1) * m / (v.sqrt() / c2 + _EPS),
-        torch.where(rms, rate * g / (v.sqrt() + _EPS), torch.where(sgd, rate * g, torch.zeros_like(g))),
-    )  # fmt: skip
-    flat.sub_(update)
+    for name, rows in rows_of.items():
+        p, g, r = flat[rows], grads[rows], rate[rows]
+        if name == "adam":
+            c1, c2 = 1 - b1**step, math.sqrt(1 - b2**step)
+            m[rows].lerp_(g, 1 - b1)
+            v[rows].mul_(b2).addcmul_(g, g, value=1 - b2)
+            p.sub_((r / c1) * m[rows] / (v[rows].sqrt() / c2).add_(_EPS))
+        elif name == "rmsprop":
+            v[rows].mul_(_ALPHA).addcmul_(g, g, value=1 - _ALPHA)
+            p.sub_(r * g / v[rows].sqrt().add_(_EPS))
+        else:
+            p.sub_(r * g)
 
 
 __all__ = ["train_side_by_side"]
