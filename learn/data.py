@@ -104,9 +104,11 @@ class _Column:
 class Dataset:
     """A learner's rows. The network's arrays (inputs, targets, the truth it is scored against)
     are float32, as the networks compute; the float64 joint state the physics models need, the
-    delivered torque and the clock are read from the logs when first used (:class:`Deferred`), so
-    training a network holds 130 bytes per sample (the paper preset's 8.3M samples: 1.1 GB) and
-    at most 24 more when it is scored. A deferred column is read from the files the Dataset was
+    truth's torque parts, the delivered torque and the clock are read from the logs when first
+    used (:class:`Deferred`), so training a network holds 130 bytes per sample (the paper
+    preset's 8.3M samples: 1.1 GB) and at most 24 more when it is scored. Where they are large,
+    the state and the parts are read for the rows asked (:meth:`joint_state`, :meth:`parts_of`)
+    and never whole. A deferred column is read from the files the Dataset was
     loaded from: they must still be there (else a one-line LearnError says which is not)."""
 
     x: np.ndarray  # (N, F) inputs
