@@ -35,10 +35,14 @@ Step = Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
 _aten = torch.ops.aten
 
 
-def training_step(model: nn.Module, opt: torch.optim.Optimizer) -> Step:
-    """A step that trains ``model`` with ``opt`` on the mean squared error of one batch: the
-    hand-written one where :func:`supported`, else ``zero_grad(); loss.backward(); opt.step()``."""
-    return _HandStep(model, opt) if supported(model) else autograd_step(model, opt)
+def training_step(model: nn.Module, opt: torch.optim.Optimizer | FusedAdam) -> Step:
+    """A step that trains ``model`` with ``opt`` (:func:`optimizer_for`) on the mean squared error
+    of one batch: the hand-written one where :func:`supported`, else ``zero_grad();
+    loss.backward(); opt.step()``."""
+    if supported(model):
+        return _HandStep(model, opt)
+    assert isinstance(opt, torch.optim.Optimizer), "FusedAdam steps the hand-written passes only"
+    return autograd_step(model, opt)
 
 
 def autograd_step(model: nn.Module, opt: torch.optim.Optimizer) -> Step:
@@ -240,10 +244,10 @@ class Passes:
 class _HandStep:
     """:func:`training_step`'s hand-written step (see the module's docstring)."""
 
-    def __init__(self, model: nn.Module, opt: torch.optim.Optimizer) -> None:
+    def __init__(self, model: nn.Module, opt: torch.optim.Optimizer | FusedAdam) -> None:
         self.opt = opt
         self.passes = Passes.of(model)
-        self.adam = _FusedAdam.of(opt)
+        self.adam = opt if isinstance(opt, FusedAdam) else _FusedAdam.of(opt)
 
     def __call__(self, xb: torch.Tensor, yb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         with torch.no_grad():
@@ -256,6 +260,54 @@ class _HandStep:
             else:
                 self.opt.step()
         return pred, loss
+
+
+class FusedAdam:
+    """Adam with torch's defaults as ``torch.optim.Adam(fused=True)`` steps it (the same
+    ``_fused_adam_`` kernel on the same float32 step count: the same weights), holding its own
+    state: no ``torch.optim`` object, whose first construction in a process imports
+    ``torch._dynamo`` (1-3 s). The parameters' gradients are read from ``.grad`` (the
+    hand-written step writes them there) from the first step on."""
+
+    def __init__(self, params: Sequence[torch.Tensor], lr: float) -> None:
+        self.params, self.lr = list(params), float(lr)
+        self.exp_avgs = [torch.zeros_like(p) for p in self.params]
+        self.exp_avg_sqs = [torch.zeros_like(p) for p in self.params]
+        self.count = torch.zeros((), dtype=torch.float32)
+        self.grads: list[torch.Tensor] | None = None
+
+    @staticmethod
+    def available() -> bool:
+        return hasattr(torch, "_fused_adam_")
+
+    def step(self) -> None:
+        if self.grads is None:
+            self.grads = [p.grad for p in self.params]  # type: ignore[misc]
+        self.count.add_(1)
+        torch._fused_adam_(
+            self.params, self.grads, self.exp_avgs, self.exp_avg_sqs, [], [self.count] * len(self.params),
+            lr=self.lr, beta1=_BETAS[0], beta2=_BETAS[1], weight_decay=0.0, eps=_EPS, amsgrad=False, maximize=False,
+        )  # fmt: skip
+
+
+OPTIMIZERS = {"adam": torch.optim.Adam, "sgd": torch.optim.SGD, "rmsprop": torch.optim.RMSprop}
+_BETAS, _EPS = (0.9, 0.999), 1e-8  # torch's Adam defaults
+
+
+def make_optimizer(name: str, model: nn.Module, lr: float) -> torch.optim.Optimizer:
+    """The named optimizer; Adam uses PyTorch's fused CPU kernel (same algorithm, 1.5x faster
+    on these tiny networks), the others their multi-tensor (foreach) form."""
+    if name == "adam":
+        return torch.optim.Adam(model.parameters(), lr=lr, fused=True)
+    return OPTIMIZERS[name](model.parameters(), lr=lr, foreach=True)
+
+
+def optimizer_for(name: str, model: nn.Module, lr: float) -> torch.optim.Optimizer | FusedAdam:
+    """What :func:`training_step` steps ``model`` with: :class:`FusedAdam` for Adam under the
+    hand-written step, else :func:`make_optimizer`'s (the same numbers either way)."""
+    if name == "adam" and supported(model) and FusedAdam.available():
+        return FusedAdam(list(model.parameters()), lr)
+    return make_optimizer(name, model, lr)
 
 
 class _FusedAdam:
@@ -307,4 +359,15 @@ class _FusedAdam:
         )  # fmt: skip
 
 
-__all__ = ["Passes", "Step", "autograd_step", "mlps", "supported", "training_step"]
+__all__ = [
+    "OPTIMIZERS",
+    "FusedAdam",
+    "Passes",
+    "Step",
+    "autograd_step",
+    "make_optimizer",
+    "mlps",
+    "optimizer_for",
+    "supported",
+    "training_step",
+]

@@ -22,7 +22,7 @@ import torch
 from sklearn.preprocessing import StandardScaler
 from torch import nn
 
-from racer5.learn.backprop import training_step
+from racer5.learn.backprop import OPTIMIZERS, make_optimizer, optimizer_for, training_step
 from racer5.learn.config import DEFAULT_HIDDEN, FeatureSpec, TrainConfig, config_dict, train_config_from_mapping
 from racer5.learn.data import Dataset, Scalers, Split, routing, split
 from racer5.learn.errors import LearnError
@@ -32,6 +32,7 @@ from racer5.models import build_model
 
 __all__ = [
     "DEFAULT_HIDDEN",
+    "OPTIMIZERS",
     "SPEED_BINS",
     "FeatureSpec",
     "TrainConfig",
@@ -39,14 +40,13 @@ __all__ = [
     "config_dict",
     "dataset_metrics",
     "error_metrics",
+    "make_optimizer",
     "train",
     "train_config_from_mapping",
 ]
 
 _BLOCK = 1 << 16  # rows standardised or predicted at a time
 _FIT_BLOCK = 1 << 16  # rows a scaler's mean and variance take at a time
-
-OPTIMIZERS = {"adam": torch.optim.Adam, "sgd": torch.optim.SGD, "rmsprop": torch.optim.RMSprop}
 
 
 @dataclass
@@ -167,8 +167,8 @@ def train(
     model, arch_kwargs = model_for(config, data)
 
     evals = {name: rows for name, rows in (("val", parts.val), ("test", parts.test)) if len(rows)}
-    opt = make_optimizer(config.optimizer, model, config.lr)
-    step = training_step(model, opt)  # forward, backward and the optimizer's step, written out
+    # forward, backward and the optimizer's step, written out (racer5.learn.backprop)
+    step = training_step(model, optimizer_for(config.optimizer, model, config.lr))
     gen = torch.Generator().manual_seed(config.seed)
     history = new_history()
     best, best_state, stale = math.inf, None, 0
@@ -250,14 +250,6 @@ def for_data(config: TrainConfig, data: Dataset) -> TrainConfig:
         raise LearnError(f"features: {config.features} differ from those the data was loaded with ({data.spec})")
     how = config.split or ("episode" if data.imported else "sample")
     return replace(config, features=data.spec, split=how)
-
-
-def make_optimizer(name: str, model: nn.Module, lr: float) -> torch.optim.Optimizer:
-    """The named optimizer; Adam uses PyTorch's fused CPU kernel (same algorithm, 1.5x faster
-    on these tiny networks), the others their multi-tensor (foreach) form."""
-    if name == "adam":
-        return torch.optim.Adam(model.parameters(), lr=lr, fused=True)
-    return OPTIMIZERS[name](model.parameters(), lr=lr, foreach=True)
 
 
 def predict_array(

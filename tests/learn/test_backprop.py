@@ -102,3 +102,35 @@ def test_dropout_and_foreign_networks_take_the_autograd_step() -> None:
         _autograd_step(ref, opt_r, xb, yb)
         for a, b in zip(model.parameters(), ref.parameters(), strict=True):
             assert torch.equal(a, b)
+
+
+@pytest.mark.parametrize("arch", ["single", "cascade"])
+def test_the_own_fused_adam_steps_as_torchs_and_never_builds_a_torch_optimizer(arch: str) -> None:
+    """optimizer_for's Adam under the hand-written step: torch.optim.Adam(fused=True)'s weights."""
+    from racer5.learn.backprop import FusedAdam, optimizer_for
+
+    hand, ref = _model(arch, "gelu"), _model(arch, "gelu")
+    opt = optimizer_for("adam", hand, 2e-3)
+    assert isinstance(opt, FusedAdam)
+    step, opt_r = training_step(hand, opt), make_optimizer("adam", ref, 2e-3)
+    for xb, yb in _batches(40, seed=6):
+        assert torch.equal(step(xb, yb)[1], _autograd_step(ref, opt_r, xb, yb))
+    for a, b in zip(hand.parameters(), ref.parameters(), strict=True):
+        assert torch.equal(a, b)
+    assert float(opt.count) == 40
+    assert not isinstance(optimizer_for("adam", _model(arch, "relu", dropout=0.1), 1e-3), FusedAdam)
+    assert not isinstance(optimizer_for("sgd", hand, 1e-3), FusedAdam)
+
+
+def test_training_a_network_does_not_import_torch_dynamo(smoke_log) -> None:
+    """The first torch.optim optimizer of a process imports torch._dynamo (1-3 s): `racer5 train`
+    of a network the hand-written step covers, with Adam, never builds one."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; from racer5.learn.data import load_dataset; from racer5.learn.train import TrainConfig, train; "
+        f"train(load_dataset({str(smoke_log)!r}), TrainConfig(epochs=1)); print('torch._dynamo' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip().splitlines()[-1] == "False"
