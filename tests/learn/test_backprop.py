@@ -122,7 +122,7 @@ def test_the_own_fused_adam_steps_as_torchs_and_never_builds_a_torch_optimizer(a
     assert not isinstance(optimizer_for("sgd", hand, 1e-3), FusedAdam)
 
 
-def test_training_a_network_does_not_import_torch_dynamo(smoke_log) -> None:
+def test_training_a_network_does_not_import_torch_dynamo(smoke_log, tmp_path) -> None:
     """The first torch.optim optimizer of a process imports torch._dynamo (1-3 s): `racer5 train`
     of a network the hand-written step covers, with Adam, never builds one."""
     import subprocess
@@ -132,5 +132,7 @@ def test_training_a_network_does_not_import_torch_dynamo(smoke_log) -> None:
         "import sys; from racer5.learn.data import load_dataset; from racer5.learn.train import TrainConfig, train; "
         f"train(load_dataset({str(smoke_log)!r}), TrainConfig(epochs=1)); print('torch._dynamo' in sys.modules)"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert out.strip().splitlines()[-1] == "False"
+    # run outside the checkout: its racer5/ folder would shadow the installed package's subpackages
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip().splitlines()[-1] == "False"
