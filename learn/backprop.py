@@ -7,17 +7,15 @@ about 70 us, and ``Optimizer.step`` adds about 90 us of Python around a 4 us fus
 (benchmarks/train_throughput.py). :func:`training_step` returns a step that calls the kernels
 autograd itself would call, in the order it would call them (``addmm`` forward, ``mm`` and
 ``sum`` backward, the activations' own ``*_backward`` kernels, ``mse_loss_backward``), and Adam's
-``_fused_adam_`` on the optimizer's own state: the gradients and the weights are those of
-``loss.backward(); opt.step()`` (tests/learn/test_backprop.py compares them bit for bit and
-within 1e-6 after many steps).
+``_fused_adam_`` (:class:`FusedAdam`): the gradients and the weights are those of
+``loss.backward(); opt.step()``, bit for bit, step after step (tests/learn/test_backprop.py).
 
 What it covers: the three architectures of :mod:`racer5.models` (an :class:`~racer5.models.MLP`
 per group; the multiple NN's groups side by side; the cascade's torques of group k-1 fed to
 group k, their gradient carried back), every activation, no dropout. Anything else (dropout's
 random masks, a network from elsewhere) gets the autograd step, which gives the same numbers
-more slowly. So does Adam where the optimizer is not the fused one of
-:func:`racer5.learn.train.make_optimizer` (SGD and RMSprop: ``opt.step()`` after the
-hand-written backward).
+more slowly. An optimizer other than a plain fused Adam (:func:`make_optimizer`'s SGD and
+RMSprop) is stepped by ``opt.step()`` after the hand-written backward.
 """
 
 from __future__ import annotations
@@ -33,6 +31,7 @@ from racer5.models.architectures import MLP, CascadeNN, MultipleNN, SingleNN
 Step = Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
 
 _aten = torch.ops.aten
+_BETAS, _EPS, _ALPHA = (0.9, 0.999), 1e-8, 0.99  # torch's defaults for Adam (and RMSprop's alpha)
 
 
 def training_step(model: nn.Module, opt: torch.optim.Optimizer | FusedAdam) -> Step:
@@ -63,12 +62,9 @@ def autograd_step(model: nn.Module, opt: torch.optim.Optimizer) -> Step:
 def supported(model: nn.Module) -> bool:
     """Whether the hand-written step covers ``model``: one of the three architectures, built of
     MLPs of Linear layers and the activations of :data:`_BACKWARD`, with no dropout."""
-    if isinstance(model, SingleNN):
-        nets: Sequence[nn.Module] = [model.net]
-    elif isinstance(model, (MultipleNN, CascadeNN)):
-        nets = list(model.nets)
-    else:
+    if not isinstance(model, (SingleNN, MultipleNN, CascadeNN)):
         return False
+    nets = [net for _, net in mlps(model)]
     for net in nets:
         if not isinstance(net, MLP):
             return False
@@ -134,22 +130,36 @@ class _Net:
         self.acts, self.stacked = list(acts), stacked
         self.weights, self.biases = list(weights), list(biases)
         self.weight_grads, self.bias_grads = list(weight_grads), list(bias_grads)
-        self.inputs: list[torch.Tensor] = []
-        self.saved: list[tuple[torch.Tensor, torch.Tensor]] = []
+        self.inputs: list[torch.Tensor] = []  # each linear layer's input (the activations)
+        self.pres: list[torch.Tensor] = []  # each activation's input
 
     @classmethod
-    def of(cls, mlp: MLP) -> _Net:
-        """An MLP module's own network, its gradients in ``.grad`` (where its optimizer reads them)."""
-        linears = [layer for layer in mlp if isinstance(layer, nn.Linear)]
-        for lin in linears:
+    def of(
+        cls,
+        mlp: MLP,
+        prefix: str = "",
+        params: dict[str, torch.Tensor] | None = None,
+        grads: dict[str, torch.Tensor] | None = None,
+    ) -> _Net:
+        """An MLP module's own network, its gradients in ``.grad`` (where its optimizer reads
+        them); with ``params`` and ``grads`` (name -> (K, ...) views, ``prefix`` the MLP's name
+        prefix in them), K stacked copies of its shape instead."""
+        linears = [(f"{prefix}{i}.", layer) for i, layer in enumerate(mlp) if isinstance(layer, nn.Linear)]
+        acts = [layer for layer in mlp if not isinstance(layer, nn.Linear)]
+        if params is not None and grads is not None:
+            return cls(
+                acts, [params[n + "weight"] for n, _ in linears], [params[n + "bias"] for n, _ in linears],
+                [grads[n + "weight"] for n, _ in linears], [grads[n + "bias"] for n, _ in linears], stacked=True,
+            )  # fmt: skip
+        for _, lin in linears:
             lin.weight.grad = torch.zeros_like(lin.weight)
             lin.bias.grad = torch.zeros_like(lin.bias)
         return cls(
-            [layer for layer in mlp if not isinstance(layer, nn.Linear)],
-            [lin.weight.detach() for lin in linears],
-            [lin.bias.detach() for lin in linears],
-            [lin.weight.grad for lin in linears],  # type: ignore[misc]
-            [lin.bias.grad for lin in linears],  # type: ignore[misc]
+            acts,
+            [lin.weight.detach() for _, lin in linears],
+            [lin.bias.detach() for _, lin in linears],
+            [lin.weight.grad for _, lin in linears],  # type: ignore[misc]
+            [lin.bias.grad for _, lin in linears],  # type: ignore[misc]
         )
 
     def _linear(self, k: int, z: torch.Tensor) -> torch.Tensor:
@@ -158,12 +168,10 @@ class _Net:
         return _aten.addmm(self.biases[k], z, self.weights[k].t())
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
-        self.inputs = [z]
-        self.saved = []
+        self.inputs, self.pres = [z], []
         for k, act in enumerate(self.acts):
-            pre = self._linear(k, z)
-            z = act(pre)
-            self.saved.append((pre, z))
+            self.pres.append(self._linear(k, z))
+            z = act(self.pres[-1])
             self.inputs.append(z)
         return self._linear(len(self.acts), z)
 
@@ -180,9 +188,8 @@ class _Net:
                 return None
             grad = torch.bmm(grad, self.weights[k]) if self.stacked else torch.mm(grad, self.weights[k])
             if k:
-                pre, post = self.saved[k - 1]
                 act = self.acts[k - 1]
-                grad = _BACKWARD[type(act)](grad, pre, post, act)
+                grad = _BACKWARD[type(act)](grad, self.pres[k - 1], self.inputs[k], act)
         return grad
 
 
@@ -208,6 +215,11 @@ class Passes:
     @classmethod
     def of(cls, model: nn.Module) -> Passes:
         return cls(model, [_Net.of(mlp) for _, mlp in mlps(model)])
+
+    @classmethod
+    def of_stacked(cls, model: nn.Module, params: dict[str, torch.Tensor], grads: dict[str, torch.Tensor]) -> Passes:
+        """K stacked copies of ``model``'s shape: its parameters' names -> (K, ...) views."""
+        return cls(model, [_Net.of(mlp, prefix, params, grads) for prefix, mlp in mlps(model)])
 
     def forward(self, x: torch.Tensor, k: int = 0) -> torch.Tensor:
         """The prediction for inputs ``x`` (B, F); stacked: ``k`` networks' (K, B, T)."""
@@ -247,7 +259,7 @@ class _HandStep:
     def __init__(self, model: nn.Module, opt: torch.optim.Optimizer | FusedAdam) -> None:
         self.opt = opt
         self.passes = Passes.of(model)
-        self.adam = opt if isinstance(opt, FusedAdam) else _FusedAdam.of(opt)
+        self.adam = opt if isinstance(opt, FusedAdam) else FusedAdam.of(opt)
 
     def __call__(self, xb: torch.Tensor, yb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         with torch.no_grad():
@@ -263,14 +275,18 @@ class _HandStep:
 
 
 class FusedAdam:
-    """Adam with torch's defaults as ``torch.optim.Adam(fused=True)`` steps it (the same
-    ``_fused_adam_`` kernel on the same float32 step count: the same weights), holding its own
-    state: no ``torch.optim`` object, whose first construction in a process imports
-    ``torch._dynamo`` (1-3 s). The parameters' gradients are read from ``.grad`` (the
-    hand-written step writes them there) from the first step on."""
+    """Adam as ``torch.optim.Adam(fused=True)`` steps it (the same ``_fused_adam_`` kernel after
+    the same float32 step count's increment: the same weights), without ``torch.optim`` around
+    it: ``Optimizer.step``'s Python costs 20x the kernel here, and the first optimizer a process
+    builds imports ``torch._dynamo`` (1-3 s). The parameters' gradients are read from ``.grad``
+    (the hand-written step writes them there) from the first step on. One step count serves
+    every parameter (one add a step, not a ``_foreach_add_`` over the list)."""
 
-    def __init__(self, params: Sequence[torch.Tensor], lr: float) -> None:
-        self.params, self.lr = list(params), float(lr)
+    def __init__(
+        self, params: Sequence[torch.Tensor], lr: float, betas: tuple[float, float] = _BETAS, eps: float = _EPS
+    ) -> None:
+        self.params, self.lr, self.eps = list(params), float(lr), float(eps)
+        self.betas = float(betas[0]), float(betas[1])
         self.exp_avgs = [torch.zeros_like(p) for p in self.params]
         self.exp_avg_sqs = [torch.zeros_like(p) for p in self.params]
         self.count = torch.zeros((), dtype=torch.float32)
@@ -280,18 +296,43 @@ class FusedAdam:
     def available() -> bool:
         return hasattr(torch, "_fused_adam_")
 
+    @classmethod
+    def of(cls, opt: torch.optim.Optimizer) -> FusedAdam | None:
+        """The steps of a torch fused Adam of one group, on its own state (``opt.state`` holds
+        the tensors this steps, so it reads as ``opt.step()`` would have left it; do not mix in
+        ``opt.step()`` calls: the shared step count would count once per parameter); None where
+        ``opt`` is anything else."""
+        if type(opt) is not torch.optim.Adam or len(opt.param_groups) != 1 or not cls.available():
+            return None
+        g = opt.param_groups[0]
+        if not g.get("fused") or g["amsgrad"] or g["weight_decay"] or g["maximize"] or g.get("decoupled_weight_decay"):
+            return None
+        if isinstance(g["lr"], torch.Tensor) or g.get("capturable") or g.get("differentiable"):
+            return None
+        adam = cls(g["params"], g["lr"], g["betas"], g["eps"])
+        states = [opt.state[p] for p in adam.params]
+        if any(states):  # it has stepped already: go on from its state
+            if not all(states):
+                return None
+            adam.count = states[0]["step"]
+            adam.exp_avgs = [s["exp_avg"] for s in states]
+            adam.exp_avg_sqs = [s["exp_avg_sq"] for s in states]
+        for s, m, v in zip(states, adam.exp_avgs, adam.exp_avg_sqs, strict=True):
+            s.update(step=adam.count, exp_avg=m, exp_avg_sq=v)
+        return adam
+
     def step(self) -> None:
         if self.grads is None:
             self.grads = [p.grad for p in self.params]  # type: ignore[misc]
         self.count.add_(1)
         torch._fused_adam_(
             self.params, self.grads, self.exp_avgs, self.exp_avg_sqs, [], [self.count] * len(self.params),
-            lr=self.lr, beta1=_BETAS[0], beta2=_BETAS[1], weight_decay=0.0, eps=_EPS, amsgrad=False, maximize=False,
+            lr=self.lr, beta1=self.betas[0], beta2=self.betas[1], weight_decay=0.0, eps=self.eps, amsgrad=False,
+            maximize=False,
         )  # fmt: skip
 
 
 OPTIMIZERS = {"adam": torch.optim.Adam, "sgd": torch.optim.SGD, "rmsprop": torch.optim.RMSprop}
-_BETAS, _EPS = (0.9, 0.999), 1e-8  # torch's Adam defaults
 
 
 def make_optimizer(name: str, model: nn.Module, lr: float) -> torch.optim.Optimizer:
@@ -308,55 +349,6 @@ def optimizer_for(name: str, model: nn.Module, lr: float) -> torch.optim.Optimiz
     if name == "adam" and supported(model) and FusedAdam.available():
         return FusedAdam(list(model.parameters()), lr)
     return make_optimizer(name, model, lr)
-
-
-class _FusedAdam:
-    """``opt.step()`` of a fused Adam without its Python around the kernel: the same
-    ``_foreach_add_`` of the step counts and ``_fused_adam_`` call, on the optimizer's own state."""
-
-    def __init__(self, opt: torch.optim.Optimizer) -> None:
-        self.opt = opt
-        group = opt.param_groups[0]
-        self.params = [p for p in group["params"]]
-        self.lists: tuple[list[torch.Tensor], ...] | None = None
-        self.lr, self.eps = float(group["lr"]), float(group["eps"])
-        self.betas = float(group["betas"][0]), float(group["betas"][1])
-
-    @classmethod
-    def of(cls, opt: torch.optim.Optimizer) -> _FusedAdam | None:
-        """The fast step of ``opt``, or None where it is not a plain fused Adam of one group."""
-        if type(opt) is not torch.optim.Adam or len(opt.param_groups) != 1 or not hasattr(torch, "_fused_adam_"):
-            return None
-        g = opt.param_groups[0]
-        if not g.get("fused") or g["amsgrad"] or g["weight_decay"] or g["maximize"] or g.get("decoupled_weight_decay"):
-            return None
-        if isinstance(g["lr"], torch.Tensor) or g.get("capturable") or g.get("differentiable"):
-            return None
-        return cls(opt)
-
-    def step(self) -> None:
-        if self.lists is None:  # the first step through the optimizer: it creates its state
-            self.opt.step()
-            state = [self.opt.state[p] for p in self.params]
-            # every parameter's step count is the same number: one tensor counts for all of them
-            # (one add instead of a _foreach_add_ over the list, 17 us a step on one core)
-            self.count = state[0]["step"]
-            for s in state:
-                s["step"] = self.count
-            self.lists = (
-                self.params,
-                [p.grad for p in self.params],  # type: ignore[misc]
-                [s["exp_avg"] for s in state],
-                [s["exp_avg_sq"] for s in state],
-                [self.count] * len(state),
-            )
-            return
-        params, grads, exp_avgs, exp_avg_sqs, steps = self.lists
-        self.count.add_(1)
-        torch._fused_adam_(
-            params, grads, exp_avgs, exp_avg_sqs, [], steps, lr=self.lr, beta1=self.betas[0], beta2=self.betas[1],
-            weight_decay=0.0, eps=self.eps, amsgrad=False, maximize=False,
-        )  # fmt: skip
 
 
 __all__ = [

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from racer5.learn.backprop import Passes, _Net, mlps
+from racer5.learn.backprop import _ALPHA, _BETAS, _EPS, OPTIMIZERS, Passes
 from racer5.learn.config import TrainConfig
 from racer5.learn.data import Dataset, Split, split
 from racer5.learn.errors import LearnError
@@ -49,7 +49,6 @@ from racer5.learn.train import (
 
 # what the networks of one side-by-side run may differ in
 _FREE = ("hidden", "lr", "optimizer")
-_BETAS, _EPS, _ALPHA = (0.9, 0.999), 1e-8, 0.99  # torch's defaults for Adam and RMSprop
 
 
 def _shared(configs: Sequence[TrainConfig]) -> TrainConfig:
@@ -88,9 +87,6 @@ def _cut(stacked: dict[str, torch.Tensor], i: int, small: nn.Module) -> None:
 EpochHook = Callable[[int, int, dict[str, float]], bool]
 
 
-_OPTIMIZERS = ("adam", "rmsprop", "sgd")
-
-
 def train_side_by_side(
     data: Dataset, configs: Sequence[TrainConfig], parts: Split | None = None, on_epoch: EpochHook | None = None
 ) -> list[TrainResult | None]:
@@ -103,7 +99,7 @@ def train_side_by_side(
         return []
     # stacked by optimizer, so that each optimizer's networks are one block of rows of the (K, P)
     # tensors and its step runs on that block alone
-    order = sorted(range(len(configs)), key=lambda i: _OPTIMIZERS.index(configs[i].optimizer))
+    order = sorted(range(len(configs)), key=lambda i: list(OPTIMIZERS).index(configs[i].optimizer))
     hook = None if on_epoch is None else (lambda j, epoch, losses: on_epoch(order[j], epoch, losses))
     results = _train_stacked(data, [configs[i] for i in order], parts, hook)
     out: list[TrainResult | None] = [None] * len(configs)
@@ -140,7 +136,7 @@ def _train_stacked(
         bigs.append(big)
     k = len(configs)
     params, flat, grad_views, grads = _stacked(bigs)
-    passes = _passes(bigs[0], params, grad_views)
+    passes = Passes.of_stacked(bigs[0], params, grad_views)
     scalers, eval_scale = fit_scales(data, data.y, parts.train, base.scaling)
     unit = None if base.scaling else torch.from_numpy(eval_scale.astype(np.float32))
     y_scale = torch.from_numpy(np.asarray(scalers.y.scale_ if scalers.y.scale_ is not None else 1.0, dtype=np.float64))
@@ -253,21 +249,6 @@ def _stacked(
                 params[name][j] = named[j][name]
         at += size
     return params, flat, grad_views, grads
-
-
-def _passes(model: nn.Module, params: dict[str, torch.Tensor], grads: dict[str, torch.Tensor]) -> Passes:
-    """The hand-written passes (:mod:`racer5.learn.backprop`) of K stacked copies of ``model``."""
-    nets = []
-    for prefix, mlp in mlps(model):
-        linear = [f"{prefix}{i}." for i, layer in enumerate(mlp) if isinstance(layer, nn.Linear)]
-        acts = [layer for layer in mlp if not isinstance(layer, nn.Linear)]
-        nets.append(
-            _Net(
-                acts, [params[n + "weight"] for n in linear], [params[n + "bias"] for n in linear],
-                [grads[n + "weight"] for n in linear], [grads[n + "bias"] for n in linear], stacked=True,
-            )
-        )  # fmt: skip
-    return Passes(model, nets)
 
 
 def _step(
