@@ -158,19 +158,28 @@ class Dataset:
         :data:`_READ_WHOLE` is read for these rows only (the delivered torque of a block of test
         rows when a model is scored); a smaller one is read whole once (several models are
         scored on the same rows)."""
-        raw = self.__dict__.get("_" + name)
-        if isinstance(raw, Deferred) and raw.rows is not None and len(self) * 4 * len(self.target_names) > _READ_WHOLE:
-            return raw.rows(rows)
+        read = self._rows_from_logs(name, rows, 4 * len(self.target_names))
+        if read is not None:
+            return read
         values = getattr(self, name)
         return None if values is None else values[rows]
+
+    def _rows_from_logs(self, name: str, rows: np.ndarray, bytes_per_row: int) -> Any:
+        """Rows ``rows`` of deferred column ``name`` read from the logs, where it is not read yet,
+        can be read by rows and would take more than :data:`_READ_WHOLE` whole; else None."""
+        raw = self.__dict__.get("_" + name)
+        if isinstance(raw, Deferred) and raw.rows is not None and len(self) * bytes_per_row > _READ_WHOLE:
+            return raw.rows(rows)
+        return None
 
     def joint_state(self, rows: np.ndarray | None = None) -> np.ndarray:
         """(N, 3, J) float64 q, qd, qdd of every joint (of ``rows``, or of all rows). Rows of a
         state not read yet and larger than :data:`_READ_WHOLE` are read for those rows only and
-        not kept (144 bytes a sample: 1.2 GB on the paper preset, which no caller needs at once)."""
-        raw = self.__dict__.get("_state")
-        if rows is not None and isinstance(raw, Deferred) and raw.rows is not None and self._large(144):
-            return raw.rows(rows)
+        not kept (144 bytes a sample on six joints: 1.2 GB on the paper preset, which no caller
+        needs at once)."""
+        read = None if rows is None else self._rows_from_logs("state", rows, 3 * 8 * self.n_joints)
+        if read is not None:
+            return read
         if self.state is None:
             raise LearnError("Dataset: no joint state")
         return self.state if rows is None else self.state[rows]
@@ -178,14 +187,11 @@ class Dataset:
     def parts_of(self, rows: np.ndarray) -> dict[str, np.ndarray] | None:
         """The truth's decomposition (``truth/tau_PART``, target columns) of ``rows``, or None where
         the dataset has none; read for those rows only where it is large (:meth:`joint_state`)."""
-        raw = self.__dict__.get("_truth_parts")
-        if isinstance(raw, Deferred) and raw.rows is not None and self._large(8 * len(PARTS) * len(self.target_names)):
-            return raw.rows(rows)
+        read = self._rows_from_logs("truth_parts", rows, 8 * len(PARTS) * len(self.target_names))
+        if read is not None:
+            return read
         parts = self.truth_parts
         return None if parts is None else {k: v[rows] for k, v in parts.items()}
-
-    def _large(self, bytes_per_row: int) -> bool:
-        return len(self) * bytes_per_row > _READ_WHOLE
 
     @property
     def start_q(self) -> np.ndarray | None:
@@ -301,30 +307,17 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
     y_truth = optional("y_truth")
     y_delivered = None
     if y_truth is not None and all("truth/tau_deadzone" in log for log in logs):
-
-        def deadzone(r: np.ndarray | None) -> np.ndarray:
-            """truth/tau_deadzone of sorted rows ``r`` of the logs (all: None), float32, read for those rows."""
-            out = np.empty((len(y_truth) if r is None else len(r), len(targets)), dtype=np.float32)
-            try:
-                for log, lo, hi in zip(reopen(), bounds[:-1], bounds[1:], strict=True):
-                    if r is None:
-                        out[lo:hi] = log.take("truth/tau_deadzone", targets, np.float32)
-                        continue
-                    a, b = np.searchsorted(r, [lo, hi])
-                    if b > a:
-                        out[a:b] = log.take("truth/tau_deadzone", targets, np.float32, r[a:b] - lo)
-            except LogError as exc:
-                raise LearnError(str(exc)) from None
-            return out
+        # truth/tau_deadzone, float32, read whole or by rows when the delivered torque is used
+        deadzone = reread(lambda log, r: log.take("truth/tau_deadzone", targets, np.float32, r), rows=True)
+        deadzone_rows = deadzone.rows
+        assert deadzone_rows is not None
 
         def delivered_rows(r: np.ndarray) -> np.ndarray:
-            order = np.argsort(r, kind="stable")
-            out = np.empty((len(r), len(targets)), dtype=np.float32)
-            out[order] = deadzone(r[order])
+            out = deadzone_rows(r)
             return np.subtract(y_truth[r], out, out=out)
 
         def delivered() -> np.ndarray:  # truth minus the deadzone part, in place (no second copy)
-            out = deadzone(None)
+            out = deadzone.load()
             return np.subtract(y_truth, out, out=out)
 
         y_delivered = Deferred(delivered, delivered_rows)
