@@ -31,7 +31,7 @@ from torch.utils.data import DataLoader, TensorDataset
 import racer5.learn.train as train_module
 from racer5.acquisition.config import load_config
 from racer5.acquisition.runner import run_sweep
-from racer5.learn.backprop import autograd_step
+from racer5.learn.backprop import autograd_step, make_optimizer
 from racer5.learn.batched import train_side_by_side
 from racer5.learn.checkpoint import TorquePredictor, save_checkpoint
 from racer5.learn.data import load_dataset
@@ -82,12 +82,13 @@ def main(log: str | None = None) -> None:
         for _ in range(3):  # interleaved: ours, plain, side by side, ours, plain, ...
             ours = train(data, config)
             ours_rates.append(len(ours.split.train) * EPOCHS / sum(ours.history["epoch_seconds"]))
-            hand_step = train_module.training_step
-            train_module.training_step = autograd_step  # our loop with autograd's step (before session 7)
+            # our loop with autograd's step and a torch.optim optimizer (as before session 7)
+            hand = train_module.training_step, train_module.optimizer_for
+            train_module.training_step, train_module.optimizer_for = autograd_step, make_optimizer
             try:
                 with_autograd = train(data, config)
             finally:
-                train_module.training_step = hand_step
+                train_module.training_step, train_module.optimizer_for = hand
             autograd_rates.append(len(ours.split.train) * EPOCHS / sum(with_autograd.history["epoch_seconds"]))
             plain_sps, plain_mse = plain_loop(data, ours.split, config)
             plain_rates.append(plain_sps)
