@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Iterator, Sequence
 from dataclasses import replace
 
 import numpy as np
@@ -37,8 +37,10 @@ from racer5.learn.data import Dataset, Split, split
 from racer5.learn.errors import LearnError
 from racer5.learn.train import (
     _BLOCK,
+    SPLIT_LOSSES,
     TrainResult,
     _standardised,
+    epoch_evals,
     finish,
     fit_scales,
     for_data,
@@ -46,6 +48,8 @@ from racer5.learn.train import (
     new_history,
     shuffled_batches,
 )
+
+_KEEP_EVAL = 64 << 20  # bytes: the evaluated splits' inputs and targets are kept between epochs up to this
 
 # what the networks of one side-by-side run may differ in
 _FREE = ("hidden", "lr", "optimizer")
@@ -88,12 +92,17 @@ EpochHook = Callable[[int, int, dict[str, float]], bool]
 
 
 def train_side_by_side(
-    data: Dataset, configs: Sequence[TrainConfig], parts: Split | None = None, on_epoch: EpochHook | None = None
+    data: Dataset,
+    configs: Sequence[TrainConfig],
+    parts: Split | None = None,
+    on_epoch: EpochHook | None = None,
+    losses: Collection[str] = SPLIT_LOSSES,
 ) -> list[TrainResult | None]:
     """Train every configuration at once; results in the order given (see the module's docstring).
 
     ``on_epoch`` gets each running network's losses after every epoch; where it returns False the
-    network stops there and its result is None (a pruned trial).
+    network stops there and its result is None (a pruned trial). ``losses``: the splits whose
+    loss is computed after every epoch, as for :func:`~racer5.learn.train.train`.
     """
     if not configs:
         return []
@@ -101,7 +110,7 @@ def train_side_by_side(
     # tensors and its step runs on that block alone
     order = sorted(range(len(configs)), key=lambda i: list(OPTIMIZERS).index(configs[i].optimizer))
     hook = None if on_epoch is None else (lambda j, epoch, losses: on_epoch(order[j], epoch, losses))
-    results = _train_stacked(data, [configs[i] for i in order], parts, hook)
+    results = _train_stacked(data, [configs[i] for i in order], parts, hook, losses)
     out: list[TrainResult | None] = [None] * len(configs)
     for j, i in enumerate(order):
         out[i] = results[j]
@@ -109,7 +118,11 @@ def train_side_by_side(
 
 
 def _train_stacked(
-    data: Dataset, configs: Sequence[TrainConfig], parts: Split | None, on_epoch: EpochHook | None
+    data: Dataset,
+    configs: Sequence[TrainConfig],
+    parts: Split | None,
+    on_epoch: EpochHook | None,
+    losses: Collection[str],
 ) -> list[TrainResult | None]:
     """:func:`train_side_by_side` of configurations ordered by optimizer."""
     configs = [for_data(c, data) for c in configs]
@@ -153,20 +166,36 @@ def _train_stacked(
     pruned = [False] * k
     best_state: list[dict[str, torch.Tensor] | None] = [None] * k
     stale = [0] * k
-    evals = {name: rows for name, rows in (("val", parts.val), ("test", parts.test)) if len(rows)}
+    evals = epoch_evals(parts, losses, base.patience)
+    block = max(1024, _BLOCK // k)  # the K networks' activations of a block: as one network's of _BLOCK rows
+    # the evaluated splits' standardised inputs and targets, kept from one epoch to the next where small
+    keep = sum(len(rows) for rows in evals.values()) * (data.x.shape[1] * 4 + data.y.shape[1] * 8) <= _KEEP_EVAL
+    kept: dict[str, list[tuple[torch.Tensor, torch.Tensor]]] = {}
 
-    def losses_on(rows: np.ndarray) -> np.ndarray:
-        """Every network's scaled MSE on ``rows``, in batched passes a block of rows at a time."""
+    def eval_blocks(name: str) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+        if name in kept:
+            yield from kept[name]
+            return
+        rows, blocks = evals[name], []
+        for i in range(0, len(rows), block):
+            r = rows[i : i + block]
+            pair = _standardised(scalers.x, data.x, r), torch.from_numpy(data.y[r]).double()
+            if keep:
+                blocks.append(pair)
+            yield pair
+        if keep:
+            kept[name] = blocks
+
+    def losses_on(name: str) -> np.ndarray:
+        """Every network's scaled MSE on split ``name``, in batched passes a block of rows at a time."""
         total = torch.zeros(k, dtype=torch.float64)
-        block = max(1024, _BLOCK // k)  # the K networks' activations of a block: as one network's of _BLOCK rows
         with torch.no_grad():
-            for i in range(0, len(rows), block):
-                r = rows[i : i + block]
-                z = passes.forward(_standardised(scalers.x, data.x, r), k).double()
+            for xs, y in eval_blocks(name):
+                z = passes.forward(xs, k).double()
                 # the scaler's inverse_transform (x * scale + mean, float64) for all K at once
-                err = (z.mul_(y_scale).add_(y_mean).sub_(torch.from_numpy(data.y[r]).double())).div_(metric_scale)
+                err = (z.mul_(y_scale).add_(y_mean).sub_(y)).div_(metric_scale)
                 total += err.square_().sum(dim=(1, 2))
-        return total.numpy() / (len(rows) * len(eval_scale))
+        return total.numpy() / (len(evals[name]) * len(eval_scale))
 
     n, bs, step = len(parts.train), base.batch_size, 0
     for epoch in range(base.epochs):
@@ -186,7 +215,7 @@ def _train_stacked(
                 else:
                     total += (((pred - yb) / unit) ** 2).mean(dim=(1, 2)) * len(xb)
         seconds = (time.perf_counter() - t0) / k  # each network's share of the batched pass
-        losses_of = {name: losses_on(rows) for name, rows in evals.items()}
+        losses_of = {name: losses_on(name) for name in evals}
         for j in range(k):
             if not bool(active[j]):
                 continue

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Collection, Iterator
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -115,6 +115,19 @@ def _fitted(values: np.ndarray, rows: np.ndarray, enabled: bool) -> StandardScal
     return scaler
 
 
+SPLIT_LOSSES = ("val", "test")  # the splits whose loss a training run computes after every epoch
+
+
+def epoch_evals(parts: Split, losses: Collection[str], patience: int = 0) -> dict[str, np.ndarray]:
+    """The rows of the splits whose loss is computed after every epoch: those of ``losses`` that
+    hold rows (the validation split always where ``patience`` stops on it)."""
+    unknown = set(losses) - set(SPLIT_LOSSES)
+    if unknown:
+        raise LearnError(f"losses: {', '.join(sorted(unknown))} not one of {', '.join(SPLIT_LOSSES)}")
+    wanted = set(losses) | ({"val"} if patience else set())
+    return {name: rows for name, rows in (("val", parts.val), ("test", parts.test)) if name in wanted and len(rows)}
+
+
 def new_history() -> dict[str, list[float]]:
     """Per-epoch figures of one network's training run."""
     return {"train_loss": [], "val_loss": [], "test_loss": [], "epoch_seconds": []}
@@ -149,11 +162,16 @@ def train(
     config: TrainConfig,
     parts: Split | None = None,
     on_epoch: Callable[[int, dict[str, float]], None] | None = None,
+    losses: Collection[str] = SPLIT_LOSSES,
 ) -> TrainResult:
     """Train ``config.arch`` on ``data``; returns the model, its history and test metrics.
 
     ``config.features`` must be what ``data`` was loaded with; the result's config holds them
-    resolved for the data (joint count, inputs dropped), as its checkpoint does.
+    resolved for the data (joint count, inputs dropped), as its checkpoint does. ``losses``: the
+    splits (of ``"val"``, ``"test"``) whose loss is computed after every epoch, for the history,
+    ``on_epoch`` and early stopping; a search that reads only its objective's skips the other's
+    pass over the data (the test metrics at the end are computed either way; the average test
+    MSE needs ``"test"``).
     """
     config = for_data(config, data)
     torch.manual_seed(config.seed)
@@ -166,7 +184,7 @@ def train(
     scalers, eval_scale = fit_scales(data, target, parts.train, config.scaling)
     model, arch_kwargs = model_for(config, data)
 
-    evals = {name: rows for name, rows in (("val", parts.val), ("test", parts.test)) if len(rows)}
+    evals = epoch_evals(parts, losses, config.patience)
     # forward, backward and the optimizer's step, written out (racer5.learn.backprop)
     step = training_step(model, optimizer_for(config.optimizer, model, config.lr))
     gen = torch.Generator().manual_seed(config.seed)

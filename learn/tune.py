@@ -189,6 +189,7 @@ class Objective:
             raise LearnError("objective: validation needs val_fraction > 0")
         self.n_groups = len(routing(data.spec, data.joint_groups)[0])
         self.key = "val_loss" if config.objective == "validation" else "test_loss"  # the objective's loss
+        self.losses = (self.key.removesuffix("_loss"),)  # a trial's epochs compute only that split's loss
 
     def __call__(self, trial: optuna.Trial) -> float:
         train_config = suggest(trial, self.config, self.n_groups)
@@ -198,7 +199,7 @@ class Objective:
             if stop is not None:
                 raise optuna.TrialPruned(stop)
 
-        result = train(self.data, train_config, self.parts, on_epoch=report)
+        result = train(self.data, train_config, self.parts, on_epoch=report, losses=self.losses)
         trial.set_user_attr("test_mse", result.metrics["test_mse"])
         value = result.history[self.key][-1]
         if not math.isfinite(value):
@@ -247,7 +248,9 @@ class Objective:
                 return self._verdict(trials[members[j]], epoch, losses) is None
 
             try:
-                results = train_side_by_side(self.data, [configs[i] for i in members], self.parts, report)
+                results = train_side_by_side(
+                    self.data, [configs[i] for i in members], self.parts, report, losses=self.losses
+                )
             except (RuntimeError, ValueError) as exc:
                 out.extend(self._failed(trials[i], exc) for i in members)
                 continue

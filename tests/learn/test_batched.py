@@ -47,3 +47,30 @@ def test_side_by_side_refuses_what_cannot_share_a_pass(smoke_log: Path) -> None:
     with pytest.raises(LearnError, match="dropout > 0"):
         train_side_by_side(data, [TrainConfig(arch="single", epochs=1, dropout=0.1)])
     assert train_side_by_side(data, []) == []
+
+
+def test_the_losses_asked_are_the_only_ones_computed_and_the_weights_do_not_change(smoke_log: Path) -> None:
+    """A search reads only its objective's loss each epoch (``losses=("val",)``): the other
+    split's pass is skipped, and the networks, their final test metrics and the losses kept are
+    those of a run that computes both, alone or side by side."""
+    data = load_dataset(str(smoke_log))
+    configs = [TrainConfig(arch="single", epochs=2, hidden=(h,), lr=lr, optimizer=o) for h, lr, o in TRIALS]
+    full = train(data, configs[0])
+    val_only = train(data, configs[0], losses=("val",))
+    assert len(val_only.history["val_loss"]) == 2 and val_only.history["test_loss"] == []
+    assert val_only.history["val_loss"] == full.history["val_loss"]
+    assert val_only.history["train_loss"] == full.history["train_loss"]
+    assert val_only.metrics["test_mse"] == full.metrics["test_mse"]  # the same weights
+    assert np.isnan(val_only.metrics["average_test_mse"])  # it needs every epoch's test loss
+    side_full = train_side_by_side(data, configs)
+    side_test = train_side_by_side(data, configs, losses=("test",))
+    for a, b in zip(side_full, side_test, strict=True):
+        assert b.history["val_loss"] == [] and b.history["test_loss"] == a.history["test_loss"]
+        assert b.metrics["test_mse"] == a.metrics["test_mse"]
+    # an epoch's loss on the kept (standardised once) inputs is the one computed afresh
+    np.testing.assert_allclose(side_full[0].history["val_loss"], full.history["val_loss"], rtol=1e-5)
+    # early stopping reads the validation loss, asked for or not
+    stopped = train(data, TrainConfig(arch="single", epochs=2, patience=1), losses=("test",))
+    assert len(stopped.history["val_loss"]) == len(stopped.history["train_loss"])
+    with pytest.raises(LearnError, match="losses: train not one of val, test"):
+        train(data, configs[0], losses=("train",))
