@@ -116,7 +116,10 @@ class _Net:
     """One MLP's forward (keeping what its backward needs) and backward (into the gradients).
 
     ``stacked``: K networks of one shape at once, every weight (K, out, in) and bias (K, out),
-    activations (K, B, width); the input may be shared, (B, in) expanded to (K, B, in)."""
+    their activations feature-major, (K, width, B), so that each product is ``W @ z`` on
+    contiguous (width, B) blocks (on these shapes, with inner sizes of 1 to 50, 2-2.5x faster
+    than the row-major (K, B, width) products); an input shared by the K networks is (in, B),
+    and its layer is one (K out, in) x (in, B) product."""
 
     def __init__(
         self,
@@ -163,9 +166,13 @@ class _Net:
         )
 
     def _linear(self, k: int, z: torch.Tensor) -> torch.Tensor:
-        if self.stacked:
-            return torch.baddbmm(self.biases[k].unsqueeze(1), z, self.weights[k].transpose(1, 2))
-        return _aten.addmm(self.biases[k], z, self.weights[k].t())
+        if not self.stacked:
+            return _aten.addmm(self.biases[k], z, self.weights[k].t())
+        w, b = self.weights[k], self.biases[k]
+        if z.dim() == 2:  # the input the K networks share: one product for all of them
+            n, out = w.shape[0], w.shape[1]
+            return torch.addmm(b.reshape(n * out, 1), w.reshape(n * out, -1), z).view(n, out, -1)
+        return torch.baddbmm(b.unsqueeze(2), w, z)
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         self.inputs, self.pres = [z], []
@@ -178,15 +185,20 @@ class _Net:
     def backward(self, grad: torch.Tensor, need_input: bool) -> torch.Tensor | None:
         """The weights' gradients from the output's ``grad``; the input's gradient if asked."""
         for k in range(len(self.weights) - 1, -1, -1):
-            if self.stacked:
-                torch.bmm(grad.transpose(1, 2), self.inputs[k], out=self.weight_grads[k])
-                torch.sum(grad, 1, out=self.bias_grads[k])
-            else:
-                torch.mm(grad.t(), self.inputs[k], out=self.weight_grads[k])
+            z = self.inputs[k]
+            if not self.stacked:
+                torch.mm(grad.t(), z, out=self.weight_grads[k])
                 torch.sum(grad, 0, out=self.bias_grads[k])
+            elif z.dim() == 2:  # a shared input: every network's weight gradient in one product
+                n, out = grad.shape[0], grad.shape[1]  # (in, K out): 1.3x faster than (K out, in) here
+                self.weight_grads[k].copy_(torch.mm(z, grad.reshape(n * out, -1).t()).t().view(n, out, -1))
+                torch.sum(grad, 2, out=self.bias_grads[k])
+            else:
+                torch.bmm(grad, z.transpose(1, 2), out=self.weight_grads[k])
+                torch.sum(grad, 2, out=self.bias_grads[k])
             if k == 0 and not need_input:
                 return None
-            grad = torch.bmm(grad, self.weights[k]) if self.stacked else torch.mm(grad, self.weights[k])
+            grad = torch.bmm(self.weights[k].transpose(1, 2), grad) if self.stacked else torch.mm(grad, self.weights[k])
             if k:
                 act = self.acts[k - 1]
                 grad = _BACKWARD[type(act)](grad, self.pres[k - 1], self.inputs[k], act)
@@ -196,11 +208,14 @@ class _Net:
 class Passes:
     """The forward and backward passes of a whole architecture (:func:`supported`) over its
     networks: one model's (:meth:`of`), or K stacked copies of one shape (``racer5.learn.batched``).
-    The columns are the last dimension, so the same code serves (B, F) and (K, B, F)."""
+    One model's inputs, predictions and gradients are (B, F) and (B, T); K stacked networks
+    take the same (B, F) inputs and give feature-major (K, T, B) predictions (:class:`_Net`),
+    their gradient given the same way. ``self.dim`` is the features' dimension."""
 
     def __init__(self, model: nn.Module, nets: Sequence[_Net]) -> None:
         self.nets = list(nets)
         self.stacked = self.nets[0].stacked
+        self.dim = -2 if self.stacked else -1
         if isinstance(model, SingleNN):
             self.groups: list[tuple[torch.Tensor, torch.Tensor]] = []
             self.cascade = False
@@ -222,19 +237,18 @@ class Passes:
         return cls(model, [_Net.of(mlp, prefix, params, grads) for prefix, mlp in mlps(model)])
 
     def forward(self, x: torch.Tensor, k: int = 0) -> torch.Tensor:
-        """The prediction for inputs ``x`` (B, F); stacked: ``k`` networks' (K, B, T)."""
+        """The prediction for inputs ``x`` (B, F); stacked: ``k`` networks' (K, T, B)."""
+        if self.stacked:
+            x = x.t()  # (F, B): shared by the K networks
         if not self.groups:
-            return self.nets[0].forward(self._shared(x, k))
+            return self.nets[0].forward(x)
         outs: list[torch.Tensor] = []
         for net, (inputs, _) in zip(self.nets, self.groups, strict=True):
-            z = self._shared(x[:, inputs], k)
+            z = x.index_select(self.dim, inputs)
             if self.cascade and outs:
-                z = torch.cat([z, outs[-1]], dim=-1)
+                z = torch.cat([z.expand(k, *z.shape) if self.stacked else z, outs[-1]], dim=self.dim)
             outs.append(net.forward(z))
-        return torch.cat(outs, dim=-1).index_select(-1, self.order)
-
-    def _shared(self, z: torch.Tensor, k: int) -> torch.Tensor:
-        return z.expand(k, *z.shape) if self.stacked else z
+        return torch.cat(outs, dim=self.dim).index_select(self.dim, self.order)
 
     def backward(self, grad: torch.Tensor) -> None:
         """Every weight's gradient from the prediction's ``grad`` (after :meth:`forward`)."""
@@ -243,14 +257,15 @@ class Passes:
             return
         # as autograd does it: the concatenated outputs' gradient (index_select's backward), then
         # each group's columns of it as a view (a copy would be summed in another order)
-        cat = torch.zeros_like(grad).index_add_(grad.dim() - 1, self.order, grad)
+        d = self.dim
+        cat = torch.zeros_like(grad).index_add_(grad.dim() + d, self.order, grad)
         fed: torch.Tensor | None = None  # the gradient group k+1's input gives group k's torques
         for k in range(len(self.nets) - 1, -1, -1):
-            g = cat.narrow(-1, self.offsets[k], len(self.groups[k][1]))
+            g = cat.narrow(d, self.offsets[k], len(self.groups[k][1]))
             if fed is not None:
                 g = g + fed
             dz = self.nets[k].backward(g, need_input=self.cascade and k > 0)
-            fed = None if dz is None else dz.narrow(-1, len(self.groups[k][0]), dz.shape[-1] - len(self.groups[k][0]))
+            fed = None if dz is None else dz.narrow(d, len(self.groups[k][0]), dz.shape[d] - len(self.groups[k][0]))
 
 
 class _HandStep:

@@ -151,10 +151,12 @@ def _train_stacked(
     params, flat, grad_views, grads = _stacked(bigs)
     passes = Passes.of_stacked(bigs[0], params, grad_views)
     scalers, eval_scale = fit_scales(data, data.y, parts.train, base.scaling)
-    unit = None if base.scaling else torch.from_numpy(eval_scale.astype(np.float32))
-    y_scale = torch.from_numpy(np.asarray(scalers.y.scale_ if scalers.y.scale_ is not None else 1.0, dtype=np.float64))
-    y_mean = torch.from_numpy(np.asarray(scalers.y.mean_ if scalers.y.mean_ is not None else 0.0, dtype=np.float64))
-    metric_scale = torch.from_numpy(np.asarray(eval_scale, dtype=np.float64))
+    # the predictions are feature-major, (K, T, B): per-target figures as (T, 1) columns
+    column = lambda a, dtype: torch.from_numpy(np.asarray(a, dtype=dtype)).reshape(-1, 1)  # noqa: E731
+    unit = None if base.scaling else column(eval_scale, np.float32)
+    y_scale = column(scalers.y.scale_ if scalers.y.scale_ is not None else 1.0, np.float64)
+    y_mean = column(scalers.y.mean_ if scalers.y.mean_ is not None else 0.0, np.float64)
+    metric_scale = column(eval_scale, np.float64)
     lr = torch.tensor([c.lr for c in configs], dtype=torch.float32)
     kinds = [c.optimizer for c in configs]
     rows_of = {name: slice(kinds.index(name), len(kinds) - kinds[::-1].index(name)) for name in set(kinds)}
@@ -179,7 +181,7 @@ def _train_stacked(
         rows, blocks = evals[name], []
         for i in range(0, len(rows), block):
             r = rows[i : i + block]
-            pair = _standardised(scalers.x, data.x, r), torch.from_numpy(data.y[r]).double()
+            pair = _standardised(scalers.x, data.x, r), torch.from_numpy(data.y[r]).double().t()
             if keep:
                 blocks.append(pair)
             yield pair
@@ -204,7 +206,8 @@ def _train_stacked(
         perm = torch.randperm(n, generator=gen)
         for xb, yb in shuffled_batches(scalers, data.x, data.y, parts.train, perm, bs):
             with torch.no_grad():
-                pred = passes.forward(xb, k)  # (K, B, T)
+                yb = yb.t()
+                pred = passes.forward(xb, k)  # (K, T, B)
                 diff = pred - yb
                 losses = (diff**2).mean(dim=(1, 2))
                 passes.backward(diff.mul_(2.0 / yb.numel()))  # the gradient of the losses' sum
