@@ -38,6 +38,7 @@ from racer5.learn.errors import LearnError
 from racer5.learn.train import (
     _BLOCK,
     SPLIT_LOSSES,
+    TrainingRows,
     TrainResult,
     _standardised,
     epoch_evals,
@@ -46,7 +47,6 @@ from racer5.learn.train import (
     for_data,
     model_for,
     new_history,
-    shuffled_batches,
 )
 
 _KEEP_EVAL = 64 << 20  # bytes: the evaluated splits' inputs and targets are kept between epochs up to this
@@ -199,12 +199,13 @@ def _train_stacked(
                 total += err.square_().sum(dim=(1, 2))
         return total.numpy() / (len(evals[name]) * len(eval_scale))
 
+    training = TrainingRows(scalers, data.x, data.y, parts.train)
     n, bs, step = len(parts.train), base.batch_size, 0
     for epoch in range(base.epochs):
         t0 = time.perf_counter()
         total = torch.zeros(k)
         perm = torch.randperm(n, generator=gen)
-        for xb, yb in shuffled_batches(scalers, data.x, data.y, parts.train, perm, bs):
+        for xb, yb in training.batches(perm, bs):
             with torch.no_grad():
                 yb = yb.t()
                 pred = passes.forward(xb, k)  # (K, T, B)

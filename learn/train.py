@@ -47,6 +47,7 @@ __all__ = [
 
 _BLOCK = 1 << 16  # rows standardised or predicted at a time
 _FIT_BLOCK = 1 << 16  # rows a scaler's mean and variance take at a time
+_KEEP_TRAIN = 256 << 20  # bytes: training rows standardised once and kept up to this (float32), else per epoch
 
 
 @dataclass
@@ -142,19 +143,33 @@ def _standardised(scaler: Any, values: np.ndarray, rows: np.ndarray, chunk: int 
     return torch.from_numpy(out)
 
 
-def shuffled_batches(
-    scalers: Scalers, x: np.ndarray, y: np.ndarray, rows: np.ndarray, perm: torch.Tensor, batch_size: int
-) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
-    """One epoch's batches: ``rows[perm]`` in that order, ``batch_size`` at a time, standardised
-    a block of whole batches at a time. The batches are those of one shuffled copy of the
-    standardised training set, without that copy (0.5 GB per epoch at the paper's scale)."""
-    block = batch_size * max(1, _BLOCK // batch_size)
-    perm_ = perm.numpy()
-    for start in range(0, len(perm_), block):
-        part = rows[perm_[start : start + block]]
-        xs, ys = _standardised(scalers.x, x, part), _standardised(scalers.y, y, part)
-        for i in range(0, len(part), batch_size):
-            yield xs[i : i + batch_size], ys[i : i + batch_size]
+class TrainingRows:
+    """A training run's rows, standardised for its epochs: once, kept whole as float32 where they
+    take at most ``_KEEP_TRAIN`` bytes (each epoch's batches then gathered from them), else a
+    block of whole batches at a time, every epoch (the batches of one shuffled copy of the
+    standardised training set without that copy: 0.5 GB per epoch at the paper's scale). The
+    batches are the same bits either way: standardising is row by row."""
+
+    def __init__(
+        self, scalers: Scalers, x: np.ndarray, y: np.ndarray, rows: np.ndarray, keep: bool | None = None
+    ) -> None:
+        self.scalers, self.x, self.y, self.rows = scalers, x, y, rows
+        if keep is None:
+            keep = len(rows) * (x.shape[1] + y.shape[1]) * 4 <= _KEEP_TRAIN
+        self.kept = (_standardised(scalers.x, x, rows), _standardised(scalers.y, y, rows)) if keep else None
+
+    def batches(self, perm: torch.Tensor, batch_size: int) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+        """One epoch's batches: ``rows[perm]`` in that order, ``batch_size`` at a time."""
+        block = batch_size * max(1, _BLOCK // batch_size)
+        for start in range(0, len(perm), block):
+            part = perm[start : start + block]
+            if self.kept is None:
+                rows = self.rows[part.numpy()]
+                xs, ys = _standardised(self.scalers.x, self.x, rows), _standardised(self.scalers.y, self.y, rows)
+            else:
+                xs, ys = self.kept[0].index_select(0, part), self.kept[1].index_select(0, part)
+            for i in range(0, len(part), batch_size):
+                yield xs[i : i + batch_size], ys[i : i + batch_size]
 
 
 def train(
@@ -188,6 +203,7 @@ def train(
     # forward, backward and the optimizer's step, written out (racer5.learn.backprop)
     step = training_step(model, optimizer_for(config.optimizer, model, config.lr))
     gen = torch.Generator().manual_seed(config.seed)
+    training = TrainingRows(scalers, data.x, target, parts.train)
     history = new_history()
     best, best_state, stale = math.inf, None, 0
     n, bs = len(parts.train), config.batch_size
@@ -201,7 +217,7 @@ def train(
         total = torch.zeros(())
         # Shuffled once per epoch, standardised a block at a time: no per-batch gather, no copy.
         perm = torch.randperm(n, generator=gen)
-        for xb, yb in shuffled_batches(scalers, data.x, target, parts.train, perm, bs):
+        for xb, yb in training.batches(perm, bs):
             pred, loss = step(xb, yb)
             if unit is None:
                 total += loss * len(xb)

@@ -111,3 +111,22 @@ def test_regression_on_simulated_truth(regression_log: Path, arch: str) -> None:
         assert got < bound, f"{arch} tau{j + 1}: nMSE vs truth {got:.4f} >= bound {bound}"
     # and the truth is learnable below the sensor noise floor of the measured targets
     assert result.metrics["test_mse_truth"] < result.metrics["test_mse"]
+
+
+def test_the_kept_training_rows_give_the_batches_standardised_each_epoch_bit_for_bit() -> None:
+    """Small training sets are standardised once and kept (``TrainingRows``); large ones a block
+    at a time every epoch: the batches, so the trained weights, are the same bits."""
+    from racer5.learn.train import TrainingRows, fit_scales
+
+    data = synthetic_dataset(5000)
+    rows = np.random.default_rng(1).permutation(len(data))[:3700]  # unsorted, with gaps
+    scalers, _ = fit_scales(data, data.y, rows, True)
+    kept, streamed = (TrainingRows(scalers, data.x, data.y, rows, keep=k) for k in (True, False))
+    assert kept.kept is not None and streamed.kept is None
+    perm = torch.randperm(len(rows), generator=torch.Generator().manual_seed(3))
+    pairs = list(zip(kept.batches(perm, 256), streamed.batches(perm, 256), strict=True))
+    assert len(pairs) == -(-len(rows) // 256) and len(pairs[-1][0][0]) == len(rows) % 256
+    for (xa, ya), (xb, yb) in pairs:
+        assert torch.equal(xa, xb) and torch.equal(ya, yb)
+    first = pairs[0][0][0][0].numpy()
+    np.testing.assert_allclose(first, scalers.x.transform(data.x[rows[perm[:1].numpy()]])[0], rtol=1e-6)
