@@ -42,6 +42,7 @@ from racer5.learn.train import (
     TrainResult,
     _standardised,
     epoch_evals,
+    evaluate_many,
     finish,
     fit_scales,
     for_data,
@@ -246,17 +247,20 @@ def _train_stacked(
                         active[j] = False
         if not bool(active.any()):
             break
-    results: list[TrainResult | None] = []
-    for j, c in enumerate(configs):
-        if pruned[j]:
-            results.append(None)
-            continue
+    done = [j for j in range(k) if not pruned[j]]
+    for j in done:
         kept = best_state[j]
         if kept is None:
             _cut(params, j, smalls[j])
         else:
             smalls[j].load_state_dict(kept)
-        results.append(finish(smalls[j], kwargs_list[j], scalers, eval_scale, c, histories[j], parts, data))
+    # every network's test metrics in one pass over the test rows (each as evaluate() gives it)
+    tested = evaluate_many([smalls[j] for j in done], scalers, eval_scale, data, parts.test) if len(parts.test) else []
+    metrics = dict(zip(done, tested, strict=False))
+    results: list[TrainResult | None] = [None] * k
+    for j in done:
+        results[j] = finish(smalls[j], kwargs_list[j], scalers, eval_scale, configs[j], histories[j], parts, data,
+                            tested=metrics.get(j))  # fmt: skip
     return results
 
 

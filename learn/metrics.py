@@ -40,13 +40,30 @@ def streamed_metrics(
     ``predict(start, block)`` gives them for ``block = rows[start:start + len(block)]``. Neither
     the predictions nor the references are ever in memory for all rows (at the paper's scale
     the test rows' predictions and three torque sets would be 0.5 GB)."""
-    errors = _Errors(data.target_names, eval_scale)
+    return streamed_metrics_of(lambda start, r: [predict(start, r)], 1, data, rows, eval_scale)[0]
+
+
+def streamed_metrics_of(
+    predict: Callable[[int, np.ndarray], Sequence[np.ndarray]],
+    n_models: int,
+    data: Dataset,
+    rows: np.ndarray,
+    eval_scale: np.ndarray,
+) -> list[dict[str, Any]]:
+    """:func:`streamed_metrics` of ``n_models`` models in one pass over the rows: ``predict(start,
+    block)`` gives each model's torques for the block. The references are read, and their
+    variances taken, once for all the models."""
+    errors = [_Errors(data.target_names, eval_scale) for _ in range(n_models)]
     pick = lambda a, r: None if a is None else a[r]  # noqa: E731
     for i in range(0, len(rows), _BLOCK):
         r = rows[i : i + _BLOCK]
         delivered = data.rows_of("y_delivered", r)  # read for these rows only where not in memory
-        errors.add(predict(i, r), data.y[r], pick(data.y_truth, r), data.speed[r], delivered)
-    return errors.result(data.y_truth is not None, data.has("y_delivered"))
+        y, y_truth, speed = data.y[r], pick(data.y_truth, r), data.speed[r]
+        for j, pred in enumerate(predict(i, r)):
+            errors[j].add(pred, y, y_truth, speed, delivered, moments=j == 0)
+    for e in errors[1:]:
+        e.moments = errors[0].moments
+    return [e.result(data.y_truth is not None, data.has("y_delivered")) for e in errors]
 
 
 def error_metrics(
@@ -98,23 +115,29 @@ class _Errors:
         y_truth: np.ndarray | None,
         speed: np.ndarray,
         y_delivered: np.ndarray | None,
+        moments: bool = True,
     ) -> None:
+        """A block's errors; ``moments``: the references' variances too (False: another model's
+        errors on the same rows took them)."""
         self.n += len(pred)
         self.finite &= bool(np.all(np.isfinite(pred)))
         self.sq["measured"] += ((pred - y) ** 2).sum(axis=0)
-        self.moments["measured"].partial_fit(y)
+        if moments:
+            self.moments["measured"].partial_fit(y)
         if y_truth is not None:
             et2 = (pred - y_truth) ** 2
             self.sq["truth"] += et2.sum(axis=0)
             self.sq["noise"] += ((y.astype(np.float64) - y_truth) ** 2).sum(axis=0)
-            self.moments["truth"].partial_fit(y_truth)
+            if moments:
+                self.moments["truth"].partial_fit(y_truth)
             for label, lo, hi in SPEED_BINS:
                 sel = (speed >= lo) & (speed < hi)
                 self.bin_n[label] += int(sel.sum())
                 self.bin_sq[label] += et2[sel].sum(axis=0)
         if y_delivered is not None:
             self.sq["delivered"] += ((pred - y_delivered) ** 2).sum(axis=0)
-            self.moments["delivered"].partial_fit(y_delivered)
+            if moments:
+                self.moments["delivered"].partial_fit(y_delivered)
 
     def result(self, truth: bool, delivered: bool) -> dict[str, Any]:
         n, names = self.n or math.nan, self.names

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Collection, Iterator
+from collections.abc import Callable, Collection, Iterator, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -26,7 +26,7 @@ from racer5.learn.backprop import OPTIMIZERS, make_optimizer, optimizer_for, tra
 from racer5.learn.config import DEFAULT_HIDDEN, FeatureSpec, TrainConfig, config_dict, train_config_from_mapping
 from racer5.learn.data import Dataset, Scalers, Split, routing, split
 from racer5.learn.errors import LearnError
-from racer5.learn.metrics import SPEED_BINS, dataset_metrics, error_metrics, streamed_metrics
+from racer5.learn.metrics import SPEED_BINS, dataset_metrics, error_metrics, streamed_metrics, streamed_metrics_of
 from racer5.learn.physics import TorqueModel, identify_rows, nominal_from_log, torque_on
 from racer5.models import build_model
 
@@ -256,10 +256,14 @@ def finish(
     data: Dataset,
     prior: TorqueModel | None = None,
     offset: np.ndarray | None = None,
+    tested: dict[str, Any] | None = None,
 ) -> TrainResult:
-    """A trained network's result: its test metrics and the run's figures (one network of a
-    side-by-side run too: ``racer5.learn.batched``)."""
-    if len(parts.test):
+    """A trained network's result: its test metrics (``tested``: computed already, by
+    :func:`evaluate_many`) and the run's figures (one network of a side-by-side run too:
+    ``racer5.learn.batched``)."""
+    if tested is not None:
+        metrics = dict(tested)
+    elif len(parts.test):
         metrics = evaluate(model, scalers, eval_scale, data, parts.test, offset)
     else:  # test_fraction 0: scored on another log by the caller (compare --test-data)
         nan = dict.fromkeys(data.target_names, math.nan)
@@ -335,6 +339,23 @@ def evaluate(
     """Test metrics: scaled MSE (the paper's), RMSE in N m and nMSE per joint, vs truth too."""
     torque = model_torque(model, scalers, data, offset)
     return streamed_metrics(lambda _, r: torque(r), data, rows, eval_scale)
+
+
+def evaluate_many(
+    models: Sequence[nn.Module], scalers: Scalers, eval_scale: np.ndarray, data: Dataset, rows: np.ndarray
+) -> list[dict[str, Any]]:
+    """:func:`evaluate` of several networks that share the scalers (no prior), in one pass over
+    the rows: each block's inputs standardised and its references read once for all of them.
+    Each network's metrics are those :func:`evaluate` gives it, bit for bit."""
+    for model in models:
+        model.eval()
+
+    def predict(_: int, r: np.ndarray) -> list[np.ndarray]:  # predict_array's arithmetic, one block
+        with torch.no_grad():
+            xb = torch.from_numpy(np.asarray(scalers.x.transform(data.x[r]), dtype=np.float32))
+            return [scalers.y.inverse_transform(m(xb).numpy().astype(np.float64)) for m in models]
+
+    return streamed_metrics_of(predict, len(models), data, rows, eval_scale)
 
 
 def config_from_dict(d: dict[str, Any]) -> TrainConfig:

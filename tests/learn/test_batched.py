@@ -74,3 +74,22 @@ def test_the_losses_asked_are_the_only_ones_computed_and_the_weights_do_not_chan
     assert len(stopped.history["val_loss"]) == len(stopped.history["train_loss"])
     with pytest.raises(LearnError, match="losses: train not one of val, test"):
         train(data, configs[0], losses=("train",))
+
+
+def test_several_networks_test_metrics_in_one_pass_are_each_ones_own(smoke_log: Path) -> None:
+    """evaluate_many (a side-by-side run's test metrics, one pass over the test rows) gives each
+    network what evaluate gives it alone, every figure bit for bit, truth and delivered too."""
+    from racer5.learn.train import evaluate, evaluate_many
+
+    data = load_dataset(str(smoke_log))
+    results = [
+        train(data, TrainConfig(arch="cascade", epochs=1, hidden=((h,),) * 3, lr=lr))
+        for h, lr in ((8, 1e-3), (20, 3e-3))
+    ]
+    r0 = results[0]
+    rows = r0.split.test
+    together = evaluate_many([r.model for r in results], r0.scalers, r0.eval_scale, data, rows)
+    for r, metrics in zip(results, together, strict=True):
+        alone = evaluate(r.model, r0.scalers, r0.eval_scale, data, rows)
+        assert metrics == alone and "nmse_truth" in alone and "nmse_delivered" in alone
+    assert together[0]["test_mse"] != together[1]["test_mse"]
