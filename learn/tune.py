@@ -267,32 +267,59 @@ class Objective:
 
 
 def optimize(
-    study: optuna.Study, objective: Objective, n_trials: int, callbacks: Sequence[Callable[..., None]] = ()
+    study: optuna.Study,
+    objective: Objective,
+    n_trials: int,
+    callbacks: Sequence[Callable[..., None]] = (),
+    claim: Callable[[int], int] | None = None,
 ) -> None:
-    """``n_trials`` trials of the study: one at a time, or ``side_by_side`` at once."""
-    if objective.config.side_by_side == 1:
+    """``n_trials`` trials of the study: one at a time, or ``side_by_side`` at once. ``claim(n)``
+    (the workers of one run sharing its trials) instead says how many of ``n`` more trials this
+    process may start, 0 once the run's trials are all taken: a worker that starts late or draws
+    small networks takes fewer of them, and none idles while trials are left."""
+    if claim is None and objective.config.side_by_side == 1:
         study.optimize(objective, n_trials=n_trials, catch=(RuntimeError, ValueError), callbacks=list(callbacks))
         return
     left = n_trials
-    while left > 0:
-        trials = [study.ask() for _ in range(min(objective.config.side_by_side, left))]
-        left -= len(trials)
-        for number, state, value in objective.side_by_side(trials):
+    take = claim or (lambda n: min(n, left))
+    while True:
+        count = take(objective.config.side_by_side)
+        if count <= 0:
+            return
+        left -= count
+        trials = [study.ask() for _ in range(count)]
+        outcomes = objective.side_by_side(trials) if count > 1 else [objective._alone(trials[0])]
+        for number, state, value in outcomes:
             frozen = study.tell(number, value if state == TrialState.COMPLETE else None, state=state)
             for callback in callbacks:
                 callback(study, frozen)
 
 
-def _worker(args: tuple[TuneConfig, list[str], str, int, int]) -> int:
-    config, data_paths, out, worker, n_trials = args
+_LEFT: Any = None  # a pooled run's count of trials not yet started, shared by its processes
+
+
+def _share(left: Any) -> None:
+    global _LEFT
+    _LEFT = left
+
+
+def _claim(n: int) -> int:
+    """Up to ``n`` of the run's trials not yet started, now this process's."""
+    with _LEFT.get_lock():
+        count = max(0, min(n, _LEFT.value))
+        _LEFT.value -= count
+        return count
+
+
+def _worker(args: tuple[TuneConfig, list[str], str, int]) -> None:
+    config, data_paths, out, worker = args
     import torch
 
     torch.set_num_threads(1)
     optuna.logging.set_verbosity(optuna.logging.ERROR)
     data = load_dataset(data_paths, config.base.features)
     study = open_study(config, storage_for(config, Path(out)), worker, data)
-    optimize(study, Objective(data, config), n_trials)
-    return n_trials
+    optimize(study, Objective(data, config), 0, claim=_claim)
 
 
 def _progress(wanted: int, say: Callable[[str], None]) -> Callable[[optuna.Study, optuna.trial.FrozenTrial], None]:
@@ -376,22 +403,22 @@ def _run_tune(
     t0 = time.perf_counter()
     callbacks = [_progress(config.trials, on_trial)] if on_trial else []
     if remaining:
-        if min(config.workers, remaining) == 1:  # one trial left of a resumed study: no pool for nobody
+        # as many processes as there are trials (or side-by-side batches of them) to share
+        n_workers = min(config.workers, -(-remaining // config.side_by_side))
+        if n_workers == 1:  # e.g. one trial left of a resumed study: no pool for nobody
             optimize(study, Objective(data, config), remaining, callbacks)
         else:
-            shares = [
-                remaining // config.workers + (1 if i < remaining % config.workers else 0)
-                for i in range(config.workers)
-            ]
             # This process is worker 0 (its data is loaded already); the others start meanwhile.
+            # The trials are taken as the workers are free (a shared count), not dealt out.
             # One thread per process: N processes on N cores, not N x N threads.
             torch.set_num_threads(1)
-            jobs = [(config, list(data_paths), str(out), i, n) for i, n in enumerate(shares) if n and i > 0]
+            jobs = [(config, list(data_paths), str(out), i) for i in range(1, n_workers)]
             ctx = mp.get_context("spawn")
+            _share(ctx.Value("i", remaining))
             try:
-                with worker_pool(len(jobs), ctx, "tune") as pool:
+                with worker_pool(len(jobs), ctx, "tune", initializer=_share, initargs=(_LEFT,)) as pool:
                     others = [pool.submit(_worker, job) for job in jobs]
-                    optimize(study, Objective(data, config), shares[0], callbacks)
+                    optimize(study, Objective(data, config), 0, callbacks, claim=_claim)
                     for other in others:
                         other.result()
             except WorkerDied as exc:  # its trial would stay RUNNING: fail it, keep every finished one

@@ -211,7 +211,9 @@ def test_a_killed_tune_worker_is_an_error_not_a_hang(
 ) -> None:
     """kill -9 of the spawned worker: the parent finishes its own share, fails the dead worker's
     running trial, says so in one line and exits 2; the same command again finishes the study."""
-    cmd = [str(racer5_exe), "tune", "--data", str(regression_log), "--trials", "8", "--epochs", "3",
+    # trials long enough that the spawned worker, started seconds after the parent, still finds
+    # some to take (the workers take them as they are free)
+    cmd = [str(racer5_exe), "tune", "--data", str(regression_log), "--trials", "8", "--epochs", "20",
            "--workers", "2", "--pruner", "none", "--out", str(tmp_path)]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     journal = tmp_path / "study.journal"
@@ -331,3 +333,28 @@ def test_a_killed_side_by_side_batch_is_failed_and_the_study_finished(
     summary = json.loads(r.stdout)
     assert summary["stale_trials_failed"] == 3
     assert summary["trials"]["complete"] + summary["trials"]["pruned"] == 6 and summary["trials"]["running"] == 0
+
+
+@pytest.mark.parametrize("side", [1, 2])
+def test_pooled_workers_take_trials_as_they_are_free_and_never_more_than_the_run_has(
+    smoke_log: Path, side: int
+) -> None:
+    """optimize(claim=...) (the processes of ``--workers N`` sharing one count): a process asks
+    for as many trials as it trains at once and runs what it is given, until the count is spent."""
+    from racer5.learn.data import load_dataset
+    from racer5.learn.tune import Objective, optimize
+
+    data = load_dataset(str(smoke_log))
+    config = TuneConfig(trials=5, base=replace(FAST, epochs=1), pruner="none", side_by_side=side)
+    study = optuna.create_study(sampler=optuna.samplers.TPESampler(seed=0))
+    left, asked = [5], []
+
+    def claim(n: int) -> int:
+        asked.append(n)
+        count = min(n, left[0])
+        left[0] -= count
+        return count
+
+    optimize(study, Objective(data, config), 0, claim=claim)
+    assert left == [0] and set(asked) == {side} and len(asked) == -(-5 // side) + 1  # the last ask gets 0
+    assert_landed_once(study, 5)
