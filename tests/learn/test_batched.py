@@ -93,3 +93,21 @@ def test_several_networks_test_metrics_in_one_pass_are_each_ones_own(smoke_log: 
         alone = evaluate(r.model, r0.scalers, r0.eval_scale, data, rows)
         assert metrics == alone and "nmse_truth" in alone and "nmse_delivered" in alone
     assert together[0]["test_mse"] != together[1]["test_mse"]
+
+
+def test_adams_fused_step_and_its_formula_train_the_same_networks(smoke_log: Path, monkeypatch) -> None:
+    """Side by side, Adam's rows step through torch's fused kernel (a unit rate, then each
+    network's); where torch has no such kernel, through the formula: the same training."""
+    from racer5.learn.backprop import FusedAdam
+
+    data = load_dataset(str(smoke_log))
+    configs = [
+        TrainConfig(arch="single", epochs=2, hidden=((h,),), lr=lr, optimizer="adam")
+        for h, lr in ((9, 1e-3), (30, 1e-2))
+    ]
+    fused = train_side_by_side(data, configs)
+    monkeypatch.setattr(FusedAdam, "available", staticmethod(lambda: False))
+    formula = train_side_by_side(data, configs)
+    for a, b in zip(fused, formula, strict=True):
+        np.testing.assert_allclose(b.history["train_loss"], a.history["train_loss"], rtol=1e-5)
+        assert b.metrics["test_mse"] == pytest.approx(a.metrics["test_mse"], rel=1e-5)
