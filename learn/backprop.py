@@ -14,8 +14,10 @@ What it covers: the three architectures of :mod:`racer5.models` (an :class:`~rac
 per group; the multiple NN's groups side by side; the cascade's torques of group k-1 fed to
 group k, their gradient carried back), every activation, no dropout. Anything else (dropout's
 random masks, a network from elsewhere) gets the autograd step, which gives the same numbers
-more slowly. An optimizer other than a plain fused Adam (:func:`make_optimizer`'s SGD and
-RMSprop) is stepped by ``opt.step()`` after the hand-written backward.
+more slowly. :func:`optimizer_for` gives the optimizers the step drives without ``torch.optim``
+(:class:`FusedAdam`, :class:`ForeachSGD`, :class:`ForeachRMSprop`: the kernels and ``_foreach``
+operations torch's own run, the same weights); a ``torch.optim`` optimizer given instead is
+stepped by ``opt.step()`` after the hand-written backward (a fused Adam on its own state).
 """
 
 from __future__ import annotations
@@ -34,13 +36,13 @@ _aten = torch.ops.aten
 _BETAS, _EPS, _ALPHA = (0.9, 0.999), 1e-8, 0.99  # torch's defaults for Adam (and RMSprop's alpha)
 
 
-def training_step(model: nn.Module, opt: torch.optim.Optimizer | FusedAdam) -> Step:
+def training_step(model: nn.Module, opt: torch.optim.Optimizer | HandOptimizer) -> Step:
     """A step that trains ``model`` with ``opt`` (:func:`optimizer_for`) on the mean squared error
     of one batch: the hand-written one where :func:`supported`, else ``zero_grad();
     loss.backward(); opt.step()``."""
     if supported(model):
         return _HandStep(model, opt)
-    assert isinstance(opt, torch.optim.Optimizer), "FusedAdam steps the hand-written passes only"
+    assert isinstance(opt, torch.optim.Optimizer), "the hand-stepped optimizers step the hand-written passes only"
     return autograd_step(model, opt)
 
 
@@ -271,10 +273,10 @@ class Passes:
 class _HandStep:
     """:func:`training_step`'s hand-written step (see the module's docstring)."""
 
-    def __init__(self, model: nn.Module, opt: torch.optim.Optimizer | FusedAdam) -> None:
+    def __init__(self, model: nn.Module, opt: torch.optim.Optimizer | HandOptimizer) -> None:
         self.opt = opt
         self.passes = Passes.of(model)
-        self.adam = opt if isinstance(opt, FusedAdam) else FusedAdam.of(opt)
+        self.hand = FusedAdam.of(opt) if isinstance(opt, torch.optim.Optimizer) else opt
 
     def __call__(self, xb: torch.Tensor, yb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         with torch.no_grad():
@@ -282,8 +284,8 @@ class _HandStep:
             loss = _aten.mse_loss(pred, yb, 1)
             grad = _aten.mse_loss_backward(torch.ones((), dtype=pred.dtype), pred, yb, 1)
             self.passes.backward(grad)
-            if self.adam is not None:
-                self.adam.step()
+            if self.hand is not None:
+                self.hand.step()
             else:
                 self.opt.step()
         return pred, loss
@@ -347,6 +349,45 @@ class FusedAdam:
         )  # fmt: skip
 
 
+class ForeachSGD:
+    """SGD as ``torch.optim.SGD(foreach=True)`` steps it with its defaults (no momentum, no
+    weight decay): the same ``_foreach_add_``, the same weights, without ``torch.optim`` around
+    it (:class:`FusedAdam` says why). The gradients are read from ``.grad``."""
+
+    def __init__(self, params: Sequence[torch.Tensor], lr: float) -> None:
+        self.params, self.lr = list(params), float(lr)
+        self.grads: list[torch.Tensor] | None = None
+
+    def step(self) -> None:
+        if self.grads is None:
+            self.grads = [p.grad for p in self.params]  # type: ignore[misc]
+        torch._foreach_add_(self.params, self.grads, alpha=-self.lr)
+
+
+class ForeachRMSprop(ForeachSGD):
+    """RMSprop as ``torch.optim.RMSprop(foreach=True)`` steps it with its defaults (alpha 0.99,
+    eps 1e-8, no momentum, not centered): the same ``_foreach`` operations in its order, the
+    same weights."""
+
+    def __init__(self, params: Sequence[torch.Tensor], lr: float, alpha: float = _ALPHA, eps: float = _EPS) -> None:
+        super().__init__(params, lr)
+        self.alpha, self.eps = float(alpha), float(eps)
+        self.square_avgs = [torch.zeros_like(p) for p in self.params]
+
+    def step(self) -> None:
+        if self.grads is None:
+            self.grads = [p.grad for p in self.params]  # type: ignore[misc]
+        torch._foreach_mul_(self.square_avgs, self.alpha)
+        torch._foreach_addcmul_(self.square_avgs, self.grads, self.grads, value=1 - self.alpha)
+        avg = torch._foreach_sqrt(self.square_avgs)
+        torch._foreach_add_(avg, self.eps)
+        torch._foreach_addcdiv_(self.params, self.grads, avg, value=-self.lr)
+
+
+# the optimizers stepped without torch.optim under the hand-written step
+HandOptimizer = FusedAdam | ForeachSGD
+_HAND = {"adam": FusedAdam, "sgd": ForeachSGD, "rmsprop": ForeachRMSprop}
+
 OPTIMIZERS = {"adam": torch.optim.Adam, "sgd": torch.optim.SGD, "rmsprop": torch.optim.RMSprop}
 
 
@@ -358,17 +399,21 @@ def make_optimizer(name: str, model: nn.Module, lr: float) -> torch.optim.Optimi
     return OPTIMIZERS[name](model.parameters(), lr=lr, foreach=True)
 
 
-def optimizer_for(name: str, model: nn.Module, lr: float) -> torch.optim.Optimizer | FusedAdam:
-    """What :func:`training_step` steps ``model`` with: :class:`FusedAdam` for Adam under the
-    hand-written step, else :func:`make_optimizer`'s (the same numbers either way)."""
-    if name == "adam" and supported(model) and FusedAdam.available():
-        return FusedAdam(list(model.parameters()), lr)
+def optimizer_for(name: str, model: nn.Module, lr: float) -> torch.optim.Optimizer | HandOptimizer:
+    """What :func:`training_step` steps ``model`` with: under the hand-written step,
+    :class:`FusedAdam`, :class:`ForeachSGD` or :class:`ForeachRMSprop`; else
+    :func:`make_optimizer`'s (the same numbers either way)."""
+    if name in _HAND and supported(model) and (name != "adam" or FusedAdam.available()):
+        return _HAND[name](list(model.parameters()), lr)
     return make_optimizer(name, model, lr)
 
 
 __all__ = [
     "OPTIMIZERS",
+    "ForeachRMSprop",
+    "ForeachSGD",
     "FusedAdam",
+    "HandOptimizer",
     "Passes",
     "Step",
     "autograd_step",

@@ -105,32 +105,37 @@ def test_dropout_and_foreign_networks_take_the_autograd_step() -> None:
 
 
 @pytest.mark.parametrize("arch", ["single", "cascade"])
-def test_the_own_fused_adam_steps_as_torchs_and_never_builds_a_torch_optimizer(arch: str) -> None:
-    """optimizer_for's Adam under the hand-written step: torch.optim.Adam(fused=True)'s weights."""
-    from racer5.learn.backprop import FusedAdam, optimizer_for
+@pytest.mark.parametrize("optimizer", ["adam", "sgd", "rmsprop"])
+def test_the_own_optimizers_step_as_torchs_and_never_build_a_torch_optimizer(arch: str, optimizer: str) -> None:
+    """optimizer_for's optimizers under the hand-written step: the weights of torch.optim's
+    Adam(fused=True), SGD(foreach=True) and RMSprop(foreach=True), bit for bit."""
+    from racer5.learn.backprop import ForeachRMSprop, ForeachSGD, FusedAdam, optimizer_for
 
     hand, ref = _model(arch, "gelu"), _model(arch, "gelu")
-    opt = optimizer_for("adam", hand, 2e-3)
-    assert isinstance(opt, FusedAdam)
-    step, opt_r = training_step(hand, opt), make_optimizer("adam", ref, 2e-3)
+    opt = optimizer_for(optimizer, hand, 2e-3)
+    assert type(opt) is {"adam": FusedAdam, "sgd": ForeachSGD, "rmsprop": ForeachRMSprop}[optimizer]
+    step, opt_r = training_step(hand, opt), make_optimizer(optimizer, ref, 2e-3)
     for xb, yb in _batches(40, seed=6):
         assert torch.equal(step(xb, yb)[1], _autograd_step(ref, opt_r, xb, yb))
     for a, b in zip(hand.parameters(), ref.parameters(), strict=True):
         assert torch.equal(a, b)
-    assert float(opt.count) == 40
-    assert not isinstance(optimizer_for("adam", _model(arch, "relu", dropout=0.1), 1e-3), FusedAdam)
-    assert not isinstance(optimizer_for("sgd", hand, 1e-3), FusedAdam)
+    if optimizer == "adam":
+        assert float(opt.count) == 40
+    # a network the hand-written step does not cover gets torch's optimizer
+    assert isinstance(optimizer_for(optimizer, _model(arch, "relu", dropout=0.1), 1e-3), torch.optim.Optimizer)
 
 
 def test_training_a_network_does_not_import_torch_dynamo(smoke_log, tmp_path) -> None:
     """The first torch.optim optimizer of a process imports torch._dynamo (1-3 s): `racer5 train`
-    of a network the hand-written step covers, with Adam, never builds one."""
+    of a network the hand-written step covers, with Adam, SGD or RMSprop, never builds one."""
     import subprocess
     import sys
 
     code = (
         "import sys; from racer5.learn.data import load_dataset; from racer5.learn.train import TrainConfig, train; "
-        f"train(load_dataset({str(smoke_log)!r}), TrainConfig(epochs=1)); print('torch._dynamo' in sys.modules)"
+        f"data = load_dataset({str(smoke_log)!r}); "
+        "[train(data, TrainConfig(epochs=1, optimizer=o)) for o in ('adam', 'sgd', 'rmsprop')]; "
+        "print('torch._dynamo' in sys.modules)"
     )
     # run outside the checkout: its racer5/ folder would shadow the installed package's subpackages
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
