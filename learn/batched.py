@@ -174,11 +174,11 @@ def _train_stacked(
     block = max(1024, _BLOCK // k)  # the K networks' activations of a block: as one network's of _BLOCK rows
     # the evaluated splits' standardised inputs and targets, kept from one epoch to the next where small
     keep = sum(len(rows) for rows in evals.values()) * (data.x.shape[1] * 4 + data.y.shape[1] * 8) <= _KEEP_EVAL
-    kept: dict[str, list[tuple[torch.Tensor, torch.Tensor]]] = {}
+    kept_evals: dict[str, list[tuple[torch.Tensor, torch.Tensor]]] = {}
 
     def eval_blocks(name: str) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
-        if name in kept:
-            yield from kept[name]
+        if name in kept_evals:
+            yield from kept_evals[name]
             return
         rows, blocks = evals[name], []
         for i in range(0, len(rows), block):
@@ -188,7 +188,7 @@ def _train_stacked(
                 blocks.append(pair)
             yield pair
         if keep:
-            kept[name] = blocks
+            kept_evals[name] = blocks
 
     def losses_on(name: str) -> np.ndarray:
         """Every network's scaled MSE on split ``name``, in batched passes a block of rows at a time."""
