@@ -211,9 +211,9 @@ def test_a_killed_tune_worker_is_an_error_not_a_hang(
 ) -> None:
     """kill -9 of the spawned worker: the parent finishes its own share, fails the dead worker's
     running trial, says so in one line and exits 2; the same command again finishes the study."""
-    # trials long enough that the spawned worker, started seconds after the parent, still finds
-    # some to take (the workers take them as they are free)
-    cmd = [str(racer5_exe), "tune", "--data", str(regression_log), "--trials", "8", "--epochs", "20",
+    # trials long enough (about 1 s each on 2 cores) that the spawned worker, started seconds after the
+    # parent, still finds some to take (the workers take them as they are free)
+    cmd = [str(racer5_exe), "tune", "--data", str(regression_log), "--trials", "8", "--epochs", "150",
            "--workers", "2", "--pruner", "none", "--out", str(tmp_path)]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     journal = tmp_path / "study.journal"
@@ -239,7 +239,8 @@ def test_a_killed_tune_worker_is_an_error_not_a_hang(
 
 def test_a_second_tune_on_a_running_study_refuses_unless_it_joins(regression_log: Path, tmp_path: Path, racer5,
                                                                   racer5_exe) -> None:  # fmt: skip
-    cmd = [str(racer5_exe), "tune", "--data", str(regression_log), "--trials", "4", "--epochs", "25",
+    # about 1 s a trial on 2 cores: the first still runs when the second has started (a few seconds)
+    cmd = [str(racer5_exe), "tune", "--data", str(regression_log), "--trials", "4", "--epochs", "150",
            "--pruner", "none", "--out", str(tmp_path)]  # fmt: skip
     first = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 60
