@@ -311,13 +311,16 @@ def _claim(n: int) -> int:
         return count
 
 
+_DATA: Dataset | None = None  # a forked pool's data, loaded by the parent: the workers inherit it
+
+
 def _worker(args: tuple[TuneConfig, list[str], str, int]) -> None:
     config, data_paths, out, worker = args
     import torch
 
     torch.set_num_threads(1)
     optuna.logging.set_verbosity(optuna.logging.ERROR)
-    data = load_dataset(data_paths, config.base.features)
+    data = _DATA if _DATA is not None else load_dataset(data_paths, config.base.features)
     study = open_study(config, storage_for(config, Path(out)), worker, data)
     optimize(study, Objective(data, config), 0, claim=_claim)
 
@@ -413,7 +416,14 @@ def _run_tune(
             # One thread per process: N processes on N cores, not N x N threads.
             torch.set_num_threads(1)
             jobs = [(config, list(data_paths), str(out), i) for i in range(1, n_workers)]
-            ctx = mp.get_context("spawn")
+            # fork on Linux: a worker inherits the imported modules and the loaded data and starts
+            # in milliseconds (spawned, it imports torch and reads the log: about 3 s). Safe here as
+            # in torch's own DataLoader workers (forked on Linux): one torch thread (set just above),
+            # no HDF5 file held open (the data reads its log per access), a worker opens its own
+            # storage. Elsewhere (macOS: system frameworks that refuse a fork) spawn.
+            ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
+            global _DATA
+            _DATA = data if ctx.get_start_method() == "fork" else None
             _share(ctx.Value("i", remaining))
             try:
                 with worker_pool(len(jobs), ctx, "tune", initializer=_share, initargs=(_LEFT,)) as pool:
@@ -425,6 +435,8 @@ def _run_tune(
                 lost = _fail_running(open_study(config, storage_for(config, out)))
                 raise LearnError(f"{exc}; {lost} running trial(s) marked failed, the finished ones are kept: "
                                  "run the same command again to finish the study") from None  # fmt: skip
+            finally:
+                _DATA = None
             study = open_study(config, storage_for(config, out))
     search_seconds = time.perf_counter() - t0
     completed = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))

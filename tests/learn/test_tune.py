@@ -209,10 +209,10 @@ def _trial_creators(journal: Path) -> set[str]:
 def test_a_killed_tune_worker_is_an_error_not_a_hang(
     regression_log: Path, tmp_path: Path, racer5, racer5_exe, child_pids
 ) -> None:
-    """kill -9 of the spawned worker: the parent finishes its own share, fails the dead worker's
+    """kill -9 of the worker process: the parent finishes its own share, fails the dead worker's
     running trial, says so in one line and exits 2; the same command again finishes the study."""
-    # trials long enough (about 1 s each on 2 cores) that the spawned worker, started seconds after the
-    # parent, still finds some to take (the workers take them as they are free)
+    # trials long enough (about 1 s each on 2 cores) that the worker still finds some to take (the
+    # workers take them as they are free)
     cmd = [str(racer5_exe), "tune", "--data", str(regression_log), "--trials", "8", "--epochs", "150",
            "--workers", "2", "--pruner", "none", "--out", str(tmp_path)]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -220,11 +220,11 @@ def test_a_killed_tune_worker_is_an_error_not_a_hang(
     deadline = time.monotonic() + 120
     # wait until the worker is in a trial (the journal holds a trial it started)
     while time.monotonic() < deadline and proc.poll() is None:
-        if child_pids(proc.pid, running=b"spawn_main") and len(_trial_creators(journal)) >= 2:
+        if child_pids(proc.pid, running=b"tune", min_age=0.1) and len(_trial_creators(journal)) >= 2:
             break
         time.sleep(0.05)
-    workers = child_pids(proc.pid, running=b"spawn_main")
-    assert workers, "no spawned worker"
+    workers = child_pids(proc.pid, running=b"tune", min_age=0.1)  # forked: the parent's command line
+    assert workers, "no worker process"
     os.kill(workers[0], signal.SIGKILL)
     _, err = proc.communicate(timeout=300)  # a hang fails here
     assert proc.returncode == 2, err
