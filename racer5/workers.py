@@ -4,12 +4,18 @@
 killer) and waits forever for the task it took. A ``ProcessPoolExecutor`` notices instead: the
 pool breaks, every pending result raises, and :func:`worker_pool` turns that into one line
 (:class:`WorkerDied`, a user error: exit 2) with what the user can do about it. On Ctrl-C or
-any other error the workers are terminated rather than waited for.
+any other error the workers are terminated rather than waited for. On Linux a worker dies with
+the parent (a ``kill -9`` of the parent, which runs no clean-up): a forked worker holds the
+parent's open files, its output's lock among them, and would otherwise go on working for a run
+nobody collects, and keep the next run out.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
+import signal
+import sys
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -33,7 +39,9 @@ def worker_pool(
     initargs: tuple[Any, ...] = (),
 ) -> Iterator[ProcessPoolExecutor]:
     """``n`` worker processes; a dead one raises :class:`WorkerDied` ("a WHAT worker died ...; HINT")."""
-    executor = ProcessPoolExecutor(n, mp_context=context, initializer=initializer, initargs=initargs)
+    executor = ProcessPoolExecutor(
+        n, mp_context=context, initializer=_die_with_parent, initargs=(os.getpid(), initializer, initargs)
+    )
     try:
         yield executor
     except BrokenProcessPool:
@@ -54,3 +62,20 @@ def _terminate(executor: ProcessPoolExecutor) -> None:
     for process in list(processes.values()):
         if process.is_alive():
             process.terminate()
+
+
+def _die_with_parent(parent: int, initializer: Callable[..., Any] | None, initargs: tuple[Any, ...]) -> None:
+    """In the worker, first: SIGKILL when the parent dies (Linux's ``PR_SET_PDEATHSIG``; it fires
+    when the thread that started the worker ends, the pool's caller), then ``initializer``."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
+        except (OSError, AttributeError):  # no prctl: the worker outlives a killed parent, as elsewhere
+            pass
+        if os.getppid() != parent:  # the parent died before the call above
+            os._exit(1)
+    if initializer is not None:
+        initializer(*initargs)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 
 import pytest
@@ -53,6 +54,26 @@ def _child_pids(pid: int, running: bytes | None = None, min_age: float = 0.0) ->
 def child_pids():
     """``child_pids(pid, running=None, min_age=0.0)``: the worker processes a test is about to kill."""
     return _child_pids
+
+
+def _gone(pid: int, within: float) -> bool:
+    """Whether process ``pid`` is dead (gone, or a zombie not yet reaped) within ``within`` seconds."""
+    deadline = time.monotonic() + within
+    while time.monotonic() < deadline:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (OSError, IndexError):
+            return True
+        if state == "Z":
+            return True
+        time.sleep(0.02)
+    return False
+
+
+@pytest.fixture
+def gone():
+    """``gone(pid, within)``: whether the process has died within ``within`` seconds (Linux /proc)."""
+    return _gone
 
 
 @pytest.fixture(scope="session")

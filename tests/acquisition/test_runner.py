@@ -6,6 +6,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -401,6 +402,33 @@ def test_a_killed_worker_stops_the_sweep_in_one_line_and_resume_completes_it(
     assert err.startswith("racer5: error: a sweep worker process died") and "--resume" in err, err
     assert len(err.strip().splitlines()) == 1 and not out.exists()
     assert racer5(*cmd[1:], "--resume").returncode == 0
+    clean = tmp_path / "clean.h5"
+    assert racer5("sweep", "--config", str(cfg), "--out", str(clean), "--quiet").returncode == 0
+    assert_same_log(out, clean)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="a worker dies with its parent on Linux")
+def test_a_killed_sweep_takes_its_workers_with_it_and_resume_completes_it(
+    tmp_path: Path, racer5_exe: Path, child_pids, gone, racer5
+) -> None:
+    """kill -9 of the sweep itself: its worker dies too (it would hold the sweep's lock and work for
+    nobody), so the same command with --resume runs at once and finishes identically."""
+    cfg = tmp_path / "resume.toml"
+    cfg.write_text(WORKER_TOML)
+    out = tmp_path / "w.h5"
+    cmd = [str(racer5_exe), "sweep", "--config", str(cfg), "--out", str(out), "--quiet", "--workers", "2"]
+    proc = subprocess.Popen(cmd, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    found = []
+    while not found and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.005)
+        found = child_pids(proc.pid, running=b"sweep", min_age=0.1)
+    assert found, "no worker started"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert gone(found[0], within=10), "the worker outlived its sweep"
+    r = racer5(*cmd[1:], "--resume")
+    assert r.returncode == 0, r.stderr
     clean = tmp_path / "clean.h5"
     assert racer5("sweep", "--config", str(cfg), "--out", str(clean), "--quiet").returncode == 0
     assert_same_log(out, clean)

@@ -6,6 +6,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -235,6 +236,30 @@ def test_a_killed_tune_worker_is_an_error_not_a_hang(
     again = racer5(*cmd[1:], "--json")
     assert again.returncode == 0, again.stderr
     assert_landed_once(journal_study(tmp_path, "racer5-single"), 8)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="a worker dies with its parent on Linux")
+def test_a_killed_tune_takes_its_workers_with_it(regression_log: Path, tmp_path: Path, racer5, racer5_exe,
+                                                 child_pids, gone) -> None:  # fmt: skip
+    """kill -9 of the tune itself: its worker dies too (it would hold the study's lock and train
+    for nobody), so the same command runs again at once and finishes the study."""
+    cmd = [str(racer5_exe), "tune", "--data", str(regression_log), "--trials", "6", "--epochs", "150",
+           "--workers", "2", "--pruner", "none", "--out", str(tmp_path)]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    journal = tmp_path / "study.journal"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if child_pids(proc.pid, running=b"tune", min_age=0.1) and len(_trial_creators(journal)) >= 2:
+            break
+        time.sleep(0.05)
+    workers = child_pids(proc.pid, running=b"tune", min_age=0.1)
+    assert workers, "no worker process"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert gone(workers[0], within=10), "the worker outlived its tune"
+    again = racer5(*cmd[1:], "--json")
+    assert again.returncode == 0, again.stderr
+    assert json.loads(again.stdout)["trials"]["complete"] == 6
 
 
 def test_a_second_tune_on_a_running_study_refuses_unless_it_joins(regression_log: Path, tmp_path: Path, racer5,
