@@ -378,14 +378,8 @@ def test_every_dataset_follows_the_one_channel_table(smoke_log: Path) -> None:
             assert f"`{c.name}`" in doc or f"`{c.name.split('/')[0]}/" in doc, c.name
 
 
-def test_a_killed_worker_stops_the_sweep_in_one_line_and_resume_completes_it(
-    tmp_path: Path, racer5_exe: Path, child_pids, racer5
-) -> None:
-    """kill -9 of one pool worker: the parent says so and exits 2 (no hang); --resume finishes identically."""
-    cfg = tmp_path / "resume.toml"
-    cfg.write_text(WORKER_TOML)
-    out = tmp_path / "w.h5"
-    cmd = [str(racer5_exe), "sweep", "--config", str(cfg), "--out", str(out), "--quiet", "--workers", "2"]
+def _sweep_with_a_worker(cmd: list[str], child_pids) -> tuple[subprocess.Popen, int]:
+    """Start ``cmd`` (a sweep with 2 workers); return it and its worker process once it runs."""
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
     # the worker is a fork of the sweep (its command line); imports run short-lived children too
@@ -394,9 +388,20 @@ def test_a_killed_worker_stops_the_sweep_in_one_line_and_resume_completes_it(
     while not found and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.005)
         found = child_pids(proc.pid, running=b"sweep", min_age=0.1)
-    workers = found
-    assert workers, "no worker started"
-    os.kill(workers[0], signal.SIGKILL)
+    assert found, "no worker started"
+    return proc, found[0]
+
+
+def test_a_killed_worker_stops_the_sweep_in_one_line_and_resume_completes_it(
+    tmp_path: Path, racer5_exe: Path, child_pids, racer5
+) -> None:
+    """kill -9 of one pool worker: the parent says so and exits 2 (no hang); --resume finishes identically."""
+    cfg = tmp_path / "resume.toml"
+    cfg.write_text(WORKER_TOML)
+    out = tmp_path / "w.h5"
+    cmd = [str(racer5_exe), "sweep", "--config", str(cfg), "--out", str(out), "--quiet", "--workers", "2"]
+    proc, worker = _sweep_with_a_worker(cmd, child_pids)
+    os.kill(worker, signal.SIGKILL)
     _, err = proc.communicate(timeout=120)  # a hang fails here
     assert proc.returncode == 2, err
     assert err.startswith("racer5: error: a sweep worker process died") and "--resume" in err, err
@@ -417,16 +422,10 @@ def test_a_killed_sweep_takes_its_workers_with_it_and_resume_completes_it(
     cfg.write_text(WORKER_TOML)
     out = tmp_path / "w.h5"
     cmd = [str(racer5_exe), "sweep", "--config", str(cfg), "--out", str(out), "--quiet", "--workers", "2"]
-    proc = subprocess.Popen(cmd, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 60
-    found = []
-    while not found and time.monotonic() < deadline and proc.poll() is None:
-        time.sleep(0.005)
-        found = child_pids(proc.pid, running=b"sweep", min_age=0.1)
-    assert found, "no worker started"
+    proc, worker = _sweep_with_a_worker(cmd, child_pids)
     os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    assert gone(found[0], within=10), "the worker outlived its sweep"
+    proc.communicate()
+    assert gone(worker, within=10), "the worker outlived its sweep"
     r = racer5(*cmd[1:], "--resume")
     assert r.returncode == 0, r.stderr
     clean = tmp_path / "clean.h5"

@@ -207,6 +207,20 @@ def _trial_creators(journal: Path) -> set[str]:
     return creators
 
 
+def _tune_with_a_busy_worker(cmd: list[str], journal: Path, child_pids) -> tuple[subprocess.Popen, int]:
+    """Start ``cmd`` (a tune with 2 workers); return it and its worker once the worker is in a trial
+    (the journal holds a trial it started). The worker is a fork: the parent's command line."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if child_pids(proc.pid, running=b"tune", min_age=0.1) and len(_trial_creators(journal)) >= 2:
+            break
+        time.sleep(0.05)
+    workers = child_pids(proc.pid, running=b"tune", min_age=0.1)
+    assert workers, "no worker process"
+    return proc, workers[0]
+
+
 def test_a_killed_tune_worker_is_an_error_not_a_hang(
     regression_log: Path, tmp_path: Path, racer5, racer5_exe, child_pids
 ) -> None:
@@ -216,17 +230,8 @@ def test_a_killed_tune_worker_is_an_error_not_a_hang(
     # workers take them as they are free)
     cmd = [str(racer5_exe), "tune", "--data", str(regression_log), "--trials", "8", "--epochs", "150",
            "--workers", "2", "--pruner", "none", "--out", str(tmp_path)]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    journal = tmp_path / "study.journal"
-    deadline = time.monotonic() + 120
-    # wait until the worker is in a trial (the journal holds a trial it started)
-    while time.monotonic() < deadline and proc.poll() is None:
-        if child_pids(proc.pid, running=b"tune", min_age=0.1) and len(_trial_creators(journal)) >= 2:
-            break
-        time.sleep(0.05)
-    workers = child_pids(proc.pid, running=b"tune", min_age=0.1)  # forked: the parent's command line
-    assert workers, "no worker process"
-    os.kill(workers[0], signal.SIGKILL)
+    proc, worker = _tune_with_a_busy_worker(cmd, tmp_path / "study.journal", child_pids)
+    os.kill(worker, signal.SIGKILL)
     _, err = proc.communicate(timeout=300)  # a hang fails here
     assert proc.returncode == 2, err
     last = err.strip().splitlines()[-1]
@@ -245,18 +250,10 @@ def test_a_killed_tune_takes_its_workers_with_it(regression_log: Path, tmp_path:
     for nobody), so the same command runs again at once and finishes the study."""
     cmd = [str(racer5_exe), "tune", "--data", str(regression_log), "--trials", "6", "--epochs", "150",
            "--workers", "2", "--pruner", "none", "--out", str(tmp_path)]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    journal = tmp_path / "study.journal"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and proc.poll() is None:
-        if child_pids(proc.pid, running=b"tune", min_age=0.1) and len(_trial_creators(journal)) >= 2:
-            break
-        time.sleep(0.05)
-    workers = child_pids(proc.pid, running=b"tune", min_age=0.1)
-    assert workers, "no worker process"
+    proc, worker = _tune_with_a_busy_worker(cmd, tmp_path / "study.journal", child_pids)
     os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    assert gone(workers[0], within=10), "the worker outlived its tune"
+    proc.communicate()
+    assert gone(worker, within=10), "the worker outlived its tune"
     again = racer5(*cmd[1:], "--json")
     assert again.returncode == 0, again.stderr
     assert json.loads(again.stdout)["trials"]["complete"] == 6
