@@ -10,8 +10,11 @@ were, with ``--force`` where the output exists), and compare with the reference:
 * tune: the study holds exactly the trials asked for, none left RUNNING, each number once;
 * export-mcap: the MCAP file byte for byte.
 
-Also: no ``.tmp-PID`` file or ``.parts`` directory left behind. On demand, never in CI (CI runs
-one kill per command in the tests). Run: ``python tools/kill_test.py [KILLS_PER_COMMAND [COMMAND...]]``.
+Also: no ``.tmp-PID`` file or ``.parts`` directory left behind. ``--parent`` kills only the
+command's own process, as the out-of-memory killer or a user's ``kill -9 PID`` does: its worker
+processes must die with it, or the rerun finds the output locked. On demand, never in CI (CI runs
+one kill per command in the tests).
+Run: ``python tools/kill_test.py [--parent] [KILLS_PER_COMMAND [COMMAND...]]``.
 """
 
 from __future__ import annotations
@@ -38,15 +41,19 @@ def run(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
     return subprocess.run([RACER5, *args], cwd=cwd, capture_output=True, text=True, timeout=600)
 
 
-def killed(args: list[str], cwd: Path, after: float) -> bool:
-    """Start the command, SIGKILL its process group ``after`` s later; True if it was still running."""
+def killed(args: list[str], cwd: Path, after: float, group: bool = True) -> bool:
+    """Start the command, SIGKILL its process group (``group``) or its own process ``after`` s later;
+    True if it was still running."""
     proc = subprocess.Popen([RACER5, *args], cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)  # fmt: skip
     try:
         proc.wait(timeout=after)
         return False
     except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
+        if group:
+            os.killpg(proc.pid, signal.SIGKILL)
+        else:
+            os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
         return True
 
@@ -99,8 +106,10 @@ def leftovers(root: Path) -> list[str]:
 
 
 def main() -> None:
-    kills = int(sys.argv[1]) if len(sys.argv) > 1 else 20
-    only = set(sys.argv[2:])  # command names, default all
+    argv = [a for a in sys.argv[1:] if a != "--parent"]
+    group = "--parent" not in sys.argv[1:]
+    kills = int(argv[0]) if argv else 20
+    only = set(argv[1:])  # command names, default all
     rng = random.Random(0)
     root = Path(tempfile.mkdtemp(prefix="racer5-kill-"))
     data = root / "data.h5"
@@ -133,7 +142,7 @@ def main() -> None:
             work.mkdir()
             out = work / target
             args = [a.format(out=out) for a in template]
-            if killed(args, work, rng.uniform(0.05, 0.95) * duration):
+            if killed(args, work, rng.uniform(0.05, 0.95) * duration, group):
                 landed += 1
             extra = again if (out.exists() or (work / (target + ".parts")).exists()) else []
             if name == "sweep" and not (work / (target + ".parts")).exists():
