@@ -726,6 +726,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
         "checkpoint": str(result.checkpoint),
         "figures": [str(f) for f in figures],
         "test_score_optimistic": result.optimistic,
+        "search_seconds": round(result.search_seconds, 2),  # this run's trials (workers included), not the retrain
     }
     (out / "tune.json").write_text(jsonio.dumps(summary, indent=2))
     if args.json:
@@ -733,7 +734,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
         return 0
     print(f"{config.arch}: best {config.objective} loss {result.best_value:.4g} with {result.best_params}")
     print(f"  trials: {result.counts['complete']} complete, {result.counts['pruned']} pruned, "
-          f"{result.counts['fail']} failed; checkpoint {result.checkpoint}")  # fmt: skip
+          f"{result.counts['fail']} failed ({result.search_seconds:.1f} s of search); "
+          f"checkpoint {result.checkpoint}")  # fmt: skip
     note = " (optimistic: the trials were selected on this test loss, as in the paper)" if result.optimistic else ""
     print(f"  test MSE of the winner {result.metrics['test_mse']:.4g}{note}")
     return 0

@@ -58,6 +58,7 @@ def test_two_workers_on_one_journal_study(regression_log: Path, tmp_path: Path, 
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)
     assert summary["trials"]["complete"] + summary["trials"]["pruned"] == 6
+    assert json.loads((tmp_path / "tune.json").read_text()) == summary and summary["search_seconds"] > 0
     assert_landed_once(journal_study(tmp_path, "racer5-single"), 6)
     assert (tmp_path / "optimization_history.png").stat().st_size > 1000
 
