@@ -130,6 +130,9 @@ def exclusive(target: Path, what: str, hint: str = "wait for it or choose anothe
         except BlockingIOError:
             fh.seek(0)
             holder = fh.read().strip() or "another process"
+            word, _, pid = holder.partition(" ")
+            if word == "pid" and pid.isdigit() and not _alive(int(pid)):  # held on by a process it started
+                holder += ", which has exited: a process it started still holds the lock"
             message = f"{target}: another {what} is writing it ({holder}); {hint}"
             raise OutputError(message) from None
         fh.seek(0)

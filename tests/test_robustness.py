@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from racer5.acquisition.files import OutputError, atomic_output, remove_stale_temporaries
+from racer5.acquisition.files import OutputError, atomic_output, exclusive, remove_stale_temporaries
 from racer5.acquisition.log import read_log
 
 
@@ -137,6 +137,30 @@ def test_two_sweeps_on_one_output_the_second_refuses(tmp_path, racer5_exe, racer
     assert first.wait(timeout=300) == 0, first.stderr.read() if first.stderr else ""
     assert second.returncode == 2 and f"another sweep is writing it (pid {first.pid})" in second.stderr, second.stderr
     assert read_log(out) is not None and not lock.exists() and not (tmp_path / "s.h5.parts").exists()
+
+
+def test_a_lock_whose_writer_has_exited_says_so(tmp_path) -> None:
+    """The lock names a process that is gone, yet is held (by a process that one started, which
+    inherited it): the refusal says both, rather than send the user looking for a dead pid."""
+    import fcntl
+
+    gone = subprocess.Popen(["true"])
+    gone.wait()
+    lock = tmp_path / "s.h5.lock"
+    lock.write_text(f"pid {gone.pid}")
+    with open(lock) as held:
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)  # another open file: it conflicts even here
+        with pytest.raises(OutputError) as err, exclusive(tmp_path / "s.h5", "sweep"):
+            pass
+    assert f"another sweep is writing it (pid {gone.pid}, which has exited: a process it started" in str(err.value)
+    lock.write_text(f"pid {os.getpid()}")  # a live holder: named as it is
+    with open(lock) as held:
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with (
+            pytest.raises(OutputError, match=rf"is writing it \(pid {os.getpid()}\); wait"),
+            exclusive(tmp_path / "s.h5", "sweep"),
+        ):
+            pass
 
 
 def test_a_sweep_says_its_size_first_and_refuses_beyond_max_gb(tmp_path, racer5) -> None:
