@@ -16,6 +16,12 @@ from racer5.acquisition.config import load_config
 from racer5.acquisition.runner import run_sweep
 
 
+def _stat(pid: int) -> list[str]:
+    """The fields of ``/proc/PID/stat`` after the name (which may hold spaces): [0] is the state,
+    [19] the start time in clock ticks since boot. OSError where the process is gone."""
+    return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+
+
 def _child_pids(pid: int, running: bytes | None = None, min_age: float = 0.0) -> list[int]:
     """Live child processes of ``pid`` (Linux /proc), only those whose command line holds ``running``
     and that have been alive for ``min_age`` seconds.
@@ -32,8 +38,7 @@ def _child_pids(pid: int, running: bytes | None = None, min_age: float = 0.0) ->
     for c in children:
         try:
             cmdline = Path(f"/proc/{c}/cmdline").read_bytes()
-            # field 22 of stat: the start time in clock ticks since boot (the name may hold spaces)
-            started = int(Path(f"/proc/{c}/stat").read_text().rsplit(")", 1)[1].split()[19])
+            started = int(_stat(c)[19])
             uptime = float(Path("/proc/uptime").read_text().split()[0])
         except (OSError, IndexError, ValueError):
             continue
@@ -61,7 +66,7 @@ def _gone(pid: int, within: float) -> bool:
     deadline = time.monotonic() + within
     while time.monotonic() < deadline:
         try:
-            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+            state = _stat(pid)[0]
         except (OSError, IndexError):
             return True
         if state == "Z":
