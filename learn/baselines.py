@@ -23,16 +23,23 @@ from typing import Any
 import numpy as np
 
 from racer5.learn.data import Dataset
-from racer5.learn.physics import (
-    NominalModel,
-    TorqueModel,
-    has_oracle,
-    identify_rows,
-    nominal_from_log,
-    oracle_from_log,
-    torque_on,
-)
+from racer5.learn.physics import TorqueModel, has_oracle, physics_model, torque_on
+from racer5.learn.registry import PHYSICS_TABLE
 from racer5.learn.train import dataset_metrics
+
+
+def baseline_models(data: Dataset, train_rows: np.ndarray) -> dict[str, TorqueModel]:
+    """Compare's physics baselines of a dataset, by row name (:data:`racer5.learn.registry.PHYSICS_TABLE`):
+    none without a kinematic model, no oracle where the torque law is unknown (an imported log)."""
+    if "mjcf" not in data.attrs:
+        return {}  # an imported log without --mjcf: no physics model (the report says so)
+    models: dict[str, TorqueModel] = {}
+    for entry in PHYSICS_TABLE:
+        row = entry.imported_baseline if data.imported else entry.baseline
+        if row is None or (entry.simulated_only and not has_oracle(data)):
+            continue
+        models[row] = physics_model(entry.name, data, train_rows)
+    return models
 
 
 def physics_baselines(
@@ -40,20 +47,11 @@ def physics_baselines(
 ) -> dict[str, dict[str, Any]]:
     """Metrics of each physics model on the test rows (same units as the networks), or on every
     row of ``score_on`` (another log; the identified model is still fitted on ``train_rows``)."""
-    if "mjcf" not in data.attrs:
-        return {}  # an imported log without --mjcf: no physics model (the report says so)
-    models: dict[str, TorqueModel] = {"rigid-body-true": NominalModel(data.attrs["mjcf"], 1.0, 1.0)}
-    if data.imported:  # the user's MJCF: what it says, and fitted to the data; the truth is unknown
-        models = {"rigid-body-mjcf": models["rigid-body-true"]}
-    else:
-        models["rigid-body-nominal"] = nominal_from_log(data.attrs)
-    if has_oracle(data):
-        models["oracle"] = oracle_from_log(data.attrs)
-    models["identified"] = identify_rows(data, train_rows)
-    if score_on is not None:
+    models = baseline_models(data, train_rows)
+    if score_on is not None and models:
         rows = np.arange(len(score_on))
         models.pop("oracle", None)  # the other log's own exact law, where it has one
         if has_oracle(score_on):
-            models["oracle"] = oracle_from_log(score_on.attrs)
+            models["oracle"] = physics_model("oracle", score_on)
         return {n: dataset_metrics(torque_on(m, score_on), score_on, rows, eval_scale) for n, m in models.items()}
     return {name: dataset_metrics(torque_on(m, data, test), data, test, eval_scale) for name, m in models.items()}

@@ -21,12 +21,12 @@ from typing import Any
 
 from racer5.config import from_mapping, merge_mappings, read_toml, to_mapping
 from racer5.learn.errors import LearnError
+from racer5.learn.registry import PRIORS
+from racer5.models.registry import ACTIVATION_NAMES as ACTIVATIONS
+from racer5.models.registry import ARCHITECTURES
 
-ARCHITECTURES = ("single", "multiple", "cascade")  # the paper's three (racer5.models builds them)
 OPTIMIZER_NAMES = ("adam", "sgd", "rmsprop")
-PRIORS = ("none", "nominal", "identified")
 SPLITS = ("sample", "episode", "speed", "configuration", "chronological", "given")
-ACTIVATIONS = ("leaky_relu", "relu", "tanh", "gelu")
 
 CHANNELS = ("q", "qd", "qdd")
 SOURCES = ("measured", "truth")

@@ -38,6 +38,7 @@ from racer5.learn.rendering import (
     write_csv,
 )
 from racer5.learn.train import TrainConfig, TrainResult, for_data, train
+from racer5.models.registry import ARCHITECTURES
 
 
 @dataclass(frozen=True)
@@ -53,7 +54,7 @@ def experiments(base: TrainConfig, n_joints: int = 6, physics: bool = True) -> l
     a kinematic model (``physics``), which an imported log has only with ``--mjcf``.
     """
     out = []
-    for arch in ("single", "multiple", "cascade"):
+    for arch in ARCHITECTURES:
         for scaling in (False, True):
             label = f"{arch}-{'scaled' if scaling else 'raw'}"
             out.append(Experiment(label, replace(base, arch=arch, scaling=scaling, hidden=None)))

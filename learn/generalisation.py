@@ -40,13 +40,15 @@ from racer5.learn.physics import (
     TorqueModel,
     has_oracle,
     identify_rows,
-    nominal_from_log,
     oracle_from_log,
+    physics_model,
     torque_on,
 )
+from racer5.learn.registry import PHYSICS_TABLE
 from racer5.learn.train import TrainConfig, TrainResult, predict_array, prior_torque, train
+from racer5.models.registry import ARCHITECTURES
 
-NETWORKS = {"single": "single", "multiple": "multiple", "cascade": "cascade"}
+NETWORKS = {arch: arch for arch in ARCHITECTURES}  # method name -> architecture
 HYBRID = "cascade+identified"
 HELD_OUT = {"unseen speeds": "speed", "unseen configurations": "configuration"}
 
@@ -114,10 +116,10 @@ def run_generalisation(
     rows_train = reference.split.train
     variance = training_variance(train_data, rows_train)
     has_model = "mjcf" in train_data.attrs
-    identified = identify_rows(train_data, rows_train) if has_model else None
     physics: dict[str, TorqueModel] = {}
-    if identified is not None:
-        physics = {"nominal": nominal_from_log(train_data.attrs), "identified": identified}
+    if has_model:
+        physics = {m.name: physics_model(m.name, train_data, rows_train) for m in PHYSICS_TABLE if m.generalisation}
+    identified = identify_rows(train_data, rows_train) if has_model else None  # the same fit (cached)
     scores: list[Scored] = []
     for name, paths in test_logs.items():
         other = load_dataset(list(paths), base.features, parts=True)

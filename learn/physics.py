@@ -39,11 +39,11 @@ import numpy as np
 from racer5.config import from_mapping, joint_context
 from racer5.learn.data import Dataset
 from racer5.learn.errors import LearnError
+from racer5.learn.registry import BY_NAME, PHYSICS_MODELS, PRIORS  # noqa: F401 (PRIORS: re-exported)
 from racer5.sim.dynamics import RigidBodyModel
 from racer5.sim.effects import Effects, EffectsConfig
 from racer5.sim.robot import joint_limits, load_model
 
-PRIORS = ("none", "nominal", "identified")
 START_MASS_SCALE, START_ARMATURE_SCALE = 0.9, 0.8  # where identification starts: a CAD-like model
 SIGN_VELOCITY = 0.02  # rad/s: the identified friction's smoothed sign, tanh(qd / SIGN_VELOCITY)
 _IDENTIFY_ROWS = 12000  # training rows used for the least squares (evenly spaced)
@@ -311,6 +311,24 @@ def torque_on(model: TorqueModel, data: Dataset, rows: np.ndarray | None = None)
         s = data.joint_state(r)
         out[i : i + len(r)] = model.predict(s[:, 0], s[:, 1], s[:, 2])[:, data.target_joints]
     return out
+
+
+def physics_model(name: str, data: Dataset, rows: np.ndarray | None = None) -> TorqueModel:
+    """The built-in physics model ``name`` (:mod:`racer5.learn.registry`) for a dataset: read from its
+    log's attributes, or (``identified``) fitted on ``rows`` (default: every row)."""
+    entry = BY_NAME.get(name)
+    if entry is None:
+        raise LearnError(f"model: {name!r} is not a built-in physics model ({', '.join(PHYSICS_MODELS)})")
+    check_mjcf(data, name)
+    if entry.simulated_only and not has_oracle(data):
+        raise LearnError(f"{name}: the log's exact torque law is unknown (an imported log or no effects recorded)")
+    if name == "rigid-body":
+        return NominalModel(data.attrs["mjcf"], 1.0, 1.0)
+    if name == "nominal":
+        return nominal_from_log(data.attrs)
+    if name == "oracle":
+        return oracle_from_log(data.attrs)
+    return identify_rows(data, np.arange(len(data)) if rows is None else rows)
 
 
 def has_oracle(data: Dataset) -> bool:

@@ -27,7 +27,8 @@ from racer5.learn.config import DEFAULT_HIDDEN, FeatureSpec, TrainConfig, config
 from racer5.learn.data import Dataset, Scalers, Split, routing, split
 from racer5.learn.errors import LearnError
 from racer5.learn.metrics import SPEED_BINS, dataset_metrics, error_metrics, streamed_metrics, streamed_metrics_of
-from racer5.learn.physics import TorqueModel, identify_rows, nominal_from_log, torque_on
+from racer5.learn.physics import TorqueModel, physics_model, torque_on
+from racer5.learn.registry import NO_PRIOR
 from racer5.models import build_model
 
 __all__ = [
@@ -71,13 +72,11 @@ class TrainResult:
 
 def fit_prior(kind: str, data: Dataset, rows: np.ndarray) -> TorqueModel | None:
     """The physics prior of a hybrid, fitted (identified) on the training rows only."""
-    if kind == "none":
+    if kind == NO_PRIOR:
         return None
     if "mjcf" not in data.attrs:
         raise LearnError(f"prior: {kind} needs the robot's kinematic model (the log's mjcf attribute)")
-    if kind == "nominal":
-        return nominal_from_log(data.attrs)
-    return identify_rows(data, rows)
+    return physics_model(kind, data, rows)
 
 
 def prior_torque(prior: TorqueModel | None, data: Dataset) -> np.ndarray | None:

@@ -1,12 +1,27 @@
-"""The paper's torque-prediction architectures as plain ``torch.nn.Module`` s (no data, no files)."""
+"""The paper's torque-prediction architectures as plain ``torch.nn.Module`` s (no data, no files).
 
-from racer5.models.architectures import (
-    ARCHITECTURES,
-    MLP,
-    CascadeNN,
-    MultipleNN,
-    SingleNN,
-    build_model,
-)
+Names are imported on first use: ``racer5.models.registry`` (the architectures' names, no torch)
+is what the command line and the learner's configuration read; the modules load torch.
+"""
 
-__all__ = ["ARCHITECTURES", "MLP", "CascadeNN", "MultipleNN", "SingleNN", "build_model"]
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "ARCHITECTURES": "racer5.models.registry",
+    "MLP": "racer5.models.architectures",
+    "CascadeNN": "racer5.models.architectures",
+    "MultipleNN": "racer5.models.architectures",
+    "SingleNN": "racer5.models.architectures",
+    "build_model": "racer5.models.architectures",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'racer5.models' has no attribute {name!r}")

@@ -21,8 +21,10 @@ from typing import Any
 import torch
 from torch import nn
 
-ARCHITECTURES = ("single", "multiple", "cascade")
-ACTIVATIONS = {"leaky_relu": nn.LeakyReLU, "relu": nn.ReLU, "tanh": nn.Tanh, "gelu": nn.GELU}
+from racer5.models.registry import ACTIVATION_NAMES, ARCHITECTURES
+
+_MODULES = {"leaky_relu": nn.LeakyReLU, "relu": nn.ReLU, "tanh": nn.Tanh, "gelu": nn.GELU}
+ACTIVATIONS = {name: _MODULES[name] for name in ACTIVATION_NAMES}
 
 
 class MLP(nn.Sequential):

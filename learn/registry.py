@@ -1,0 +1,61 @@
+"""The physics models racer5 knows by name, in one table (no torch, no MuJoCo imported).
+
+Every command that takes a model takes one of two things: a checkpoint directory (a trained
+network, :class:`racer5.learn.checkpoint.TorquePredictor`) or one of these built-in names,
+built from the log at hand (:func:`racer5.learn.physics.physics_model`):
+
+========== ===================== ==============================================================
+name       compare's row         what it is
+========== ===================== ==============================================================
+rigid-body rigid-body-true       the exact rigid body of the log's MJCF, no friction or deadzone
+           (rigid-body-mjcf on an imported log: the user's MJCF as given)
+nominal    rigid-body-nominal    the controller's nominal model (CAD-like scaled masses, rotor
+                                 inertias): what an engineer has before identification
+oracle     oracle                the log's exact torque law (friction, deadzone compensation,
+                                 saturation): a racer5 sweep only
+identified identified            least squares on the training rows (base inertial parameters,
+                                 per-joint Coulomb, viscous and offset)
+========== ===================== ==============================================================
+
+``--prior`` takes ``none`` or a name whose ``prior`` is true; ``predict --model`` takes any of
+them; ``sweep --feedforward`` takes ``nominal`` or a checkpoint. The row names are what
+``compare`` prints and its tests assert: they are stable.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class PhysicsModel:
+    name: str  # the command line's and the configs' name; generalisation tables' row
+    baseline: str  # its row among compare's physics baselines on a racer5 sweep
+    imported_baseline: str | None  # ... on an imported log (None: not a baseline there)
+    summary: str
+    prior: bool = False  # a hybrid's prior (train --prior)
+    fitted: bool = False  # fitted on training rows, not read from the log
+    simulated_only: bool = False  # needs the log's exact effects: a racer5 sweep, never an import
+    generalisation: bool = False  # a method of compare's generalisation tables
+
+
+PHYSICS_TABLE: tuple[PhysicsModel, ...] = (
+    PhysicsModel("rigid-body", "rigid-body-true", "rigid-body-mjcf",
+                 "the exact rigid-body dynamics of the log's MJCF, no friction, no deadzone"),
+    PhysicsModel("nominal", "rigid-body-nominal", None,
+                 "the controller's nominal model (masses, inertias and rotor inertias scaled as the sweep's "
+                 "controller.nominal_*_scale say; the MJCF as given on an imported log)",
+                 prior=True, generalisation=True),
+    PhysicsModel("oracle", "oracle", None,
+                 "the log's exact torque law: rigid body, friction, deadzone compensation, saturation",
+                 simulated_only=True),
+    PhysicsModel("identified", "identified", "identified",
+                 "least-squares identification on the training rows (base inertial parameters, per-joint "
+                 "Coulomb, viscous and offset)",
+                 prior=True, fitted=True, generalisation=True),
+)  # fmt: skip
+PHYSICS_MODELS: tuple[str, ...] = tuple(m.name for m in PHYSICS_TABLE)
+BY_NAME = {m.name: m for m in PHYSICS_TABLE}
+
+NO_PRIOR = "none"
+PRIORS: tuple[str, ...] = (NO_PRIOR, *(m.name for m in PHYSICS_TABLE if m.prior))
