@@ -222,65 +222,121 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
         raise LearnError("data: give at least one log")
     # lazily: each dataset is read when its columns are taken, so the whole log is never in memory
     logs = read_logs(paths, needed_channels(spec, parts), missing_ok=True, lazy=True)
+    _check_alike(logs)
+    first = logs[0]
+    spec = spec.resolve(first.n_joints, first.default_drop_inputs)
+    try:
+        arrays = [_arrays(log, spec, parts) for log in logs]
+    except LogError as exc:  # a dataset found damaged when read
+        raise LearnError(str(exc)) from None
+    episode = _renumber_episodes(arrays)
+    start_table = _start_table(arrays, episode)
+    again = _Reread(paths, needed_channels(spec, parts), logs, [len(p["x"]) for p in arrays])
+    targets = joints_of(spec.target_names())
+    truth_parts = None
+    if parts and all(all(f"truth/tau_{p}" in log for p in PARTS) for log in logs):
+        truth_parts = again.column(
+            lambda log, r: {p: log.take(f"truth/tau_{p}", targets, np.float64, r) for p in PARTS}, rows=True
+        )
+    y_truth = _optional(arrays, "y_truth")
+    y_delivered = None
+    if y_truth is not None and all("truth/tau_deadzone" in log for log in logs):
+        y_delivered = _delivered(again, y_truth, targets)
+    imported = all(log.imported for log in logs)
+    joint_groups, attrs, joint_names = first.joint_groups, first.attrs, first.joint_names
+    del logs, first  # they keep their 1-D columns (the clock, the labels) in memory
+    return Dataset(
+        x=_joined(arrays, "x"),
+        y=_joined(arrays, "y"),
+        y_truth=y_truth,
+        y_delivered=y_delivered,
+        state=again.column(lambda log, r: _state(log, spec, r), rows=True),
+        episode=episode,
+        speed=_joined(arrays, "speed"),
+        moving_joint=_joined(arrays, "moving_joint"),
+        input_names=spec.input_names(),
+        target_names=spec.target_names(),
+        joint_groups=joint_groups,
+        sources=[str(p) for p in paths],
+        attrs=attrs,
+        speed_level=_optional(arrays, "speed_level"),
+        start_table=start_table,
+        joint_names=joint_names,
+        spec=spec,
+        truth_parts=truth_parts,
+        split_column=_optional(arrays, "split"),
+        imported=imported,
+        time=again.column(lambda log, r: log["time"]),
+    )
+
+
+def _check_alike(logs: Sequence[Log]) -> None:
+    """Refuse logs of different arms: every log must have the first one's joints and joint groups."""
     first = logs[0]
     for log in logs[1:]:
         if log.joint_names != first.joint_names:
             raise LearnError(f"{log.path}: joints {log.joint_names} differ from {first.path}'s {first.joint_names}")
         if log.joint_groups != first.joint_groups:
             raise LearnError(f"{log.path}: joint groups differ from {first.path}")
-    spec = spec.resolve(first.n_joints, first.default_drop_inputs)
-    try:
-        arrays = [_arrays(log, spec, parts) for log in logs]
-    except LogError as exc:  # a dataset found damaged when read
-        raise LearnError(str(exc)) from None
+
+
+def _renumber_episodes(arrays: list[dict[str, Any]]) -> np.ndarray:
+    """Every row's episode, unique across the logs (each log's ids shifted past the previous
+    logs'); each log's episode table ids (``start_ids``) are shifted alike, in place."""
     offset = 0
     episodes = []
     for part in arrays:
         episodes.append(part["episode"] + offset)
         part["start_ids"] = None if part["start_ids"] is None else part["start_ids"] + offset
         offset = int(episodes[-1].max()) + 1 if len(episodes[-1]) else offset
+    return episodes[0] if len(episodes) == 1 else np.concatenate(episodes)
 
-    def cat(k: str) -> np.ndarray:  # one log: its arrays as they are (a copy would double the peak)
-        return arrays[0][k] if len(arrays) == 1 else np.concatenate([p[k] for p in arrays])
 
-    def optional(k: str) -> np.ndarray | None:  # only where every log has it
-        return cat(k) if all(p[k] is not None for p in arrays) else None
+def _joined(arrays: list[dict[str, Any]], key: str) -> np.ndarray:
+    """Every log's ``key`` array, concatenated; one log's as it is (a copy would double the peak)."""
+    return arrays[0][key] if len(arrays) == 1 else np.concatenate([p[key] for p in arrays])
 
-    episode = episodes[0] if len(episodes) == 1 else np.concatenate(episodes)
-    start_ids, start_q = optional("start_ids"), optional("start_q")
-    start_table = None
-    if start_ids is not None and start_q is not None and _covers(start_ids, episode):
-        order = np.argsort(start_ids, kind="stable")
-        start_table = (start_ids[order], start_q[order])
 
-    channels = needed_channels(spec, parts)
-    targets = joints_of(spec.target_names())
-    lengths = [len(p["x"]) for p in arrays]
-    identities = [log.attrs.get("sweep_id") for log in logs]
+def _optional(arrays: list[dict[str, Any]], key: str) -> np.ndarray | None:
+    """:func:`_joined` where every log has ``key``, else None."""
+    return _joined(arrays, key) if all(p[key] is not None for p in arrays) else None
 
-    def reopen() -> list[Log]:
+
+def _start_table(arrays: list[dict[str, Any]], episode: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The episode table (:attr:`Dataset.start_table`: episode ids sorted, their start q), or None
+    where a log has none or it lacks a row's episode."""
+    start_ids, start_q = _optional(arrays, "start_ids"), _optional(arrays, "start_q")
+    if start_ids is None or start_q is None or not _covers(start_ids, episode):
+        return None
+    order = np.argsort(start_ids, kind="stable")
+    return start_ids[order], start_q[order]
+
+
+class _Reread:
+    """The columns of a Dataset that are read again from its logs when first used (the Log
+    objects are not kept: they hold their 1-D columns), refused where a log changed since."""
+
+    def __init__(self, paths: Sequence[str], channels: list[str], logs: Sequence[Log], lengths: list[int]) -> None:
+        self.paths, self.channels, self.lengths = paths, channels, lengths
+        self.identities = [log.attrs.get("sweep_id") for log in logs]
+        self.bounds = np.cumsum([0, *lengths])  # each log's first row, and the end
+
+    def logs(self) -> list[Log]:
         """The logs again (lazily), refused where one changed since it was loaded."""
-        again = read_logs(paths, channels, missing_ok=True, lazy=True)
-        for log, n, identity in zip(again, lengths, identities, strict=True):
+        again = read_logs(self.paths, self.channels, missing_ok=True, lazy=True)
+        for log, n, identity in zip(again, self.lengths, self.identities, strict=True):
             if len(log) != n or log.attrs.get("sweep_id") != identity:
                 raise LearnError(f"{log.path}: the log changed since it was loaded; load it again")
         return again
 
-    bounds = np.cumsum([0, *lengths])
-
-    def reread(read: Callable[[Log, np.ndarray | None], Any], rows: bool = False) -> Deferred:
-        """A column read again from the logs when first used (the Log objects are not kept:
-        they hold their 1-D columns); ``rows``: also readable for some rows only (in any order),
-        ``read(log, sorted rows of that log)``. A column may be a dict of arrays (the parts)."""
-
-        def join(pieces: list[Any]) -> Any:
-            if isinstance(pieces[0], dict):
-                return {k: join([p[k] for p in pieces]) for k in pieces[0]}
-            return pieces[0] if len(pieces) == 1 else np.concatenate(pieces)
+    def column(self, read: Callable[[Log, np.ndarray | None], Any], rows: bool = False) -> Deferred:
+        """A column read again from the logs when first used, ``read(log, None)`` of each log
+        joined; ``rows``: also readable for some rows only (in any order), ``read(log, sorted
+        rows of that log)``. A column may be a dict of arrays (the parts)."""
 
         def load() -> Any:
             try:
-                return join([read(log, None) for log in reopen()])
+                return _join([read(log, None) for log in self.logs()])
             except LogError as exc:
                 raise LearnError(str(exc)) from None
 
@@ -289,64 +345,39 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
             ordered = np.asarray(r)[order]
             try:
                 pieces = []
-                for log, lo, hi in zip(reopen(), bounds[:-1], bounds[1:], strict=True):
+                for log, lo, hi in zip(self.logs(), self.bounds[:-1], self.bounds[1:], strict=True):
                     a, b = np.searchsorted(ordered, [lo, hi])
                     pieces.append(read(log, ordered[a:b] - lo))
             except LogError as exc:
                 raise LearnError(str(exc)) from None
-            return _unsort(join(pieces), order)
+            return _unsort(_join(pieces), order)
 
         return Deferred(load, of_rows if rows else None)
 
-    truth_parts = None
-    if parts and all(all(f"truth/tau_{p}" in log for p in PARTS) for log in logs):
-        truth_parts = reread(
-            lambda log, r: {p: log.take(f"truth/tau_{p}", targets, np.float64, r) for p in PARTS}, rows=True
-        )
 
-    y_truth = optional("y_truth")
-    y_delivered = None
-    if y_truth is not None and all("truth/tau_deadzone" in log for log in logs):
-        # truth/tau_deadzone, float32, read whole or by rows when the delivered torque is used
-        deadzone = reread(lambda log, r: log.take("truth/tau_deadzone", targets, np.float32, r), rows=True)
-        deadzone_rows = deadzone.rows
-        assert deadzone_rows is not None
+def _join(pieces: list[Any]) -> Any:
+    """One column of several logs, concatenated (arrays, or a dict of arrays joined per key)."""
+    if isinstance(pieces[0], dict):
+        return {k: _join([p[k] for p in pieces]) for k in pieces[0]}
+    return pieces[0] if len(pieces) == 1 else np.concatenate(pieces)
 
-        def delivered_rows(r: np.ndarray) -> np.ndarray:
-            out = deadzone_rows(r)
-            return np.subtract(y_truth[r], out, out=out)
 
-        def delivered() -> np.ndarray:  # truth minus the deadzone part, in place (no second copy)
-            out = deadzone.load()
-            return np.subtract(y_truth, out, out=out)
+def _delivered(again: _Reread, y_truth: np.ndarray, targets: list[int]) -> Deferred:
+    """The delivered torque (:attr:`Dataset.y_delivered`: the truth minus ``truth/tau_deadzone``,
+    float32), read whole or by rows when used; the deadzone part read is its buffer (no second copy)."""
+    deadzone = again.column(lambda log, r: log.take("truth/tau_deadzone", targets, np.float32, r), rows=True)
+    deadzone_rows = deadzone.rows
+    assert deadzone_rows is not None
 
-        y_delivered = Deferred(delivered, delivered_rows)
-    imported = all(log.imported for log in logs)
-    joint_groups, attrs, joint_names = first.joint_groups, first.attrs, first.joint_names
-    del logs, first  # they keep their 1-D columns (the clock, the labels) in memory
-    return Dataset(
-        x=cat("x"),
-        y=cat("y"),
-        y_truth=y_truth,
-        y_delivered=y_delivered,
-        state=reread(lambda log, r: _state(log, spec, r), rows=True),
-        episode=episode,
-        speed=cat("speed"),
-        moving_joint=cat("moving_joint"),
-        input_names=spec.input_names(),
-        target_names=spec.target_names(),
-        joint_groups=joint_groups,
-        sources=[str(p) for p in paths],
-        attrs=attrs,
-        speed_level=optional("speed_level"),
-        start_table=start_table,
-        joint_names=joint_names,
-        spec=spec,
-        truth_parts=truth_parts,
-        split_column=optional("split"),
-        imported=imported,
-        time=reread(lambda log, r: log["time"]),
-    )
+    def delivered_rows(r: np.ndarray) -> np.ndarray:
+        out = deadzone_rows(r)
+        return np.subtract(y_truth[r], out, out=out)
+
+    def delivered() -> np.ndarray:  # truth minus the deadzone part, in place (no second copy)
+        out = deadzone.load()
+        return np.subtract(y_truth, out, out=out)
+
+    return Deferred(delivered, delivered_rows)
 
 
 def needed_channels(spec: FeatureSpec, parts: bool) -> list[str]:
@@ -469,38 +500,14 @@ def split(
 
     ``val_fraction`` of the training part is held out for validation (tuning, early stopping).
     """
-    if not 0 <= test_fraction < 1:
-        raise LearnError(f"test_fraction: {test_fraction} must be in [0, 1)")
-    if test_fraction == 0 and how not in ("sample", "episode", "chronological"):
-        raise LearnError(f"test_fraction: 0 (everything trains; score on another log) does not apply to split {how}")
-    if not 0 <= val_fraction < 1:
-        raise LearnError(f"val_fraction: {val_fraction} must be in [0, 1)")
+    _check_fractions(how, test_fraction, val_fraction)
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(7,)))
     if how == "sample":
-        order = rng.permutation(len(data))
-        n_test = round(test_fraction * len(order))
-        test, rest = order[:n_test], order[n_test:]
-        n_val = round(val_fraction * len(rest))
-        return Split(np.sort(rest[n_val:]), np.sort(rest[:n_val]), np.sort(test))
+        return _sample_split(len(data), test_fraction, val_fraction, rng)
     if how == "episode":
-        episodes = rng.permutation(np.unique(data.episode))
-        if len(episodes) < 3:
-            raise LearnError(f"split: episode needs at least 3 episodes, the data has {len(episodes)}")
-        n_test = max(1, round(test_fraction * len(episodes))) if test_fraction > 0 else 0
-        test_ep, rest_ep = episodes[:n_test], episodes[n_test:]
-        n_val = round(val_fraction * len(rest_ep)) if val_fraction > 0 else 0
-        n_val = min(max(n_val, 1 if val_fraction > 0 else 0), len(rest_ep) - 1)
-        val_ep, train_ep = rest_ep[:n_val], rest_ep[n_val:]
-        member = lambda eps: np.flatnonzero(np.isin(data.episode, eps))  # noqa: E731
-        return Split(member(train_ep), member(val_ep), member(test_ep))
+        return _episode_split(data.episode, test_fraction, val_fraction, rng)
     if how == "chronological":
-        n_test = round(test_fraction * len(data))
-        n_val = round(val_fraction * (len(data) - n_test))
-        if (n_test < 1 and test_fraction > 0) or len(data) - n_test - n_val < 1:
-            raise LearnError(f"split: chronological leaves no test or no training rows of {len(data)}")
-        rows = np.arange(len(data))
-        cut, val_cut = len(data) - n_test, len(data) - n_test - n_val
-        return Split(rows[:val_cut], rows[val_cut:cut], rows[cut:])
+        return _chronological_split(len(data), test_fraction, val_fraction)
     if how == "given":
         if data.split_column is None:
             raise LearnError("split: given needs logs with a train/test assignment (racer5 import --split-column)")
@@ -510,6 +517,52 @@ def split(
     if how == "configuration":
         return _held_out(data, _configuration_rows(data, test_fraction, rng), val_fraction, rng)
     raise LearnError(f"split: {how!r} is not one of {', '.join(SPLITS)}")
+
+
+def _check_fractions(how: str, test_fraction: float, val_fraction: float) -> None:
+    """Refuse fractions outside [0, 1), and a test fraction of 0 where split ``how`` needs test rows."""
+    if not 0 <= test_fraction < 1:
+        raise LearnError(f"test_fraction: {test_fraction} must be in [0, 1)")
+    if test_fraction == 0 and how not in ("sample", "episode", "chronological"):
+        raise LearnError(f"test_fraction: 0 (everything trains; score on another log) does not apply to split {how}")
+    if not 0 <= val_fraction < 1:
+        raise LearnError(f"val_fraction: {val_fraction} must be in [0, 1)")
+
+
+def _sample_split(n: int, test_fraction: float, val_fraction: float, rng: np.random.Generator) -> Split:
+    """Shuffled samples of ``n`` rows: a ``test_fraction`` of them, then a ``val_fraction`` of the rest."""
+    order = rng.permutation(n)
+    n_test = round(test_fraction * len(order))
+    test, rest = order[:n_test], order[n_test:]
+    n_val = round(val_fraction * len(rest))
+    return Split(np.sort(rest[n_val:]), np.sort(rest[:n_val]), np.sort(test))
+
+
+def _episode_split(episode: np.ndarray, test_fraction: float, val_fraction: float, rng: np.random.Generator) -> Split:
+    """Whole episodes held out (``episode``: each row's): at least one for test and one for
+    validation where their fraction is not 0, and at least one for training."""
+    episodes = rng.permutation(np.unique(episode))
+    if len(episodes) < 3:
+        raise LearnError(f"split: episode needs at least 3 episodes, the data has {len(episodes)}")
+    n_test = max(1, round(test_fraction * len(episodes))) if test_fraction > 0 else 0
+    test_ep, rest_ep = episodes[:n_test], episodes[n_test:]
+    n_val = round(val_fraction * len(rest_ep)) if val_fraction > 0 else 0
+    n_val = min(max(n_val, 1 if val_fraction > 0 else 0), len(rest_ep) - 1)
+    val_ep, train_ep = rest_ep[:n_val], rest_ep[n_val:]
+    member = lambda eps: np.flatnonzero(np.isin(episode, eps))  # noqa: E731
+    return Split(member(train_ep), member(val_ep), member(test_ep))
+
+
+def _chronological_split(n: int, test_fraction: float, val_fraction: float) -> Split:
+    """The last ``test_fraction`` of ``n`` rows in log order for test, the ``val_fraction`` of the
+    rest just before them for validation."""
+    n_test = round(test_fraction * n)
+    n_val = round(val_fraction * (n - n_test))
+    if (n_test < 1 and test_fraction > 0) or n - n_test - n_val < 1:
+        raise LearnError(f"split: chronological leaves no test or no training rows of {n}")
+    rows = np.arange(n)
+    cut, val_cut = n - n_test, n - n_test - n_val
+    return Split(rows[:val_cut], rows[val_cut:cut], rows[cut:])
 
 
 def _held_out(data: Dataset, test: np.ndarray, val_fraction: float, rng: np.random.Generator) -> Split:
