@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -246,16 +247,43 @@ def best_result(results: dict[str, TrainResult]) -> tuple[str, TrainResult]:
 
 
 def figures(results: dict[str, TrainResult], out: Path) -> list[Path]:
+    """compare's figures under ``out`` (the best model's torques, parity and error by part, every
+    model's MSE per epoch and error by speed); returns the paths written (those that apply)."""
     import matplotlib
 
     matplotlib.use("Agg")
+
+    name, res = best_result(results)
+    rows = res.split.test if len(res.split.test) else res.split.val  # test fraction 0: validation rows
+    paths = [_actual_vs_predicted(name, res, rows, out / "actual_vs_predicted.png")]
+    sample = np.sort(rows)[:: max(1, len(rows) // 6000)]
+    best = _Best(name, res, sample, res.predict(sample))
+    paths.append(_parity(best, out / "parity.png"))
+    if (drawn := _error_by_part(best, out / "error_by_part.png")) is not None:
+        paths.append(drawn)
+    paths.append(_mse_per_epoch(results, out / "mse_per_epoch.png"))
+    if all("by_speed" in r.metrics for r in results.values()):
+        paths.append(_error_vs_speed(results, best, out / "error_vs_speed.png"))
+    return paths
+
+
+@dataclass
+class _Best:
+    """The best model (:func:`best_result`) and a sample of its held-out rows (``sample``: about
+    6000, in order), with its predictions on them (``pred``, N m), as the figures of it share."""
+
+    name: str
+    res: TrainResult
+    sample: np.ndarray
+    pred: np.ndarray
+
+
+def _actual_vs_predicted(name: str, res: TrainResult, rows: np.ndarray, path: Path) -> Path:
+    """Actual versus predicted torque per joint against time (the paper's figure) on the episode
+    with the most held-out ``rows`` (its first 5000 of them); returns ``path``."""
     import matplotlib.pyplot as plt
 
-    paths = []
-    # 1. actual versus predicted torque per joint against time (the paper's figure), for the best model
-    name, res = best_result(results)
     data = res.data
-    rows = res.split.test if len(res.split.test) else res.split.val  # test fraction 0: validation rows
     episode = int(np.bincount(data.episode[rows]).argmax())  # the episode with the most of them
     window = np.sort(rows[data.episode[rows] == episode])[:5000]
     t = data.time[window] - data.time[window][0] if data.time is not None else np.arange(len(window)) * 1.0
@@ -272,11 +300,15 @@ def figures(results: dict[str, TrainResult], out: Path) -> list[Path]:
     axes[-1, 0].set_xlabel(f"time in episode {episode} [s] (its held-out samples)")
     fig.suptitle(f"Actual and predicted torques: {name} (best final test MSE, split {res.config.split})")
     fig.tight_layout()
-    paths.append(_save(fig, out / "actual_vs_predicted.png"))
+    return _save(fig, path)
 
-    # 1b. parity: predicted against measured (and true) torque on every held-out sample, per joint
-    sample = np.sort(rows)[:: max(1, len(rows) // 6000)]
-    pred_all = res.predict(sample)
+
+def _parity(best: _Best, path: Path) -> Path:
+    """Predicted against measured (and true) torque on the sampled held-out rows, per joint; returns ``path``."""
+    import matplotlib.pyplot as plt
+
+    data, sample, pred_all = best.res.data, best.sample, best.pred
+    n = len(data.target_names)
     cols = min(n, 4)
     fig, axes = plt.subplots(-(-n // cols), cols, figsize=(3.2 * cols, 3.0 * -(-n // cols)), squeeze=False)
     for i, target in enumerate(data.target_names):
@@ -293,34 +325,45 @@ def figures(results: dict[str, TrainResult], out: Path) -> list[Path]:
         ax.set_ylabel("predicted [N m]", fontsize=8)
     for k in range(n, axes.size):
         axes[k // cols, k % cols].axis("off")
-    fig.suptitle(f"Parity, {name}, {len(sample)} held-out samples (on the line: exact)", fontsize=10)
+    fig.suptitle(f"Parity, {best.name}, {len(sample)} held-out samples (on the line: exact)", fontsize=10)
     fig.tight_layout()
-    paths.append(_save(fig, out / "parity.png"))
+    return _save(fig, path)
 
-    # 1c. where the best model's error comes from: its correlation with each part of the true torque
+
+def _error_by_part(best: _Best, path: Path) -> Path | None:
+    """Where the best model's error comes from: its correlation with each part of the true torque
+    on the sampled rows; returns ``path``, or None (nothing drawn) where the data has no parts or truth."""
+    import matplotlib.pyplot as plt
+
+    data, sample, n = best.res.data, best.sample, len(best.res.data.target_names)
     truth_parts = data.parts_of(sample)
-    if truth_parts is not None and data.y_truth is not None:
-        parts = [p for p in (*PARTS, "deadzone") if p in truth_parts]
-        err = pred_all - data.y_truth[sample]
-        corr = np.zeros((len(parts), n))
-        for a, part in enumerate(parts):
-            x = truth_parts[part]
-            for j in range(n):
-                sx, se = x[:, j].std(), err[:, j].std()
-                corr[a, j] = 0.0 if sx == 0 or se == 0 else float(np.corrcoef(x[:, j], err[:, j])[0, 1])
-        fig, ax = plt.subplots(figsize=(1.0 + 0.9 * n, 0.6 + 0.5 * len(parts)))
-        im = ax.imshow(corr, cmap="RdBu_r", vmin=-1, vmax=1, aspect="auto")
-        ax.set_xticks(range(n), data.target_names)
-        ax.set_yticks(range(len(parts)), parts)
-        for a in range(len(parts)):
-            for j in range(n):
-                ax.text(j, a, f"{corr[a, j]:.2f}", ha="center", va="center", fontsize=7)
-        fig.colorbar(im, ax=ax, label="correlation")
-        ax.set_title(f"{name}: its error (prediction - truth) against each true part", fontsize=9)
-        fig.tight_layout()
-        paths.append(_save(fig, out / "error_by_part.png"))
+    if truth_parts is None or data.y_truth is None:
+        return None
+    parts = [p for p in (*PARTS, "deadzone") if p in truth_parts]
+    err = best.pred - data.y_truth[sample]
+    corr = np.zeros((len(parts), n))
+    for a, part in enumerate(parts):
+        x = truth_parts[part]
+        for j in range(n):
+            sx, se = x[:, j].std(), err[:, j].std()
+            corr[a, j] = 0.0 if sx == 0 or se == 0 else float(np.corrcoef(x[:, j], err[:, j])[0, 1])
+    fig, ax = plt.subplots(figsize=(1.0 + 0.9 * n, 0.6 + 0.5 * len(parts)))
+    im = ax.imshow(corr, cmap="RdBu_r", vmin=-1, vmax=1, aspect="auto")
+    ax.set_xticks(range(n), data.target_names)
+    ax.set_yticks(range(len(parts)), parts)
+    for a in range(len(parts)):
+        for j in range(n):
+            ax.text(j, a, f"{corr[a, j]:.2f}", ha="center", va="center", fontsize=7)
+    fig.colorbar(im, ax=ax, label="correlation")
+    ax.set_title(f"{best.name}: its error (prediction - truth) against each true part", fontsize=9)
+    fig.tight_layout()
+    return _save(fig, path)
 
-    # 2. train and test MSE per epoch
+
+def _mse_per_epoch(results: dict[str, TrainResult], path: Path) -> Path:
+    """Every model's train and test MSE per epoch; returns ``path``."""
+    import matplotlib.pyplot as plt
+
     fig, ax = plt.subplots(figsize=(7, 4))
     for i, (exp, r) in enumerate(results.items()):
         ep = np.arange(1, len(r.history["train_loss"]) + 1)
@@ -333,35 +376,38 @@ def figures(results: dict[str, TrainResult], out: Path) -> list[Path]:
     ax.set_title("Train (dashed) and test (solid) MSE per epoch")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    paths.append(_save(fig, out / "mse_per_epoch.png"))
+    return _save(fig, path)
 
-    # 3. error versus speed, against the truth: every model (mean over joints), the best one per joint
-    if all("by_speed" in r.metrics for r in results.values()):
-        fig, (ax, ax_joint) = plt.subplots(1, 2, figsize=(13, 4.2))
-        labels = [b[0] for b in SPEED_BINS]
-        ticks = [f"{b[0]}\n{b[1]:g}-{b[2]:g} rad/s" for b in SPEED_BINS]
-        width = 0.8 / len(results)
-        for i, (exp, r) in enumerate(results.items()):
-            vals = [_nanmean(list(r.metrics["by_speed"][b]["rmse_truth_nm"].values())) for b in labels]
-            ax.bar(np.arange(len(labels)) + i * width, vals, width, label=exp, color=f"C{i}")
-        ax.set_xticks(np.arange(len(labels)) + 0.4 - width / 2, ticks)
-        ax.set_yscale("log")  # a degenerate model would flatten the others
-        ax.set_ylabel("RMSE vs truth, mean over joints [N m]")
-        ax.set_title("Where the error lives: by speed (max |qd| over joints)", fontsize=10)
-        ax.legend(fontsize=7)
-        by = res.metrics["by_speed"]
-        targets = list(by[labels[0]]["rmse_truth_nm"])
-        width = 0.8 / len(targets)
-        for j, target in enumerate(targets):
-            vals = [by[b]["rmse_truth_nm"][target] for b in labels]
-            ax_joint.bar(np.arange(len(labels)) + j * width, vals, width, label=target, color=f"C{j}")
-        ax_joint.set_xticks(np.arange(len(labels)) + 0.4 - width / 2, ticks)
-        ax_joint.set_ylabel("RMSE vs truth [N m]")
-        ax_joint.set_title(f"{name}, per joint", fontsize=10)
-        ax_joint.legend(fontsize=7, ncol=2)
-        fig.tight_layout()
-        paths.append(_save(fig, out / "error_vs_speed.png"))
-    return paths
+
+def _error_vs_speed(results: dict[str, TrainResult], best: _Best, path: Path) -> Path:
+    """Error versus speed against the truth: every model's (mean over joints) and the best one's
+    per joint (each result's ``by_speed`` metrics); returns ``path``."""
+    import matplotlib.pyplot as plt
+
+    fig, (ax, ax_joint) = plt.subplots(1, 2, figsize=(13, 4.2))
+    labels = [b[0] for b in SPEED_BINS]
+    ticks = [f"{b[0]}\n{b[1]:g}-{b[2]:g} rad/s" for b in SPEED_BINS]
+    width = 0.8 / len(results)
+    for i, (exp, r) in enumerate(results.items()):
+        vals = [_nanmean(list(r.metrics["by_speed"][b]["rmse_truth_nm"].values())) for b in labels]
+        ax.bar(np.arange(len(labels)) + i * width, vals, width, label=exp, color=f"C{i}")
+    ax.set_xticks(np.arange(len(labels)) + 0.4 - width / 2, ticks)
+    ax.set_yscale("log")  # a degenerate model would flatten the others
+    ax.set_ylabel("RMSE vs truth, mean over joints [N m]")
+    ax.set_title("Where the error lives: by speed (max |qd| over joints)", fontsize=10)
+    ax.legend(fontsize=7)
+    by = best.res.metrics["by_speed"]
+    targets = list(by[labels[0]]["rmse_truth_nm"])
+    width = 0.8 / len(targets)
+    for j, target in enumerate(targets):
+        vals = [by[b]["rmse_truth_nm"][target] for b in labels]
+        ax_joint.bar(np.arange(len(labels)) + j * width, vals, width, label=target, color=f"C{j}")
+    ax_joint.set_xticks(np.arange(len(labels)) + 0.4 - width / 2, ticks)
+    ax_joint.set_ylabel("RMSE vs truth [N m]")
+    ax_joint.set_title(f"{best.name}, per joint", fontsize=10)
+    ax_joint.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    return _save(fig, path)
 
 
 def _save(fig: Any, path: Path) -> Path:
