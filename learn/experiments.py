@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -106,38 +106,74 @@ def run_compare(
     scored_on = _score_log(base, test_data)
     for paths in (test_data or {}).values():  # refuse a bad test log before minutes of training
         read_logs(list(paths), channels=["q"])
-    rows: list[dict[str, Any]] = []
-    results: dict[str, TrainResult] = {}
-    warnings: list[str] = []
     parts = bool(test_data or held_out)  # the generalisation tables score each physics part
     first = load_dataset(data_paths, base.features, parts=parts)
     (out / "models").mkdir(parents=True, exist_ok=True)  # only once the inputs have been read
     base = for_data(base, first)
-    datasets: dict[FeatureSpec, Any] = {base.features: first}
-    scored: dict[FeatureSpec, Any] = {}  # the log scored on with test fraction 0, read once per feature set
+    inputs = _Inputs(data_paths, parts, scored_on, {base.features: first})
+    exps = experiments(base, first.spec.joints, "mjcf" in first.attrs)
+    results, rows, warnings = _train_experiments(inputs, exps, out, log)
+    rows += _baseline_rows(inputs, results, log)
+    write_csv(rows, out / "results.csv")
+    markdown = results_markdown(rows, base, warnings)
+    if scored_on is not None:
+        markdown += f"\nEvery row trained (test fraction 0); the test scores are on {', '.join(scored_on)}.\n"
+    if test_data or held_out:
+        markdown += _generalisation(results, base, out, test_data or {}, held_out, log)
+    if tuning:
+        markdown += tuning_markdown(run_tuning(data_paths, out, tuning, log), rows)
+    (out / "results.json").write_text(jsonio.dumps(rows, indent=2))
+    _write_results_md(markdown, figures(results, out), out)
+    return rows
 
-    splits: dict[tuple[int, str | None, float, float, int], Split] = {}
 
-    def shared_split(data: Dataset, config: TrainConfig) -> Split:
-        """The experiments with one split of one dataset share its row indices (8 bytes a row each)."""
+@dataclass
+class _Inputs:
+    """What compare's experiments read, each read or drawn once: the datasets (one per feature
+    set), their splits (the experiments with one split of one dataset share its row indices: 8
+    bytes a row each) and, with test fraction 0, the log scored on (``scored_on``)."""
+
+    data_paths: list[str]
+    parts: bool  # the truth's parts read too (the generalisation tables score each)
+    scored_on: Sequence[str] | None
+    datasets: dict[FeatureSpec, Dataset]
+    scored: dict[FeatureSpec, Dataset] = field(default_factory=dict)
+    splits: dict[tuple[int, str | None, float, float, int], Split] = field(default_factory=dict)
+
+    def dataset(self, features: FeatureSpec) -> Dataset:
+        """The training logs with ``features``."""
+        if features not in self.datasets:
+            self.datasets[features] = load_dataset(self.data_paths, features, parts=self.parts)
+        return self.datasets[features]
+
+    def split_of(self, data: Dataset, config: TrainConfig) -> Split:
+        """``config``'s split of ``data``."""
         how = for_data(config, data).split
         key = (id(data), how, config.test_fraction, config.val_fraction, config.seed)
-        if key not in splits:
-            splits[key] = split(data, how or "sample", config.test_fraction, config.val_fraction, config.seed)
-        return splits[key]
+        if key not in self.splits:
+            self.splits[key] = split(data, how or "sample", config.test_fraction, config.val_fraction, config.seed)
+        return self.splits[key]
 
-    def score_log(features: FeatureSpec) -> Any:
-        if features not in scored:
-            scored[features] = load_dataset(list(scored_on or ()), features)
-        return scored[features]
+    def score_log(self, features: FeatureSpec) -> Dataset:
+        """The log scored on (test fraction 0) with ``features``."""
+        if features not in self.scored:
+            self.scored[features] = load_dataset(list(self.scored_on or ()), features)
+        return self.scored[features]
 
-    for exp in experiments(base, first.spec.joints, "mjcf" in first.attrs):
-        if exp.config.features not in datasets:
-            datasets[exp.config.features] = load_dataset(data_paths, exp.config.features, parts=parts)
-        data = datasets[exp.config.features]
-        res = train(data, exp.config, shared_split(data, exp.config))
-        if scored_on is not None:  # test_fraction 0: every row trained; the test is the first --test-data log
-            other = score_log(exp.config.features)
+
+def _train_experiments(
+    inputs: _Inputs, exps: Sequence[Experiment], out: Path, log: Callable[[str], None]
+) -> tuple[dict[str, TrainResult], list[dict[str, Any]], list[str]]:
+    """Train each experiment (its checkpoint saved under ``out/models``, a line logged); returns
+    the results by name, their table rows and the warnings of those that are not models."""
+    results: dict[str, TrainResult] = {}
+    rows: list[dict[str, Any]] = []
+    warnings: list[str] = []
+    for exp in exps:
+        data = inputs.dataset(exp.config.features)
+        res = train(data, exp.config, inputs.split_of(data, exp.config))
+        if inputs.scored_on is not None:  # test_fraction 0: every row trained; the test is the first --test-data log
+            other = inputs.score_log(exp.config.features)
             res.metrics.update(
                 dataset_metrics(predict_result(res, other), other, np.arange(len(other)), res.eval_scale)
             )
@@ -155,33 +191,37 @@ def run_compare(
         if warning:
             warnings.append(warning)
             log(f"racer5: warning: {warning}")
+    return results, rows, warnings
+
+
+def _baseline_rows(
+    inputs: _Inputs, results: dict[str, TrainResult], log: Callable[[str], None]
+) -> list[dict[str, Any]]:
+    """The physics baselines on the reference experiment's rows (single-scaled, else the first),
+    a line logged each; returns their table rows."""
     reference = results.get("single-scaled") or next(iter(results.values()))
-    score_data = None if scored_on is None else score_log(reference.config.features)
+    score_data = None if inputs.scored_on is None else inputs.score_log(reference.config.features)
     baselines = physics_baselines(
         reference.data, reference.split.train, reference.split.test, reference.eval_scale, score_data
     )
+    rows = []
     for name, m in baselines.items():
         rows.append(_baseline_row(name, m, reference))
         log(
             f"{name:30s} final {m['test_mse']:.4g}"
             + (f", vs truth {m['test_mse_truth']:.4g}" if "test_mse_truth" in m else "")
         )
-    write_csv(rows, out / "results.csv")
-    markdown = results_markdown(rows, base, warnings)
-    if scored_on is not None:
-        markdown += f"\nEvery row trained (test fraction 0); the test scores are on {', '.join(scored_on)}.\n"
-    if test_data or held_out:
-        markdown += _generalisation(results, base, out, test_data or {}, held_out, log)
-    if tuning:
-        markdown += tuning_markdown(run_tuning(data_paths, out, tuning, log), rows)
-    (out / "results.json").write_text(jsonio.dumps(rows, indent=2))
-    drawn = {f.name for f in figures(results, out)}
+    return rows
+
+
+def _write_results_md(markdown: str, drawn: Sequence[Path], out: Path) -> None:
+    """``results.md``: the tables' ``markdown``, then the figures ``drawn``."""
+    names = {f.name for f in drawn}
     titles = {"actual_vs_predicted.png": "Actual and predicted torque", "parity.png": "Parity",
               "error_by_part.png": "Error by part of the true torque", "mse_per_epoch.png": "MSE per epoch",
               "error_vs_speed.png": "Error versus speed"}  # fmt: skip
-    shown = [f"![{title}]({name})" for name, title in titles.items() if name in drawn]
+    shown = [f"![{title}]({name})" for name, title in titles.items() if name in names]
     (out / "results.md").write_text(markdown + "\n### Figures\n\n" + "\n\n".join(shown) + "\n")
-    return rows
 
 
 DEGENERATE_MSE = 2.0  # standardised units: predicting the training mean scores about 1
