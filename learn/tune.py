@@ -394,12 +394,14 @@ def run_tune(
 def _run_tune(
     data_paths: Sequence[str], out: Path, config: TuneConfig, on_trial: Callable[[str], None] | None
 ) -> TuneResult:
+    """:func:`run_tune` under the study's lock: the trials left running by a killed process marked
+    failed, the trials still wanted run (here, or shared with a pool of workers), the winner
+    retrained (:func:`_winner`)."""
     # ERROR, not WARNING: Optuna logs every failed trial with its traceback (a Ctrl-C's too); the
     # progress lines say which trials failed, and why, in one line each
     optuna.logging.set_verbosity(optuna.logging.ERROR)
-    data = load_dataset(list(data_paths), config.base.features)
-    storage = storage_for(config, out)
-    study = open_study(config, storage, data=data)
+    run = _Tuning(list(data_paths), out, config, load_dataset(list(data_paths), config.base.features))
+    study = open_study(config, storage_for(config, out), data=run.data)
     stale = 0 if config.join else _fail_running(study)
     done = len(study.get_trials(deepcopy=False, states=FINISHED))
     remaining = max(0, config.trials - done)
@@ -409,45 +411,78 @@ def _run_tune(
         # as many processes as there are trials (or side-by-side batches of them) to share
         n_workers = min(config.workers, -(-remaining // config.side_by_side))
         if n_workers == 1:  # e.g. one trial left of a resumed study: no pool for nobody
-            optimize(study, Objective(data, config), remaining, callbacks)
+            optimize(study, Objective(run.data, config), remaining, callbacks)
         else:
-            # This process is worker 0 (its data is loaded already); the others start meanwhile.
-            # The trials are taken as the workers are free (a shared count), not dealt out.
-            # One thread per process: N processes on N cores, not N x N threads.
-            torch.set_num_threads(1)
-            jobs = [(config, list(data_paths), str(out), i) for i in range(1, n_workers)]
-            # fork on Linux: a worker inherits the imported modules and the loaded data and starts
-            # in milliseconds (spawned, it imports torch and reads the log: about 3 s). Safe here as
-            # in torch's own DataLoader workers (forked on Linux): one torch thread (set just above),
-            # no HDF5 file held open (the data reads its log per access), a worker opens its own
-            # storage. Elsewhere (macOS: system frameworks that refuse a fork) spawn.
-            ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
-            global _DATA
-            _DATA = data if ctx.get_start_method() == "fork" else None
-            _share(ctx.Value("i", remaining))
-            try:
-                with worker_pool(len(jobs), ctx, "tune", initializer=_share, initargs=(_LEFT,)) as pool:
-                    others = [pool.submit(_worker, job) for job in jobs]
-                    optimize(study, Objective(data, config), 0, callbacks, claim=_claim)
-                    for other in others:
-                        other.result()
-            except WorkerDied as exc:  # its trial would stay RUNNING: fail it, keep every finished one
-                lost = _fail_running(open_study(config, storage_for(config, out)))
-                raise LearnError(f"{exc}; {lost} running trial(s) marked failed, the finished ones are kept: "
-                                 "run the same command again to finish the study") from None  # fmt: skip
-            finally:
-                _DATA = None
-            study = open_study(config, storage_for(config, out))
-    search_seconds = time.perf_counter() - t0
+            study = _optimize_in_pool(run, study, n_workers, remaining, callbacks)
+    return _winner(run, study, stale, time.perf_counter() - t0)
+
+
+@dataclass(frozen=True)
+class _Tuning:
+    """One run of :func:`run_tune`: its logs, output folder and configuration, and the data loaded from the logs."""
+
+    data_paths: list[str]
+    out: Path
+    config: TuneConfig
+    data: Dataset
+
+    def reopened(self) -> optuna.Study:
+        """The study opened again from its storage (the trials every process has told it)."""
+        return open_study(self.config, storage_for(self.config, self.out))
+
+
+def _optimize_in_pool(
+    run: _Tuning,
+    study: optuna.Study,
+    n_workers: int,
+    remaining: int,
+    callbacks: Sequence[Callable[..., None]],
+) -> optuna.Study:
+    """The ``remaining`` trials shared by ``n_workers`` processes, this one and a pool of the
+    others (forked on Linux); returns the study reopened once they are done."""
+    # This process is worker 0 (its data is loaded already); the others start meanwhile.
+    # The trials are taken as the workers are free (a shared count), not dealt out.
+    # One thread per process: N processes on N cores, not N x N threads.
+    torch.set_num_threads(1)
+    jobs = [(run.config, run.data_paths, str(run.out), i) for i in range(1, n_workers)]
+    # fork on Linux: a worker inherits the imported modules and the loaded data and starts
+    # in milliseconds (spawned, it imports torch and reads the log: about 3 s). Safe here as
+    # in torch's own DataLoader workers (forked on Linux): one torch thread (set just above),
+    # no HDF5 file held open (the data reads its log per access), a worker opens its own
+    # storage. Elsewhere (macOS: system frameworks that refuse a fork) spawn.
+    ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
+    global _DATA
+    _DATA = run.data if ctx.get_start_method() == "fork" else None
+    _share(ctx.Value("i", remaining))
+    try:
+        with worker_pool(len(jobs), ctx, "tune", initializer=_share, initargs=(_LEFT,)) as pool:
+            others = [pool.submit(_worker, job) for job in jobs]
+            optimize(study, Objective(run.data, run.config), 0, callbacks, claim=_claim)
+            for other in others:
+                other.result()
+    except WorkerDied as exc:  # its trial would stay RUNNING: fail it, keep every finished one
+        lost = _fail_running(run.reopened())
+        raise LearnError(f"{exc}; {lost} running trial(s) marked failed, the finished ones are kept: "
+                         "run the same command again to finish the study") from None  # fmt: skip
+    finally:
+        _DATA = None
+    return run.reopened()
+
+
+def _winner(run: _Tuning, study: optuna.Study, stale: int, search_seconds: float) -> TuneResult:
+    """The search's result: its best trial retrained (the same seed and split: the same model as
+    that trial), saved under ``out/best`` and scored once on the test split; refused where no
+    trial completed. ``stale``: the trials left running that this run marked failed."""
+    config = run.config
     completed = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
     if not completed:
         raise LearnError(f"study {config.study_name!r}: no trial completed (all pruned, diverged or failed)")
     best = study.best_trial
-    n_groups = len(routing(data.spec, data.joint_groups)[0])
+    n_groups = len(routing(run.data.spec, run.data.joint_groups)[0])
     best_config = config_from_params(best.params, config, n_groups)
     # Retrain the winner (same seed and split: the same model as its trial) and score it once on test.
-    result = train(data, best_config)
-    checkpoint = save_checkpoint(result, out / "best")
+    result = train(run.data, best_config)
+    checkpoint = save_checkpoint(result, run.out / "best")
     counts = {s.name.lower(): len(study.get_trials(deepcopy=False, states=(s,))) for s in TrialState}
     value = float(best.value) if best.value is not None else math.nan
     optimistic = config.objective == "test"
