@@ -1,22 +1,33 @@
 """The paper's acquisition protocol on the simulated robot, and the HDF5 log format.
 
->>> from acquisition import load_config, run_sweep, read_log
+>>> from racer5.acquisition import load_config, run_sweep, read_log
+
+Names are imported on first use, so that the command line can read the sweep's named choices
+(:mod:`racer5.acquisition.presets`) without compiling the simulator.
 """
 
-from racer5.acquisition.config import PRESETS, SweepConfig, load_config
-from racer5.acquisition.log import SCHEMA_VERSION, Log, LogError, read_log
-from racer5.acquisition.protocol import plan_sweep
-from racer5.acquisition.runner import SweepError, run_sweep
+from __future__ import annotations
 
-__all__ = [
-    "PRESETS",
-    "SCHEMA_VERSION",
-    "Log",
-    "LogError",
-    "SweepConfig",
-    "SweepError",
-    "load_config",
-    "plan_sweep",
-    "read_log",
-    "run_sweep",
-]
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "PRESETS": "racer5.acquisition.presets",
+    "SCHEMA_VERSION": "racer5.acquisition.log",
+    "Log": "racer5.acquisition.log",
+    "LogError": "racer5.acquisition.log",
+    "SweepConfig": "racer5.acquisition.config",
+    "SweepError": "racer5.acquisition.runner",
+    "load_config": "racer5.acquisition.config",
+    "plan_sweep": "racer5.acquisition.protocol",
+    "read_log": "racer5.acquisition.log",
+    "run_sweep": "racer5.acquisition.runner",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'racer5.acquisition' has no attribute {name!r}")

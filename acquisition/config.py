@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from racer5.acquisition.presets import ARM_GRID_POINTS, MODES, PRESETS, PROTOCOLS, RACER5
 from racer5.acquisition.profiles import PROFILES, distance_to_reach, reachable_speed
 from racer5.config import (
     JOINT_NAMES,
@@ -43,11 +44,6 @@ from racer5.sim.arm import ArmInfo, inspect_arm, prepare_arm, resolve_limits, ve
 from racer5.sim.effects import DeadzoneConfig, EffectsConfig, FrictionConfig, SensorConfig
 from racer5.sim.robot import DEFAULT_JOINT_GROUPS, MAX_PAYLOAD_KG, JointLimits, joint_limits, load_model, model_xml
 from racer5.sim.simulate import ControllerConfig, min_joint_inertia
-
-RACER5 = "racer5"  # SweepConfig.robot of the built-in robot
-
-MODES = ("closed-loop", "ideal")
-PROTOCOLS = ("grid", "excitation")
 
 
 @dataclass(frozen=True)
@@ -276,6 +272,13 @@ class SweepConfig:
         lim = self.limits
         return prepare_arm(self.robot, lim.speed, lim.acceleration, lim.torque).xml
 
+    def robot_notes(self) -> tuple[str, ...]:
+        """What preparing a ``--robot`` arm changed in its MJCF (nothing for the Racer-5)."""
+        if self.robot == RACER5:
+            return ()
+        lim = self.limits
+        return prepare_arm(self.robot, lim.speed, lim.acceleration, lim.torque).notes
+
     def robot_limits(self) -> JointLimits:
         return joint_limits(load_model(xml=self.robot_xml()))
 
@@ -331,35 +334,6 @@ class SweepConfig:
 def _one_of(name: str, value: str, allowed: tuple[str, ...]) -> None:
     if value not in allowed:
         raise ConfigError(f"{name}: {value!r} is not one of {', '.join(allowed)}")
-
-
-def _grid(*rows: tuple[float, float, float]) -> dict[str, dict[str, float]]:
-    return {n: {"initial": a, "final": b, "step": c} for n, (a, b, c) in zip(JOINT_NAMES, rows, strict=True)}
-
-
-PRESETS: dict[str, dict[str, Any]] = {
-    # A few seconds: for tests and a first look.
-    "smoke": {
-        "speed_levels": [0.15, 0.3],
-        "configurations": 1,
-        "grid": _grid((-20, 20, 40), (0, 20, 20), (-90, -70, 20), (0, 30, 30), (60, 90, 30), (0, 45, 45)),
-    },
-    # The README's main job: a few hundred thousand samples.
-    "demo": {},
-    # A full-size sweep in the spirit of the paper: millions of samples, hours of robot time.
-    "paper": {
-        "speed_levels": [0.05, 0.1, 0.15, 0.2, 0.25, 0.3],
-        "configurations": 10,
-        # A batch holds about 2 kB per sample while it runs: 8 of these 250k-sample episodes
-        # take about 4 GB per worker.
-        "batch_size": 8,
-        "grid": _grid((-90, 90, 30), (-30, 90, 15), (-150, -30, 15), (-90, 90, 30), (-90, 90, 30), (-180, 180, 60)),
-    },
-}
-
-
-# Grid points per joint of a --robot arm's derived grid, by preset (the demo's is the default).
-ARM_GRID_POINTS = {"smoke": 2, "demo": 3, "paper": 7}
 
 
 def load_config(

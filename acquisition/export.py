@@ -15,38 +15,16 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from racer5.acquisition.files import atomic_output
 from racer5.acquisition.log import Log, LogError, read_log
-from racer5.acquisition.schema import BY_NAME
 
 FORMATS = ("parquet", "csv")
 
 
 def dataframe(log: Log, channels: Sequence[str] | None = None) -> Any:
-    """The log (or the named channels of it) as a pandas DataFrame, one row per sample."""
-    import pandas as pd
-
-    names = json.loads(log.attrs["joint_names"])
-    wanted = list(channels) if channels is not None else list(log.columns)
-    missing = [c for c in wanted if c not in log]
-    if missing:
-        raise LogError(f"{log.path}: no channel {missing[0]!r}; it has {', '.join(log.columns)}")
-    columns: dict[str, np.ndarray] = {}
-    units: dict[str, str] = {}
-    for c in wanted:
-        data, unit = log[c], BY_NAME[c].units if c in BY_NAME else ""
-        if data.ndim == 2:
-            for j, joint in enumerate(names[: data.shape[1]]):
-                columns[f"{c}/{joint}"], units[f"{c}/{joint}"] = data[:, j], unit
-        else:
-            columns[c], units[c] = data, unit
-    df = pd.DataFrame(columns)
-    df.attrs["units"] = units
-    df.attrs["sweep_id"] = log.attrs.get("sweep_id")
-    df.attrs["joint_names"] = names
-    return df
+    """The log (or the named channels of it) as a pandas DataFrame, one row per sample
+    (:meth:`Log.to_dataframe`)."""
+    return log.to_dataframe(channels)
 
 
 def export_table(log_path: str | Path, out: str | Path, fmt: str, channels: Sequence[str] | None = None) -> int:

@@ -219,7 +219,9 @@ def _room_to_write_directly(path: Path, size_hint: int) -> bool:
 def check_output(
     out: Path, inputs: Iterable[str | Path] = (), *, force: bool = False, marker: str | None = None
 ) -> None:
-    """Refuse an output that is one of the inputs (even with ``force``), or that exists without it.
+    """Refuse an output that is one of the inputs or an existing file inside an input directory (a
+    checkpoint's ``model.pt`` beside ``--model DIR``), even with ``force``; refuse one that exists
+    without ``force``.
 
     ``marker`` names the file inside a directory output that says a previous run is there
     (``model.pt`` of a checkpoint, ``results.md`` of a comparison); an empty directory is fine.
@@ -230,6 +232,8 @@ def check_output(
         same = p.exists() and out.exists() and os.path.samefile(p, out)  # also through links
         if same or p.resolve() == out.resolve():
             raise FileExistsError(f"{out} is an input of this command; choose another output")
+        if p.is_dir() and out.is_file() and out.resolve().is_relative_to(p.resolve()):
+            raise FileExistsError(f"{out} is part of the input {p}; choose another output")
     existing = out / marker if marker is not None else out
     if existing.exists() and not force:
         raise FileExistsError(f"{existing} exists; pass --force to overwrite it")

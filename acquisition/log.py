@@ -380,10 +380,28 @@ class Log:
 
     def to_dataframe(self, channels: Sequence[str] | None = None) -> Any:
         """One row per sample, a named column per channel and joint, units in ``.attrs["units"]``
-        (:mod:`racer5.acquisition.export`)."""
-        from racer5.acquisition.export import dataframe
+        (``racer5 export`` writes it as Parquet or CSV: :mod:`racer5.acquisition.export`)."""
+        import pandas as pd
 
-        return dataframe(self, channels)
+        names = json.loads(self.attrs["joint_names"])
+        wanted = list(channels) if channels is not None else list(self.columns)
+        missing = [c for c in wanted if c not in self]
+        if missing:
+            raise LogError(f"{self.path}: no channel {missing[0]!r}; it has {', '.join(self.columns)}")
+        columns: dict[str, np.ndarray] = {}
+        units: dict[str, str] = {}
+        for c in wanted:
+            data, unit = self[c], BY_NAME[c].units if c in BY_NAME else ""
+            if data.ndim == 2:
+                for j, joint in enumerate(names[: data.shape[1]]):
+                    columns[f"{c}/{joint}"], units[f"{c}/{joint}"] = data[:, j], unit
+            else:
+                columns[c], units[c] = data, unit
+        df = pd.DataFrame(columns)
+        df.attrs["units"] = units
+        df.attrs["sweep_id"] = self.attrs.get("sweep_id")
+        df.attrs["joint_names"] = names
+        return df
 
     @property
     def joint_groups(self) -> list[list[int]]:

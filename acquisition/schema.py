@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from racer5.sim.simulate import TRUTH_PARTS
+from racer5.sim.parts import DRIVE_PARTS, TRUTH_PARTS
 
 
 @dataclass(frozen=True)
@@ -31,7 +31,7 @@ def _state(prefix: str, kind: str, topic: str, compressed: bool) -> tuple[Channe
     return tuple(Channel(f"{prefix}{c}", kind, True, np.float64, u, compressed, topic, f) for c, u, f in fields)
 
 
-_SPARSE = ("tau_deadzone", "tau_saturation")  # mostly zeros: these parts compress well
+_SPARSE = tuple(f"tau_{p}" for p in DRIVE_PARTS)  # mostly zeros: these parts compress well
 
 CHANNELS: tuple[Channel, ...] = (
     Channel("time", "time", False, np.float64, "s", True),

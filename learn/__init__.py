@@ -1,8 +1,8 @@
 """Learning joint torques from logs: datasets, training, checkpoints, comparison, tuning.
 
->>> from learn import load_dataset, train, TrainConfig, TorquePredictor
+>>> from racer5.learn import load_dataset, train, TrainConfig, TorquePredictor
 
-Names are imported on first use, so that ``import learn.errors`` (which the command line
+Names are imported on first use, so that ``import racer5.learn.errors`` (which the command line
 needs for every command) does not pay for importing torch.
 """
 
@@ -30,4 +30,4 @@ __all__ = sorted(_EXPORTS)
 def __getattr__(name: str) -> Any:
     if name in _EXPORTS:
         return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'learn' has no attribute {name!r}")
+    raise AttributeError(f"module 'racer5.learn' has no attribute {name!r}")

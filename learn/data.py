@@ -31,7 +31,7 @@ from racer5.learn.config import (
     parse_feature,
 )
 from racer5.learn.errors import LearnError
-from racer5.learn.metrics import PARTS
+from racer5.sim.parts import MODEL_PARTS as PARTS
 
 __all__ = [
     "CHANNELS",

@@ -14,11 +14,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from sklearn.preprocessing import StandardScaler
 
+from racer5.sim.parts import MODEL_PARTS as PARTS  # the truth's decomposition a physics model is held to
+
 if TYPE_CHECKING:
     from racer5.learn.data import Dataset
     from racer5.learn.physics import TorqueModel
 
-PARTS = ("inertial", "coriolis", "gravity", "friction")  # the truth's decomposition a physics model is held to
 
 SPEED_BINS = (("rest", 0.0, 0.02), ("low", 0.02, 0.5), ("high", 0.5, math.inf))  # rad/s, max over joints
 

@@ -4,6 +4,9 @@ The public API, imported on first use (so that ``import racer5`` stays cheap)::
 
     from racer5 import run_sweep, load_config, read_log, TorquePredictor
 
+and every command as a function (:mod:`racer5.api`): ``racer5.sweep``, ``racer5.train_model``,
+``racer5.predict_log``, ``racer5.tune_model``, ``racer5.compare_models``, ``racer5.import_logs``.
+
 The layers are subpackages: ``racer5.sim`` (MuJoCo, physics, effects, sensors),
 ``racer5.acquisition`` (protocols, logs), ``racer5.models`` (the networks), ``racer5.learn``
 (datasets, training, tuning, comparison).
@@ -38,6 +41,14 @@ _EXPORTS = {
     "train": "racer5.learn",
     "TrainConfig": "racer5.learn",
     "TorquePredictor": "racer5.learn",
+    "sweep": "racer5.api",
+    "sweep_config": "racer5.api",
+    "train_model": "racer5.api",
+    "predict_log": "racer5.api",
+    "tune_model": "racer5.api",
+    "compare_models": "racer5.api",
+    "import_logs": "racer5.acquisition.importer",
+    "ImportConfig": "racer5.acquisition.importer",
 }
 
 __all__ = ["__version__", *sorted(_EXPORTS)]

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 from racer5.acquisition.config import SweepConfig, load_config, offset_grid
 from racer5.acquisition.info import describe
@@ -46,6 +47,23 @@ def feedforward_tracking(out: Path, config: SweepConfig, workers: int, nominal_l
     return result
 
 
+@dataclass
+class DemoRun:
+    """What the demo measured, for its report."""
+
+    out: Path
+    preset: str
+    seed: int
+    workers: int
+    config: SweepConfig
+    info: dict[str, Any]  # the training sweep's `racer5 info`
+    test_data: dict[str, list[str]]  # the test sweeps by name
+    sweep_seconds: float
+    compare_seconds: float = 0.0
+    rows: list[dict[str, Any]] = field(default_factory=list)  # compare's result rows
+    tracking: dict[str, list[float]] = field(default_factory=dict)  # feedforward -> RMS per joint
+
+
 def run_demo(
     out: str | Path,
     preset: str = "demo",
@@ -54,18 +72,36 @@ def run_demo(
     seed: int = 0,
     force: bool = False,
 ) -> Path:
+    """``racer5 demo``: a sweep, three test sweeps, ``compare`` and the feedforward runs, then
+    ``OUT/report.md`` (returned) with every number measured in this run."""
     out = Path(out)
     report = out / "report.md"
     if report.exists() and not force:
         raise LearnError(f"{report} exists; pass --force to overwrite the demo in {out}")
     out.mkdir(parents=True, exist_ok=True)
+    run = _sweeps(out, load_config(preset=preset, seed=seed), preset, seed, workers)
+    print("3/5 compare: the paper's experiments, physics baselines, a hybrid, generalisation tests")
+    t1 = time.perf_counter()
+    run.rows = run_compare(
+        [str(out / "sweep.h5")], out, replace(TrainConfig(), epochs=epochs, seed=seed),
+        log=lambda s: print("    " + s), test_data=run.test_data,
+    )  # fmt: skip
+    run.compare_seconds = time.perf_counter() - t1
+    print("4/5 the predictor in the loop: the offset-grid sweep again, each model as the servo's feedforward")
+    offset = Path(run.test_data["offset grid"][0])
+    run.tracking = feedforward_tracking(out, test_sweeps(run.config)["offset grid"], workers, offset)
+    print(f"5/5 report -> {report}")
+    report.write_text("\n".join(report_lines(run)))
+    return report
+
+
+def _sweeps(out: Path, config: SweepConfig, preset: str, seed: int, workers: int) -> DemoRun:
+    """Steps 1 and 2: the training sweep (``OUT/sweep.h5``) and the test sweeps beside it."""
     t0 = time.perf_counter()
-    config = load_config(preset=preset, seed=seed)
     log = out / "sweep.h5"
     print(f"1/5 sweep ({preset} preset, {config.mode}, {workers} workers) -> {log}")
     result = run_sweep(config, log, workers=workers, force=True)
     t_sweep = time.perf_counter() - t0
-    info = describe(log)
     print(f"    {result.n_samples} samples, {result.n_episodes} episodes in {t_sweep:.1f} s")
     tests = test_sweeps(config)
     print(f"2/5 test sweeps the models never see: {', '.join(tests)}")
@@ -75,39 +111,22 @@ def run_demo(
         r = run_sweep(test_config, path, workers=workers, force=True)
         test_data[name] = [str(path)]
         print(f"    {name}: {r.n_samples} samples -> {path}")
-    print("3/5 compare: the paper's experiments, physics baselines, a hybrid, generalisation tests")
-    t1 = time.perf_counter()
-    rows = run_compare(
-        [str(log)], out, replace(TrainConfig(), epochs=epochs, seed=seed), log=lambda s: print("    " + s),
-        test_data=test_data,
-    )  # fmt: skip
-    t_compare = time.perf_counter() - t1
-    print("4/5 the predictor in the loop: the offset-grid sweep again, each model as the servo's feedforward")
-    tracking = feedforward_tracking(out, tests["offset grid"], workers, Path(test_data["offset grid"][0]))
-    print(f"5/5 report -> {report}")
-    best = min((r for r in rows if r["split"] == "sample"), key=lambda r: r["final_test_mse_truth"])
-    by_name = {r["experiment"]: r for r in rows}
-    held_out = by_name.get("cascade-scaled-episode-split")
-    generalisation = (
-        "Holding out whole episodes instead of shuffled samples raises the cascade NN's final MSE vs "
-        f"truth from {by_name['cascade-scaled']['final_test_mse_truth']:.4g} "
-        f"to {held_out['final_test_mse_truth']:.4g}: "
-        "the paper's shuffled split scores interpolation between neighbouring samples of the same moves."
-        if held_out and "cascade-scaled" in by_name
-        else ""
-    )
-    gen_path = out / "results_generalisation.json"
-    headline_text = ""
-    if gen_path.exists():
-        gen_rows = json.loads(gen_path.read_text())
-        targets = [k.removeprefix("nmse_truth_") for k in gen_rows[0] if k.startswith("nmse_truth_")]
-        headline_text = headline(gen_rows, targets)
-    text = [
+    return DemoRun(out, preset, seed, workers, config, describe(log), test_data, t_sweep)
+
+
+def report_lines(run: DemoRun) -> list[str]:
+    """The report, section by section."""
+    return [*_data_section(run), *_table_section(run), *_loop_section(run), *_figures_section(run)]
+
+
+def _data_section(run: DemoRun) -> list[str]:
+    info, config = run.info, run.config
+    return [
         "# racer5 demo report",
         "",
-        f"A {preset} sweep of the simulated Racer-5 ({config.mode}, seed {seed}), then the paper's "
+        f"A {run.preset} sweep of the simulated Racer-5 ({config.mode}, seed {run.seed}), then the paper's "
         "experiments on it, physics baselines, a hybrid, and every method on test sweeps it never saw "
-        f"({', '.join(test_data)}). Every number below was measured in this run.",
+        f"({', '.join(run.test_data)}). Every number below was measured in this run.",
         "",
         "## The data",
         "",
@@ -115,23 +134,56 @@ def run_demo(
         f"{1 / config.sample_period:.0f} Hz), {info['episodes']} episodes, {info['segments']} single-joint moves",
         f"- joint groups {info['joint_groups']}, speed levels {info['speed_levels']} of each joint's maximum, "
         f"payload {info['payload_kg']} kg",
-        f"- sweep time {t_sweep:.1f} s with {workers} workers; training all models {t_compare:.1f} s",
+        f"- sweep time {run.sweep_seconds:.1f} s with {run.workers} workers; training all models "
+        f"{run.compare_seconds:.1f} s",
         "",
+    ]
+
+
+def _episode_split_note(by_name: dict[str, dict[str, Any]]) -> str:
+    held_out = by_name.get("cascade-scaled-episode-split")
+    if not (held_out and "cascade-scaled" in by_name):
+        return ""
+    return (
+        "Holding out whole episodes instead of shuffled samples raises the cascade NN's final MSE vs "
+        f"truth from {by_name['cascade-scaled']['final_test_mse_truth']:.4g} "
+        f"to {held_out['final_test_mse_truth']:.4g}: "
+        "the paper's shuffled split scores interpolation between neighbouring samples of the same moves."
+    )
+
+
+def _headline(out: Path) -> str:
+    gen_path = out / "results_generalisation.json"
+    if not gen_path.exists():
+        return ""
+    gen_rows = json.loads(gen_path.read_text())
+    targets = [k.removeprefix("nmse_truth_") for k in gen_rows[0] if k.startswith("nmse_truth_")]
+    return headline(gen_rows, targets)
+
+
+def _table_section(run: DemoRun) -> list[str]:
+    best = min((r for r in run.rows if r["split"] == "sample"), key=lambda r: r["final_test_mse_truth"])
+    return [
         "## Table 2 of the paper, reproduced",
         "",
-        (out / "results.md").read_text(),
+        (run.out / "results.md").read_text(),
         f"Best against the noise-free truth (shuffled split): **{best['experiment']}** "
         f"(final test MSE vs truth {best['final_test_mse_truth']:.4g}).",
         "",
-        generalisation,
+        _episode_split_note({r["experiment"]: r for r in run.rows}),
         "",
-        headline_text,
+        _headline(run.out),
         "",
         "MSE against the *measured* torque cannot reach zero: the sensor noise is in the targets. "
         "The MSE against the truth is what a dynamics model is for. The physics baselines use "
         "the same measured inputs: the rigid-body models miss friction and the deadzone, and even "
         "the oracle (the exact law) sees noisy positions and lagged accelerations.",
         "",
+    ]
+
+
+def _loop_section(run: DemoRun) -> list[str]:
+    return [
         "## The predictor in the loop",
         "",
         "The offset-grid test sweep run again with each model as the servo's feedforward instead of the "
@@ -140,11 +192,16 @@ def run_demo(
         "",
         "| feedforward | " + " | ".join(f"joint {j}" for j in range(1, 7)) + " |",
         "|---|" + "---|" * 6,
-        *(f"| {name} | " + " | ".join(f"{1e3 * v:.3f}" for v in rms) + " |" for name, rms in tracking.items()),
+        *(f"| {name} | " + " | ".join(f"{1e3 * v:.3f}" for v in rms) + " |" for name, rms in run.tracking.items()),
         "",
         "The learned models were trained on measured inputs (lagged accelerations) and are fed the "
         "reference's exact ones here; a model for this use is better trained with `--inputs truth`.",
         "",
+    ]
+
+
+def _figures_section(run: DemoRun) -> list[str]:
+    return [
         "## Figures",
         "",
         "![Actual and predicted torque](actual_vs_predicted.png)",
@@ -160,9 +217,7 @@ def run_demo(
         "",
         "![Error versus speed](error_vs_speed.png)",
         "",
-        f"Checkpoints are in `{out / 'models'}`; load one with "
+        f"Checkpoints are in `{run.out / 'models'}`; load one with "
         "`racer5.TorquePredictor.load(DIR).predict(q, qd, qdd)` or `racer5 predict`.",
         "",
     ]
-    report.write_text("\n".join(text))
-    return report

@@ -1,0 +1,104 @@
+"""``racer5 predict`` as a function: a model's torques on logs, with metrics where they have targets.
+
+The model is named the way every command names one: a checkpoint directory (or its ``model.pt``),
+or a built-in physics model of :mod:`racer5.learn.registry` (``nominal``, ``oracle``, ``rigid-body``,
+``identified``), built from the logs themselves (``identified`` is then fitted on them: an
+in-sample score, said so in the result). An existing path wins over a built-in name.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from racer5 import jsonio
+from racer5.learn.config import FeatureSpec
+from racer5.learn.data import Dataset, load_dataset
+from racer5.learn.errors import LearnError
+from racer5.learn.metrics import dataset_metrics
+from racer5.learn.registry import BY_NAME
+
+
+@dataclass
+class Prediction:
+    torque: np.ndarray  # (N, targets) N m, one row per input row
+    data: Dataset  # the logs, as read (measured state and torque)
+    metrics: dict[str, Any]  # against the logs' torques (and truth, where they have it)
+    model: str  # what predicted: the checkpoint's architecture or the physics model's name
+    warnings: list[str]
+
+
+def is_builtin(model: str | Path) -> bool:
+    """Whether ``model`` names a built-in physics model rather than a checkpoint on disk."""
+    return str(model) in BY_NAME and not Path(model).exists()
+
+
+def predict_log(
+    model: str | Path, data: str | Path | list[str | Path], out: str | Path | None = None, *, force: bool = False
+) -> Prediction:
+    """The torques of ``model`` on every row of the logs ``data``; written to ``out`` (HDF5:
+    ``tau_pred``, ``time``, ``episode``, the metrics as an attribute) where given."""
+    paths = [str(p) for p in (data if isinstance(data, list) else [data])]
+    if out is not None:
+        from racer5.acquisition.files import check_output
+
+        inputs = [*paths] if is_builtin(model) else [*paths, model]
+        check_output(Path(out), inputs, force=force)
+    if is_builtin(model):
+        prediction = _physics(str(model), load_dataset(paths, FeatureSpec()))
+    else:
+        prediction = _checkpoint(Path(model), paths)
+    if out is not None:
+        _write(Path(out), prediction, str(model))
+    return prediction
+
+
+def _checkpoint(path: Path, paths: list[str]) -> Prediction:
+    from racer5.learn.checkpoint import TorquePredictor
+
+    predictor = TorquePredictor.load(path)
+    # the logs' measured state and torque, through the one reader the learner uses
+    features = replace(predictor.config.features, inputs="measured", targets="measured")
+    data = load_dataset(paths, features)
+    if data.target_names != predictor.target_names or data.input_names != predictor.input_names:
+        raise LearnError(f"--data: its joints ({', '.join(data.joint_names)}) are not those the model was trained on")
+    warnings = []
+    trained_on = predictor.payload.get("joint_names")
+    if trained_on and list(trained_on) != data.joint_names:
+        warnings.append(f"the model was trained on joints {', '.join(trained_on)}, --data names them "
+                        f"{', '.join(data.joint_names)}")  # fmt: skip
+    s = data.joint_state()
+    torque = predictor.predict(s[:, 0], s[:, 1], s[:, 2])
+    metrics = dataset_metrics(torque, data, np.arange(len(data)), np.array(predictor.payload["eval_scale"]))
+    return Prediction(torque, data, metrics, predictor.arch, warnings)
+
+
+def _physics(name: str, data: Dataset) -> Prediction:
+    from racer5.learn.physics import physics_model, torque_on
+
+    model = physics_model(name, data)
+    torque = torque_on(model, data)
+    scale = np.std(data.y, axis=0)  # the standardised metrics: by these logs' own torque spread
+    metrics = dataset_metrics(torque, data, np.arange(len(data)), np.where(scale > 0, scale, 1.0))
+    warnings = [f"{name} was fitted on --data itself: an in-sample score"] if BY_NAME[name].fitted else []
+    return Prediction(torque, data, metrics, name, warnings)
+
+
+def _write(out: Path, p: Prediction, model: str) -> None:
+    from racer5.acquisition.files import write_hdf5
+
+    def build(f: Any) -> None:
+        ds = f.create_dataset("tau_pred", data=p.torque)
+        ds.attrs["units"], ds.attrs["joint_names"] = "N m", [p.data.joint_names[j] for j in p.data.target_joints]
+        f.create_dataset("time", data=p.data.time).attrs["units"] = "s"
+        f["episode"] = p.data.episode
+        f.attrs["target_names"] = json.dumps(p.data.target_names)
+        f.attrs["joint_names"] = json.dumps(p.data.joint_names)
+        f.attrs["model"] = model
+        f.attrs["metrics"] = jsonio.dumps(p.metrics)
+
+    write_hdf5(out, build, p.torque.nbytes + 16 * len(p.torque) + (1 << 20))

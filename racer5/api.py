@@ -1,0 +1,247 @@
+"""Every command's work as one Python function (the command line is a thin skin over these).
+
+>>> import racer5
+>>> result = racer5.sweep("sweep.h5", preset="smoke")                      # racer5 sweep
+>>> trained = racer5.train_model("sweep.h5", {"arch": "cascade"}, "runs/cascade")  # racer5 train
+>>> p = racer5.predict_log("runs/cascade", "other.h5")                    # racer5 predict
+>>> rows = racer5.compare_models("sweep.h5", "results/")                  # racer5 compare
+
+Each takes what its command takes, as keyword arguments named after the flags, refuses what the
+command refuses (the same one-line :class:`racer5.UserError` s) and returns what the command
+prints. They compose the layers (a sweep driven by a trained model's feedforward reads a
+checkpoint), which is why they live here, at the top, and not in one of the layers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from racer5.acquisition.config import SweepConfig
+    from racer5.acquisition.runner import SweepResult
+    from racer5.learn.config import TrainConfig, TuneConfig
+    from racer5.learn.predict import Prediction
+    from racer5.learn.train import TrainResult
+    from racer5.learn.tune import TuneResult
+
+__all__ = [
+    "Prediction",
+    "compare_models",
+    "feedforward",
+    "name_tests",
+    "predict_log",
+    "sweep",
+    "sweep_config",
+    "train_model",
+    "tune_model",
+]
+
+Paths = str | Path | Sequence[str | Path]
+
+
+def _paths(data: Paths) -> list[str]:
+    return [str(data)] if isinstance(data, str | Path) else [str(p) for p in data]
+
+
+def sweep_config(
+    config: str | Path | None = None,
+    preset: str | None = None,
+    *,
+    robot: str | None = None,
+    offset_grid: bool = False,
+    **overrides: Any,
+) -> SweepConfig:
+    """The validated configuration ``racer5 sweep`` runs: ``preset`` < ``config`` (a TOML file) <
+    ``overrides`` (``seed``, ``mode``, ``protocol``); ``offset_grid`` shifts every joint's grid by
+    half a step and the seed by one (a test sweep of unseen configurations)."""
+    from racer5.acquisition import config as sweep_configs
+
+    resolved = sweep_configs.load_config(config, preset, robot=robot, **overrides)
+    if offset_grid:
+        resolved = sweep_configs.offset_grid(resolved)
+        resolved.validate_against_robot()
+    return resolved
+
+
+def feedforward(config: SweepConfig, model: str | Path | None) -> tuple[SweepConfig, Any]:
+    """The servo's feedforward of a sweep: ``model`` (a checkpoint directory, or ``nominal``) or
+    the one the config names; returns the config recording it and the torque function (None: the
+    nominal model, computed inside the simulator)."""
+    from racer5.learn.registry import BY_NAME
+
+    if model is not None and str(model) in BY_NAME and not Path(model).exists():  # a built-in name
+        if str(model) != "nominal":
+            from racer5.learn.errors import LearnError
+
+            raise LearnError(f"feedforward: {model} is not available as a feedforward; give nominal or a checkpoint "
+                             "directory")  # fmt: skip
+        return replace(config, controller=replace(config.controller, feedforward="nominal")), None
+    if model is None and config.controller.feedforward == "nominal":
+        return config, None  # the simulator's own nominal model: no torch imported
+    from racer5.learn.checkpoint import feedforward_from_label, feedforward_model
+
+    if model is not None:
+        label, function = feedforward_model(model, config.n_joints)
+        return replace(config, controller=replace(config.controller, feedforward=label)), function
+    return config, feedforward_from_label(config.controller.feedforward, config.n_joints)
+
+
+def sweep(
+    out: str | Path,
+    config: SweepConfig | str | Path | None = None,
+    *,
+    preset: str | None = None,
+    feedforward_model: str | Path | None = None,
+    workers: int = 1,
+    force: bool = False,
+    resume: bool = False,
+    max_gb: float | None = None,
+    shard: tuple[int, int] | None = None,
+    say: Callable[[str], None] | None = None,
+    **options: Any,
+) -> SweepResult:
+    """``racer5 sweep``: the sweep of ``config`` (a :class:`SweepConfig`, or a TOML file resolved
+    by :func:`sweep_config` with ``preset`` and ``options``) into the log ``out``, with a trained
+    model's feedforward where ``feedforward_model`` names one. ``say`` gets the size estimate and
+    progress lines (None: quiet)."""
+    from racer5.acquisition.config import SweepConfig
+    from racer5.acquisition.runner import run_sweep
+
+    if not isinstance(config, SweepConfig):
+        config = sweep_config(config, preset, **options)
+    config, torque_model = feedforward(config, feedforward_model)
+    return run_sweep(config, out, workers=workers, force=force, resume=resume, progress=False if say is None else None,
+                     torque_model=torque_model, max_gb=max_gb, say=say, shard=shard)  # fmt: skip
+
+
+def _train_config(config: TrainConfig | Mapping[str, Any] | str | Path | None) -> TrainConfig:
+    from racer5.learn.config import TrainConfig, load_train_config
+
+    if isinstance(config, TrainConfig):
+        return config
+    if isinstance(config, Mapping):
+        return load_train_config(None, dict(config))
+    return load_train_config(config, {})
+
+
+def train_model(
+    data: Paths,
+    config: TrainConfig | Mapping[str, Any] | str | Path | None = None,
+    out: str | Path | None = None,
+    *,
+    force: bool = False,
+    on_epoch: Callable[[int, dict[str, float]], None] | None = None,
+) -> TrainResult:
+    """``racer5 train``: one architecture trained on the logs ``data`` (``config``: a TrainConfig,
+    its fields as a mapping, or a TOML file), saved as a checkpoint in ``out`` (default
+    ``runs/ARCH``)."""
+    from racer5.acquisition.files import check_output
+    from racer5.learn.checkpoint import save_checkpoint
+    from racer5.learn.data import load_dataset
+    from racer5.learn.train import train
+
+    resolved, paths = _train_config(config), _paths(data)
+    dataset = load_dataset(paths, resolved.features)
+    target = Path(out) if out is not None else Path("runs") / resolved.arch
+    check_output(target, paths, force=force, marker="model.pt")
+    result = train(dataset, resolved, on_epoch=on_epoch)
+    save_checkpoint(result, target)
+    result.checkpoint = target
+    return result
+
+
+def tune_model(
+    data: Paths, config: TuneConfig, out: str | Path | None = None, *, on_trial: Callable[[str], None] | None = None
+) -> tuple[TuneResult, dict[str, Any]]:
+    """``racer5 tune``: the Optuna study of ``config`` on ``data`` (resumed where ``out`` holds one),
+    its figures and ``tune.json`` written to ``out`` (default ``runs/tune-ARCH``); returns the
+    result and the summary ``tune.json`` holds."""
+    from racer5 import jsonio
+    from racer5.learn.tune import plots, run_tune
+
+    target = Path(out) if out is not None else Path("runs") / f"tune-{config.arch}"
+    result = run_tune(_paths(data), target, config, on_trial=on_trial)
+    figures = plots(result.study, target)
+    summary = {
+        "arch": config.arch,
+        "study": config.study_name,
+        "objective": config.objective,
+        "best_params": result.best_params,
+        "best_value": result.best_value,
+        "test_mse": result.metrics["test_mse"],
+        "test_mse_truth": result.metrics.get("test_mse_truth"),
+        "trials": result.counts,
+        "stale_trials_failed": result.failed_stale,
+        "checkpoint": str(result.checkpoint),
+        "figures": [str(f) for f in figures],
+        "test_score_optimistic": result.optimistic,
+        "search_seconds": round(result.search_seconds, 2),  # this run's trials (workers included), not the retrain
+    }
+    (target / "tune.json").write_text(jsonio.dumps(summary, indent=2))
+    return result, summary
+
+
+def predict_log(
+    model: str | Path, data: Paths, out: str | Path | None = None, *, force: bool = False
+) -> Prediction:
+    """``racer5 predict``: :func:`racer5.learn.predict.predict_log` (a checkpoint directory or a
+    built-in physics model's name, on the logs ``data``, written to ``out`` where given)."""
+    from racer5.learn import predict
+
+    return predict.predict_log(model, list(_paths(data)), out, force=force)  # type: ignore[arg-type]
+
+
+def name_tests(groups: Sequence[Sequence[str | Path]]) -> dict[str, list[str]]:
+    """Test log groups by name: each after its first log's file name (``other.h5`` -> ``other``),
+    primed where two would share one (``racer5 compare --test-data``)."""
+    out: dict[str, list[str]] = {}
+    for paths in groups:
+        name = Path(paths[0]).name.removesuffix(".h5") or str(paths[0])
+        while name in out:
+            name += "'"
+        out[name] = [str(p) for p in paths]
+    return out
+
+
+def compare_models(
+    data: Paths,
+    out: str | Path,
+    config: TrainConfig | Mapping[str, Any] | str | Path | None = None,
+    *,
+    tune_trials: int | None = None,
+    side_by_side: int = 1,
+    test_data: Mapping[str, Paths] | None = None,
+    held_out: Sequence[str] = ("speed", "configuration"),
+    force: bool = False,
+    log: Callable[[str], None] | None = print,
+) -> list[dict[str, Any]]:
+    """``racer5 compare``: the paper's experiments on ``data`` (Table 2, physics baselines, the
+    generalisation tests on ``test_data`` logs by name and on the ``held_out`` splits of ``data``,
+    ``speed`` and ``configuration``), and with ``tune_trials`` the paper's Tables 3 and 4; tables,
+    figures and checkpoints written to ``out``. Returns every result row."""
+    from racer5.acquisition.files import check_output
+    from racer5.learn.config import TuneConfig
+    from racer5.learn.experiments import run_compare
+    from racer5.learn.generalisation import HELD_OUT
+
+    by_split = {split: name for name, split in HELD_OUT.items()}  # "speed" -> "unseen speeds"
+    unknown = [h for h in held_out if h not in by_split]
+    if unknown:
+        from racer5.learn.errors import LearnError
+
+        raise LearnError(f"held_out: {unknown[0]!r} is not one of {', '.join(by_split)}")
+    base, paths = _train_config(config), _paths(data)
+    tests = {name: _paths(logs) for name, logs in (test_data or {}).items()}
+    check_output(Path(out), [*paths, *(p for logs in tests.values() for p in logs)], force=force, marker="results.md")
+    tuning = None
+    if tune_trials is not None:
+        from racer5.models.registry import ARCHITECTURES
+
+        # the paper's search (TuneConfig's defaults: its space, validation objective, median pruning)
+        tuning = {arch: TuneConfig(arch=arch, trials=tune_trials, seed=base.seed, base=replace(base, arch=arch),
+                                   side_by_side=side_by_side) for arch in ARCHITECTURES}  # fmt: skip
+    return run_compare(paths, out, base, tuning=tuning, log=log or (lambda line: None), test_data=tests,
+                       held_out=[by_split[h] for h in held_out])  # fmt: skip

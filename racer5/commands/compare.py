@@ -1,0 +1,66 @@
+"""``racer5 compare`` and ``racer5 demo``: the paper's experiments, and the main job end to end."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+from racer5.acquisition.presets import PRESETS
+from racer5.commands.common import command, emit, options, out_option, path, quiet, quiet_torch
+from racer5.commands.learning import train_config, train_options
+
+HELD_OUT = ("speed", "configuration")  # racer5.learn.generalisation.HELD_OUT's splits (a test checks)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = command(sub, "compare", run_compare, help="the paper's experiments: tables (Markdown, CSV) and figures")
+    train_options(p)
+    out_option(p, "output directory", marker="results.md")
+    p.add_argument("--tune", action="store_true", help="add the paper's Tables 3 and 4 (Optuna per architecture)")
+    p.add_argument("--tune-trials", type=int, default=10)
+    p.add_argument("--side-by-side", type=int, default=1, metavar="K",
+                   help="with --tune: train K trials of each search at once, as one batched computation "
+                        "(racer5 tune --side-by-side; default 1)")  # fmt: skip
+    p.add_argument(
+        "--test-data", nargs="+", action="append", default=[], metavar="LOG", type=path,
+        help="score every method on other logs too (another sweep, protocol or payload); repeat for several tests",
+    )  # fmt: skip
+    p.add_argument(
+        "--held-out", nargs="*", default=list(HELD_OUT), choices=HELD_OUT,
+        help="generalisation tests held out of --data, each retraining every method (none: --held-out)",
+    )  # fmt: skip
+    options(p, "force", "json", "quiet", force="overwrite an earlier comparison in --out",
+            json="one JSON object on stdout: every result row", quiet="no line per experiment")  # fmt: skip
+
+    p = command(sub, "demo", run_demo, help="the main job: a demo sweep, compare, and report.md")
+    p.add_argument("--out", type=Path, default=Path("racer5-demo"), help="output directory (default racer5-demo)")
+    p.add_argument("--preset", default="demo", choices=list(PRESETS))
+    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    p.add_argument("--epochs", type=int, default=10)
+    p.add_argument("--seed", type=int, default=0)
+    options(p, "force", force="overwrite an earlier demo in --out")
+
+
+def run_compare(args: argparse.Namespace) -> int:
+    from racer5 import api
+
+    quiet_torch()
+    rows = api.compare_models(
+        args.data, args.out, train_config(args), tune_trials=args.tune_trials if args.tune else None,
+        side_by_side=args.side_by_side, test_data=api.name_tests(args.test_data), held_out=args.held_out,
+        force=args.force, log=None if quiet(args) else print,
+    )  # fmt: skip
+    if args.json or not args.quiet:
+        emit(args, {"out": str(args.out), "results": rows}, f"wrote {args.out}/results.md, results.csv and figures")
+    return 0
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    from racer5.demo import run_demo
+
+    quiet_torch()
+    report = run_demo(args.out, preset=args.preset, workers=args.workers, epochs=args.epochs, seed=args.seed,
+                      force=args.force)  # fmt: skip
+    print(f"wrote {report}")
+    return 0

@@ -1,0 +1,183 @@
+"""``racer5 train``, ``predict`` and ``export-model``: a network trained on logs, used, and exported.
+
+The training flags are one table (:data:`TRAIN_FLAGS`): each row is a :class:`TrainConfig` field,
+its flag and its help; the parser and the overrides a command passes to the config are both made
+from it. Every default is ``None`` ("not given"): the dataclass holds the real default (shown in
+the help), a ``--config`` file overrides it, a given flag overrides both.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from racer5.commands.common import command, emit, options, out_option, path, quiet, quiet_torch
+from racer5.learn.config import (
+    ACTIVATIONS,
+    ARCHITECTURES,
+    OPTIMIZER_NAMES,
+    PRIORS,
+    SOURCES,
+    SPLITS,
+    TrainConfig,
+    load_train_config,
+)
+from racer5.learn.errors import LearnError
+from racer5.learn.registry import PHYSICS_MODELS
+
+if TYPE_CHECKING:
+    from racer5.learn.predict import Prediction
+
+_D = TrainConfig()
+
+# TrainConfig field -> (argparse keywords). The flag is the field's name with dashes.
+TRAIN_FLAGS: dict[str, dict[str, Any]] = {
+    "epochs": {"type": int, "help": f"training epochs (default {_D.epochs})"},
+    "split": {"choices": SPLITS, "help": f"sample (the paper's shuffled split), episode, speed (highest level held "
+                                         f"out) or configuration (default {_D.split})"},
+    "test_fraction": {"type": float, "help": f"(default {_D.test_fraction:g})"},
+    "val_fraction": {"type": float,
+                     "help": f"of the training part, for early stopping, tuning (default {_D.val_fraction:g})"},
+    "activation": {"choices": ACTIVATIONS, "help": f"(default {_D.activation})"},
+    "dropout": {"type": float, "help": f"(default {_D.dropout:g})"},
+    "optimizer": {"choices": OPTIMIZER_NAMES, "help": f"(default {_D.optimizer})"},
+    "lr": {"type": float, "help": f"learning rate (default {_D.lr:g})"},
+    "batch_size": {"type": int, "help": f"(default {_D.batch_size})"},
+    "patience": {"type": int, "help": f"early stopping on validation loss; 0 = off (default {_D.patience})"},
+    "seed": {"type": int, "help": f"(default {_D.seed})"},
+    "prior": {"choices": PRIORS, "help": f"a physics model the network learns the residual of (a hybrid); identified "
+                                         f"is fitted on the training rows (default {_D.prior})"},
+}  # fmt: skip
+HIDDEN_HELP = "layer sizes per network, e.g. 30, or 5 15 30, or 64,64 (default: the paper's)"
+# FeatureSpec fields -> (flag, argparse keywords)
+FEATURE_FLAGS: dict[str, tuple[str, dict[str, Any]]] = {
+    "drop_joints": ("--drop-joint", {"type": int, "action": "append", "dest": "drop_joints",
+                                     "help": "remove a joint's inputs and torque (repeatable)"}),
+    "drop_inputs": ("--drop-inputs", {"nargs": "*", "metavar": "NAME",
+                                      "help": "inputs left out, e.g. q1 (none given: keep every input; default: the "
+                                              "log's own, q1 on a Racer-5 sweep, none on an imported arm)"}),
+    "inputs": ("--inputs", {"choices": SOURCES, "help": f"measured or truth state (default {_D.features.inputs})"}),
+    "targets": ("--targets", {"choices": SOURCES, "help": f"measured or truth torque (default {_D.features.targets})"}),
+}  # fmt: skip
+
+
+def train_options(p: argparse.ArgumentParser, config_help: str | None = None) -> None:
+    """The training flags (:data:`TRAIN_FLAGS`, :data:`FEATURE_FLAGS`), ``--data`` and ``--config``."""
+    p.add_argument("--data", required=True, nargs="+", type=path, help="log file(s) or shard directory")
+    options(p, "config", config=config_help or "a TOML file of TrainConfig fields (flags override it)")
+    for name, kwargs in TRAIN_FLAGS.items():
+        p.add_argument("--" + name.replace("_", "-"), **kwargs)
+        if name == "epochs":
+            p.add_argument("--no-scaling", action="store_true", default=None, help="train on unstandardised data")
+        if name == "val_fraction":
+            p.add_argument("--hidden", nargs="+", help=HIDDEN_HELP)
+    for flag, kwargs in FEATURE_FLAGS.values():
+        p.add_argument(flag, **kwargs)
+
+
+def train_overrides(args: argparse.Namespace, arch: str | None = None) -> dict[str, Any]:
+    """The TrainConfig fields the user gave as flags (nothing for what was not given)."""
+    out: dict[str, Any] = {k: getattr(args, k) for k in TRAIN_FLAGS if getattr(args, k, None) is not None}
+    if arch is not None:
+        out["arch"] = arch
+    if args.no_scaling:
+        out["scaling"] = False
+    if args.hidden:
+        try:
+            out["hidden"] = [[int(v) for v in h.split(",")] for h in args.hidden]
+        except ValueError:
+            raise LearnError(f"--hidden: {' '.join(args.hidden)!r} must be integers, e.g. 30 or 5 15 30") from None
+    features = {k: getattr(args, k) for k in FEATURE_FLAGS if getattr(args, k, None) is not None}
+    if features:
+        out["features"] = features
+    return out
+
+
+def train_config(args: argparse.Namespace, arch: str | None = None) -> TrainConfig:
+    """Defaults < ``--config`` < flags, one validated TrainConfig."""
+    return load_train_config(args.config, train_overrides(args, arch))
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = command(sub, "train", run_train, help="train one architecture on logs and save a checkpoint")
+    train_options(p)
+    p.add_argument("--arch", choices=ARCHITECTURES, help=f"architecture (default {_D.arch})")
+    out_option(p, "checkpoint directory (default runs/ARCH)", required=False, marker="model.pt")
+    options(p, "json", "quiet", "force", json="print one JSON object with the metrics", quiet="no line per epoch",
+            force="overwrite a checkpoint already in --out")  # fmt: skip
+
+    p = command(sub, "export-model", run_export_model,
+                help="a checkpoint as TorchScript and torch.export files, for use outside Python")  # fmt: skip
+    p.add_argument("model", type=Path, help="checkpoint directory (or its model.pt)")
+    p.add_argument("--out", type=Path, help="output directory (default MODEL/exported)")
+    options(p, "force", "json", force="overwrite exported files already there")
+
+    p = command(sub, "predict", run_predict, help="torques for a log from a model, with metrics if it has targets")
+    p.add_argument("--model", required=True, type=Path,
+                   help=f"a checkpoint directory, or a built-in physics model built from --data: "
+                        f"{', '.join(PHYSICS_MODELS)}")  # fmt: skip
+    p.add_argument("--data", required=True, nargs="+", type=path, help="log file(s) or shard directory")
+    out_option(p, "write predictions (HDF5: tau_pred, time, episode)", required=False)
+    options(p, "json", "force", force="overwrite an existing --out")
+
+
+def summary_lines(arch: str, m: dict[str, Any], out: Path | str) -> str:
+    lines = [
+        f"{arch}: average test MSE {m['average_test_mse']:.4g}, final test MSE {m['test_mse']:.4g} "
+        f"(standardised units), {m['epochs_run']} epochs in {m['train_seconds']:.1f} s; saved {out}",
+        "  RMSE vs measured [N m]: " + ", ".join(f"{k} {v:.3g}" for k, v in m["rmse_nm"].items()),
+    ]
+    if "rmse_truth_nm" in m:
+        lines.append("  RMSE vs truth    [N m]: " + ", ".join(f"{k} {v:.3g}" for k, v in m["rmse_truth_nm"].items()))
+        lines.append("  nMSE vs truth         : " + ", ".join(f"{k} {v:.3g}" for k, v in m["nmse_truth"].items()))
+    return "\n".join(lines)
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from racer5 import api
+
+    quiet_torch()
+    config = train_config(args, args.arch)
+
+    def progress(epoch: int, h: dict[str, float]) -> None:
+        if not quiet(args):
+            print(f"epoch {epoch + 1:3d}/{config.epochs}: train {h['train_loss']:.4g}, "
+                  f"val {h.get('val_loss', float('nan')):.4g}, test {h.get('test_loss', float('nan')):.4g}",
+                  file=sys.stderr)  # fmt: skip
+
+    result = api.train_model(args.data, config, args.out, force=args.force, on_epoch=progress)
+    m, out = result.metrics, str(result.checkpoint)
+    emit(args, {"arch": config.arch, "checkpoint": out, **m}, lambda: summary_lines(config.arch, m, out))
+    return 0 if m["finite"] else 1
+
+
+def run_export_model(args: argparse.Namespace) -> int:
+    from racer5.learn.export import export_model
+
+    manifest = export_model(args.model, args.out, force=args.force)
+    out = manifest["out"]
+    text = (f"wrote {out}/torchscript.pt (TorchScript), {out}/model.pt2 (torch.export) and {out}/model.json: "
+            f"forward(q, qd, qdd) -> {', '.join(manifest['targets'])} in N m")  # fmt: skip
+    return emit(args, manifest, text)
+
+
+def _prediction_text(p: Prediction, args: argparse.Namespace) -> str:
+    m = {**p.metrics, "average_test_mse": p.metrics["test_mse"], "epochs_run": 0, "train_seconds": 0.0}
+    lines = [f"{len(p.torque)} samples" + (f", wrote {args.out}" if args.out else "")]
+    lines += summary_lines(p.model, m, args.model).splitlines()[1:]
+    truth = f", vs truth {p.metrics['test_mse_truth']:.4g}" if "test_mse_truth" in p.metrics else ""
+    lines.append(f"  MSE (standardised): {p.metrics['test_mse']:.4g}{truth}")
+    return "\n".join(lines)
+
+
+def run_predict(args: argparse.Namespace) -> int:
+    from racer5.learn.predict import predict_log
+
+    quiet_torch()
+    prediction = predict_log(args.model, args.data, args.out, force=args.force)
+    for line in prediction.warnings:
+        print(f"racer5: warning: {line}", file=sys.stderr)
+    summary = {"samples": len(prediction.torque), "out": str(args.out) if args.out else None, **prediction.metrics}
+    return emit(args, summary, lambda: _prediction_text(prediction, args))

@@ -1,0 +1,96 @@
+"""``racer5 sweep`` and ``racer5 merge``: the acquisition protocol into HDF5 logs."""
+
+from __future__ import annotations
+
+import argparse
+import re
+from pathlib import Path
+
+from racer5.acquisition.presets import MODES, PRESETS, PROTOCOLS
+from racer5.commands.common import command, emit, options, out_option, path, say
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = command(sub, "sweep", run_sweep, help="run the grouped grid-sweep protocol and write an HDF5 log")
+    out_option(p, "output log, e.g. sweep.h5")
+    options(p, "config", config="sweep configuration (TOML)")
+    p.add_argument("--preset", choices=list(PRESETS), help="built-in sweep (default: demo)")
+    p.add_argument(
+        "--robot", metavar="ARM.xml", type=path,
+        help="sweep another MJCF serial arm instead of the Racer-5 (hinge joints; grid, groups, effects and limits "
+             "from the config, else derived from the arm: docs/bring-your-own-robot.md)",
+    )  # fmt: skip
+    p.add_argument("--workers", type=int, default=1, help="worker processes (the file is the same for any N)")
+    p.add_argument(
+        "--shard", metavar="I/N",
+        help="run only the I-th of N shares of the sweep (0-based) into --out, for N hosts (SLURM array jobs ...); "
+             "racer5 merge assembles the N files into the one-host log",
+    )  # fmt: skip
+    p.add_argument("--seed", type=int, help="override the configuration's seed")
+    p.add_argument("--mode", choices=MODES, help="override the configuration's mode")
+    p.add_argument("--protocol", choices=PROTOCOLS, help="override the protocol")
+    p.add_argument(
+        "--feedforward", type=Path, metavar="MODEL",
+        help="the servo's feedforward: a trained torque model's checkpoint directory (every joint's torque) instead "
+             "of the nominal model (nominal: the default)",
+    )  # fmt: skip
+    p.add_argument(
+        "--offset-grid", action="store_true",
+        help="shift every joint's grid by half a step and the seed by one: a test sweep of unseen configurations",
+    )  # fmt: skip
+    options(p, "force")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted sweep from its finished batches")
+    options(p, "quiet", "json", quiet="no size estimate, no progress bar")
+    p.add_argument("--max-gb", type=float, metavar="GB",
+                   help="refuse a sweep whose estimated disk use exceeds this (it is always refused beyond the free "
+                        "disk and the memory its merge needs)")  # fmt: skip
+
+    p = command(sub, "merge", run_merge, help="assemble the N shard logs of racer5 sweep --shard I/N into one log")
+    p.add_argument("shards", nargs="+", type=Path, help="the shard logs, any order")
+    out_option(p, "the merged log")
+    options(p, "force", "json")
+
+
+def parse_shard(text: str | None) -> tuple[int, int] | None:
+    """``"I/N"`` -> ``(I, N)`` (its range is the sweep's to check)."""
+    from racer5.acquisition.runner import SweepError
+
+    if text is None:
+        return None
+    m = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", text)
+    if m is None:
+        raise SweepError(f"--shard: {text!r} is not I/N, e.g. 0/4 (0-based I)")
+    return int(m.group(1)), int(m.group(2))
+
+
+def run_sweep(args: argparse.Namespace) -> int:
+    from racer5 import api
+
+    shard = parse_shard(args.shard)
+    config = api.sweep_config(args.config, args.preset, robot=args.robot, offset_grid=args.offset_grid,
+                              seed=args.seed, mode=args.mode, protocol=args.protocol)  # fmt: skip
+    progress = say(args)
+    if config.robot != "racer5" and progress is not None:
+        progress(f"robot: {config.robot}: {config.n_joints} joints ({', '.join(config.joint_names)}); "
+                 + "; ".join(config.robot_notes()))  # fmt: skip
+    result = api.sweep(args.out, config, feedforward_model=args.feedforward, workers=args.workers, force=args.force,
+                       resume=args.resume, max_gb=args.max_gb, shard=shard, say=progress)  # fmt: skip
+    seconds = result.n_samples * config.sample_period
+    reused = f", {result.batches_reused} batches reused" if result.batches_reused else ""
+    summary = {"out": str(result.path), "samples": result.n_samples, "episodes": result.n_episodes,
+               "robot_seconds": seconds, "batches_run": result.batches_run,
+               "batches_reused": result.batches_reused}  # fmt: skip
+    text = (f"wrote {result.path}: {result.n_samples} samples, {result.n_episodes} episodes, "
+            f"{seconds:.1f} s of robot time{reused}")  # fmt: skip
+    return emit(args, summary, text)
+
+
+def run_merge(args: argparse.Namespace) -> int:
+    from racer5.acquisition.runner import merge_sweep
+
+    result = merge_sweep(args.shards, args.out, force=args.force)
+    summary = {"out": str(result.path), "samples": result.n_samples, "episodes": result.n_episodes,
+               "shards": result.batches_reused}  # fmt: skip
+    text = (f"wrote {result.path}: {result.n_samples} samples, {result.n_episodes} episodes from "
+            f"{result.batches_reused} shards")  # fmt: skip
+    return emit(args, summary, text)
