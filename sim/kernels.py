@@ -3,11 +3,19 @@
 :meth:`Simulator._lock_step` steps a batch of episodes through MuJoCo one servo period at a
 time; between two ``rollout`` calls the controller runs on measured signals. As numpy that was
 some sixty array operations per step, each a few microseconds of interpreter overhead, the
-largest cost of the closed loop. :func:`servo_step` does the same arithmetic, element by element,
-in one call. The numpy forms stay the reference (:meth:`Sensors.encode`,
-:meth:`Sensors.velocity_step`, :meth:`Servo.command`, :meth:`Effects.friction`,
-:meth:`Effects.deadzone`): ``tests/sim/test_kernels.py`` holds the two to 1e-12 on random states
-(transcendentals may differ in the last bit between numba's libm and numpy's SIMD loops).
+largest cost of the closed loop. :func:`servo_step` does that arithmetic, element by element,
+in one call, and it is the one implementation of the servo law (the equations are in
+``sim/servo.py``'s docstring). Its constants come in three typed blocks, :class:`SensorParams`,
+:class:`ServoParams` and :class:`FrictionParams`, which :func:`kernel_params` builds once per
+simulator (the one place they are read from the numpy objects, which own their derivations).
+
+The per-element pieces are small inlined helpers: :func:`lowpass` (the velocity filter's step,
+the recurrence :func:`racer5.sim.sensors.differentiate` runs over a whole record; its constant
+comes from :func:`racer5.sim.sensors.filter_alpha`), :func:`_encode` (as :meth:`Sensors.encode`),
+:func:`_servo_law`, :func:`_friction` (as :meth:`Effects.friction`) and :func:`_deadzone` (as
+:meth:`Effects.deadzone`). ``tests/sim/test_kernels.py`` holds the step to 1e-12 against an
+independent numpy re-derivation of those equations on random states (transcendentals may differ
+in the last bit between numba's libm and numpy's SIMD loops).
 
 Compiled on first use and cached on disk (``cache=True``: next to this file, else numba's
 user-wide cache), so a sweep pays the compile (about a second) once per machine.
@@ -16,72 +24,214 @@ user-wide cache), so a sweep pays the compile (about a second) once per machine.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numba
 import numpy as np
 
+if TYPE_CHECKING:
+    from racer5.sim.effects import Effects
+    from racer5.sim.sensors import Sensors
+    from racer5.sim.servo import Servo
+
+
+class SensorParams(NamedTuple):
+    """What the controller's measurement needs (``Sensors``): the encoder and the velocity filter."""
+
+    enabled: bool  # off: the servo sees the true angle and speed
+    quantized: bool  # every joint has a resolution > 0: multiply by ``inv_resolution``
+    resolution: np.ndarray  # rad per count, per joint (0: not quantized)
+    inv_resolution: np.ndarray  # 1 / resolution (1 where the resolution is 0)
+    alpha: float  # the velocity low-pass's smoothing factor (sensors.filter_alpha)
+    inv_dt: float  # 1 / servo period, for the backward difference
+
+
+class ServoParams(NamedTuple):
+    """The cascaded servo and the drive's command path (``Servo``, ``Effects``), per joint."""
+
+    kp: np.ndarray  # position-loop gain, 1/s
+    kv: np.ndarray  # velocity-loop gain, N m s/rad
+    ki_dt: np.ndarray  # integral gain times the servo period, N m s/rad
+    window: float  # in-position window, rad (controller.in_position_window)
+    limit: np.ndarray  # saturation, N m (inf when off)
+    threshold: np.ndarray  # the drive's deadzone, N m (0 when off)
+    inv_band: np.ndarray  # 1 / the compensation ramp's half-width (1e300: the sharp inverse)
+
+
+class FrictionParams(NamedTuple):
+    """The joint friction law's constants (``Effects.friction``), per joint."""
+
+    enabled: bool
+    fc_mean: np.ndarray  # mean of the two Coulomb levels, N m
+    fc_half: np.ndarray  # half their difference, N m
+    ratio_m1: np.ndarray  # Stribeck ratio - 1
+    inv_vs: np.ndarray  # 1 / Stribeck velocity
+    fv: np.ndarray  # viscous, N m s/rad
+    inv_vc: np.ndarray  # 1 / smoothing velocity
+
+
+class KernelParams(NamedTuple):
+    """The three constant blocks :func:`servo_step` takes, in its argument order."""
+
+    sensor: SensorParams
+    servo: ServoParams
+    friction: FrictionParams
+
+    def plain(self) -> tuple[tuple[Any, ...], tuple[Any, ...], tuple[Any, ...]]:
+        """The blocks as plain tuples, the form the closed loop passes to :func:`servo_step`.
+
+        numba types a NamedTuple argument in Python on every call (measured: 2-4 us more a call,
+        a few percent of a 16-row servo period), a plain tuple in C; the kernel unpacks either by
+        position.
+        """
+        return tuple(self.sensor), tuple(self.servo), tuple(self.friction)
+
+
+def kernel_params(sensors: Sensors, servo: Servo, effects: Effects) -> KernelParams:
+    """The kernel's constants from the numpy objects: the one place they are read.
+
+    The objects own the derivations (gains, inverses, friction constants); ``Simulator`` calls
+    this once (``Simulator.kernel_params``, on its first closed loop) and keeps the result.
+    """
+    nj = len(effects.torque_limit)
+
+    def vec(x: Any) -> np.ndarray:
+        return np.ascontiguousarray(np.broadcast_to(x, (nj,)), dtype=np.float64)
+
+    on = bool(effects.config.friction.enabled)
+    zeros = np.zeros(nj)
+    return KernelParams(
+        SensorParams(
+            enabled=bool(sensors.enabled),
+            quantized=bool(sensors._quantized),
+            resolution=vec(sensors.resolution),
+            inv_resolution=vec(sensors._inv_resolution),
+            alpha=float(sensors.velocity_alpha),
+            inv_dt=float(1.0 / sensors.dt),
+        ),
+        ServoParams(
+            kp=vec(servo.kp),
+            kv=vec(servo.kv),
+            ki_dt=vec(servo.ki * servo.dt),
+            window=float(servo.config.in_position_window),
+            limit=vec(effects.torque_limit),
+            threshold=vec(effects.deadzone_threshold),
+            inv_band=vec(effects._inv_band),
+        ),
+        FrictionParams(
+            enabled=on,
+            fc_mean=vec(effects._fc_mean) if on else zeros,
+            fc_half=vec(effects._fc_half_diff) if on else zeros,
+            ratio_m1=vec(effects._ratio_m1) if on else zeros,
+            inv_vs=vec(effects._inv_vs) if on else zeros,
+            fv=vec(effects._fv) if on else zeros,
+            inv_vc=vec(effects._inv_vc) if on else zeros,
+        ),
+    )
+
+
+@numba.njit(cache=True, inline="always")
+def lowpass(y: float, x: float, alpha: float) -> float:
+    """One step of the first-order low-pass: ``y + alpha (x - y)``, ``alpha`` from ``filter_alpha``."""
+    return y + alpha * (x - y)
+
+
+@numba.njit(cache=True, inline="always")
+def _encode(x: float, quantized: bool, resolution: float, inv_resolution: float) -> float:
+    """A noisy angle ``x`` rounded to whole encoder counts (``Sensors.encode``)."""
+    if quantized:
+        return np.rint(x * inv_resolution) * resolution
+    if resolution > 0:
+        return np.rint(x / resolution) * resolution
+    return x
+
+
+@numba.njit(cache=True, inline="always")
+def _servo_law(
+    qm: float, vm: float, q_ref: float, qd_ref: float, at_rest: bool, ff: float, integral: float,
+    kp: float, kv: float, ki_dt: float, window: float, limit: float, threshold: float, inv_band: float,
+) -> tuple[float, float]:  # fmt: skip
+    """One joint's drive command and its next integrator value: the law of sim/servo.py.
+
+    Position loop into velocity PI, deadzone compensation, saturation; the integrator runs at
+    standstill only, outside the in-position window, and not while saturated and pushing further.
+    """
+    error = q_ref - qm
+    ev = qd_ref + kp * error - vm
+    u0 = ff + kv * ev + integral
+    ramp = min(max(u0 * inv_band, -1.0), 1.0)
+    u = min(max(u0 + threshold * ramp, -limit), limit)
+    frozen = (not at_rest) or abs(error) < window
+    winding = abs(u) >= limit and ev * u > 0
+    if not (frozen or winding):
+        integral += ki_dt * ev
+    return u, integral
+
+
+@numba.njit(cache=True, inline="always")
+def _friction(
+    w: float, fc_mean: float, fc_half: float, ratio_m1: float, inv_vs: float, fv: float, inv_vc: float
+) -> float:
+    """One joint's friction torque at speed ``w`` (``Effects.friction``)."""
+    s = math.tanh(w * inv_vc)
+    xs = w * inv_vs
+    fc = fc_mean + fc_half * s
+    return fc * (1.0 + ratio_m1 * math.exp(-(xs * xs))) * s + fv * w
+
+
+@numba.njit(cache=True, inline="always")
+def _deadzone(u: float, threshold: float) -> float:
+    """The torque the drive delivers for command ``u`` (``Effects.deadzone``)."""
+    return u - min(max(u, -threshold), threshold)
+
 
 @numba.njit(cache=True, nogil=True)
 def servo_step(
-    q: np.ndarray, qd: np.ndarray, noise: np.ndarray, vm: np.ndarray, qm_prev: np.ndarray, integral: np.ndarray,
-    q_ref: np.ndarray, qd_ref: np.ndarray, at_rest: np.ndarray, ff: np.ndarray, scale: np.ndarray, use_scale: bool,
-    sensors: bool, quantized: bool, resolution: np.ndarray, inv_resolution: np.ndarray, alpha: float, inv_dt: float,
-    kp: np.ndarray, kv: np.ndarray, ki_dt: np.ndarray, window: float, limit: np.ndarray,
-    threshold: np.ndarray, inv_band: np.ndarray,
-    friction: bool, fc_mean: np.ndarray, fc_half: np.ndarray, ratio_m1: np.ndarray, inv_vs: np.ndarray,
-    fv: np.ndarray, inv_vc: np.ndarray,
+    q: np.ndarray, qd: np.ndarray, noise: np.ndarray, q_ref: np.ndarray, qd_ref: np.ndarray, at_rest: np.ndarray,
+    ff: np.ndarray, scale: np.ndarray, use_scale: bool, vm: np.ndarray, qm_prev: np.ndarray, integral: np.ndarray,
+    sensor: SensorParams | tuple[Any, ...], servo: ServoParams | tuple[Any, ...],
+    friction: FrictionParams | tuple[Any, ...],
     out_qm: np.ndarray, out_vm: np.ndarray, out_u: np.ndarray, out_delivered: np.ndarray, out_tf: np.ndarray,
     control: np.ndarray,
 ) -> None:  # fmt: skip
     """One servo period of the first ``len(q)`` rows: measure, command, deliver, friction.
 
-    Updates ``vm``, ``qm_prev`` and ``integral`` in place, writes the logged channels into the
-    ``out_*`` rows and the MuJoCo control (every physics substep: the drive torque into the
-    motors, minus friction into ``qfrc_applied``).
+    Inputs are (rows, joints): the true state ``q``, ``qd``, the encoder ``noise``, the
+    reference, whether it rests, the feedforward and (``use_scale``) the gain schedule. Updates
+    the servo state ``vm``, ``qm_prev`` and ``integral`` in place, writes the logged channels
+    into the ``out_*`` rows and the MuJoCo control (every physics substep: the drive torque into
+    the motors, minus friction into ``qfrc_applied``). The three blocks are unpacked by position,
+    in their NamedTuples' field order: the NamedTuples or, faster to call, the plain tuples of
+    :meth:`KernelParams.plain` (what the closed loop passes).
     """
+    sensed, quantized, resolution, inv_resolution, alpha, inv_dt = sensor
+    kp, kv, ki_dt, window, limit, threshold, inv_band = servo
+    rubbing, fc_mean, fc_half, ratio_m1, inv_vs, fv, inv_vc = friction
     a, nj = q.shape
     substeps = control.shape[1]
     for r in range(a):
         for j in range(nj):
-            # encoder: noisy angle rounded to whole counts (Sensors.encode)
-            if sensors:
-                x = q[r, j] + noise[r, j]
-                if quantized:
-                    qm = np.rint(x * inv_resolution[j]) * resolution[j]
-                elif resolution[j] > 0:
-                    qm = np.rint(x / resolution[j]) * resolution[j]
-                else:
-                    qm = x
-                v = vm[r, j] + alpha * ((qm - qm_prev[r, j]) * inv_dt - vm[r, j])  # Sensors.velocity_step
+            if sensed:  # encoder counts, then the filtered backward difference
+                qm = _encode(q[r, j] + noise[r, j], quantized, resolution[j], inv_resolution[j])
+                v = lowpass(vm[r, j], (qm - qm_prev[r, j]) * inv_dt, alpha)
             else:
                 qm = q[r, j]
                 v = qd[r, j]
             qm_prev[r, j] = qm
             vm[r, j] = v
-            # the servo (Servo.command): position loop into velocity PI, deadzone compensation, saturation
-            error = q_ref[r, j] - qm
-            ev = qd_ref[r, j] + kp[j] * error - v
             gain, igain = kv[j], ki_dt[j]
-            if use_scale:
+            if use_scale:  # gain scheduling: velocity and integral gains times the inertia ratio
                 gain = kv[j] * scale[r, j]
                 igain = ki_dt[j] * scale[r, j]
-            u0 = ff[r, j] + gain * ev + integral[r, j]
-            ramp = min(max(u0 * inv_band[j], -1.0), 1.0)
-            u = min(max(u0 + threshold[j] * ramp, -limit[j]), limit[j])
-            frozen = (not at_rest[r, j]) or abs(error) < window
-            winding = abs(u) >= limit[j] and ev * u > 0
-            if not (frozen or winding):
-                integral[r, j] += igain * ev
-            # friction at the true speed (Effects.friction) and the drive's deadzone (Effects.deadzone)
+            u, next_integral = _servo_law(
+                qm, v, q_ref[r, j], qd_ref[r, j], at_rest[r, j], ff[r, j], integral[r, j],
+                kp[j], gain, igain, window, limit[j], threshold[j], inv_band[j],
+            )  # fmt: skip
+            integral[r, j] = next_integral
             tf = 0.0
-            if friction:
-                w = qd[r, j]
-                s = math.tanh(w * inv_vc[j])
-                xs = w * inv_vs[j]
-                fc = fc_mean[j] + fc_half[j] * s
-                tf = fc * (1.0 + ratio_m1[j] * math.exp(-(xs * xs))) * s + fv[j] * w
-            delivered = u - min(max(u, -threshold[j]), threshold[j])
+            if rubbing:  # at the true speed
+                tf = _friction(qd[r, j], fc_mean[j], fc_half[j], ratio_m1[j], inv_vs[j], fv[j], inv_vc[j])
+            delivered = _deadzone(u, threshold[j])
             out_qm[r, j] = qm
             out_vm[r, j] = v
             out_u[r, j] = u
@@ -90,36 +240,6 @@ def servo_step(
             for k in range(substeps):
                 control[r, k, j] = delivered
                 control[r, k, nj + j] = -tf
-
-
-def parameters(sensors: Any, servo: Any, effects: Any) -> dict[str, Any]:
-    """The kernel's constant arguments from the numpy objects (the one place they are read)."""
-    f = effects
-    on = effects.config.friction.enabled
-    nj = len(effects.torque_limit)
-    zeros = np.zeros(nj)
-    return {
-        "sensors": bool(sensors.enabled),
-        "quantized": bool(sensors._quantized),
-        "resolution": np.ascontiguousarray(sensors.resolution, dtype=np.float64),
-        "inv_resolution": np.ascontiguousarray(sensors._inv_resolution, dtype=np.float64),
-        "alpha": float(sensors.velocity_alpha),
-        "inv_dt": float(1.0 / sensors.dt),
-        "kp": np.ascontiguousarray(np.broadcast_to(servo.kp, (nj,)), dtype=np.float64),
-        "kv": np.ascontiguousarray(servo.kv, dtype=np.float64),
-        "ki_dt": np.ascontiguousarray(servo.ki * servo.dt, dtype=np.float64),
-        "window": float(servo.config.in_position_window),
-        "limit": np.ascontiguousarray(effects.torque_limit, dtype=np.float64),
-        "threshold": np.ascontiguousarray(effects.deadzone_threshold, dtype=np.float64),
-        "inv_band": np.ascontiguousarray(effects._inv_band, dtype=np.float64),
-        "friction": bool(on),
-        "fc_mean": f._fc_mean if on else zeros,
-        "fc_half": f._fc_half_diff if on else zeros,
-        "ratio_m1": f._ratio_m1 if on else zeros,
-        "inv_vs": f._inv_vs if on else zeros,
-        "fv": f._fv if on else zeros,
-        "inv_vc": f._inv_vc if on else zeros,
-    }
 
 
 @numba.njit(cache=True, nogil=True)

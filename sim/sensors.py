@@ -5,8 +5,11 @@
   ``y_k = y_{k-1} + alpha (x_k - y_{k-1})``, ``alpha = 1 - exp(-2 pi f_c dt)``. At low
   frequency the estimate lags the truth by ``dt / 2 + dt (1 - alpha) / alpha`` (half a period
   from the difference, the discrete filter's delay): 1.0 + 1.15 = 2.2 ms at the defaults
-  (2 ms servo period, 80 Hz). The closed loop runs the same recurrence one period at a time
-  (:meth:`Sensors.velocity_step`).
+  (2 ms servo period, 80 Hz). Where the filter lives: :func:`filter_alpha` is the one place
+  ``alpha`` is computed; :func:`differentiate` runs the recurrence over a whole record (scipy's
+  ``lfilter``: the ideal mode, and the acceleration of both modes); the closed loop runs it one
+  period at a time, compiled (``racer5.sim.kernels.lowpass``, inside ``servo_step``), with
+  ``Sensors.velocity_alpha``. ``tests/sim/test_kernels.py`` holds the two forms together.
 * Acceleration: the same difference-and-filter applied to the velocity estimate (25 Hz), which
   adds 1.0 + 5.4 ms: 8.6 ms behind the true acceleration in all. This is the ``qdd`` a
   learner sees, as on a real controller. (Both lags are tested on ramps.)
@@ -23,7 +26,11 @@ from racer5.sim.effects import SensorConfig
 
 
 def filter_alpha(cutoff_hz: float, dt: float) -> float:
-    """Smoothing factor of the first-order low-pass at ``cutoff_hz``, sampled every ``dt``."""
+    """Smoothing factor of the first-order low-pass at ``cutoff_hz``, sampled every ``dt``.
+
+    The one place it is computed: :func:`differentiate` and the closed loop's
+    ``racer5.sim.kernels.lowpass`` (through ``Sensors.velocity_alpha``) both take it from here.
+    """
     return float(1.0 - np.exp(-2.0 * np.pi * cutoff_hz * dt))
 
 
@@ -93,10 +100,6 @@ class Sensors:
             "qdd": self.acceleration(qd_m),
             "tau": tau + self.torque_noise(rng, n),
         }
-
-    def velocity_step(self, vm: np.ndarray, qm: np.ndarray, qm_prev: np.ndarray) -> np.ndarray:
-        """One servo period of the velocity estimate: the recurrence :func:`differentiate` runs."""
-        return vm + self.velocity_alpha * ((qm - qm_prev) * (1.0 / self.dt) - vm)
 
     def acceleration(self, qd_measured: np.ndarray) -> np.ndarray:
         return differentiate(qd_measured, self.dt, self.config.acceleration_cutoff_hz)

@@ -25,6 +25,12 @@ positioning drives it is conditioned:
 * **deadzone compensation**: a continuous ramp (``Effects.compensate_deadzone``) that lifts
   the command over the drive's deadzone.
 
+``vm`` is the measured velocity: the encoder's backward difference through the first-order
+low-pass of ``sim/sensors.py``. The law runs compiled, one call per servo period for a whole
+batch of episodes (``racer5.sim.kernels.servo_step``, the one implementation; this module holds
+its configuration and gains). With gain scheduling on, ``Kv`` and ``Ki`` are multiplied by the
+nominal joint inertia at the reference pose over the one the gains were designed for.
+
 Gains (``ControllerConfig``, per joint): ``bandwidth_hz`` and ``damping_ratio`` keep their
 meaning from the PD servo of racer5 0.1, now as a cascade: ``Kv = 2 zeta J w`` (so the velocity
 loop crosses over at ``2 zeta w``) and ``Kp = w / (2 zeta)``, with ``J`` the nominal joint
@@ -88,9 +94,11 @@ class ControllerConfig:
 
 
 class Servo:
-    """The cascaded servo of one robot, vectorized over a batch of episodes: (b, 6) arrays.
+    """The cascaded servo's gains for one robot (per joint), from its ``ControllerConfig``.
 
-    ``inertia`` is the nominal joint inertia the gains are designed for (N m s^2/rad).
+    ``inertia`` is the nominal joint inertia the gains are designed for (N m s^2/rad). The law
+    (this module's docstring) runs in ``racer5.sim.kernels.servo_step``, which takes these gains
+    through :func:`racer5.sim.kernels.kernel_params`.
     """
 
     def __init__(self, config: ControllerConfig, inertia: np.ndarray, effects: Effects) -> None:
@@ -106,29 +114,3 @@ class Servo:
     def pd_gains(self) -> tuple[np.ndarray, np.ndarray]:
         """The equivalent position PD gains (stiffness N m/rad, damping N m s/rad) without I."""
         return self.kv * self.kp, self.kv
-
-    def command(
-        self,
-        integral: np.ndarray,
-        q_ref: np.ndarray,
-        qd_ref: np.ndarray,
-        ref_at_rest: np.ndarray,
-        ff: np.ndarray,
-        qm: np.ndarray,
-        vm: np.ndarray,
-        inertia_scale: np.ndarray | None = None,
-    ) -> np.ndarray:
-        """The drive command for one servo period; updates ``integral`` in place.
-
-        ``inertia_scale`` (gain scheduling) multiplies the velocity and integral gains: the
-        nominal inertia at the reference pose over the one the gains were designed for.
-        """
-        error = q_ref - qm
-        ev = qd_ref + self.kp * error - vm
-        kv, ki_dt = (self.kv, self.ki * self.dt) if inertia_scale is None else (
-            self.kv * inertia_scale, (self.ki * self.dt) * inertia_scale)  # fmt: skip
-        u = self.effects.saturate(self.effects.compensate_deadzone(ff + kv * ev + integral))
-        frozen = ~ref_at_rest | (np.abs(error) < self.config.in_position_window)  # standstill, outside window
-        winding = (np.abs(u) >= self.effects.torque_limit) & (ev * u > 0)
-        integral += np.where(frozen | winding, 0.0, ki_dt * ev)
-        return u

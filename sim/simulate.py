@@ -8,20 +8,27 @@ tau_deadzone + tau_saturation``.
 * **ideal**: the exact motor torque the robot needs to follow the reference (rigid body +
   friction + the deadzone's inverse, then clipped at saturation; the clipped amount is
   ``tau_saturation``, non-zero only where the reference asks for more than the drive has).
-* **closed-loop**: the arm simulated forward in MuJoCo, tracking the reference with a PD
-  controller plus feedforward from a *nominal* model (masses and rotor inertias deliberately
-  wrong, friction half-compensated) at the servo period. Friction, deadzone and saturation act
-  on the motion, the controller sees only measured signals, so tracking errors are real.
+* **closed-loop**: the arm simulated forward in MuJoCo, tracking the reference with the
+  cascaded servo of ``sim/servo.py`` at the servo period: a position loop into a velocity PI
+  loop whose integrator runs at standstill only (frozen inside the in-position window, and by
+  the anti-windup while saturated), the drive's deadzone compensation, and feedforward from a
+  *nominal* model (inverse dynamics with masses and rotor inertias deliberately wrong, plus
+  ``controller.friction_compensation`` of the true friction law), or a learned torque model.
+  Friction, deadzone and saturation act on the motion, the controller sees only measured
+  signals (encoder counts, a filtered velocity), so tracking errors are real.
   ``tau_saturation`` is zero: the joint simply gets the clipped torque.
 
 Many episodes run in lock-step through ``mujoco.rollout`` (one C call per servo period for
-the whole batch), which is what makes the closed loop nearly as fast as raw ``mj_step``.
+the whole batch) with the controller one compiled call per period (``sim/kernels.py``), which
+is what makes the closed loop nearly as fast as raw ``mj_step``.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
@@ -30,18 +37,14 @@ from mujoco import rollout
 from racer5.config import ConfigError, check_joint_counts, check_joint_range, joint_context
 from racer5.sim.dynamics import RigidBodyModel, RigidBodyTorques
 from racer5.sim.effects import Effects, EffectsConfig
+from racer5.sim.parts import TRUTH_PARTS  # noqa: F401 (kept importable from here)
 from racer5.sim.robot import Racer5, Robot, SimulationDiverged, check_finite, home_pose
 from racer5.sim.sensors import Sensors
 from racer5.sim.servo import ControllerConfig, Servo
 
-TRUTH_PARTS = (
-    "tau_inertial",
-    "tau_coriolis",
-    "tau_gravity",
-    "tau_friction",
-    "tau_deadzone",
-    "tau_saturation",
-)
+if TYPE_CHECKING:
+    from racer5.sim.kernels import KernelParams
+
 
 
 @dataclass(frozen=True)
@@ -172,6 +175,14 @@ class Simulator:
         return self._record(len(ref), measured, truth, ref)
 
     # ---- closed loop ----------------------------------------------------------------------
+    @functools.cached_property
+    def kernel_params(self) -> KernelParams:
+        """The compiled servo step's constant blocks (:func:`racer5.sim.kernels.kernel_params`),
+        built once per simulator, on its first closed loop (numba is imported there)."""
+        from racer5.sim import kernels
+
+        return kernels.kernel_params(self.sensors, self.servo, self.effects)
+
     def feedforward(self, ref: Reference) -> np.ndarray:
         """The servo's feedforward for the reference.
 
@@ -246,9 +257,21 @@ class Simulator:
         each episode without its first ``skip`` samples (the pre-roll), episodes one after
         another in the callers' order.
         """
+        batch = self._batch(refs, noise_q)
+        data, state = self._start_states(batch.starts)
+        n, b = batch.q_ref.shape[:2]
+        names = ("q", "qd", "qd_next", "qm", "vm", "command", "delivered", "friction")
+        logs = {c: np.zeros((n, b, self.nj)) for c in names}
+        self._run_steps(batch, data, state, logs)
+        rows = np.empty(b, dtype=int)
+        rows[batch.order] = np.arange(b)
+        return {
+            c: np.concatenate([log[skip:m, rows[i]] for i, m in enumerate(batch.lengths)]) for c, log in logs.items()
+        }
+
+    def _batch(self, refs: Sequence[Reference], noise_q: Sequence[np.ndarray]) -> _Batch:
+        """The episodes' per-step inputs as (steps, rows, joints) arrays, rows longest first."""
         b, n, nj = len(refs), max(len(r) for r in refs), self.nj
-        eff, sen, servo, dt = self.effects, self.sensors, self.servo, self.dt
-        substeps = self.controller.physics_substeps
         lengths = np.array([len(r) for r in refs])
         # Rows are simulated longest first, so the episodes still running at step k are always
         # the first ``active[k]`` rows: a finished episode costs nothing, and no row is padded.
@@ -261,30 +284,43 @@ class Simulator:
                 out[: len(arrays[i]), row] = arrays[i]
             return out
 
-        q_ref, qd_ref = stack([r.q for r in refs]), stack([r.qd for r in refs])
-        at_rest = stack([(r.qd == 0) & (r.qdd == 0) for r in refs])
-        ff = stack(_split(self.feedforward(_concat(refs)), lengths))
-        noise = stack(noise_q)
         schedule = None
         if self.controller.gain_schedule:  # the nominal inertia along the reference over the design one
             inertia = self.nominal.inertia_diagonal(_concat(refs).q) / self.servo_inertia
             schedule = stack(_split(inertia, lengths))
+        return _Batch(
+            lengths=lengths,
+            order=order,
+            active=active,
+            q_ref=stack([r.q for r in refs]),
+            qd_ref=stack([r.qd for r in refs]),
+            at_rest=stack([(r.qd == 0) & (r.qdd == 0) for r in refs]),
+            ff=stack(_split(self.feedforward(_concat(refs)), lengths)),
+            noise=stack(noise_q),
+            schedule=schedule,
+            starts=np.array([refs[i].q[0] for i in order]),
+        )
 
+    def _start_states(self, starts: np.ndarray) -> tuple[mujoco.MjData, np.ndarray]:
+        """A scratch MjData and the rows' full physics states: at rest at the poses ``starts``."""
         spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
         data = mujoco.MjData(self.model)
-        state = np.zeros((b, mujoco.mj_stateSize(self.model, spec)))
-        starts = np.array([refs[i].q[0] for i in order])
-        for row in range(b):
+        state = np.zeros((len(starts), mujoco.mj_stateSize(self.model, spec)))
+        for row in range(len(starts)):
             data.qpos[:] = starts[row]
             data.qvel[:] = 0.0
             mujoco.mj_getState(self.model, data, state[row], spec)
+        return data, state
+
+    def _run_steps(self, batch: _Batch, data: mujoco.MjData, state: np.ndarray, logs: dict[str, np.ndarray]) -> None:
+        """The lock-step loop: per servo period one compiled servo step, one ``rollout`` call."""
+        b, nj, substeps = state.shape[0], self.nj, self.controller.physics_substeps
         iq, iv = slice(1, 1 + nj), slice(1 + nj, 1 + 2 * nj)  # layout: time, qpos, qvel
         # the integrator of a servo that has been holding the start pose: the static torque its
         # feedforward misses there (the pre-roll settles what this leaves, e.g. inside the deadzone)
-        integral = self.rigid.bias(starts, 0 * starts)[1] - ff[0]
+        integral = self.rigid.bias(batch.starts, 0 * batch.starts)[1] - batch.ff[0]
         if self.controller.integral_hz == 0:
             integral[:] = 0.0
-
         control = np.zeros((b, substeps, 2 * nj))  # layout: ctrl (one motor per joint), qfrc_applied
         out = np.zeros((b, substeps, state.shape[1]))
         no_sensors = np.zeros((b, substeps, 0))
@@ -292,24 +328,24 @@ class Simulator:
         # steps on this thread (one object, reused every step): rollout's own threads cost more per
         # call than 16 rows of physics save (measured: 0.35 of raw mj_step with 2 threads, 0.60 with none)
         stepper = rollout.Rollout(nthread=0)
-        names = ("q", "qd", "qd_next", "qm", "vm", "command", "delivered", "friction")
-        logs = {c: np.zeros((n, b, nj)) for c in names}
-        qm_prev = sen.encode(state[:, iq], noise[0])
+        qm_prev = self.sensors.encode(state[:, iq], batch.noise[0])
         vm = np.zeros((b, nj))
         from racer5.sim import kernels  # numba: imported where a simulation runs (100 MB a process)
 
-        params = kernels.parameters(sen, servo, eff)  # the per-step work is one compiled call (sim/kernels.py)
-        ones = np.ones((b, nj))
-        for k in range(n):
+        sensor, servo, friction = self.kernel_params.plain()  # the per-step work is one compiled call
+        ones, schedule = np.ones((b, nj)), batch.schedule
+        q_ref, qd_ref, at_rest, ff, noise, active = (
+            batch.q_ref, batch.qd_ref, batch.at_rest, batch.ff, batch.noise, batch.active)  # fmt: skip
+        for k in range(len(active)):
             a = int(active[k])
             q, qd = state[:a, iq], state[:a, iv]
             logs["q"][k, :a] = q
             logs["qd"][k, :a] = qd
             kernels.servo_step(
-                q, qd, noise[k, :a], vm, qm_prev, integral, q_ref[k, :a], qd_ref[k, :a], at_rest[k, :a], ff[k, :a],
-                ones if schedule is None else schedule[k], schedule is not None, **params,
-                out_qm=logs["qm"][k], out_vm=logs["vm"][k], out_u=logs["command"][k],
-                out_delivered=logs["delivered"][k], out_tf=logs["friction"][k], control=control,
+                q, qd, noise[k, :a], q_ref[k, :a], qd_ref[k, :a], at_rest[k, :a], ff[k, :a],
+                ones if schedule is None else schedule[k], schedule is not None, vm, qm_prev, integral,
+                sensor, servo, friction, logs["qm"][k], logs["vm"][k], logs["command"][k],
+                logs["delivered"][k], logs["friction"][k], control,
             )  # fmt: skip
             stepper.rollout(
                 models[:a], [data], state[:a], control[:a], control_spec=_CONTROL_SPEC, skip_checks=True,
@@ -317,13 +353,9 @@ class Simulator:
             )  # fmt: skip
             logs["qd_next"][k, :a] = out[:a, 0, iv]
             state[:a] = out[:a, -1]
-            if k % 64 == 63 or k == n - 1:  # the guard, checked over blocks of steps
-                self._guard(logs["q"], q_ref, state, active, k - k % 64, k + 1, dt)
+            if k % 64 == 63 or k == len(active) - 1:  # the guard, checked over blocks of steps
+                self._guard(logs["q"], q_ref, state, active, k - k % 64, k + 1, self.dt)
         stepper.close()
-
-        rows = np.empty(b, dtype=int)
-        rows[order] = np.arange(b)
-        return {c: np.concatenate([log[skip:m, rows[i]] for i, m in enumerate(lengths)]) for c, log in logs.items()}
 
     def _check_explained(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, applied: np.ndarray) -> None:
         """Every 16th sample against a full inverse-dynamics pass: catches any force the rigid-body
@@ -384,6 +416,22 @@ def min_joint_inertia(model: mujoco.MjModel) -> np.ndarray:
             pose[j] = end
             poses.append(pose)
     return np.min([joint_inertia(model, p) for p in poses], axis=0)
+
+
+@dataclass(frozen=True)
+class _Batch:
+    """A batch of episodes laid out for the lock-step: (steps, rows, joints) arrays, rows longest first."""
+
+    lengths: np.ndarray  # (episodes,) samples, in the callers' order
+    order: np.ndarray  # row -> episode
+    active: np.ndarray  # (steps,) the episodes still running at step k are the first active[k] rows
+    q_ref: np.ndarray
+    qd_ref: np.ndarray
+    at_rest: np.ndarray  # the reference rests (speed and acceleration zero): the integrator may run
+    ff: np.ndarray  # the servo's feedforward
+    noise: np.ndarray  # encoder noise
+    schedule: np.ndarray | None  # the gain schedule (nominal inertia over the design one), if on
+    starts: np.ndarray  # (rows, joints) the start poses
 
 
 TorqueFunction = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]  # (q, qd, qdd) -> tau, (N, joints)
