@@ -17,6 +17,11 @@ comes from :func:`racer5.sim.sensors.filter_alpha`), :func:`_encode` (as :meth:`
 independent numpy re-derivation of those equations on random states (transcendentals may differ
 in the last bit between numba's libm and numpy's SIMD loops).
 
+:func:`rnea` is the other compiled loop: the Newton-Euler passes of the rigid-body truth and of
+the nominal feedforward (``sim/dynamics.py``). Its per-body pieces are inlined helpers too; the
+per-sample kinematics stays in its loop (as an inlined helper of its own it measured 6-10%
+slower, and with the helpers as plain called functions it ran at 0.6 of the speed).
+
 Compiled on first use and cached on disk (``cache=True``: next to this file, else numba's
 user-wide cache), so a sweep pays the compile (about a second) once per machine.
 """
@@ -242,6 +247,99 @@ def servo_step(
                 control[r, k, nj + j] = -tf
 
 
+@numba.njit(cache=True, inline="always")
+def _hinge_rotation(b: int, qj: float, axis: np.ndarray, r: np.ndarray, rk: np.ndarray, xr: np.ndarray) -> None:
+    """``xr[b] = r @ Rot(axis[b], qj)``: Rodrigues, ``r + sin q (r K) + (1 - cos q) (r K^2)``."""
+    s, co = math.sin(qj), math.cos(qj)
+    kx, ky, kz = axis[b, 0], axis[b, 1], axis[b, 2]
+    for a in range(3):  # rk = r K, K the cross-product matrix of the axis
+        rk[a, 0] = r[a, 1] * kz - r[a, 2] * ky
+        rk[a, 1] = -r[a, 0] * kz + r[a, 2] * kx
+        rk[a, 2] = r[a, 0] * ky - r[a, 1] * kx
+    for a in range(3):
+        k2x = rk[a, 1] * kz - rk[a, 2] * ky
+        k2y = -rk[a, 0] * kz + rk[a, 2] * kx
+        k2z = rk[a, 0] * ky - rk[a, 1] * kx
+        xr[b, a, 0] = r[a, 0] + s * rk[a, 0] + (1 - co) * k2x
+        xr[b, a, 1] = r[a, 1] + s * rk[a, 1] + (1 - co) * k2y
+        xr[b, a, 2] = r[a, 2] + s * rk[a, 2] + (1 - co) * k2z
+
+
+@numba.njit(cache=True, inline="always")
+def _body_motion(
+    b: int, p: int, j: int, qd: np.ndarray, qdd: np.ndarray, pp: int, i: int, xo: np.ndarray, zw: np.ndarray,
+    w: np.ndarray, dw: np.ndarray, acc: np.ndarray,
+) -> None:  # fmt: skip
+    """Body ``b``'s angular velocity ``w``, angular acceleration ``dw`` and origin acceleration
+    ``acc`` from its parent's; its hinge (dof ``j``, -1: welded) moves at ``qd[pp, i, j]``, ``qdd[pp, i, j]``."""
+    rx, ry, rz = xo[b, 0] - xo[p, 0], xo[b, 1] - xo[p, 1], xo[b, 2] - xo[p, 2]
+    wx, wy, wz = w[p, 0], w[p, 1], w[p, 2]
+    ax, ay, az = dw[p, 0], dw[p, 1], dw[p, 2]
+    # origin acceleration: a_p + dw_p x rel + w_p x (w_p x rel)
+    tx, ty, tz = wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx
+    acc[b, 0] = acc[p, 0] + (ay * rz - az * ry) + (wy * tz - wz * ty)
+    acc[b, 1] = acc[p, 1] + (az * rx - ax * rz) + (wz * tx - wx * tz)
+    acc[b, 2] = acc[p, 2] + (ax * ry - ay * rx) + (wx * ty - wy * tx)
+    if j >= 0:
+        v, vd = qd[pp, i, j], qdd[pp, i, j]
+        zx, zy, zz = zw[b, 0] * v, zw[b, 1] * v, zw[b, 2] * v
+        w[b, 0], w[b, 1], w[b, 2] = wx + zx, wy + zy, wz + zz
+        dw[b, 0] = ax + (wy * zz - wz * zy) + zw[b, 0] * vd
+        dw[b, 1] = ay + (wz * zx - wx * zz) + zw[b, 1] * vd
+        dw[b, 2] = az + (wx * zy - wy * zx) + zw[b, 2] * vd
+    else:
+        w[b] = w[p]
+        dw[b] = dw[p]
+
+
+@numba.njit(cache=True, inline="always")
+def _body_wrench(
+    b: int, mass: np.ndarray, cw: np.ndarray, iw: np.ndarray, w: np.ndarray, dw: np.ndarray, acc: np.ndarray,
+    f: np.ndarray, m: np.ndarray,
+) -> None:  # fmt: skip
+    """Body ``b``'s own force ``f`` and moment ``m`` about its origin for its motion (``w``, ``dw``, ``acc``)."""
+    cx, cy, cz = cw[b, 0], cw[b, 1], cw[b, 2]
+    bx, by, bz = w[b, 0], w[b, 1], w[b, 2]
+    ex, ey, ez = dw[b, 0], dw[b, 1], dw[b, 2]
+    ux, uy, uz = by * cz - bz * cy, bz * cx - bx * cz, bx * cy - by * cx  # w x c
+    acx = acc[b, 0] + (ey * cz - ez * cy) + (by * uz - bz * uy)
+    acy = acc[b, 1] + (ez * cx - ex * cz) + (bz * ux - bx * uz)
+    acz = acc[b, 2] + (ex * cy - ey * cx) + (bx * uy - by * ux)
+    fx, fy, fz = mass[b] * acx, mass[b] * acy, mass[b] * acz
+    f[b, 0], f[b, 1], f[b, 2] = fx, fy, fz
+    # moment about the origin: c x f + I dw + w x (I w)
+    i0 = iw[b, 0, 0] * ex + iw[b, 0, 1] * ey + iw[b, 0, 2] * ez
+    i1 = iw[b, 1, 0] * ex + iw[b, 1, 1] * ey + iw[b, 1, 2] * ez
+    i2 = iw[b, 2, 0] * ex + iw[b, 2, 1] * ey + iw[b, 2, 2] * ez
+    h0 = iw[b, 0, 0] * bx + iw[b, 0, 1] * by + iw[b, 0, 2] * bz
+    h1 = iw[b, 1, 0] * bx + iw[b, 1, 1] * by + iw[b, 1, 2] * bz
+    h2 = iw[b, 2, 0] * bx + iw[b, 2, 1] * by + iw[b, 2, 2] * bz
+    m[b, 0] = (cy * fz - cz * fy) + i0 + (by * h2 - bz * h1)
+    m[b, 1] = (cz * fx - cx * fz) + i1 + (bz * h0 - bx * h2)
+    m[b, 2] = (cx * fy - cy * fx) + i2 + (bx * h1 - by * h0)
+
+
+@numba.njit(cache=True, inline="always")
+def _joint_torques(
+    parent: np.ndarray, dof: np.ndarray, xo: np.ndarray, zw: np.ndarray, f: np.ndarray, m: np.ndarray,
+    out: np.ndarray, pp: int, i: int,
+) -> None:  # fmt: skip
+    """The backward pass: each body's wrench onto its hinge (``out[pp, i]``), then onto its parent."""
+    for b in range(parent.shape[0] - 1, 0, -1):
+        p, j = parent[b], dof[b]
+        if j >= 0:
+            out[pp, i, j] = zw[b, 0] * m[b, 0] + zw[b, 1] * m[b, 1] + zw[b, 2] * m[b, 2]
+        if p > 0:
+            rx, ry, rz = xo[b, 0] - xo[p, 0], xo[b, 1] - xo[p, 1], xo[b, 2] - xo[p, 2]
+            fx, fy, fz = f[b, 0], f[b, 1], f[b, 2]
+            f[p, 0] += fx
+            f[p, 1] += fy
+            f[p, 2] += fz
+            m[p, 0] += m[b, 0] + (ry * fz - rz * fy)
+            m[p, 1] += m[b, 1] + (rz * fx - rx * fz)
+            m[p, 2] += m[b, 2] + (rx * fy - ry * fx)
+
+
 @numba.njit(cache=True, nogil=True)
 def rnea(
     q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, gravity: np.ndarray,
@@ -267,9 +365,8 @@ def rnea(
     m = np.zeros((nb, 3))
     r = np.zeros((3, 3))
     rk = np.zeros((3, 3))
+    xr[0] = np.eye(3)  # the world's frame (xo[0] = 0): never written below
     for i in range(n):
-        xr[0] = np.eye(3)
-        xo[0] = 0.0
         for b in range(1, nb):
             p = parent[b]
             for a in range(3):
@@ -277,20 +374,8 @@ def rnea(
                 for c in range(3):
                     r[a, c] = xr[p, a, 0] * rot[b, 0, c] + xr[p, a, 1] * rot[b, 1, c] + xr[p, a, 2] * rot[b, 2, c]
             j = dof[b]
-            if j >= 0:  # r @ Rot(axis, q): Rodrigues, r + sin q (r K) + (1 - cos q) (r K^2)
-                s, co = math.sin(q[i, j]), math.cos(q[i, j])
-                kx, ky, kz = axis[b, 0], axis[b, 1], axis[b, 2]
-                for a in range(3):  # rk = r K, K the cross-product matrix of the axis
-                    rk[a, 0] = r[a, 1] * kz - r[a, 2] * ky
-                    rk[a, 1] = -r[a, 0] * kz + r[a, 2] * kx
-                    rk[a, 2] = r[a, 0] * ky - r[a, 1] * kx
-                for a in range(3):
-                    k2x = rk[a, 1] * kz - rk[a, 2] * ky
-                    k2y = -rk[a, 0] * kz + rk[a, 2] * kx
-                    k2z = rk[a, 0] * ky - rk[a, 1] * kx
-                    xr[b, a, 0] = r[a, 0] + s * rk[a, 0] + (1 - co) * k2x
-                    xr[b, a, 1] = r[a, 1] + s * rk[a, 1] + (1 - co) * k2y
-                    xr[b, a, 2] = r[a, 2] + s * rk[a, 2] + (1 - co) * k2z
+            if j >= 0:
+                _hinge_rotation(b, q[i, j], axis, r, rk, xr)
             else:
                 xr[b] = r
             for a in range(3):
@@ -309,54 +394,6 @@ def rnea(
             for a in range(3):
                 acc[0, a] = -gravity[pp, a]  # the base accelerates upwards: gravity at no extra cost
             for b in range(1, nb):
-                p, j = parent[b], dof[b]
-                rx, ry, rz = xo[b, 0] - xo[p, 0], xo[b, 1] - xo[p, 1], xo[b, 2] - xo[p, 2]
-                wx, wy, wz = w[p, 0], w[p, 1], w[p, 2]
-                ax, ay, az = dw[p, 0], dw[p, 1], dw[p, 2]
-                # origin acceleration: a_p + dw_p x rel + w_p x (w_p x rel)
-                tx, ty, tz = wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx
-                acc[b, 0] = acc[p, 0] + (ay * rz - az * ry) + (wy * tz - wz * ty)
-                acc[b, 1] = acc[p, 1] + (az * rx - ax * rz) + (wz * tx - wx * tz)
-                acc[b, 2] = acc[p, 2] + (ax * ry - ay * rx) + (wx * ty - wy * tx)
-                if j >= 0:
-                    v, vd = qd[pp, i, j], qdd[pp, i, j]
-                    zx, zy, zz = zw[b, 0] * v, zw[b, 1] * v, zw[b, 2] * v
-                    w[b, 0], w[b, 1], w[b, 2] = wx + zx, wy + zy, wz + zz
-                    dw[b, 0] = ax + (wy * zz - wz * zy) + zw[b, 0] * vd
-                    dw[b, 1] = ay + (wz * zx - wx * zz) + zw[b, 1] * vd
-                    dw[b, 2] = az + (wx * zy - wy * zx) + zw[b, 2] * vd
-                else:
-                    w[b] = w[p]
-                    dw[b] = dw[p]
-                cx, cy, cz = cw[b, 0], cw[b, 1], cw[b, 2]
-                bx, by, bz = w[b, 0], w[b, 1], w[b, 2]
-                ex, ey, ez = dw[b, 0], dw[b, 1], dw[b, 2]
-                ux, uy, uz = by * cz - bz * cy, bz * cx - bx * cz, bx * cy - by * cx  # w x c
-                acx = acc[b, 0] + (ey * cz - ez * cy) + (by * uz - bz * uy)
-                acy = acc[b, 1] + (ez * cx - ex * cz) + (bz * ux - bx * uz)
-                acz = acc[b, 2] + (ex * cy - ey * cx) + (bx * uy - by * ux)
-                fx, fy, fz = mass[b] * acx, mass[b] * acy, mass[b] * acz
-                f[b, 0], f[b, 1], f[b, 2] = fx, fy, fz
-                # moment about the origin: c x f + I dw + w x (I w)
-                i0 = iw[b, 0, 0] * ex + iw[b, 0, 1] * ey + iw[b, 0, 2] * ez
-                i1 = iw[b, 1, 0] * ex + iw[b, 1, 1] * ey + iw[b, 1, 2] * ez
-                i2 = iw[b, 2, 0] * ex + iw[b, 2, 1] * ey + iw[b, 2, 2] * ez
-                h0 = iw[b, 0, 0] * bx + iw[b, 0, 1] * by + iw[b, 0, 2] * bz
-                h1 = iw[b, 1, 0] * bx + iw[b, 1, 1] * by + iw[b, 1, 2] * bz
-                h2 = iw[b, 2, 0] * bx + iw[b, 2, 1] * by + iw[b, 2, 2] * bz
-                m[b, 0] = (cy * fz - cz * fy) + i0 + (by * h2 - bz * h1)
-                m[b, 1] = (cz * fx - cx * fz) + i1 + (bz * h0 - bx * h2)
-                m[b, 2] = (cx * fy - cy * fx) + i2 + (bx * h1 - by * h0)
-            for b in range(nb - 1, 0, -1):
-                p, j = parent[b], dof[b]
-                if j >= 0:
-                    out[pp, i, j] = zw[b, 0] * m[b, 0] + zw[b, 1] * m[b, 1] + zw[b, 2] * m[b, 2]
-                if p > 0:
-                    rx, ry, rz = xo[b, 0] - xo[p, 0], xo[b, 1] - xo[p, 1], xo[b, 2] - xo[p, 2]
-                    fx, fy, fz = f[b, 0], f[b, 1], f[b, 2]
-                    f[p, 0] += fx
-                    f[p, 1] += fy
-                    f[p, 2] += fz
-                    m[p, 0] += m[b, 0] + (ry * fz - rz * fy)
-                    m[p, 1] += m[b, 1] + (rz * fx - rx * fz)
-                    m[p, 2] += m[b, 2] + (rx * fy - ry * fx)
+                _body_motion(b, parent[b], dof[b], qd, qdd, pp, i, xo, zw, w, dw, acc)
+                _body_wrench(b, mass, cw, iw, w, dw, acc, f, m)
+            _joint_torques(parent, dof, xo, zw, f, m, out, pp, i)
