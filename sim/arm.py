@@ -221,19 +221,9 @@ def resolve_limits(
     return out[0], out[1], out[2]
 
 
-@functools.lru_cache(maxsize=16)
-def _prepare(
-    path: str,
-    stamp: tuple[int, int],
-    speed: tuple[float, ...],
-    acceleration: tuple[float, ...],
-    torque: tuple[float, ...],
-) -> PreparedArm:
-    info = _inspect(path, stamp)
-    spec = _spec(path)
-    original = _compile(spec, path)
-    notes: list[str] = []
-    n = len(info.joint_names)
+def _strip(spec: mujoco.MjSpec, info: ArmInfo, notes: list[str]) -> None:
+    """Drop what the sweep replaces or does not model: actuators, sensors, keyframes but ``home``,
+    and the joints' own damping and dry friction (they move into the effects model)."""
     if spec.actuators:
         notes.append(f"its {len(spec.actuators)} actuator(s) replaced by one torque motor per joint")
     for a in list(spec.actuators):
@@ -248,6 +238,11 @@ def _prepare(
     for joint in spec.joints:
         joint.damping = np.zeros_like(np.asarray(joint.damping, dtype=float))
         joint.frictionloss = 0.0
+
+
+def _drop_meshes(spec: mujoco.MjSpec, path: str, notes: list[str]) -> None:
+    """Drop mesh geoms, meshes and textures (the log holds one text); refused where a body takes
+    its inertia from a mesh."""
     meshes = [g for g in spec.geoms if g.type == mujoco.mjtGeom.mjGEOM_MESH]
     mode = spec.compiler.inertiafromgeom
     for g in meshes:
@@ -265,11 +260,23 @@ def _prepare(
         m.textures = [""] * len(m.textures)
     if meshes:
         notes.append(f"{len(meshes)} mesh geom(s) dropped (visual; inertia from the inertials)")
+
+
+def _add_drive(
+    spec: mujoco.MjSpec,
+    info: ArmInfo,
+    speed: tuple[float, ...],
+    acceleration: tuple[float, ...],
+    torque: tuple[float, ...],
+) -> None:
+    """The limits as numerics, one torque motor per joint, the Euler integrator, contacts off,
+    and the ``home`` key (the MJCF's, clipped inside the range; else the zero pose, clipped)."""
     for numeric_name, values in ((SPEED_NUMERIC, speed), (ACCELERATION_NUMERIC, acceleration)):
         existing = [x for x in spec.numerics if x.name == numeric_name]
         for x in existing:
             spec.delete(x)
         spec.add_numeric(name=numeric_name, data=list(values))
+    n = len(info.joint_names)
     for j in range(n):
         spec.add_actuator(
             name=f"racer5_motor_{j + 1}",
@@ -292,12 +299,10 @@ def _prepare(
         home = np.zeros(n)
     home = np.clip(home, lo + 0.1 * (hi - lo), hi - 0.1 * (hi - lo))
     spec.add_key(name="home", qpos=list(home))
-    try:
-        xml = spec.to_xml()
-        model = mujoco.MjModel.from_xml_string(xml)
-    except ValueError as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else "invalid"
-        raise _fail(path, f"is not self-contained once prepared ({first[:160]}); inline its assets") from None
+
+
+def _check_inertials(model: mujoco.MjModel, original: mujoco.MjModel, path: str) -> None:
+    """Every body's mass and inertia as the MJCF gave them (a mesh-derived inertia would change)."""
     for b in range(1, model.nbody):
         same = np.allclose(
             [model.body_mass[b], *model.body_inertia[b], *model.body_ipos[b]],
@@ -308,6 +313,30 @@ def _prepare(
         if not same:
             body = _name(original, mujoco.mjtObj.mjOBJ_BODY, b, "body")
             raise _fail(path, f"body {body!r} takes its inertia from mesh geoms; give it an <inertial>")
+
+
+@functools.lru_cache(maxsize=16)
+def _prepare(
+    path: str,
+    stamp: tuple[int, int],
+    speed: tuple[float, ...],
+    acceleration: tuple[float, ...],
+    torque: tuple[float, ...],
+) -> PreparedArm:
+    info = _inspect(path, stamp)
+    spec = _spec(path)
+    original = _compile(spec, path)
+    notes: list[str] = []
+    _strip(spec, info, notes)
+    _drop_meshes(spec, path, notes)
+    _add_drive(spec, info, speed, acceleration, torque)
+    try:
+        xml = spec.to_xml()
+        model = mujoco.MjModel.from_xml_string(xml)
+    except ValueError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else "invalid"
+        raise _fail(path, f"is not self-contained once prepared ({first[:160]}); inline its assets") from None
+    _check_inertials(model, original, path)
     notes.append("contacts off, Euler integrator")
     return PreparedArm(info, xml, tuple(notes))
 
