@@ -1,6 +1,6 @@
 """The simulated Racer-5: model, rigid-body ground truth, non-ideal effects, data makers.
 
->>> from sim import Simulator, Reference
+>>> from racer5.sim import Simulator, Reference
 """
 
 from racer5.config import ConfigError
