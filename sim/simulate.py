@@ -46,7 +46,6 @@ if TYPE_CHECKING:
     from racer5.sim.kernels import KernelParams
 
 
-
 @dataclass(frozen=True)
 class Reference:
     """A reference trajectory sampled at the servo period: (N, joints) arrays, rad, rad/s, rad/s^2."""
