@@ -25,7 +25,8 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Collection, Iterator, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import torch
@@ -33,13 +34,14 @@ from torch import nn
 
 from racer5.learn.backprop import _ALPHA, _BETAS, _EPS, OPTIMIZERS, FusedAdam, Passes
 from racer5.learn.config import TrainConfig
-from racer5.learn.data import Dataset, Split, split
+from racer5.learn.data import Dataset, Scalers, Split, split
 from racer5.learn.errors import LearnError
 from racer5.learn.train import (
     _BLOCK,
     SPLIT_LOSSES,
     TrainingRows,
     TrainResult,
+    _EarlyStopping,
     _standardised,
     epoch_evals,
     evaluate_many,
@@ -131,6 +133,54 @@ def _train_stacked(
     parts = parts or split(data, base.split or "sample", base.test_fraction, base.val_fraction, base.seed)
     if len(parts.train) < 2:
         raise LearnError(f"only {len(parts.train)} training samples")
+    smalls, kwargs_list, bigs = _networks(data, configs, base)
+    k = len(configs)
+    params, flat, grad_views, grads = _stacked(bigs)
+    passes = Passes.of_stacked(bigs[0], params, grad_views)
+    scalers, eval_scale = fit_scales(data, data.y, parts.train, base.scaling)
+    columns = _Columns.of(scalers, eval_scale, base.scaling)
+    unit = columns.unit
+    lr = torch.tensor([c.lr for c in configs], dtype=torch.float32)
+    rows_of = _rows_of([c.optimizer for c in configs])
+    # Adam's moments (RMSprop's running square in the second), a scratch for Adam's steps, the step count
+    state = (torch.zeros_like(flat), torch.zeros_like(flat), torch.zeros_like(flat), torch.zeros(()))
+    runs = _Runs.start(configs, smalls, kwargs_list, params, on_epoch)
+    active = runs.active  # (K,) early stopping per network: a stopped one gets lr 0
+    evals = epoch_evals(parts, losses, base.patience)
+    split_losses = _SplitLosses(data, evals, scalers, columns, passes, k)
+    gen = torch.Generator().manual_seed(base.seed)
+    training = TrainingRows(scalers, data.x, data.y, parts.train)
+    n, bs, step = len(parts.train), base.batch_size, 0
+    for epoch in range(base.epochs):
+        t0 = time.perf_counter()
+        total = torch.zeros(k)
+        perm = torch.randperm(n, generator=gen)
+        for xb, yb in training.batches(perm, bs):
+            with torch.no_grad():
+                yb = yb.t()
+                pred = passes.forward(xb, k)  # (K, T, B)
+                diff = pred - yb
+                batch_losses = (diff**2).mean(dim=(1, 2))
+                passes.backward(diff.mul_(2.0 / yb.numel()))  # the gradient of the losses' sum
+                step += 1
+                _step(flat, grads, state, lr * active, rows_of, step)
+                if unit is None:
+                    total += batch_losses * len(xb)
+                else:
+                    total += (((pred - yb) / unit) ** 2).mean(dim=(1, 2)) * len(xb)
+        seconds = (time.perf_counter() - t0) / k  # each network's share of the batched pass
+        runs.end_epoch(epoch, total, n, seconds, {name: split_losses(name) for name in evals})
+        if not bool(runs.active.any()):
+            break
+    return runs.results(data, parts, scalers, eval_scale)
+
+
+def _networks(
+    data: Dataset, configs: Sequence[TrainConfig], base: TrainConfig
+) -> tuple[list[nn.Module], list[dict[str, Any]], list[nn.Module]]:
+    """The K networks, each as it would start alone (built with its own seed), with their
+    architectures' keyword arguments, and each again padded to the widest size at every layer
+    (``_embed``: zeros around its own weights): (networks, their kwargs, the padded networks)."""
     smalls, kwargs_list = [], []
     for c in configs:  # each network as it would start alone
         torch.manual_seed(c.seed)
@@ -148,121 +198,169 @@ def _train_stacked(
         big, _ = model_for(big_config, data)
         _embed(small, big)
         bigs.append(big)
-    k = len(configs)
-    params, flat, grad_views, grads = _stacked(bigs)
-    passes = Passes.of_stacked(bigs[0], params, grad_views)
-    scalers, eval_scale = fit_scales(data, data.y, parts.train, base.scaling)
-    # the predictions are feature-major, (K, T, B): per-target figures as (T, 1) columns
-    column = lambda a, dtype: torch.from_numpy(np.asarray(a, dtype=dtype)).reshape(-1, 1)  # noqa: E731
-    unit = None if base.scaling else column(eval_scale, np.float32)
-    y_scale = column(scalers.y.scale_ if scalers.y.scale_ is not None else 1.0, np.float64)
-    y_mean = column(scalers.y.mean_ if scalers.y.mean_ is not None else 0.0, np.float64)
-    metric_scale = column(eval_scale, np.float64)
-    lr = torch.tensor([c.lr for c in configs], dtype=torch.float32)
-    kinds = [c.optimizer for c in configs]
-    rows_of = {name: slice(kinds.index(name), len(kinds) - kinds[::-1].index(name)) for name in set(kinds)}
-    # Adam's moments (RMSprop's running square in the second), a scratch for Adam's steps, the step count
-    state = (torch.zeros_like(flat), torch.zeros_like(flat), torch.zeros_like(flat), torch.zeros(()))
-    active = torch.ones(k, dtype=torch.bool)  # early stopping per network: a stopped one gets lr 0
-    gen = torch.Generator().manual_seed(base.seed)
-    histories = [new_history() for _ in range(k)]
-    best = [math.inf] * k
-    pruned = [False] * k
-    best_state: list[dict[str, torch.Tensor] | None] = [None] * k
-    stale = [0] * k
-    evals = epoch_evals(parts, losses, base.patience)
-    block = max(1024, _BLOCK // k)  # the K networks' activations of a block: as one network's of _BLOCK rows
-    # the evaluated splits' standardised inputs and targets, kept from one epoch to the next where small
-    keep = sum(len(rows) for rows in evals.values()) * (data.x.shape[1] * 4 + data.y.shape[1] * 8) <= _KEEP_EVAL
-    kept_evals: dict[str, list[tuple[torch.Tensor, torch.Tensor]]] = {}
+    return smalls, kwargs_list, bigs
 
-    def eval_blocks(name: str) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
-        if name in kept_evals:
-            yield from kept_evals[name]
+
+def _rows_of(kinds: Sequence[str]) -> dict[str, slice]:
+    """Each optimizer's block of rows of the (K, P) tensors (``kinds``: each network's optimizer,
+    ordered by optimizer)."""
+    return {name: slice(kinds.index(name), len(kinds) - kinds[::-1].index(name)) for name in set(kinds)}
+
+
+@dataclass(frozen=True)
+class _Columns:
+    """Per-target figures as (T, 1) columns, for the feature-major (K, T, B) predictions: the
+    target scaler's scale and mean (float64: its inverse_transform), the metrics' scale (float64),
+    and ``unit``: that scale in float32 where the networks train on unscaled targets (the training
+    loss then divided by it, into metric units), else None (the loss's own units)."""
+
+    y_scale: torch.Tensor
+    y_mean: torch.Tensor
+    metric_scale: torch.Tensor
+    unit: torch.Tensor | None
+
+    @classmethod
+    def of(cls, scalers: Scalers, eval_scale: np.ndarray, scaling: bool) -> _Columns:
+        """The columns of a run's scalers and metric scale (``scaling``: whether it standardises)."""
+
+        def column(a: Any, dtype: type) -> torch.Tensor:
+            return torch.from_numpy(np.asarray(a, dtype=dtype)).reshape(-1, 1)
+
+        return cls(
+            y_scale=column(scalers.y.scale_ if scalers.y.scale_ is not None else 1.0, np.float64),
+            y_mean=column(scalers.y.mean_ if scalers.y.mean_ is not None else 0.0, np.float64),
+            metric_scale=column(eval_scale, np.float64),
+            unit=None if scaling else column(eval_scale, np.float32),
+        )
+
+
+class _SplitLosses:
+    """Every network's scaled MSE on an evaluated split after an epoch (``evals``: split name ->
+    rows), in batched passes a block of rows at a time. The splits' standardised inputs and
+    targets are kept from one epoch to the next where they take at most ``_KEEP_EVAL`` bytes."""
+
+    def __init__(
+        self,
+        data: Dataset,
+        evals: dict[str, np.ndarray],
+        scalers: Scalers,
+        columns: _Columns,
+        passes: Passes,
+        k: int,
+    ) -> None:
+        self.data, self.evals, self.scalers = data, evals, scalers
+        self.columns, self.passes, self.k = columns, passes, k
+        self.block = max(1024, _BLOCK // k)  # the K networks' activations of a block: as one network's of _BLOCK rows
+        rows = sum(len(r) for r in evals.values())
+        self.keep = rows * (data.x.shape[1] * 4 + data.y.shape[1] * 8) <= _KEEP_EVAL
+        self.kept: dict[str, list[tuple[torch.Tensor, torch.Tensor]]] = {}
+
+    def _blocks(self, name: str) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+        """Split ``name``'s (standardised inputs, targets (T, B) float64), a block of rows at a time."""
+        if name in self.kept:
+            yield from self.kept[name]
             return
-        rows, blocks = evals[name], []
-        for i in range(0, len(rows), block):
-            r = rows[i : i + block]
-            pair = _standardised(scalers.x, data.x, r), torch.from_numpy(data.y[r]).double().t()
-            if keep:
+        rows, blocks = self.evals[name], []
+        for i in range(0, len(rows), self.block):
+            r = rows[i : i + self.block]
+            pair = _standardised(self.scalers.x, self.data.x, r), torch.from_numpy(self.data.y[r]).double().t()
+            if self.keep:
                 blocks.append(pair)
             yield pair
-        if keep:
-            kept_evals[name] = blocks
+        if self.keep:
+            self.kept[name] = blocks
 
-    def losses_on(name: str) -> np.ndarray:
-        """Every network's scaled MSE on split ``name``, in batched passes a block of rows at a time."""
-        total = torch.zeros(k, dtype=torch.float64)
+    def __call__(self, name: str) -> np.ndarray:
+        """(K,) every network's scaled MSE on split ``name``."""
+        c = self.columns
+        total = torch.zeros(self.k, dtype=torch.float64)
         with torch.no_grad():
-            for xs, y in eval_blocks(name):
-                z = passes.forward(xs, k).double()
+            for xs, y in self._blocks(name):
+                z = self.passes.forward(xs, self.k).double()
                 # the scaler's inverse_transform (x * scale + mean, float64) for all K at once
-                err = (z.mul_(y_scale).add_(y_mean).sub_(y)).div_(metric_scale)
+                err = (z.mul_(c.y_scale).add_(c.y_mean).sub_(y)).div_(c.metric_scale)
                 total += err.square_().sum(dim=(1, 2))
-        return total.numpy() / (len(evals[name]) * len(eval_scale))
+        return total.numpy() / (len(self.evals[name]) * c.metric_scale.shape[0])
 
-    training = TrainingRows(scalers, data.x, data.y, parts.train)
-    n, bs, step = len(parts.train), base.batch_size, 0
-    for epoch in range(base.epochs):
-        t0 = time.perf_counter()
-        total = torch.zeros(k)
-        perm = torch.randperm(n, generator=gen)
-        for xb, yb in training.batches(perm, bs):
-            with torch.no_grad():
-                yb = yb.t()
-                pred = passes.forward(xb, k)  # (K, T, B)
-                diff = pred - yb
-                losses = (diff**2).mean(dim=(1, 2))
-                passes.backward(diff.mul_(2.0 / yb.numel()))  # the gradient of the losses' sum
-                step += 1
-                _step(flat, grads, state, lr * active, rows_of, step)
-                if unit is None:
-                    total += losses * len(xb)
-                else:
-                    total += (((pred - yb) / unit) ** 2).mean(dim=(1, 2)) * len(xb)
-        seconds = (time.perf_counter() - t0) / k  # each network's share of the batched pass
-        losses_of = {name: losses_on(name) for name in evals}
-        for j in range(k):
-            if not bool(active[j]):
+
+@dataclass
+class _Runs:
+    """The K networks' runs, as they train: each network at its own size (``smalls``, with its
+    config and architecture's keyword arguments), the stacked parameters it is cut from, its
+    history, whether it still trains (``active``: a stopped one's rate is 0), whether it was
+    pruned, and its early stopping (``stopping``)."""
+
+    configs: list[TrainConfig]
+    smalls: list[nn.Module]
+    kwargs: list[dict[str, Any]]
+    params: dict[str, torch.Tensor]
+    on_epoch: EpochHook | None
+    active: torch.Tensor
+    histories: list[dict[str, list[float]]]
+    pruned: list[bool]
+    stopping: list[_EarlyStopping]
+
+    @classmethod
+    def start(
+        cls,
+        configs: list[TrainConfig],
+        smalls: list[nn.Module],
+        kwargs: list[dict[str, Any]],
+        params: dict[str, torch.Tensor],
+        on_epoch: EpochHook | None,
+    ) -> _Runs:
+        """Every network active, with an empty history."""
+        k = len(configs)
+        histories = [new_history() for _ in range(k)]
+        stopping = [_EarlyStopping(configs[0].patience) for _ in range(k)]  # the networks share it (_shared)
+        return cls(
+            configs, smalls, kwargs, params, on_epoch, torch.ones(k, dtype=torch.bool), histories, [False] * k, stopping
+        )
+
+    def end_epoch(
+        self, epoch: int, total: torch.Tensor, n: int, seconds: float, split_losses: dict[str, np.ndarray]
+    ) -> None:
+        """Each active network's figures of ``epoch`` into its history (``total``: (K,) the
+        training loss summed over the ``n`` training rows; ``split_losses``: split -> (K,)), then
+        ``on_epoch`` (False: pruned), divergence and early stopping: each stops it or not."""
+        patience = self.configs[0].patience
+        for j in range(len(self.smalls)):
+            if not bool(self.active[j]):
                 continue
-            h = histories[j]
+            h = self.histories[j]
             h["train_loss"].append(float(total[j]) / n)
             h["epoch_seconds"].append(seconds)
-            for name in evals:
-                h[f"{name}_loss"].append(float(losses_of[name][j]))
-            if base.patience:
-                _cut(params, j, smalls[j])
-            if on_epoch is not None and not on_epoch(j, epoch, {key: v[-1] for key, v in h.items() if v}):
-                active[j], pruned[j] = False, True
+            for name, values in split_losses.items():
+                h[f"{name}_loss"].append(float(values[j]))
+            if patience:
+                _cut(self.params, j, self.smalls[j])
+            if self.on_epoch is not None and not self.on_epoch(j, epoch, {key: v[-1] for key, v in h.items() if v}):
+                self.active[j], self.pruned[j] = False, True
                 continue
-            if not math.isfinite(h["train_loss"][-1]):
-                active[j] = False
-                continue
-            if base.patience and h["val_loss"]:
-                if h["val_loss"][-1] < best[j]:
-                    best[j], stale[j] = h["val_loss"][-1], 0
-                    best_state[j] = {name: v.clone() for name, v in smalls[j].state_dict().items()}
-                else:
-                    stale[j] += 1
-                    if stale[j] >= base.patience:
-                        active[j] = False
-        if not bool(active.any()):
-            break
-    done = [j for j in range(k) if not pruned[j]]
-    for j in done:
-        kept = best_state[j]
-        if kept is None:
-            _cut(params, j, smalls[j])
-        else:
-            smalls[j].load_state_dict(kept)
-    # every network's test metrics in one pass over the test rows (each as evaluate() gives it)
-    tested = evaluate_many([smalls[j] for j in done], scalers, eval_scale, data, parts.test) if len(parts.test) else []
-    metrics = dict(zip(done, tested, strict=False))
-    results: list[TrainResult | None] = [None] * k
-    for j in done:
-        results[j] = finish(smalls[j], kwargs_list[j], scalers, eval_scale, configs[j], histories[j], parts, data,
-                            tested=metrics.get(j))  # fmt: skip
-    return results
+            if not math.isfinite(h["train_loss"][-1]) or self.stopping[j].stops(h, self.smalls[j]):
+                self.active[j] = False
+
+    def results(
+        self, data: Dataset, parts: Split, scalers: Scalers, eval_scale: np.ndarray
+    ) -> list[TrainResult | None]:
+        """Each network's result (None where pruned), with its best epoch's weights where it stopped
+        early, else its last; the test metrics of all of them in one pass over the test rows."""
+        done = [j for j in range(len(self.smalls)) if not self.pruned[j]]
+        for j in done:
+            kept = self.stopping[j].best_state
+            if kept is None:
+                _cut(self.params, j, self.smalls[j])
+            else:
+                self.smalls[j].load_state_dict(kept)
+        # every network's test metrics in one pass over the test rows (each as evaluate() gives it)
+        models = [self.smalls[j] for j in done]
+        tested = evaluate_many(models, scalers, eval_scale, data, parts.test) if len(parts.test) else []
+        metrics = dict(zip(done, tested, strict=False))
+        results: list[TrainResult | None] = [None] * len(self.smalls)
+        for j in done:
+            results[j] = finish(self.smalls[j], self.kwargs[j], scalers, eval_scale, self.configs[j],
+                                self.histories[j], parts, data, tested=metrics.get(j))  # fmt: skip
+        return results
 
 
 def _stacked(

@@ -15,6 +15,7 @@ import math
 import time
 from collections.abc import Callable, Collection, Iterator, Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -64,6 +65,7 @@ class TrainResult:
     data: Dataset
     prior: TorqueModel | None = None  # the physics model under the network (a hybrid), if any
     offset: np.ndarray | None = None  # (N, T) the prior's torque on every row of ``data``
+    checkpoint: Path | None = None  # where it was saved, if it was (racer5.train_model)
 
     def predict(self, rows: np.ndarray) -> np.ndarray:
         """Torques (N m) of the whole model, prior included, on rows of its own data."""
@@ -204,8 +206,7 @@ def train(
     gen = torch.Generator().manual_seed(config.seed)
     training = TrainingRows(scalers, data.x, target, parts.train)
     history = new_history()
-    best, best_state, stale = math.inf, None, 0
-    n, bs = len(parts.train), config.batch_size
+    stopping = _EarlyStopping(config.patience)
     # Report the training loss in metric units: with scaling they are the loss's own units
     # (StandardScaler's scale_ is the same training std); without, divide by that std.
     unit = None if config.scaling else torch.from_numpy(eval_scale.astype(np.float32))
@@ -213,16 +214,10 @@ def train(
     for epoch in range(config.epochs):
         t0 = time.perf_counter()
         model.train()
-        total = torch.zeros(())
         # Shuffled once per epoch, standardised a block at a time: no per-batch gather, no copy.
-        perm = torch.randperm(n, generator=gen)
-        for xb, yb in training.batches(perm, bs):
-            pred, loss = step(xb, yb)
-            if unit is None:
-                total += loss * len(xb)
-            else:
-                total += torch.mean(((pred - yb) / unit) ** 2) * len(xb)
-        history["train_loss"].append(float(total) / n)
+        perm = torch.randperm(len(parts.train), generator=gen)
+        total = _epoch_pass(step, training.batches(perm, config.batch_size), unit)
+        history["train_loss"].append(float(total) / len(parts.train))
         history["epoch_seconds"].append(time.perf_counter() - t0)  # the training pass alone
         torque = model_torque(model, scalers, data, offset)
         for name, rows in evals.items():
@@ -231,17 +226,52 @@ def train(
             on_epoch(epoch, {k: v[-1] for k, v in history.items() if v})
         if not math.isfinite(history["train_loss"][-1]):
             break  # diverged: the metrics will say so
-        if config.patience and history["val_loss"]:
-            if history["val_loss"][-1] < best:
-                best, stale = history["val_loss"][-1], 0
-                best_state = {k: v.clone() for k, v in model.state_dict().items()}
-            else:
-                stale += 1
-                if stale >= config.patience:
-                    break
-    if best_state is not None:
-        model.load_state_dict(best_state)
+        if stopping.stops(history, model):
+            break
+    if stopping.best_state is not None:
+        model.load_state_dict(stopping.best_state)
     return finish(model, arch_kwargs, scalers, eval_scale, config, history, parts, data, prior, offset)
+
+
+def _epoch_pass(
+    step: Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]],
+    batches: Iterator[tuple[torch.Tensor, torch.Tensor]],
+    unit: torch.Tensor | None,
+) -> torch.Tensor:
+    """One epoch's training steps, one per batch; returns the sum over the batches of each batch's
+    loss times its size (a 0-d tensor), in metric units (``unit``: the per-target scale where the
+    network trains on unscaled targets, else None: the loss's own units)."""
+    total = torch.zeros(())
+    for xb, yb in batches:
+        pred, loss = step(xb, yb)
+        if unit is None:
+            total += loss * len(xb)
+        else:
+            total += torch.mean(((pred - yb) / unit) ** 2) * len(xb)
+    return total
+
+
+@dataclass
+class _EarlyStopping:
+    """Early stopping on the validation loss (``patience`` epochs without a new best; 0: never),
+    keeping a copy of the best epoch's weights (``best_state``, None until there is one)."""
+
+    patience: int
+    best: float = math.inf
+    stale: int = 0  # epochs since the best
+    best_state: dict[str, torch.Tensor] | None = None
+
+    def stops(self, history: dict[str, list[float]], model: nn.Module) -> bool:
+        """After an epoch (its validation loss last in ``history``): whether training stops here.
+        A new best keeps a copy of ``model``'s weights."""
+        if not self.patience or not history["val_loss"]:
+            return False
+        if history["val_loss"][-1] < self.best:
+            self.best, self.stale = history["val_loss"][-1], 0
+            self.best_state = {k: v.clone() for k, v in model.state_dict().items()}
+            return False
+        self.stale += 1
+        return self.stale >= self.patience
 
 
 def finish(
