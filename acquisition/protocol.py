@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from racer5.acquisition.config import SweepConfig
+from racer5.acquisition.config import ExcitationConfig, SweepConfig
 from racer5.acquisition.profiles import move_duration, sample_move
 from racer5.sim.robot import JointLimits
 from racer5.sim.simulate import Reference
@@ -41,6 +41,26 @@ REST_SPEED = 0.01  # rad/s: below it a joint is at rest (the moving_joint labels
 class Move:
     joint: int  # 0-based
     target: float  # rad
+
+
+@dataclass(frozen=True)
+class Motion:
+    """What turns a planned episode into its reference trajectory: the parts of a sweep's config
+    that :func:`episode_reference` reads (a sweep's workers get this, not the whole config).
+    A :class:`SweepConfig` has the same fields and may be passed instead."""
+
+    sample_period: float
+    speed_levels: tuple[float, ...]
+    acceleration_fraction: float
+    dwell: float
+    final_dwell: float
+    profile: str
+    excitation: ExcitationConfig
+
+    @classmethod
+    def of(cls, config: SweepConfig) -> Motion:
+        return cls(config.sample_period, tuple(config.speed_levels), config.acceleration_fraction, config.dwell,
+                   config.final_dwell, config.profile, config.excitation)  # fmt: skip
 
 
 @dataclass
@@ -173,7 +193,7 @@ def _plan_excitation(config: SweepConfig, limits: JointLimits) -> list[Episode]:
     return episodes
 
 
-def episode_length(ep: Episode, config: SweepConfig, limits: JointLimits) -> int:
+def episode_length(ep: Episode, config: Motion | SweepConfig, limits: JointLimits) -> int:
     """Samples in the episode, without building its reference (equal to len(episode_reference))."""
     dt = config.sample_period
     if ep.fourier is not None:
@@ -188,13 +208,13 @@ def episode_length(ep: Episode, config: SweepConfig, limits: JointLimits) -> int
     return n + _final_hold(ep, config)
 
 
-def _final_hold(ep: Episode, config: SweepConfig) -> int:
+def _final_hold(ep: Episode, config: Motion | SweepConfig) -> int:
     """Samples added to the last dwell of an episode, so that it ends settled."""
     return round(config.final_dwell / config.sample_period) if ep.moves else 0
 
 
 def episode_reference(
-    ep: Episode, config: SweepConfig, limits: JointLimits
+    ep: Episode, config: Motion | SweepConfig, limits: JointLimits
 ) -> tuple[Reference, np.ndarray, np.ndarray]:
     """The episode's reference trajectory and, per sample, its local segment and that segment's joint.
 
@@ -246,7 +266,7 @@ def moving_labels(segment_joint: np.ndarray, ref_qd: np.ndarray, true_qd: np.nda
 
 
 def _excitation_reference(
-    ep: Episode, config: SweepConfig, limits: JointLimits
+    ep: Episode, config: Motion | SweepConfig, limits: JointLimits
 ) -> tuple[Reference, np.ndarray, np.ndarray]:
     """q(t) = centre + w(t) f(t): a Fourier sum faded in and out, scaled into the limits."""
     exc, dt = config.excitation, config.sample_period

@@ -56,6 +56,7 @@ from racer5.acquisition.log import (
 )
 from racer5.acquisition.protocol import (
     Episode,
+    Motion,
     SweepPlan,
     batches,
     episode_reference,
@@ -82,22 +83,122 @@ class SweepResult:
     batches_reused: int
 
 
-def make_simulator(config: SweepConfig, torque_model: TorqueFunction | None = None) -> Simulator:
-    if (config.controller.feedforward != "nominal") != (torque_model is not None):
+@dataclass(frozen=True)
+class SimulatorSpec:
+    """What a sweep's simulator is built from, and all a worker process is given of the config:
+    the effects, the controller, the payload and a ``--robot`` arm's prepared MJCF (None: the
+    Racer-5, built with the payload)."""
+
+    effects: Any
+    controller: Any
+    payload_kg: float
+    xml: str | None
+
+    @classmethod
+    def of(cls, config: SweepConfig) -> SimulatorSpec:
+        return cls(config.effects, config.controller, config.payload_kg,
+                   None if config.robot == RACER5 else config.robot_xml())  # fmt: skip
+
+
+def make_simulator(config: SweepConfig | SimulatorSpec, torque_model: TorqueFunction | None = None) -> Simulator:
+    """The simulator of a sweep (its config, or the :class:`SimulatorSpec` taken from one)."""
+    feedforward = config.controller.feedforward
+    if (feedforward != "nominal") != (torque_model is not None):
         raise SweepError(
-            f"controller.feedforward: {config.controller.feedforward!r} needs the torque model itself "
+            f"controller.feedforward: {feedforward!r} needs the torque model itself "
             "(racer5 sweep --feedforward DIR loads it)"
             if torque_model is None
             else "a torque model was given but controller.feedforward is 'nominal'"
         )
     try:
-        xml = None if config.robot == RACER5 else config.robot_xml()
-        return Simulator(config.effects, config.controller, config.payload_kg, xml=xml, torque_model=torque_model)
+        spec = config if isinstance(config, SimulatorSpec) else SimulatorSpec.of(config)
+        return Simulator(spec.effects, spec.controller, spec.payload_kg, xml=spec.xml, torque_model=torque_model)
     except ConfigError as exc:  # name the field as it is written in the sweep's TOML
         message = str(exc)
         if message.startswith(("friction.", "deadzone.", "saturation.", "sensors.")):
             message = f"effects.{message}"
         raise ConfigError(message) from None
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """What every batch of one sweep shares: how its episodes become references and records, and
+    where its part goes (the log's attributes, the parts directory)."""
+
+    motion: Motion
+    seed: int
+    mode: str
+    attrs: dict
+    parts: str
+
+
+@dataclass(frozen=True)
+class Job:
+    """One batch: its index in the plan, its episodes, (its first row in the log, the chunk grid)."""
+
+    recipe: Recipe
+    index: int
+    episodes: list[Episode]
+    place: tuple[int, int]
+
+    @property
+    def part(self) -> Path:
+        return Path(self.recipe.parts) / _shard_name(self.index)
+
+    @property
+    def samples(self) -> int:
+        return sum(e.n_samples for e in self.episodes)
+
+
+@dataclass
+class _Work:
+    """This run's share of a sweep's plan: its batches, episodes, samples, where each batch's rows go."""
+
+    plan: SweepPlan
+    batches: list[list[int]]
+    mine: list[int]  # the plan's batches this run makes (all, or a shard's)
+    episodes: list[int]
+    samples: int
+    places: dict[int, tuple[int, int]]
+    first_rows: np.ndarray  # each episode's first row in the log (and the total)
+
+
+def _share(plan: SweepPlan, shard: tuple[int, int] | None) -> _Work:
+    plan_batches = batches(plan)
+    if shard is not None and shard[1] > len(plan_batches):
+        raise SweepError(f"--shard: {shard[0]}/{shard[1]}: the sweep has {len(plan_batches)} batches, so at most "
+                         f"{len(plan_batches)} shards (a smaller batch_size makes more)")  # fmt: skip
+    mine = [i for i in range(len(plan_batches)) if shard is None or i % shard[1] == shard[0]]
+    episodes = sorted(e for i in mine for e in plan_batches[i])
+    grid = chunk_rows(plan.n_samples)
+    first_rows = np.concatenate([[0], np.cumsum([e.n_samples for e in plan.episodes])])
+    places = {i: (int(first_rows[plan_batches[i][0]]), grid) for i in mine}
+    samples = sum(plan.episodes[e].n_samples for e in episodes)
+    return _Work(plan, plan_batches, mine, episodes, samples, places, first_rows)
+
+
+def _check_request(out: Path, workers: int, shard: tuple[int, int] | None, force: bool) -> None:
+    if workers < 1:
+        raise SweepError(f"workers: {workers} must be >= 1")
+    if shard is not None and not (shard[1] >= 1 and 0 <= shard[0] < shard[1]):
+        raise SweepError(f"--shard: {shard[0]}/{shard[1]} must be I/N with 0 <= I < N")
+    if out.exists() and not force:
+        raise SweepError(f"{out} exists; pass --force to overwrite it")
+    if not out.parent.exists():
+        raise SweepError(f"{out.parent}: no such directory")
+
+
+def _prepare_parts(parts: Path, identity: str, config_json: str, resume: bool, force: bool) -> None:
+    """The parts directory: an interrupted run's kept (``resume``), removed (``force``) or refused."""
+    if parts.exists():
+        if resume:
+            _check_resumable(parts, identity)
+        elif force:
+            shutil.rmtree(parts)
+        else:
+            raise SweepError(f"{parts} holds an interrupted sweep; pass --resume to continue it or --force to restart")
+    parts.mkdir(exist_ok=True)
+    (parts / "sweep.json").write_text(json.dumps({"sweep_id": identity, "config": json.loads(config_json)}))
 
 
 def run_sweep(
@@ -125,82 +226,75 @@ def run_sweep(
     where it exceeds the free disk, the memory the merge needs, or ``max_gb`` of disk.
     """
     out = Path(out)
-    if workers < 1:
-        raise SweepError(f"workers: {workers} must be >= 1")
-    if shard is not None and not (shard[1] >= 1 and 0 <= shard[0] < shard[1]):
-        raise SweepError(f"--shard: {shard[0]}/{shard[1]} must be I/N with 0 <= I < N")
-    if out.exists() and not force:
-        raise SweepError(f"{out} exists; pass --force to overwrite it")
-    if not out.parent.exists():
-        raise SweepError(f"{out.parent}: no such directory")
+    _check_request(out, workers, shard, force)
     # Two sweeps on one --out: the second refuses (so its --force cannot delete the first's parts).
     with exclusive(out, "sweep"):
         remove_stale_temporaries(out)  # a killed run's half-written log: its space counts below
         parts = out.with_name(out.name + ".parts")
         sim = make_simulator(config, torque_model)  # validates effects/controller against the robot
-        mjcf = config.robot_xml()
-        config_json = config.to_json()
+        spec = SimulatorSpec.of(config)  # all the workers are given of the config
+        mjcf, config_json = config.robot_xml(), config.to_json()
         identity = sweep_id(config_json, mjcf)
-        plan = plan_sweep(config, sim.limits)
-        plan_batches = batches(plan)
-        if shard is not None and shard[1] > len(plan_batches):
-            raise SweepError(f"--shard: {shard[0]}/{shard[1]}: the sweep has {len(plan_batches)} batches, so at most "
-                             f"{len(plan_batches)} shards (a smaller batch_size makes more)")  # fmt: skip
-        mine = [i for i in range(len(plan_batches)) if shard is None or i % shard[1] == shard[0]]
-        my_episodes = sorted(e for i in mine for e in plan_batches[i])
-        my_samples = sum(plan.episodes[e].n_samples for e in my_episodes)
-        estimate = size_estimate(my_samples, parts, config.n_joints)
-        if say is not None:
-            line = estimate.line(my_samples, len(my_episodes))
-            say(line if shard is None else line.replace("sweep:", f"sweep shard {shard[0]}/{shard[1]}:", 1))
-        check_size(estimate, out, max_gb)
-        if parts.exists():
-            if resume:
-                _check_resumable(parts, identity)
-            elif force:
-                shutil.rmtree(parts)
-            else:
-                raise SweepError(
-                    f"{parts} holds an interrupted sweep; pass --resume to continue it or --force to restart"
-                )
-        parts.mkdir(exist_ok=True)
-        (parts / "sweep.json").write_text(json.dumps({"sweep_id": identity, "config": json.loads(config_json)}))
-
-        grid = chunk_rows(plan.n_samples)
-        first_rows = np.concatenate([[0], np.cumsum([e.n_samples for e in plan.episodes])])
-        places = {i: (int(first_rows[plan_batches[i][0]]), grid) for i in mine}  # where each batch's rows go
-        damaged = [i for i in mine if not _shard_whole(parts / _shard_name(i), plan_batches[i], places[i])]
-        if damaged and say is not None:
-            say(f"sweep: {len(damaged)} damaged shard(s) in {parts} (cut short, edited or from another racer5 "
-                "version) are simulated again")  # fmt: skip
-        todo = [(i, plan_batches[i]) for i in mine if not (parts / _shard_name(i)).exists()]
-        reused = len(mine) - len(todo)
-        done_samples = my_samples - sum(plan.episodes[e].n_samples for _, b in todo for e in b)
-        bar = tqdm(
-            total=my_samples, initial=done_samples, unit="sample", unit_scale=True, desc="sweep",
-            disable=(not sys.stderr.isatty()) if progress is None else not progress, file=sys.stderr,
-        )  # fmt: skip
+        work = _share(plan_sweep(config, sim.limits), shard)
+        estimate = _sized(work, parts, config.n_joints, out, max_gb, shard, say)
+        _prepare_parts(parts, identity, config_json, resume, force)
         attrs = root_attributes(config_json, mjcf, config.seed, config.joint_names, config.dropped_inputs())
-        jobs = [(config, attrs, i, [plan.episodes[e] for e in b], str(parts), places[i]) for i, b in todo]
-        to_run = {i for i, _ in todo}
-        kept = [i for i in mine if i not in to_run]  # parts a previous run left
+        recipe = Recipe(Motion.of(config), config.seed, config.mode, attrs, str(parts))
+        jobs, kept = _jobs(work, recipe, say)
         global _WORKER_SIM
         _WORKER_SIM = sim
+        bar = tqdm(
+            total=work.samples, initial=work.samples - sum(j.samples for j in jobs), unit="sample", unit_scale=True,
+            desc="sweep", disable=(not sys.stderr.isatty()) if progress is None else not progress, file=sys.stderr,
+        )  # fmt: skip
+
+        def simulate(log: LogAssembler | None) -> None:
+            _simulate(jobs, kept, workers, parts, bar, (spec, torque_model), log)
+
         with bar:
             if shard is None:  # the log is assembled while the batches run (the chunks of finished parts copied)
-                spans = [(int(first_rows[b[0]]), sum(plan.episodes[e].n_samples for e in b)) for b in plan_batches]
-                with hdf5_output(out, estimate.final_bytes) as f:
-                    log = LogAssembler(f, column_layout(config.joint_names), spans, config.joint_names)
-                    _simulate(jobs, kept, workers, parts, bar, (config, torque_model), log)
-                    table = _episode_table(plan.episodes)
-                    table["start_row"] = first_rows[:-1].astype(np.int64)
-                    log.finish(attrs, table)
+                _simulate_into_log(out, work, estimate.final_bytes, config.joint_names, attrs, simulate)
             else:
-                _simulate(jobs, kept, workers, parts, bar, (config, torque_model), None)
-                shard_attrs = {**attrs, "shard": f"{shard[0]}/{shard[1]}", "shard_batches": json.dumps(mine)}
-                merge_shards(plan, parts, out, shard_attrs, mine)
+                simulate(None)
+                shard_attrs = {**attrs, "shard": f"{shard[0]}/{shard[1]}", "shard_batches": json.dumps(work.mine)}
+                merge_shards(work.plan, parts, out, shard_attrs, work.mine)
         shutil.rmtree(parts)
-        return SweepResult(out, my_samples, len(my_episodes), len(todo), reused)
+        return SweepResult(out, work.samples, len(work.episodes), len(jobs), len(work.mine) - len(jobs))
+
+
+def _sized(work: _Work, parts: Path, joints: int, out: Path, max_gb: float | None, shard: tuple[int, int] | None,
+           say: Callable[[str], None] | None) -> SizeEstimate:  # fmt: skip
+    """The run's size estimate, said in one line, and refused beyond the disk, the memory or ``max_gb``."""
+    estimate = size_estimate(work.samples, parts, joints)
+    if say is not None:
+        line = estimate.line(work.samples, len(work.episodes))
+        say(line if shard is None else line.replace("sweep:", f"sweep shard {shard[0]}/{shard[1]}:", 1))
+    check_size(estimate, out, max_gb)
+    return estimate
+
+
+def _jobs(work: _Work, recipe: Recipe, say: Callable[[str], None] | None) -> tuple[list[Job], list[int]]:
+    """The batches still to simulate, and those whose parts a previous run left whole (--resume)."""
+    parts = Path(recipe.parts)
+    damaged = [i for i in work.mine if not _shard_whole(parts / _shard_name(i), work.batches[i], work.places[i])]
+    if damaged and say is not None:
+        say(f"sweep: {len(damaged)} damaged shard(s) in {parts} (cut short, edited or from another racer5 "
+            "version) are simulated again")  # fmt: skip
+    todo = [i for i in work.mine if not (parts / _shard_name(i)).exists()]
+    jobs = [Job(recipe, i, [work.plan.episodes[e] for e in work.batches[i]], work.places[i]) for i in todo]
+    return jobs, [i for i in work.mine if i not in set(todo)]
+
+
+def _simulate_into_log(out: Path, work: _Work, final_bytes: int, joint_names: Sequence[str], attrs: dict,
+                       simulate: Callable[[LogAssembler], None]) -> None:  # fmt: skip
+    """The whole sweep's log, assembled from the batches as ``simulate`` finishes them."""
+    spans = [(int(work.first_rows[b[0]]), sum(work.plan.episodes[e].n_samples for e in b)) for b in work.batches]
+    with hdf5_output(out, final_bytes) as f:
+        log = LogAssembler(f, column_layout(joint_names), spans, joint_names)
+        simulate(log)
+        table = _episode_table(work.plan.episodes)
+        table["start_row"] = work.first_rows[:-1].astype(np.int64)
+        log.finish(attrs, table)
 
 
 def _simulate(
@@ -209,7 +303,7 @@ def _simulate(
     workers: int,
     parts: Path,
     bar: tqdm,
-    init: tuple[SweepConfig, TorqueFunction | None],
+    init: tuple[SimulatorSpec, TorqueFunction | None],
     log: LogAssembler | None,
 ) -> None:
     """Simulate ``jobs`` in this process and ``workers - 1`` worker processes.
@@ -221,76 +315,82 @@ def _simulate(
     ``kept`` are the batches whose parts a previous run left (--resume). ``log`` None (a --shard
     run): every batch stays a part, merged afterwards.
     """
-    writes: list[Future[None]] = []
-    waiting: list[Future[None]] = []  # the batch simulated here that the writer has not finished
-    running: dict[Future[int], Job] = {}  # the worker processes' batches
-
     with _writer() as writer:
-
-        def post(fn: Callable[..., None], *args: Any) -> Future[None]:
-            for w in writes:  # a failed write (a full disk) stops the sweep at the next batch
-                if w.done():
-                    w.result()
-            writes.append(writer.submit(fn, *args))
-            return writes[-1]
-
-        def add_kept() -> None:
-            for i in kept:
-                if log is not None:
-                    post(log.add_part, i, parts / _shard_name(i))
-
-        def here(job: Job, final: bool) -> None:
-            """Simulate a batch here; ``final``: the last one this process runs."""
-            columns = _simulate_batch(job)
-            bar.update(len(columns["time"]))
-            while waiting:  # at most one batch simulated here waits for the writer
-                waiting.pop().result()
-            if log is not None and final and all(f.done() for f in running):
-                waiting.append(post(log.add_columns, job[2], columns))
-            else:
-                waiting.append(post(_write_and_add, job, columns, log))
-
+        run = _Batches(writer, bar, parts, log)
         if workers == 1 or len(jobs) <= 1:
-            add_kept()
+            run.add_kept(kept)
             for k, job in enumerate(jobs):
-                here(job, k == len(jobs) - 1)
+                run.here(job, k == len(jobs) - 1)
         else:
-            # The batches are dealt longest first to whichever of the W lanes (this process and
-            # W - 1 workers) has the fewest samples so far, ties to a worker: this process then
-            # has about its share, the shortest batches last, and is free to write at the end.
-            # The workers' batches are all submitted at once (the pool feeds them as they
-            # finish). fork: the workers inherit the imported modules and start at once (they use
-            # no torch), all at the first submit, before the writer thread starts; spawn where
-            # fork does not exist.
+            # fork: the workers inherit the imported modules and start at once (they use no torch),
+            # all at the first submit, before the writer thread starts; spawn where fork does not exist.
             ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
             hint = f"the finished batches are kept in {parts}: run the same command with --resume"
-            n = min(workers, len(jobs))
-            lanes: list[list[Job]] = [[] for _ in range(n)]  # lane 0: this process
-            load = [0] * n
-            samples = {job[2]: sum(e.n_samples for e in job[3]) for job in jobs}
-            for job in sorted(jobs, key=lambda j: -samples[j[2]]):
-                lane = min(range(n), key=lambda k: (load[k], k == 0))
-                lanes[lane].append(job)
-                load[lane] += samples[job[2]]
-            mine = lanes[0]
-            with worker_pool(n - 1, ctx, "sweep", hint, _init_worker, init) as pool:
-                running.update({pool.submit(_run_batch, job): job for lane in lanes[1:] for job in lane})
-
-                def collect(timeout: float | None) -> None:
-                    for done in wait(running, timeout, FIRST_COMPLETED).done:
-                        job = running.pop(done)
-                        bar.update(done.result())
-                        if log is not None:
-                            post(log.add_part, job[2], parts / _shard_name(job[2]))
-
-                add_kept()
-                for k, job in enumerate(mine):
-                    here(job, k == len(mine) - 1)
-                    collect(0)
-                while running:
-                    collect(None)
-        for w in writes:
+            lanes = deal(jobs, min(workers, len(jobs)))
+            with worker_pool(len(lanes) - 1, ctx, "sweep", hint, _init_worker, init) as pool:
+                run.running.update({pool.submit(_run_batch, job): job for lane in lanes[1:] for job in lane})
+                run.add_kept(kept)
+                for k, job in enumerate(lanes[0]):
+                    run.here(job, k == len(lanes[0]) - 1)
+                    run.collect(0)
+                while run.running:
+                    run.collect(None)
+        for w in run.writes:
             w.result()
+
+
+def deal(jobs: list[Job], n: int) -> list[list[Job]]:
+    """The batches dealt longest first to whichever of ``n`` lanes (lane 0 this process, the others
+    workers) has the fewest samples so far, ties to a worker: this process then has about its
+    share, the shortest batches last, and is free to write at the end."""
+    lanes: list[list[Job]] = [[] for _ in range(n)]
+    load = [0] * n
+    for job in sorted(jobs, key=lambda j: -j.samples):
+        lane = min(range(n), key=lambda k: (load[k], k == 0))
+        lanes[lane].append(job)
+        load[lane] += job.samples
+    return lanes
+
+
+class _Batches:
+    """The batches of one run in flight: this process's, handed to the writer thread as they are
+    simulated, and the workers' (``running``), added to the log as they finish."""
+
+    def __init__(self, writer: ThreadPoolExecutor, bar: tqdm, parts: Path, log: LogAssembler | None) -> None:
+        self.writer, self.bar, self.parts, self.log = writer, bar, parts, log
+        self.writes: list[Future[None]] = []
+        self.waiting: list[Future[None]] = []  # the batch simulated here that the writer has not finished
+        self.running: dict[Future[int], Job] = {}  # the worker processes' batches
+
+    def post(self, fn: Callable[..., None], *args: Any) -> Future[None]:
+        for w in self.writes:  # a failed write (a full disk) stops the sweep at the next batch
+            if w.done():
+                w.result()
+        self.writes.append(self.writer.submit(fn, *args))
+        return self.writes[-1]
+
+    def add_kept(self, kept: list[int]) -> None:
+        for i in kept:
+            if self.log is not None:
+                self.post(self.log.add_part, i, self.parts / _shard_name(i))
+
+    def here(self, job: Job, final: bool) -> None:
+        """Simulate a batch here; ``final``: the last one this process runs."""
+        columns = _simulate_batch(job)
+        self.bar.update(len(columns["time"]))
+        while self.waiting:  # at most one batch simulated here waits for the writer
+            self.waiting.pop().result()
+        if self.log is not None and final and all(f.done() for f in self.running):
+            self.waiting.append(self.post(self.log.add_columns, job.index, columns))
+        else:
+            self.waiting.append(self.post(_write_and_add, job, columns, self.log))
+
+    def collect(self, timeout: float | None) -> None:
+        for done in wait(self.running, timeout, FIRST_COMPLETED).done:
+            job = self.running.pop(done)
+            self.bar.update(done.result())
+            if self.log is not None:
+                self.post(self.log.add_part, job.index, self.parts / _shard_name(job.index))
 
 
 @contextlib.contextmanager
@@ -387,19 +487,15 @@ def _shard_name(batch: int) -> str:
 _WORKER_SIM: Simulator | None = None
 
 
-def _init_worker(config: SweepConfig, torque_model: TorqueFunction | None) -> None:
+def _init_worker(spec: SimulatorSpec, torque_model: TorqueFunction | None) -> None:
     global _WORKER_SIM
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle (it stops the pool)
-    _WORKER_SIM = make_simulator(config, torque_model)
+    _WORKER_SIM = make_simulator(spec, torque_model)
 
 
 def bytes_per_sample(joints: int) -> int:
     """A log's bytes per sample, uncompressed: the joint channels, the flags, time and labels."""
     return 8 * joints * len(JOINT_CHANNELS) + joints * len(FLAGS) + 8 + 10
-
-
-# config, the log's attributes, batch index, its episodes, the parts directory, (first row, grid rows)
-Job = tuple[SweepConfig, dict, int, list[Episode], str, tuple[int, int]]
 
 
 def _run_batch(job: Job) -> int:
@@ -408,9 +504,8 @@ def _run_batch(job: Job) -> int:
 
 
 def _write_batch(job: Job, columns: dict[str, np.ndarray]) -> int:
-    _config, attrs, index, episodes, parts, (first_row, grid) = job
-    path = Path(parts) / _shard_name(index)
-    write_part(path, attrs, columns, _episode_table(episodes), first_row=first_row, grid_rows=grid)
+    first_row, grid = job.place
+    write_part(job.part, job.recipe.attrs, columns, _episode_table(job.episodes), first_row=first_row, grid_rows=grid)
     return len(columns["time"])
 
 
@@ -418,20 +513,20 @@ def _write_and_add(job: Job, columns: dict[str, np.ndarray], log: LogAssembler |
     """A batch simulated in this process: its part written, then (a whole sweep) copied into the log."""
     _write_batch(job, columns)
     if log is not None:
-        log.add_part(job[2], Path(job[4]) / _shard_name(job[2]))
+        log.add_part(job.index, job.part)
 
 
 def _simulate_batch(job: Job) -> dict[str, np.ndarray]:
-    config, _attrs, _index, episodes, _parts, _place = job
+    recipe, episodes = job.recipe, job.episodes
     sim = _WORKER_SIM
     assert sim is not None
     refs, labels = [], []
     for ep in episodes:
-        ref, seg, joint = episode_reference(ep, config, sim.limits)
+        ref, seg, joint = episode_reference(ep, recipe.motion, sim.limits)
         refs.append(ref)
         labels.append((seg, joint))
-    rngs = [episode_rng(config.seed, ep.index) for ep in episodes]
-    if config.mode == "ideal":
+    rngs = [episode_rng(recipe.seed, ep.index) for ep in episodes]
+    if recipe.mode == "ideal":
         records = [sim.ideal(r, g) for r, g in zip(refs, rngs, strict=True)]
     else:
         records = sim.closed_loop(refs, rngs)

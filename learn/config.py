@@ -257,11 +257,9 @@ def load_train_config(path: str | Path | None = None, overrides: Mapping[str, An
 
 
 def load_tune_config(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None) -> TuneConfig:
-    """The same for a search: top-level tune fields, ``[space]`` and ``[base]`` (a TrainConfig);
-    the base's architecture is the searched one."""
+    """The same for a search: top-level tune fields, ``[space]`` and ``[base]`` (a TrainConfig)."""
     data = read_toml(path) if path is not None else {}
-    config = from_mapping(TuneConfig, merge_mappings(data, overrides or {}))
-    return config if config.base.arch == config.arch else replace(config, base=replace(config.base, arch=config.arch))
+    return from_mapping(TuneConfig, merge_mappings(data, overrides or {}))
 
 
 def train_config_from_mapping(data: Mapping[str, Any] | None) -> TrainConfig:

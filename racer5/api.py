@@ -184,9 +184,7 @@ def tune_model(
     return result, summary
 
 
-def predict_log(
-    model: str | Path, data: Paths, out: str | Path | None = None, *, force: bool = False
-) -> Prediction:
+def predict_log(model: str | Path, data: Paths, out: str | Path | None = None, *, force: bool = False) -> Prediction:
     """``racer5 predict``: :func:`racer5.learn.predict.predict_log` (a checkpoint directory or a
     built-in physics model's name, on the logs ``data``, written to ``out`` where given)."""
     from racer5.learn import predict

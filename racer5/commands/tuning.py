@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 from typing import Any
 
 from racer5.commands.common import command, emit, options, out_option, quiet_torch, say
@@ -65,7 +66,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def tune_config(args: argparse.Namespace) -> TuneConfig:
-    """Defaults < ``--config`` (TuneConfig fields, ``[space]``, ``[base]``) < flags."""
+    """Defaults < ``--config`` (TuneConfig fields, ``[space]``, ``[base]``) < flags; the base's
+    architecture is the searched one."""
     given = (*TUNE_FLAGS, "seed")  # the train flag --seed seeds the sampler too
     out: dict[str, Any] = {k: getattr(args, k) for k in given if getattr(args, k) is not None}
     space: dict[str, Any] = {k: getattr(args, k) for k in SPACE_FLAGS if getattr(args, k) is not None}
@@ -78,7 +80,8 @@ def tune_config(args: argparse.Namespace) -> TuneConfig:
     base = train_overrides(args, args.arch)
     if base:
         out["base"] = base
-    return load_tune_config(args.config, out)
+    config = load_tune_config(args.config, out)
+    return config if config.base.arch == config.arch else replace(config, base=replace(config.base, arch=config.arch))
 
 
 def run_tune(args: argparse.Namespace) -> int:
