@@ -16,8 +16,6 @@ BASE = {"racer5.config", "racer5.errors", "racer5.jsonio", "racer5.workers", "ra
 LAYERS = {"base": 0, "racer5.assets": 1, "racer5.sim": 2, "racer5.acquisition": 3, "racer5.models": 3,
           "racer5.learn": 4, "commands": 5}  # fmt: skip
 MAX_LINES = 60
-# Functions over MAX_LINES left for the next step of the one-house issue (said in its note).
-NOT_YET = {"acquisition/runner.py:run_sweep", "acquisition/runner.py:_simulate"}
 
 
 def _modules() -> dict[str, Path]:
@@ -88,6 +86,6 @@ def test_no_function_is_longer_than_a_screen() -> None:
                 if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
                     span = (node.end_lineno or node.lineno) - node.lineno + 1
                     name = f"{path.relative_to(REPO)}:{node.name}"
-                    if span > MAX_LINES and name not in NOT_YET:
+                    if span > MAX_LINES:
                         long.append((name, span))
     assert not long, long
