@@ -8,8 +8,9 @@ Names are imported on first use, so that the command line can read the sweep's n
 
 from __future__ import annotations
 
-import importlib
 from typing import Any
+
+from racer5.lazy import export
 
 _EXPORTS = {
     "PRESETS": "racer5.acquisition.presets",
@@ -28,6 +29,4 @@ __all__ = sorted(_EXPORTS)
 
 
 def __getattr__(name: str) -> Any:
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'racer5.acquisition' has no attribute {name!r}")
+    return export(__name__, _EXPORTS, name)

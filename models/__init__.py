@@ -6,8 +6,9 @@ is what the command line and the learner's configuration read; the modules load 
 
 from __future__ import annotations
 
-import importlib
 from typing import Any
+
+from racer5.lazy import export
 
 _EXPORTS = {
     "ARCHITECTURES": "racer5.models.registry",
@@ -22,6 +23,4 @@ __all__ = sorted(_EXPORTS)
 
 
 def __getattr__(name: str) -> Any:
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'racer5.models' has no attribute {name!r}")
+    return export(__name__, _EXPORTS, name)

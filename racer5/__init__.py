@@ -14,9 +14,10 @@ The layers are subpackages: ``racer5.sim`` (MuJoCo, physics, effects, sensors),
 
 from __future__ import annotations
 
-import importlib
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
+
+from racer5.lazy import export
 
 try:
     __version__ = version("racer5")
@@ -55,6 +56,4 @@ __all__ = ["__version__", *sorted(_EXPORTS)]
 
 
 def __getattr__(name: str) -> Any:
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'racer5' has no attribute {name!r}")
+    return export(__name__, _EXPORTS, name)

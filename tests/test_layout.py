@@ -12,7 +12,7 @@ REPO = Path(__file__).resolve().parents[1]
 FOLDERS = {"racer5": "racer5", "sim": "racer5.sim", "acquisition": "racer5.acquisition", "learn": "racer5.learn",
            "models": "racer5.models", "assets": "racer5.assets"}  # fmt: skip
 # The layers, bottom up: a module may import its own layer and the ones below.
-BASE = {"racer5.config", "racer5.errors", "racer5.jsonio", "racer5.workers", "racer5"}
+BASE = {"racer5.config", "racer5.errors", "racer5.jsonio", "racer5.lazy", "racer5.workers", "racer5"}
 LAYERS = {"base": 0, "racer5.assets": 1, "racer5.sim": 2, "racer5.acquisition": 3, "racer5.models": 3,
           "racer5.learn": 4, "commands": 5}  # fmt: skip
 MAX_LINES = 60
