@@ -40,7 +40,8 @@ from racer5.config import (
     read_toml,
     to_mapping,
 )
-from racer5.sim.arm import ArmInfo, inspect_arm, prepare_arm, resolve_limits, vertical_base
+from racer5.sim.arm import ArmInfo, inspect_arm, prepare_arm, resolve_limits
+from racer5.sim.description import describe_robot
 from racer5.sim.effects import DeadzoneConfig, EffectsConfig, FrictionConfig, SensorConfig
 from racer5.sim.robot import DEFAULT_JOINT_GROUPS, MAX_PAYLOAD_KG, JointLimits, joint_limits, load_model, model_xml
 from racer5.sim.simulate import ControllerConfig, min_joint_inertia
@@ -328,7 +329,7 @@ class SweepConfig:
 
     def dropped_inputs(self) -> list[str]:
         """Positions no torque depends on: q1 where the first joint turns about gravity's axis."""
-        return ["q1"] if vertical_base(load_model(xml=self.robot_xml())) else []
+        return list(describe_robot(text=self.robot_xml()).dropped_inputs())
 
 
 def _one_of(name: str, value: str, allowed: tuple[str, ...]) -> None:

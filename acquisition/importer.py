@@ -38,6 +38,8 @@ import numpy as np
 from racer5 import __version__
 from racer5.acquisition.log import FORMAT, SCHEMA_VERSION, write_log
 from racer5.acquisition.sources import ImportError_, Table, read_table
+from racer5.sim.arm import RobotError
+from racer5.sim.description import RACER5, RobotDescription, describe_robot
 
 CHANNEL_NAMES = ("time", "q", "qd", "qdd", "tau", "current", "episode", "split")
 ANGLE_UNITS = ("rad", "deg")
@@ -190,12 +192,13 @@ def import_logs(
     for t in trajectories:
         notes += _regular_time(t, period, config.resample, str(t.pop("where")))
         derived |= _derive(t, period, config.cutoff_hz)
-    mjcf, model_names = _mjcf(config.mjcf, nj)
+    robot = _robot(config.mjcf, nj)
+    model_names = list(robot.joint_names) if robot is not None else None
     names = list(config.joint_names or joint_names or model_names or [f"joint_{j}" for j in range(1, nj + 1)])
     if len(names) != nj:
         raise ImportError_(f"--joint-names: {len(names)} names for {nj} joints")
-    racer5 = mjcf is not None and _model_name(mjcf) == "racer5"
-    groups = _groups(config.groups, nj, racer5)
+    mjcf, racer5 = (robot.mjcf, robot.name == RACER5) if robot is not None else (None, False)
+    groups = _groups(config.groups, nj, robot)
     columns, episodes = _assemble(trajectories, nj)
     attrs = _attributes(config, files, names, groups, period, derived, mjcf, racer5, len(columns["time"]))
     attrs["import_notes"] = json.dumps(notes)
@@ -410,41 +413,22 @@ def _derive(t: dict[str, np.ndarray], period: float, cutoff: float) -> dict[str,
     return derived
 
 
-def _mjcf(path: str | None, nj: int) -> tuple[str | None, list[str] | None]:
+def _robot(path: str | None, nj: int) -> RobotDescription | None:
+    """The arm of ``--mjcf`` (one description and one set of checks with ``sweep --robot``)."""
     if path is None:
-        return None, None
-    p = Path(path)
+        return None
     try:
-        if path == "racer5" and not p.is_file():  # the packaged model: a real Racer-5's own log
-            from racer5.sim.robot import model_xml
-
-            text = model_xml()
-        else:
-            text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ImportError_(f"--mjcf: {p}: cannot read ({getattr(exc, 'strerror', None) or 'not UTF-8 text'})") from None
-    try:
-        model = mujoco.MjModel.from_xml_string(text)
-    except ValueError as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else "invalid"
-        raise ImportError_(f"--mjcf: {p}: not a self-contained MJCF ({first[:120]})") from None
-    hinges = [j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
-    if len(hinges) != model.njnt or model.nv != nj:
-        raise ImportError_(
-            f"--mjcf: {p} has {model.njnt} joints ({len(hinges)} hinges), the log has {nj} (hinges only)"
-        )
-    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint_{j + 1}" for j in range(model.njnt)]
-    return text, names
+        robot = describe_robot(path)
+    except RobotError as exc:
+        raise ImportError_(f"--mjcf: {str(exc).removeprefix('robot: ')}") from None
+    if robot.n_joints != nj:
+        raise ImportError_(f"--mjcf: {path} has {robot.n_joints} joints ({robot.n_joints} hinges), the log has {nj}")
+    return robot
 
 
-def _model_name(mjcf: str) -> str:
-    m = re.search(r"<mujoco[^>]*\bmodel\s*=\s*\"([^\"]*)\"", mjcf)
-    return m.group(1) if m else ""
-
-
-def _groups(groups: tuple[tuple[int, ...], ...] | None, nj: int, racer5: bool) -> list[list[int]]:
+def _groups(groups: tuple[tuple[int, ...], ...] | None, nj: int, robot: RobotDescription | None) -> list[list[int]]:
     if groups is None:
-        return [[1], [2, 3], [4, 5, 6]] if racer5 and nj == 6 else [[j] for j in range(1, nj + 1)]
+        return robot.groups_1based if robot is not None else [[j] for j in range(1, nj + 1)]
     flat = sorted(j for g in groups for j in g)
     if flat != list(range(1, nj + 1)):
         raise ImportError_(f"--groups: {';'.join(','.join(map(str, g)) for g in groups)} must hold each of the "

@@ -94,21 +94,23 @@ def _name(model: mujoco.MjModel, obj: mujoco.mjtObj, i: int, prefix: str) -> str
     return mujoco.mj_id2name(model, obj, i) or f"{prefix}_{i + 1}"
 
 
-def _check_structure(model: mujoco.MjModel, path: str, names: Sequence[str]) -> None:
+def check_structure(model: mujoco.MjModel, path: str, names: Sequence[str]) -> None:
+    """Refuse (one line naming the joint) what racer5's truth and physics models do not cover: a joint
+    that is not a hinge or has no range, a joint spring, tendons, equality constraints."""
     if model.njnt == 0:
         raise _fail(path, "has no joints")
     for j in range(model.njnt):
         if model.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE:
             kind = mujoco.mjtJoint(model.jnt_type[j]).name.removeprefix("mjJNT_").lower()
-            raise _fail(path, f"joint {names[j]!r} is a {kind} joint; the sweep drives hinge joints only")
+            raise _fail(path, f"joint {names[j]!r} is a {kind} joint; racer5 models hinge joints only")
         if not model.jnt_limited[j]:
             raise _fail(path, f'joint {names[j]!r} has no range; give it range="LO HI"')
         if model.jnt_stiffness[j] != 0:
             raise _fail(path, f"joint {names[j]!r} has stiffness {model.jnt_stiffness[j]:g}; springs are not modelled")
     if model.ntendon:
-        raise _fail(path, f"has {model.ntendon} tendon(s); the sweep's truth covers joints, not tendons")
+        raise _fail(path, f"has {model.ntendon} tendon(s); racer5's truth covers joints, not tendons")
     if model.neq:
-        raise _fail(path, f"has {model.neq} equality constraint(s); the sweep's truth does not model them")
+        raise _fail(path, f"has {model.neq} equality constraint(s); racer5's truth does not model them")
 
 
 def _torque_limits(model: mujoco.MjModel) -> np.ndarray:
@@ -166,7 +168,7 @@ def _inspect(path: str, stamp: tuple[int, int]) -> ArmInfo:
     spec = _spec(path)
     model = _compile(spec, path)
     names = tuple(_name(model, mujoco.mjtObj.mjOBJ_JOINT, j, "joint") for j in range(model.njnt))
-    _check_structure(model, path, names)
+    check_structure(model, path, names)
     if len(set(names)) != len(names):
         raise _fail(path, f"joint names repeat: {', '.join(names)}")
     return ArmInfo(
