@@ -251,10 +251,11 @@ def _export_ros2(log: Any, out: Path, stride: int, pose_rate: float = 50.0) -> i
 
     names = log.joint_names
     empty: list[float] = []
+    # JointState per state topic of the channel table: (position, velocity, effort) channels
     states = {
-        "/racer5/measured/joint_states": ("q", "qd", "tau"),
-        "/racer5/truth/joint_states": ("truth/q", "truth/qd", "truth/tau"),
-        "/racer5/reference/joint_states": ("reference/q", "reference/qd", None),
+        f"{topic}/joint_states": (fields["position"], fields["velocity"], fields.get("effort"))
+        for topic, fields in schema_topics().items()
+        if "position" in fields
     }
     topics: dict[str, tuple[str | None, str | None, str | None]] = {
         t: cols for t, cols in states.items() if all(c is None or c in log for c in cols)

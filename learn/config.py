@@ -19,7 +19,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from racer5.config import from_mapping, merge_mappings, read_toml, to_mapping
+from racer5.config import NJ, from_mapping, merge_mappings, read_toml, to_mapping
 from racer5.learn.errors import LearnError
 from racer5.learn.registry import PRIORS
 from racer5.models.registry import ACTIVATION_NAMES as ACTIVATIONS
@@ -33,7 +33,7 @@ SOURCES = ("measured", "truth")
 
 
 RACER5_DROP_INPUTS = ("q1",)  # the Racer-5's base axis is vertical: no torque depends on q1
-RACER5_JOINTS = 6
+RACER5_JOINTS = NJ  # the Racer-5's (racer5.config.JOINT_NAMES)
 
 
 @dataclass(frozen=True)
