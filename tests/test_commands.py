@@ -65,17 +65,18 @@ def test_the_output_guard_refuses_an_input_even_with_force(racer5, smoke_log, tm
 def test_built_in_physics_models_predict_like_checkpoints(racer5, smoke_log) -> None:
     """``predict --model oracle`` scores the log's own exact law: far closer to the truth than the
     exact rigid body (no friction), itself closer than the deliberately wrong nominal model."""
-    scores = {}
-    for name in ("oracle", "nominal", "rigid-body"):
-        r = racer5("predict", "--model", name, "--data", str(smoke_log), "--json")
-        assert r.returncode == 0, r.stderr
-        m = json.loads(r.stdout)
-        scores[name] = float(np.mean(list(m["nmse_truth"].values())))
+    from racer5 import predict_log
+
+    r = racer5("predict", "--model", "oracle", "--data", str(smoke_log), "--json")
+    assert r.returncode == 0, r.stderr
+    scores = {"oracle": float(np.mean(list(json.loads(r.stdout)["nmse_truth"].values())))}
+    for name in ("nominal", "rigid-body"):
+        scores[name] = float(np.mean(list(predict_log(name, smoke_log).metrics["nmse_truth"].values())))
     # measured on the smoke log: oracle 0.087 (noise and filter lag only), rigid body 0.68, nominal 0.74
     assert scores["oracle"] < 0.15 and scores["oracle"] < scores["rigid-body"] / 4, scores
     assert scores["rigid-body"] < scores["nominal"], scores
-    r = racer5("predict", "--model", "identified", "--data", str(smoke_log), "--json")
-    assert r.returncode == 0 and "in-sample" in r.stderr, r.stderr
+    identified = predict_log("identified", smoke_log)
+    assert any("in-sample" in w for w in identified.warnings) and identified.model == "identified"
 
 
 def test_every_command_is_a_python_function(smoke_log, tmp_path) -> None:
