@@ -11,7 +11,6 @@ import numpy as np
 from racer5.acquisition.fidelity import CHANNELS as FIDELITY_CHANNELS
 from racer5.acquisition.fidelity import fidelity
 from racer5.acquisition.log import read_log
-from racer5.sim.robot import joint_limits, load_model
 
 RANGES = ("q", "qd", "qdd", "tau")
 
@@ -52,7 +51,7 @@ def describe(path: str | Path) -> dict[str, Any]:
         info["sample_period"] = float(log.attrs["sample_period"])
         info["split"] = {"test_samples": int(log["split"].sum())} if "split" in log else None
     if log.attrs.get("protocol") == "grid" and all(c in log for c in FIDELITY_CHANNELS) and "mjcf" in log.attrs:
-        speed = joint_limits(load_model(xml=log.attrs["mjcf"])).speed
+        speed = log.robot().speed
         info["fidelity"] = fidelity(log, speed, config.get("speed_levels", []))
     return info
 

@@ -16,7 +16,7 @@ import json
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import h5py
 import mujoco
@@ -27,6 +27,9 @@ from racer5.acquisition.files import write_hdf5
 from racer5.acquisition.schema import BY_NAME, CHANNELS, names
 from racer5.config import JOINT_NAMES
 from racer5.errors import UserError
+
+if TYPE_CHECKING:
+    from racer5.sim.description import RobotDescription
 
 SCHEMA_VERSION = 2  # what this racer5 writes
 READABLE_SCHEMAS = (1, 2)  # 2 changed meanings, not layout (docs/hdf5-format.md): 1 reads as before
@@ -341,6 +344,19 @@ class Log:
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.columns[name]
+
+    def robot(self) -> RobotDescription:
+        """The arm of the log's ``mjcf`` attribute (:func:`racer5.sim.description.describe_robot`):
+        one :class:`LogError` line where the log has none or it does not load."""
+        from racer5.sim.arm import RobotError
+        from racer5.sim.description import describe_robot
+
+        if "mjcf" not in self.attrs:
+            raise LogError(f"{self.path}: the log has no MJCF (import it with --mjcf ARM.xml)")
+        try:
+            return describe_robot(text=str(self.attrs["mjcf"]))
+        except RobotError as exc:
+            raise LogError(f"{self.path}: the log's MJCF does not load ({str(exc).split(': ', 2)[-1]})") from None
 
     def take(
         self, name: str, joints: Sequence[int] | None = None, dtype: Any = None, rows: np.ndarray | None = None

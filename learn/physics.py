@@ -40,6 +40,8 @@ from racer5.config import from_mapping, joint_context
 from racer5.learn.data import Dataset
 from racer5.learn.errors import LearnError
 from racer5.learn.registry import BY_NAME, PHYSICS_MODELS, PRIORS  # noqa: F401 (PRIORS: re-exported)
+from racer5.sim.arm import RobotError
+from racer5.sim.description import RobotDescription, describe_robot
 from racer5.sim.dynamics import RigidBodyModel
 from racer5.sim.effects import Effects, EffectsConfig
 from racer5.sim.robot import joint_limits, load_model
@@ -337,9 +339,19 @@ def has_oracle(data: Dataset) -> bool:
 
 
 def check_mjcf(data: Dataset, what: str) -> None:
-    """Refuse a physics model where the log has no kinematic model (an imported log without --mjcf)."""
+    """Refuse a physics model where the log has no kinematic model (an imported log without --mjcf)
+    or one that does not load (one line, not MuJoCo's parse error)."""
     if "mjcf" not in data.attrs:
         raise LearnError(f"{what}: the log has no kinematic model (import it with --mjcf ARM.xml)")
+    try:
+        _described(str(data.attrs["mjcf"]))
+    except RobotError as exc:
+        raise LearnError(f"{what}: the log's MJCF does not load ({str(exc).split(': ', 2)[-1]})") from None
+
+
+@functools.lru_cache(maxsize=8)
+def _described(mjcf: str) -> RobotDescription:
+    return describe_robot(text=mjcf)
 
 
 def nominal_from_log(attrs: dict[str, Any]) -> NominalModel:

@@ -4,7 +4,7 @@
 stored MJCF text, checks it once (:func:`racer5.sim.arm.check_structure`: hinge joints with
 ranges, no springs, tendons or equality constraints: what racer5's truth and physics models
 cover) and returns a :class:`RobotDescription`: the joint names, the joint groups, the limits
-the MJCF states, the payload body, and whether the first joint turns about gravity (then no
+the MJCF states (ranges, speed, acceleration, torque), the payload body, and whether the first joint turns about gravity (then no
 torque depends on its angle and the learner leaves ``q1`` out of its inputs).
 
 ``racer5 import --mjcf`` and ``racer5 sweep --robot`` both go through it (a sweep then prepares
@@ -20,7 +20,15 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from racer5.sim.arm import RobotError, check_structure, vertical_base
+from racer5.sim.arm import (
+    ACCELERATION_NUMERIC,
+    SPEED_NUMERIC,
+    RobotError,
+    _numeric,
+    _torque_limits,
+    check_structure,
+    vertical_base,
+)
 from racer5.sim.robot import DEFAULT_JOINT_GROUPS, PAYLOAD_BODY, joint_names_of, model_xml
 
 RACER5 = "racer5"  # the packaged robot's name wherever a robot is named
@@ -34,6 +42,9 @@ class RobotDescription:
     groups: tuple[tuple[int, ...], ...]  # 0-based: the paper's on the Racer-5, else one group per joint
     position_lower: np.ndarray  # rad, per joint
     position_upper: np.ndarray
+    speed: np.ndarray  # rad/s, the MJCF's racer5/max_joint_speed numeric (NaN where it states none)
+    acceleration: np.ndarray  # rad/s^2, racer5/max_joint_acceleration (NaN where none)
+    torque: np.ndarray  # N m, the tightest its actuators or joints state (NaN where none)
     payload_body: str | None  # the body a payload is set on (the Racer-5's flange), if the MJCF has one
     vertical_base: bool  # the first joint turns about gravity, every other joint rides on it
 
@@ -94,6 +105,9 @@ def describe_robot(source: str | Path = RACER5, *, text: str | None = None) -> R
         groups=groups if groups is not None else tuple((j,) for j in range(model.njnt)),
         position_lower=model.jnt_range[:, 0].copy(),
         position_upper=model.jnt_range[:, 1].copy(),
+        speed=_numeric(model, SPEED_NUMERIC, model.njnt),
+        acceleration=_numeric(model, ACCELERATION_NUMERIC, model.njnt),
+        torque=_torque_limits(model),
         payload_body=payload,
         vertical_base=vertical_base(model),
     )

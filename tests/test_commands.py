@@ -91,3 +91,20 @@ def test_every_command_is_a_python_function(smoke_log, tmp_path) -> None:
         racer5.train_model(smoke_log, {"epochs": 1}, tmp_path / "m")
     config = racer5.sweep_config(preset="smoke", offset_grid=True)
     assert config.seed == 1 and config.joint_grid(0).initial == -20 + 20
+
+
+def test_a_log_whose_mjcf_does_not_load_is_one_line_everywhere(racer5, smoke_log, tmp_path) -> None:
+    """The log's robot is read through the one description: a broken ``mjcf`` attribute is one line
+    naming the log for ``info`` (it was MuJoCo's XML ValueError) and for every physics model."""
+    import shutil
+
+    import h5py
+
+    bad = tmp_path / "bad.h5"
+    shutil.copy(smoke_log, bad)
+    with h5py.File(bad, "r+") as f:
+        f.attrs["mjcf"] = "<mujoco><worldbody><body"
+    for args in (["info", str(bad)], ["predict", "--model", "oracle", "--data", str(bad)]):
+        r = racer5(*args)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1 and "MJCF does not load" in lines[0], r.stderr

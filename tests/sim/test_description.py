@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from racer5.sim.arm import RobotError, prepare_arm
@@ -43,3 +44,13 @@ def test_import_and_sweep_refuse_the_same_arm_with_the_same_words(tmp_path: Path
     assert str(swept.value).removeprefix("robot: ") == str(imported.value).removeprefix("--mjcf: ")
     with pytest.raises(RobotError, match="no such MJCF file"):
         describe_robot(tmp_path / "missing.xml")
+
+
+def test_the_stated_limits_are_those_the_simulator_uses() -> None:
+    from racer5.sim.robot import joint_limits, load_model
+
+    d, limits = describe_robot(), joint_limits(load_model())
+    for name in ("speed", "acceleration", "torque", "position_lower", "position_upper"):
+        np.testing.assert_array_equal(getattr(d, name), getattr(limits, name), err_msg=name)
+    arm = describe_robot(ASSETS / "arm3.xml")
+    assert arm.speed.shape == (3,)  # NaN where the MJCF states no limit (a sweep config gives it)
