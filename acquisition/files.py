@@ -216,24 +216,41 @@ def _room_to_write_directly(path: Path, size_hint: int) -> bool:
         return False  # the in-memory path reports why in one line
 
 
+class OutputExists(UserError, FileExistsError):
+    """An output is an input, or exists without ``--force``. The message is one line."""
+
+
 def check_output(
     out: Path, inputs: Iterable[str | Path] = (), *, force: bool = False, marker: str | None = None
 ) -> None:
-    """Refuse an output that is one of the inputs or an existing file inside an input directory (a
-    checkpoint's ``model.pt`` beside ``--model DIR``), even with ``force``; refuse one that exists
-    without ``force``.
+    """Refuse an output that is one of the inputs or a file an input directory is read from (a
+    checkpoint's ``model.pt`` beside ``--model DIR``; a log in a directory of logs given as
+    ``--data DIR``), even with ``force``; refuse one that exists without ``force``.
 
     ``marker`` names the file inside a directory output that says a previous run is there
     (``model.pt`` of a checkpoint, ``results.md`` of a comparison); an empty directory is fine.
-    Raises FileExistsError with a one-line message.
+    Raises :class:`OutputExists` (a FileExistsError) with a one-line message.
     """
     for i in inputs:
         p = Path(i)
         same = p.exists() and out.exists() and os.path.samefile(p, out)  # also through links
         if same or p.resolve() == out.resolve():
-            raise FileExistsError(f"{out} is an input of this command; choose another output")
-        if p.is_dir() and out.is_file() and out.resolve().is_relative_to(p.resolve()):
-            raise FileExistsError(f"{out} is part of the input {p}; choose another output")
+            raise OutputExists(f"{out} is an input of this command; choose another output")
+        why = _read_from(p, out)
+        if why:
+            raise OutputExists(f"{out} is {why} {p}; choose another output")
     existing = out / marker if marker is not None else out
     if existing.exists() and not force:
-        raise FileExistsError(f"{existing} exists; pass --force to overwrite it")
+        raise OutputExists(f"{existing} exists; pass --force to overwrite it")
+
+
+def _read_from(directory: Path, out: Path) -> str:
+    """How ``out`` is part of the input ``directory`` ("" where it is not): the checkpoint's model,
+    or one of the logs of a directory of logs (a rosbag2 folder's files are its own)."""
+    if not directory.is_dir() or out.resolve().parent != directory.resolve():
+        return ""
+    if (directory / "model.pt").exists():
+        return "the model of the checkpoint" if out.name == "model.pt" else ""
+    if out.suffix.lower() in (".h5", ".hdf5") and not (directory / "metadata.yaml").exists():
+        return "one of the logs of the input directory"
+    return ""

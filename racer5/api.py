@@ -6,9 +6,10 @@
 >>> p = racer5.predict_log("runs/cascade", "other.h5")                    # racer5 predict
 >>> rows = racer5.compare_models("sweep.h5", "results/")                  # racer5 compare
 
-Each takes what its command takes, as keyword arguments named after the flags, refuses what the
-command refuses (the same one-line :class:`racer5.UserError` s) and returns what the command
-prints. They compose the layers (a sweep driven by a trained model's feedforward reads a
+Each takes what its command takes (a configuration as its dataclass, a mapping of its fields or
+a TOML file; the other flags as keyword arguments), refuses what the command refuses (the same
+one-line :class:`racer5.UserError` s, an existing output without ``force`` included) and returns
+what the command prints. They compose the layers (a sweep driven by a trained model's feedforward reads a
 checkpoint), which is why they live here, at the top, and not in one of the layers.
 """
 
@@ -108,10 +109,18 @@ def sweep(
     model's feedforward where ``feedforward_model`` names one. ``say`` gets the size estimate and
     progress lines (None: quiet)."""
     from racer5.acquisition.config import SweepConfig
+    from racer5.acquisition.files import check_output
     from racer5.acquisition.runner import run_sweep
+    from racer5.config import ConfigError
 
-    if not isinstance(config, SweepConfig):
+    inputs = [p for p in (feedforward_model, options.get("robot")) if p is not None]
+    if isinstance(config, SweepConfig):
+        if preset is not None or options:
+            raise ConfigError("sweep: preset and options resolve a config file; this config is resolved already")
+    else:
+        inputs += [config] if config is not None else []
         config = sweep_config(config, preset, **options)
+    check_output(Path(out), inputs, force=True)  # an input is refused; an existing log is run_sweep's to judge
     config, torque_model = feedforward(config, feedforward_model)
     return run_sweep(config, out, workers=workers, force=force, resume=resume, progress=False if say is None else None,
                      torque_model=torque_model, max_gb=max_gb, say=say, shard=shard)  # fmt: skip
@@ -154,15 +163,24 @@ def train_model(
 
 
 def tune_model(
-    data: Paths, config: TuneConfig, out: str | Path | None = None, *, on_trial: Callable[[str], None] | None = None
+    data: Paths,
+    config: TuneConfig | Mapping[str, Any] | str | Path | None = None,
+    out: str | Path | None = None,
+    *,
+    on_trial: Callable[[str], None] | None = None,
 ) -> tuple[TuneResult, dict[str, Any]]:
-    """``racer5 tune``: the Optuna study of ``config`` on ``data`` (resumed where ``out`` holds one),
-    its figures and ``tune.json`` written to ``out`` (default ``runs/tune-ARCH``); returns the
-    result and the summary ``tune.json`` holds."""
+    """``racer5 tune``: the Optuna study of ``config`` (a TuneConfig, its fields as a mapping, or a
+    TOML file) on ``data`` (resumed where ``out`` holds one), its figures and ``tune.json`` written
+    to ``out`` (default ``runs/tune-ARCH``); returns the result and the summary ``tune.json`` holds."""
     from racer5 import jsonio
+    from racer5.acquisition.files import check_output
+    from racer5.learn.config import TuneConfig, load_tune_config
     from racer5.learn.tune import plots, run_tune
 
+    if not isinstance(config, TuneConfig):
+        config = load_tune_config(None, dict(config)) if isinstance(config, Mapping) else load_tune_config(config)
     target = Path(out) if out is not None else Path("runs") / f"tune-{config.arch}"
+    check_output(target, _paths(data), force=True)  # an input is refused; an existing study is resumed
     result = run_tune(_paths(data), target, config, on_trial=on_trial)
     figures = plots(result.study, target)
     summary = {

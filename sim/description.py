@@ -4,8 +4,9 @@
 stored MJCF text, checks it once (:func:`racer5.sim.arm.check_structure`: hinge joints with
 ranges, no springs, tendons or equality constraints: what racer5's truth and physics models
 cover) and returns a :class:`RobotDescription`: the joint names, the joint groups, the limits
-the MJCF states (ranges, speed, acceleration, torque), the payload body, and whether the first joint turns about gravity (then no
-torque depends on its angle and the learner leaves ``q1`` out of its inputs).
+the MJCF states (ranges, speed, acceleration, torque), the payload body, and whether the first
+joint turns about gravity (then no torque depends on its angle and the learner leaves ``q1`` out
+of its inputs).
 
 ``racer5 import --mjcf`` and ``racer5 sweep --robot`` both go through it (a sweep then prepares
 the arm further: :func:`racer5.sim.arm.prepare_arm`), so an MJCF one accepts the other does too.

@@ -55,11 +55,33 @@ def test_the_output_guard_refuses_an_input_even_with_force(racer5, smoke_log, tm
     for args in (["predict", "--model", str(model), "--data", str(smoke_log)],
                  ["sweep", "--preset", "smoke", "--feedforward", str(model)]):  # fmt: skip
         r = racer5(*args, "--out", str(model / "model.pt"), "--force")
-        assert r.returncode == 2 and f"is part of the input {model}" in r.stderr, r.stderr
+        assert r.returncode == 2 and f"is the model of the checkpoint {model}" in r.stderr, r.stderr
         assert (model / "model.pt").read_bytes() == b"a checkpoint"
     r = racer5("predict", "--model", str(model), "--data", str(smoke_log), "--out", str(model / "new.h5"))
     # a new file beside an input is not refused as one: this run fails later, on the junk checkpoint
     assert r.returncode == 2 and "part of the input" not in r.stderr and not (model / "new.h5").exists(), r.stderr
+
+
+def test_the_guard_refuses_only_what_an_input_is_read_from(tmp_path) -> None:
+    """Beside a checkpoint any file but its model may be written, again and again; into a directory
+    of logs given as data no log (it would be read as one of them next time), but into a rosbag2
+    folder (its own files are not logs) it may."""
+    from racer5.acquisition.files import OutputExists, check_output
+    from racer5.errors import UserError
+
+    model, logs, bag = tmp_path / "m", tmp_path / "logs", tmp_path / "bag"
+    for d in (model, logs, bag):
+        d.mkdir()
+    (model / "model.pt").write_bytes(b"x")
+    (model / "pred.h5").write_bytes(b"an earlier run's")
+    check_output(model / "pred.h5", [model], force=True)  # a rerun with --force
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+    check_output(bag / "arm.h5", [bag])
+    with pytest.raises(OutputExists, match="the model of the checkpoint") as err:
+        check_output(model / "model.pt", [model], force=True)
+    assert isinstance(err.value, UserError) and isinstance(err.value, FileExistsError)
+    with pytest.raises(OutputExists, match="one of the logs of the input directory"):
+        check_output(logs / "pred.h5", [logs])
 
 
 def test_built_in_physics_models_predict_like_checkpoints(racer5, smoke_log) -> None:

@@ -41,7 +41,7 @@ def path(text: str) -> str:
 # The shared options: flags, argparse keywords, the help each command may override.
 _COMMON: dict[str, tuple[tuple[str, ...], dict[str, Any]]] = {
     "force": (("--force",), {"action": "store_true", "help": "overwrite an existing output"}),
-    "json": (("--json",), {"action": "store_true", "help": "one JSON object on stdout (implies --quiet)"}),
+    "json": (("--json",), {"action": "store_true", "help": "one JSON object on stdout"}),
     "quiet": (("--quiet",), {"action": "store_true", "help": "no progress lines"}),
     "config": (("--config",), {"type": Path, "help": "a TOML configuration file (flags override it)"}),
 }

@@ -53,7 +53,7 @@ TRAIN_FLAGS: dict[str, dict[str, Any]] = {
 HIDDEN_HELP = "layer sizes per network, e.g. 30, or 5 15 30, or 64,64 (default: the paper's)"
 # FeatureSpec fields -> (flag, argparse keywords)
 FEATURE_FLAGS: dict[str, tuple[str, dict[str, Any]]] = {
-    "drop_joints": ("--drop-joint", {"type": int, "action": "append", "dest": "drop_joints",
+    "drop_joints": ("--drop-joint", {"type": int, "action": "append", "dest": "drop_joints", "metavar": "DROP_JOINT",
                                      "help": "remove a joint's inputs and torque (repeatable)"}),
     "drop_inputs": ("--drop-inputs", {"nargs": "*", "metavar": "NAME",
                                       "help": "inputs left out, e.g. q1 (none given: keep every input; default: the "

@@ -40,7 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     options(p, "force")
     p.add_argument("--resume", action="store_true", help="continue an interrupted sweep from its finished batches")
-    options(p, "quiet", "json", quiet="no size estimate, no progress bar")
+    options(p, "quiet", "json", quiet="no size estimate, no progress bar",
+            json="one JSON object on stdout (implies --quiet)")  # fmt: skip
     p.add_argument("--max-gb", type=float, metavar="GB",
                    help="refuse a sweep whose estimated disk use exceeds this (it is always refused beyond the free "
                         "disk and the memory its merge needs)")  # fmt: skip
