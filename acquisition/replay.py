@@ -61,6 +61,7 @@ def load_episode(path: str | Path, episode: int) -> Episode:
     log = read_log(path, ["truth/q", "reference/q", "truth/tau"], missing_ok=True)
     if "mjcf" not in log.attrs:
         raise ReplayError(f"{path}: the log has no MJCF (import it with --mjcf ARM.xml to replay it)")
+    robot = log.robot()  # the one description: a MJCF that does not load is one line here
     episodes = np.unique(log["episode"])
     if episode not in episodes:
         raise ReplayError(f"--episode: {episode} is not in {path} (episodes {episodes.min()}..{episodes.max()})")
@@ -75,7 +76,7 @@ def load_episode(path: str | Path, episode: int) -> Episode:
         tau=_column(log, "tau", rows),
         tau_truth=_column(log, "truth/tau", rows) if "truth/tau" in log else None,
         joint_names=log.joint_names,
-        mjcf=str(log.attrs["mjcf"]),
+        mjcf=robot.mjcf,
         source=source,
     )
 

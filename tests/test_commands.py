@@ -126,7 +126,8 @@ def test_a_log_whose_mjcf_does_not_load_is_one_line_everywhere(racer5, smoke_log
     shutil.copy(smoke_log, bad)
     with h5py.File(bad, "r+") as f:
         f.attrs["mjcf"] = "<mujoco><worldbody><body"
-    for args in (["info", str(bad)], ["predict", "--model", "oracle", "--data", str(bad)]):
+    for args in (["info", str(bad)], ["predict", "--model", "oracle", "--data", str(bad)],
+                 ["replay", str(bad), "--out", str(tmp_path / "x.png")]):  # fmt: skip
         r = racer5(*args)
         lines = r.stderr.strip().splitlines()
         assert r.returncode == 2 and len(lines) == 1 and "MJCF does not load" in lines[0], r.stderr
