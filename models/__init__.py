@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from racer5.lazy import export
+from racer5.lazy import export as _export
 
 _EXPORTS = {
     "ARCHITECTURES": "racer5.models.registry",
@@ -23,4 +23,4 @@ __all__ = sorted(_EXPORTS)
 
 
 def __getattr__(name: str) -> Any:
-    return export(__name__, _EXPORTS, name)
+    return _export(__name__, _EXPORTS, name)

@@ -17,7 +17,7 @@ from __future__ import annotations
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
 
-from racer5.lazy import export
+from racer5.lazy import export as _export
 
 try:
     __version__ = version("racer5")
@@ -39,7 +39,7 @@ _EXPORTS = {
     "Log": "racer5.acquisition",
     "build_model": "racer5.models",
     "load_dataset": "racer5.learn",
-    "train": "racer5.learn",
+    "train": "racer5.learn.train",  # the function (racer5.learn.train is also its module)
     "TrainConfig": "racer5.learn",
     "TorquePredictor": "racer5.learn",
     "sweep": "racer5.api",
@@ -56,4 +56,4 @@ __all__ = ["__version__", *sorted(_EXPORTS)]
 
 
 def __getattr__(name: str) -> Any:
-    return export(__name__, _EXPORTS, name)
+    return _export(__name__, _EXPORTS, name)
