@@ -60,6 +60,9 @@ def predict_log(
 def _checkpoint(path: Path, paths: list[str]) -> Prediction:
     from racer5.learn.checkpoint import TorquePredictor
 
+    if not path.exists():
+        raise LearnError(f"model: {path}: no checkpoint (model.pt) there, nor a built-in physics model "
+                         f"({', '.join(BY_NAME)})")  # fmt: skip
     predictor = TorquePredictor.load(path)
     # the logs' measured state and torque, through the one reader the learner uses
     features = replace(predictor.config.features, inputs="measured", targets="measured")
