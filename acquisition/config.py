@@ -57,7 +57,12 @@ class JointGrid:
 
     def points(self, name: str = "joint") -> np.ndarray:
         """Grid points in radians. The final angle is always included."""
-        if self.step == 0 or not math.isfinite(self.step):
+        for field_name in ("initial", "final", "step"):
+            value = getattr(self, field_name)
+            if not math.isfinite(value) or abs(value) > 3600:
+                raise ConfigError(f"grid.{name}.{field_name}: {value:g} is not an angle in degrees (finite, within "
+                                  "+-3600)")  # fmt: skip
+        if self.step == 0:
             raise ConfigError(f"grid.{name}.step: {self.step:g} must be non-zero")
         if self.final != self.initial and (self.final - self.initial) * self.step < 0:
             raise ConfigError(

@@ -261,6 +261,8 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: is a directory, not a config file") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{path}: malformed TOML: {str(exc).splitlines()[0]}") from None
+    except RecursionError:  # tables nested thousands deep: no config is
+        raise ConfigError(f"{path}: malformed TOML: nested too deeply") from None
 
 
 def merge_mappings(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:

@@ -202,3 +202,30 @@ def test_bad_arguments_are_one_line_and_write_nothing(args, message, tmp_path, s
     assert rc == 2 and err and err[-1].startswith("racer5: error: ") and message in err[-1], err
     assert not [line for line in err[:-1] if line.startswith("racer5: error")], err
     assert not list(tmp_path.iterdir()), sorted(p.name for p in tmp_path.iterdir())
+
+
+@pytest.mark.parametrize(
+    ("toml", "message"),
+    [
+        ("[grid.joint_1]\ninitial = nan\n", "grid.joint_1.initial: nan is not an angle in degrees"),
+        ("[grid.joint_1]\nfinal = inf\n", "grid.joint_1.final: inf is not an angle in degrees"),
+        ("[grid.joint_1]\nstep = nan\n", "grid.joint_1.step: nan is not an angle in degrees"),
+        ("a = " + "[" * 3000 + "]" * 3000 + "\n", "malformed TOML: nested too deeply"),
+    ],
+    ids=["nan initial", "inf final", "nan step", "3000 deep"],
+)
+def test_a_config_no_number_or_nesting_can_break_is_one_line(toml, message, tmp_path, capsys) -> None:
+    """Issue 28's cases 5 and 6: NaN/inf in a grid, a TOML nested thousands deep (ValueError,
+    OverflowError, RecursionError before)."""
+    from racer5.cli import main
+
+    config = tmp_path / "c.toml"
+    config.write_text(toml)
+    for args in (["sweep", "--preset", "smoke", "--config", str(config), "--out", str(tmp_path / "s.h5")],
+                 ["train", "--config", str(config), "--data", str(tmp_path / "none.h5")]):  # fmt: skip
+        if args[0] == "train" and "grid" in toml:
+            continue  # a grid is a sweep's field: train says so in its own words
+        assert main(args) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "s.h5").exists()
