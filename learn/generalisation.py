@@ -44,13 +44,12 @@ from racer5.learn.physics import (
     physics_model,
     torque_on,
 )
-from racer5.learn.registry import PHYSICS_TABLE
+from racer5.learn.registry import HELD_OUT, PHYSICS_TABLE
 from racer5.learn.train import TrainConfig, TrainResult, predict_array, prior_torque, train
 from racer5.models.registry import ARCHITECTURES
 
 NETWORKS = {arch: arch for arch in ARCHITECTURES}  # method name -> architecture
 HYBRID = "cascade+identified"
-HELD_OUT = {"unseen speeds": "speed", "unseen configurations": "configuration"}
 
 
 def network_configs(base: TrainConfig, physics: bool = True) -> dict[str, TrainConfig]:

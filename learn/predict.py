@@ -9,6 +9,7 @@ in-sample score, said so in the result). An existing path wins over a built-in n
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -20,7 +21,7 @@ from racer5.learn.config import FeatureSpec
 from racer5.learn.data import Dataset, load_dataset
 from racer5.learn.errors import LearnError
 from racer5.learn.metrics import dataset_metrics
-from racer5.learn.registry import BY_NAME
+from racer5.learn.registry import BY_NAME, is_builtin
 
 
 @dataclass
@@ -32,17 +33,12 @@ class Prediction:
     warnings: list[str]
 
 
-def is_builtin(model: str | Path) -> bool:
-    """Whether ``model`` names a built-in physics model rather than a checkpoint on disk."""
-    return str(model) in BY_NAME and not Path(model).exists()
-
-
 def predict_log(
-    model: str | Path, data: str | Path | list[str | Path], out: str | Path | None = None, *, force: bool = False
+    model: str | Path, data: str | Path | Sequence[str | Path], out: str | Path | None = None, *, force: bool = False
 ) -> Prediction:
     """The torques of ``model`` on every row of the logs ``data``; written to ``out`` (HDF5:
     ``tau_pred``, ``time``, ``episode``, the metrics as an attribute) where given."""
-    paths = [str(p) for p in (data if isinstance(data, list) else [data])]
+    paths = [str(data)] if isinstance(data, str | Path) else [str(p) for p in data]
     if out is not None:
         from racer5.acquisition.files import check_output
 

@@ -25,6 +25,7 @@ them; ``sweep --feedforward`` takes ``nominal`` or a checkpoint. The row names a
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 
 @dataclass(frozen=True)
@@ -59,3 +60,13 @@ BY_NAME = {m.name: m for m in PHYSICS_TABLE}
 
 NO_PRIOR = "none"
 PRIORS: tuple[str, ...] = (NO_PRIOR, *(m.name for m in PHYSICS_TABLE if m.prior))
+
+
+def is_builtin(model: str | Path) -> bool:
+    """Whether ``model`` names a built-in physics model rather than a checkpoint: an existing path
+    wins over a built-in name."""
+    return str(model) in BY_NAME and not Path(model).exists()
+
+
+# compare's generalisation tests held out of its own data: test name -> the split that holds it out
+HELD_OUT: dict[str, str] = {"unseen speeds": "speed", "unseen configurations": "configuration"}

@@ -71,9 +71,9 @@ def feedforward(config: SweepConfig, model: str | Path | None) -> tuple[SweepCon
     """The servo's feedforward of a sweep: ``model`` (a checkpoint directory, or ``nominal``) or
     the one the config names; returns the config recording it and the torque function (None: the
     nominal model, computed inside the simulator)."""
-    from racer5.learn.registry import BY_NAME
+    from racer5.learn.registry import is_builtin
 
-    if model is not None and str(model) in BY_NAME and not Path(model).exists():  # a built-in name
+    if model is not None and is_builtin(model):
         if str(model) != "nominal":
             from racer5.learn.errors import LearnError
 
@@ -207,7 +207,7 @@ def predict_log(model: str | Path, data: Paths, out: str | Path | None = None, *
     built-in physics model's name, on the logs ``data``, written to ``out`` where given)."""
     from racer5.learn import predict
 
-    return predict.predict_log(model, list(_paths(data)), out, force=force)  # type: ignore[arg-type]
+    return predict.predict_log(model, _paths(data), out, force=force)
 
 
 def name_tests(groups: Sequence[Sequence[str | Path]]) -> dict[str, list[str]]:
@@ -230,20 +230,21 @@ def compare_models(
     tune_trials: int | None = None,
     side_by_side: int = 1,
     test_data: Mapping[str, Paths] | None = None,
-    held_out: Sequence[str] = ("speed", "configuration"),
+    held_out: Sequence[str] | None = None,
     force: bool = False,
     log: Callable[[str], None] | None = print,
 ) -> list[dict[str, Any]]:
     """``racer5 compare``: the paper's experiments on ``data`` (Table 2, physics baselines, the
     generalisation tests on ``test_data`` logs by name and on the ``held_out`` splits of ``data``,
-    ``speed`` and ``configuration``), and with ``tune_trials`` the paper's Tables 3 and 4; tables,
+    ``speed`` and ``configuration``; None: both), and with ``tune_trials`` the paper's Tables 3 and 4; tables,
     figures and checkpoints written to ``out``. Returns every result row."""
     from racer5.acquisition.files import check_output
     from racer5.learn.config import TuneConfig
     from racer5.learn.experiments import run_compare
-    from racer5.learn.generalisation import HELD_OUT
+    from racer5.learn.registry import HELD_OUT
 
     by_split = {split: name for name, split in HELD_OUT.items()}  # "speed" -> "unseen speeds"
+    held_out = list(by_split) if held_out is None else held_out
     unknown = [h for h in held_out if h not in by_split]
     if unknown:
         from racer5.learn.errors import LearnError

@@ -9,8 +9,9 @@ from pathlib import Path
 from racer5.acquisition.presets import PRESETS
 from racer5.commands.common import command, emit, options, out_option, path, quiet, quiet_torch
 from racer5.commands.learning import train_config, train_options
+from racer5.learn.registry import HELD_OUT as HELD_OUT_TESTS
 
-HELD_OUT = ("speed", "configuration")  # racer5.learn.generalisation.HELD_OUT's splits (a test checks)
+HELD_OUT = tuple(HELD_OUT_TESTS.values())  # the --held-out choices: the splits
 
 
 def register(sub: argparse._SubParsersAction) -> None:
