@@ -231,8 +231,8 @@ def run_sweep(
     with exclusive(out, "sweep"):
         remove_stale_temporaries(out)  # a killed run's half-written log: its space counts below
         parts = out.with_name(out.name + ".parts")
-        sim = make_simulator(config, torque_model)  # validates effects/controller against the robot
         spec = SimulatorSpec.of(config)  # all the workers are given of the config
+        sim = make_simulator(spec, torque_model)  # validates effects/controller against the robot
         mjcf, config_json = config.robot_xml(), config.to_json()
         identity = sweep_id(config_json, mjcf)
         work = _share(plan_sweep(config, sim.limits), shard)

@@ -4,9 +4,11 @@ result as one JSON object or as lines of text.
 
 The output guard: before a command runs, its ``--out`` is checked against every path the command
 line names (any argument declared with :func:`path` or ``type=Path``): an output that is one of
-the inputs, or lies inside an input directory (``--out MODEL_DIR/model.pt`` beside ``--model
-MODEL_DIR``), is refused even with ``--force``; an output that exists needs ``--force``. The
-library functions the commands call check their own outputs too (for Python callers).
+the inputs, or a file an input directory is read from (``--out MODEL_DIR/model.pt`` beside
+``--model MODEL_DIR``; a log inside a directory of logs given as ``--data``), is refused even
+with ``--force``; an output that exists needs ``--force``
+(:func:`racer5.acquisition.files.check_output`). The library functions the commands call check
+their own outputs too (for Python callers).
 """
 
 from __future__ import annotations
@@ -94,7 +96,7 @@ def _input_paths(args: argparse.Namespace) -> Iterator[str | Path]:
 
 
 def guard_output(args: argparse.Namespace) -> None:
-    """Refuse ``args.out`` where it is an input or lies inside one, or exists without ``--force``."""
+    """Refuse ``args.out`` where it is an input or a file one is read from, or exists without ``--force``."""
     out = getattr(args, "out", None)
     if out is None or not hasattr(args, "_output_marker"):
         return
