@@ -420,7 +420,7 @@ def _robot(path: str | None, nj: int) -> RobotDescription | None:
     try:
         robot = describe_robot(path)
     except RobotError as exc:
-        raise ImportError_(f"--mjcf: {str(exc).removeprefix('robot: ')}") from None
+        raise ImportError_(f"--mjcf: {path}: {exc.reason}") from None
     if robot.n_joints != nj:
         raise ImportError_(f"--mjcf: {path} has {robot.n_joints} joints ({robot.n_joints} hinges), the log has {nj}")
     return robot

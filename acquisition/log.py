@@ -356,7 +356,7 @@ class Log:
         try:
             return describe_robot(text=str(self.attrs["mjcf"]))
         except RobotError as exc:
-            raise LogError(f"{self.path}: the log's MJCF does not load ({str(exc).split(': ', 2)[-1]})") from None
+            raise LogError(f"{self.path}: the log's MJCF does not load ({exc.reason})") from None
 
     def take(
         self, name: str, joints: Sequence[int] | None = None, dtype: Any = None, rows: np.ndarray | None = None

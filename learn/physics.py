@@ -346,7 +346,7 @@ def check_mjcf(data: Dataset, what: str) -> None:
     try:
         _described(str(data.attrs["mjcf"]))
     except RobotError as exc:
-        raise LearnError(f"{what}: the log's MJCF does not load ({str(exc).split(': ', 2)[-1]})") from None
+        raise LearnError(f"{what}: the log's MJCF does not load ({exc.reason})") from None
 
 
 @functools.lru_cache(maxsize=8)

@@ -42,7 +42,13 @@ ACCELERATION_NUMERIC = "racer5/max_joint_acceleration"
 
 
 class RobotError(ConfigError):
-    """An MJCF cannot be swept as given. The message is one line."""
+    """An MJCF cannot be swept or described as given. The message is one line,
+    ``robot: WHERE: REASON``; ``reason`` is its last part, for a caller that names the file its own way."""
+
+    def __init__(self, where: str, reason: str | None = None) -> None:
+        # one argument: the whole message (an exception unpickled from a worker is rebuilt so)
+        super().__init__(where if reason is None else f"robot: {where}: {reason}")
+        self.reason = reason if reason is not None else where.split(": ", 2)[-1]
 
 
 @dataclass(frozen=True)
@@ -68,7 +74,7 @@ class PreparedArm:
 
 
 def _fail(path: str, message: str) -> RobotError:
-    return RobotError(f"robot: {path}: {message}")
+    return RobotError(path, message)
 
 
 def _spec(path: str) -> mujoco.MjSpec:

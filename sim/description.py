@@ -76,9 +76,9 @@ def _read(source: str | Path) -> tuple[str, str]:
     try:
         return p.read_text(encoding="utf-8"), str(p)
     except FileNotFoundError:
-        raise RobotError(f"robot: {p}: no such MJCF file") from None
+        raise RobotError(str(p), "no such MJCF file") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise RobotError(f"robot: {p}: cannot read ({getattr(exc, 'strerror', None) or 'not UTF-8 text'})") from None
+        raise RobotError(str(p), f"cannot read ({getattr(exc, 'strerror', None) or 'not UTF-8 text'})") from None
 
 
 def describe_robot(source: str | Path = RACER5, *, text: str | None = None) -> RobotDescription:
@@ -92,7 +92,7 @@ def describe_robot(source: str | Path = RACER5, *, text: str | None = None) -> R
         model = mujoco.MjModel.from_xml_string(text)
     except ValueError as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else "invalid"
-        raise RobotError(f"robot: {where}: not a self-contained MJCF ({first[:120]})") from None
+        raise RobotError(where, f"not a self-contained MJCF ({first[:120]})") from None
     names = joint_names_of(model)
     check_structure(model, where, names)
     name = _model_name(text) or (Path(where).stem if where != RACER5 else RACER5)
