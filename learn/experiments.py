@@ -22,6 +22,7 @@ import numpy as np
 
 from racer5 import jsonio
 from racer5.learn.baselines import physics_baselines
+from racer5.learn.battery import battery_markdown
 from racer5.learn.checkpoint import save_checkpoint
 from racer5.learn.data import Dataset, FeatureSpec, Split, load_dataset, read_logs, split
 from racer5.learn.errors import LearnError
@@ -270,7 +271,8 @@ def _generalisation(
     write_csv(table, out / "results_generalisation.csv")
     (out / "results_generalisation.json").write_text(jsonio.dumps(table, indent=2))
     generalisation_figure(table, targets, out / "generalisation.png")
-    text = "\n" + generalisation_markdown(table, targets) + "\n![Generalisation](generalisation.png)\n"
+    text = "\n" + battery_markdown(table, targets) + generalisation_markdown(table, targets)
+    text += "\n![Generalisation](generalisation.png)\n"
     if identified is not None and has_oracle(data):
         report = friction_report(identified, json.loads(data.attrs["config"]).get("effects", {}))
         (out / "identified_friction.json").write_text(jsonio.dumps(report, indent=2))

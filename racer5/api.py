@@ -231,13 +231,17 @@ def compare_models(
     side_by_side: int = 1,
     test_data: Mapping[str, Paths] | None = None,
     held_out: Sequence[str] | None = None,
+    battery: bool = False,
+    workers: int = 1,
     force: bool = False,
     log: Callable[[str], None] | None = print,
 ) -> list[dict[str, Any]]:
     """``racer5 compare``: the paper's experiments on ``data`` (Table 2, physics baselines, the
     generalisation tests on ``test_data`` logs by name and on the ``held_out`` splits of ``data``,
     ``speed`` and ``configuration``; None: both), and with ``tune_trials`` the paper's Tables 3 and 4; tables,
-    figures and checkpoints written to ``out``. Returns every result row."""
+    figures and checkpoints written to ``out``. With ``battery``, the test battery
+    (:mod:`racer5.learn.battery`) is swept into ``out/battery`` with ``workers`` (reused there when a
+    log holds the same sweep) and scored; its logs replace the held-out splits. Returns every result row."""
     from racer5.acquisition.files import check_output
     from racer5.learn.config import TuneConfig
     from racer5.learn.experiments import run_compare
@@ -253,6 +257,12 @@ def compare_models(
     base, paths = _train_config(config), _paths(data)
     tests = {name: _paths(logs) for name, logs in (test_data or {}).items()}
     check_output(Path(out), [*paths, *(p for logs in tests.values() for p in logs)], force=force, marker="results.md")
+    if battery:
+        from racer5.learn.battery import battery_logs, training_config
+
+        sweeps = training_config(paths)
+        tests = {**battery_logs(sweeps, Path(out) / "battery", workers, log or (lambda line: None)), **tests}
+        held_out = []
     tuning = None
     if tune_trials is not None:
         from racer5.models.registry import ARCHITECTURES

@@ -31,6 +31,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--held-out", nargs="*", default=list(HELD_OUT), choices=HELD_OUT,
         help="generalisation tests held out of --data, each retraining every method (none: --held-out)",
     )  # fmt: skip
+    p.add_argument(
+        "--battery",
+        action="store_true",
+        help="score every method on the test battery: sweeps of other seeds (offset grid, excitation, "
+        "pick-place, unseen speeds, unseen configurations) written to OUT/battery; replaces --held-out",
+    )
+    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
+                   help="simulation workers for the battery's sweeps (default: 2 or the cores)")  # fmt: skip
     options(p, "force", "json", "quiet", force="overwrite an earlier comparison in --out",
             json="one JSON object on stdout: every result row", quiet="no line per experiment")  # fmt: skip
 
@@ -50,7 +58,7 @@ def run_compare(args: argparse.Namespace) -> int:
     rows = api.compare_models(
         args.data, args.out, train_config(args), tune_trials=args.tune_trials if args.tune else None,
         side_by_side=args.side_by_side, test_data=api.name_tests(args.test_data), held_out=args.held_out,
-        force=args.force, log=None if quiet(args) else print,
+        battery=args.battery, workers=args.workers, force=args.force, log=None if quiet(args) else print,
     )  # fmt: skip
     if args.json or not args.quiet:
         emit(args, {"out": str(args.out), "results": rows}, f"wrote {args.out}/results.md, results.csv and figures")
