@@ -8,22 +8,24 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from racer5.acquisition.config import SweepConfig, load_config, offset_grid
+from racer5.acquisition.config import SweepConfig, load_config
 from racer5.acquisition.info import describe
 from racer5.acquisition.runner import run_sweep
+from racer5.learn.battery import battery_configs
 from racer5.learn.errors import LearnError
 from racer5.learn.experiments import run_compare
 from racer5.learn.rendering import headline
 from racer5.learn.train import TrainConfig
 
+PAYLOAD_SEED_OFFSET = 6  # after the battery's seeds (+1 ... +5)
+
 
 def test_sweeps(config: SweepConfig) -> dict[str, SweepConfig]:
-    """The demo's test sets: another sweep (offset grid, new seed), another protocol, a payload."""
-    return {
-        "offset grid": offset_grid(config),
-        "excitation": replace(config, protocol="excitation", seed=config.seed + 2),
-        "payload 2 kg": replace(config, payload_kg=2.0, seed=config.seed + 3, configurations=2),
-    }
+    """The demo's test sets: the test battery (:mod:`racer5.learn.battery`: offset grid, excitation,
+    pick-place, unseen speeds and configurations) and a 2 kg payload no method is told about."""
+    tests = battery_configs(config)
+    tests["payload 2 kg"] = replace(config, payload_kg=2.0, seed=config.seed + PAYLOAD_SEED_OFFSET, configurations=2)
+    return tests
 
 
 def feedforward_tracking(out: Path, config: SweepConfig, workers: int, nominal_log: Path) -> dict[str, list[float]]:
@@ -80,11 +82,11 @@ def run_demo(
         raise LearnError(f"{report} exists; pass --force to overwrite the demo in {out}")
     out.mkdir(parents=True, exist_ok=True)
     run = _sweeps(out, load_config(preset=preset, seed=seed), preset, seed, workers)
-    print("3/5 compare: the paper's experiments, physics baselines, a hybrid, generalisation tests")
+    print("3/5 compare: the paper's experiments, physics baselines, a hybrid, the test battery")
     t1 = time.perf_counter()
     run.rows = run_compare(
         [str(out / "sweep.h5")], out, replace(TrainConfig(), epochs=epochs, seed=seed),
-        log=lambda s: print("    " + s), test_data=run.test_data,
+        log=lambda s: print("    " + s), test_data=run.test_data, held_out=(),
     )  # fmt: skip
     run.compare_seconds = time.perf_counter() - t1
     print("4/5 the predictor in the loop: the offset-grid sweep again, each model as the servo's feedforward")
