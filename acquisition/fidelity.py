@@ -9,7 +9,7 @@ Pure functions of a :class:`~racer5.acquisition.log.Log` holding the truth and t
   the first of the next (a real arm cannot teleport);
 * :func:`settling`: the true position error at the end of every move's dwell, per joint;
 * :func:`creep`: how often a held joint (not the moving one, reference at rest) moves;
-* :func:`tracking`: the moving joint's tracking error while its reference moves.
+* :func:`tracking`: every joint's tracking error while any joint's reference moves (any protocol).
 """
 
 from __future__ import annotations
@@ -79,15 +79,23 @@ def creep(log: Log) -> dict[str, Any]:
 
 
 def tracking(log: Log) -> dict[str, Any]:
-    """The moving joint's |truth q - reference q| (rad) while its reference moves: RMS and max."""
+    """Per joint, |truth q - reference q| (rad) while any joint's reference moves (any protocol): RMS
+    and max; and ``moving_rms``, the moving joint's RMS while its own reference moves (grid moves)."""
+    ref_q, true_q, ref_qd = log["reference/q"], log["truth/q"], log["reference/qd"]
+    moving_any = np.any(ref_qd != 0, axis=1)
+    err = (true_q[moving_any] - ref_q[moving_any]) if moving_any.any() else np.zeros((1, ref_q.shape[1]))
     moving = log["moving_joint"]
-    rms, worst = [], []
-    for j in range(log["truth/q"].shape[1]):
-        rows = (moving == j) & (log["reference/qd"][:, j] != 0)
-        err = (log["truth/q"][rows, j] - log["reference/q"][rows, j]) if rows.any() else np.zeros(1)
-        rms.append(float(np.sqrt(np.mean(err**2))))
-        worst.append(float(np.abs(err).max()))
-    return {"rms": rms, "max": worst}
+    own = []
+    for j in range(ref_q.shape[1]):
+        rows = (moving == j) & (ref_qd[:, j] != 0)
+        e = (true_q[rows, j] - ref_q[rows, j]) if rows.any() else np.zeros(1)
+        own.append(float(np.sqrt(np.mean(e**2))))
+    return {
+        "rms": np.sqrt(np.mean(err**2, axis=0)).tolist(),
+        "max": np.abs(err).max(axis=0).tolist(),
+        "moving_rms": own,
+        "samples": int(moving_any.sum()),
+    }
 
 
 CHANNELS = ("episode", "segment", "moving_joint", "speed_level", "truth/q", "truth/qd", "reference/q", "reference/qd")

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from racer5.acquisition.fidelity import CHANNELS as FIDELITY_CHANNELS
-from racer5.acquisition.fidelity import fidelity
+from racer5.acquisition.fidelity import fidelity, tracking
 from racer5.acquisition.log import read_log
 
 RANGES = ("q", "qd", "qdd", "tau")
@@ -53,6 +53,8 @@ def describe(path: str | Path) -> dict[str, Any]:
     if log.attrs.get("protocol") == "grid" and all(c in log for c in FIDELITY_CHANNELS) and "mjcf" in log.attrs:
         speed = log.robot().speed
         info["fidelity"] = fidelity(log, speed, config.get("speed_levels", []))
+    elif not log.imported and all(c in log for c in FIDELITY_CHANNELS):
+        info["tracking"] = tracking(log)  # any other protocol: every joint while any moves
     return info
 
 
@@ -96,6 +98,9 @@ def format_description(info: dict[str, Any]) -> str:
     )
     if "fidelity" in info:
         lines.extend(_fidelity_lines(info["fidelity"], names))
+    elif "tracking" in info:
+        rms = "".join(f"{1e3 * v:9.3f}" for v in info["tracking"]["rms"])
+        lines.append(f"  tracking error mrad {rms}   (RMS of each joint while any joint moves)")
     prov = info["provenance"]
     lines.append(
         "  provenance: schema {schema_version}, racer5 {racer5_version}, MuJoCo {mujoco_version}, "
@@ -134,7 +139,10 @@ def _fidelity_lines(f: dict[str, Any], names: list[str]) -> list[str]:
     lines.append(
         f"    error after dwell      mrad {mrad(f['settling']['median'])}   (median of {f['settling']['moves']} moves)"
     )
-    lines.append(f"    tracking error (moves) mrad {mrad(f['tracking']['rms'])}   (RMS of the moving joint)")
+    lines.append(f"    tracking error         mrad {mrad(f['tracking']['rms'])}   (RMS while any joint moves)")
+    if "moving_rms" in f["tracking"]:
+        own = mrad(f["tracking"]["moving_rms"])
+        lines.append(f"    ... of the moving joint mrad {own}   (RMS during its own moves)")
     still = "".join(f"{100 * v:8.2f}%" for v in f["creep"]["still_fraction"])
     lines.append(f"    held joints at rest         {still}   (|qd| < 0.01 rad/s)")
     return lines

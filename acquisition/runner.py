@@ -66,6 +66,7 @@ from racer5.acquisition.protocol import (
 )
 from racer5.config import ConfigError
 from racer5.errors import UserError
+from racer5.sim.servo import BUILTIN_FEEDFORWARDS
 from racer5.sim.simulate import Record, Simulator, TorqueFunction
 from racer5.workers import worker_pool
 
@@ -103,12 +104,12 @@ class SimulatorSpec:
 def make_simulator(config: SweepConfig | SimulatorSpec, torque_model: TorqueFunction | None = None) -> Simulator:
     """The simulator of a sweep (its config, or the :class:`SimulatorSpec` taken from one)."""
     feedforward = config.controller.feedforward
-    if (feedforward != "nominal") != (torque_model is not None):
+    if (feedforward not in BUILTIN_FEEDFORWARDS) != (torque_model is not None):
         raise SweepError(
             f"controller.feedforward: {feedforward!r} needs the torque model itself "
             "(racer5 sweep --feedforward DIR loads it)"
             if torque_model is None
-            else "a torque model was given but controller.feedforward is 'nominal'"
+            else f"a torque model was given but controller.feedforward is {feedforward!r}"
         )
     try:
         spec = config if isinstance(config, SimulatorSpec) else SimulatorSpec.of(config)

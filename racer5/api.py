@@ -68,20 +68,22 @@ def sweep_config(
 
 
 def feedforward(config: SweepConfig, model: str | Path | None) -> tuple[SweepConfig, Any]:
-    """The servo's feedforward of a sweep: ``model`` (a checkpoint directory, or ``nominal``) or
-    the one the config names; returns the config recording it and the torque function (None: the
-    nominal model, computed inside the simulator)."""
+    """The servo's feedforward of a sweep: ``model`` (a checkpoint directory, or a built-in name:
+    ``nominal``, the controller's CAD-like model, or ``oracle``, the simulated arm's exact law) or
+    the one the config names; returns the config recording it and the torque function (None: a
+    built-in model, computed inside the simulator)."""
     from racer5.learn.registry import is_builtin
+    from racer5.sim.servo import BUILTIN_FEEDFORWARDS
 
     if model is not None and is_builtin(model):
-        if str(model) != "nominal":
+        if str(model) not in BUILTIN_FEEDFORWARDS:
             from racer5.learn.errors import LearnError
 
-            raise LearnError(f"feedforward: {model} is not available as a feedforward; give nominal or a checkpoint "
-                             "directory")  # fmt: skip
-        return replace(config, controller=replace(config.controller, feedforward="nominal")), None
-    if model is None and config.controller.feedforward == "nominal":
-        return config, None  # the simulator's own nominal model: no torch imported
+            raise LearnError(f"feedforward: {model} is fitted to a log; fit it first (racer5 identify LOG --out DIR) "
+                             f"and give DIR, or give {' or '.join(BUILTIN_FEEDFORWARDS)}")  # fmt: skip
+        return replace(config, controller=replace(config.controller, feedforward=str(model))), None
+    if model is None and config.controller.feedforward in BUILTIN_FEEDFORWARDS:
+        return config, None  # computed inside the simulator: no torch imported
     from racer5.learn.checkpoint import feedforward_from_label, feedforward_model
 
     if model is not None:

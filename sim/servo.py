@@ -64,8 +64,9 @@ class ControllerConfig:
     nominal_mass_scale: float = 0.9  # the nominal model's masses and inertias / the truth's
     nominal_armature_scale: float = 0.8  # the nominal rotor inertias / the truth's
     friction_compensation: float = 0.8  # the drive's friction model: this fraction of the true law
-    # "nominal" (the model above), or the trained torque model fed forward instead, recorded as
-    # "checkpoint:PATH#sha256:HASH" (racer5 sweep --feedforward DIR sets it and loads the model)
+    # "nominal" (the model above), "oracle" (the simulated arm's exact rigid body and friction: the
+    # reference a learned feedforward is measured against), or a trained torque model fed forward
+    # instead, recorded as "checkpoint:PATH#sha256:HASH" (racer5 sweep --feedforward DIR loads it)
     feedforward: str = "nominal"
     max_tracking_error: float = 0.2  # rad; beyond it the run is declared diverged
     # Velocity (and integral) gains scaled by the nominal model's joint inertia at the reference
@@ -87,10 +88,14 @@ class ControllerConfig:
         check_range("controller.nominal_armature_scale", self.nominal_armature_scale, 0.0, 2.0)
         check_range("controller.friction_compensation", self.friction_compensation, 0.0, 1.0)
         check_range("controller.max_tracking_error", self.max_tracking_error, 0.0, 3.0, lo_open=True)
-        if self.feedforward != "nominal" and not self.feedforward.startswith("checkpoint:"):
+        if self.feedforward not in BUILTIN_FEEDFORWARDS and not self.feedforward.startswith("checkpoint:"):
             raise ConfigError(
-                f"controller.feedforward: {self.feedforward!r} is not 'nominal' or 'checkpoint:PATH#sha256:HASH'"
+                f"controller.feedforward: {self.feedforward!r} is not 'nominal', 'oracle' or "
+                "'checkpoint:PATH#sha256:HASH'"
             )
+
+
+BUILTIN_FEEDFORWARDS = ("nominal", "oracle")  # computed inside the simulator (no torque model passed in)
 
 
 class Servo:

@@ -185,16 +185,19 @@ class Simulator:
     def feedforward(self, ref: Reference) -> np.ndarray:
         """The servo's feedforward for the reference.
 
-        By default the nominal model: inverse dynamics plus the drive's friction model. With a
-        ``torque_model`` (a learned predictor of the motor torque, ``racer5 sweep --feedforward``)
-        its prediction instead, less the deadzone compensation it has learned with the motor
-        current (the servo adds that itself).
+        By default the nominal model: inverse dynamics plus the drive's friction model. ``oracle``:
+        the arm's exact rigid body (payload included) and its whole friction law, the best a torque
+        model can feed forward. With a ``torque_model`` (a learned predictor of the motor torque,
+        ``racer5 sweep --feedforward``) its prediction instead, less the deadzone compensation it has
+        learned with the motor current (the servo adds that itself).
         """
         if self.torque_model is not None:
             tau = np.asarray(self.torque_model(ref.q, ref.qd, ref.qdd), dtype=np.float64)
             if tau.shape != ref.q.shape or not np.all(np.isfinite(tau)):
                 raise ConfigError(f"controller.feedforward: the torque model gave {tau.shape} or non-finite torques")
             return self.effects.uncompensate_deadzone(tau)
+        if self.controller.feedforward == "oracle":
+            return self.rigid.inverse(ref.q, ref.qd, ref.qdd) + self.effects.friction(ref.qd)
         ff = self.nominal.inverse(ref.q, ref.qd, ref.qdd)
         return ff + self.controller.friction_compensation * self.effects.friction(ref.qd)
 

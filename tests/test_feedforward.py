@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -90,3 +91,35 @@ def test_a_feedforward_that_cannot_drive_every_joint_is_refused(racer5, smoke_lo
     cfg.write_text(f'[controller]\nfeedforward = "checkpoint:{model}#sha256:0000000000000000"\n')
     stale = racer5("sweep", "--preset", "smoke", "--config", str(cfg), "--out", str(tmp_path / "y.h5"))
     assert stale.returncode == 2 and stale.stderr.startswith("racer5: error: ")
+
+
+def test_the_oracle_feedforward_is_the_exact_law_the_simulator_computes_itself() -> None:
+    config = load_config(preset="smoke", payload_kg=1.5)
+    oracle = OracleModel(model_xml(1.5), to_mapping(config.effects))
+    inside = Simulator(config.effects, replace(config.controller, feedforward="oracle"), 1.5)
+    outside = Simulator(config.effects, config.controller, 1.5, torque_model=oracle.predict)
+    plan = plan_sweep(config, inside.limits)
+    ref = episode_reference(plan.episodes[0], config, inside.limits)[0]
+    # the learned-model path removes the deadzone compensation the oracle's motor torque holds: the same law
+    np.testing.assert_allclose(inside.feedforward(ref), outside.feedforward(ref), rtol=1e-9, atol=1e-9)
+    nominal = Simulator(config.effects, config.controller, 1.5).feedforward(ref)
+    assert np.abs(nominal - inside.feedforward(ref)).max() > 1.0  # N m: the nominal one is another model
+
+
+def test_sweep_feedforward_oracle_is_recorded_and_tracks_better_than_nominal(
+    racer5, smoke_log: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "oracle.h5"
+    r = racer5("sweep", "--preset", "smoke", "--out", str(out), "--feedforward", "oracle", "--quiet")
+    assert r.returncode == 0, r.stderr
+    log = read_log(out, channels=fidelity.CHANNELS)
+    assert log.config["controller"]["feedforward"] == "oracle"
+    exact, nominal = fidelity.tracking(log), fidelity.tracking(read_log(smoke_log, channels=fidelity.CHANNELS))
+    assert exact["samples"] == nominal["samples"] > 0  # the same motion, every joint scored while any moves
+    # measured (mrad, joints 1-6): oracle 0.20 0.23 0.32 0.19 0.26 0.58, nominal 0.34 0.09 0.37 0.30 0.42 0.79.
+    # Joint 2 tracks better on the nominal model: in this servo the exact inertial torque overshoots (0.9 x
+    # it halves the oracle's error), and the nominal's 0.9 mass scale happens to be that (docs/protocol.md).
+    assert np.mean(exact["rms"]) < 0.8 * np.mean(nominal["rms"]), (exact["rms"], nominal["rms"])
+    bad = racer5("sweep", "--preset", "smoke", "--out", str(tmp_path / "x.h5"), "--feedforward", "identified")
+    assert bad.returncode == 2 and "racer5 identify LOG --out DIR" in bad.stderr and bad.stderr.count("\n") == 1
+    assert not (tmp_path / "x.h5").exists()

@@ -31,8 +31,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--protocol", choices=PROTOCOLS, help="override the protocol")
     p.add_argument(
         "--feedforward", type=Path, metavar="MODEL",
-        help="the servo's feedforward: a trained torque model's checkpoint directory (every joint's torque) instead "
-             "of the nominal model (nominal: the default)",
+        help="the servo's feedforward: a torque model's checkpoint directory (every joint's torque), or nominal "
+             "(the controller's CAD-like model, the default) or oracle (the simulated arm's exact law)",
     )  # fmt: skip
     p.add_argument(
         "--offset-grid", action="store_true",
