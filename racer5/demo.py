@@ -8,6 +8,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from racer5.acquisition.config import SweepConfig, load_config
 from racer5.acquisition.info import describe
 from racer5.acquisition.runner import run_sweep
@@ -28,13 +30,30 @@ def test_sweeps(config: SweepConfig) -> dict[str, SweepConfig]:
     return tests
 
 
+def feedforward_test(tests: dict[str, SweepConfig]) -> str:
+    """The test motion the feedforward table runs: pick-place (an industrial arm's moves) where the
+    protocol exists, else the offset grid."""
+    return "pick-place" if "pick-place" in tests else "offset grid"
+
+
 def feedforward_tracking(out: Path, config: SweepConfig, workers: int, nominal_log: Path) -> dict[str, list[float]]:
-    """Tracking RMS per joint with the nominal feedforward (the offset-grid test log itself) and with
-    the demo's learned models. Their logs are measured and removed (about 150 MB each); rerun
-    ``racer5 sweep --offset-grid --feedforward MODEL_DIR`` to keep one."""
+    """Tracking RMS per joint (every joint while any joint moves) with the oracle's feedforward (the
+    reference), the nominal one (the test log itself) and the demo's learned models. Their logs are
+    measured and removed; rerun ``racer5 sweep --feedforward MODEL`` to keep one."""
+    from racer5.acquisition.fidelity import CHANNELS, tracking
+    from racer5.acquisition.log import read_log
     from racer5.learn.checkpoint import feedforward_model
 
-    result = {"nominal": describe(nominal_log)["fidelity"]["tracking"]["rms"]}
+    def measure(path: Path) -> list[float]:
+        return list(tracking(read_log(path, channels=CHANNELS))["rms"])
+
+    result = {}
+    path = out / "feedforward-oracle.h5"
+    run_sweep(replace(config, controller=replace(config.controller, feedforward="oracle")), path, workers=workers,
+              force=True)  # fmt: skip
+    result["oracle"] = measure(path)
+    path.unlink()
+    result["nominal"] = measure(nominal_log)
     for name in ("cascade-scaled", "cascade-scaled-identified"):
         if not (out / "models" / name / "model.pt").exists():
             continue
@@ -42,7 +61,7 @@ def feedforward_tracking(out: Path, config: SweepConfig, workers: int, nominal_l
         path = out / f"feedforward-{name}.h5"
         run = replace(config, controller=replace(config.controller, feedforward=label))
         run_sweep(run, path, workers=workers, force=True, torque_model=model)
-        result[name] = describe(path)["fidelity"]["tracking"]["rms"]
+        result[name] = measure(path)
         path.unlink()
     for name, rms in result.items():
         print(f"    {name:28s} tracking RMS " + " ".join(f"{1e3 * v:.3f}" for v in rms) + " mrad")
@@ -89,9 +108,10 @@ def run_demo(
         log=lambda s: print("    " + s), test_data=run.test_data, held_out=(),
     )  # fmt: skip
     run.compare_seconds = time.perf_counter() - t1
-    print("4/5 the predictor in the loop: the offset-grid sweep again, each model as the servo's feedforward")
-    offset = Path(run.test_data["offset grid"][0])
-    run.tracking = feedforward_tracking(out, test_sweeps(run.config)["offset grid"], workers, offset)
+    tests = test_sweeps(run.config)
+    motion = feedforward_test(tests)
+    print(f"4/5 the predictor in the loop: the {motion} test again, each model as the servo's feedforward")
+    run.tracking = feedforward_tracking(out, tests[motion], workers, Path(run.test_data[motion][0]))
     print(f"5/5 report -> {report}")
     report.write_text("\n".join(report_lines(run)))
     return report
@@ -185,19 +205,30 @@ def _table_section(run: DemoRun) -> list[str]:
 
 
 def _loop_section(run: DemoRun) -> list[str]:
+    motion = feedforward_test(test_sweeps(run.config))
+    oracle = run.tracking.get("oracle")
+    rows = []
+    for name, rms in run.tracking.items():
+        ratio = f"{np.mean(rms) / np.mean(oracle):.2f}" if oracle and name != "oracle" else "1"
+        rows.append(f"| {name} | " + " | ".join(f"{1e3 * v:.3f}" for v in rms) + f" | {ratio} |")
+    n = len(next(iter(run.tracking.values()), []))
     return [
         "## The predictor in the loop",
         "",
-        "The offset-grid test sweep run again with each model as the servo's feedforward instead of the "
-        "nominal one (`racer5 sweep --feedforward MODEL_DIR`). RMS tracking error of the moving joint "
-        "during moves, mrad (the servo's integrator acts at standstill only, so this is the feedforward's):",
+        f"The {motion} test sweep run again with each model as the servo's feedforward "
+        "(`racer5 sweep --feedforward MODEL`): the oracle (the arm's exact law, the reference), the nominal "
+        "CAD-like model (where an engineer starts), and the learned models. RMS tracking error of every "
+        "joint while any joint moves, mrad, and the mean over joints as a multiple of the oracle's:",
         "",
-        "| feedforward | " + " | ".join(f"joint {j}" for j in range(1, 7)) + " |",
-        "|---|" + "---|" * 6,
-        *(f"| {name} | " + " | ".join(f"{1e3 * v:.3f}" for v in rms) + " |" for name, rms in run.tracking.items()),
+        "| feedforward | " + " | ".join(f"joint {j}" for j in range(1, n + 1)) + " | mean / oracle |",
+        "|---|" + "---|" * (n + 1),
+        *rows,
         "",
         "The learned models were trained on measured inputs (lagged accelerations) and are fed the "
-        "reference's exact ones here; a model for this use is better trained with `--inputs truth`.",
+        "reference's exact ones here; a model for this use is better trained with `--inputs truth`. "
+        "The exact law is not the best feedforward of this servo on every joint: its inertial torque "
+        "overshoots (0.9 x it halves the oracle's error), which the nominal model's 0.9 mass scale "
+        "happens to do.",
         "",
     ]
 
