@@ -5,7 +5,8 @@ The public API, imported on first use (so that ``import racer5`` stays cheap)::
     from racer5 import run_sweep, load_config, read_log, TorquePredictor
 
 and every command as a function (:mod:`racer5.api`): ``racer5.sweep``, ``racer5.train_model``,
-``racer5.predict_log``, ``racer5.tune_model``, ``racer5.compare_models``, ``racer5.import_logs``.
+``racer5.predict_log``, ``racer5.tune_model``, ``racer5.compare_models``, ``racer5.study``,
+``racer5.import_logs``.
 
 The layers are subpackages: ``racer5.sim`` (MuJoCo, physics, effects, sensors),
 ``racer5.acquisition`` (protocols, logs), ``racer5.models`` (the networks), ``racer5.learn``
@@ -48,6 +49,7 @@ _EXPORTS = {
     "predict_log": "racer5.api",
     "tune_model": "racer5.api",
     "compare_models": "racer5.api",
+    "study": "racer5.api",
     "import_logs": "racer5.acquisition.importer",
     "ImportConfig": "racer5.acquisition.importer",
 }

@@ -34,6 +34,7 @@ __all__ = [
     "feedforward",
     "name_tests",
     "predict_log",
+    "study",
     "sweep",
     "sweep_config",
     "train_model",
@@ -274,3 +275,34 @@ def compare_models(
                                    side_by_side=side_by_side) for arch in ARCHITECTURES}  # fmt: skip
     return run_compare(paths, out, base, tuning=tuning, log=log or (lambda line: None), test_data=tests,
                        held_out=[by_split[h] for h in held_out])  # fmt: skip
+
+def study(
+    out: str | Path,
+    *,
+    preset: str = "demo",
+    protocols: Sequence[str] | None = None,
+    robot_time_s: Sequence[float] | None = None,
+    train: TrainConfig | Mapping[str, Any] | str | Path | None = None,
+    seed: int | None = None,
+    workers: int = 1,
+    storage: str | None = None,
+    join: bool = False,
+    force: bool = False,
+    log: Callable[[str], None] | None = print,
+) -> Any:
+    """``racer5 study``: every protocol at every robot-time budget, every method trained on it and scored
+    on the test battery (:mod:`racer5.learn.study`), the sweeps on ``seed`` (default the training
+    config's); ``out/study.md``, ``study.csv``, ``study.json``
+    and two figures. Cells run as trials of an Optuna study (``storage``: ``tune``'s), shared by
+    ``workers`` processes here and by other machines that ``join``; a killed study resumes. Returns a
+    :class:`racer5.learn.study.StudyResult`."""
+    from racer5.acquisition.files import check_output
+    from racer5.learn.study import StudyConfig, run_study
+
+    d, base = StudyConfig(), _train_config(train)
+    config = StudyConfig(preset=preset, protocols=tuple(protocols or d.protocols),
+                         robot_time_s=tuple(float(t) for t in (robot_time_s or d.robot_time_s)),
+                         seed=base.seed if seed is None else seed, train=base, workers=workers, storage=storage,
+                         join=join)  # fmt: skip
+    check_output(Path(out), force=force or join, marker="study.md")
+    return run_study(config, out, log or (lambda line: None))

@@ -10,14 +10,16 @@ module       commands                                         calls
 ``learning`` ``train``, ``export-model``, ``predict``          :func:`racer5.api.train_model`,
                                                               :func:`racer5.api.predict_log`
 ``tuning``   ``tune``                                         :func:`racer5.api.tune_model`
+``identify`` ``identify``                                    :func:`racer5.api.identify`
 ``compare``  ``compare``, ``demo``                            :func:`racer5.api.compare_models`,
                                                               :func:`racer5.demo.run_demo`
+``study``    ``study``                                        :func:`racer5.api.study`
 ============ ================================================ ==========================
 
 The options every command shares (``--force``, ``--json``, ``--quiet``, ``--config``, ``--out``
 and its output guard) are declared once, in :mod:`racer5.commands.common`.
 """
 
-from racer5.commands import compare, learning, logs, replay, sweep, tuning
+from racer5.commands import compare, identify, learning, logs, replay, study, sweep, tuning
 
-FAMILIES = (sweep, logs, replay, learning, tuning, compare)
+FAMILIES = (sweep, logs, replay, learning, identify, tuning, compare, study)

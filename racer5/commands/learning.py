@@ -63,9 +63,11 @@ FEATURE_FLAGS: dict[str, tuple[str, dict[str, Any]]] = {
 }  # fmt: skip
 
 
-def train_options(p: argparse.ArgumentParser, config_help: str | None = None) -> None:
-    """The training flags (:data:`TRAIN_FLAGS`, :data:`FEATURE_FLAGS`), ``--data`` and ``--config``."""
-    p.add_argument("--data", required=True, nargs="+", type=path, help="log file(s) or shard directory")
+def train_options(p: argparse.ArgumentParser, config_help: str | None = None, data: bool = True) -> None:
+    """The training flags (:data:`TRAIN_FLAGS`, :data:`FEATURE_FLAGS`), ``--data`` (unless ``data`` is
+    false: a command that makes its own) and ``--config``."""
+    if data:
+        p.add_argument("--data", required=True, nargs="+", type=path, help="log file(s) or shard directory")
     options(p, "config", config=config_help or "a TOML file of TrainConfig fields (flags override it)")
     for name, kwargs in TRAIN_FLAGS.items():
         p.add_argument("--" + name.replace("_", "-"), **kwargs)
