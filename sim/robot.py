@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import importlib.resources
-import re
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -13,15 +12,12 @@ import numpy as np
 
 from racer5.config import JOINT_NAMES, ConfigError
 from racer5.errors import UserError
+from racer5.sim.payload import MAX_PAYLOAD_KG, PAYLOAD_BODY, Payload, with_payload  # noqa: F401 (re-exported)
 
-MAX_PAYLOAD_KG = 5.0  # datasheet maximum wrist payload
-PAYLOAD_BODY = "payload"
 FLANGE_SITE = "attachment_site"
 
 # The paper's joint groups, 0-based: (a) joint 1; (b) joints 2, 3; (c) joints 4, 5, 6.
 DEFAULT_JOINT_GROUPS: tuple[tuple[int, ...], ...] = ((0,), (1, 2), (3, 4, 5))
-
-_PAYLOAD_INERTIAL = re.compile(r'(<body name="payload"[^>]*>\s*)<inertial [^>]*/>')
 
 HOME_QPOS = np.array([0.0, 0.0, -np.pi / 2, 0.0, np.pi / 2, 0.0])
 
@@ -35,25 +31,19 @@ def asset_path(name: str = "racer5.xml") -> Path:
     return Path(str(importlib.resources.files("racer5.assets") / name))
 
 
-def model_xml(payload_kg: float = 0.0) -> str:
-    """The exact MJCF of the robot with ``payload_kg`` at the flange, as one XML string.
+def model_xml(payload: float | Payload = 0.0) -> str:
+    """The exact MJCF of the robot with a payload at the flange (kg: a point mass at the flange face;
+    a :class:`~racer5.sim.payload.Payload`: its mass, centre of mass and inertia), as one XML string.
 
-    The payload is a point mass at the flange face. Its rotational inertia about its own centre
-    is zero in principle; MuJoCo needs a positive one, so it gets that of a 1 mm sphere
-    (4e-7 * m kg m^2, negligible beside the wrist's 1e-2 kg m^2 of armature).
+    A point mass's rotational inertia about its own centre is zero in principle; MuJoCo needs a
+    positive one, so it gets that of a 1 mm sphere (4e-7 * m kg m^2, negligible beside the wrist's
+    1e-2 kg m^2 of armature).
     """
-    if not 0.0 <= payload_kg <= MAX_PAYLOAD_KG:
-        raise ConfigError(f"payload_kg: {payload_kg:g} is out of range, allowed [0, {MAX_PAYLOAD_KG:g}]")
-    text = asset_path().read_text()
-    if payload_kg == 0.0:
-        return text
-    # Edit the text, not an MjSpec: MjSpec.to_xml rounds numbers to 6 digits and drops comments.
-    i = 0.4 * payload_kg * 0.001**2
-    new = f'<inertial mass="{payload_kg!r}" pos="0 0 0" diaginertia="{i!r} {i!r} {i!r}"/>'
-    edited, count = _PAYLOAD_INERTIAL.subn(lambda m: m.group(1) + new, text)
-    if count != 1:
-        raise RuntimeError("racer5.xml has no payload body with an inertial to set")
-    return edited
+    if not isinstance(payload, Payload):
+        if not 0.0 <= payload <= MAX_PAYLOAD_KG:
+            raise ConfigError(f"payload_kg: {payload:g} is out of range, allowed [0, {MAX_PAYLOAD_KG:g}]")
+        payload = Payload(float(payload))
+    return with_payload(asset_path().read_text(), payload)
 
 
 def load_model(payload_kg: float = 0.0, xml: str | None = None) -> mujoco.MjModel:
@@ -168,7 +158,7 @@ class Racer5(Robot):
     [0.43594, 0.0, 0.705]
     """
 
-    def __init__(self, payload_kg: float = 0.0, xml: str | None = None) -> None:
+    def __init__(self, payload_kg: float | Payload = 0.0, xml: str | None = None) -> None:
         super().__init__(xml if xml is not None else model_xml(payload_kg))
         if self.model.nv != len(JOINT_NAMES):
             raise ConfigError(f"model has {self.model.nv} joints, expected {len(JOINT_NAMES)}")
