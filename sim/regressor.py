@@ -54,6 +54,30 @@ def with_parameters(model: RigidBodyModel, theta: np.ndarray) -> RigidBodyModel:
     return replace(model, mass=mass, com=com, inertia=inertia, armature=np.asarray(theta[n : n + model.nv]))
 
 
+def body_columns(model: RigidBodyModel, b: int, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+    """(N, nv, 10) the regressor's columns of body ``b`` alone (any body, welded ones too: a payload):
+    the torque of a unit mass at its origin, of each first moment m*c_k, and of each entry of its
+    inertia about its origin (xx, xy, xz, yy, yz, zz), every other body massless."""
+    zero = replace(model, mass=np.zeros_like(model.mass), com=np.zeros_like(model.com),
+                   inertia=np.zeros_like(model.inertia), armature=np.zeros(model.nv))  # fmt: skip
+
+    def torque(mass: float, com: np.ndarray, inertia_com: np.ndarray) -> np.ndarray:
+        m, c, i = zero.mass.copy(), zero.com.copy(), zero.inertia.copy()
+        m[b], c[b], i[b] = mass, com, inertia_com
+        return replace(zero, mass=m, com=c, inertia=i).inverse(q, qd, qdd)
+
+    unit_mass = torque(1.0, np.zeros(3), np.zeros((3, 3)))
+    columns = [unit_mass]
+    for k in range(3):  # m c_k: a unit mass at c = e_k with zero inertia about the origin
+        e = np.eye(3)[k]
+        columns.append(torque(1.0, e, -(np.eye(3) - np.outer(e, e))) - unit_mass)
+    for a, c in _INERTIA_ENTRIES:
+        unit = np.zeros((3, 3))
+        unit[a, c] = unit[c, a] = 1.0
+        columns.append(torque(0.0, np.zeros(3), unit))
+    return np.stack(columns, axis=2)
+
+
 def regressor(model: RigidBodyModel, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
     """(N, nv, P) joint-torque regressor: tau = Y @ theta, linear in every parameter.
 
@@ -62,26 +86,8 @@ def regressor(model: RigidBodyModel, q: np.ndarray, qd: np.ndarray, qdd: np.ndar
     square for asymmetric Coulomb levels, velocity, a constant).
     """
     n, nv = len(q), model.nv
-    zero = replace(model, mass=np.zeros_like(model.mass), com=np.zeros_like(model.com),
-                   inertia=np.zeros_like(model.inertia), armature=np.zeros(nv))  # fmt: skip
-    columns = []
-    for b in moving_bodies(model):
-
-        def torque(mass: float, com: np.ndarray, inertia_com: np.ndarray, b: int = b) -> np.ndarray:
-            m, c, i = zero.mass.copy(), zero.com.copy(), zero.inertia.copy()
-            m[b], c[b], i[b] = mass, com, inertia_com
-            return replace(zero, mass=m, com=c, inertia=i).inverse(q, qd, qdd)
-
-        unit_mass = torque(1.0, np.zeros(3), np.zeros((3, 3)))
-        columns.append(unit_mass)
-        for k in range(3):  # m c_k: a unit mass at c = e_k with zero inertia about the origin
-            e = np.eye(3)[k]
-            columns.append(torque(1.0, e, -(np.eye(3) - np.outer(e, e))) - unit_mass)
-        for a, c in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)):
-            unit = np.zeros((3, 3))
-            unit[a, c] = unit[c, a] = 1.0
-            columns.append(torque(0.0, np.zeros(3), unit))
-    rigid = np.stack(columns, axis=2) if columns else np.zeros((n, nv, 0))
+    columns = [body_columns(model, b, q, qd, qdd) for b in moving_bodies(model)]
+    rigid = np.concatenate(columns, axis=2) if columns else np.zeros((n, nv, 0))
     armature = np.zeros((n, nv, nv))
     armature[:, np.arange(nv), np.arange(nv)] = qdd
     s = np.tanh(qd / SIGN_VELOCITY)
