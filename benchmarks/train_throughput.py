@@ -11,6 +11,11 @@ of one-sample prediction (``TorquePredictor.predict_one``) and batch prediction 
 Targets (issue 4): >= 5x the plain loop at equal accuracy on 2 cores; one sample well under
 1 ms (aim < 50 us). Run: ``python benchmarks/train_throughput.py [LOG]`` (default: makes the
 demo sweep in a temporary directory).
+
+``python benchmarks/train_throughput.py [LOG] --lagrangian``: the Lagrangian network
+(``--arch lagrangian``, autograd's step through its Euler-Lagrange torque) in our loop beside
+the same plain ``DataLoader`` loop of the single NN, at the same batch size, one epoch each,
+interleaved, 3 repeats. Target (issue 24): >= 1/5 of the plain loop's samples per second.
 """
 
 from __future__ import annotations
@@ -68,13 +73,44 @@ def plain_loop(data, result_split, config: TrainConfig) -> tuple[float, float]:
     return len(tr) * config.epochs / seconds, float(np.mean(((pred - data.y[te]) / scale) ** 2))
 
 
-def main(log: str | None = None) -> None:
+def lagrangian(data, repeats: int = 3) -> None:
+    """The Lagrangian network's training rate beside the plain loop's single NN (one epoch each)."""
+    config = TrainConfig(epochs=1)
+    lagrangian_config = replace(config, arch="lagrangian")
+    lag_rates, plain_rates, ratios = [], [], []
+    for _ in range(repeats):  # interleaved
+        lag = train(data, lagrangian_config)
+        lag_rates.append(len(lag.split.train) / sum(lag.history["epoch_seconds"]))
+        plain_rates.append(plain_loop(data, lag.split, config)[0])
+        ratios.append(lag_rates[-1] / plain_rates[-1])
+    report(
+        "train_throughput_lagrangian",
+        {
+            "train_samples": len(lag.split.train),
+            "batch_size": config.batch_size,
+            "lagrangian_samples_per_s": statistics.median(lag_rates),
+            "plain_dataloader_single_samples_per_s": statistics.median(plain_rates),
+            "lagrangian_over_plain": statistics.median(ratios),
+            "ratio_range": f"{min(ratios):.3f}-{max(ratios):.3f}",
+            "lagrangian_parameters": lag.metrics["n_parameters"],
+            "lagrangian_test_mse_after_1_epoch": lag.metrics["test_mse"],
+            "target_ratio": 0.2,
+        },
+    )
+
+
+def main(log: str | None = None, *flags: str) -> None:
     torch.set_num_threads(1)
+    if log == "--lagrangian":
+        log, flags = None, ("--lagrangian", *flags)
     with tempfile.TemporaryDirectory() as tmp:
         if log is None:
             log = str(Path(tmp) / "demo.h5")
             run_sweep(load_config(preset="demo"), log, workers=2, progress=False)
         data = load_dataset(log)
+        if "--lagrangian" in flags:
+            lagrangian(data)
+            return
         config = TrainConfig(epochs=EPOCHS)
         ours_rates, plain_rates, stacked_rates, autograd_rates = [], [], [], []
         # the same network ten times over at ten learning rates, the first one's being ``config``'s

@@ -51,6 +51,7 @@ from racer5.learn.train import (
     model_for,
     new_history,
 )
+from racer5.models.registry import BY_NAME as ARCHITECTURE_BY_NAME
 
 _KEEP_EVAL = 64 << 20  # bytes: the evaluated splits' inputs and targets are kept between epochs up to this
 
@@ -68,6 +69,8 @@ def _shared(configs: Sequence[TrainConfig]) -> TrainConfig:
             raise LearnError(f"side by side: the networks differ in {', '.join(diff)} (only {', '.join(_FREE)} may)")
     if first.dropout > 0:
         raise LearnError("side by side: dropout > 0 (its random draws depend on the padded size)")
+    if not ARCHITECTURE_BY_NAME[first.arch].fast_loop:
+        raise LearnError(f"side by side: the {first.arch} network trains on autograd's step, one at a time")
     if first.prior != "none":
         raise LearnError("side by side: a physics prior (train hybrids one at a time)")
     return first

@@ -25,7 +25,7 @@ from racer5.learn.config import TrainConfig, train_config_from_mapping
 from racer5.learn.data import CHANNELS, Scalers, joints_of, parse_feature
 from racer5.learn.errors import LearnError
 from racer5.learn.physics import prior_from_dict
-from racer5.learn.train import TrainResult, config_dict
+from racer5.learn.train import NetworkParts, TrainResult, config_dict
 from racer5.models import build_model
 
 FORMAT = "racer5-checkpoint"
@@ -155,6 +155,12 @@ class TorquePredictor:
         if self.prior is None:
             return 0.0
         return self.prior.predict(np.atleast_2d(q), np.atleast_2d(qd), np.atleast_2d(qdd))[:, self._targets]
+
+    def parts(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> dict[str, np.ndarray]:
+        """The torque's inertial, Coriolis, gravity and friction parts, (N, J) each in N m, of a
+        model that reports them (``--arch lagrangian``; a hybrid's prior parts added)."""
+        return NetworkParts(self.model, self.scalers(), self.input_names, self._targets, self.n_joints,
+                            self.prior).parts(q, qd, qdd)  # fmt: skip
 
     def predict_one(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         """One sample, (J,) each -> (T,): the controller-rate path, no batching overhead."""

@@ -24,6 +24,7 @@ from racer5.learn.errors import LearnError
 from racer5.learn.registry import PRIORS
 from racer5.models.registry import ACTIVATION_NAMES as ACTIVATIONS
 from racer5.models.registry import ARCHITECTURES
+from racer5.models.registry import BY_NAME as ARCHITECTURE_BY_NAME
 
 OPTIMIZER_NAMES = ("adam", "sgd", "rmsprop")
 SPLITS = ("sample", "episode", "speed", "configuration", "chronological", "given")
@@ -112,8 +113,9 @@ def _joint_of(name: str) -> int:
     return parse_feature(name)[1] + 1
 
 
-# The paper's Table 1: hidden nodes per network.
-DEFAULT_HIDDEN = {"single": [[30]], "multiple": [[5], [15], [30]], "cascade": [[30], [30], [30]]}
+# The paper's Table 1: hidden nodes per network; the Lagrangian's energy network, then its friction networks.
+DEFAULT_HIDDEN = {"single": [[30]], "multiple": [[5], [15], [30]], "cascade": [[30], [30], [30]],
+                  "lagrangian": [[64, 64], [16]]}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -169,8 +171,10 @@ class TrainConfig:
 
     def hidden_sizes(self, n_groups: int) -> list[list[int]]:
         """Hidden layer sizes per network. One size given serves every group network; the
-        paper's 5/15/30 apply to its three groups, other groupings get 30 per network."""
-        wanted = 1 if self.arch == "single" else n_groups
+        paper's 5/15/30 apply to its three groups, other groupings get 30 per network. An
+        architecture that is not grouped takes its own number of networks (the Lagrangian: its
+        energy network, then its friction networks)."""
+        wanted = networks(self.arch, n_groups)
         sizes = [list(h) for h in (self.hidden or DEFAULT_HIDDEN[self.arch])]
         if self.hidden is None and len(sizes) != wanted:
             sizes = [[30]] * wanted
@@ -179,6 +183,12 @@ class TrainConfig:
         if len(sizes) != wanted:
             raise LearnError(f"hidden: {len(sizes)} networks given, {self.arch} has {wanted}")
         return sizes
+
+
+def networks(arch: str, n_groups: int) -> int:
+    """How many hidden-size lists architecture ``arch`` takes (one per group where grouped)."""
+    entry = ARCHITECTURE_BY_NAME[arch]
+    return n_groups if entry.grouped else entry.networks
 
 
 OBJECTIVES = ("validation", "test")

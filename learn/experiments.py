@@ -39,7 +39,7 @@ from racer5.learn.rendering import (
     write_csv,
 )
 from racer5.learn.train import TrainConfig, TrainResult, for_data, train
-from racer5.models.registry import ARCHITECTURES
+from racer5.models.registry import PAPER_ARCHITECTURES
 
 
 @dataclass(frozen=True)
@@ -55,7 +55,7 @@ def experiments(base: TrainConfig, n_joints: int = 6, physics: bool = True) -> l
     a kinematic model (``physics``), which an imported log has only with ``--mjcf``.
     """
     out = []
-    for arch in ARCHITECTURES:
+    for arch in PAPER_ARCHITECTURES:
         for scaling in (False, True):
             label = f"{arch}-{'scaled' if scaling else 'raw'}"
             out.append(Experiment(label, replace(base, arch=arch, scaling=scaling, hidden=None)))

@@ -46,9 +46,9 @@ from racer5.learn.physics import (
 )
 from racer5.learn.registry import HELD_OUT, PHYSICS_TABLE
 from racer5.learn.train import TrainConfig, TrainResult, predict_array, prior_torque, train
-from racer5.models.registry import ARCHITECTURES
+from racer5.models.registry import PAPER_ARCHITECTURES
 
-NETWORKS = {arch: arch for arch in ARCHITECTURES}  # method name -> architecture
+NETWORKS = {arch: arch for arch in PAPER_ARCHITECTURES}  # method name -> architecture
 HYBRID = "cascade+identified"
 
 

@@ -31,6 +31,7 @@ from racer5.learn.metrics import SPEED_BINS, dataset_metrics, error_metrics, str
 from racer5.learn.physics import TorqueModel, physics_model, torque_on
 from racer5.learn.registry import NO_PRIOR
 from racer5.models import build_model
+from racer5.models.registry import BY_NAME as ARCHITECTURE_BY_NAME
 
 __all__ = [
     "DEFAULT_HIDDEN",
@@ -86,19 +87,65 @@ def prior_torque(prior: TorqueModel | None, data: Dataset) -> np.ndarray | None:
     return None if prior is None else torque_on(prior, data)
 
 
-def model_for(config: TrainConfig, data: Dataset) -> tuple[nn.Module, dict[str, Any]]:
+def model_for(
+    config: TrainConfig,
+    data: Dataset,
+    scalers: Scalers | None = None,
+    eval_scale: np.ndarray | None = None,
+    rows: np.ndarray | None = None,
+) -> tuple[nn.Module, dict[str, Any]]:
+    """The network ``config.arch`` names for ``data``, and its keyword arguments (the checkpoint's).
+    An architecture that works on the physical joint state (the registry's ``physical``: the
+    Lagrangian) also takes the standardisation (``scalers``), the training torques' std
+    (``eval_scale``) and the training ``rows`` (the joint state's statistics where unscaled)."""
+    entry = ARCHITECTURE_BY_NAME[config.arch]
     gi, go = routing(data.spec, data.joint_groups)
     hidden = config.hidden_sizes(len(gi))
     kwargs: dict[str, Any] = {
         "n_inputs": len(data.input_names),
         "n_outputs": len(data.target_names),
-        "hidden": hidden[0] if config.arch == "single" else hidden,
+        "hidden": hidden[0] if len(hidden) == 1 and not entry.grouped else hidden,
         "activation": config.activation,
-        "dropout": config.dropout,
     }
-    if config.arch != "single":
+    if entry.physical:
+        if scalers is None or eval_scale is None or rows is None:
+            raise LearnError(f"arch {config.arch}: needs the training rows' standardisation")
+        kwargs.update(physical_kwargs(config, data, scalers, eval_scale, rows))
+    else:
+        kwargs["dropout"] = config.dropout
+    if entry.grouped:
         kwargs.update(group_inputs=gi, group_outputs=go)
     return build_model(config.arch, **kwargs), kwargs
+
+
+def physical_kwargs(
+    config: TrainConfig, data: Dataset, scalers: Scalers, eval_scale: np.ndarray, rows: np.ndarray
+) -> dict[str, Any]:
+    """A physical architecture's arguments (plain lists): where each predicted joint's q, qd and qdd
+    are among the inputs (-1: q not an input, as the Racer-5's q1), the standardisation to undo,
+    and the training data's torque, velocity and acceleration scales."""
+    if config.dropout > 0:
+        raise LearnError(f"dropout: {config.dropout}; the {config.arch} network takes none (use 0)")
+    names = data.input_names
+    columns: dict[str, list[int]] = {c: [] for c in ("q", "qd", "qdd")}
+    for target in data.target_names:
+        j = target.removeprefix("tau")
+        for c, cols in columns.items():
+            cols.append(names.index(f"{c}{j}") if f"{c}{j}" in names else -1)
+        if columns["qd"][-1] < 0 or columns["qdd"][-1] < 0:
+            raise LearnError(f"arch {config.arch}: {target} needs qd{j} and qdd{j} among the inputs (drop_inputs)")
+    state = scalers.x if config.scaling else _fitted(data.x, rows, True)
+    spread = np.asarray(state.scale_ if state.scale_ is not None else np.ones(len(names)), dtype=np.float64)
+    stats = scalers.state()
+    return {
+        "q_columns": columns["q"],
+        "qd_columns": columns["qd"],
+        "qdd_columns": columns["qdd"],
+        **stats,
+        "torque_scale": [float(v) for v in eval_scale],
+        "qd_scale": [float(spread[c]) for c in columns["qd"]],
+        "qdd_scale": [float(spread[c]) for c in columns["qdd"]],
+    }
 
 
 def fit_scales(data: Dataset, target: np.ndarray, rows: np.ndarray, scaling: bool) -> tuple[Scalers, np.ndarray]:
@@ -198,7 +245,7 @@ def train(
     offset = prior_torque(prior, data)
     target = data.y if offset is None else data.y - offset  # a hybrid's network learns the residual
     scalers, eval_scale = fit_scales(data, target, parts.train, config.scaling)
-    model, arch_kwargs = model_for(config, data)
+    model, arch_kwargs = model_for(config, data, scalers, eval_scale, parts.train)
 
     evals = epoch_evals(parts, losses, config.patience)
     # forward, backward and the optimizer's step, written out (racer5.learn.backprop)
@@ -390,3 +437,59 @@ def evaluate_many(
 def config_from_dict(d: dict[str, Any]) -> TrainConfig:
     """A checkpoint's saved training config, typed (kept for 0.1 callers)."""
     return train_config_from_mapping(d)
+
+
+class NetworkParts:
+    """A trained network that reports its torque's parts (the registry's ``reports_parts``: the
+    Lagrangian), read as a physics model is (:data:`racer5.learn.physics.TorqueModel`): ``predict``
+    and ``parts`` of (N, J) joint arrays in rad, rad/s, rad/s^2 give (N, J) N m, the columns of
+    joints it does not predict 0. A hybrid's prior is added to both (its parts to each part)."""
+
+    name = "network"
+
+    def __init__(
+        self,
+        model: nn.Module,
+        scalers: Scalers,
+        input_names: Sequence[str],
+        target_joints: Sequence[int],
+        n_joints: int,
+        prior: TorqueModel | None = None,
+    ) -> None:
+        if not hasattr(model, "parts"):
+            raise LearnError(f"{type(model).__name__} does not report its parts (only the lagrangian does)")
+        from racer5.learn.data import CHANNELS, parse_feature
+
+        self.model, self.scalers, self.prior = model, scalers, prior
+        self.columns = [(CHANNELS.index(c), j) for c, j in map(parse_feature, input_names)]
+        self.targets, self.n_joints = list(target_joints), n_joints
+
+    def parts(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> dict[str, np.ndarray]:
+        state = [np.atleast_2d(np.asarray(a, dtype=np.float64)) for a in (q, qd, qdd)]
+        n = len(state[0])
+        out = {p: np.zeros((n, self.n_joints)) for p in ("inertial", "coriolis", "gravity", "friction")}
+        self.model.eval()
+        for i in range(0, n, _BLOCK):
+            x = np.stack([state[c][i : i + _BLOCK, j] for c, j in self.columns], axis=1)
+            z = torch.from_numpy(np.asarray(self.scalers.x.transform(x), dtype=np.float32))
+            with torch.no_grad():
+                parts = self.model.parts(z)  # type: ignore[operator]
+            for p, values in parts.items():
+                out[p][i : i + len(x), self.targets] = values.numpy()
+        if self.prior is not None:
+            for p, values in self.prior.parts(*state).items():
+                out[p] += values
+        return out
+
+    def predict(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        return sum(self.parts(q, qd, qdd).values())  # type: ignore[return-value]
+
+
+def network_parts(result: TrainResult) -> NetworkParts:
+    """A trained result's parts model (:class:`NetworkParts`): what ``component_nmse`` scores.
+
+    >>> result = train(data, TrainConfig(arch="lagrangian"))     # doctest: +SKIP
+    >>> component_nmse(network_parts(result), data, rows, variance)  # doctest: +SKIP
+    """
+    data = result.data
+    return NetworkParts(result.model, result.scalers, data.input_names, data.target_joints, data.n_joints, result.prior)

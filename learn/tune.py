@@ -34,10 +34,11 @@ from racer5.acquisition.files import exclusive
 from racer5.config import to_mapping
 from racer5.errors import UserError
 from racer5.learn.checkpoint import save_checkpoint
-from racer5.learn.config import OBJECTIVES, PRUNERS, SearchSpace, TrainConfig, TuneConfig
+from racer5.learn.config import DEFAULT_HIDDEN, OBJECTIVES, PRUNERS, SearchSpace, TrainConfig, TuneConfig, networks
 from racer5.learn.data import Dataset, load_dataset, routing, split
 from racer5.learn.errors import LearnError
 from racer5.learn.train import for_data, train
+from racer5.models.registry import BY_NAME as ARCHITECTURE_BY_NAME
 from racer5.workers import WorkerDied, worker_pool
 
 __all__ = ["OBJECTIVES", "PRUNERS", "SearchSpace", "TuneConfig", "run_tune"]
@@ -157,10 +158,11 @@ def open_study(
 def suggest(trial: optuna.Trial | optuna.trial.FixedTrial, config: TuneConfig, n_groups: int) -> TrainConfig:
     """A training config drawn from the search space (one hidden size per group network)."""
     sp = config.space
-    networks = 1 if config.arch == "single" else n_groups
+    defaults = DEFAULT_HIDDEN[config.arch]  # their depths where the space does not search it (1 in the paper's)
     hidden = []
-    for k in range(networks):
-        layers = trial.suggest_int(f"layers_{k}", 1, sp.max_layers) if sp.max_layers > 1 else 1
+    for k in range(networks(config.arch, n_groups)):
+        depth = len(defaults[k]) if k < len(defaults) else 1
+        layers = trial.suggest_int(f"layers_{k}", 1, sp.max_layers) if sp.max_layers > 1 else depth
         width = trial.suggest_int(f"hidden_{k}", sp.hidden_min, sp.hidden_max)
         hidden.append((width,) * layers)
     optimizer = trial.suggest_categorical("optimizer", list(sp.optimizers))
@@ -238,7 +240,8 @@ class Objective:
         groups: dict[tuple, list[int]] = {}
         out: list[tuple[int, TrialState, float | None]] = []
         for i, c in enumerate(configs):
-            if c.dropout > 0:  # its random draws depend on the padded size: alone
+            if c.dropout > 0 or not ARCHITECTURE_BY_NAME[c.arch].fast_loop:  # dropout's draws depend on the padded
+                # size; an architecture off the hand-written step (the lagrangian) trains on autograd's: alone
                 out.append(self._alone(trials[i]))
                 continue
             groups.setdefault((c.batch_size, tuple(len(h) for h in c.hidden_sizes(self.n_groups))), []).append(i)

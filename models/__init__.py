@@ -12,8 +12,10 @@ from racer5.lazy import export as _export
 
 _EXPORTS = {
     "ARCHITECTURES": "racer5.models.registry",
+    "PAPER_ARCHITECTURES": "racer5.models.registry",
     "MLP": "racer5.models.architectures",
     "CascadeNN": "racer5.models.architectures",
+    "LagrangianNN": "racer5.models.lagrangian",
     "MultipleNN": "racer5.models.architectures",
     "SingleNN": "racer5.models.architectures",
     "build_model": "racer5.models.architectures",

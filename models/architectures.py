@@ -21,6 +21,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from racer5.models.lagrangian import LagrangianNN
 from racer5.models.registry import ACTIVATION_NAMES, ARCHITECTURES
 
 _MODULES = {"leaky_relu": nn.LeakyReLU, "relu": nn.ReLU, "tanh": nn.Tanh, "gelu": nn.GELU}
@@ -138,9 +139,12 @@ def build_model(arch: str, **kwargs: Any) -> nn.Module:
     if arch == "single":
         kwargs.pop("group_inputs", None)
         kwargs.pop("group_outputs", None)
-        return SingleNN(**kwargs)
-    if arch == "multiple":
-        return MultipleNN(**kwargs)
-    if arch == "cascade":
-        return CascadeNN(**kwargs)
-    raise ValueError(f"unknown architecture {arch!r}; choose one of {', '.join(ARCHITECTURES)}")
+    if arch not in _CLASSES:
+        raise ValueError(f"unknown architecture {arch!r}; choose one of {', '.join(ARCHITECTURES)}")
+    return _CLASSES[arch](**kwargs)
+
+
+_CLASSES: dict[str, type[nn.Module]] = {
+    "single": SingleNN, "multiple": MultipleNN, "cascade": CascadeNN, "lagrangian": LagrangianNN,
+}  # fmt: skip
+assert set(_CLASSES) == set(ARCHITECTURES), "every architecture of the registry is built here"

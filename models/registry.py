@@ -15,6 +15,10 @@ class Architecture:
     name: str  # the --arch value, the checkpoint's "arch", compare's row prefix
     summary: str
     grouped: bool  # one network per joint group (routing from the log's joint_groups)
+    networks: int = 1  # hidden-size lists it takes where not grouped (grouped: one per group)
+    fast_loop: bool = True  # trained by the hand-written step (racer5.learn.backprop) and side by side
+    physical: bool = False  # needs the joint state in physical units (the learner's scalers in its kwargs)
+    reports_parts: bool = False  # gives its inertial, Coriolis, gravity and friction parts
 
 
 ARCHITECTURE_TABLE: tuple[Architecture, ...] = (
@@ -22,8 +26,12 @@ ARCHITECTURE_TABLE: tuple[Architecture, ...] = (
     Architecture("multiple", "one MLP per joint group, each on its group's inputs (Multiple NNs)", grouped=True),
     Architecture("cascade", "the group MLPs in a chain, each fed the previous group's torques (Cascade NN)",
                  grouped=True),
+    Architecture("lagrangian", "mass matrix L L^T and potential energy networks of q, torque by Euler-Lagrange, "
+                 "plus a friction network per joint (after DeLaN)", grouped=False, networks=2, fast_loop=False,
+                 physical=True, reports_parts=True),
 )  # fmt: skip
-ARCHITECTURES: tuple[str, ...] = tuple(a.name for a in ARCHITECTURE_TABLE)
+ARCHITECTURES: tuple[str, ...] = tuple(a.name for a in ARCHITECTURE_TABLE)  # every --arch choice
+PAPER_ARCHITECTURES: tuple[str, ...] = ("single", "multiple", "cascade")  # the paper's (its Table 2's rows)
 BY_NAME = {a.name: a for a in ARCHITECTURE_TABLE}
 
 # torch.nn module names (racer5.models.architectures.ACTIVATIONS maps each to its class)

@@ -268,11 +268,11 @@ def compare_models(
         held_out = []
     tuning = None
     if tune_trials is not None:
-        from racer5.models.registry import ARCHITECTURES
+        from racer5.models.registry import PAPER_ARCHITECTURES
 
         # the paper's search (TuneConfig's defaults: its space, validation objective, median pruning)
         tuning = {arch: TuneConfig(arch=arch, trials=tune_trials, seed=base.seed, base=replace(base, arch=arch),
-                                   side_by_side=side_by_side) for arch in ARCHITECTURES}  # fmt: skip
+                                   side_by_side=side_by_side) for arch in PAPER_ARCHITECTURES}  # fmt: skip
     return run_compare(paths, out, base, tuning=tuning, log=log or (lambda line: None), test_data=tests,
                        held_out=[by_split[h] for h in held_out])  # fmt: skip
 

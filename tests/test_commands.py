@@ -25,9 +25,10 @@ def test_every_choice_is_read_from_its_one_table() -> None:
     from racer5.commands.compare import HELD_OUT
     from racer5.learn.generalisation import HELD_OUT as SPLITS_BY_NAME
     from racer5.learn.registry import PHYSICS_MODELS, PRIORS
-    from racer5.models.registry import ARCHITECTURES
+    from racer5.models.registry import ARCHITECTURES, PAPER_ARCHITECTURES
 
-    assert ARCHITECTURES == ("single", "multiple", "cascade")
+    assert PAPER_ARCHITECTURES == ("single", "multiple", "cascade")
+    assert ARCHITECTURES == (*PAPER_ARCHITECTURES, "lagrangian")
     assert PRIORS == ("none", "nominal", "identified") and set(PRIORS[1:]) <= set(PHYSICS_MODELS)
     for command in ("train", "tune"):
         assert tuple(_choices(command, "--arch")) == ARCHITECTURES

@@ -1,18 +1,19 @@
-"""Contract tests shared by all three architectures (one parametrized fixture)."""
+"""Contract tests shared by the paper's three architectures (one parametrized fixture; the Lagrangian
+network's own: tests/learn/test_lagrangian.py)."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 
-from racer5.models import ARCHITECTURES, build_model
+from racer5.models import PAPER_ARCHITECTURES, build_model
 
 GROUP_INPUTS = [[0, 1], [2, 3, 4, 5, 6, 7], list(range(8, 17))]  # 17 inputs, q1 dropped
 GROUP_OUTPUTS = [[0], [1, 2], [3, 4, 5]]
 HIDDEN = {"single": [30], "multiple": [[5], [15], [30]], "cascade": [[30], [30], [30]]}
 
 
-@pytest.fixture(params=ARCHITECTURES)
+@pytest.fixture(params=PAPER_ARCHITECTURES)
 def arch(request: pytest.FixtureRequest) -> str:
     return request.param
 
@@ -67,7 +68,7 @@ def test_same_seed_same_weights(arch: str) -> None:
 
 
 def test_multiple_nns_have_fewer_weights_than_single() -> None:
-    count = {a: sum(p.numel() for p in make(a).parameters()) for a in ARCHITECTURES}
+    count = {a: sum(p.numel() for p in make(a).parameters()) for a in PAPER_ARCHITECTURES}
     assert count["multiple"] < count["single"] < count["cascade"]
 
 
