@@ -25,6 +25,7 @@ from racer5.learn.config import TrainConfig, train_config_from_mapping
 from racer5.learn.data import CHANNELS, Scalers, joints_of, parse_feature
 from racer5.learn.errors import LearnError
 from racer5.learn.physics import prior_from_dict
+from racer5.learn.registry import PHYSICS_FILE, is_physics_checkpoint
 from racer5.learn.train import NetworkParts, TrainResult, config_dict
 from racer5.models import build_model
 
@@ -211,12 +212,20 @@ def _sha256(path: Path) -> str:
 
 
 def feedforward_model(path: str | Path, n_joints: int = 6) -> tuple[str, Any]:
-    """A checkpoint as the servo's feedforward: its label for the sweep config and the function.
+    """A checkpoint (a trained network's, or a physics model's from ``racer5 identify``) as the servo's
+    feedforward: its label for the sweep config and the function.
 
     The label, ``checkpoint:PATH#sha256:HASH``, goes into ``controller.feedforward``: the log
     records which model drove the servo, and a resumed or repeated sweep checks the same file.
     """
     p = Path(path).resolve()
+    if is_physics_checkpoint(p):  # racer5 identify's physics.json: a physics model, every joint's torque
+        from racer5.learn.physics import load_physics
+
+        model, payload = load_physics(p)
+        if len(payload.get("joint_names") or []) != n_joints:
+            raise LearnError(f"{path}: a physics model of another robot; a feedforward needs this {n_joints}-joint one")
+        return f"checkpoint:{p}#sha256:{_sha256(p / PHYSICS_FILE if p.is_dir() else p)}", model.predict
     predictor = TorquePredictor.load(p)
     if predictor.n_joints != n_joints or predictor.target_names != [f"tau{j}" for j in range(1, n_joints + 1)]:
         raise LearnError(f"{path}: predicts {predictor.target_names} of a {predictor.n_joints}-joint robot; a "

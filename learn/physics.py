@@ -30,8 +30,10 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import time
 import weakref
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -39,12 +41,26 @@ import numpy as np
 from racer5.config import from_mapping, joint_context
 from racer5.learn.data import Dataset
 from racer5.learn.errors import LearnError
-from racer5.learn.registry import BY_NAME, PHYSICS_MODELS, PRIORS  # noqa: F401 (PRIORS: re-exported)
+from racer5.learn.identification import (
+    DEADZONE_KEYS,
+    FRICTION_KEYS,
+    PRIOR_WEIGHT,
+    Problem,
+    deadzone_lift,
+    fit,
+    friction_torque,
+    identifiability,
+    parameter_names,
+    parameter_scale,
+    structural_regressor,
+)
+from racer5.learn.registry import BY_NAME, PHYSICS_FILE, PHYSICS_MODELS, PRIORS  # noqa: F401 (PRIORS: re-exported)
 from racer5.sim.arm import RobotError
 from racer5.sim.description import RobotDescription, describe_robot
 from racer5.sim.dynamics import RigidBodyModel
 from racer5.sim.effects import Effects, EffectsConfig
-from racer5.sim.regressor import (  # noqa: F401 (re-exported: racer5.learn.physics.regressor)
+from racer5.sim.regressor import (  # also re-exported: racer5.learn.physics.regressor
+    FRICTION_TERMS,
     SIGN_VELOCITY,
     moving_bodies,
     regressor,
@@ -127,8 +143,8 @@ class OracleModel:
 
 
 @dataclass
-class IdentifiedModel:
-    """Rigid-body parameters and per-joint friction, fitted by least squares.
+class LeastSquaresModel:
+    """Rigid-body parameters and per-joint friction, fitted by least squares (``identified-ls``).
 
     ``theta`` holds the standard parameters of :func:`regressor` (per moving body: mass, first
     moments, inertia about the body origin; rotor inertias; friction). The fit moves them from
@@ -140,7 +156,7 @@ class IdentifiedModel:
     theta: list[float]
     rank: int  # numerical rank of the rigid-body regressor: the number of base parameters
     start: list[float]  # the start model's mass and armature scales (welded bodies keep them)
-    name = "identified"
+    name = "identified-ls"
 
     def predict(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         q, qd, qdd = _state(q, qd, qdd)
@@ -173,51 +189,175 @@ class IdentifiedModel:
                 "start": list(map(float, self.start))}  # fmt: skip
 
 
-TorqueModel = NominalModel | OracleModel | IdentifiedModel
+@dataclass
+class IdentifiedModel:
+    """Physically consistent identification (``identified``, :mod:`racer5.learn.identification`).
+
+    ``theta`` holds the standard parameters of every moving body and rotor in :func:`regressor`'s
+    order (no friction columns), each body physical; ``friction`` and ``deadzone`` the fitted laws
+    per joint (:data:`racer5.learn.identification.FRICTION_KEYS`, ``DEADZONE_KEYS``). It predicts
+    the motor current a log measures: one Newton-Euler pass, friction, the deadzone compensation's
+    lift. ``unidentified`` names the base combinations the training rows could not determine
+    (kept at the start model by the prior).
+    """
+
+    mjcf: str
+    theta: list[float]
+    friction_law: dict[str, list[float]]
+    deadzone: dict[str, list[float]]
+    rank: int  # base combinations the training rows determine
+    start: list[float]
+    unidentified: list[str]
+    fit: dict[str, Any]  # the optimiser's report (iterations, objective, seconds)
+    name = "identified"
+
+    def _law(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        return ({k: np.asarray(v, dtype=np.float64) for k, v in self.friction_law.items()},
+                {k: np.asarray(v, dtype=np.float64) for k, v in self.deadzone.items()})  # fmt: skip
+
+    def _rigid_model(self) -> RigidBodyModel:
+        return with_parameters(_rigid(self.mjcf).scaled(*self.start), np.asarray(self.theta))
+
+    def predict(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        q, qd, qdd = _state(q, qd, qdd)
+        law, dead = self._law()
+        needed = self._rigid_model().inverse(q, qd, qdd) + friction_torque(law, qd)
+        return needed + deadzone_lift(dead, needed)
+
+    def parts(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> dict[str, np.ndarray]:
+        """As the truth splits it; ``deadzone`` is the compensation's lift (not one of the scored parts)."""
+        q, qd, qdd = _state(q, qd, qdd)
+        law, dead = self._law()
+        t = self._rigid_model().torques(q, qd, qdd)
+        friction = friction_torque(law, qd)
+        lift = deadzone_lift(dead, t.inertial + t.coriolis + t.gravity + friction)
+        return {"inertial": t.inertial, "coriolis": t.coriolis, "gravity": t.gravity, "friction": friction,
+                "deadzone": lift}  # fmt: skip
+
+    @property
+    def friction(self) -> dict[str, list[float]]:
+        """Identified per-joint friction and deadzone (N m, N m s/rad, rad/s); the Coulomb level
+        plus the deadzone threshold is what a least-squares sign(qd) term would carry."""
+        law, dead = self._law()
+        out = {k: v.tolist() for k, v in law.items()}
+        out["deadzone_threshold"] = dead["threshold"].tolist()
+        out["compensation_band"] = dead["compensation_band"].tolist()
+        for side in ("positive", "negative"):
+            out[f"coulomb_plus_deadzone_{side}"] = (law[f"coulomb_{side}"] + dead["threshold"]).tolist()
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.name, "form": "consistent", "mjcf": self.mjcf, "theta": list(map(float, self.theta)),
+                "friction": self.friction_law, "deadzone": self.deadzone, "rank": self.rank,
+                "start": list(map(float, self.start)), "unidentified": list(self.unidentified),
+                "fit": dict(self.fit)}  # fmt: skip
+
+
+TorqueModel = NominalModel | OracleModel | IdentifiedModel | LeastSquaresModel
 
 
 def _evenly_spaced(n: int) -> np.ndarray:
-    """The rows of ``n`` the least squares uses: at most :data:`_IDENTIFY_ROWS`, evenly spaced (all of
+    """The rows of ``n`` an identification uses: at most :data:`_IDENTIFY_ROWS`, evenly spaced (all of
     them where ``n`` is smaller, so taking them twice changes nothing)."""
     return np.unique(np.linspace(0, n - 1, min(n, _IDENTIFY_ROWS)).astype(int))
 
 
-def identify(mjcf: str, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, tau: np.ndarray) -> IdentifiedModel:
-    """Least-squares fit of :func:`regressor` to measured torques (all joints stacked).
+@dataclass
+class _Fitting:
+    """What both identifications start from: the rows' state, the regressor, the start model."""
+
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    tau: np.ndarray
+    rigid: RigidBodyModel
+    start: RigidBodyModel
+    theta0: np.ndarray
+    y: np.ndarray  # (N, nv, P) the regressor, friction columns last
+
+    @property
+    def n_rigid(self) -> int:
+        """Columns of the bodies and rotors (before the friction basis)."""
+        return self.y.shape[2] - FRICTION_TERMS * self.q.shape[1]
+
+
+def _fitting(mjcf: str, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, tau: np.ndarray, what: str) -> _Fitting:
+    if len(q) < 100:
+        raise LearnError(f"{what}: {len(q)} training rows, at least 100 are needed")
+    rows = _evenly_spaced(len(q))
+    q, qd, qdd = _state(q[rows], qd[rows], qdd[rows])
+    tau = np.asarray(tau[rows], dtype=np.float64).reshape(q.shape)
+    if not all(np.all(np.isfinite(a)) for a in (q, qd, qdd, tau)):
+        raise LearnError(f"{what}: the training rows hold NaN or infinite values")
+    rigid = _rigid(mjcf)
+    start = rigid.scaled(START_MASS_SCALE, START_ARMATURE_SCALE)
+    return _Fitting(q, qd, qdd, tau, rigid, start, standard_parameters(start), regressor(rigid, q, qd, qdd))
+
+
+def _least_squares(f: _Fitting) -> np.ndarray:
+    a = f.y.reshape(-1, f.y.shape[2])
+    # what the start model predicts (welded bodies included), and the correction the data asks for
+    b = f.tau.reshape(-1) - f.start.inverse(f.q, f.qd, f.qdd).reshape(-1)
+    return f.theta0 + np.linalg.lstsq(a, b, rcond=1e-9)[0]
+
+
+def identify_least_squares(
+    mjcf: str, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, tau: np.ndarray
+) -> LeastSquaresModel:
+    """Least-squares fit of :func:`regressor` to measured torques (all joints stacked): ``identified-ls``.
 
     The solution is the nominal parameters (the MJCF's rigid body with masses x0.9 and rotor
     inertias x0.8, like the controller's nominal model) plus the minimum-norm correction that
     fits the data: directions no motion excites keep their nominal values.
     """
-    if len(q) < 100:
-        raise LearnError(f"identified: {len(q)} training rows, at least 100 are needed")
-    rows = _evenly_spaced(len(q))
-    q, qd, qdd = _state(q[rows], qd[rows], qdd[rows])
-    rigid = _rigid(mjcf)
-    start = rigid.scaled(START_MASS_SCALE, START_ARMATURE_SCALE)
-    theta0 = standard_parameters(start)
-    y = regressor(rigid, q, qd, qdd)
-    a = y.reshape(-1, y.shape[2])
-    # what the start model predicts (welded bodies included), and the correction the data asks for
-    b = np.asarray(tau[rows], dtype=np.float64).reshape(-1) - start.inverse(q, qd, qdd).reshape(-1)
-    delta = np.linalg.lstsq(a, b, rcond=1e-9)[0]
-    n_rigid = y.shape[2] - 5 * q.shape[1]
-    rigid_rank = int(np.linalg.matrix_rank(a[:, :n_rigid], tol=1e-9 * np.linalg.norm(a[:, :n_rigid], 2)))
-    return IdentifiedModel(mjcf, (theta0 + delta).tolist(), rigid_rank, [START_MASS_SCALE, START_ARMATURE_SCALE])
+    f = _fitting(mjcf, q, qd, qdd, tau, "identified-ls")
+    a = f.y.reshape(-1, f.y.shape[2])[:, : f.n_rigid]
+    rigid_rank = int(np.linalg.matrix_rank(a, tol=1e-9 * np.linalg.norm(a, 2)))
+    return LeastSquaresModel(mjcf, _least_squares(f).tolist(), rigid_rank, [START_MASS_SCALE, START_ARMATURE_SCALE])
 
 
-# identify_rows' last fits: (id of the dataset, digest of the rows) -> (a weak reference to it, the model).
-# compare fits the same training rows for the baselines, the hybrid's prior and the generalisation
-# tables (2 s each on the demo log); a weak reference keeps no dataset alive and tells a reused id.
-_IDENTIFIED: dict[tuple[int, str], tuple[weakref.ref, IdentifiedModel]] = {}
+def identify(
+    mjcf: str,
+    q: np.ndarray,
+    qd: np.ndarray,
+    qdd: np.ndarray,
+    tau: np.ndarray,
+    joints: np.ndarray | None = None,
+    prior_weight: float = PRIOR_WEIGHT,
+) -> IdentifiedModel:
+    """Physically consistent fit (:mod:`racer5.learn.identification`) to measured torques: every
+    moving body physical, rotor inertias positive, each joint's friction and deadzone, the entropic
+    prior toward the start model. ``joints``: the columns of ``tau`` that are data (default all)."""
+    t0 = time.perf_counter()
+    f = _fitting(mjcf, q, qd, qdd, tau, "identified")
+    nv, n = f.q.shape[1], f.n_rigid
+    y = f.y[:, :, :n]
+    welded = f.start.inverse(f.q, f.qd, f.qdd) - y @ f.theta0[:n]  # bodies welded to a moving one, at the start
+    mask = np.zeros(nv, dtype=bool)
+    mask[np.arange(nv) if joints is None else np.asarray(joints)] = True
+    problem = Problem(y.reshape(-1, n), f.tau - welded, f.qd, f.theta0[:n], len(moving_bodies(f.rigid)),
+                      prior_weight, mask)  # fmt: skip
+    result = fit(problem)
+    ident = identifiability(y[:, mask].reshape(-1, n), structural_regressor(f.rigid)[:, :, :n][:, mask].reshape(-1, n),
+                            parameter_scale(f.theta0[:n], nv), parameter_names(f.rigid))  # fmt: skip
+    report = {k: result[k] for k in ("iterations", "objective", "data_nmse", "converged", "message")}
+    report["seconds"] = round(time.perf_counter() - t0, 3)
+    report["rows"] = len(f.q)
+    law = {k: v.tolist() for k, v in result["friction"].items()}
+    dead = {k: v.tolist() for k, v in result["deadzone"].items()}
+    return IdentifiedModel(mjcf, result["theta"].tolist(), law, dead, ident["rank"],
+                           [START_MASS_SCALE, START_ARMATURE_SCALE], ident["unidentified"], report)  # fmt: skip
 
 
-def identify_rows(data: Dataset, rows: np.ndarray) -> IdentifiedModel:
-    """:func:`identify` on ``rows`` of a dataset (its state and targets; other joints' torques 0).
+# identify_rows' last fits: (kind, id of the dataset, digest of the rows) -> (a weak reference to it, the
+# model). compare fits the same training rows for the baselines, the hybrid's prior and the generalisation
+# tables; a weak reference keeps no dataset alive and tells a reused id.
+_IDENTIFIED: dict[tuple[str, int, str], tuple[weakref.ref, IdentifiedModel | LeastSquaresModel]] = {}
 
-    The same rows of the same dataset object are fitted once (the fit is deterministic)."""
-    check_mjcf(data, "identified")
-    key = (id(data), hashlib.sha1(np.ascontiguousarray(rows, dtype=np.int64).tobytes()).hexdigest())
+
+def _identified_rows(data: Dataset, rows: np.ndarray, kind: str) -> IdentifiedModel | LeastSquaresModel:
+    check_mjcf(data, kind)
+    key = (kind, id(data), hashlib.sha1(np.ascontiguousarray(rows, dtype=np.int64).tobytes()).hexdigest())
     cached = _IDENTIFIED.get(key)
     if cached is not None and cached[0]() is data:
         return cached[1]
@@ -225,10 +365,30 @@ def identify_rows(data: Dataset, rows: np.ndarray) -> IdentifiedModel:
     tau = np.zeros((len(rows), data.n_joints))
     tau[:, data.target_joints] = data.y[rows]
     s = data.joint_state(rows)
-    model = identify(data.attrs["mjcf"], s[:, 0], s[:, 1], s[:, 2], tau)
+    model: IdentifiedModel | LeastSquaresModel
+    if kind == "identified-ls":
+        model = identify_least_squares(data.attrs["mjcf"], s[:, 0], s[:, 1], s[:, 2], tau)
+    else:
+        model = identify(data.attrs["mjcf"], s[:, 0], s[:, 1], s[:, 2], tau, np.asarray(data.target_joints))
     for stale in [k for k, (ref, _) in _IDENTIFIED.items() if ref() is None]:
         del _IDENTIFIED[stale]
     _IDENTIFIED[key] = (weakref.ref(data), model)
+    return model
+
+
+def identify_rows(data: Dataset, rows: np.ndarray) -> IdentifiedModel:
+    """:func:`identify` on ``rows`` of a dataset (its state and targets; the other joints carry no data).
+
+    The same rows of the same dataset object are fitted once (the fit is deterministic)."""
+    model = _identified_rows(data, rows, "identified")
+    assert isinstance(model, IdentifiedModel)
+    return model
+
+
+def identify_rows_least_squares(data: Dataset, rows: np.ndarray) -> LeastSquaresModel:
+    """:func:`identify_least_squares` on ``rows`` of a dataset (cached like :func:`identify_rows`)."""
+    model = _identified_rows(data, rows, "identified-ls")
+    assert isinstance(model, LeastSquaresModel)
     return model
 
 
@@ -264,7 +424,8 @@ def physics_model(name: str, data: Dataset, rows: np.ndarray | None = None) -> T
         return nominal_from_log(data.attrs)
     if name == "oracle":
         return oracle_from_log(data.attrs)
-    return identify_rows(data, np.arange(len(data)) if rows is None else rows)
+    rows = np.arange(len(data)) if rows is None else rows
+    return identify_rows_least_squares(data, rows) if name == "identified-ls" else identify_rows(data, rows)
 
 
 def has_oracle(data: Dataset) -> bool:
@@ -308,15 +469,34 @@ def prior_from_dict(d: dict[str, Any]) -> TorqueModel:
             return NominalModel(str(d["mjcf"]), float(d["mass_scale"]), float(d["armature_scale"]))
         if kind == "oracle":
             return OracleModel(str(d["mjcf"]), dict(d["effects"]))
-        if kind == "identified":
+        if kind == "identified" and "friction" in d:
+            return _consistent_from_dict(d)
+        if kind in ("identified", "identified-ls"):  # "identified" without friction laws: a 0.x least squares
             start = [float(v) for v in d["start"]]
-            return IdentifiedModel(str(d["mjcf"]), [float(v) for v in d["theta"]], int(d["rank"]), start)
-    except (KeyError, TypeError, ValueError):
+            return LeastSquaresModel(str(d["mjcf"]), [float(v) for v in d["theta"]], int(d["rank"]), start)
+    except (KeyError, TypeError, ValueError, RobotError):
         pass
     raise LearnError(f"prior: not a valid saved torque model (kind {kind!r})")
 
 
-def friction_report(model: IdentifiedModel, effects: dict[str, Any]) -> dict[str, Any]:
+def _consistent_from_dict(d: dict[str, Any]) -> IdentifiedModel:
+    nv = _rigid(str(d["mjcf"])).nv
+
+    def joint_lists(table: Any, keys: tuple[str, ...]) -> dict[str, list[float]]:
+        out = {k: [float(v) for v in table[k]] for k in keys}
+        if any(len(v) != nv or not all(np.isfinite(v)) for v in out.values()):
+            raise ValueError("a friction or deadzone list is not one finite value per joint")
+        return out
+
+    theta = [float(v) for v in d["theta"]]
+    if len(theta) != 10 * len(moving_bodies(_rigid(str(d["mjcf"])))) + nv:
+        raise ValueError("theta does not match the MJCF's bodies")
+    return IdentifiedModel(str(d["mjcf"]), theta, joint_lists(d["friction"], FRICTION_KEYS),
+                           joint_lists(d["deadzone"], DEADZONE_KEYS), int(d["rank"]), [float(v) for v in d["start"]],
+                           [str(u) for u in d.get("unidentified", [])], dict(d.get("fit", {})))  # fmt: skip
+
+
+def friction_report(model: IdentifiedModel | LeastSquaresModel, effects: dict[str, Any]) -> dict[str, Any]:
     """Identified friction beside the log's true parameters (and Coulomb + deadzone threshold)."""
     true = _effects_config(effects, len(model.friction["viscous"]))
     on = true.friction.enabled
@@ -332,5 +512,49 @@ def friction_report(model: IdentifiedModel, effects: dict[str, Any]) -> dict[str
             "deadzone_threshold": threshold,
             "coulomb_plus_deadzone_positive": [c + t for c, t in zip(cp, threshold, strict=True)],
             "coulomb_plus_deadzone_negative": [c + t for c, t in zip(cn, threshold, strict=True)],
+            # the consistent model's Stribeck rise by direction, (stribeck_ratio - 1) x the Coulomb level
+            "stribeck_positive": [(r - 1.0) * c for r, c in zip(true.friction.stribeck_ratio, cp, strict=True)],
+            "stribeck_negative": [(r - 1.0) * c for r, c in zip(true.friction.stribeck_ratio, cn, strict=True)],
+            "stribeck_velocity": list(true.friction.stribeck_velocity),
+            "smoothing_velocity": list(true.friction.smoothing_velocity),
+            "compensation_band": list(true.deadzone.compensation_band) if true.deadzone.enabled else zeros,
         },
     }
+
+
+PHYSICS_FORMAT = "racer5-physics"
+
+
+def save_physics(model: TorqueModel, out: str | Path, extra: dict[str, Any] | None = None) -> Path:
+    """Write ``model`` as a checkpoint directory (``out/physics.json``: the model's ``to_dict``, its
+    joint names, and ``extra``) that ``predict --model``, ``sweep --feedforward`` accept."""
+    from racer5 import jsonio
+    from racer5.acquisition.files import atomic_output
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    payload = {"format": PHYSICS_FORMAT, "version": 1, "model": model.to_dict(),
+               "joint_names": list(_described(model.mjcf).joint_names), **(extra or {})}  # fmt: skip
+    with atomic_output(out / PHYSICS_FILE) as tmp:
+        tmp.write_text(jsonio.dumps(payload, indent=2))
+    return out
+
+
+def load_physics(path: str | Path) -> tuple[TorqueModel, dict[str, Any]]:
+    """A physics checkpoint (a directory with ``physics.json``, or the file): the model and the payload.
+    JSON only: nothing in it can run code."""
+    p = Path(path)
+    file = p / PHYSICS_FILE if p.is_dir() else p
+    try:
+        payload = json.loads(file.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise LearnError(f"{file}: not a readable racer5 physics checkpoint ({type(exc).__name__})") from None
+    if not isinstance(payload, dict) or payload.get("format") != PHYSICS_FORMAT or not isinstance(
+        payload.get("model"), dict
+    ):
+        raise LearnError(f"{file}: not a racer5 physics checkpoint")
+    try:
+        model = prior_from_dict(payload["model"])
+    except LearnError as exc:
+        raise LearnError(f"{file}: {exc}") from None
+    return model, payload

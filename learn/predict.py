@@ -1,9 +1,10 @@
 """``racer5 predict`` as a function: a model's torques on logs, with metrics where they have targets.
 
-The model is named the way every command names one: a checkpoint directory (or its ``model.pt``),
-or a built-in physics model of :mod:`racer5.learn.registry` (``nominal``, ``oracle``, ``rigid-body``,
-``identified``), built from the logs themselves (``identified`` is then fitted on them: an
-in-sample score, said so in the result). An existing path wins over a built-in name.
+The model is named the way every command names one: a checkpoint directory (a trained network's
+``model.pt``, or a physics model's ``physics.json`` as ``racer5 identify`` writes it), or a built-in
+physics model of :mod:`racer5.learn.registry` (``nominal``, ``oracle``, ``rigid-body``, ``identified``,
+``identified-ls``), built from the logs themselves (``identified`` is then fitted on them: an in-sample
+score, said so in the result). An existing path wins over a built-in name.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from racer5.learn.config import FeatureSpec
 from racer5.learn.data import Dataset, load_dataset
 from racer5.learn.errors import LearnError
 from racer5.learn.metrics import dataset_metrics
-from racer5.learn.registry import BY_NAME, is_builtin
+from racer5.learn.registry import BY_NAME, is_builtin, is_physics_checkpoint
 
 
 @dataclass
@@ -46,6 +47,8 @@ def predict_log(
         check_output(Path(out), inputs, force=force)
     if is_builtin(model):
         prediction = _physics(str(model), load_dataset(paths, FeatureSpec()))
+    elif is_physics_checkpoint(model):
+        prediction = _physics_checkpoint(Path(model), load_dataset(paths, FeatureSpec()))
     else:
         prediction = _checkpoint(Path(model), paths)
     if out is not None:
@@ -85,6 +88,25 @@ def _physics(name: str, data: Dataset) -> Prediction:
     metrics = dataset_metrics(torque, data, np.arange(len(data)), np.where(scale > 0, scale, 1.0))
     warnings = [f"{name} was fitted on --data itself: an in-sample score"] if BY_NAME[name].fitted else []
     return Prediction(torque, data, metrics, name, warnings)
+
+
+def _physics_checkpoint(path: Path, data: Dataset) -> Prediction:
+    """A saved physics model (``racer5 identify``'s): fitted once, used on any log of its robot."""
+    from racer5.learn.physics import load_physics, torque_on
+
+    model, payload = load_physics(path)
+    names = payload.get("joint_names")
+    if names is not None and len(names) != data.n_joints:
+        raise LearnError(f"--data: its {data.n_joints} joints are not the model's {len(names)} "
+                         f"({', '.join(map(str, names))})")  # fmt: skip
+    warnings = []
+    if names is not None and list(names) != data.joint_names:
+        warnings.append(f"the model was identified on joints {', '.join(names)}, --data names them "
+                        f"{', '.join(data.joint_names)}")  # fmt: skip
+    torque = torque_on(model, data)
+    scale = np.std(data.y, axis=0)
+    metrics = dataset_metrics(torque, data, np.arange(len(data)), np.where(scale > 0, scale, 1.0))
+    return Prediction(torque, data, metrics, model.name, warnings)
 
 
 def _write(out: Path, p: Prediction, model: str) -> None:

@@ -13,12 +13,24 @@ nominal    rigid-body-nominal    the controller's nominal model (CAD-like scaled
                                  inertias): what an engineer has before identification
 oracle     oracle                the log's exact torque law (friction, deadzone compensation,
                                  saturation): a racer5 sweep only
-identified identified            least squares on the training rows (base inertial parameters,
-                                 per-joint Coulomb, viscous and offset)
+identified identified            physically consistent identification on the training rows
+                                 (every link physical, log-Cholesky; friction with Stribeck and
+                                 the deadzone fitted jointly; entropic prior toward the start
+                                 model: :mod:`racer5.learn.identification`)
+identified (none yet)            the least squares identified was before 0.3 (base inertial
+-ls                              parameters, per-joint Coulomb, viscous and offset, minimum-norm
+                                 around the start model)
 ========== ===================== ==============================================================
 
 ``--prior`` takes ``none`` or a name whose ``prior`` is true; ``predict --model`` takes any of
-them; ``sweep --feedforward`` takes ``nominal`` or a checkpoint. The row names are what
+them; ``sweep --feedforward`` takes ``nominal`` or a checkpoint. A fitted model saved by ``racer5
+identify`` is a checkpoint directory too (``DIR/physics.json``): ``predict --model DIR`` and
+``sweep --feedforward DIR`` take it like a trained network's.
+
+A new entry needs: its name and summary; ``baseline`` (compare's row on a racer5 sweep, or None),
+``imported_baseline``; ``prior``, ``fitted``, ``simulated_only``, ``generalisation`` as it is; and a
+branch in :func:`racer5.learn.physics.physics_model` that builds it (a class with ``predict``,
+``parts``, ``to_dict``, read back by ``prior_from_dict``). The row names are what
 ``compare`` prints and its tests assert: they are stable.
 """
 
@@ -31,7 +43,7 @@ from pathlib import Path
 @dataclass(frozen=True)
 class PhysicsModel:
     name: str  # the command line's and the configs' name; generalisation tables' row
-    baseline: str  # its row among compare's physics baselines on a racer5 sweep
+    baseline: str | None  # its row among compare's physics baselines on a racer5 sweep (None: not one)
     imported_baseline: str | None  # ... on an imported log (None: not a baseline there)
     summary: str
     prior: bool = False  # a hybrid's prior (train --prior)
@@ -51,15 +63,29 @@ PHYSICS_TABLE: tuple[PhysicsModel, ...] = (
                  "the log's exact torque law: rigid body, friction, deadzone compensation, saturation",
                  simulated_only=True),
     PhysicsModel("identified", "identified", "identified",
-                 "least-squares identification on the training rows (base inertial parameters, per-joint "
-                 "Coulomb, viscous and offset)",
+                 "physically consistent identification on the training rows (every link's mass, centre of mass "
+                 "and inertia physical; per-joint asymmetric Coulomb, Stribeck, viscous friction and the deadzone; "
+                 "an entropic prior toward the CAD-like start model)",
                  prior=True, fitted=True, generalisation=True),
+    PhysicsModel("identified-ls", None, None,
+                 "least-squares identification on the training rows (base inertial parameters, per-joint "
+                 "Coulomb, viscous and offset; minimum-norm around the start model): identified before 0.3",
+                 prior=True, fitted=True),
 )  # fmt: skip
 PHYSICS_MODELS: tuple[str, ...] = tuple(m.name for m in PHYSICS_TABLE)
 BY_NAME = {m.name: m for m in PHYSICS_TABLE}
 
 NO_PRIOR = "none"
 PRIORS: tuple[str, ...] = (NO_PRIOR, *(m.name for m in PHYSICS_TABLE if m.prior))
+
+
+PHYSICS_FILE = "physics.json"  # a physics model's checkpoint (racer5 identify): DIR/physics.json, plain data
+
+
+def is_physics_checkpoint(path: str | Path) -> bool:
+    """Whether ``path`` is a saved physics model (a directory holding ``physics.json``, or that file)."""
+    p = Path(path)
+    return (p / PHYSICS_FILE).is_file() or (p.is_file() and p.name == PHYSICS_FILE)
 
 
 def is_builtin(model: str | Path) -> bool:

@@ -32,6 +32,7 @@ __all__ = [
     "Prediction",
     "compare_models",
     "feedforward",
+    "identify",
     "name_tests",
     "predict_log",
     "study",
@@ -213,6 +214,18 @@ def predict_log(model: str | Path, data: Paths, out: str | Path | None = None, *
     return predict.predict_log(model, _paths(data), out, force=force)
 
 
+def identify(
+    data: Paths, out: str | Path | None = None, *, model: str = "identified", force: bool = False
+) -> dict[str, Any]:
+    """``racer5 identify``: the physically consistent model (``model="identified-ls"``: the least
+    squares) fitted on every row of the logs ``data``, saved as a checkpoint directory ``out``
+    (``physics.json``: ``predict --model``, ``sweep --feedforward`` take it); returns its parameters
+    beside the log's truth (:func:`racer5.learn.parameters.parameter_report`)."""
+    from racer5.learn.parameters import identify_log
+
+    return identify_log(_paths(data), out, model=model, force=force)
+
+
 def name_tests(groups: Sequence[Sequence[str | Path]]) -> dict[str, list[str]]:
     """Test log groups by name: each after its first log's file name (``other.h5`` -> ``other``),
     primed where two would share one (``racer5 compare --test-data``)."""
@@ -275,6 +288,7 @@ def compare_models(
                                    side_by_side=side_by_side) for arch in PAPER_ARCHITECTURES}  # fmt: skip
     return run_compare(paths, out, base, tuning=tuning, log=log or (lambda line: None), test_data=tests,
                        held_out=[by_split[h] for h in held_out])  # fmt: skip
+
 
 def study(
     out: str | Path,

@@ -12,7 +12,14 @@ from racer5.acquisition.runner import run_sweep
 from racer5.learn.checkpoint import TorquePredictor, save_checkpoint
 from racer5.learn.data import FeatureSpec, load_dataset
 from racer5.learn.errors import LearnError
-from racer5.learn.physics import _rigid, friction_report, identify, oracle_from_log, prior_from_dict, regressor
+from racer5.learn.physics import (
+    _rigid,
+    friction_report,
+    identify_least_squares,
+    oracle_from_log,
+    prior_from_dict,
+    regressor,
+)
 from racer5.learn.train import TrainConfig, train
 from racer5.sim.robot import model_xml
 
@@ -34,7 +41,7 @@ def test_the_regressor_is_linear_and_exact_for_the_robot() -> None:
     q, qd, qdd = rng.uniform(-1.5, 1.5, (500, 6)), rng.uniform(-2, 2, (500, 6)), rng.uniform(-9, 9, (500, 6))
     q[:, 0] = 0.0
     tau = _rigid(mjcf).inverse(q, qd, qdd)
-    model = identify(mjcf, q, qd, qdd, tau)
+    model = identify_least_squares(mjcf, q, qd, qdd, tau)  # the least squares: exact where the data are
     np.testing.assert_allclose(model.predict(q, qd, qdd), tau, atol=1e-8)
     y = regressor(_rigid(mjcf), q[:3], qd[:3], qdd[:3])
     assert y.shape == (3, 6, 6 * 10 + 6 + 4 * 6)  # 6 hinge bodies (the payload rides on link 6), rotors, friction
@@ -44,13 +51,31 @@ def test_the_regressor_is_linear_and_exact_for_the_robot() -> None:
 def test_identification_recovers_the_true_friction(friction_only_log: Path) -> None:
     data = load_dataset(str(friction_only_log), TRUTH)
     s = data.joint_state()
-    model = identify(data.attrs["mjcf"], s[:, 0], s[:, 1], s[:, 2], data.y)
+    model = identify_least_squares(data.attrs["mjcf"], s[:, 0], s[:, 1], s[:, 2], data.y)
     import json
 
     report = friction_report(model, json.loads(data.attrs["config"])["effects"])
     ident, true = report["identified"], report["true"]
     for key in ("viscous", "coulomb_positive", "coulomb_negative"):
         np.testing.assert_allclose(ident[key], true[key], rtol=0.10, err_msg=key)
+    # the consistent fit (Stribeck in its law) too, on the same rows: its Coulomb levels, and its friction
+    # law against the truth's at every speed the log moves at (the viscous/Stribeck split is free-er)
+    from racer5.learn.identification import friction_torque
+    from racer5.learn.physics import _effects, identify
+
+    model = identify(data.attrs["mjcf"], s[:, 0], s[:, 1], s[:, 2], data.y)
+    consistent = friction_report(model, json.loads(data.attrs["config"])["effects"])["identified"]
+    for key in ("coulomb_positive", "coulomb_negative"):  # the Coulomb/Stribeck split: within 20%
+        np.testing.assert_allclose(consistent[key], true[key], rtol=0.20, err_msg=key)
+    speeds = np.linspace(-1.0, 1.0, 81)[:, None] * np.abs(s[:, 1]).max(axis=0)
+    law = {k: np.asarray(v) for k, v in model.friction_law.items()}
+    exact = _effects(data.attrs["mjcf"], json.dumps(json.loads(data.attrs["config"])["effects"], sort_keys=True))
+    moving = np.abs(speeds) >= 0.15  # beyond the sign's smoothing (at standstill the log says little)
+    gap = np.where(moving, friction_torque(law, speeds) - exact.friction(speeds), 0.0)
+    error = np.sqrt((gap**2).sum(axis=0) / moving.sum(axis=0))  # RMS over the speeds
+    assert np.all(error < 0.3 * np.asarray(true["coulomb_positive"])), error  # x level: 0.12, 0.08, .05, .02, .02, .26
+    # no deadzone in this log: what the fit puts there is a small part of the Coulomb level (measured <= 22%)
+    assert np.all(np.asarray(consistent["deadzone_threshold"]) <= 0.25 * np.asarray(true["coulomb_positive"]))
 
 
 def test_the_oracle_is_the_ideal_modes_exact_law(smoke_ideal_log: Path) -> None:

@@ -1,0 +1,198 @@
+"""Physically consistent identification: the log-Cholesky map, an exact fit of an exact law, the parts
+on a test log it never saw against least squares and the truth, and ``racer5 identify``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from racer5.acquisition.config import load_config
+from racer5.acquisition.runner import run_sweep
+from racer5.cli import main
+from racer5.learn.data import load_dataset
+from racer5.learn.errors import LearnError
+from racer5.learn.identification import Problem, is_physical, pseudo_inertia, standard_from_pseudo
+from racer5.learn.physics import (
+    IdentifiedModel,
+    LeastSquaresModel,
+    _rigid,
+    identify,
+    identify_least_squares,
+    load_physics,
+    prior_from_dict,
+    torque_on,
+)
+from racer5.sim.effects import Effects, EffectsConfig
+from racer5.sim.robot import joint_limits, load_model, model_xml
+
+# Trained on the smoke sweep (closed loop, every effect on, 16 s of robot time), scored on an excitation
+# sweep of another seed: per part the mean over joints of MSE / variance of the true part (joints where
+# the part is >= 0.01% of the torque's variance). Measured 2026-12-21: 0.101 / 0.0014 / 0.061 / 0.119
+# (inertial, Coriolis, gravity, friction); the oracle on the same measured inputs 0.097 / 0.000 / 0.000 /
+# 0.000. Bounds 1.5x (docs/regression.md has the demo-trained numbers and least squares').
+PART_BOUNDS = {"inertial": 0.15, "coriolis": 0.01, "gravity": 0.09, "friction": 0.18}
+
+
+@pytest.fixture(scope="module")
+def excitation_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("identify") / "excitation.h5"
+    run_sweep(load_config(preset="smoke", protocol="excitation", seed=1), out, progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def identified_dir(tmp_path_factory: pytest.TempPathFactory, smoke_log: Path) -> Path:
+    out = tmp_path_factory.mktemp("identify") / "model"
+    assert main(["identify", str(smoke_log), "--out", str(out)]) == 0
+    return out
+
+
+def test_every_log_cholesky_point_is_a_physical_body() -> None:
+    rng = np.random.default_rng(0)
+    start = np.array([3.0, 0.3, -0.1, 0.6, 0.5, 0.01, -0.02, 0.45, 0.03, 0.2, 0.2, 0.4, 0.1])
+    problem = Problem(rng.normal(size=(300, 13)), rng.normal(size=(100, 3)), rng.normal(size=(100, 3)), start, 1)
+    np.testing.assert_allclose(standard_from_pseudo(pseudo_inertia(start[:10])), start[:10], atol=1e-15)
+    np.testing.assert_allclose(problem._z(problem.x0())[:13], start, rtol=1e-12)  # V = 1: the start model
+    for _ in range(200):
+        theta = problem._z(rng.normal(0.0, 2.0, problem.x0().shape))[:10]
+        assert is_physical(theta)
+        inertia = np.array([[theta[4], theta[5], theta[6]], [theta[5], theta[7], theta[8]],
+                            [theta[6], theta[8], theta[9]]])  # fmt: skip
+        eig = np.linalg.eigvalsh(inertia)
+        assert theta[0] > 0 and eig[0] > 0 and eig[2] <= eig[0] + eig[1] + 1e-12  # the triangle inequality
+    # the entropic prior is the Bregman log-det divergence of the pseudo-inertias
+    x = rng.normal(0.0, 0.5, problem.x0().shape)
+    j, j0 = pseudo_inertia(problem._z(x)[:10]), pseudo_inertia(start[:10])
+    divergence = np.trace(np.linalg.solve(j0, j)) - np.log(np.linalg.det(np.linalg.solve(j0, j))) - 4
+    v = problem._v(x)[0]
+    assert np.sum(v * v) - 2 * np.sum(x[:4]) - 4 == pytest.approx(divergence, rel=1e-9)
+
+
+def test_the_objectives_gradient_is_exact() -> None:
+    from scipy.optimize import approx_fprime
+
+    rng = np.random.default_rng(1)
+    start = np.array([2, 0.1, 0.2, 0.3, 0.5, 0.01, 0.02, 0.6, 0.03, 0.4, 1, 0, 0, 0.1, 0.1, 0, 0, 0.1, 0, 0.05,
+                      0.1, 0.2, 0.3])  # fmt: skip
+    problem = Problem(rng.normal(size=(1500, 23)), rng.normal(size=(500, 3)), rng.normal(size=(500, 3)), start, 2, 1e-2)
+    problem.search(problem.x0())
+    x = rng.normal(0.0, 0.3, problem.x0().shape)
+    x[problem.p :] = np.abs(x[problem.p :])
+    numeric = approx_fprime(x, lambda v: problem.objective(v)[0], 1e-7)
+    np.testing.assert_allclose(problem.objective(x)[1], numeric, rtol=1e-4, atol=1e-4)
+
+
+def test_an_exact_law_is_recovered_physically() -> None:
+    """Noise-free torques of the true rigid body, friction (Stribeck included) and the drive's deadzone
+    compensation on random states: the friction and deadzone come back, every link stays physical."""
+    mjcf = model_xml()
+    rng = np.random.default_rng(2)
+    q = rng.uniform(-1.5, 1.5, (1500, 6))
+    qd, qdd = rng.normal(0, 0.8, q.shape), rng.normal(0, 4.0, q.shape)
+    effects = Effects(EffectsConfig(), joint_limits(load_model(xml=mjcf)).torque)
+    tau = effects.compensate_deadzone(_rigid(mjcf).inverse(q, qd, qdd) + effects.friction(qd))
+    model = identify(mjcf, q, qd, qdd, tau, prior_weight=1e-6)
+    true = EffectsConfig()
+    f = model.friction
+    np.testing.assert_allclose(f["coulomb_positive"], true.friction.coulomb_positive, rtol=0.05)
+    np.testing.assert_allclose(f["viscous"], true.friction.viscous, rtol=0.05)
+    np.testing.assert_allclose(f["deadzone_threshold"], true.deadzone.threshold, rtol=0.1)
+    pred = model.predict(q, qd, qdd)
+    assert np.max(np.mean((pred - tau) ** 2, axis=0) / tau.var(axis=0)) < 1e-3
+    assert all(is_physical(np.asarray(model.theta[10 * k : 10 * k + 10])) for k in range(6))
+    with pytest.raises(LearnError, match="50 training rows, at least 100"):
+        identify(mjcf, q[:50], qd[:50], qdd[:50], tau[:50])
+
+
+def _part_nmse(model, data) -> dict[str, float]:
+    rows = np.arange(len(data))
+    truth, s = data.parts_of(rows), data.joint_state(rows)
+    parts = model.parts(s[:, 0], s[:, 1], s[:, 2])
+    var = data.y.var(axis=0)
+    out = {}
+    for k, t in truth.items():
+        pv = t.var(axis=0)
+        scored = pv >= 1e-4 * var
+        out[k] = float(np.mean((((parts[k] - t) ** 2).mean(axis=0) / np.where(scored, pv, 1.0))[scored]))
+    return out
+
+
+def test_the_parts_hold_on_a_test_log_least_squares_gets_wrong(identified_dir, smoke_log, excitation_log) -> None:
+    model, payload = load_physics(identified_dir)
+    assert isinstance(model, IdentifiedModel) and payload["report"]["truth"]
+    test = load_dataset(str(excitation_log), parts=True)
+    consistent = _part_nmse(model, test)
+    for part, bound in PART_BOUNDS.items():
+        assert consistent[part] < bound, (part, consistent)
+    data = load_dataset(str(smoke_log))
+    s = data.joint_state()
+    ls = identify_least_squares(data.attrs["mjcf"], s[:, 0], s[:, 1], s[:, 2], data.y)
+    least = _part_nmse(ls, test)
+    assert all(least[p] > 10 * consistent[p] for p in PART_BOUNDS), least
+    links = payload["report"]["links"]
+    assert all(link["physical"] for link in links) and max(abs(link["mass_error_pct"]) for link in links) < 12
+    assert max(link["com_error_mm"] for link in links) < 10
+    assert not all(is_physical(np.asarray(ls.theta[10 * k : 10 * k + 10])) for k in range(6))  # some link is not
+    friction = payload["report"]["friction"]
+    assert friction["identified"]["coulomb_positive"][0] == pytest.approx(6.0, rel=0.2)  # truth 6 N m
+
+
+def test_identify_writes_a_checkpoint_predict_and_feedforward_take(identified_dir, smoke_log, tmp_path, capsys) -> None:
+    from racer5.learn.checkpoint import feedforward_model
+    from racer5.learn.predict import predict_log
+
+    model, _ = load_physics(identified_dir)
+    data = load_dataset(str(smoke_log))
+    p = predict_log(identified_dir, str(smoke_log))
+    np.testing.assert_allclose(p.torque, torque_on(model, data))
+    assert p.model == "identified" and p.metrics["test_mse_truth"] < 0.1
+    label, function = feedforward_model(identified_dir)
+    assert label.startswith("checkpoint:") and "#sha256:" in label
+    s = data.joint_state(np.arange(5))
+    np.testing.assert_allclose(function(s[:, 0], s[:, 1], s[:, 2]), model.predict(s[:, 0], s[:, 1], s[:, 2]))
+    capsys.readouterr()
+    assert main(["identify", str(smoke_log), "--out", str(identified_dir)]) == 2  # exists: --force
+    assert "exists" in capsys.readouterr().err
+
+
+def test_identify_refuses_bad_input_in_one_line_writing_nothing(smoke_log, tmp_path, capsys) -> None:
+    import h5py
+
+    text = tmp_path / "notes.txt"
+    text.write_text("not a log")
+    bare = tmp_path / "bare.h5"
+    bare.write_bytes(smoke_log.read_bytes())
+    with h5py.File(bare, "a") as f:
+        del f.attrs["mjcf"]
+    for log, message in ((text, "notes.txt"), (bare, "mjcf")):
+        out = tmp_path / f"out-{log.stem}"
+        capsys.readouterr()
+        assert main(["identify", str(log), "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("racer5: error:") and message in err and "\n" not in err
+        assert not out.exists()
+
+
+def test_a_saved_model_of_either_kind_and_an_old_checkpoint_load() -> None:
+    mjcf = model_xml()
+    rng = np.random.default_rng(3)
+    q, qd, qdd = rng.uniform(-1, 1, (400, 6)), rng.normal(0, 1, (400, 6)), rng.normal(0, 3, (400, 6))
+    tau = _rigid(mjcf).inverse(q, qd, qdd) + 2.0 * np.tanh(qd / 0.02)
+    ls = identify_least_squares(mjcf, q, qd, qdd, tau)
+    old = {**ls.to_dict(), "kind": "identified"}  # what a 0.2 checkpoint's least-squares prior says
+    for d in (ls.to_dict(), old):
+        again = prior_from_dict(json.loads(json.dumps(d)))
+        assert isinstance(again, LeastSquaresModel) and again.name == "identified-ls"
+        np.testing.assert_array_equal(again.predict(q, qd, qdd), ls.predict(q, qd, qdd))
+    consistent = identify(mjcf, q, qd, qdd, tau)
+    d = json.loads(json.dumps(consistent.to_dict()))
+    assert d["kind"] == "identified" and d["form"] == "consistent"
+    again = prior_from_dict(d)
+    assert isinstance(again, IdentifiedModel)
+    np.testing.assert_array_equal(again.predict(q, qd, qdd), consistent.predict(q, qd, qdd))
+    for bad in ({**d, "friction": {**d["friction"], "viscous": [1.0]}}, {**d, "theta": d["theta"][:-1]}):
+        with pytest.raises(LearnError, match="not a valid saved torque model"):
+            prior_from_dict(bad)
