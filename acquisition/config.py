@@ -165,13 +165,24 @@ class LimitsConfig:
 
 @dataclass(frozen=True)
 class ExcitationConfig:
-    """Finite-Fourier-series excitation (not the paper's protocol; for comparison)."""
+    """Finite-Fourier-series excitation, random (``excitation``) or optimised (``excitation-optimal``,
+    :mod:`racer5.acquisition.excitation`); neither is the paper's protocol.
+
+    ``periods`` and the fields after it are the optimised one's (docs/protocol.md): there an episode
+    at the top speed level lasts ``duration`` s, ``periods`` whole periods between its two ramps,
+    and lower levels run the same path slowed down."""
 
     episodes: int = 8
-    duration: float = 10.0  # s per episode (one period of the base frequency)
+    duration: float = 10.0  # s per episode (random: one period of the base frequency)
     harmonics: int = 5
     ramp: float = 0.5  # s of smooth fade-in and fade-out so every episode starts and ends at rest
     amplitude: float = 0.5  # fraction of the half-range each joint may use around its centre
+    periods: int = 4  # excitation-optimal: periods of the base frequency per episode, between the ramps
+    position_margin: float = 5.0  # excitation-optimal: deg kept free inside either end of each joint range
+    torque_fraction: float = 0.8  # excitation-optimal: of each joint's torque limit, for the rigid-body torque
+    samples: int = 48  # excitation-optimal: instants of one period the optimiser's criterion sees
+    iterations: int = 25  # excitation-optimal: SLSQP iterations at most (each path)
+    paths: int = 3  # excitation-optimal: distinct optimised paths, in turn (sequential D-optimal design)
 
     def __post_init__(self) -> None:
         if not 1 <= self.episodes <= 100000:
@@ -181,6 +192,62 @@ class ExcitationConfig:
         check_range("excitation.duration", self.duration, 0.5, 3600.0)
         check_range("excitation.ramp", self.ramp, 0.0, 0.5 * self.duration)
         check_range("excitation.amplitude", self.amplitude, 0.0, 1.0, lo_open=True)
+        if not 1 <= self.periods <= 1000:
+            raise ConfigError(f"excitation.periods: {self.periods} is out of range, allowed [1, 1000]")
+        check_range("excitation.position_margin", self.position_margin, 0.0, 90.0)
+        check_range("excitation.torque_fraction", self.torque_fraction, 0.0, 1.0, lo_open=True)
+        if not 8 <= self.samples <= 2000:
+            raise ConfigError(f"excitation.samples: {self.samples} is out of range, allowed [8, 2000]")
+        if not 1 <= self.iterations <= 10000:
+            raise ConfigError(f"excitation.iterations: {self.iterations} is out of range, allowed [1, 10000]")
+        if not 1 <= self.paths <= 100:
+            raise ConfigError(f"excitation.paths: {self.paths} is out of range, allowed [1, 100]")
+
+
+class MixConfig(Mapping[str, float]):
+    """A mix of protocols (``[mix]``: protocol name = share of the robot time), shares summing to 1;
+    empty: no mix (the sweep's ``protocol`` alone). Needs ``robot_time_s``."""
+
+    def __init__(self, shares: Mapping[str, float] | None = None) -> None:
+        self._shares = dict(shares or {})
+        for name, share in self._shares.items():
+            if name not in PROTOCOLS:
+                raise ConfigError(f"mix.{name}: unknown protocol; protocols are {', '.join(PROTOCOLS)}")
+            check_range(f"mix.{name}", share, 0.0, 1.0, lo_open=True)
+        if self._shares and abs(sum(self._shares.values()) - 1.0) > 1e-9:
+            raise ConfigError(f"mix: the shares sum to {sum(self._shares.values()):g}, not 1")
+
+    def __getitem__(self, name: str) -> float:
+        return self._shares[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._shares)
+
+    def __len__(self) -> int:
+        return len(self._shares)
+
+    def __hash__(self) -> int:
+        return hash(tuple(self._shares.items()))
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Mapping) and dict(self) == dict(other)
+
+    def __repr__(self) -> str:
+        return f"MixConfig({self._shares!r})"
+
+    @classmethod
+    def from_table(cls, value: Any, path: str, default: Any) -> MixConfig:
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{path}: expected a table of protocol = share, got {type(value).__name__}")
+        shares = {}
+        for name, share in value.items():
+            if isinstance(share, bool) or not isinstance(share, (int, float)):
+                raise ConfigError(f"{path}.{name}: expected a number, got {share!r}")
+            shares[str(name)] = float(share)
+        return cls(shares)
+
+    def to_table(self) -> dict[str, float]:
+        return dict(self._shares)
 
 
 @dataclass(frozen=True)
@@ -210,9 +277,20 @@ class SweepConfig:
     effects: EffectsConfig = field(default_factory=EffectsConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
+    # s of robot time: episodes are planned until it is spent (None: the protocol's own length)
+    robot_time_s: float | None = None
+    mix: MixConfig = field(default_factory=MixConfig)  # protocol = share of robot_time_s
 
     def __post_init__(self) -> None:
         _one_of("protocol", self.protocol, PROTOCOLS)
+        if self.robot_time_s is not None:
+            if isinstance(self.robot_time_s, bool) or not isinstance(self.robot_time_s, (int, float)):
+                raise ConfigError(f"robot_time_s: expected a number of seconds, got {self.robot_time_s!r}")
+            check_range("robot_time_s", self.robot_time_s, 0.0, 1e7, lo_open=True)
+        if not isinstance(self.mix, MixConfig):
+            object.__setattr__(self, "mix", MixConfig(self.mix))
+        if self.mix and self.robot_time_s is None:
+            raise ConfigError("mix: shares of the robot time need robot_time_s (racer5 sweep --robot-time-s)")
         _one_of("mode", self.mode, MODES)
         _one_of("profile", self.profile, PROFILES)
         check_range("sample_period", self.sample_period, 1e-4, 0.016)
@@ -293,7 +371,7 @@ class SweepConfig:
         lim = self.robot_limits()
         if lim.position_lower.shape != (self.n_joints,):
             raise ConfigError(f"joint_names: {self.n_joints} joints for a robot of {len(lim.position_lower)}")
-        if self.protocol != "grid":
+        if "grid" not in self.protocols:
             return
         for i, name in enumerate(self.joint_names):
             points = self.joint_grid(i).points(name)
@@ -330,11 +408,44 @@ class SweepConfig:
         )
 
     def to_json(self) -> str:
-        return json.dumps(to_mapping(self), sort_keys=True)
+        """The resolved config as stored in a log; a field added since schema 2 is left out while at
+        its default (:data:`ADDED_FIELDS`), so a sweep that uses none is stored as before, bit for bit."""
+        data = to_mapping(self)
+        defaults = _added_defaults()
+        for path in ADDED_FIELDS:
+            parent = data
+            for key in path[:-1]:
+                parent = parent[key]
+            if parent.get(path[-1]) == defaults[path]:
+                del parent[path[-1]]
+        return json.dumps(data, sort_keys=True)
+
+    @property
+    def protocols(self) -> tuple[str, ...]:
+        """The protocols the sweep runs: the mix's, else its ``protocol``."""
+        return tuple(self.mix) if self.mix else (self.protocol,)
 
     def dropped_inputs(self) -> list[str]:
         """Positions no torque depends on: q1 where the first joint turns about gravity's axis."""
         return list(describe_robot(text=self.robot_xml()).dropped_inputs())
+
+
+# Fields added after schema 2 (racer5 0.3): a config's JSON leaves them out at their defaults.
+ADDED_FIELDS: tuple[tuple[str, ...], ...] = (
+    ("robot_time_s",), ("mix",), ("excitation", "periods"), ("excitation", "position_margin"),
+    ("excitation", "torque_fraction"), ("excitation", "samples"), ("excitation", "iterations"), ("excitation", "paths"),
+)  # fmt: skip
+
+
+def _added_defaults() -> dict[tuple[str, ...], Any]:
+    base = {"robot_time_s": None, "mix": {}, "excitation": to_mapping(ExcitationConfig())}
+    out = {}
+    for path in ADDED_FIELDS:
+        value: Any = base
+        for key in path:
+            value = value[key]
+        out[path] = value
+    return out
 
 
 def _one_of(name: str, value: str, allowed: tuple[str, ...]) -> None:

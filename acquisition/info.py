@@ -44,6 +44,9 @@ def describe(path: str | Path) -> dict[str, Any]:
         "truth": "truth/tau" in log,
         "mjcf": "mjcf" in log.attrs,
     }
+    for key in ("excitation_criterion", "robot_time"):  # what a plan adds (schema 3)
+        if key in log.attrs:
+            info[key] = json.loads(log.attrs[key])
     if log.imported:
         info["imported"] = {
             k: json.loads(log.attrs[k]) for k in ("sources", "derived", "import_notes") if k in log.attrs
@@ -96,6 +99,16 @@ def format_description(info: dict[str, Any]) -> str:
         f"nominal masses x{ctrl['nominal_mass_scale']:g}, friction model x{ctrl['friction_compensation']:g}; "
         f"effects on: {effects} (the whole configuration: --json)"
     )
+    if "excitation_criterion" in info:
+        c = info["excitation_criterion"]
+        lines.append(
+            f"  excitation criterion: {c['name']} {c['value']:.2f} over {c['parameters']} base parameters "
+            f"(condition number {c['condition_number']:.3g}, {c['rows']} instants; docs/protocol.md)"
+        )
+    if "robot_time" in info:
+        r = info["robot_time"]
+        lines.append(f"  robot time: {r['planned_s']:.1f} s planned of a {r['budget_s']:g} s budget")
+        lines.extend(f"    {note}" for note in r["notes"])
     if "fidelity" in info:
         lines.extend(_fidelity_lines(info["fidelity"], names))
     elif "tracking" in info:

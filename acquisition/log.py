@@ -32,7 +32,8 @@ if TYPE_CHECKING:
     from racer5.sim.description import RobotDescription
 
 SCHEMA_VERSION = 2  # what this racer5 writes
-READABLE_SCHEMAS = (1, 2)  # 2 changed meanings, not layout (docs/hdf5-format.md): 1 reads as before
+PLAN_SCHEMA_VERSION = 3  # a sweep whose plan adds attributes (excitation_criterion, robot_time: docs/hdf5-format.md)
+READABLE_SCHEMAS = (1, 2, 3)  # 2 changed meanings, not layout (docs/hdf5-format.md): 1 reads as before
 FORMAT = "racer5-log"
 
 # Every list below is derived from the one channel table (racer5.acquisition.schema).

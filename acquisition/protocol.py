@@ -22,15 +22,22 @@ Joints outside the moving group hold still throughout.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
+from racer5.acquisition import excitation
 from racer5.acquisition.config import ExcitationConfig, SweepConfig
+from racer5.acquisition.excitation import FourierPath
+from racer5.acquisition.excitation import window as _window
 from racer5.acquisition.profiles import move_duration, sample_move
-from racer5.sim.robot import JointLimits
+from racer5.config import ConfigError
+from racer5.sim.dynamics import RigidBodyModel
+from racer5.sim.robot import JointLimits, load_model
 from racer5.sim.simulate import Reference
 
 EXCITATION_ALL_JOINTS = -2  # moving_joint of excitation samples: every joint moves
@@ -72,6 +79,8 @@ class Episode:
     start: np.ndarray  # (joints,) rad, at rest
     moves: list[Move] = field(default_factory=list)
     fourier: np.ndarray | None = None  # excitation only: (joints, 2, harmonics) coefficients
+    path: FourierPath | None = None  # excitation-optimal only: the optimised path at the top level
+    rate: float = 1.0  # excitation-optimal: the path's time runs at this rate (level / top level)
     first_segment: int = 0
     start_time: float = 0.0
     n_samples: int = 0
@@ -81,6 +90,10 @@ class Episode:
 class SweepPlan:
     config: SweepConfig
     episodes: list[Episode]
+    # what the plan says about itself: lines for the sweep's output (a cut grid, a budget beyond the
+    # protocol's length) and the log attributes it adds (excitation_criterion, robot_time)
+    notes: list[str] = field(default_factory=list)
+    attributes: dict[str, str] = field(default_factory=dict)
 
     @property
     def n_samples(self) -> int:
@@ -97,21 +110,52 @@ def episode_rng(seed: int, episode: int) -> np.random.Generator:
 
 
 def plan_sweep(config: SweepConfig, limits: JointLimits) -> SweepPlan:
-    """The whole sweep as episodes of moves, with sample counts and global offsets."""
-    if config.protocol == "excitation":
-        episodes = _plan_excitation(config, limits)
+    """The whole sweep as episodes of moves, with sample counts and global offsets.
+
+    With ``robot_time_s`` the episodes are planned until it is spent (:mod:`racer5.acquisition.budget`),
+    with a ``mix`` each protocol until its share is; the plan's ``notes`` say what was cut or is short.
+    """
+    plan = SweepPlan(config, [])
+    if config.robot_time_s is None:
+        plan.episodes = protocol_episodes(config.protocol, config, limits, plan)
     else:
-        episodes = _plan_grid(config)
+        _plan_within(plan, limits)
+    _place(plan.episodes, config, limits)
+    if any(ep.path is not None for ep in plan.episodes):
+        optimal = [ep for ep in plan.episodes if ep.path is not None]
+        plan.attributes["excitation_criterion"] = json.dumps(plan_criterion(optimal, config, limits))
+    return plan
+
+
+def protocol_episodes(name: str, config: SweepConfig, limits: JointLimits, plan: SweepPlan,
+                      episodes: int | None = None) -> list[Episode]:  # fmt: skip
+    """One protocol's episodes (``episodes``: of a stream protocol, instead of the config's count);
+    their sample counts set (:func:`episode_length`), their offsets not."""
+    if name == "excitation":
+        out = _plan_excitation(config, limits, episodes)
+    elif name == "excitation-optimal":
+        out = _plan_optimal(config, limits, episodes, plan.notes)
+    else:
+        out = _plan_grid(config)
+    for ep in out:
+        ep.n_samples = episode_length(ep, config, limits)
+    return out
+
+
+def _place(episodes: list[Episode], config: SweepConfig, limits: JointLimits) -> None:
     segment, time = 0, 0.0
-    for ep in episodes:
+    for i, ep in enumerate(episodes):
+        if config.robot_time_s is not None:  # a budget's protocols, one after another
+            ep.index = i
         ep.first_segment, ep.start_time = segment, time
         ep.n_samples = episode_length(ep, config, limits)
         segment += max(1, len(ep.moves))
         time += ep.n_samples * config.sample_period
-    return SweepPlan(config, episodes)
 
 
-def _plan_grid(config: SweepConfig) -> list[Episode]:
+def _plan_grid(config: SweepConfig, configurations: Sequence[int] | None = None) -> list[Episode]:
+    """The grouped grid; ``configurations``: per speed level, how many configurations of the group
+    before groups 3.. are swept at (default: the config's at every level; fewer levels: the first)."""
     groups = config.groups
     nj = config.n_joints
     grids = [config.joint_grid(j).points(config.joint_names[j]) for j in range(nj)]
@@ -142,7 +186,8 @@ def _plan_grid(config: SweepConfig) -> list[Episode]:
             target = [n - 1 - p if f else p for p, n, f in zip(point, sizes, flip, strict=True)]
             go(ep, joints, target)
 
-    for level in range(len(config.speed_levels)):
+    counts = list(configurations) if configurations is not None else [config.configurations] * len(config.speed_levels)
+    for level in range(len(counts)):
         for g, joints in enumerate(groups):
             if g < 2:
                 ep = new_episode(f"group {g + 1} sweep", g, level)
@@ -151,7 +196,7 @@ def _plan_grid(config: SweepConfig) -> list[Episode]:
             previous = groups[g - 1]
             sizes = [len(grids[j]) for j in previous]
             points = list(_serpentine(sizes))
-            k = min(config.configurations, len(points))
+            k = min(counts[level], len(points))
             if config.shuffle:
                 chosen = [points[i] for i in rng.permutation(len(points))[:k]]
             else:
@@ -178,14 +223,14 @@ def _serpentine(sizes: Sequence[int]) -> Iterator[tuple[int, ...]]:
             yield (i, *r)
 
 
-def _plan_excitation(config: SweepConfig, limits: JointLimits) -> list[Episode]:
+def _plan_excitation(config: SweepConfig, limits: JointLimits, count: int | None = None) -> list[Episode]:
     exc = config.excitation
     rng = np.random.default_rng(np.random.SeedSequence(config.seed, spawn_key=(0,)))
     nj = config.n_joints
     box = np.array([[config.joint_grid(j).points()[0], config.joint_grid(j).points()[-1]] for j in range(nj)])
     lo, hi = box.min(axis=1), box.max(axis=1)
     episodes = []
-    for e in range(exc.episodes):
+    for e in range(exc.episodes if count is None else count):
         centre = rng.uniform(lo, hi) if config.shuffle else 0.5 * (lo + hi)
         coeffs = rng.standard_normal((nj, 2, exc.harmonics)) / np.arange(1, exc.harmonics + 1)
         level = e % len(config.speed_levels)
@@ -193,11 +238,156 @@ def _plan_excitation(config: SweepConfig, limits: JointLimits) -> list[Episode]:
     return episodes
 
 
+def _grid_box(config: SweepConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Each joint's lowest and highest grid angle (rad): where the excitations are centred."""
+    nj = config.n_joints
+    box = np.array([[config.joint_grid(j).points()[0], config.joint_grid(j).points()[-1]] for j in range(nj)])
+    return box.min(axis=1), box.max(axis=1)
+
+
+def _plan_optimal(config: SweepConfig, limits: JointLimits, count: int | None, notes: list[str]) -> list[Episode]:
+    """One optimised path (:mod:`racer5.acquisition.excitation`) centred in the grid's box, optimised
+    at the top speed level and run at every level in turn (slowed down below the top)."""
+    exc, xml = config.excitation, config.robot_xml()
+    lo, hi = _grid_box(config)
+    top = max(config.speed_levels)
+    problem = excitation.problem_for(xml, limits, (lo, hi), top, config.acceleration_fraction, exc)
+    rng = np.random.default_rng(np.random.SeedSequence(config.seed, spawn_key=(2,)))
+    contact = excitation.ContactCheck(xml)
+    centres = [0.5 * (lo + hi)]  # the first path about the grid's centre, the others about seeded poses in its box
+    while len(centres) < exc.paths:
+        pose = rng.uniform(lo, hi)
+        centres.append(pose if not contact.contacts(pose) else centres[0])
+    touching = contact.contacts(centres[0])
+    if touching:
+        raise excitation.ExcitationError(f"excitation-optimal: the grid's centre pose touches ({touching[0]}); move "
+                                         "the grid")  # fmt: skip
+    result = excitation.optimise(problem, centres, rng, contact, exc.iterations)
+    episodes = []
+    for e in range(exc.episodes if count is None else count):
+        level, path = e % len(config.speed_levels), result.paths[e % len(result.paths)]
+        rate = _optimal_rate(path.duration, config, level)
+        episodes.append(Episode(e, "excitation-optimal", -1, level, path.centre.copy(), path=path, rate=rate))
+    rates = [_optimal_rate(exc.duration, config, level) for level in range(len(config.speed_levels))]
+    for path in result.paths:
+        excitation.check_limits(path, rates, problem, limits, config.sample_period, config.joint_names)
+    halved = f", room halved {result.shrinks} time(s) to clear contact" if result.shrinks else ""
+    notes.append(f"excitation-optimal: {len(result.paths)} path(s) optimised in {result.seconds:.1f} s "
+                 f"({excitation.CRITERION} {result.criterion:.2f} at the optimiser's instants{halved})")  # fmt: skip
+    return episodes
+
+
+def _optimal_rate(duration: float, config: SweepConfig, level: int) -> float:
+    """The rate of the optimised path's time at ``level``: level / top, rounded so that the episode
+    is a whole number of samples (it ends at rest exactly)."""
+    ratio = config.speed_levels[level] / max(config.speed_levels)
+    k = max(1, round(duration / (ratio * config.sample_period)))
+    return duration / (k * config.sample_period)
+
+
+def plan_criterion(episodes: Sequence[Episode], config: SweepConfig, limits: JointLimits,
+                   stride: int = 10) -> dict[str, Any]:  # fmt: skip
+    """The excitation criterion (:func:`racer5.acquisition.excitation.criterion`) of episodes'
+    references, every ``stride``-th sample, on the sweep's MJCF (any protocol: grid, random, optimal)."""
+    rows: list[list[np.ndarray]] = [[], [], []]
+    for ep in episodes:
+        ref = episode_reference(ep, config, limits)[0]
+        for out, a in zip(rows, (ref.q, ref.qd, ref.qdd), strict=True):
+            out.append(a[::stride])
+    model = RigidBodyModel.from_mujoco(load_model(xml=config.robot_xml()))
+    return excitation.criterion(model, *(np.concatenate(r) for r in rows))
+
+
+STREAMS = ("excitation", "excitation-optimal")  # protocols planned episode by episode until a budget is spent
+
+
+def _plan_within(plan: SweepPlan, limits: JointLimits) -> None:
+    """The episodes of ``robot_time_s`` (each protocol of a mix its share), what was cut said in
+    ``plan.notes`` and the ``robot_time`` attribute."""
+    config = plan.config
+    total = float(config.robot_time_s or 0.0)
+    shares = dict(config.mix) if config.mix else {config.protocol: 1.0}
+    report: dict[str, Any] = {"budget_s": total, "protocols": {}, "notes": []}
+    for name, share in shares.items():
+        where = f"mix.{name}" if config.mix else "robot_time_s"
+        budget = share * total
+        if name in STREAMS:
+            episodes, note = _stream_within(name, config, limits, budget, where, plan)
+        else:
+            episodes, note = _grid_within(config, limits, budget, where)
+        planned = sum(ep.n_samples for ep in episodes) * config.sample_period
+        report["protocols"][name] = {"budget_s": budget, "planned_s": planned, "episodes": len(episodes)}
+        report["notes"].append(note)
+        plan.notes.append(note)
+        plan.episodes += episodes
+    report["planned_s"] = sum(p["planned_s"] for p in report["protocols"].values())
+    plan.attributes["robot_time"] = json.dumps(report)
+
+
+def _stream_length(name: str, config: SweepConfig, e: int) -> int:
+    """Samples of a stream protocol's ``e``-th episode (known before it is planned)."""
+    if name == "excitation":
+        return round(config.excitation.duration / config.sample_period) + 1
+    duration = config.excitation.duration  # the optimised path's, at the top level
+    rate = _optimal_rate(duration, config, e % len(config.speed_levels))
+    return round(duration / (rate * config.sample_period)) + 1
+
+
+def _stream_within(name: str, config: SweepConfig, limits: JointLimits, budget: float, where: str,
+                   plan: SweepPlan) -> tuple[list[Episode], str]:  # fmt: skip
+    """Episodes of a stream protocol while the next one fits the budget."""
+    room = math.floor(budget / config.sample_period + 1e-9)
+    count = used = 0
+    while used + _stream_length(name, config, count) <= room:
+        used += _stream_length(name, config, count)
+        count += 1
+    if count == 0:
+        one = _stream_length(name, config, 0) * config.sample_period
+        raise ConfigError(f"{where}: {budget:g} s is shorter than one {name} episode ({one:g} s)")
+    episodes = protocol_episodes(name, config, limits, plan, count)
+    return episodes, f"{name}: {count} episodes, {used * config.sample_period:.1f} s of its {budget:g} s"
+
+
+def _grid_within(config: SweepConfig, limits: JointLimits, budget: float, where: str) -> tuple[list[Episode], str]:
+    """The grid, cut by configurations (the last speed levels' first, every group kept), then by
+    speed levels (the last first), until it fits; a grid shorter than the budget is planned whole."""
+    room = math.floor(budget / config.sample_period + 1e-9)
+    dt = config.sample_period
+    counts = [config.configurations] * len(config.speed_levels)
+
+    def planned(counts: list[int]) -> tuple[list[Episode], int]:
+        episodes = _plan_grid(config, counts)
+        for ep in episodes:
+            ep.n_samples = episode_length(ep, config, limits)
+        return episodes, sum(ep.n_samples for ep in episodes)
+
+    episodes, n = planned(counts)
+    own = n
+    if own <= room:
+        return episodes, f"grid: its own {own * dt:.1f} s is within the {budget:g} s budget: planned whole, not padded"
+    while n > room:
+        if max(counts) > 1:
+            counts[len(counts) - 1 - counts[::-1].index(max(counts))] -= 1
+        elif len(counts) > 1:
+            counts.pop()
+        else:
+            raise ConfigError(f"{where}: {budget:g} s is shorter than the grid's shortest plan that keeps every group "
+                              f"(one speed level at one configuration: {n * dt:.1f} s)")  # fmt: skip
+        episodes, n = planned(counts)
+    levels = [f"{config.speed_levels[i]:g}" for i in range(len(counts))]
+    dropped = f"; speed levels {', '.join(levels)} kept of {len(config.speed_levels)}" if len(counts) < len(
+        config.speed_levels) else ""  # fmt: skip
+    cut = f"configurations per speed level {counts} of {config.configurations}{dropped}"
+    return episodes, f"grid: cut to fit {budget:g} s: {cut}; {n * dt:.1f} s planned of its own {own * dt:.1f} s"
+
+
 def episode_length(ep: Episode, config: Motion | SweepConfig, limits: JointLimits) -> int:
     """Samples in the episode, without building its reference (equal to len(episode_reference))."""
     dt = config.sample_period
     if ep.fourier is not None:
         return round(config.excitation.duration / dt) + 1
+    if ep.path is not None:
+        return round(ep.path.duration / (ep.rate * dt)) + 1
     level = config.speed_levels[ep.speed_level]
     v, a = level * limits.speed, config.acceleration_fraction * limits.acceleration
     n, current = 1, ep.start.copy()
@@ -224,6 +414,11 @@ def episode_reference(
     """
     if ep.fourier is not None:
         return _excitation_reference(ep, config, limits)
+    if ep.path is not None:
+        n = round(ep.path.duration / (ep.rate * config.sample_period)) + 1
+        q, qd, qdd = ep.path.sample(ep.rate * config.sample_period * np.arange(n))
+        ref = Reference(q, ep.rate * qd, ep.rate**2 * qdd)
+        return ref, np.zeros(n, np.int32), np.full(n, EXCITATION_ALL_JOINTS, np.int8)
     dt = config.sample_period
     level = config.speed_levels[ep.speed_level]
     v = level * limits.speed
@@ -295,30 +490,6 @@ def _excitation_reference(
         )
     ref = Reference(ep.start + scale * q, scale * qd, scale * qdd)
     return ref, np.zeros(len(t), np.int32), np.full(len(t), EXCITATION_ALL_JOINTS, np.int8)
-
-
-def _window(t: np.ndarray, ramp: float, duration: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A C2 fade-in/fade-out (quintic smoothstep) and its two derivatives."""
-    if ramp <= 0:
-        one = np.ones_like(t)
-        return one, 0 * one, 0 * one
-    up, down = np.clip(t / ramp, 0, 1), np.clip((duration - t) / ramp, 0, 1)
-
-    def smooth(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return (
-            10 * x**3 - 15 * x**4 + 6 * x**5,
-            30 * x**2 - 60 * x**3 + 30 * x**4,
-            60 * x - 180 * x**2 + 120 * x**3,
-        )
-
-    su, sud, sudd = smooth(up)
-    sd, sdd_, sddd = smooth(down)
-    rising = t < ramp
-    falling = t > duration - ramp
-    w = np.where(rising, su, np.where(falling, sd, 1.0))
-    wd = np.where(rising, sud / ramp, np.where(falling, -sdd_ / ramp, 0.0))
-    wdd = np.where(rising, sudd / ramp**2, np.where(falling, sddd / ramp**2, 0.0))
-    return w, wd, wdd
 
 
 def batches(plan: SweepPlan) -> list[list[int]]:

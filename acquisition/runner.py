@@ -42,6 +42,7 @@ from racer5.acquisition.log import (
     LABELS,
     PART_FORMAT,
     PART_VERSION,
+    PLAN_SCHEMA_VERSION,
     SWEEP_COLUMNS,
     LogAssembler,
     PartRows,
@@ -236,10 +237,12 @@ def run_sweep(
         sim = make_simulator(spec, torque_model)  # validates effects/controller against the robot
         mjcf, config_json = config.robot_xml(), config.to_json()
         identity = sweep_id(config_json, mjcf)
-        work = _share(plan_sweep(config, sim.limits), shard)
+        plan = _planned(config, sim.limits, say)
+        work = _share(plan, shard)
         estimate = _sized(work, parts, config.n_joints, out, max_gb, shard, say)
         _prepare_parts(parts, identity, config_json, resume, force)
-        attrs = root_attributes(config_json, mjcf, config.seed, config.joint_names, config.dropped_inputs())
+        attrs = plan_attributes(plan, root_attributes(config_json, mjcf, config.seed, config.joint_names,
+                                                      config.dropped_inputs()))  # fmt: skip
         recipe = Recipe(Motion.of(config), config.seed, config.mode, attrs, str(parts))
         jobs, kept = _jobs(work, recipe, say)
         global _WORKER_SIM
@@ -261,6 +264,26 @@ def run_sweep(
                 merge_shards(work.plan, parts, out, shard_attrs, work.mine)
         shutil.rmtree(parts)
         return SweepResult(out, work.samples, len(work.episodes), len(jobs), len(work.mine) - len(jobs))
+
+
+def _planned(config: SweepConfig, limits: Any, say: Callable[[str], None] | None) -> SweepPlan:
+    """The sweep's plan, what it says about itself (a cut grid, the optimisation) said line by line."""
+    plan = plan_sweep(config, limits)
+    if say is not None:
+        for note in plan.notes:
+            say(f"sweep: {note}")
+    return plan
+
+
+def plan_attributes(plan: SweepPlan, attrs: dict) -> dict:
+    """The log's root attributes with what the plan adds (``excitation_criterion``, ``robot_time``;
+    such a log is schema 3, one without them stays 2) and ``protocol`` ``mix`` for a mix."""
+    if not plan.attributes:
+        return attrs
+    out = {**attrs, **plan.attributes, "schema_version": PLAN_SCHEMA_VERSION}
+    if plan.config.mix:
+        out["protocol"] = "mix"
+    return out
 
 
 def _sized(work: _Work, parts: Path, joints: int, out: Path, max_gb: float | None, shard: tuple[int, int] | None,
@@ -640,8 +663,8 @@ def merge_sweep(inputs: Sequence[str | Path], out: str | Path, *, force: bool = 
         raise SweepError(f"{infos[0][0]}: its configuration and model do not give its sweep_id (edited?)")
     config = config_from_json(config_json)
     plan = plan_sweep(config, joint_limits(load_model(xml=mjcf)))
-    attrs = root_attributes(config_json, mjcf, config.seed, config.joint_names,
-                            json.loads(str(first["drop_inputs"])))  # fmt: skip
+    attrs = plan_attributes(plan, root_attributes(config_json, mjcf, config.seed, config.joint_names,
+                                                  json.loads(str(first["drop_inputs"]))))  # fmt: skip
     attrs["racer5_version"], attrs["mujoco_version"] = first["racer5_version"], first["mujoco_version"]
     files = [h5py.File(path, "r") for path, *_ in sorted(infos, key=lambda x: x[1])]
     try:

@@ -58,7 +58,7 @@ def sweep_config(
     **overrides: Any,
 ) -> SweepConfig:
     """The validated configuration ``racer5 sweep`` runs: ``preset`` < ``config`` (a TOML file) <
-    ``overrides`` (``seed``, ``mode``, ``protocol``); ``offset_grid`` shifts every joint's grid by
+    ``overrides`` (``seed``, ``mode``, ``protocol``, ``robot_time_s``); ``offset_grid`` shifts every joint's grid by
     half a step and the seed by one (a test sweep of unseen configurations)."""
     from racer5.acquisition import config as sweep_configs
 

@@ -28,7 +28,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     p.add_argument("--seed", type=int, help="override the configuration's seed")
     p.add_argument("--mode", choices=MODES, help="override the configuration's mode")
-    p.add_argument("--protocol", choices=PROTOCOLS, help="override the protocol")
+    p.add_argument("--protocol", choices=PROTOCOLS, help="override the protocol (docs/protocol.md)")
+    p.add_argument(
+        "--robot-time-s", type=float, metavar="S",
+        help="cap the sweep at S seconds of robot time: episodes planned until it is spent (a grid cut by "
+             "configurations, every group kept; a [mix] table in the config shares it between protocols)",
+    )  # fmt: skip
     p.add_argument(
         "--feedforward", type=Path, metavar="MODEL",
         help="the servo's feedforward: a torque model's checkpoint directory (every joint's torque), or nominal "
@@ -69,7 +74,8 @@ def run_sweep(args: argparse.Namespace) -> int:
 
     shard = parse_shard(args.shard)
     config = api.sweep_config(args.config, args.preset, robot=args.robot, offset_grid=args.offset_grid,
-                              seed=args.seed, mode=args.mode, protocol=args.protocol)  # fmt: skip
+                              seed=args.seed, mode=args.mode, protocol=args.protocol,
+                              robot_time_s=args.robot_time_s)  # fmt: skip
     progress = say(args)
     if config.robot != "racer5" and progress is not None:
         progress(f"robot: {config.robot}: {config.n_joints} joints ({', '.join(config.joint_names)}); "

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import itertools
+import json
+import re
 from pathlib import Path
 
 import mujoco
@@ -12,6 +14,7 @@ import pytest
 from racer5.acquisition.config import load_config
 from racer5.acquisition.log import TRUTH, read_log
 from racer5.acquisition.protocol import batches, episode_reference, grid_points_visited, plan_sweep
+from racer5.config import ConfigError
 from racer5.sim.robot import joint_limits, load_model
 
 LIMITS = joint_limits(load_model())
@@ -177,3 +180,88 @@ def test_the_example_config_loads_and_plans() -> None:
     assert config.effects.deadzone.threshold[0] == 2.0 and config.effects.deadzone.threshold[1] == 1.5
     plan = plan_sweep(config, LIMITS)
     assert len(plan.episodes) == 3 * (1 + 1 + 4) and plan.n_samples > 100_000
+
+
+def _plan(**kw):
+    config = load_config(**kw)
+    return config, plan_sweep(config, LIMITS)
+
+
+def test_a_robot_time_cuts_the_grid_by_configurations_keeping_every_group() -> None:
+    config, whole = _plan(preset="demo")
+    _, cut = _plan(preset="demo", robot_time_s=300.0)
+    longest = max(e.n_samples for e in whole.episodes) * config.sample_period
+    assert 300.0 - longest < cut.duration <= 300.0 < whole.duration
+    for level in range(len(config.speed_levels)):  # every group at every level, fewer wrist configurations
+        assert {e.group for e in cut.episodes if e.speed_level == level} == {0, 1, 2}
+    wrist = [e for e in cut.episodes if e.group == 2]
+    assert 0 < len(wrist) < len([e for e in whole.episodes if e.group == 2])
+    said = json.loads(cut.attributes["robot_time"])
+    assert said["budget_s"] == 300.0 and said["planned_s"] == pytest.approx(cut.duration)
+    assert cut.notes == said["notes"] and "grid: cut to fit 300 s: configurations per speed level" in cut.notes[0]
+    # the grid's continuity is kept: every episode starts where the one before ended
+    ends = [e.start.copy() for e in cut.episodes]
+    for prev, nxt in zip(cut.episodes, ends[1:], strict=False):
+        q = prev.start.copy()
+        for m in prev.moves:
+            q[m.joint] = m.target
+        assert np.array_equal(q, nxt)
+
+
+def test_a_budget_beyond_the_grid_is_said_not_padded() -> None:
+    _, whole = _plan(preset="demo")
+    _, long = _plan(preset="demo", robot_time_s=1000.0)
+    assert [e.n_samples for e in long.episodes] == [e.n_samples for e in whole.episodes]
+    assert "planned whole, not padded" in long.notes[0] and not whole.notes and not whole.attributes
+
+
+def test_a_stream_protocol_is_planned_until_its_budget_is_spent() -> None:
+    config, plan = _plan(preset="demo", protocol="excitation", robot_time_s=95.0)
+    one = plan.episodes[0].n_samples * config.sample_period
+    assert len(plan.episodes) == 9 and 95.0 - one < plan.duration <= 95.0
+    _, default = _plan(preset="demo", protocol="excitation")  # the same episodes, as many as the budget holds
+    assert all(np.array_equal(a.fourier, b.fourier) for a, b in zip(plan.episodes, default.episodes, strict=False))
+
+
+def test_a_mix_shares_the_budget_between_protocols_in_order() -> None:
+    _, plan = _plan(preset="smoke", robot_time_s=100.0, mix={"excitation": 0.6, "grid": 0.4})
+    kinds = [e.kind for e in plan.episodes]
+    n_exc = kinds.count("excitation")
+    assert kinds[:n_exc] == ["excitation"] * n_exc == ["excitation"] * 5 and "excitation" not in kinds[n_exc:]
+    assert [e.index for e in plan.episodes] == list(range(len(plan.episodes)))
+    said = json.loads(plan.attributes["robot_time"])["protocols"]
+    assert said["excitation"]["budget_s"] == pytest.approx(60.0) and said["grid"]["budget_s"] == pytest.approx(40.0)
+    assert 60.0 - 10.002 < said["excitation"]["planned_s"] <= 60.0  # 10.002 s episodes: 5 of them
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        ({"robot_time_s": float("nan")}, "robot_time_s: nan is not a finite number"),
+        ({"robot_time_s": -5.0}, "robot_time_s: -5 is out of range"),
+        ({"robot_time_s": 30.0}, "robot_time_s: 30 s is shorter than the grid's shortest plan that keeps every group"),
+        ({"robot_time_s": 5.0, "protocol": "excitation"}, "robot_time_s: 5 s is shorter than one excitation episode"),
+        ({"robot_time_s": 50.0, "mix": {"grid": 0.5, "excitaton": 0.5}}, "mix.excitaton: unknown protocol"),
+        ({"robot_time_s": 50.0, "mix": {"grid": 0.5, "excitation": 0.6}}, "mix: the shares sum to 1.1, not 1"),
+        ({"robot_time_s": 50.0, "mix": {"grid": float("nan")}}, "mix.grid: nan is not a finite number"),
+        ({"mix": {"grid": 1.0}}, "mix: shares of the robot time need robot_time_s"),
+        ({"robot_time_s": 100.0, "mix": {"grid": 0.95, "excitation": 0.05}}, "mix.excitation: 5 s is shorter than one"),
+    ],
+)
+def test_bad_budgets_are_one_line(overrides: dict, message: str) -> None:
+    with pytest.raises(ConfigError, match=f"^{re.escape(message)}") as e:
+        _plan(preset="demo", **overrides)
+    assert "\n" not in str(e.value)
+
+
+def test_the_cli_caps_a_sweep_and_refuses_a_bad_budget_with_exit_2(tmp_path: Path, capsys) -> None:
+    from racer5.cli import main
+
+    out = tmp_path / "capped.h5"
+    assert main(["sweep", "--preset", "smoke", "--protocol", "excitation", "--robot-time-s", "25", "--mode", "ideal",
+                 "--out", str(out), "--json"]) == 0  # fmt: skip
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["episodes"] == 2 and report["robot_seconds"] == pytest.approx(20.004)
+    assert main(["sweep", "--preset", "smoke", "--robot-time-s", "-1", "--out", str(tmp_path / "bad.h5")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--robot-time-s: -1 is out of range" in err and not (tmp_path / "bad.h5").exists()
