@@ -16,6 +16,13 @@ inverse standardisation. It computes exactly what :meth:`TorquePredictor.predict
 test compares them). ONNX is not written: it needs the ``onnx`` package, which is not a
 dependency. A physics-informed hybrid (``--prior``) is refused: its prior is numpy code (the
 rigid-body model), which has no TorchScript form here.
+
+The Lagrangian network (``--arch lagrangian``) exports like the others, its Euler-Lagrange
+torque included: its derivatives with respect to q are written out as forward-mode tangents
+through its layers (:mod:`racer5.models.lagrangian`), ordinary tensor operations, so neither
+form needs autograd (a double backward, which neither TorchScript tracing nor ``torch.export``
+of an inference graph can hold). Its parts (``TorquePredictor.parts``) are not exported: the
+exported forward gives the torque only.
 """
 
 from __future__ import annotations
