@@ -33,6 +33,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Sequence
+from typing import cast
 
 import torch
 from torch import nn
@@ -105,6 +106,14 @@ class LagrangianNN(nn.Module):
     """
 
     place: torch.Tensor
+    x_mean: torch.Tensor
+    x_scale: torch.Tensor
+    y_mean: torch.Tensor
+    y_scale: torch.Tensor
+    torque_scale: torch.Tensor
+    qd_scale: torch.Tensor
+    qd_cols: torch.Tensor
+    qdd_cols: torch.Tensor
     q_cols: torch.Tensor
     q_dof: torch.Tensor
     to_joint: torch.Tensor
@@ -185,18 +194,18 @@ class LagrangianNN(nn.Module):
         """At the angles ``q`` (B, m): L (B, J, J), its derivatives dL/dq_k (B, m, J, J), the potential
         energy V (B,) in J and dV/dq (B, m) in N m."""
         s, c = torch.sin(q), torch.cos(q)
-        first = self.layers[0] if self.layers else self.head
+        layers = cast(list[nn.Linear], list(self.layers))  # at least one (hidden is checked)
+        first = layers[0]
         w = first.weight  # (h, 2m): sin columns, then cos columns
         out = torch.cat([s, c], dim=1) @ w.t() + first.bias
         # d(pre)/dq_k = W[:, k] cos q_k - W[:, m + k] sin q_k: (B, m, h)
         d_out = c.unsqueeze(2) * w[:, : self.m].t() - s.unsqueeze(2) * w[:, self.m :].t()
-        for k, layer in enumerate(self.layers):
+        for k, layer in enumerate(layers):
             if k:
                 out, d_out = layer(out), d_out @ layer.weight.t()
             out, slope = _activate(self.activation, out)
             d_out = d_out * slope.unsqueeze(1)
-        if self.layers:
-            out, d_out = self.head(out), d_out @ self.head.weight.t()
+        out, d_out = self.head(out), d_out @ self.head.weight.t()
         n, raw_diag = self.n, out[:, : self.n]
         # L's entries put in place, each row scaled, by one product with a constant matrix
         entries = torch.cat([nn.functional.softplus(raw_diag), out[:, n:-1]], dim=1)
