@@ -21,10 +21,11 @@ of unconstrained numbers, with simple bounds only for the friction terms.
 **Prior: the entropic (Bregman log-det) divergence** of Lee, Wensing and Park (2020) from the start
 body, ``D(J, J0) = tr(J0^-1 J) - log det(J0^-1 J) - 4``, which in these coordinates is just
 ``sum V_ij^2 - 2 sum l_i - 4`` (zero at the start, convex, infinite as a body degenerates); a rotor
-inertia ``a = a0 exp(rho)`` gets the scalar version ``a/a0 - log(a/a0) - 1``. Weighted by
-:data:`PRIOR_WEIGHT` against the data term (the mean over joints of the torque residual's MSE over
-that joint's torque variance), so it decides only what the data barely see: the combinations no
-motion of the log excites stay at the start model, never at a value fitted to noise.
+inertia ``a = a0 exp(rho)`` gets the scalar version ``a/a0 - log(a/a0) - 1``. Against the data term
+(the mean over joints of the torque residual's MSE over that joint's torque variance) it weighs
+:data:`PRIOR_WEIGHT` times the residual the unconstrained least squares leaves: exact data are
+fitted exactly, a noisy or imperfect log leans on the prior as much as it is unexplained. The
+combinations no motion of the log excites stay at the start model, never at a value fitted to noise.
 
 **Friction and deadzone, per joint** (the laws of :mod:`racer5.sim.effects`, fitted jointly):
 asymmetric Coulomb levels, a Stribeck rise (ratio and velocity), viscous friction and the smoothing
@@ -49,7 +50,9 @@ import numpy as np
 from racer5.sim.dynamics import RigidBodyModel
 from racer5.sim.regressor import moving_bodies, regressor
 
-PRIOR_WEIGHT = 0.1  # the entropic prior's weight against the data term (a mean nMSE; measured in docs/regression.md)
+# the entropic prior's weight against the data term (a mean nMSE), per unit of what the least squares leaves
+# unexplained (0.07 on the demo sweep: a weight of 0.1 there; chosen on held-out logs, docs/regression.md)
+PRIOR_WEIGHT = 1.5
 FRICTION_RIDGE = 1e-5  # a friction or deadzone coefficient's pull toward zero (in units of the joint's torque spread)
 FRICTION_KEYS = ("coulomb_positive", "coulomb_negative", "stribeck_positive", "stribeck_negative", "viscous",
                  "stribeck_velocity", "smoothing_velocity")  # fmt: skip
@@ -151,7 +154,7 @@ class Problem:
     qd: np.ndarray  # (N, nv)
     start: np.ndarray  # (P,) the start model's standard parameters (bodies, then rotors)
     n_bodies: int
-    prior_weight: float = PRIOR_WEIGHT
+    prior_weight: float = PRIOR_WEIGHT  # the prior's weight per unit of the least squares' residual
     joints: np.ndarray | None = None  # (nv,) bool: the joints whose torque is data (default all)
 
     def __post_init__(self) -> None:
@@ -176,6 +179,16 @@ class Problem:
         self.band = 0.05 * self.sigma
         self.scale_f = np.stack([self.sigma] * 4 + [self.sigma / self.vscale, self.sigma])  # (6, nv)
         self.ramp = np.zeros_like(self.b)  # set by the first search (fit's first step)
+        self.lam = self.prior_weight  # the prior's weight in the objective: set by :meth:`weigh_prior`
+
+    def weigh_prior(self) -> float:
+        """Scale the prior to what the data leave unexplained: ``prior_weight`` x the residual mean nMSE
+        of the unconstrained least squares in the current columns (the Gram form, no rows). A perfect
+        law on exact data then fits exactly; on a real log the prior counts as much as its misfit."""
+        z = np.linalg.lstsq(self.gram, self.c, rcond=1e-12)[0]
+        residual = max(self.const - float(self.c @ z), 0.0)
+        self.lam = self.prior_weight * residual
+        return residual
 
     # -- the nonlinear terms, held fixed while the optimiser runs ---------------------------------
     def columns(self, j: int, ramp: np.ndarray | None = None) -> np.ndarray:
@@ -282,7 +295,7 @@ class Problem:
 
     def _rigid_gradient(self, x: np.ndarray, gtheta: np.ndarray, grad: np.ndarray) -> float:
         """Chain dL/dtheta to the log-Cholesky variables, add the entropic prior; returns the prior."""
-        lam, nb = self.prior_weight, 10 * self.n_bodies
+        lam, nb = self.lam, 10 * self.n_bodies
         v, u0 = self._v(x), self.factors
         gj = (gtheta[:nb].reshape(self.n_bodies, 10) @ _PHI).reshape(self.n_bodies, 4, 4)
         gv = u0.transpose(0, 2, 1) @ ((gj + gj.transpose(0, 2, 1)) @ (u0 @ v))
@@ -310,18 +323,20 @@ def fit(problem: Problem, rounds: int = 5, max_iter: int = 3000) -> dict[str, An
     from scipy.optimize import minimize
     from threadpoolctl import threadpool_limits
 
-    x, iterations = problem.x0(), 0
+    x, iterations, residual = problem.x0(), 0, float("nan")
     bounds = problem.bounds()
     options = {"maxiter": max_iter, "maxfun": 2 * max_iter, "ftol": 1e-14, "gtol": 1e-11}
     with threadpool_limits(1):  # matrices of 100 x 100: threads only fight (12x slower on 2 busy cores)
         for k in range(rounds):
             problem.search(x, deadzone=k > 0)  # the first round without: a model's sign pattern to start from
+            if k <= 1:  # the prior weighed once the columns are all there (round 1: the deadzone's too)
+                residual = problem.weigh_prior()
             res = minimize(problem.objective, x, jac=True, method="L-BFGS-B", bounds=bounds, options=options)
             x, iterations = res.x, iterations + int(res.nit)
     theta, law, dead = problem.unpack(x)
     return {"theta": theta, "friction": law, "deadzone": dead, "iterations": iterations,
             "objective": float(res.fun), "data_nmse": problem.residual_nmse(x), "converged": bool(res.success),
-            "message": str(res.message)}  # fmt: skip
+            "message": str(res.message), "least_squares_nmse": residual, "prior_weight": problem.lam}  # fmt: skip
 
 
 # -- what a log determines ----------------------------------------------------------------------

@@ -80,7 +80,11 @@ def test_rigid_body_baseline_is_exact_on_ideal_data_without_effects(tmp_path: Pa
     scale = truth.std(axis=0)
     exact = torque_on(NominalModel(data.attrs["mjcf"], 1.0, 1.0), data, rows)
     assert np.mean(((exact - truth) / scale) ** 2) < 1e-20
-    assert got["identified"]["test_mse_truth"] < 1e-12  # least squares recovers the base parameters
+    from racer5.learn.physics import identify_rows_least_squares
+
+    ls = torque_on(identify_rows_least_squares(data, train_rows), data, rows)
+    assert np.mean(((ls - truth) / scale) ** 2) < 1e-12  # least squares recovers the base parameters
+    assert got["identified"]["test_mse_truth"] < 1e-6  # and so does the consistent fit (its prior weighs ~0 here)
     assert got["rigid-body-nominal"]["test_mse_truth"] > 1e-4  # the nominal model is 10% off
 
 
