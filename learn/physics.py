@@ -549,8 +549,10 @@ def load_physics(path: str | Path) -> tuple[TorqueModel, dict[str, Any]]:
         payload = json.loads(file.read_text())
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise LearnError(f"{file}: not a readable racer5 physics checkpoint ({type(exc).__name__})") from None
-    if not isinstance(payload, dict) or payload.get("format") != PHYSICS_FORMAT or not isinstance(
-        payload.get("model"), dict
+    if (
+        not isinstance(payload, dict)
+        or payload.get("format") != PHYSICS_FORMAT
+        or not isinstance(payload.get("model"), dict)
     ):
         raise LearnError(f"{file}: not a racer5 physics checkpoint")
     try:
