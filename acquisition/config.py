@@ -43,6 +43,7 @@ from racer5.config import (
 from racer5.sim.arm import ArmInfo, inspect_arm, prepare_arm, resolve_limits
 from racer5.sim.description import describe_robot
 from racer5.sim.effects import DeadzoneConfig, EffectsConfig, FrictionConfig, SensorConfig
+from racer5.sim.payload import Payload
 from racer5.sim.robot import DEFAULT_JOINT_GROUPS, MAX_PAYLOAD_KG, JointLimits, joint_limits, load_model, model_xml
 from racer5.sim.simulate import ControllerConfig, min_joint_inertia
 
@@ -181,7 +182,7 @@ class ExcitationConfig:
     position_margin: float = 5.0  # excitation-optimal: deg kept free inside either end of each joint range
     torque_fraction: float = 0.8  # excitation-optimal: of each joint's torque limit, for the rigid-body torque
     samples: int = 48  # excitation-optimal: instants of one period the optimiser's criterion sees
-    iterations: int = 25  # excitation-optimal: SLSQP iterations at most (each path)
+    iterations: int = 40  # excitation-optimal: SLSQP iterations at most (each path; half after a contact)
     paths: int = 3  # excitation-optimal: distinct optimised paths, in turn (sequential D-optimal design)
 
     def __post_init__(self) -> None:
@@ -202,6 +203,25 @@ class ExcitationConfig:
             raise ConfigError(f"excitation.iterations: {self.iterations} is out of range, allowed [1, 10000]")
         if not 1 <= self.paths <= 100:
             raise ConfigError(f"excitation.paths: {self.paths} is out of range, allowed [1, 100]")
+
+
+@dataclass(frozen=True)
+class PickPlaceConfig:
+    """Task motions (``--protocol pick-place``, :mod:`racer5.acquisition.tasks`): synchronised
+    moves of every joint at once between random collision-free configurations, with dwells."""
+
+    episodes: int = 8
+    moves: int = 10  # per episode
+    dwell: float = 0.5  # s at rest after every move (the gripper; no payload)
+    margin: float = 0.1  # fraction of each joint's range kept free at either end by the targets
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.episodes <= 100000:
+            raise ConfigError(f"pick_place.episodes: {self.episodes} is out of range, allowed [1, 100000]")
+        if not 1 <= self.moves <= 10000:
+            raise ConfigError(f"pick_place.moves: {self.moves} is out of range, allowed [1, 10000]")
+        check_range("pick_place.dwell", self.dwell, 0.0, 60.0)
+        check_range("pick_place.margin", self.margin, 0.0, 0.45)
 
 
 class MixConfig(Mapping[str, float]):
@@ -263,6 +283,10 @@ class SweepConfig:
     shuffle: bool = True
     sample_period: float = 0.002  # s; also the controller's servo period
     payload_kg: float = 0.0
+    # the payload's centre of mass in the flange frame (m) and inertia about it (kg m^2: Ixx Iyy Izz Ixy
+    # Ixz Iyz; None: a point mass), racer5.sim.payload.Payload; logged in the MJCF, so the oracle is exact
+    payload_com_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    payload_inertia: tuple[float, float, float, float, float, float] | None = None
     # fractions of each joint's max speed; every one is reached on every move (checked)
     speed_levels: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4)
     acceleration_fraction: float = 0.8  # fraction of each joint's max acceleration
@@ -274,6 +298,7 @@ class SweepConfig:
     batch_size: int = 16  # episodes simulated in lock-step (about 2 kB of memory per sample in a batch)
     grid: GridConfig = field(default_factory=GridConfig)
     excitation: ExcitationConfig = field(default_factory=ExcitationConfig)
+    pick_place: PickPlaceConfig = field(default_factory=PickPlaceConfig)
     effects: EffectsConfig = field(default_factory=EffectsConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
@@ -295,6 +320,9 @@ class SweepConfig:
         _one_of("profile", self.profile, PROFILES)
         check_range("sample_period", self.sample_period, 1e-4, 0.016)
         check_range("payload_kg", self.payload_kg, 0.0, MAX_PAYLOAD_KG)
+        payload = self.payload  # a body that cannot exist is one line (racer5.sim.payload.Payload)
+        if payload.mass_kg == 0 and (any(payload.com_m) or payload.inertia is not None):
+            raise ConfigError("payload_com_m, payload_inertia: a payload needs payload_kg > 0")
         check_range("acceleration_fraction", self.acceleration_fraction, 0.0, 1.0, lo_open=True)
         check_range("dwell", self.dwell, 0.0, 10.0)
         check_range("final_dwell", self.final_dwell, 0.0, 60.0)
@@ -317,7 +345,7 @@ class SweepConfig:
             raise ConfigError(f"robot: {self.robot!r} is not 'racer5' or the path of an MJCF file")
         if self.robot == RACER5 and tuple(self.joint_names) != JOINT_NAMES:
             raise ConfigError(f"joint_names: the Racer-5's joints are {', '.join(JOINT_NAMES)}")
-        if self.robot != RACER5 and self.payload_kg != 0:
+        if self.robot != RACER5 and self.payload.mass_kg != 0:
             raise ConfigError("payload_kg: only the Racer-5's model has a payload body; use 0 with --robot")
         if self.robot == RACER5 and any(v is not None for v in (self.limits.speed, self.limits.acceleration,
                                                                  self.limits.torque)):  # fmt: skip
@@ -345,6 +373,11 @@ class SweepConfig:
     def n_joints(self) -> int:
         return len(self.joint_names)
 
+    @property
+    def payload(self) -> Payload:
+        """The payload at the flange as a rigid body (mass, centre of mass, inertia)."""
+        return Payload(self.payload_kg, self.payload_com_m, self.payload_inertia)
+
     def joint_grid(self, i: int) -> JointGrid:
         """The grid of joint ``i`` (0-based)."""
         return self.grid[self.joint_names[i]]
@@ -352,7 +385,7 @@ class SweepConfig:
     def robot_xml(self) -> str:
         """The exact MJCF the sweep simulates (and stores in its log)."""
         if self.robot == RACER5:
-            return model_xml(self.payload_kg)
+            return model_xml(self.payload)
         lim = self.limits
         return prepare_arm(self.robot, lim.speed, lim.acceleration, lim.torque).xml
 
@@ -434,11 +467,14 @@ class SweepConfig:
 ADDED_FIELDS: tuple[tuple[str, ...], ...] = (
     ("robot_time_s",), ("mix",), ("excitation", "periods"), ("excitation", "position_margin"),
     ("excitation", "torque_fraction"), ("excitation", "samples"), ("excitation", "iterations"), ("excitation", "paths"),
+    ("pick_place",), ("payload_com_m",), ("payload_inertia",),
 )  # fmt: skip
 
 
 def _added_defaults() -> dict[tuple[str, ...], Any]:
-    base = {"robot_time_s": None, "mix": {}, "excitation": to_mapping(ExcitationConfig())}
+    base = {"robot_time_s": None, "mix": {}, "excitation": to_mapping(ExcitationConfig()),
+            "pick_place": to_mapping(PickPlaceConfig()), "payload_com_m": [0.0, 0.0, 0.0],
+            "payload_inertia": None}  # fmt: skip
     out = {}
     for path in ADDED_FIELDS:
         value: Any = base

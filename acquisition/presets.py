@@ -12,7 +12,7 @@ from racer5.config import JOINT_NAMES
 RACER5 = "racer5"  # SweepConfig.robot of the built-in robot
 
 MODES = ("closed-loop", "ideal")
-PROTOCOLS = ("grid", "excitation", "excitation-optimal")
+PROTOCOLS = ("grid", "excitation", "excitation-optimal", "pick-place")
 
 
 def _grid(*rows: tuple[float, float, float]) -> dict[str, dict[str, float]]:

@@ -22,6 +22,7 @@ Joints outside the moving group hold still throughout.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from collections.abc import Iterator, Sequence
@@ -30,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from racer5.acquisition import excitation
+from racer5.acquisition import excitation, tasks
 from racer5.acquisition.config import ExcitationConfig, SweepConfig
 from racer5.acquisition.excitation import FourierPath
 from racer5.acquisition.excitation import window as _window
@@ -41,6 +42,7 @@ from racer5.sim.robot import JointLimits, load_model
 from racer5.sim.simulate import Reference
 
 EXCITATION_ALL_JOINTS = -2  # moving_joint of excitation samples: every joint moves
+TASK_ALL_JOINTS = -3  # segment joint of a task move (pick-place): moving_joint -2 while any joint moves, else -1
 REST_SPEED = 0.01  # rad/s: below it a joint is at rest (the moving_joint labels, creep)
 
 
@@ -80,6 +82,8 @@ class Episode:
     moves: list[Move] = field(default_factory=list)
     fourier: np.ndarray | None = None  # excitation only: (joints, 2, harmonics) coefficients
     path: FourierPath | None = None  # excitation-optimal only: the optimised path at the top level
+    waypoints: list[np.ndarray] | None = None  # pick-place only: the targets of its synchronised moves
+    task_dwell: float = 0.0  # pick-place: s at rest after each move
     rate: float = 1.0  # excitation-optimal: the path's time runs at this rate (level / top level)
     first_segment: int = 0
     start_time: float = 0.0
@@ -135,6 +139,8 @@ def protocol_episodes(name: str, config: SweepConfig, limits: JointLimits, plan:
         out = _plan_excitation(config, limits, episodes)
     elif name == "excitation-optimal":
         out = _plan_optimal(config, limits, episodes, plan.notes)
+    elif name == "pick-place":
+        out = list(itertools.islice(_pick_place(config, limits), config.pick_place.episodes))
     else:
         out = _plan_grid(config)
     for ep in out:
@@ -149,7 +155,7 @@ def _place(episodes: list[Episode], config: SweepConfig, limits: JointLimits) ->
             ep.index = i
         ep.first_segment, ep.start_time = segment, time
         ep.n_samples = episode_length(ep, config, limits)
-        segment += max(1, len(ep.moves))
+        segment += max(1, len(ep.moves) or len(ep.waypoints or ()))
         time += ep.n_samples * config.sample_period
 
 
@@ -277,6 +283,27 @@ def _plan_optimal(config: SweepConfig, limits: JointLimits, count: int | None, n
     return episodes
 
 
+def _pick_place(config: SweepConfig, limits: JointLimits) -> Iterator[Episode]:
+    """Endless pick-place episodes (:mod:`racer5.acquisition.tasks`), each starting where the last
+    ended (the first at the grid's centre), cycling through the speed levels."""
+    pp = config.pick_place
+    contact = excitation.ContactCheck(config.robot_xml())
+    lo, hi = _grid_box(config)
+    start = 0.5 * (lo + hi)
+    if contact.contacts(start):
+        raise tasks.TaskError(f"pick-place: the grid's centre pose touches ({contact.contacts(start)[0]}); move the "
+                              "grid")  # fmt: skip
+    rng = np.random.default_rng(np.random.SeedSequence(config.seed, spawn_key=(3,)))
+    stream = tasks.targets(start, rng, tasks.sampling_box(limits, pp.margin), contact)
+    for e in itertools.count():
+        waypoints = [next(stream) for _ in range(pp.moves)]
+        ep = Episode(e, "pick-place", -1, e % len(config.speed_levels), start.copy(), waypoints=waypoints,
+                     task_dwell=pp.dwell)  # fmt: skip
+        ep.n_samples = episode_length(ep, config, limits)
+        yield ep
+        start = waypoints[-1]
+
+
 def _optimal_rate(duration: float, config: SweepConfig, level: int) -> float:
     """The rate of the optimised path's time at ``level``: level / top, rounded so that the episode
     is a whole number of samples (it ends at rest exactly)."""
@@ -298,7 +325,7 @@ def plan_criterion(episodes: Sequence[Episode], config: SweepConfig, limits: Joi
     return excitation.criterion(model, *(np.concatenate(r) for r in rows))
 
 
-STREAMS = ("excitation", "excitation-optimal")  # protocols planned episode by episode until a budget is spent
+STREAMS = ("excitation", "excitation-optimal", "pick-place")  # planned episode by episode until a budget is spent
 
 
 def _plan_within(plan: SweepPlan, limits: JointLimits) -> None:
@@ -337,6 +364,18 @@ def _stream_within(name: str, config: SweepConfig, limits: JointLimits, budget: 
                    plan: SweepPlan) -> tuple[list[Episode], str]:  # fmt: skip
     """Episodes of a stream protocol while the next one fits the budget."""
     room = math.floor(budget / config.sample_period + 1e-9)
+    if name == "pick-place":  # its episodes' lengths are known once planned: plan them in turn
+        episodes, used = [], 0
+        for ep in _pick_place(config, limits):
+            if used + ep.n_samples > room:
+                break
+            episodes.append(ep)
+            used += ep.n_samples
+        if not episodes:
+            raise ConfigError(f"{where}: {budget:g} s is shorter than one pick-place episode "
+                              f"({ep.n_samples * config.sample_period:g} s)")  # fmt: skip
+        spent = used * config.sample_period
+        return episodes, f"pick-place: {len(episodes)} episodes, {spent:.1f} s of its {budget:g} s"
     count = used = 0
     while used + _stream_length(name, config, count) <= room:
         used += _stream_length(name, config, count)
@@ -389,6 +428,13 @@ def episode_length(ep: Episode, config: Motion | SweepConfig, limits: JointLimit
     if ep.path is not None:
         return round(ep.path.duration / (ep.rate * dt)) + 1
     level = config.speed_levels[ep.speed_level]
+    if ep.waypoints is not None:
+        v, a = level * limits.speed, config.acceleration_fraction * limits.acceleration
+        n, current = 1, ep.start
+        for target in ep.waypoints:
+            n += tasks.move_samples(current, target, v, a, config.profile, dt) + round(ep.task_dwell / dt)
+            current = target
+        return n + _final_hold(ep, config)
     v, a = level * limits.speed, config.acceleration_fraction * limits.acceleration
     n, current = 1, ep.start.copy()
     for move in ep.moves:
@@ -400,7 +446,7 @@ def episode_length(ep: Episode, config: Motion | SweepConfig, limits: JointLimit
 
 def _final_hold(ep: Episode, config: Motion | SweepConfig) -> int:
     """Samples added to the last dwell of an episode, so that it ends settled."""
-    return round(config.final_dwell / config.sample_period) if ep.moves else 0
+    return round(config.final_dwell / config.sample_period) if ep.moves or ep.waypoints else 0
 
 
 def episode_reference(
@@ -419,6 +465,8 @@ def episode_reference(
         q, qd, qdd = ep.path.sample(ep.rate * config.sample_period * np.arange(n))
         ref = Reference(q, ep.rate * qd, ep.rate**2 * qdd)
         return ref, np.zeros(n, np.int32), np.full(n, EXCITATION_ALL_JOINTS, np.int8)
+    if ep.waypoints is not None:
+        return _task_reference(ep, config, limits)
     dt = config.sample_period
     level = config.speed_levels[ep.speed_level]
     v = level * limits.speed
@@ -446,6 +494,30 @@ def episode_reference(
     return ref, np.concatenate(seg_parts), np.concatenate(joint_parts)
 
 
+def _task_reference(
+    ep: Episode, config: Motion | SweepConfig, limits: JointLimits
+) -> tuple[Reference, np.ndarray, np.ndarray]:
+    """A pick-place episode: synchronised moves to its waypoints, each followed by its dwell."""
+    assert ep.waypoints is not None
+    dt = config.sample_period
+    v = config.speed_levels[ep.speed_level] * limits.speed
+    a = config.acceleration_fraction * limits.acceleration
+    nj = len(ep.start)
+    parts: list[list[np.ndarray]] = [[ep.start[None]], [np.zeros((1, nj))], [np.zeros((1, nj))]]
+    seg, joint = [np.zeros(1, np.int32)], [np.full(1, -1, np.int8)]
+    current = ep.start
+    for s, target in enumerate(ep.waypoints):
+        q, qd, qdd = tasks.synchronised_move(current, target, v, a, config.profile, dt)
+        hold = round(ep.task_dwell / dt) + (_final_hold(ep, config) if s == len(ep.waypoints) - 1 else 0)
+        for out, x, rest in zip(parts, (q, qd, qdd), (target, np.zeros(nj), np.zeros(nj)), strict=True):
+            out += [x, np.tile(rest, (hold, 1))]
+        seg.append(np.full(len(q) + hold, s, np.int32))
+        joint.append(np.full(len(q) + hold, TASK_ALL_JOINTS, np.int8))
+        current = target
+    ref = Reference(*(np.concatenate(p) for p in parts))
+    return ref, np.concatenate(seg), np.concatenate(joint)
+
+
 def moving_labels(segment_joint: np.ndarray, ref_qd: np.ndarray, true_qd: np.ndarray) -> np.ndarray:
     """``moving_joint`` per sample: the segment's joint while it moves, else -1 (at rest).
 
@@ -457,7 +529,12 @@ def moving_labels(segment_joint: np.ndarray, ref_qd: np.ndarray, true_qd: np.nda
     rows = np.arange(len(segment_joint))
     j = np.clip(segment_joint, 0, None).astype(np.intp)
     moving = (ref_qd[rows, j] != 0) | (np.abs(true_qd[rows, j]) >= REST_SPEED)
-    return np.where((segment_joint >= 0) & moving, segment_joint, np.minimum(segment_joint, -1)).astype(np.int8)
+    labels = np.where((segment_joint >= 0) & moving, segment_joint, np.minimum(segment_joint, -1)).astype(np.int8)
+    task = segment_joint == TASK_ALL_JOINTS
+    if task.any():  # a task move: every joint moves; -2 while any does, -1 at rest
+        any_moving = (ref_qd != 0).any(axis=1) | (np.abs(true_qd) >= REST_SPEED).any(axis=1)
+        labels[task] = np.where(any_moving[task], EXCITATION_ALL_JOINTS, -1)
+    return labels
 
 
 def _excitation_reference(

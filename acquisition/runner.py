@@ -67,6 +67,7 @@ from racer5.acquisition.protocol import (
 )
 from racer5.config import ConfigError
 from racer5.errors import UserError
+from racer5.sim.payload import Payload
 from racer5.sim.servo import BUILTIN_FEEDFORWARDS
 from racer5.sim.simulate import Record, Simulator, TorqueFunction
 from racer5.workers import worker_pool
@@ -93,12 +94,12 @@ class SimulatorSpec:
 
     effects: Any
     controller: Any
-    payload_kg: float
+    payload: Payload
     xml: str | None
 
     @classmethod
     def of(cls, config: SweepConfig) -> SimulatorSpec:
-        return cls(config.effects, config.controller, config.payload_kg,
+        return cls(config.effects, config.controller, config.payload,
                    None if config.robot == RACER5 else config.robot_xml())  # fmt: skip
 
 
@@ -114,7 +115,7 @@ def make_simulator(config: SweepConfig | SimulatorSpec, torque_model: TorqueFunc
         )
     try:
         spec = config if isinstance(config, SimulatorSpec) else SimulatorSpec.of(config)
-        return Simulator(spec.effects, spec.controller, spec.payload_kg, xml=spec.xml, torque_model=torque_model)
+        return Simulator(spec.effects, spec.controller, spec.payload, xml=spec.xml, torque_model=torque_model)
     except ConfigError as exc:  # name the field as it is written in the sweep's TOML
         message = str(exc)
         if message.startswith(("friction.", "deadzone.", "saturation.", "sensors.")):
@@ -235,14 +236,13 @@ def run_sweep(
         parts = out.with_name(out.name + ".parts")
         spec = SimulatorSpec.of(config)  # all the workers are given of the config
         sim = make_simulator(spec, torque_model)  # validates effects/controller against the robot
-        mjcf, config_json = config.robot_xml(), config.to_json()
+        mjcf, config_json, drops = config.robot_xml(), config.to_json(), config.dropped_inputs()
         identity = sweep_id(config_json, mjcf)
         plan = _planned(config, sim.limits, say)
         work = _share(plan, shard)
         estimate = _sized(work, parts, config.n_joints, out, max_gb, shard, say)
         _prepare_parts(parts, identity, config_json, resume, force)
-        attrs = plan_attributes(plan, root_attributes(config_json, mjcf, config.seed, config.joint_names,
-                                                      config.dropped_inputs()))  # fmt: skip
+        attrs = plan_attributes(plan, root_attributes(config_json, mjcf, config.seed, config.joint_names, drops))
         recipe = Recipe(Motion.of(config), config.seed, config.mode, attrs, str(parts))
         jobs, kept = _jobs(work, recipe, say)
         global _WORKER_SIM
