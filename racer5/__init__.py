@@ -50,6 +50,7 @@ _EXPORTS = {
     "tune_model": "racer5.api",
     "compare_models": "racer5.api",
     "study": "racer5.api",
+    "adapt": "racer5.api",
     "import_logs": "racer5.acquisition.importer",
     "ImportConfig": "racer5.acquisition.importer",
 }

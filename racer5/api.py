@@ -30,6 +30,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "Prediction",
+    "adapt",
     "compare_models",
     "feedforward",
     "identify",
@@ -320,3 +321,14 @@ def study(
                          join=join)  # fmt: skip
     check_output(Path(out), force=force or join, marker="study.md")
     return run_study(config, out, log or (lambda line: None))
+
+
+def adapt(model: str | Path, data: Paths, out: str | Path, *, force: bool = False) -> dict[str, Any]:
+    """``racer5 adapt``: a payload the model was not told about (mass, centre of mass, inertia; physically
+    consistent) fitted to its residual on the short excitation log(s) ``data``; the model with the
+    payload written to ``out`` (the checkpoint and ``payload.json``). Returns the estimates
+    (``payload_mass_kg``, ``payload_com_m``, ``payload_inertia``) and the fit's diagnostics
+    (:mod:`racer5.learn.adapt`)."""
+    from racer5.learn.adapt import adapt_model
+
+    return adapt_model(model, _paths(data), out, force=force)

@@ -115,6 +115,15 @@ def with_payload(xml: str, payload: Payload) -> str:
     return edited
 
 
+def without_payload(xml: str) -> str:
+    """The MJCF text with its ``payload`` body massless (the arm's kinematics and links alone)."""
+    massless = '<inertial mass="0" pos="0 0 0" diaginertia="0 0 0"/>'
+    edited, count = _PAYLOAD_INERTIAL.subn(lambda m: m.group(1) + massless, xml)
+    if count != 1:
+        raise ConfigError("payload: the robot's MJCF has no body named 'payload' with an inertial to set")
+    return edited
+
+
 def payload_torque(
     rigid: object, body: int, payload: Payload, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray
 ) -> np.ndarray:

@@ -38,6 +38,7 @@ from racer5.config import ConfigError, check_joint_counts, check_joint_range, jo
 from racer5.sim.dynamics import RigidBodyModel, RigidBodyTorques
 from racer5.sim.effects import Effects, EffectsConfig
 from racer5.sim.parts import TRUTH_PARTS  # noqa: F401 (kept importable from here)
+from racer5.sim.payload import Payload
 from racer5.sim.robot import Racer5, Robot, SimulationDiverged, check_finite, home_pose
 from racer5.sim.sensors import Sensors
 from racer5.sim.servo import ControllerConfig, Servo
@@ -95,7 +96,7 @@ class Simulator:
         self,
         effects: EffectsConfig | None = None,
         controller: ControllerConfig | None = None,
-        payload_kg: float = 0.0,
+        payload_kg: float | Payload = 0.0,
         xml: str | None = None,
         torque_model: TorqueFunction | None = None,
     ) -> None:

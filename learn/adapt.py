@@ -1,0 +1,267 @@
+"""A payload nobody told the model about, found from a short log (``racer5 adapt``).
+
+Rigid-body torques are linear in the payload's ten standard parameters (mass, first moments, inertia
+about the flange), so what a model misses on a log with an unknown payload is, up to noise and the
+model's own error, the payload's regressor times those parameters (:func:`racer5.sim.regressor.
+body_columns` of the MJCF's ``payload`` body). ``adapt`` fits them, physically consistent, to the
+residual of the model on the short log and writes the model with the payload added:
+
+1. the residual ``r = tau_measured - model(q, qd, qdd)`` on the log's rows (at most
+   :data:`ADAPT_ROWS`, evenly spaced; the model's own inputs: measured q, qd and filtered qdd);
+2. a weighted least-squares fit per joint (weights: one over each joint's residual spread after an
+   unweighted fit, so a noisy joint does not outvote a quiet one);
+3. the consistent fit from there: the payload's pseudo-inertia ``J = U U^T`` (log-Cholesky, as the
+   consistent identification, :mod:`racer5.learn.identification`), so the mass is positive, the
+   inertia positive definite and the triangle inequality holds, by construction, with scipy's
+   ``least_squares``.
+
+The mass and centre of mass come from the gravity and inertial torques every excitation exercises;
+the payload's own rotational inertia only from the wrist's accelerations, so it is the least certain
+part (the report gives each parameter's standard error from the fit's covariance).
+
+The adapted model is the original checkpoint directory copied, with ``payload.json`` beside it (the
+estimate and the arm's MJCF): :func:`with_payload_file` wraps any loaded model with it, so
+``predict``, ``compare`` and ``--feedforward`` use the adapted model as they use the original.
+A pure network has no rigid-body part to add a payload to and is refused; a hybrid's prior, a
+physics checkpoint and a Lagrangian network with the arm's MJCF are adapted.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from racer5.learn.errors import LearnError
+from racer5.sim.payload import MAX_PAYLOAD_KG, Payload, payload_body, payload_torque, without_payload
+
+PRIOR_RADIUS_M = 0.03  # the prior payload: the least squares' mass and centre of mass, a solid sphere of this radius
+PRIOR_WEIGHT = 1e-4  # the entropic prior's weight per row against the whitened data (decides the inertia only)
+FLIP_MARGIN = 0.02  # of a joint's torque spread, added to the payload's torque where a row may flip the deadzone
+ADAPT_ROWS = 15000  # rows of the short log the fit uses (evenly spaced): 30 s at 500 Hz
+PAYLOAD_FILE = "payload.json"
+PAYLOAD_FORMAT = "racer5-payload"
+
+TorqueFunction = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclass
+class PayloadFit:
+    payload: Payload
+    standard_error: dict[str, list[float]]  # per estimated quantity (mass, com, inertia), 1 sigma
+    residual_nmse: tuple[float, float]  # mean over joints of the residual's MSE / torque variance: before, after
+    rows: int
+
+
+def payload_columns(mjcf: str, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+    """(N, nv, 10) the payload body's regressor on the arm's kinematics."""
+    from racer5.sim.dynamics import RigidBodyModel
+    from racer5.sim.regressor import body_columns
+    from racer5.sim.robot import load_model
+
+    xml = without_payload(mjcf)
+    rigid = RigidBodyModel.from_mujoco(load_model(xml=xml))
+    return body_columns(rigid, payload_body(xml), q, qd, qdd)
+
+
+def fit_payload(y: np.ndarray, residual: np.ndarray, base: np.ndarray, variance: np.ndarray) -> PayloadFit:
+    """The payload's parameters from its regressor ``y`` (N, nv, 10) and the model's residual (N, nv)
+    where the model predicted ``base`` (N, nv); ``variance``: each joint's torque variance (to report the
+    residual as an nMSE).
+
+    A joint's rows where the payload's torque could flip the sign of the torque the model predicts
+    are left out (|base| below the least squares' payload torque plus :data:`FLIP_MARGIN` of the
+    joint's spread): there the drive's deadzone lift, which follows that sign, jumps by twice its
+    threshold, and no payload explains the jump (it biased the centre of mass by a centimetre)."""
+    from scipy.optimize import least_squares
+
+    from racer5.learn.identification import standard_from_pseudo, start_factor
+
+    n = len(y)
+    first = np.linalg.lstsq(y.reshape(-1, 10), residual.reshape(-1), rcond=None)[0]
+    keep = (np.abs(base) > np.abs(y @ first) + FLIP_MARGIN * np.sqrt(variance)).astype(float)
+    y, residual = y * keep[:, :, None], residual * keep
+    first = np.linalg.lstsq(y.reshape(-1, 10), residual.reshape(-1), rcond=None)[0]
+    used = np.maximum(keep.sum(axis=0), 1.0)
+    spread = np.sqrt(((residual - y @ first) ** 2).sum(axis=0) / used)
+    spread = np.maximum(spread, 1e-9 * (np.abs(residual).max() + 1e-12))
+    a = (y / spread[None, :, None]).reshape(-1, 10)
+    b = (residual / spread[None, :]).reshape(-1)
+    if np.linalg.matrix_rank(a[:, :4], tol=1e-8 * np.linalg.norm(a[:, :4], 2)) < 4:
+        raise LearnError("adapt: the log does not excite the payload's mass and centre of mass (record an "
+                         "excitation: racer5 sweep --protocol excitation-optimal)")  # fmt: skip
+    weighted = np.linalg.lstsq(a, b, rcond=None)[0]
+    if weighted[0] <= 0:
+        raise LearnError(f"adapt: the log shows no payload (its least-squares mass is {weighted[0]:.3g} kg)")
+    # the prior: the least squares' mass at its centre of mass, as a solid sphere of PRIOR_RADIUS_M
+    m, c = float(weighted[0]), weighted[1:4] / weighted[0]
+    prior = Payload(min(m, MAX_PAYLOAD_KG), tuple(np.clip(c, -0.4, 0.4)), (*[0.4 * m * PRIOR_RADIUS_M**2] * 3, 0, 0, 0))
+    u0 = start_factor(prior.parameters())
+    iu = np.triu_indices(4, 1)
+    weight = np.sqrt(PRIOR_WEIGHT * len(b))
+    # the data term ||a theta - b||^2 is ||r theta - q^T b||^2 plus a constant (a = q r): 10 rows, not N * nv
+    a_full, b_full = a, b
+    qa, ra = np.linalg.qr(a)
+    a, b = ra, qa.T @ b
+
+    def theta(x: np.ndarray) -> np.ndarray:
+        v = np.diag(np.exp(x[:4]))
+        v[iu] = x[4:]
+        u = u0 @ v
+        return standard_from_pseudo(u @ u.T)
+
+    def residuals(x: np.ndarray) -> np.ndarray:  # the data, then the entropic divergence from the prior
+        diagonal = np.sqrt(np.maximum(np.exp(2 * x[:4]) - 2 * x[:4] - 1, 0.0))
+        return np.concatenate([a @ theta(x) - b, weight * diagonal, weight * x[4:]])
+
+    fit = least_squares(residuals, np.zeros(10), method="trf", x_scale="jac")
+    a, b = a_full, b_full
+    p = theta(fit.x)
+    before = float(np.mean((residual**2).sum(axis=0) / used / variance))
+    after = float(np.mean(((residual - y @ p) ** 2).sum(axis=0) / used / variance))
+    return PayloadFit(Payload.from_parameters(p), _errors(a, a @ p - b, p), (before, after), n)
+
+
+def _errors(a: np.ndarray, res: np.ndarray, p: np.ndarray) -> dict[str, list[float]]:
+    """1-sigma errors of mass, centre of mass and the inertia's diagonal, from the weighted fit's covariance."""
+    dof = max(1, len(res) - 10)
+    cov = np.linalg.pinv(a.T @ a) * float(res @ res) / dof
+    sd = np.sqrt(np.clip(np.diag(cov), 0, None))
+    m = p[0]
+    com = [float(np.hypot(sd[1 + k] / m, p[1 + k] * sd[0] / m**2)) for k in range(3)]
+    return {"mass_kg": [float(sd[0])], "com_m": com, "inertia_origin": [float(v) for v in sd[4:]]}
+
+
+def payload_json(payload: Payload, mjcf: str, fit: PayloadFit | None = None) -> dict[str, Any]:
+    out: dict[str, Any] = {"format": PAYLOAD_FORMAT, "payload": payload.to_dict(), "mjcf": without_payload(mjcf)}
+    if fit is not None:
+        before, after = fit.residual_nmse
+        out["fit"] = {"standard_error": fit.standard_error, "rows": fit.rows, "residual_nmse_before": before,
+                      "residual_nmse_after": after}  # fmt: skip
+    return out
+
+
+class WithPayload:
+    """A torque model with a payload added: its prediction plus the payload's own torque (target columns)."""
+
+    def __init__(self, model: Any, payload: Payload, mjcf: str, targets: list[int] | None = None) -> None:
+        from racer5.sim.dynamics import RigidBodyModel
+        from racer5.sim.robot import load_model
+
+        self.model, self.payload = model, payload
+        xml = without_payload(mjcf)
+        self._rigid, self._body = RigidBodyModel.from_mujoco(load_model(xml=xml)), payload_body(xml)
+        self._targets = targets
+
+    def added(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        q, qd, qdd = (np.atleast_2d(np.asarray(v, dtype=np.float64)) for v in (q, qd, qdd))
+        tau = payload_torque(self._rigid, self._body, self.payload, q, qd, qdd)
+        return tau if self._targets is None else tau[:, self._targets]
+
+    def predict(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        return np.asarray(self.model.predict(q, qd, qdd)) + self.added(q, qd, qdd)
+
+    def __getattr__(self, name: str) -> Any:  # everything else is the model's own
+        return getattr(self.model, name)
+
+
+def read_payload_file(directory: Path) -> tuple[Payload, str] | None:
+    """An adapted checkpoint's payload and MJCF (None: no payload.json); one line where it is not ours."""
+    file = Path(directory) / PAYLOAD_FILE
+    if not file.is_file():
+        return None
+    try:
+        d = json.loads(file.read_text())
+        if d.get("format") != PAYLOAD_FORMAT:
+            raise ValueError("format")
+        p = d["payload"]
+        payload = Payload(float(p["payload_kg"]), tuple(p["payload_com_m"]), p.get("payload_inertia"))
+        return payload, str(d["mjcf"])
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise LearnError(f"{file}: not a racer5 payload file ({type(exc).__name__})") from None
+
+
+def write_adapted(source: Path, out: Path, payload_text: str, force: bool) -> None:
+    """``source``'s files and ``payload.json`` into ``out``, whole or not at all (a sibling temporary
+    directory renamed into place); an earlier adapt's ``out`` is replaced only with ``force``."""
+    import tempfile
+
+    from racer5.acquisition.files import check_output
+
+    check_output(out, [source], force=force, marker=PAYLOAD_FILE)
+    if out.exists() and any(out.iterdir()) and not (out / PAYLOAD_FILE).exists():
+        raise LearnError(f"adapt: {out} holds something else than an adapted model; choose another --out")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        shutil.copytree(source, tmp, dirs_exist_ok=True)
+        (tmp / PAYLOAD_FILE).write_text(payload_text)
+        if out.exists():
+            shutil.rmtree(out)
+        tmp.rename(out)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise LearnError(f"adapt: cannot write {out} ({exc.strerror or exc})") from None
+
+
+def load_base(path: Path) -> tuple[Any, str, list[int], list[str]]:
+    """A checkpoint a payload can be added to: the model, the arm's MJCF, the joints it predicts
+    (0-based) and its joint names. A pure network is refused (it has no rigid-body part)."""
+    from racer5.learn.checkpoint import TorquePredictor
+    from racer5.learn.registry import is_physics_checkpoint
+
+    if read_payload_file(path) is not None:
+        raise LearnError(f"adapt: {path} is adapted already ({PAYLOAD_FILE}); adapt the model it was made from")
+    if is_physics_checkpoint(path):
+        from racer5.learn.physics import load_physics
+
+        model, saved = load_physics(path)
+        names = list(saved.get("joint_names") or [])
+        return model, str(model.mjcf), list(range(len(names))), names
+    predictor = TorquePredictor.load(path)
+    mjcf = getattr(predictor.prior, "mjcf", None) or predictor.payload.get("mjcf")
+    if mjcf is None:
+        raise LearnError(f"adapt: {path} is a pure network ({predictor.arch}, no physics prior): it has no "
+                         "rigid-body part a payload can be added to; train a hybrid (--prior identified) or "
+                         "identify a model (racer5 identify)")  # fmt: skip
+    names = list(predictor.payload.get("joint_names") or [])
+    return predictor, str(mjcf), list(predictor._targets), names
+
+
+def adapt_model(model: str | Path, data: list[str], out: str | Path, force: bool = False) -> dict[str, Any]:
+    """``racer5 adapt``: the payload's ten parameters fitted to ``model``'s residual on the short log(s)
+    ``data`` (an excitation with the payload), the adapted model written to ``out``; returns the
+    estimates (never the log's truth) and the fit's diagnostics."""
+    from racer5.acquisition.files import check_output
+    from racer5.learn.data import load_dataset
+
+    source, out = Path(model), Path(out)
+    check_output(out, [source, *data], force=force, marker=PAYLOAD_FILE)  # before minutes of work, not after
+    base, mjcf, targets, names = load_base(source)
+    log = load_dataset(data)
+    if names and list(log.joint_names) != names:
+        raise LearnError(f"adapt: the log's joints {list(log.joint_names)} are not the model's {names}")
+    if "mjcf" not in log.attrs or without_payload(str(log.attrs["mjcf"])) != without_payload(mjcf):
+        raise LearnError("adapt: the log is of another robot than the model's (its MJCF differs beyond the payload)")
+    if log.attrs.get("protocol") not in ("excitation", "excitation-optimal"):
+        raise LearnError(f"adapt: the log's protocol is {log.attrs.get('protocol')!r}; a payload is identified from "
+                         "an excitation (racer5 sweep --protocol excitation-optimal, 30 s is enough)")  # fmt: skip
+    rows = np.unique(np.linspace(0, len(log) - 1, min(len(log), ADAPT_ROWS)).astype(int))
+    s = log.joint_state(rows)
+    q, qd, qdd = s[:, 0], s[:, 1], s[:, 2]
+    tau = log.y[rows]
+    if list(log.target_joints) != targets:
+        raise LearnError(f"adapt: the log's torques {log.target_names} are not the ones the model predicts")
+    predicted = np.asarray(base.predict(q, qd, qdd))
+    y = payload_columns(mjcf, q, qd, qdd)[:, targets]
+    fit = fit_payload(y, tau - predicted, predicted, tau.var(axis=0))
+    write_adapted(source, out, json.dumps(payload_json(fit.payload, mjcf, fit), indent=2), force)
+    p = fit.payload
+    return {"out": str(out), "payload_mass_kg": p.mass_kg, "payload_com_m": list(p.com_m),
+            "payload_inertia": list(p.inertia or ()), "standard_error": fit.standard_error, "rows": fit.rows,
+            "residual_nmse_before": fit.residual_nmse[0], "residual_nmse_after": fit.residual_nmse[1]}  # fmt: skip

@@ -1,0 +1,85 @@
+"""adapt: a payload nobody told the model about, found from a short excitation: exactly where the
+residual is the payload's, within the targets on a simulated log, refused where it cannot be."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from racer5.acquisition.config import load_config
+from racer5.acquisition.runner import run_sweep
+from racer5.errors import UserError
+from racer5.learn.adapt import PAYLOAD_FILE, fit_payload, payload_columns, read_payload_file
+from racer5.learn.errors import LearnError
+from racer5.sim.dynamics import RigidBodyModel
+from racer5.sim.payload import Payload, payload_body, payload_torque
+from racer5.sim.robot import load_model, model_xml
+
+TOOL = Payload(1.7, (0.02, -0.01, 0.05), (0.003, 0.004, 0.002, 0.0001, 0.0002, -0.0001))
+
+
+def test_a_residual_that_is_the_payloads_gives_the_payload_exactly() -> None:
+    rng = np.random.default_rng(0)
+    q, qd, qdd = rng.uniform(-1.5, 1.5, (3, 3000, 6))
+    xml = model_xml(0.0)
+    residual = payload_torque(RigidBodyModel.from_mujoco(load_model()), payload_body(xml), TOOL, q, qd, qdd)
+    base = np.full_like(residual, 500.0)  # far from any sign change of the deadzone
+    fit = fit_payload(payload_columns(xml, q, qd, qdd), residual, base, np.ones(6))
+    assert fit.payload.mass_kg == pytest.approx(TOOL.mass_kg, rel=1e-6)
+    np.testing.assert_allclose(fit.payload.com_m, TOOL.com_m, atol=1e-6)
+    np.testing.assert_allclose(fit.payload.inertia, TOOL.inertia, atol=2e-5)  # the entropic prior's pull, barely
+    assert fit.residual_nmse[1] < 1e-8
+
+
+@pytest.fixture(scope="module")
+def loaded_excitation(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """30 s of random excitation with a 2 kg payload (a point mass at the flange)."""
+    out = tmp_path_factory.mktemp("adapt") / "payload.h5"
+    config = load_config(preset="smoke", protocol="excitation", payload_kg=2.0, seed=0)
+    from dataclasses import replace
+
+    run_sweep(replace(config, excitation=replace(config.excitation, episodes=3)), out, progress=False)
+    return out
+
+
+def test_the_unloaded_arms_exact_model_finds_the_payload_within_the_targets(loaded_excitation: Path) -> None:
+    from racer5.learn.data import load_dataset
+    from racer5.learn.physics import OracleModel
+
+    data = load_dataset([str(loaded_excitation)])
+    base = OracleModel(model_xml(0.0), json.loads(data.attrs["config"])["effects"])
+    s = data.joint_state(np.arange(len(data)))
+    q, qd, qdd = s[:, 0], s[:, 1], s[:, 2]
+    predicted = base.predict(q, qd, qdd)
+    fit = fit_payload(payload_columns(data.attrs["mjcf"], q, qd, qdd), data.y - predicted, predicted, data.y.var(0))
+    # measured 2.000 kg and (0.0, -0.1, 3.4) mm; without leaving out the deadzone's sign flips the
+    # centre of mass was 10.5 mm off
+    assert fit.payload.mass_kg == pytest.approx(2.0, rel=0.02)
+    assert np.linalg.norm(fit.payload.com_m) < 0.006
+    assert fit.residual_nmse[1] < 0.05 * fit.residual_nmse[0]
+
+
+def test_adapt_writes_the_model_with_the_payload_and_refuses_what_it_cannot_adapt(
+    tmp_path: Path, loaded_excitation: Path, smoke_log: Path
+) -> None:
+    from racer5 import api
+
+    ident = tmp_path / "ident"
+    api.identify(smoke_log, ident)
+    out = tmp_path / "adapted"
+    r = api.adapt(ident, loaded_excitation, out)
+    assert {"payload_mass_kg", "payload_com_m", "payload_inertia"} <= set(r)
+    assert r["payload_mass_kg"] == pytest.approx(2.0, rel=0.2)  # the smoke log identifies the arm roughly
+    payload, mjcf = read_payload_file(out)
+    assert payload.mass_kg == r["payload_mass_kg"] and "payload" in mjcf
+    assert sorted(p.name for p in out.iterdir()) == sorted([PAYLOAD_FILE, *(p.name for p in ident.iterdir())])
+    with pytest.raises(LearnError, match="adapted already"):
+        api.adapt(out, loaded_excitation, tmp_path / "twice")
+    with pytest.raises(LearnError, match="an excitation"):
+        api.adapt(ident, smoke_log, tmp_path / "grid")
+    with pytest.raises(UserError, match="exists; pass --force"):
+        api.adapt(ident, loaded_excitation, out)
+    assert not (tmp_path / "twice").exists() and not (tmp_path / "grid").exists()
