@@ -88,8 +88,8 @@ def export_model(checkpoint: str | Path, out: str | Path | None = None, *, force
     predictor = TorquePredictor.load(checkpoint)
     if predictor.prior is not None:
         raise LearnError(
-            f"{checkpoint}: a hybrid (prior {predictor.config.prior!r}) adds a numpy physics model, which does not "
-            "export; export a network trained without --prior"
+            f"{checkpoint}: a hybrid (prior {predictor.config.prior!r}) adds a model outside its network (numpy "
+            "physics, or a second network), which does not export; export a network trained without --prior"
         )
     out = Path(out) if out is not None else (Path(checkpoint) if Path(checkpoint).is_dir() else
                                              Path(checkpoint).parent) / "exported"  # fmt: skip

@@ -20,6 +20,9 @@ identified identified            physically consistent identification on the tra
 identified (none yet)            the least squares identified was before 0.3 (base inertial
 -ls                              parameters, per-joint Coulomb, viscous and offset, minimum-norm
                                  around the start model)
+lagrangian (none)                a Lagrangian network (``--arch lagrangian``) trained on the
+                                 training rows with the hybrid's own flags
+                                 (:func:`racer5.learn.train.lagrangian_prior`): a learned prior
 ========== ===================== ==============================================================
 
 ``--prior`` takes ``none`` or a name whose ``prior`` is true; ``predict --model`` takes any of
@@ -70,6 +73,10 @@ PHYSICS_TABLE: tuple[PhysicsModel, ...] = (
     PhysicsModel("identified-ls", None, None,
                  "least-squares identification on the training rows (base inertial parameters, per-joint "
                  "Coulomb, viscous and offset; minimum-norm around the start model): identified before 0.3",
+                 prior=True, fitted=True),
+    PhysicsModel("lagrangian", None, None,
+                 "a Lagrangian network (--arch lagrangian: learned mass matrix and potential energy, Euler-Lagrange "
+                 "torque, friction per joint) trained on the training rows with the hybrid's own training flags",
                  prior=True, fitted=True),
 )  # fmt: skip
 PHYSICS_MODELS: tuple[str, ...] = tuple(m.name for m in PHYSICS_TABLE)

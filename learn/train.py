@@ -64,7 +64,7 @@ class TrainResult:
     metrics: dict[str, Any]
     split: Split
     data: Dataset
-    prior: TorqueModel | None = None  # the physics model under the network (a hybrid), if any
+    prior: TorqueModel | NetworkParts | None = None  # the model under the network (a hybrid), if any
     offset: np.ndarray | None = None  # (N, T) the prior's torque on every row of ``data``
     checkpoint: Path | None = None  # where it was saved, if it was (racer5.train_model)
 
@@ -73,18 +73,37 @@ class TrainResult:
         return model_torque(self.model, self.scalers, self.data, self.offset)(rows)
 
 
-def fit_prior(kind: str, data: Dataset, rows: np.ndarray) -> TorqueModel | None:
-    """The physics prior of a hybrid, fitted (identified) on the training rows only."""
+LAGRANGIAN_PRIOR = "lagrangian"  # --prior lagrangian: a Lagrangian network under the hybrid's network
+
+
+def fit_prior(
+    kind: str, data: Dataset, rows: np.ndarray, config: TrainConfig | None = None
+) -> TorqueModel | NetworkParts | None:
+    """The prior of a hybrid, fitted (identified, or trained: ``lagrangian``, with ``config``'s
+    flags, :func:`lagrangian_prior`) on the training rows only."""
     if kind == NO_PRIOR:
         return None
+    if kind == LAGRANGIAN_PRIOR:
+        return lagrangian_prior(data, rows, config)
     if "mjcf" not in data.attrs:
         raise LearnError(f"prior: {kind} needs the robot's kinematic model (the log's mjcf attribute)")
     return physics_model(kind, data, rows)
 
 
-def prior_torque(prior: TorqueModel | None, data: Dataset) -> np.ndarray | None:
+def lagrangian_prior(data: Dataset, rows: np.ndarray, config: TrainConfig | None = None) -> NetworkParts:
+    """``--prior lagrangian``: a Lagrangian network trained on ``rows`` alone with the hybrid's own
+    training flags (``config``'s epochs, batch size, optimizer, learning rate, seed and features;
+    default: TrainConfig's), its default sizes, ``tanh``, no dropout, no early stopping."""
+    base = config or TrainConfig()
+    lagrangian = replace(base, arch=LAGRANGIAN_PRIOR, prior=NO_PRIOR, hidden=None, activation="tanh", dropout=0.0,
+                         patience=0)  # fmt: skip
+    none = np.empty(0, dtype=np.int64)
+    return network_parts(train(data, lagrangian, Split(np.asarray(rows), none, none), losses=()))
+
+
+def prior_torque(prior: TorqueModel | NetworkParts | None, data: Dataset) -> np.ndarray | None:
     """The prior's torque for every row of ``data``, target columns only."""
-    return None if prior is None else torque_on(prior, data)
+    return None if prior is None else torque_on(prior, data)  # type: ignore[arg-type]  # NetworkParts: predict too
 
 
 def model_for(
@@ -241,7 +260,7 @@ def train(
     parts = parts or split(data, config.split or "sample", config.test_fraction, config.val_fraction, config.seed)
     if len(parts.train) < config.batch_size and len(parts.train) < 2:
         raise LearnError(f"only {len(parts.train)} training samples")
-    prior = fit_prior(config.prior, data, parts.train)
+    prior = fit_prior(config.prior, data, parts.train, config)
     offset = prior_torque(prior, data)
     target = data.y if offset is None else data.y - offset  # a hybrid's network learns the residual
     scalers, eval_scale = fit_scales(data, target, parts.train, config.scaling)
@@ -330,7 +349,7 @@ def finish(
     history: dict[str, list[float]],
     parts: Split,
     data: Dataset,
-    prior: TorqueModel | None = None,
+    prior: TorqueModel | NetworkParts | None = None,
     offset: np.ndarray | None = None,
     tested: dict[str, Any] | None = None,
 ) -> TrainResult:
@@ -454,13 +473,15 @@ class NetworkParts:
         input_names: Sequence[str],
         target_joints: Sequence[int],
         n_joints: int,
-        prior: TorqueModel | None = None,
+        prior: TorqueModel | NetworkParts | None = None,
+        arch_kwargs: dict[str, Any] | None = None,
     ) -> None:
         if not hasattr(model, "parts"):
             raise LearnError(f"{type(model).__name__} does not report its parts (only the lagrangian does)")
         from racer5.learn.data import CHANNELS, parse_feature
 
-        self.model, self.scalers, self.prior = model, scalers, prior
+        self.model, self.scalers, self.prior, self.arch_kwargs = model, scalers, prior, arch_kwargs
+        self.input_names = list(input_names)
         self.columns = [(CHANNELS.index(c), j) for c, j in map(parse_feature, input_names)]
         self.targets, self.n_joints = list(target_joints), n_joints
 
@@ -484,6 +505,33 @@ class NetworkParts:
     def predict(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         return sum(self.parts(q, qd, qdd).values())  # type: ignore[return-value]
 
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (a hybrid's checkpoint holds its prior so): the network's arguments and weights
+        as lists, its standardisation, what it reads and predicts."""
+        if self.arch_kwargs is None or self.prior is not None:
+            raise LearnError("prior: only a trained Lagrangian network without a prior of its own is saved")
+        return {"kind": LAGRANGIAN_PRIOR, "arch_kwargs": self.arch_kwargs,
+                "state_dict": {k: v.tolist() for k, v in self.model.state_dict().items()},
+                "scalers": self.scalers.state(), "input_names": self.input_names, "target_joints": self.targets,
+                "n_joints": self.n_joints}  # fmt: skip
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> NetworkParts:
+        """:meth:`to_dict`'s data back as the model (racer5.learn.physics.prior_from_dict reads it)."""
+        model = build_model(LAGRANGIAN_PRIOR, **d["arch_kwargs"])
+        model.load_state_dict({k: torch.tensor(v, dtype=torch.float32) for k, v in d["state_dict"].items()})
+        s = d["scalers"]
+        scalers = Scalers(_scaler_of(s["x_mean"], s["x_scale"]), _scaler_of(s["y_mean"], s["y_scale"]))
+        return cls(model, scalers, d["input_names"], d["target_joints"], int(d["n_joints"]), None, d["arch_kwargs"])
+
+
+def _scaler_of(mean: Sequence[float], scale: Sequence[float]) -> StandardScaler:
+    """A fitted StandardScaler of these statistics (a checkpoint's)."""
+    s = StandardScaler()
+    s.mean_, s.scale_ = np.asarray(mean, dtype=np.float64), np.asarray(scale, dtype=np.float64)
+    s.var_, s.n_features_in_ = s.scale_**2, len(s.mean_)
+    return s
+
 
 def network_parts(result: TrainResult) -> NetworkParts:
     """A trained result's parts model (:class:`NetworkParts`): what ``component_nmse`` scores.
@@ -492,4 +540,5 @@ def network_parts(result: TrainResult) -> NetworkParts:
     >>> component_nmse(network_parts(result), data, rows, variance)  # doctest: +SKIP
     """
     data = result.data
-    return NetworkParts(result.model, result.scalers, data.input_names, data.target_joints, data.n_joints, result.prior)
+    return NetworkParts(result.model, result.scalers, data.input_names, data.target_joints, data.n_joints, result.prior,
+                        result.arch_kwargs)  # fmt: skip

@@ -29,7 +29,8 @@ def test_every_choice_is_read_from_its_one_table() -> None:
 
     assert PAPER_ARCHITECTURES == ("single", "multiple", "cascade")
     assert ARCHITECTURES == (*PAPER_ARCHITECTURES, "lagrangian")
-    assert PRIORS == ("none", "nominal", "identified", "identified-ls") and set(PRIORS[1:]) <= set(PHYSICS_MODELS)
+    assert PRIORS == ("none", "nominal", "identified", "identified-ls", "lagrangian")
+    assert set(PRIORS[1:]) <= set(PHYSICS_MODELS)
     for command in ("train", "tune"):
         assert tuple(_choices(command, "--arch")) == ARCHITECTURES
         assert tuple(_choices(command, "--prior")) == PRIORS

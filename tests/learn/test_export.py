@@ -75,7 +75,7 @@ def test_export_refuses_a_hybrid_and_existing_files(smoke_log: Path, checkpoints
                  "--out", str(hybrid), "--quiet"]) == 0  # fmt: skip
     capsys.readouterr()
     assert main(["export-model", str(hybrid)]) == 2
-    assert "a hybrid (prior 'nominal') adds a numpy physics model" in capsys.readouterr().err
+    assert "a hybrid (prior 'nominal') adds a model outside its network (numpy physics" in capsys.readouterr().err
     assert not (hybrid / "exported").exists()
     out = tmp_path / "x"
     assert main(["export-model", str(checkpoints["single"]), "--out", str(out)]) == 0

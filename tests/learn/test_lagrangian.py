@@ -17,8 +17,10 @@ from racer5.learn.config import TrainConfig
 from racer5.learn.data import load_dataset
 from racer5.learn.errors import LearnError
 from racer5.learn.export import export_model
-from racer5.learn.train import network_parts, predict_array, train
+from racer5.learn.train import NetworkParts, network_parts, predict_array, train
 from racer5.models.lagrangian import LagrangianNN
+
+torch.set_num_threads(1)  # as the command line does: tiny operations, and a busy 2-core machine
 
 M1, M2, L1, L2, G = 2.0, 1.5, 0.6, 0.4, 9.81  # a planar two-link arm, point masses at the link ends
 
@@ -166,3 +168,23 @@ def test_what_the_lagrangian_cannot_take_is_one_line(trained: tuple) -> None:
     with pytest.raises(LearnError, match="tau3 needs qd3 and qdd3 among the inputs"):
         train(load_dataset(data.sources[0], no_qdd), replace(base, features=no_qdd))
     assert math.isfinite(train(data, replace(base, scaling=False)).metrics["test_mse"])  # unscaled works too
+
+
+def test_a_cascade_on_the_lagrangians_residual_saves_its_prior_as_plain_data(trained: tuple, tmp_path: Path) -> None:
+    data, _ = trained
+    config = TrainConfig(arch="cascade", prior="lagrangian", epochs=8, lr=5e-3, batch_size=64, seed=0)
+    hybrid = train(data, config)
+    assert isinstance(hybrid.prior, NetworkParts)
+    rows = hybrid.split.test
+    alone = hybrid.offset[rows]  # the prior's torque (its own network trained on the same training rows)
+    truth = data.y_truth[rows]
+    prior_nmse = ((alone - truth) ** 2).mean(axis=0) / truth.var(axis=0)
+    hybrid_nmse = ((hybrid.predict(rows) - truth) ** 2).mean(axis=0) / truth.var(axis=0)
+    assert float(hybrid_nmse.mean()) <= 1.1 * float(prior_nmse.mean()), (hybrid_nmse, prior_nmse)
+    save_checkpoint(hybrid, tmp_path / "hybrid")
+    predictor = TorquePredictor.load(tmp_path / "hybrid")
+    s = data.joint_state(rows[:100])
+    np.testing.assert_allclose(predictor.predict(s[:, 0], s[:, 1], s[:, 2]), hybrid.predict(rows[:100]),
+                               rtol=1e-4, atol=1e-3)  # fmt: skip
+    with pytest.raises(LearnError, match=r"a hybrid \(prior 'lagrangian'\) adds a model outside its network"):
+        export_model(tmp_path / "hybrid")
