@@ -38,14 +38,13 @@ from typing import Any
 import numpy as np
 
 from racer5.learn.errors import LearnError
-from racer5.sim.payload import MAX_PAYLOAD_KG, Payload, payload_body, payload_torque, without_payload
+from racer5.learn.payloads import PAYLOAD_FILE, PAYLOAD_FORMAT, payload_columns, read_payload_file
+from racer5.sim.payload import MAX_PAYLOAD_KG, Payload, without_payload
 
 PRIOR_RADIUS_M = 0.03  # the prior payload: the least squares' mass and centre of mass, a solid sphere of this radius
 PRIOR_WEIGHT = 1e-4  # the entropic prior's weight per row against the whitened data (decides the inertia only)
 FLIP_MARGIN = 0.02  # of a joint's torque spread, added to the payload's torque where a row may flip the deadzone
 ADAPT_ROWS = 15000  # rows of the short log the fit uses (evenly spaced): 30 s at 500 Hz
-PAYLOAD_FILE = "payload.json"
-PAYLOAD_FORMAT = "racer5-payload"
 
 TorqueFunction = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
@@ -56,17 +55,6 @@ class PayloadFit:
     standard_error: dict[str, list[float]]  # per estimated quantity (mass, com, inertia), 1 sigma
     residual_nmse: tuple[float, float]  # mean over joints of the residual's MSE / torque variance: before, after
     rows: int
-
-
-def payload_columns(mjcf: str, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
-    """(N, nv, 10) the payload body's regressor on the arm's kinematics."""
-    from racer5.sim.dynamics import RigidBodyModel
-    from racer5.sim.regressor import body_columns
-    from racer5.sim.robot import load_model
-
-    xml = without_payload(mjcf)
-    rigid = RigidBodyModel.from_mujoco(load_model(xml=xml))
-    return body_columns(rigid, payload_body(xml), q, qd, qdd)
 
 
 def fit_payload(y: np.ndarray, residual: np.ndarray, base: np.ndarray, variance: np.ndarray) -> PayloadFit:
@@ -144,46 +132,6 @@ def payload_json(payload: Payload, mjcf: str, fit: PayloadFit | None = None) -> 
         out["fit"] = {"standard_error": fit.standard_error, "rows": fit.rows, "residual_nmse_before": before,
                       "residual_nmse_after": after}  # fmt: skip
     return out
-
-
-class WithPayload:
-    """A torque model with a payload added: its prediction plus the payload's own torque (target columns)."""
-
-    def __init__(self, model: Any, payload: Payload, mjcf: str, targets: list[int] | None = None) -> None:
-        from racer5.sim.dynamics import RigidBodyModel
-        from racer5.sim.robot import load_model
-
-        self.model, self.payload = model, payload
-        xml = without_payload(mjcf)
-        self._rigid, self._body = RigidBodyModel.from_mujoco(load_model(xml=xml)), payload_body(xml)
-        self._targets = targets
-
-    def added(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
-        q, qd, qdd = (np.atleast_2d(np.asarray(v, dtype=np.float64)) for v in (q, qd, qdd))
-        tau = payload_torque(self._rigid, self._body, self.payload, q, qd, qdd)
-        return tau if self._targets is None else tau[:, self._targets]
-
-    def predict(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
-        return np.asarray(self.model.predict(q, qd, qdd)) + self.added(q, qd, qdd)
-
-    def __getattr__(self, name: str) -> Any:  # everything else is the model's own
-        return getattr(self.model, name)
-
-
-def read_payload_file(directory: Path) -> tuple[Payload, str] | None:
-    """An adapted checkpoint's payload and MJCF (None: no payload.json); one line where it is not ours."""
-    file = Path(directory) / PAYLOAD_FILE
-    if not file.is_file():
-        return None
-    try:
-        d = json.loads(file.read_text())
-        if d.get("format") != PAYLOAD_FORMAT:
-            raise ValueError("format")
-        p = d["payload"]
-        payload = Payload(float(p["payload_kg"]), tuple(p["payload_com_m"]), p.get("payload_inertia"))
-        return payload, str(d["mjcf"])
-    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
-        raise LearnError(f"{file}: not a racer5 payload file ({type(exc).__name__})") from None
 
 
 def write_adapted(source: Path, out: Path, payload_text: str, force: bool) -> None:

@@ -28,6 +28,7 @@ from racer5.learn.physics import prior_from_dict
 from racer5.learn.registry import PHYSICS_FILE, is_physics_checkpoint
 from racer5.learn.train import NetworkParts, TrainResult, config_dict
 from racer5.models import build_model
+from racer5.models.registry import BY_NAME as ARCHITECTURE_BY_NAME
 
 FORMAT = "racer5-checkpoint"
 VERSION = 1
@@ -62,6 +63,8 @@ def save_checkpoint(result: TrainResult, out: str | Path) -> Path:
         "metrics": result.metrics,
         "history": result.history,
         "data": result.data.sources,
+        # the arm's kinematic model (a payload told or adapted later is added on it); None: an imported log's
+        "mjcf": result.data.attrs.get("mjcf"),
         # a hybrid's physics prior as plain data (no code): predict adds it to the network's residual
         "prior": None if result.prior is None else result.prior.to_dict(),
     }
@@ -120,12 +123,42 @@ class TorquePredictor:
             raise LearnError(f"{file}: checkpoint version {payload.get('version')}, this racer5 reads {VERSION}")
         try:
             _check_manifest(payload)
-            return cls(payload)
+            predictor = cls(payload)
         except LearnError as exc:
             raise LearnError(f"{file}: not a valid racer5 checkpoint ({exc})") from None
         except (KeyError, TypeError, ValueError, RuntimeError, IndexError) as exc:
             reason = " ".join(line.strip() for line in str(exc).splitlines() if line.strip())[:160]
             raise LearnError(f"{file}: not a valid racer5 checkpoint ({type(exc).__name__}: {reason})") from None
+        from racer5.learn.payloads import read_payload_file
+
+        adapted = read_payload_file(p) if p.is_dir() else None  # racer5 adapt's payload.json beside it
+        if adapted is not None:
+            predictor.tell_payload(*adapted)
+        return predictor
+
+    @property
+    def mjcf(self) -> str | None:
+        """The arm's MJCF: the prior's, else the training log's (None: an older checkpoint, an import)."""
+        return getattr(self.prior, "mjcf", None) or self.payload.get("mjcf")
+
+    def tell_payload(self, payload: Any, mjcf: str | None = None) -> None:
+        """Add a payload (:class:`racer5.sim.payload.Payload`) the model was not trained with: its exact
+        rigid-body torque on the arm's kinematics, added to every prediction. A pure network cannot be
+        told (it has no rigid-body part that a payload changes): refused in one line."""
+        from racer5.learn.payloads import WithPayload
+
+        if self.prior is None and not ARCHITECTURE_BY_NAME[self.arch].physical:
+            raise LearnError(f"payload: a pure network ({self.arch}) cannot be told a payload: it has no rigid-body "
+                             "part; use a hybrid (--prior), a Lagrangian network or a physics model")  # fmt: skip
+        mjcf = mjcf or self.mjcf
+        if mjcf is None:
+            raise LearnError("payload: the checkpoint has no kinematic model to add a payload on (an older one)")
+        self._payload = WithPayload(None, payload, mjcf)  # every joint's torque: a prior's drive takes them all
+
+    def _added(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray | float:
+        """A told payload's torque where no prior carries it (a Lagrangian network)."""
+        told = getattr(self, "_payload", None)
+        return 0.0 if told is None or self.prior is not None else told.added(q, qd, qdd)[:, self._targets]
 
     def scalers(self) -> Scalers:
         def make(mean: np.ndarray, scale: np.ndarray) -> StandardScaler:
@@ -150,12 +183,19 @@ class TorquePredictor:
         with torch.no_grad():
             z = torch.from_numpy(((x - self.x_mean) / self.x_scale).astype(np.float32))
             y = self.model(z).numpy().astype(np.float64)
-        return y * self.y_scale + self.y_mean + self._prior(q, qd, qdd)
+        return y * self.y_scale + self.y_mean + self._prior(q, qd, qdd) + self._added(q, qd, qdd)
 
     def _prior(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray | float:
+        """The hybrid's prior (0 without one), a told payload inside it (through its drive)."""
         if self.prior is None:
             return 0.0
-        return self.prior.predict(np.atleast_2d(q), np.atleast_2d(qd), np.atleast_2d(qdd))[:, self._targets]
+        q, qd, qdd = np.atleast_2d(q), np.atleast_2d(qd), np.atleast_2d(qdd)
+        told = getattr(self, "_payload", None)
+        if told is None:
+            return self.prior.predict(q, qd, qdd)[:, self._targets]
+        from racer5.learn.payloads import told_torque
+
+        return told_torque(self.prior, told.added, q, qd, qdd)[:, self._targets]
 
     def parts(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> dict[str, np.ndarray]:
         """The torque's inertial, Coriolis, gravity and friction parts, (N, J) each in N m, of a
@@ -169,7 +209,8 @@ class TorquePredictor:
         with torch.inference_mode():
             y = self.model(((x - self._x_mean32) / self._x_scale32).unsqueeze(0))[0].numpy()
         prior = 0.0 if self.prior is None else np.asarray(self._prior(q, qd, qdd))[0]
-        return y * self.y_scale + self.y_mean + prior
+        added = np.asarray(self._added(q, qd, qdd))
+        return y * self.y_scale + self.y_mean + prior + (added[0] if added.ndim else added)
 
 
 def trained_joints(payload: dict[str, Any]) -> int:

@@ -132,6 +132,18 @@ class OracleModel:
         needed = _rigid(self.mjcf).inverse(q, qd, qdd) + effects.friction(qd)
         return effects.saturate(effects.compensate_deadzone(needed))
 
+    def needed(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        """The torque the joints need (rigid body and friction), before the drive."""
+        q, qd, qdd = _state(q, qd, qdd)
+        return _rigid(self.mjcf).inverse(q, qd, qdd) + _effects(
+            self.mjcf, json.dumps(self.effects, sort_keys=True)
+        ).friction(qd)
+
+    def drive(self, needed: np.ndarray) -> np.ndarray:
+        """The motor torque for a needed torque: deadzone compensation, then saturation."""
+        effects = _effects(self.mjcf, json.dumps(self.effects, sort_keys=True))
+        return effects.saturate(effects.compensate_deadzone(needed))
+
     def parts(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> dict[str, np.ndarray]:
         q, qd, qdd = _state(q, qd, qdd)
         t = _rigid(self.mjcf).torques(q, qd, qdd)
@@ -222,6 +234,17 @@ class IdentifiedModel:
         q, qd, qdd = _state(q, qd, qdd)
         law, dead = self._law()
         needed = self._rigid_model().inverse(q, qd, qdd) + friction_torque(law, qd)
+        return needed + deadzone_lift(dead, needed)
+
+    def needed(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        """The torque the joints need (rigid body and friction), before the drive's deadzone."""
+        law, _ = self._law()
+        q, qd, qdd = _state(q, qd, qdd)
+        return self._rigid_model().inverse(q, qd, qdd) + friction_torque(law, qd)
+
+    def drive(self, needed: np.ndarray) -> np.ndarray:
+        """The motor torque for a needed torque: the identified deadzone compensation added."""
+        _, dead = self._law()
         return needed + deadzone_lift(dead, needed)
 
     def parts(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> dict[str, np.ndarray]:
@@ -340,7 +363,8 @@ def identify(
     result = fit(problem)
     ident = identifiability(y[:, mask].reshape(-1, n), structural_regressor(f.rigid)[:, :, :n][:, mask].reshape(-1, n),
                             parameter_scale(f.theta0[:n], nv), parameter_names(f.rigid))  # fmt: skip
-    report = {k: result[k] for k in ("iterations", "objective", "data_nmse", "converged", "message")}
+    keys = ("iterations", "objective", "data_nmse", "least_squares_nmse", "prior_weight", "converged", "message")
+    report = {k: result[k] for k in keys}
     report["seconds"] = round(time.perf_counter() - t0, 3)
     report["rows"] = len(f.q)
     law = {k: v.tolist() for k, v in result["friction"].items()}
@@ -567,4 +591,7 @@ def load_physics(path: str | Path) -> tuple[TorqueModel, dict[str, Any]]:
         model = prior_from_dict(payload["model"])
     except LearnError as exc:
         raise LearnError(f"{file}: {exc}") from None
-    return model, payload
+    from racer5.learn.payloads import WithPayload, read_payload_file
+
+    adapted = read_payload_file(file.parent)  # racer5 adapt's payload.json beside it
+    return (model if adapted is None else WithPayload(model, *adapted)), payload  # type: ignore[return-value]

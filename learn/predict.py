@@ -35,10 +35,17 @@ class Prediction:
 
 
 def predict_log(
-    model: str | Path, data: str | Path | Sequence[str | Path], out: str | Path | None = None, *, force: bool = False
+    model: str | Path,
+    data: str | Path | Sequence[str | Path],
+    out: str | Path | None = None,
+    *,
+    force: bool = False,
+    payload: Any = None,
 ) -> Prediction:
     """The torques of ``model`` on every row of the logs ``data``; written to ``out`` (HDF5:
-    ``tau_pred``, ``time``, ``episode``, the metrics as an attribute) where given."""
+    ``tau_pred``, ``time``, ``episode``, the metrics as an attribute) where given. ``payload`` (a
+    :class:`racer5.sim.payload.Payload`) tells the model a payload it was trained without: its exact
+    rigid-body torque is added (:mod:`racer5.learn.payloads`); a pure network cannot be told."""
     paths = [str(data)] if isinstance(data, str | Path) else [str(p) for p in data]
     if out is not None:
         from racer5.acquisition.files import check_output
@@ -46,23 +53,34 @@ def predict_log(
         inputs = [*paths] if is_builtin(model) else [*paths, model]
         check_output(Path(out), inputs, force=force)
     if is_builtin(model):
-        prediction = _physics(str(model), load_dataset(paths, FeatureSpec()))
+        prediction = _physics(str(model), load_dataset(paths, FeatureSpec()), payload)
     elif is_physics_checkpoint(model):
-        prediction = _physics_checkpoint(Path(model), load_dataset(paths, FeatureSpec()))
+        prediction = _physics_checkpoint(Path(model), load_dataset(paths, FeatureSpec()), payload)
     else:
-        prediction = _checkpoint(Path(model), paths)
+        prediction = _checkpoint(Path(model), paths, payload)
     if out is not None:
         _write(Path(out), prediction, str(model))
     return prediction
 
 
-def _checkpoint(path: Path, paths: list[str]) -> Prediction:
+def _told(model: Any, payload: Any) -> Any:
+    """A physics model with a told payload added (none: the model itself)."""
+    if payload is None:
+        return model
+    from racer5.learn.payloads import WithPayload
+
+    return WithPayload(model, payload, model.mjcf)
+
+
+def _checkpoint(path: Path, paths: list[str], payload: Any = None) -> Prediction:
     from racer5.learn.checkpoint import TorquePredictor
 
     if not path.exists():
         raise LearnError(f"model: {path}: no checkpoint (model.pt) there, nor a built-in physics model "
                          f"({', '.join(BY_NAME)})")  # fmt: skip
     predictor = TorquePredictor.load(path)
+    if payload is not None:
+        predictor.tell_payload(payload)
     # the logs' measured state and torque, through the one reader the learner uses
     features = replace(predictor.config.features, inputs="measured", targets="measured")
     data = load_dataset(paths, features)
@@ -79,10 +97,10 @@ def _checkpoint(path: Path, paths: list[str]) -> Prediction:
     return Prediction(torque, data, metrics, predictor.arch, warnings)
 
 
-def _physics(name: str, data: Dataset) -> Prediction:
+def _physics(name: str, data: Dataset, payload: Any = None) -> Prediction:
     from racer5.learn.physics import physics_model, torque_on
 
-    model = physics_model(name, data)
+    model = _told(physics_model(name, data), payload)
     torque = torque_on(model, data)
     scale = np.std(data.y, axis=0)  # the standardised metrics: by these logs' own torque spread
     metrics = dataset_metrics(torque, data, np.arange(len(data)), np.where(scale > 0, scale, 1.0))
@@ -90,12 +108,13 @@ def _physics(name: str, data: Dataset) -> Prediction:
     return Prediction(torque, data, metrics, name, warnings)
 
 
-def _physics_checkpoint(path: Path, data: Dataset) -> Prediction:
+def _physics_checkpoint(path: Path, data: Dataset, payload: Any = None) -> Prediction:
     """A saved physics model (``racer5 identify``'s): fitted once, used on any log of its robot."""
     from racer5.learn.physics import load_physics, torque_on
 
-    model, payload = load_physics(path)
-    names = payload.get("joint_names")
+    model, saved = load_physics(path)
+    model = _told(model, payload)
+    names = saved.get("joint_names")
     if names is not None and len(names) != data.n_joints:
         raise LearnError(f"--data: its {data.n_joints} joints are not the model's {len(names)} "
                          f"({', '.join(map(str, names))})")  # fmt: skip

@@ -207,12 +207,15 @@ def tune_model(
     return result, summary
 
 
-def predict_log(model: str | Path, data: Paths, out: str | Path | None = None, *, force: bool = False) -> Prediction:
+def predict_log(
+    model: str | Path, data: Paths, out: str | Path | None = None, *, force: bool = False, payload: Any = None
+) -> Prediction:
     """``racer5 predict``: :func:`racer5.learn.predict.predict_log` (a checkpoint directory or a
-    built-in physics model's name, on the logs ``data``, written to ``out`` where given)."""
+    built-in physics model's name, on the logs ``data``, written to ``out`` where given; ``payload``, a
+    :class:`racer5.sim.payload.Payload`, tells the model one it was trained without)."""
     from racer5.learn import predict
 
-    return predict.predict_log(model, _paths(data), out, force=force)
+    return predict.predict_log(model, _paths(data), out, force=force, payload=payload)
 
 
 def identify(

@@ -121,6 +121,23 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"a checkpoint directory, or a built-in physics model built from --data: "
                         f"{', '.join(PHYSICS_MODELS)}")  # fmt: skip
     p.add_argument("--data", required=True, nargs="+", type=path, help="log file(s) or shard directory")
+    p.add_argument("--payload-kg", type=float, metavar="M",
+                   help="tell the model a payload it was trained without: its mass (a physics model, a hybrid, a "
+                        "Lagrangian network; a pure network cannot be told)")  # fmt: skip
+    p.add_argument(
+        "--payload-com",
+        type=float,
+        nargs=3,
+        metavar=("X", "Y", "Z"),
+        help="the told payload's centre of mass in the flange frame, m (default 0 0 0)",
+    )
+    p.add_argument(
+        "--payload-inertia",
+        type=float,
+        nargs=6,
+        metavar=("IXX", "IYY", "IZZ", "IXY", "IXZ", "IYZ"),
+        help="the told payload's inertia about its centre of mass, kg m^2 (default: a point mass)",
+    )
     out_option(p, "write predictions (HDF5: tau_pred, time, episode)", required=False)
     options(p, "json", "force", force="overwrite an existing --out")
 
@@ -178,7 +195,14 @@ def run_predict(args: argparse.Namespace) -> int:
     from racer5.learn.predict import predict_log
 
     quiet_torch()
-    prediction = predict_log(args.model, args.data, args.out, force=args.force)
+    payload = None
+    if args.payload_kg is not None:
+        from racer5.sim.payload import Payload
+
+        payload = Payload(args.payload_kg, tuple(args.payload_com or (0.0, 0.0, 0.0)), args.payload_inertia)
+    elif args.payload_com or args.payload_inertia:
+        raise LearnError("--payload-com, --payload-inertia: tell the payload's mass too (--payload-kg)")
+    prediction = predict_log(args.model, args.data, args.out, force=args.force, payload=payload)
     for line in prediction.warnings:
         print(f"racer5: warning: {line}", file=sys.stderr)
     summary = {"samples": len(prediction.torque), "out": str(args.out) if args.out else None, **prediction.metrics}

@@ -83,3 +83,36 @@ def test_adapt_writes_the_model_with_the_payload_and_refuses_what_it_cannot_adap
     with pytest.raises(UserError, match="exists; pass --force"):
         api.adapt(ident, loaded_excitation, out)
     assert not (tmp_path / "twice").exists() and not (tmp_path / "grid").exists()
+
+
+def test_a_told_payload_makes_the_unloaded_arms_exact_model_the_loaded_one(loaded_excitation: Path) -> None:
+    from racer5.learn.data import load_dataset
+    from racer5.learn.payloads import WithPayload
+    from racer5.learn.physics import OracleModel, torque_on
+
+    data = load_dataset([str(loaded_excitation)])
+    effects = json.loads(data.attrs["config"])["effects"]
+    told = WithPayload(OracleModel(model_xml(0.0), effects), Payload(2.0), model_xml(0.0))
+    exact = OracleModel(data.attrs["mjcf"], effects)  # the log's own MJCF holds the payload
+    # through the drive: the deadzone's compensation follows the sign of the torque the payload changes
+    np.testing.assert_allclose(torque_on(told, data), torque_on(exact, data), rtol=1e-10, atol=1e-10)
+
+
+def test_a_checkpoint_is_told_a_payload_through_its_prior_and_a_pure_network_is_refused(
+    tmp_path: Path, smoke_log: Path
+) -> None:
+    from racer5 import api
+    from racer5.learn.checkpoint import TorquePredictor
+
+    api.train_model(smoke_log, {"epochs": 1, "arch": "single", "prior": "identified-ls"}, tmp_path / "hybrid")
+    api.train_model(smoke_log, {"epochs": 1, "arch": "single"}, tmp_path / "net")
+    hybrid = TorquePredictor.load(tmp_path / "hybrid")
+    rng = np.random.default_rng(1)
+    q, qd, qdd = rng.uniform(-1, 1, (3, 50, 6))
+    before = hybrid.predict(q, qd, qdd)
+    hybrid.tell_payload(TOOL)
+    added = payload_torque(RigidBodyModel.from_mujoco(load_model()), payload_body(model_xml(0.0)), TOOL, q, qd, qdd)
+    np.testing.assert_allclose(hybrid.predict(q, qd, qdd) - before, added, atol=1e-9)  # a least-squares prior: no drive
+    np.testing.assert_allclose(hybrid.predict_one(q[0], qd[0], qdd[0]), hybrid.predict(q, qd, qdd)[0], atol=1e-4)
+    with pytest.raises(LearnError, match="a pure network"):
+        TorquePredictor.load(tmp_path / "net").tell_payload(TOOL)
