@@ -29,11 +29,12 @@ regressor with its nominal parameters). The path is optimised once, at the top s
 lower level runs the same path slowed down (speeds scale with the level, accelerations with its
 square), so every level's path is the optimised one and its collision check holds for all.
 
-Contact: every geom of the arm is made a collision geom of a copy of its model, with the floor
-(``z = 0``) added; MuJoCo leaves out pairs of parent and child bodies (and of bodies welded
-together: the base and the floor). A path that touches anything at any instant of a dense check
-is optimised again with its joints' room around the centre halved (up to three times), else
-refused.
+Contact: the optimiser keeps every moving body's origin ``FLOOR_CLEARANCE`` above the floor at
+its instants (MuJoCo's kinematics, forward differences). After it, every geom of the arm is made a
+collision geom of a copy of its model, with the floor (``z = 0``) added; MuJoCo leaves out pairs of
+parent and child bodies (and of bodies welded together: the base and the floor). A path that
+touches anything at any instant of a dense check is optimised again with its joints' room around
+the centre halved (up to three times), else refused.
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ from threadpoolctl import threadpool_limits
 
 from racer5.errors import UserError
 from racer5.sim.dynamics import RigidBodyModel
-from racer5.sim.regressor import regressor, standard_parameters
+from racer5.sim.regressor import _INERTIA_ENTRIES, SIGN_VELOCITY, moving_bodies, regressor
 from racer5.sim.robot import JointLimits, joint_names_of, load_model
 
 CRITERION = "log-det"  # of the unit-norm-column base regressor's information matrix (D-optimality)
@@ -137,6 +138,36 @@ class Problem:
     periods: int
     harmonics: int
     samples: int  # instants of one period the criterion sees
+    kinematics: Any = None  # the MjModel whose body origins keep FLOOR_CLEARANCE above the floor (None: no such rows)
+
+
+FLOOR_CLEARANCE = 0.1  # m: every moving body's origin above the floor at the optimiser's instants (a capsule
+# between two origins then stays above it; the contact check after the optimisation is exact)
+
+
+class _Heights:
+    """Heights (n, B) of the moving bodies' origins above z = 0, and their derivatives by each joint."""
+
+    def __init__(self, model: mujoco.MjModel) -> None:
+        self.model, self.data = model, mujoco.MjData(model)
+        self.bodies = [b for b in range(1, model.nbody) if model.body_jntnum[b] > 0]
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        out = np.empty((len(q), len(self.bodies)))
+        for i, row in enumerate(q):
+            self.data.qpos[: len(row)] = row
+            mujoco.mj_kinematics(self.model, self.data)
+            out[i] = self.data.xpos[self.bodies, 2]
+        return out
+
+    def jacobian(self, q: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """(J, n, B): d height / d q_j by forward differences."""
+        out = np.empty((q.shape[1], *z.shape))
+        for j in range(q.shape[1]):
+            moved = q.copy()
+            moved[:, j] += _FD_STEP
+            out[j] = (self(moved) - z) / _FD_STEP
+        return out
 
 
 def base_columns(model: RigidBodyModel) -> np.ndarray:
@@ -168,13 +199,55 @@ def _base_columns(model: RigidBodyModel) -> np.ndarray:
     return np.sort(live[pivots[: int(np.sum(d > 1e-8 * d[0]))]])
 
 
+def base_regressor(model: RigidBodyModel, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
+                   cols: np.ndarray) -> np.ndarray:  # fmt: skip
+    """``regressor(model, q, qd, qdd)[:, :, cols]``, computing only those columns: one Newton-Euler
+    pass per rigid-body column asked for (and per body whose first moments are, its unit mass), the
+    rotor and friction columns in closed form (the same terms as :func:`regressor`'s)."""
+    n, nv = len(q), model.nv
+    rigid = 10 * len(moving_bodies(model))
+    zero = replace(model, mass=np.zeros_like(model.mass), com=np.zeros_like(model.com),
+                   inertia=np.zeros_like(model.inertia), armature=np.zeros(nv))  # fmt: skip
+    out = np.zeros((n, nv, len(cols)))
+    unit_mass: dict[int, np.ndarray] = {}
+
+    def torque(b: int, mass: float, com: np.ndarray, inertia: np.ndarray) -> np.ndarray:
+        m, c, i = zero.mass.copy(), zero.com.copy(), zero.inertia.copy()
+        m[b], c[b], i[b] = mass, com, inertia
+        return replace(zero, mass=m, com=c, inertia=i).inverse(q, qd, qdd)
+
+    bodies = moving_bodies(model)
+    for k, col in enumerate(cols):
+        if col < rigid:
+            b, p = bodies[col // 10], col % 10
+            if p < 4 and b not in unit_mass:
+                unit_mass[b] = torque(b, 1.0, np.zeros(3), np.zeros((3, 3)))
+            if p == 0:
+                out[:, :, k] = unit_mass[b]
+            elif p < 4:  # m c_k: a unit mass at e_k with zero inertia about the origin
+                e = np.eye(3)[p - 1]
+                out[:, :, k] = torque(b, 1.0, e, -(np.eye(3) - np.outer(e, e))) - unit_mass[b]
+            else:
+                a, c = _INERTIA_ENTRIES[p - 4]
+                unit = np.zeros((3, 3))
+                unit[a, c] = unit[c, a] = 1.0
+                out[:, :, k] = torque(b, 0.0, np.zeros(3), unit)
+        elif col < rigid + nv:
+            out[:, col - rigid, k] = qdd[:, col - rigid]
+        else:
+            term, j = divmod(col - rigid - nv, nv)
+            s = np.tanh(qd[:, j] / SIGN_VELOCITY)
+            out[:, j, k] = (s, s * s, qd[:, j], np.ones(n))[term]
+    return out
+
+
 def criterion(model: RigidBodyModel, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> dict[str, Any]:
     """The D-optimality criterion of a set of states (rows), and the condition number, on the
     unit-norm-column base regressor: ``{"name", "value", "condition_number", "parameters", "rank",
     "rows"}`` (``rank``: of the columns, below ``parameters`` where some base parameter is not
     excited at all, as on the grid; then the value is -inf)."""
     cols = base_columns(model)
-    y = regressor(model, q, qd, qdd)[:, :, cols].reshape(-1, len(cols))
+    y = base_regressor(model, q, qd, qdd, cols).reshape(-1, len(cols))
     logdet, cond = _logdet(y)
     with threadpool_limits(1):
         s = np.linalg.svd(y / np.maximum(np.linalg.norm(y, axis=0), 1e-300), compute_uv=False)
@@ -213,8 +286,6 @@ class _Evaluator:
         duration = 2 * problem.ramp + problem.periods * problem.period
         self.basis = _basis(self.t, problem.period, h, problem.ramp, duration)  # (n, 2H) each
         self.cols = base_columns(problem.model)
-        theta = standard_parameters(problem.model)
-        self.rigid = theta[: len(theta) - 4 * j]
         self.cache: dict[bytes, tuple] = {}
         self.grad_cache: dict[bytes, tuple] = {}
 
@@ -228,8 +299,8 @@ class _Evaluator:
         key = x.tobytes()
         if key not in self.cache:
             q, qd, qdd = self.states(x)
-            y = regressor(self.p.model, q, qd, qdd)
-            self.cache = {key: (y, self._value(y)[0], y[..., : len(self.rigid)] @ self.rigid)}
+            y = base_regressor(self.p.model, q, qd, qdd, self.cols)
+            self.cache = {key: (y, self._value(y)[0], self.p.model.inverse(q, qd, qdd))}
         _, value, tau = self.cache[key]
         return value, tau
 
@@ -245,7 +316,7 @@ class _Evaluator:
 
     def rows(self, y: np.ndarray) -> np.ndarray:
         """The criterion's rows of a regressor at the instants: each weighted by its time's root."""
-        return (y[:, :, self.cols] * self.root_weight[:, None, None]).reshape(len(self.t) * self.nj, -1)
+        return (y * self.root_weight[:, None, None]).reshape(len(self.t) * self.nj, -1)
 
     def gradients(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The criterion's gradient (n_x,) and the torques' derivatives by each instant's state (3J, n, J)."""
@@ -254,15 +325,15 @@ class _Evaluator:
             return self.grad_cache[key]
         q, qd, qdd = self.states(x)
         n, nj = q.shape
-        batch = [np.tile(s, (3 * nj, 1)) for s in (q, qd, qdd)]
+        bq, bd, bdd = (np.tile(s, (3 * nj, 1)) for s in (q, qd, qdd))
         for k in range(3 * nj):
-            batch[k // nj][k * n : (k + 1) * n, k % nj] += _FD_STEP
+            (bq, bd, bdd)[k // nj][k * n : (k + 1) * n, k % nj] += _FD_STEP
         self.values(x)
-        y0 = self.cache[key][0]
-        dy = (regressor(self.p.model, *batch).reshape(3 * nj, n, nj, -1) - y0) / _FD_STEP  # (3J, n, J, P)
-        grad_y = self._value(y0)[1]
-        dvalue = np.einsum("sjp,ksjp->ks", grad_y, dy[..., self.cols])  # (3J, n)
-        out = (self._chain(dvalue, slice(None)), dy[..., : len(self.rigid)] @ self.rigid)
+        y0, _, tau0 = self.cache[key]
+        dy = (base_regressor(self.p.model, bq, bd, bdd, self.cols).reshape(3 * nj, n, nj, -1) - y0) / _FD_STEP
+        dtau = (self.p.model.inverse(bq, bd, bdd).reshape(3 * nj, n, nj) - tau0) / _FD_STEP
+        dvalue = np.einsum("sjp,ksjp->ks", self._value(y0)[1], dy)  # (3J, n)
+        out = (self._chain(dvalue, slice(None)), dtau)
         self.grad_cache = {key: out}
         return out
 
@@ -274,6 +345,15 @@ class _Evaluator:
         for which, basis in enumerate(self.basis):
             out[nj:].reshape(nj, -1)[:] += d[which * nj : (which + 1) * nj] @ basis[rows]
         return out
+
+    def position_jacobian(self, d: np.ndarray) -> np.ndarray:
+        """(n B, n_x) of quantities (n, B) of the positions alone, from d (J, n, B) by each joint's position."""
+        n, nj, h2 = len(self.t), self.nj, 2 * self.h
+        jac = np.zeros((n, d.shape[2], nj + nj * h2))
+        for i in range(nj):
+            jac[:, :, i] = d[i]
+            jac[:, :, nj + i * h2 : nj + (i + 1) * h2] = d[i][:, :, None] * self.basis[0][:, None, :]
+        return jac.reshape(n * d.shape[2], -1)
 
     def torque_jacobian(self, dtau: np.ndarray) -> np.ndarray:
         """(n J, n_x) of the torques at every instant."""
@@ -342,6 +422,18 @@ def solve(problem: Problem, x0: np.ndarray, max_iterations: int = 40,
         {"type": "ineq", "fun": lambda x: b - a @ x, "jac": lambda x: -a},
         {"type": "ineq", "fun": torque_room, "jac": torque_room_jac},
     ]
+    if problem.kinematics is not None:
+        heights = _Heights(problem.kinematics)
+
+        def floor_room(x: np.ndarray) -> np.ndarray:
+            return (heights(ev.states(x)[0]) - FLOOR_CLEARANCE).reshape(-1)
+
+        def floor_room_jac(x: np.ndarray) -> np.ndarray:
+            q = ev.states(x)[0]
+            dz = heights.jacobian(q, heights(q))  # (J, n, B)
+            return ev.position_jacobian(dz)
+
+        constraints.append({"type": "ineq", "fun": floor_room, "jac": floor_room_jac})
     with threadpool_limits(1):  # small matrices: threads only fight (and one thread sums in one order)
         result = minimize(
             lambda x: -scale * ev.values(x)[0], x0, jac=lambda x: -scale * ev.gradients(x)[0], method="SLSQP",
@@ -465,10 +557,11 @@ def problem_for(xml: str, limits: JointLimits, box: tuple[np.ndarray, np.ndarray
                 f"leaves no room around its centre {math.degrees(centre[j]):g} deg"
             )
     period = (excitation.duration - 2 * excitation.ramp) / excitation.periods
+    mj = load_model(xml=xml)
     return Problem(
-        RigidBodyModel.from_mujoco(load_model(xml=xml)), lower, upper, _PAD * speed_fraction * limits.speed,
+        RigidBodyModel.from_mujoco(mj), lower, upper, _PAD * speed_fraction * limits.speed,
         _PAD * acceleration_fraction * limits.acceleration, _PAD * excitation.torque_fraction * limits.torque, period,
-        excitation.ramp, excitation.periods, excitation.harmonics, excitation.samples,
+        excitation.ramp, excitation.periods, excitation.harmonics, excitation.samples, mj,
     )  # fmt: skip
 
 

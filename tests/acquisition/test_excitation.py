@@ -61,6 +61,15 @@ def test_the_base_columns_span_the_whole_regressor() -> None:
     assert int(np.sum(sub > 1e-9 * s[0])) == rank
 
 
+def test_the_base_regressor_is_the_regressors_columns_bit_for_bit() -> None:
+    model = RigidBodyModel.from_mujoco(load_model(payload_kg=1.0))
+    rng = np.random.default_rng(1)
+    q, qd, qdd = rng.standard_normal((3, 40, 6))
+    full = regressor(model, q, qd, qdd)
+    for cols in (ex.base_columns(model), np.arange(full.shape[2])):
+        assert np.array_equal(ex.base_regressor(model, q, qd, qdd, cols), full[:, :, cols])
+
+
 def test_contacts_are_the_arms_own_geometry_and_the_floor() -> None:
     contact = ex.ContactCheck(model_xml(0.0))
     assert contact.contacts(home_pose(load_model())) == []
