@@ -24,9 +24,9 @@ from racer5.acquisition.files import atomic_output
 from racer5.learn.config import TrainConfig, train_config_from_mapping
 from racer5.learn.data import CHANNELS, Scalers, joints_of, parse_feature
 from racer5.learn.errors import LearnError
-from racer5.learn.physics import prior_from_dict
+from racer5.learn.physics import TorqueModel, prior_from_dict
 from racer5.learn.registry import PHYSICS_FILE, is_physics_checkpoint
-from racer5.learn.train import NetworkParts, TrainResult, config_dict
+from racer5.learn.train import LAGRANGIAN_PRIOR, NetworkParts, TrainResult, config_dict
 from racer5.models import build_model
 from racer5.models.registry import BY_NAME as ARCHITECTURE_BY_NAME
 
@@ -95,7 +95,7 @@ class TorquePredictor:
         self.x_mean, self.x_scale = np.array(s["x_mean"]), np.array(s["x_scale"])
         self.y_mean, self.y_scale = np.array(s["y_mean"]), np.array(s["y_scale"])
         self._columns = [(CHANNELS.index(c), j) for c, j in map(parse_feature, self.input_names)]
-        self.prior = prior_from_dict(payload["prior"]) if payload.get("prior") else None
+        self.prior = saved_prior(payload["prior"]) if payload.get("prior") else None
         self._targets = joints_of(self.target_names)
         self.n_joints: int = trained_joints(payload)
         # for the one-sample path: folded scaling, float32 weights, no autograd
@@ -211,6 +211,13 @@ class TorquePredictor:
         prior = 0.0 if self.prior is None else np.asarray(self._prior(q, qd, qdd))[0]
         added = np.asarray(self._added(q, qd, qdd))
         return y * self.y_scale + self.y_mean + prior + (added[0] if added.ndim else added)
+
+
+def saved_prior(d: dict[str, Any]) -> TorqueModel | NetworkParts:
+    """A hybrid's prior from its plain data: a physics model, or a Lagrangian network (``--prior lagrangian``)."""
+    if isinstance(d, dict) and d.get("kind") == LAGRANGIAN_PRIOR:
+        return NetworkParts.from_dict(d)
+    return prior_from_dict(d)
 
 
 def trained_joints(payload: dict[str, Any]) -> int:

@@ -439,10 +439,9 @@ def physics_model(name: str, data: Dataset, rows: np.ndarray | None = None) -> T
     entry = BY_NAME.get(name)
     if entry is None:
         raise LearnError(f"model: {name!r} is not a built-in physics model ({', '.join(PHYSICS_MODELS)})")
-    if name == "lagrangian":  # a learned prior, trained here (racer5.learn.train builds it)
-        from racer5.learn.train import lagrangian_prior
-
-        return lagrangian_prior(data, np.arange(len(data)) if rows is None else rows)  # type: ignore[return-value]
+    if name == "lagrangian":  # a learned prior: racer5.learn.train.fit_prior trains it (no import circle here)
+        raise LearnError("model: lagrangian is a hybrid's prior (train --prior lagrangian); to predict with a "
+                         "Lagrangian network, train one (--arch lagrangian) and give its checkpoint")  # fmt: skip
     check_mjcf(data, name)
     if entry.simulated_only and not has_oracle(data):
         raise LearnError(f"{name}: the log's exact torque law is unknown (an imported log or no effects recorded)")
@@ -499,10 +498,6 @@ def prior_from_dict(d: dict[str, Any]) -> TorqueModel:
             return OracleModel(str(d["mjcf"]), dict(d["effects"]))
         if kind == "identified" and "friction" in d:
             return _consistent_from_dict(d)
-        if kind == "lagrangian":  # a trained Lagrangian network as plain data (racer5.learn.train.NetworkParts)
-            from racer5.learn.train import NetworkParts
-
-            return NetworkParts.from_dict(d)  # type: ignore[return-value]
         if kind in ("identified", "identified-ls"):  # "identified" without friction laws: a 0.x least squares
             start = [float(v) for v in d["start"]]
             return LeastSquaresModel(str(d["mjcf"]), [float(v) for v in d["theta"]], int(d["rank"]), start)

@@ -96,6 +96,17 @@ class _FrictionNets(nn.Module):
         return z.squeeze(2)
 
 
+def _placement(n: int, l_scale: torch.Tensor) -> torch.Tensor:
+    """(n(n+1)/2, n*n): the head's L entries (the diagonal, then the strictly lower part row by row)
+    into L flattened, each row scaled by ``l_scale`` (so that H_jj is of order torque_j / qdd_j)."""
+    rows, cols = torch.tril_indices(n, n, offset=-1)
+    where = torch.cat([torch.arange(n) * (n + 1), rows * n + cols])
+    row_of = torch.cat([torch.arange(n), rows])
+    place = torch.zeros(len(where), n * n, dtype=torch.float32)
+    place[torch.arange(len(where)), where] = l_scale[row_of]
+    return place
+
+
 class LagrangianNN(nn.Module):
     """Mass matrix, potential energy and friction networks; torque by Euler-Lagrange.
 
@@ -166,16 +177,9 @@ class LagrangianNN(nn.Module):
         self.register_buffer("to_joint", torch.eye(n, dtype=torch.float32)[q_dof], persistent=False)
         self.register_buffer("qd_cols", torch.tensor(list(qd_columns), dtype=torch.long), persistent=False)
         self.register_buffer("qdd_cols", torch.tensor(list(qdd_columns), dtype=torch.long), persistent=False)
-        # the head's L entries (diagonal, then the strictly lower part row by row) -> L flat, its
-        # rows scaled so that H_jj is of order torque_scale_j / qdd_scale_j
-        rows, cols = torch.tril_indices(n, n, offset=-1)
-        where = torch.cat([torch.arange(n) * (n + 1), rows * n + cols])
-        row_of = torch.cat([torch.arange(n), rows])
         l_scale = torch.sqrt(torque / torch.tensor(list(qdd_scale or ones_y), dtype=torch.float32))
-        place = torch.zeros(len(where), n * n, dtype=torch.float32)
-        place[torch.arange(len(where)), where] = l_scale[row_of]
-        self.register_buffer("place", place, persistent=False)
-        self.n_entries = len(where)
+        self.register_buffer("place", _placement(n, l_scale), persistent=False)
+        self.n_entries = len(self.place)
         widths = [2 * self.m, *hidden[0]]
         self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in itertools.pairwise(widths))
         self.head = nn.Linear(widths[-1], self.n_entries + 1)  # L's diagonal, L's lower part, V
