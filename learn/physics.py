@@ -388,16 +388,52 @@ def _identified_rows(data: Dataset, rows: np.ndarray, kind: str) -> IdentifiedMo
     rows = rows[_evenly_spaced(len(rows))]  # identify's own subsample, taken before the state is gathered
     tau = np.zeros((len(rows), data.n_joints))
     tau[:, data.target_joints] = data.y[rows]
-    s = data.joint_state(rows)
     model: IdentifiedModel | LeastSquaresModel
     if kind == "identified-ls":
+        s = data.joint_state(rows)
         model = identify_least_squares(data.attrs["mjcf"], s[:, 0], s[:, 1], s[:, 2], tau)
     else:
-        model = identify(data.attrs["mjcf"], s[:, 0], s[:, 1], s[:, 2], tau, np.asarray(data.target_joints))
+        q, qd, qdd = offline_state(data, rows)
+        model = identify(data.attrs["mjcf"], q, qd, qdd, tau, np.asarray(data.target_joints))
+        model.fit["state"] = f"zero-phase derivatives of the measured positions (Savitzky-Golay, {OFFLINE_WINDOW_S} s)"
     for stale in [k for k, (ref, _) in _IDENTIFIED.items() if ref() is None]:
         del _IDENTIFIED[stale]
     _IDENTIFIED[key] = (weakref.ref(data), model)
     return model
+
+
+OFFLINE_WINDOW_S = 0.03  # the zero-phase differentiator's window (15 samples at the sweep's 2 ms)
+
+
+def offline_state(data: Dataset, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Joint position, velocity and acceleration of ``rows`` as an identification wants them: the
+    measured positions, differentiated *offline* (a Savitzky-Golay filter over each episode, cubic,
+    :data:`OFFLINE_WINDOW_S` wide: zero phase). The log's own velocity and acceleration are the
+    controller's causal estimates; they lag, and a friction law fitted on them is biased (on the demo
+    sweep joint 2's viscous coefficient came out 2.5 where the truth is 4, and extrapolated to faster
+    motions worst). An episode too short or unevenly sampled keeps the log's estimates, and so does a
+    sweep whose sensors are off (its state is exact)."""
+    from scipy.signal import savgol_filter
+
+    s = data.joint_state(rows)
+    q, qd, qdd = s[:, 0].copy(), s[:, 1].copy(), s[:, 2].copy()
+    sensors = json.loads(data.attrs.get("config", "{}")).get("effects", {}).get("sensors", {})
+    if not data.imported and sensors.get("enabled", True) is False:
+        return q, qd, qdd
+    for episode in np.unique(data.episode[rows]):
+        mine = np.flatnonzero(data.episode[rows] == episode)
+        whole = np.flatnonzero(data.episode == episode)
+        t = data.time[whole]
+        steps = np.diff(t)
+        if len(whole) < 7 or steps.min() <= 0 or steps.max() > 1.01 * steps.min():
+            continue
+        dt = float(np.median(steps))
+        window = min(max(5, 2 * round(OFFLINE_WINDOW_S / dt / 2) + 1), len(whole) - (1 - len(whole) % 2))
+        position = data.joint_state(whole)[:, 0]
+        at = np.searchsorted(whole, rows[mine])
+        qd[mine] = savgol_filter(position, window, 3, deriv=1, delta=dt, axis=0)[at]
+        qdd[mine] = savgol_filter(position, window, 3, deriv=2, delta=dt, axis=0)[at]
+    return q, qd, qdd
 
 
 def identify_rows(data: Dataset, rows: np.ndarray) -> IdentifiedModel:
