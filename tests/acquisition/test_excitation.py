@@ -129,6 +129,7 @@ def test_a_path_that_cannot_keep_its_limits_is_refused_naming_the_joint() -> Non
         ("position_margin", -1.0, "excitation.position_margin: -1 is out of range"),
         ("paths", 0, "excitation.paths: 0 is out of range"),
         ("samples", 2, "excitation.samples: 2 is out of range"),
+        ("iterations", 0, "excitation.iterations: 0 is out of range"),
     ],
 )
 def test_bad_excitation_fields_are_one_line(field: str, value: float, message: str) -> None:

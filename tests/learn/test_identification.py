@@ -30,11 +30,10 @@ from racer5.sim.robot import joint_limits, load_model, model_xml
 
 # Trained on the smoke sweep (closed loop, every effect on, 16 s of robot time), scored on an excitation
 # sweep of another seed: per part the mean over joints of MSE / variance of the true part (joints where
-# the part is >= 0.01% of the torque's variance). Measured 2026-12-21: 0.100 / 0.0009 / 0.106 / 0.142
-# (inertial, Coriolis, gravity, friction; the smoke grid barely moves the wrist: joint 4's gravity
-# 0.42, joint 2's friction 0.52); the oracle on the same measured inputs 0.097 / 0.000 / 0.000 / 0.000.
-# Bounds 1.5x (docs/regression.md has the demo-trained numbers and least squares').
-PART_BOUNDS = {"inertial": 0.15, "coriolis": 0.01, "gravity": 0.16, "friction": 0.21}
+# the part is >= 0.01% of the torque's variance). Measured 2026-12-22: 0.098 / 0.0007 / 0.011 / 0.0015
+# (inertial, Coriolis, gravity, friction); the oracle on the same measured inputs 0.097 / 0.000 / 0.000 /
+# 0.0001. Bounds about 1.5x (docs/regression.md has the demo-trained numbers and least squares').
+PART_BOUNDS = {"inertial": 0.15, "coriolis": 0.002, "gravity": 0.02, "friction": 0.005}
 
 
 @pytest.fixture(scope="module")
