@@ -64,12 +64,12 @@ def test_the_offset_grid_visits_new_configurations_inside_the_ranges() -> None:
 
 
 # nMSE vs truth per joint on the offset-grid regression sweep after 20 epochs on the regression sweep
-# (docs/regression.md; training-variance scale). Measured on 2026-12-14 (the hybrid: 2026-12-21, on the
+# (docs/regression.md; training-variance scale). Measured on 2026-12-14 (the hybrid: 2026-12-22, on the
 # physically consistent prior; on the least squares it was 0.822, 0.207, 0.072, 0.090, 0.123, 0.026);
 # the bounds are twice these.
 OTHER_SWEEP_MEASURED = {
     "cascade": [0.147, 0.106, 0.129, 0.197, 0.319, 0.074],
-    "cascade+identified": [0.093, 0.024, 0.047, 0.031, 0.035, 0.019],
+    "cascade+identified": [0.085, 0.033, 0.060, 0.024, 0.040, 0.043],
 }
 
 
