@@ -35,10 +35,11 @@ VERSION = 1
 
 
 def resolved_config(result: TrainResult) -> dict[str, Any]:
-    """The training config as it ran: hidden sizes resolved from the architecture's defaults."""
+    """The training config as it ran: hidden sizes and activation resolved from the architecture's defaults."""
     hidden = result.arch_kwargs["hidden"]
     sizes = [list(hidden)] if result.config.arch == "single" else [list(h) for h in hidden]
-    return config_dict(replace(result.config, hidden=tuple(tuple(h) for h in sizes)))
+    activation = result.config.resolved_activation()
+    return config_dict(replace(result.config, hidden=tuple(tuple(h) for h in sizes), activation=activation))
 
 
 def save_checkpoint(result: TrainResult, out: str | Path) -> Path:

@@ -124,7 +124,7 @@ class TrainConfig:
 
     arch: str = "single"
     hidden: tuple[tuple[int, ...], ...] | None = None  # per network; None = DEFAULT_HIDDEN
-    activation: str = "leaky_relu"
+    activation: str | None = None  # None: the architecture's own (leaky_relu; tanh for the lagrangian)
     dropout: float = 0.0
     optimizer: str = "adam"
     lr: float = 1e-3
@@ -146,7 +146,7 @@ class TrainConfig:
             raise LearnError(f"arch: {self.arch!r} is not one of {', '.join(ARCHITECTURES)}")
         if self.optimizer not in OPTIMIZER_NAMES:
             raise LearnError(f"optimizer: {self.optimizer!r} is not one of {', '.join(OPTIMIZER_NAMES)}")
-        if self.activation not in ACTIVATIONS:
+        if self.activation is not None and self.activation not in ACTIVATIONS:
             raise LearnError(f"activation: {self.activation!r} is not one of {', '.join(ACTIVATIONS)}")
         if self.split is not None and self.split not in SPLITS:
             raise LearnError(f"split: {self.split!r} is not one of {', '.join(SPLITS)}")
@@ -168,6 +168,10 @@ class TrainConfig:
             raise LearnError(f"dropout: {self.dropout} must be in [0, 1)")
         if self.hidden is not None and any(not h or min(h) < 1 for h in self.hidden):
             raise LearnError(f"hidden: {self.hidden} must be positive layer sizes")
+
+    def resolved_activation(self) -> str:
+        """The activation it trains with: its own, else its architecture's (the registry's)."""
+        return self.activation or ARCHITECTURE_BY_NAME[self.arch].activation
 
     def hidden_sizes(self, n_groups: int) -> list[list[int]]:
         """Hidden layer sizes per network. One size given serves every group network; the

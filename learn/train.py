@@ -95,7 +95,7 @@ def lagrangian_prior(data: Dataset, rows: np.ndarray, config: TrainConfig | None
     training flags (``config``'s epochs, batch size, optimizer, learning rate, seed and features;
     default: TrainConfig's), its default sizes, ``tanh``, no dropout, no early stopping."""
     base = config or TrainConfig()
-    lagrangian = replace(base, arch=LAGRANGIAN_PRIOR, prior=NO_PRIOR, hidden=None, activation="tanh", dropout=0.0,
+    lagrangian = replace(base, arch=LAGRANGIAN_PRIOR, prior=NO_PRIOR, hidden=None, activation=None, dropout=0.0,
                          patience=0)  # fmt: skip
     none = np.empty(0, dtype=np.int64)
     return network_parts(train(data, lagrangian, Split(np.asarray(rows), none, none), losses=()))
@@ -124,7 +124,7 @@ def model_for(
         "n_inputs": len(data.input_names),
         "n_outputs": len(data.target_names),
         "hidden": hidden[0] if len(hidden) == 1 and not entry.grouped else hidden,
-        "activation": config.activation,
+        "activation": config.resolved_activation(),
     }
     if entry.physical:
         if scalers is None or eval_scale is None or rows is None:

@@ -19,6 +19,7 @@ class Architecture:
     fast_loop: bool = True  # trained by the hand-written step (racer5.learn.backprop) and side by side
     physical: bool = False  # needs the joint state in physical units (the learner's scalers in its kwargs)
     reports_parts: bool = False  # gives its inertial, Coriolis, gravity and friction parts
+    activation: str = "leaky_relu"  # its activation where the config names none (the paper's: leaky ReLU)
 
 
 ARCHITECTURE_TABLE: tuple[Architecture, ...] = (
@@ -28,7 +29,7 @@ ARCHITECTURE_TABLE: tuple[Architecture, ...] = (
                  grouped=True),
     Architecture("lagrangian", "mass matrix L L^T and potential energy networks of q, torque by Euler-Lagrange, "
                  "plus a friction network per joint (after DeLaN)", grouped=False, networks=2, fast_loop=False,
-                 physical=True, reports_parts=True),
+                 physical=True, reports_parts=True, activation="tanh"),
 )  # fmt: skip
 ARCHITECTURES: tuple[str, ...] = tuple(a.name for a in ARCHITECTURE_TABLE)  # every --arch choice
 PAPER_ARCHITECTURES: tuple[str, ...] = ("single", "multiple", "cascade")  # the paper's (its Table 2's rows)

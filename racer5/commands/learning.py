@@ -40,7 +40,7 @@ TRAIN_FLAGS: dict[str, dict[str, Any]] = {
     "test_fraction": {"type": float, "help": f"(default {_D.test_fraction:g})"},
     "val_fraction": {"type": float,
                      "help": f"of the training part, for early stopping, tuning (default {_D.val_fraction:g})"},
-    "activation": {"choices": ACTIVATIONS, "help": f"(default {_D.activation})"},
+    "activation": {"choices": ACTIVATIONS, "help": "(default: the architecture's, leaky_relu; tanh for lagrangian)"},
     "dropout": {"type": float, "help": f"(default {_D.dropout:g})"},
     "optimizer": {"choices": OPTIMIZER_NAMES, "help": f"(default {_D.optimizer})"},
     "lr": {"type": float, "help": f"learning rate (default {_D.lr:g})"},

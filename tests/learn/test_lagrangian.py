@@ -116,7 +116,7 @@ def test_the_mass_matrix_is_symmetric_positive_definite_anywhere() -> None:
 @pytest.fixture(scope="module")
 def trained(smoke_log: Path) -> tuple:
     data = load_dataset(str(smoke_log))
-    config = TrainConfig(arch="lagrangian", activation="tanh", epochs=8, lr=5e-3, batch_size=64, seed=0)
+    config = TrainConfig(arch="lagrangian", epochs=8, lr=5e-3, batch_size=64, seed=0)  # its own activation: tanh
     return data, train(data, config)
 
 
@@ -145,7 +145,7 @@ def test_checkpoint_predicts_parts_and_exports_the_same_torques(trained: tuple, 
     parts = predictor.parts(s[:, 0], s[:, 1], s[:, 2])
     assert set(parts) == {"inertial", "coriolis", "gravity", "friction"}
     np.testing.assert_allclose(sum(parts.values()), tau, rtol=1e-4, atol=1e-3)
-    assert predictor.config.hidden == ((64, 64), (16,))
+    assert predictor.config.hidden == ((64, 64), (16,)) and predictor.config.activation == "tanh"
     manifest = export_model(tmp_path / "ckpt")
     scripted = torch.jit.load(str(Path(manifest["out"]) / "torchscript.pt"))
     exported = torch.export.load(str(Path(manifest["out"]) / "model.pt2")).module()
