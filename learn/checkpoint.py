@@ -31,6 +31,7 @@ from racer5.models import build_model
 from racer5.models.registry import BY_NAME as ARCHITECTURE_BY_NAME
 
 FORMAT = "racer5-checkpoint"
+_PREDICT_ROWS = 1 << 16  # rows a prediction runs the network on at a time
 VERSION = 1
 
 
@@ -181,9 +182,9 @@ class TorquePredictor:
     def predict(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         """Torques (N, len(target_names)) in N m for arrays of joint states, rad-based units."""
         x = self.features(q, qd, qdd)
-        with torch.no_grad():
-            z = torch.from_numpy(((x - self.x_mean) / self.x_scale).astype(np.float32))
-            y = self.model(z).numpy().astype(np.float64)
+        with torch.no_grad():  # a block of rows at a time, as predict_array: a Lagrangian network's tangents
+            z = torch.from_numpy(((x - self.x_mean) / self.x_scale).astype(np.float32))  # are 320 floats a row
+            y = torch.cat([self.model(b) for b in z.split(_PREDICT_ROWS)]).numpy().astype(np.float64)
         return y * self.y_scale + self.y_mean + self._prior(q, qd, qdd) + self._added(q, qd, qdd)
 
     def _prior(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray | float:
