@@ -266,9 +266,26 @@ def run_sweep(
         return SweepResult(out, work.samples, len(work.episodes), len(jobs), len(work.mine) - len(jobs))
 
 
+_PLANS: dict[str, SweepPlan] = {}  # the last plans by their motion's identity (see _planned)
+
+
 def _planned(config: SweepConfig, limits: Any, say: Callable[[str], None] | None) -> SweepPlan:
-    """The sweep's plan, what it says about itself (a cut grid, the optimisation) said line by line."""
-    plan = plan_sweep(config, limits)
+    """The sweep's plan, what it says about itself (a cut grid, the optimisation) said line by line.
+
+    A plan is a pure function of the config's motion: the same sweep with another feedforward (the
+    demo's feedforward runs, ``sweep --feedforward`` again) reuses it, a copy, rather than planning
+    an optimised excitation or collision-free pick-place targets again (seconds each)."""
+    import copy
+
+    motion = json.loads(config.to_json())
+    motion.get("controller", {}).pop("feedforward", None)
+    key = json.dumps(motion, sort_keys=True)
+    if key not in _PLANS:
+        if len(_PLANS) >= 8:
+            _PLANS.pop(next(iter(_PLANS)))
+        _PLANS[key] = plan_sweep(config, limits)
+    plan = copy.deepcopy(_PLANS[key])
+    plan.config = config  # the caller's own (its feedforward)
     if say is not None:
         for note in plan.notes:
             say(f"sweep: {note}")

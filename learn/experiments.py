@@ -26,7 +26,16 @@ from racer5.learn.battery import battery_markdown
 from racer5.learn.checkpoint import save_checkpoint
 from racer5.learn.data import Dataset, FeatureSpec, Split, load_dataset, read_logs, split
 from racer5.learn.errors import LearnError
-from racer5.learn.generalisation import HELD_OUT, HYBRID, NETWORKS, predict_result, rows_for_table, run_generalisation
+from racer5.learn.generalisation import (
+    HELD_OUT,
+    HYBRID,
+    LAGRANGIAN,
+    LAGRANGIAN_HYBRID,
+    NETWORKS,
+    predict_result,
+    rows_for_table,
+    run_generalisation,
+)
 from racer5.learn.metrics import dataset_metrics
 from racer5.learn.physics import friction_report, has_oracle
 from racer5.learn.rendering import (
@@ -41,6 +50,8 @@ from racer5.learn.rendering import (
 from racer5.learn.train import TrainConfig, TrainResult, for_data, train
 from racer5.models.registry import PAPER_ARCHITECTURES
 
+LAGRANGIAN_METHODS = ("lagrangian-scaled", "cascade-scaled-lagrangian")
+
 
 @dataclass(frozen=True)
 class Experiment:
@@ -48,11 +59,15 @@ class Experiment:
     config: TrainConfig
 
 
-def experiments(base: TrainConfig, n_joints: int = 6, physics: bool = True) -> list[Experiment]:
+def experiments(
+    base: TrainConfig, n_joints: int = 6, physics: bool = True, lagrangian: Sequence[str] = LAGRANGIAN_METHODS
+) -> list[Experiment]:
     """The experiments on a log with ``n_joints`` joints (``base`` resolved for it, split included).
 
     The paper's extra experiment drops the last joint (joint 6 on the Racer-5); the hybrid needs
-    a kinematic model (``physics``), which an imported log has only with ``--mjcf``.
+    a kinematic model (``physics``), which an imported log has only with ``--mjcf``. ``lagrangian``:
+    which of the physics-informed network's experiments run (``lagrangian-scaled``, the network alone;
+    ``cascade-scaled-lagrangian``, the cascade on its residual; each costs several MLPs' training).
     """
     out = []
     for arch in PAPER_ARCHITECTURES:
@@ -75,6 +90,12 @@ def experiments(base: TrainConfig, n_joints: int = 6, physics: bool = True) -> l
                 replace(base, arch="cascade", scaling=True, hidden=None, prior="identified"),
             )
         )
+    # Not in the paper: the physics-informed network (DeLaN-like), alone and under the cascade.
+    if "lagrangian-scaled" in lagrangian:
+        out.append(Experiment("lagrangian-scaled", replace(base, arch="lagrangian", scaling=True, hidden=None)))
+    if "cascade-scaled-lagrangian" in lagrangian:
+        hybrid = replace(base, arch="cascade", scaling=True, hidden=None, prior="lagrangian")
+        out.append(Experiment("cascade-scaled-lagrangian", hybrid))
     # Not in the paper: whole episodes held out, so no test sample has a neighbour in training.
     other = "episode" if base.split == "sample" else "sample"
     out.append(
@@ -93,11 +114,13 @@ def run_compare(
     tuning: dict[str, Any] | None = None,
     test_data: Mapping[str, Sequence[str]] | None = None,
     held_out: Sequence[str] = tuple(HELD_OUT),
+    lagrangian: Sequence[str] = LAGRANGIAN_METHODS,
 ) -> list[dict[str, Any]]:
     """Train every experiment, save checkpoints under ``out/models``, write tables and figures.
 
     With ``tuning`` (architecture -> TuneConfig), also run Optuna per architecture and add the
     paper's Tables 3 (best hyperparameters) and 4 (test loss with them, beside the defaults).
+    ``lagrangian``: which experiments of the Lagrangian network run (:data:`LAGRANGIAN_METHODS`).
     ``test_data`` (name -> logs) and ``held_out`` (names of :data:`HELD_OUT` splits) are the
     generalisation tests (:mod:`racer5.learn.generalisation`), written to
     ``results_generalisation.{csv,json}``, a section of ``results.md`` and ``generalisation.png``.
@@ -112,7 +135,7 @@ def run_compare(
     (out / "models").mkdir(parents=True, exist_ok=True)  # only once the inputs have been read
     base = for_data(base, first)
     inputs = _Inputs(data_paths, parts, scored_on, {base.features: first})
-    exps = experiments(base, first.spec.joints, "mjcf" in first.attrs)
+    exps = experiments(base, first.spec.joints, "mjcf" in first.attrs, lagrangian)
     results, rows, warnings = _train_experiments(inputs, exps, out, log)
     rows += _baseline_rows(inputs, results, log)
     write_csv(rows, out / "results.csv")
@@ -262,6 +285,9 @@ def _generalisation(
     learned = {m: results[f"{m}-scaled"] for m in NETWORKS if f"{m}-scaled" in results}
     if "cascade-scaled-identified" in results:
         learned[HYBRID] = results["cascade-scaled-identified"]
+    for method, experiment in ((LAGRANGIAN, "lagrangian-scaled"), (LAGRANGIAN_HYBRID, "cascade-scaled-lagrangian")):
+        if experiment in results:
+            learned[method] = results[experiment]
     if not learned:
         return ""
     data = next(iter(learned.values())).data

@@ -45,19 +45,25 @@ from racer5.learn.physics import (
     torque_on,
 )
 from racer5.learn.registry import HELD_OUT, PHYSICS_TABLE
-from racer5.learn.train import TrainConfig, TrainResult, predict_array, prior_torque, train
+from racer5.learn.train import TrainConfig, TrainResult, network_parts, predict_array, prior_torque, train
 from racer5.models.registry import PAPER_ARCHITECTURES
 
 NETWORKS = {arch: arch for arch in PAPER_ARCHITECTURES}  # method name -> architecture
 HYBRID = "cascade+identified"
+LAGRANGIAN = "lagrangian"  # the physics-informed network (--arch lagrangian), its own method
+LAGRANGIAN_HYBRID = "cascade+lagrangian"  # the cascade on a Lagrangian network's residual
 
 
-def network_configs(base: TrainConfig, physics: bool = True) -> dict[str, TrainConfig]:
-    """The learned methods of the generalisation table (scaled, the paper's hidden sizes); the
-    hybrid only where the log has a kinematic model."""
+def network_configs(base: TrainConfig, physics: bool = True, lagrangian: bool = True) -> dict[str, TrainConfig]:
+    """The learned methods of the generalisation table (scaled, the paper's hidden sizes): the paper's
+    three networks, the hybrid on the identified model where the log has a kinematic model, and
+    (``lagrangian``) the Lagrangian network and the cascade on its residual."""
     configs = {m: replace(base, arch=a, scaling=True, hidden=None, prior="none") for m, a in NETWORKS.items()}
     if physics:
         configs[HYBRID] = replace(base, arch="cascade", scaling=True, hidden=None, prior="identified")
+    if lagrangian:
+        configs[LAGRANGIAN] = replace(base, arch="lagrangian", scaling=True, hidden=None, prior="none")
+        configs[LAGRANGIAN_HYBRID] = replace(base, arch="cascade", scaling=True, hidden=None, prior="lagrangian")
     return configs
 
 
@@ -92,12 +98,20 @@ def score_all(
     out = []
     for method, result in learned.items():
         pred = result.predict(rows) if same_data else predict_result(result, data)[rows]
-        out.append(Scored(test, method, nmse(pred, data, rows, variance), len(rows)))
+        parts = component_nmse(network_parts(result), data, rows, variance) if _reports_parts(result) else None
+        out.append(Scored(test, method, nmse(pred, data, rows, variance), len(rows), parts))
     models = {"oracle": oracle_from_log(data.attrs), **physics} if has_oracle(data) else dict(physics)
     for method, model in models.items():
         parts = component_nmse(model, data, rows, variance)
         out.append(Scored(test, method, nmse(torque_on(model, data, rows), data, rows, variance), len(rows), parts))
     return out
+
+
+def _reports_parts(result: TrainResult) -> bool:
+    """A learned method whose torque splits into the truth's parts (a Lagrangian network, without a prior)."""
+    from racer5.models.registry import BY_NAME as ARCHITECTURE_BY_NAME
+
+    return ARCHITECTURE_BY_NAME[result.config.arch].reports_parts and result.prior is None
 
 
 def run_generalisation(
@@ -132,7 +146,7 @@ def run_generalisation(
         except LearnError as exc:
             log(f"{name}: skipped ({exc})")
             continue
-        configs = network_configs(base, has_model)
+        configs = {m: c for m, c in network_configs(base, has_model).items() if m in base_results}  # the same methods
         learned = {m: train(train_data, replace(c, split=HELD_OUT[name]), parts) for m, c in configs.items()}
         split_physics = dict(physics)
         if identified is not None:

@@ -72,6 +72,7 @@ class StudyConfig:
     workers: int = 1
     storage: str | None = None  # None: OUT/study.journal
     join: bool = False
+    lagrangian: bool = True  # train the Lagrangian network and the cascade on it too (each costs several MLPs)
 
     def __post_init__(self) -> None:
         if not self.protocols or not self.robot_time_s:
@@ -96,7 +97,7 @@ class StudyConfig:
         from racer5.config import to_mapping
 
         return {"preset": self.preset, "seed": self.seed, "cells": [c.name for c in self.cells],
-                "train": json.dumps(to_mapping(self.train), sort_keys=True)}  # fmt: skip
+                "train": json.dumps(to_mapping(self.train), sort_keys=True), "lagrangian": self.lagrangian}  # fmt: skip
 
 
 def cell_config(config: StudyConfig, cell: Cell) -> SweepConfig:
@@ -124,7 +125,8 @@ def run_cell(config: StudyConfig, cell: Cell, out: Path, battery: dict[str, list
         result = run_sweep(sweep, path, workers=1, force=True, progress=False)
         data = load_dataset([str(path)], config.train.features, parts=True)
         base = for_data(config.train, data)
-        learned = {m: train(data, c) for m, c in network_configs(base, "mjcf" in data.attrs).items()}
+        methods = network_configs(base, "mjcf" in data.attrs, config.lagrangian)
+        learned = {m: train(data, c) for m, c in methods.items()}
         scores, _ = run_generalisation(data, learned, battery, base, log=lambda s: None, held_out=())
         rows = rows_for_table(scores, data.target_names)
     finally:
@@ -261,16 +263,20 @@ class StudyResult:
     files: list[Path]
 
 
-def run_study(config: StudyConfig, out: str | Path, say: Callable[[str], None] = print) -> StudyResult:
+def run_study(
+    config: StudyConfig, out: str | Path, say: Callable[[str], None] = print, battery_dir: Path | None = None
+) -> StudyResult:
     """Run (or resume, or join) the study; write ``study.md``, ``study.csv``, ``study.json`` and two
     figures once every cell is done. A failed cell is one line (exit 2) after the others have run:
-    its trial is failed, the finished cells are kept, and the same command runs it again."""
+    its trial is failed, the finished cells are kept, and the same command runs it again. The
+    battery's logs go to ``battery_dir`` (default ``out/battery``; reused where they already are)."""
     from racer5.acquisition.files import exclusive
     from racer5.learn.tune import _fail_running
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    battery = battery_logs(load_config(preset=config.preset, seed=config.seed), out / "battery", config.workers, say)
+    sweeps = load_config(preset=config.preset, seed=config.seed)
+    battery = battery_logs(sweeps, battery_dir or out / "battery", config.workers, say)
     hint = "wait for it, pass --join to work on the same study, or choose another --out"
     with contextlib.nullcontext() if config.join else exclusive(out / "study", "study", hint):
         study = open_study(config, out)

@@ -305,6 +305,7 @@ def study(
     workers: int = 1,
     storage: str | None = None,
     join: bool = False,
+    lagrangian: bool = True,
     force: bool = False,
     log: Callable[[str], None] | None = print,
 ) -> Any:
@@ -321,7 +322,7 @@ def study(
     config = StudyConfig(preset=preset, protocols=tuple(protocols or d.protocols),
                          robot_time_s=tuple(float(t) for t in (robot_time_s or d.robot_time_s)),
                          seed=base.seed if seed is None else seed, train=base, workers=workers, storage=storage,
-                         join=join)  # fmt: skip
+                         join=join, lagrangian=lagrangian)  # fmt: skip
     check_output(Path(out), force=force or join, marker="study.md")
     return run_study(config, out, log or (lambda line: None))
 

@@ -54,7 +54,7 @@ def feedforward_tracking(out: Path, config: SweepConfig, workers: int, nominal_l
     result["oracle"] = measure(path)
     path.unlink()
     result["nominal"] = measure(nominal_log)
-    for name in ("cascade-scaled", "cascade-scaled-identified"):
+    for name in ("cascade-scaled", "cascade-scaled-identified", "lagrangian-scaled"):
         if not (out / "models" / name / "model.pt").exists():
             continue
         label, model = feedforward_model(out / "models" / name)
@@ -83,6 +83,8 @@ class DemoRun:
     compare_seconds: float = 0.0
     rows: list[dict[str, Any]] = field(default_factory=list)  # compare's result rows
     tracking: dict[str, list[float]] = field(default_factory=dict)  # feedforward -> RMS per joint
+    study: Any = None  # the protocol study at the demo's robot time (racer5.learn.study.StudyResult)
+    study_seconds: float = 0.0
 
 
 def run_demo(
@@ -93,40 +95,65 @@ def run_demo(
     seed: int = 0,
     force: bool = False,
 ) -> Path:
-    """``racer5 demo``: a sweep, three test sweeps, ``compare`` and the feedforward runs, then
-    ``OUT/report.md`` (returned) with every number measured in this run."""
+    """``racer5 demo``: a sweep, the test battery's sweeps and a payload, ``compare``, the protocol
+    study's reduced set, the feedforward runs, then ``OUT/report.md`` (returned) with every number
+    measured in this run."""
     out = Path(out)
     report = out / "report.md"
     if report.exists() and not force:
         raise LearnError(f"{report} exists; pass --force to overwrite the demo in {out}")
     out.mkdir(parents=True, exist_ok=True)
     run = _sweeps(out, load_config(preset=preset, seed=seed), preset, seed, workers)
-    print("3/5 compare: the paper's experiments, physics baselines, a hybrid, the test battery")
+    print("3/6 compare: the paper's experiments, physics baselines, hybrids, a Lagrangian network, the test battery")
     t1 = time.perf_counter()
     run.rows = run_compare(
         [str(out / "sweep.h5")], out, replace(TrainConfig(), epochs=epochs, seed=seed),
-        log=lambda s: print("    " + s), test_data=run.test_data, held_out=(),
+        log=lambda s: print("    " + s), test_data=run.test_data, held_out=(), lagrangian=DEMO_LAGRANGIAN,
     )  # fmt: skip
     run.compare_seconds = time.perf_counter() - t1
+    print(f"4/6 the protocol study at the demo's robot time: {', '.join(DEMO_STUDY)} (more: racer5 study)")
+    t2 = time.perf_counter()
+    run.study = protocol_study(run, epochs, force)
+    run.study_seconds = time.perf_counter() - t2
     tests = test_sweeps(run.config)
     motion = feedforward_test(tests)
-    print(f"4/5 the predictor in the loop: the {motion} test again, each model as the servo's feedforward")
+    print(f"5/6 the predictor in the loop: the {motion} test again, each model as the servo's feedforward")
     run.tracking = feedforward_tracking(out, tests[motion], workers, Path(run.test_data[motion][0]))
-    print(f"5/5 report -> {report}")
+    print(f"6/6 report -> {report}")
     report.write_text("\n".join(report_lines(run)))
     return report
+
+
+DEMO_STUDY = ("grid", "excitation")  # excitation-optimal's planning (about 30 s) and the rest run in racer5 study
+DEMO_LAGRANGIAN = ("lagrangian-scaled",)  # the cascade on a Lagrangian network's residual runs in compare
+
+
+def protocol_study(run: DemoRun, epochs: int, force: bool) -> Any:
+    """The protocol study's reduced set at the demo's robot time, on the demo's battery (its test
+    sweeps, reused): which protocol, given the grid's robot time, teaches a model that holds."""
+    import shutil
+
+    from racer5.learn.study import StudyConfig, run_study
+
+    if force:
+        shutil.rmtree(run.out / "study", ignore_errors=True)
+    seconds = float(round(run.info["duration_s"]))
+    config = StudyConfig(preset=run.preset, protocols=DEMO_STUDY, robot_time_s=(seconds,), seed=run.seed,
+                         train=replace(TrainConfig(), epochs=epochs, seed=run.seed), workers=run.workers,
+                         lagrangian=False)  # fmt: skip
+    return run_study(config, run.out / "study", say=lambda line: print("    " + line), battery_dir=run.out)
 
 
 def _sweeps(out: Path, config: SweepConfig, preset: str, seed: int, workers: int) -> DemoRun:
     """Steps 1 and 2: the training sweep (``OUT/sweep.h5``) and the test sweeps beside it."""
     t0 = time.perf_counter()
     log = out / "sweep.h5"
-    print(f"1/5 sweep ({preset} preset, {config.mode}, {workers} workers) -> {log}")
+    print(f"1/6 sweep ({preset} preset, {config.mode}, {workers} workers) -> {log}")
     result = run_sweep(config, log, workers=workers, force=True)
     t_sweep = time.perf_counter() - t0
     print(f"    {result.n_samples} samples, {result.n_episodes} episodes in {t_sweep:.1f} s")
     tests = test_sweeps(config)
-    print(f"2/5 test sweeps the models never see: {', '.join(tests)}")
+    print(f"2/6 test sweeps the models never see: {', '.join(tests)}")
     test_data = {}
     for name, test_config in tests.items():
         path = out / f"test-{name.replace(' ', '-')}.h5"
@@ -138,7 +165,8 @@ def _sweeps(out: Path, config: SweepConfig, preset: str, seed: int, workers: int
 
 def report_lines(run: DemoRun) -> list[str]:
     """The report, section by section."""
-    return [*_data_section(run), *_table_section(run), *_loop_section(run), *_figures_section(run)]
+    return [*_data_section(run), *_table_section(run), *_study_section(run), *_loop_section(run),
+            *_figures_section(run)]  # fmt: skip
 
 
 def _data_section(run: DemoRun) -> list[str]:
@@ -200,6 +228,25 @@ def _table_section(run: DemoRun) -> list[str]:
         "The MSE against the truth is what a dynamics model is for. The physics baselines use "
         "the same measured inputs: the rigid-body models miss friction and the deadzone, and even "
         "the oracle (the exact law) sees noisy positions and lagged accelerations.",
+        "",
+    ]
+
+
+def _study_section(run: DemoRun) -> list[str]:
+    if run.study is None:
+        return []
+    text = (run.out / "study" / "study.md").read_text().split("\n", 2)[2]  # without its title
+    best = min(run.study.cells, key=lambda c: c["best_ratio"])
+    return [
+        "## Which motions teach: the protocol study at the demo's robot time",
+        "",
+        f"The same robot time ({best['robot_time_s']:g} s) spent on each protocol, every method trained on it "
+        f"and scored on the battery above (`racer5 study`, {run.study_seconds:.0f} s here; the full study, with "
+        "`excitation-optimal`, mixes and several budgets, runs there). "
+        f"**{best['protocol']}** wins: its best method, {best['best']}, is {best['best_ratio']:.3g}x the oracle "
+        "over the battery.",
+        "",
+        text.replace("](study_", "](study/study_"),
         "",
     ]
 

@@ -32,6 +32,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--storage", help="Optuna RDB URL (postgresql://...) or a journal file; default OUT/study.journal")
     p.add_argument("--join", action="store_true", help="claim cells of a study another machine is running")
+    p.add_argument("--no-lagrangian", action="store_true",
+                   help="leave out the Lagrangian network and the cascade on it (each trains as long as several MLPs)")
     options(p, "force", "json", "quiet", force="overwrite an earlier study's tables in --out (finished cells kept)",
             json="one JSON object on stdout: every cell's summary", quiet="no line per cell")  # fmt: skip
 
@@ -42,7 +44,8 @@ def run_study(args: argparse.Namespace) -> int:
     quiet_torch()
     result = api.study(args.out, preset=args.preset, protocols=args.protocols, robot_time_s=args.robot_time_s,
                        train=train_config(args), workers=args.workers, storage=args.storage,
-                       join=args.join, force=args.force, log=None if quiet(args) else print)  # fmt: skip
+                       join=args.join, lagrangian=not args.no_lagrangian, force=args.force,
+                       log=None if quiet(args) else print)  # fmt: skip
     best = min(result.cells, key=lambda c: c["best_ratio"])
     emit(args, {"out": str(args.out), "cells": result.cells, "smallest_passing_s": result.smallest},
          f"wrote {args.out}/study.md: best {best['protocol']} at {best['robot_time_s']:g} s ({best['best']}, "
