@@ -37,7 +37,7 @@ from racer5.learn.generalisation import (
     run_generalisation,
 )
 from racer5.learn.metrics import dataset_metrics
-from racer5.learn.physics import friction_report, has_oracle
+from racer5.learn.physics import friction_report, has_oracle, save_physics
 from racer5.learn.rendering import (
     figures,
     friction_markdown,
@@ -299,6 +299,8 @@ def _generalisation(
     generalisation_figure(table, targets, out / "generalisation.png")
     text = "\n" + battery_markdown(table, targets) + generalisation_markdown(table, targets)
     text += "\n![Generalisation](generalisation.png)\n"
+    if identified is not None:  # a physics checkpoint like racer5 identify's: predict, --feedforward, adapt take it
+        save_physics(identified, out / "models" / "identified", {"identified_on": data.sources})
     if identified is not None and has_oracle(data):
         report = friction_report(identified, json.loads(data.attrs["config"]).get("effects", {}))
         (out / "identified_friction.json").write_text(jsonio.dumps(report, indent=2))

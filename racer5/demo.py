@@ -54,8 +54,8 @@ def feedforward_tracking(out: Path, config: SweepConfig, workers: int, nominal_l
     result["oracle"] = measure(path)
     path.unlink()
     result["nominal"] = measure(nominal_log)
-    for name in ("cascade-scaled", "cascade-scaled-identified", "lagrangian-scaled"):
-        if not (out / "models" / name / "model.pt").exists():
+    for name in ("identified", "cascade-scaled", "cascade-scaled-identified", "lagrangian-scaled"):
+        if not any((out / "models" / name / f).exists() for f in ("model.pt", "physics.json")):
             continue
         label, model = feedforward_model(out / "models" / name)
         path = out / f"feedforward-{name}.h5"
@@ -264,7 +264,8 @@ def _loop_section(run: DemoRun) -> list[str]:
         "",
         f"The {motion} test sweep run again with each model as the servo's feedforward "
         "(`racer5 sweep --feedforward MODEL`): the oracle (the arm's exact law, the reference), the nominal "
-        "CAD-like model (where an engineer starts), and the learned models. RMS tracking error of every "
+        "CAD-like model (where an engineer starts), the identified model (compare's, saved as the physics "
+        "checkpoint `models/identified`) and the learned models. RMS tracking error of every "
         "joint while any joint moves, mrad, and the mean over joints as a multiple of the oracle's:",
         "",
         "| feedforward | " + " | ".join(f"joint {j}" for j in range(1, n + 1)) + " | mean / oracle |",
