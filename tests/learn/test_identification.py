@@ -196,3 +196,22 @@ def test_a_saved_model_of_either_kind_and_an_old_checkpoint_load() -> None:
     for bad in ({**d, "friction": {**d["friction"], "viscous": [1.0]}}, {**d, "theta": d["theta"][:-1]}):
         with pytest.raises(LearnError, match="not a valid saved torque model"):
             prior_from_dict(bad)
+
+
+def test_the_fit_differentiates_the_measured_positions_without_lag(smoke_log) -> None:
+    """The log's velocity and acceleration are the servo's causal estimates (they lag); identification
+    differentiates the measured positions offline, zero phase: closer to the truth's on every joint."""
+    from racer5.learn.data import FeatureSpec
+    from racer5.learn.physics import offline_state
+
+    measured = load_dataset(str(smoke_log))
+    truth = load_dataset(str(smoke_log), FeatureSpec(inputs="truth", targets="truth"))
+    rows = np.arange(0, len(measured), 7)
+    q, qd, qdd = offline_state(measured, rows)
+    logged, exact = measured.joint_state(rows), truth.joint_state(rows)
+    np.testing.assert_array_equal(q, logged[:, 0])  # the positions are the log's own
+    # measured: the velocity's RMS error 0.82-0.87 of the log's, the acceleration's 0.24-0.63
+    for k, ours, factor in ((1, qd, 0.9), (2, qdd, 0.7)):
+        err_ours = np.sqrt(np.mean((ours - exact[:, k]) ** 2, axis=0))
+        err_log = np.sqrt(np.mean((logged[:, k] - exact[:, k]) ** 2, axis=0))
+        assert np.all(err_ours < factor * err_log), (k, err_ours, err_log)
