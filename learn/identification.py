@@ -35,9 +35,14 @@ Coulomb friction follows the sign of the velocity, the deadzone's lift the sign 
 torque: where gravity or acceleration make them differ the fit can tell them apart (least squares
 cannot: its sign(qd) term carries both).
 
-**Cost**: the regressor is computed once (one Newton-Euler pass per column); each evaluation of the
-objective and its analytic gradient is then two products with that matrix and elementwise friction
-terms: no dynamics inside the optimiser.
+**The fit** (:func:`fit`): given each joint's smoothing and Stribeck velocities and each row's
+deadzone ramp, the torque is linear in the standard parameters and six coefficients per joint, so
+the data reduce to Gram matrices (:class:`Problem`) and an evaluation of the objective and its
+analytic gradient is O(P^2) in the unknowns, whatever the rows: no dynamics inside the optimiser.
+Five rounds alternate a grid search of those nonlinear terms per joint (non-negative least squares
+at each point, the rigid part held) with L-BFGS-B over everything else through the log-Cholesky
+map; the first round has no deadzone, so later rounds take each row's ramp from a model's needed
+torque, never from the measured torque (which would carry its noise into a regressor).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Physics-informed torque models: what the classical answer gives, and priors for hybrids.
 
-Three models of the motor torque from a joint state (q, qd, qdd), each also a *prior* a network
+Models of the motor torque from a joint state (q, qd, qdd), each also a *prior* a network
 can learn the residual of (``train --prior``):
 
 * ``oracle``: the log's exact model: the rigid body of its MJCF, the true friction law, the
@@ -10,17 +10,23 @@ can learn the residual of (``train --prior``):
 * ``nominal``: the rigid body at the controller's nominal parameters (masses and inertias x
   ``nominal_mass_scale``, rotor inertias x ``nominal_armature_scale``), no friction: what an
   engineer has from a CAD model.
-* ``identified``: least-squares identification from training rows, the classical way: the
-  joint-torque regressor of the rigid body (linear in every body's ten standard inertial
-  parameters and each joint's rotor inertia) plus per joint a Coulomb level (symmetric and
-  asymmetric part of a smoothed sign of the velocity), a viscous coefficient and an offset.
+* ``identified``: physically consistent identification from training rows
+  (:mod:`racer5.learn.identification`): every moving link's mass, centre of mass and inertia
+  physical (log-Cholesky), rotor inertias positive, per joint asymmetric Coulomb, Stribeck,
+  viscous friction and the deadzone, an entropic prior toward the CAD-like start model for what
+  the data leave open; fitted on zero-phase derivatives of the measured positions
+  (:func:`offline_state`). Its Coulomb level and deadzone threshold are separate terms:
+  :func:`friction_report` puts each beside the truth.
+* ``identified-ls``: the least squares ``identified`` was before: the joint-torque regressor of
+  the rigid body (linear in every body's ten standard inertial parameters and each joint's rotor
+  inertia) plus per joint a Coulomb level (symmetric and asymmetric part of a smoothed sign of the
+  velocity), a viscous coefficient and an offset, the minimum-norm correction of the start model.
   The regressor comes from the same Newton-Euler code as the truth, one column at a time, so it
-  is exact for this robot. Rank-deficient combinations (parameters no motion can excite) get
-  the minimum-norm solution; only the identifiable (base) combinations matter for torques.
+  is exact for this robot. A sign(qd) term also describes the deadzone's lift while a joint moves
+  in one direction, so its Coulomb level is Coulomb friction plus (part of) the deadzone threshold.
 
-A sign(qd) term also describes the deadzone's lift while a joint moves in one direction, so on
-a real or closed-loop log the identified Coulomb level is Coulomb friction plus (part of) the
-deadzone threshold; :func:`friction_report` puts both true values beside it.
+A fitted model is saved by ``racer5 identify`` as a checkpoint directory (``DIR/physics.json``,
+:func:`save_physics`, :func:`load_physics`).
 
 Models serialise to plain JSON (``to_dict``/``prior_from_dict``): a checkpoint never pickles code.
 """
