@@ -28,7 +28,7 @@ fitted exactly, a noisy or imperfect log leans on the prior as much as it is une
 combinations no motion of the log excites stay at the start model, never at a value fitted to noise.
 
 **Friction and deadzone, per joint** (the laws of :mod:`racer5.sim.effects`, fitted jointly):
-asymmetric Coulomb levels, a Stribeck rise (ratio and velocity), viscous friction and the smoothing
+asymmetric Coulomb levels, a Stribeck rise (its height per direction, its velocity), viscous friction and the smoothing
 velocity of the sign; the drive's deadzone threshold and the band of its compensation ramp
 (``command = needed + threshold * clip(needed / band, -1, 1)``: the motor current a log measures).
 Coulomb friction follows the sign of the velocity, the deadzone's lift the sign of the needed
