@@ -71,7 +71,8 @@ def _linear_init(weight: torch.Tensor, bias: torch.Tensor, fan_in: int) -> None:
 class _FrictionNets(nn.Module):
     """One small MLP per joint, of that joint's velocity only, evaluated side by side: weights
     (J, out, in). Its inputs per joint: ``qd / qd_scale`` and ``tanh(qd / velocity)``, a smooth
-    sign, so a Coulomb level is one weight rather than a steep ramp to learn."""
+    sign, so a Coulomb level is one weight rather than a steep ramp to learn. The network uses
+    ``f(qd) - f(0)``: friction is zero at rest, so it cannot take a constant from gravity."""
 
     def __init__(self, n: int, hidden: Sequence[int], activation: str, velocity: float) -> None:
         super().__init__()
@@ -234,7 +235,8 @@ class LagrangianNN(nn.Module):
         half = ((d_chol.view(-1, m * n, n) @ lt_qd).view(-1, m, n) @ qd3).squeeze(2)
         coriolis = hdot_qd.squeeze(2) - half @ self.to_joint
         gravity = d_v @ self.to_joint
-        friction = self.friction(qd, self.qd_scale) * self.torque_scale
+        # friction is zero at rest (as the truth's smooth law is): no constant for it to take from gravity
+        friction = (self.friction(qd, self.qd_scale) - self.friction(qd[:1] * 0, self.qd_scale)) * self.torque_scale
         return {"inertial": inertial, "coriolis": coriolis, "gravity": gravity, "friction": friction}
 
     def mass_matrix(self, x: torch.Tensor) -> torch.Tensor:
