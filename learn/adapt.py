@@ -88,7 +88,9 @@ def fit_payload(y: np.ndarray, residual: np.ndarray, base: np.ndarray, variance:
         raise LearnError(f"adapt: the log shows no payload (its least-squares mass is {weighted[0]:.3g} kg)")
     # the prior: the least squares' mass at its centre of mass, as a solid sphere of PRIOR_RADIUS_M
     m, c = float(weighted[0]), weighted[1:4] / weighted[0]
-    prior = Payload(min(m, MAX_PAYLOAD_KG), tuple(np.clip(c, -0.4, 0.4)), (*[0.4 * m * PRIOR_RADIUS_M**2] * 3, 0, 0, 0))
+    sphere = 0.4 * m * PRIOR_RADIUS_M**2
+    centre = (float(c[0]), float(c[1]), float(c[2]))
+    prior = Payload(min(m, MAX_PAYLOAD_KG), centre, (sphere, sphere, sphere, 0.0, 0.0, 0.0))
     u0 = start_factor(prior.parameters())
     iu = np.triu_indices(4, 1)
     weight = np.sqrt(PRIOR_WEIGHT * len(b))

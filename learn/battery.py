@@ -143,7 +143,7 @@ def battery_configs(config: SweepConfig) -> dict[str, SweepConfig]:
     """The battery's sweeps for a training sweep's ``config`` (its protocol's own fields reset to the
     defaults: the battery is the same whatever the training protocol)."""
     default = SweepConfig()  # a training sweep's budget and mix are its own, not the battery's
-    resets = {name: getattr(default, name) for name in ("robot_time_s", "mix") if hasattr(default, name)}
+    resets = {name: getattr(default, name) for name in ("robot_time_s", "mix", "pick_place") if hasattr(default, name)}
     base = replace(config, protocol="grid", excitation=ExcitationConfig(), **resets)
     out = {}
     for test in BATTERY:

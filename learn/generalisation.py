@@ -98,7 +98,7 @@ def score_all(
     out = []
     for method, result in learned.items():
         pred = result.predict(rows) if same_data else predict_result(result, data)[rows]
-        parts = component_nmse(network_parts(result), data, rows, variance) if _reports_parts(result) else None
+        parts = component_nmse(network_parts(result), data, rows, variance) if _reports_parts(result) else None  # type: ignore[arg-type]
         out.append(Scored(test, method, nmse(pred, data, rows, variance), len(rows), parts))
     models = {"oracle": oracle_from_log(data.attrs), **physics} if has_oracle(data) else dict(physics)
     for method, model in models.items():

@@ -36,8 +36,8 @@ import numpy as np
 from racer5.acquisition.config import SweepConfig, load_config
 from racer5.acquisition.presets import PROTOCOLS
 from racer5.learn.battery import BATTERY_TESTS, battery_logs, verdicts
+from racer5.learn.config import TrainConfig
 from racer5.learn.errors import LearnError
-from racer5.learn.train import TrainConfig
 
 STUDY_NAME = "racer5-protocol-study"
 _CELL = "cell"  # the fixed parameter of every trial: the cell's index in the study's grid of cells
@@ -315,7 +315,8 @@ def summarise(config: StudyConfig, rows: Sequence[dict[str, Any]]) -> tuple[list
     the best method containing a network, and whether a method passes every battery test
     (:func:`racer5.learn.battery.verdicts`); per protocol, the smallest budget where one does."""
     targets = _targets(rows)
-    cells, smallest = [], {}
+    cells: list[dict[str, Any]] = []
+    smallest: dict[str, float | None] = {}
     for cell in config.cells:
         mine = [r for r in rows if r["protocol"] == cell.protocol and r["robot_time_s"] == cell.robot_time_s]
         ratios = _ratios(mine, targets)
@@ -326,9 +327,9 @@ def summarise(config: StudyConfig, rows: Sequence[dict[str, Any]]) -> tuple[list
         net = min(nets, key=lambda m: np.mean(list(ratios[m].values())), default=None)
         cells.append({"protocol": cell.protocol, "robot_time_s": cell.robot_time_s,
                       "reached_s": mine[0]["reached_s"] if mine else math.nan,
-                      "best": best, "best_ratio": _avg(ratios.get(best)), "best_network": net,
-                      "network_ratio": _avg(ratios.get(net)),
-                      "per_test": ratios.get(best, {}) if best else {}, "passing": passing})  # fmt: skip
+                      "best": best, "best_ratio": _avg(ratios[best] if best else None), "best_network": net,
+                      "network_ratio": _avg(ratios[net] if net else None),
+                      "per_test": ratios[best] if best else {}, "passing": passing})  # fmt: skip
         if passing and smallest.get(cell.protocol) is None:
             smallest[cell.protocol] = cell.robot_time_s
         smallest.setdefault(cell.protocol, None)

@@ -199,7 +199,9 @@ def run_predict(args: argparse.Namespace) -> int:
     if args.payload_kg is not None:
         from racer5.sim.payload import Payload
 
-        payload = Payload(args.payload_kg, tuple(args.payload_com or (0.0, 0.0, 0.0)), args.payload_inertia)
+        com = args.payload_com or (0.0, 0.0, 0.0)
+        inertia = tuple(args.payload_inertia) if args.payload_inertia else None
+        payload = Payload(args.payload_kg, (com[0], com[1], com[2]), inertia)  # type: ignore[arg-type]
     elif args.payload_com or args.payload_inertia:
         raise LearnError("--payload-com, --payload-inertia: tell the payload's mass too (--payload-kg)")
     prediction = predict_log(args.model, args.data, args.out, force=args.force, payload=payload)

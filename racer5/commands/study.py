@@ -32,8 +32,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--storage", help="Optuna RDB URL (postgresql://...) or a journal file; default OUT/study.journal")
     p.add_argument("--join", action="store_true", help="claim cells of a study another machine is running")
-    p.add_argument("--no-lagrangian", action="store_true",
-                   help="leave out the Lagrangian network and the cascade on it (each trains as long as several MLPs)")
+    p.add_argument(
+        "--no-lagrangian",
+        action="store_true",
+        help="leave out the Lagrangian network and the cascade on it (each trains as long as several MLPs)",
+    )
     options(p, "force", "json", "quiet", force="overwrite an earlier study's tables in --out (finished cells kept)",
             json="one JSON object on stdout: every cell's summary", quiet="no line per cell")  # fmt: skip
 

@@ -89,7 +89,7 @@ def test_compare_on_an_imported_arm_with_and_without_its_model(tmp_path, arm7_lo
     bare = load_dataset(str(path))
     bare.attrs = {k: v for k, v in bare.attrs.items() if k != "mjcf"}
     names = [e.name for e in experiments(replace(base, split="episode"), 7, physics="mjcf" in bare.attrs)]
-    assert "cascade-scaled-identified" not in names and len(names) == 8
+    assert "cascade-scaled-identified" not in names and len(names) == 10  # the paper's 7, Lagrangian 2, a split
     with pytest.raises(LearnError, match=r"prior: identified needs the robot's kinematic model"):
         train(bare, TrainConfig(arch="cascade", epochs=1, prior="identified"))
 
