@@ -14,6 +14,7 @@ Pure functions of a :class:`~racer5.acquisition.log.Log` holding the truth and t
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -86,10 +87,10 @@ def tracking(log: Log) -> dict[str, Any]:
     err = (true_q[moving_any] - ref_q[moving_any]) if moving_any.any() else np.zeros((1, ref_q.shape[1]))
     moving = log["moving_joint"]
     own = []
-    for j in range(ref_q.shape[1]):
+    for j in range(ref_q.shape[1]):  # NaN where the joint never moved alone (excitation, pick-place)
         rows = (moving == j) & (ref_qd[:, j] != 0)
-        e = (true_q[rows, j] - ref_q[rows, j]) if rows.any() else np.zeros(1)
-        own.append(float(np.sqrt(np.mean(e**2))))
+        e = true_q[rows, j] - ref_q[rows, j]
+        own.append(float(np.sqrt(np.mean(e**2))) if rows.any() else math.nan)
     return {
         "rms": np.sqrt(np.mean(err**2, axis=0)).tolist(),
         "max": np.abs(err).max(axis=0).tolist(),

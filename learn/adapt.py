@@ -39,10 +39,11 @@ import numpy as np
 
 from racer5.learn.errors import LearnError
 from racer5.learn.payloads import PAYLOAD_FILE, PAYLOAD_FORMAT, payload_columns, read_payload_file
-from racer5.sim.payload import MAX_PAYLOAD_KG, Payload, without_payload
+from racer5.sim.payload import MAX_COM_M, MAX_PAYLOAD_KG, Payload, without_payload
 
 PRIOR_RADIUS_M = 0.03  # the prior payload: the least squares' mass and centre of mass, a solid sphere of this radius
 PRIOR_WEIGHT = 1e-4  # the entropic prior's weight per row against the whitened data (decides the inertia only)
+MIN_GAIN = 0.2  # of the model's residual a payload must explain (less: the log shows no payload)
 FLIP_MARGIN = 0.02  # of a joint's torque spread, added to the payload's torque where a row may flip the deadzone
 ADAPT_ROWS = 15000  # rows of the short log the fit uses (evenly spaced): 30 s at 500 Hz
 
@@ -112,8 +113,17 @@ def fit_payload(y: np.ndarray, residual: np.ndarray, base: np.ndarray, variance:
     fit = least_squares(residuals, np.zeros(10), method="trf", x_scale="jac")
     a, b = a_full, b_full
     p = theta(fit.x)
+    reach = float(np.linalg.norm(p[1:4] / p[0]))
+    if not (0 < p[0] <= MAX_PAYLOAD_KG and reach <= MAX_COM_M):
+        raise LearnError(f"adapt: the fitted payload ({p[0]:.3g} kg, centre of mass {reach:.3g} m from the flange) "
+                         f"is beyond the arm's {MAX_PAYLOAD_KG:g} kg or {MAX_COM_M:g} m: the log is not of this "
+                         "model's arm with a payload")  # fmt: skip
     before = float(np.mean((residual**2).sum(axis=0) / used / variance))
     after = float(np.mean(((residual - y @ p) ** 2).sum(axis=0) / used / variance))
+    if after > (1 - MIN_GAIN) * before:
+        gain = 1 - after / before
+        raise LearnError(f"adapt: the log shows no payload the model misses (a payload explains {gain:.0%} of its "
+                         f"residual, under {MIN_GAIN:.0%})")  # fmt: skip
     return PayloadFit(Payload.from_parameters(p), _errors(a, a @ p - b, p), (before, after), n)
 
 
@@ -144,6 +154,8 @@ def write_adapted(source: Path, out: Path, payload_text: str, force: bool) -> No
     from racer5.acquisition.files import check_output
 
     check_output(out, [source], force=force, marker=PAYLOAD_FILE)
+    if out.resolve().is_relative_to(source.resolve()):
+        raise LearnError(f"adapt: {out} is inside the model {source}; choose an output outside it")
     if out.exists() and any(out.iterdir()) and not (out / PAYLOAD_FILE).exists():
         raise LearnError(f"adapt: {out} holds something else than an adapted model; choose another --out")
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -173,9 +185,11 @@ def load_base(path: Path) -> tuple[Any, str, list[int], list[str]]:
         model, saved = load_physics(path)
         names = list(saved.get("joint_names") or [])
         return model, str(model.mjcf), list(range(len(names))), names
+    from racer5.models.registry import BY_NAME as ARCHITECTURE_BY_NAME
+
     predictor = TorquePredictor.load(path)
-    mjcf = getattr(predictor.prior, "mjcf", None) or predictor.payload.get("mjcf")
-    if mjcf is None:
+    mjcf = predictor.mjcf
+    if (predictor.prior is None and not ARCHITECTURE_BY_NAME[predictor.arch].physical) or mjcf is None:
         raise LearnError(f"adapt: {path} is a pure network ({predictor.arch}, no physics prior): it has no "
                          "rigid-body part a payload can be added to; train a hybrid (--prior identified) or "
                          "identify a model (racer5 identify)")  # fmt: skip
@@ -192,6 +206,8 @@ def adapt_model(model: str | Path, data: list[str], out: str | Path, force: bool
 
     source, out = Path(model), Path(out)
     check_output(out, [source, *data], force=force, marker=PAYLOAD_FILE)  # before minutes of work, not after
+    if out.resolve().is_relative_to(source.resolve()):
+        raise LearnError(f"adapt: {out} is inside the model {source}; choose an output outside it")
     base, mjcf, targets, names = load_base(source)
     log = load_dataset(data)
     if names and list(log.joint_names) != names:

@@ -121,6 +121,8 @@ def _unseen_configurations(config: SweepConfig) -> SweepConfig:
             points = start + step * np.arange(n)
             if np.abs(points[:, None] - trained[None, :]).min() >= 1.0:
                 break
+        else:
+            raise LearnError(f"battery: {name}'s range leaves no grid a degree away from every training point")
         grids[name] = JointGrid(start, round(start + (n - 1) * step, 3), step)
     return replace(config, grid=GridConfig(grids))
 
@@ -144,7 +146,8 @@ def battery_configs(config: SweepConfig) -> dict[str, SweepConfig]:
     defaults: the battery is the same whatever the training protocol)."""
     default = SweepConfig()  # a training sweep's budget and mix are its own, not the battery's
     resets = {name: getattr(default, name) for name in ("robot_time_s", "mix", "pick_place") if hasattr(default, name)}
-    base = replace(config, protocol="grid", excitation=ExcitationConfig(), **resets)
+    base = replace(config, protocol="grid", excitation=ExcitationConfig(), **resets,
+                   controller=replace(config.controller, feedforward=default.controller.feedforward))  # fmt: skip
     out = {}
     for test in BATTERY:
         if _available(test):
@@ -217,12 +220,17 @@ def verdicts(rows: Sequence[dict[str, Any]], targets: Sequence[str]) -> dict[str
         ref = oracle.get(r["test"])
         if ref is None or r["test"] not in BATTERY_TESTS or r["method"] == "oracle":
             continue
-        mine = np.array([r[f"nmse_truth_{t}"] for t in targets])
-        theirs = np.array([ref[f"nmse_truth_{t}"] for t in targets])
+        mine = np.array([_number(r[f"nmse_truth_{t}"]) for t in targets])
+        theirs = np.array([_number(ref[f"nmse_truth_{t}"]) for t in targets])
         ok = bool(np.mean(mine) <= MEAN_BOUND * np.mean(theirs))
         ok &= bool(np.all(mine <= np.maximum(JOINT_BOUND * theirs, JOINT_FLOOR)))
         out.setdefault(r["method"], {})[r["test"]] = ok
     return out
+
+
+def _number(value: Any) -> float:
+    """A score as read back from JSON (null: NaN; a NaN fails every bound)."""
+    return math.nan if value is None else float(value)
 
 
 def battery_markdown(rows: Sequence[dict[str, Any]], targets: Sequence[str]) -> str:
@@ -232,7 +240,7 @@ def battery_markdown(rows: Sequence[dict[str, Any]], targets: Sequence[str]) -> 
     if not tests:
         return ""
     ok = verdicts(rows, targets)
-    mean = {(r["test"], r["method"]): float(np.nanmean([r[f"nmse_truth_{t}"] for t in targets])) for r in rows}
+    mean = {(r["test"], r["method"]): float(np.mean([_number(r[f"nmse_truth_{t}"]) for t in targets])) for r in rows}
     cells: dict[str, dict[str, str]] = {}
     for r in rows:
         test, method = r["test"], r["method"]

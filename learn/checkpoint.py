@@ -256,9 +256,16 @@ def _check_manifest(payload: dict[str, Any]) -> None:
 
 
 def _sha256(path: Path) -> str:
+    """The model file's digest, with an adapted checkpoint's ``payload.json`` beside it in it (a payload
+    adapted again is another model)."""
     import hashlib
 
-    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+    from racer5.learn.payloads import PAYLOAD_FILE
+
+    h = hashlib.sha256(path.read_bytes())
+    if (path.parent / PAYLOAD_FILE).is_file():
+        h.update((path.parent / PAYLOAD_FILE).read_bytes())
+    return h.hexdigest()[:16]
 
 
 def feedforward_model(path: str | Path, n_joints: int = 6) -> tuple[str, Any]:

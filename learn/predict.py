@@ -98,9 +98,18 @@ def _checkpoint(path: Path, paths: list[str], payload: Any = None) -> Prediction
 
 
 def _physics(name: str, data: Dataset, payload: Any = None) -> Prediction:
-    from racer5.learn.physics import physics_model, torque_on
+    from dataclasses import replace as with_fields
 
-    model = _told(physics_model(name, data), payload)
+    from racer5.learn.physics import physics_model, torque_on
+    from racer5.sim.payload import without_payload
+
+    if payload is not None and BY_NAME[name].fitted:
+        raise LearnError(f"--payload-kg: {name} would be fitted on --data, payload and all; identify it on another log "
+                         "(racer5 identify LOG --out DIR) and tell DIR the payload")  # fmt: skip
+    model = physics_model(name, data)
+    if payload is not None:  # built from the log's MJCF: the told payload replaces the log's own
+        model = with_fields(model, mjcf=without_payload(model.mjcf))  # type: ignore[type-var]
+    model = _told(model, payload)
     torque = torque_on(model, data)
     scale = np.std(data.y, axis=0)  # the standardised metrics: by these logs' own torque spread
     metrics = dataset_metrics(torque, data, np.arange(len(data)), np.where(scale > 0, scale, 1.0))

@@ -50,7 +50,7 @@ class Cell:
 
     @property
     def name(self) -> str:
-        return f"{self.protocol} {self.robot_time_s:g} s"
+        return f"{'+'.join(sorted(self.parts())) if '+' in self.protocol else self.protocol} {self.robot_time_s:g} s"
 
     @property
     def slug(self) -> str:
@@ -87,6 +87,12 @@ class StudyConfig:
                 raise LearnError(f"study: robot time {t:g} s is out of range, allowed [1, 86400]")
         if self.workers < 1:
             raise LearnError(f"study: workers {self.workers} must be >= 1")
+        names = [c.name for c in self.cells]
+        if len(set(names)) != len(names):
+            raise LearnError(f"study: a cell is asked twice ({next(n for n in names if names.count(n) > 1)})")
+        if self.join and self.storage is None:
+            raise LearnError("study: --join needs the --storage of the study it joins (postgresql://..., or a journal "
+                             "file the machines share)")  # fmt: skip
 
     @property
     def cells(self) -> list[Cell]:
@@ -219,10 +225,14 @@ def work(config: StudyConfig, out: Path, battery: dict[str, list[str]], say: Cal
             say(f"cell {cell.name}: failed ({exc})")
             continue
         targets = [k.removeprefix("nmse_truth_") for k in rows[0] if k.startswith("nmse_truth_")]
-        trial.set_user_attr("rows", json.loads(jsonio.dumps(rows)))
         value = cell_value(rows, targets)
-        study.tell(trial, value if math.isfinite(value) else None, state=TrialState.COMPLETE
-                   if math.isfinite(value) else TrialState.FAIL)  # fmt: skip
+        try:
+            trial.set_user_attr("rows", json.loads(jsonio.dumps(rows)))
+            study.tell(trial, value if math.isfinite(value) else None, state=TrialState.COMPLETE
+                       if math.isfinite(value) else TrialState.FAIL)  # fmt: skip
+        except optuna.exceptions.UpdateFinishedTrialError:
+            failures.append(f"cell {cell.name}: another run marked it failed while it ran here; its rows are lost")
+            continue
         say(f"cell {cell.name}: best method at {value:.3g}x the oracle (mean over the battery)")
     return failures
 
@@ -275,11 +285,13 @@ def run_study(
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    sweeps = load_config(preset=config.preset, seed=config.seed)
-    battery = battery_logs(sweeps, battery_dir or out / "battery", config.workers, say)
+    for cell in config.cells:  # every cell's sweep configuration checked before minutes of work
+        cell_config(config, cell).validate_against_robot()
     hint = "wait for it, pass --join to work on the same study, or choose another --out"
     with contextlib.nullcontext() if config.join else exclusive(out / "study", "study", hint):
-        study = open_study(config, out)
+        study = open_study(config, out)  # a study of other cells is refused before the battery is swept
+        sweeps = load_config(preset=config.preset, seed=config.seed)
+        battery = battery_logs(sweeps, battery_dir or out / "battery", config.workers, say)
         if not config.join:
             stale = _fail_running(study)
             if stale:
@@ -292,7 +304,11 @@ def run_study(
                              + "; the finished cells are kept: run the same command again")  # fmt: skip
         rows = collected_rows(open_study(config, out), config)
         if rows is None:
-            raise LearnError("study: cells are still running elsewhere (--join); run again when they are done")
+            if config.join:
+                say("study: this machine's share is done; the cells still running elsewhere finish the study")
+                return StudyResult([], [], {}, [])
+            raise LearnError("study: cells are still running on a machine that joined; wait for them, then run "
+                             "the same command (running it now would mark their cells failed)")  # fmt: skip
         return write_study(config, rows, out)
 
 
@@ -330,8 +346,9 @@ def summarise(config: StudyConfig, rows: Sequence[dict[str, Any]]) -> tuple[list
                       "best": best, "best_ratio": _avg(ratios[best] if best else None), "best_network": net,
                       "network_ratio": _avg(ratios[net] if net else None),
                       "per_test": ratios[best] if best else {}, "passing": passing})  # fmt: skip
-        if passing and smallest.get(cell.protocol) is None:
-            smallest[cell.protocol] = cell.robot_time_s
+        if passing:
+            known = smallest.get(cell.protocol)
+            smallest[cell.protocol] = cell.robot_time_s if known is None else min(known, cell.robot_time_s)
         smallest.setdefault(cell.protocol, None)
     return cells, smallest
 

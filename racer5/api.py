@@ -82,8 +82,9 @@ def feedforward(config: SweepConfig, model: str | Path | None) -> tuple[SweepCon
         if str(model) not in BUILTIN_FEEDFORWARDS:
             from racer5.learn.errors import LearnError
 
-            raise LearnError(f"feedforward: {model} is fitted to a log; fit it first (racer5 identify LOG --out DIR) "
-                             f"and give DIR, or give {' or '.join(BUILTIN_FEEDFORWARDS)}")  # fmt: skip
+            raise LearnError(f"feedforward: {model} is built from a log, and a sweep has none yet: save it first "
+                             "(racer5 identify LOG --out DIR) and give DIR, or give "
+                             f"{' or '.join(BUILTIN_FEEDFORWARDS)}")  # fmt: skip
         return replace(config, controller=replace(config.controller, feedforward=str(model))), None
     if model is None and config.controller.feedforward in BUILTIN_FEEDFORWARDS:
         return config, None  # computed inside the simulator: no torch imported
@@ -278,8 +279,12 @@ def compare_models(
     tests = {name: _paths(logs) for name, logs in (test_data or {}).items()}
     check_output(Path(out), [*paths, *(p for logs in tests.values() for p in logs)], force=force, marker="results.md")
     if battery:
-        from racer5.learn.battery import battery_logs, training_config
+        from racer5.learn.battery import BATTERY_TESTS, battery_logs, training_config
+        from racer5.learn.errors import LearnError
 
+        taken = [name for name in tests if name in BATTERY_TESTS]
+        if taken:
+            raise LearnError(f"test_data: {taken[0]!r} is a battery test's name; name the other log otherwise")
         sweeps = training_config(paths)
         tests = {**battery_logs(sweeps, Path(out) / "battery", workers, log or (lambda line: None)), **tests}
         held_out = []

@@ -24,6 +24,7 @@ from racer5.config import ConfigError
 
 MAX_PAYLOAD_KG = 5.0  # datasheet maximum wrist payload
 MAX_COM_M = 0.5  # m from the flange: beyond it no tool of this arm's class puts its centre of mass
+MIN_MOMENT = 1e-12  # kg m^2: a rigid body's smallest principal moment MuJoCo compiles (a point mass: none given)
 POINT_RADIUS_M = 0.001  # a point payload's inertia is a sphere of this radius (MuJoCo needs one > 0)
 PAYLOAD_BODY = "payload"
 _PAYLOAD_INERTIAL = re.compile(r'(<body name="payload"[^>]*>\s*)<inertial [^>]*/>')
@@ -91,6 +92,8 @@ def physical_inertia_problem(inertia: np.ndarray, tol: float = 1e-12) -> str:
     moments = np.linalg.eigvalsh(inertia)
     if moments.min() < -tol:
         return f"a principal moment is negative ({moments.min():.3g} kg m^2)"
+    if moments.min() <= MIN_MOMENT:
+        return f"a principal moment is zero ({moments.min():.3g} kg m^2; MuJoCo needs every one above {MIN_MOMENT:g})"
     a, b, c = np.sort(moments)
     if a + b < c - tol * max(1.0, c):
         return f"its principal moments {a:.3g}, {b:.3g}, {c:.3g} break the triangle inequality"

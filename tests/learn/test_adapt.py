@@ -82,6 +82,8 @@ def test_adapt_writes_the_model_with_the_payload_and_refuses_what_it_cannot_adap
         api.adapt(ident, smoke_log, tmp_path / "grid")
     with pytest.raises(UserError, match="exists; pass --force"):
         api.adapt(ident, loaded_excitation, out)
+    with pytest.raises(LearnError, match="inside the model"):
+        api.adapt(ident, loaded_excitation, ident / "sub")
     assert not (tmp_path / "twice").exists() and not (tmp_path / "grid").exists()
 
 
@@ -116,3 +118,16 @@ def test_a_checkpoint_is_told_a_payload_through_its_prior_and_a_pure_network_is_
     np.testing.assert_allclose(hybrid.predict_one(q[0], qd[0], qdd[0]), hybrid.predict(q, qd, qdd)[0], atol=1e-4)
     with pytest.raises(LearnError, match="a pure network"):
         TorquePredictor.load(tmp_path / "net").tell_payload(TOOL)
+    with pytest.raises(LearnError, match="a pure network"):
+        api.adapt(tmp_path / "net", smoke_log, tmp_path / "adapted-net")
+    assert not (tmp_path / "adapted-net").exists()
+
+
+def test_a_payload_told_to_a_model_built_from_a_loaded_log_replaces_the_logs_own(loaded_excitation: Path) -> None:
+    from racer5 import api
+
+    plain = api.predict_log("oracle", loaded_excitation)
+    told = api.predict_log("oracle", loaded_excitation, payload=Payload(2.0))  # the same payload: the same model
+    np.testing.assert_allclose(told.torque, plain.torque, atol=1e-9)
+    with pytest.raises(LearnError, match="fitted on --data"):
+        api.predict_log("identified", loaded_excitation, payload=Payload(2.0))

@@ -118,8 +118,10 @@ def test_verdicts_apply_the_mean_and_the_per_joint_bounds() -> None:
         _row("offset grid", "mean", [0.16, 0.01]),  # every joint within 2x, mean 0.085 > 0.0825
         _row("not a battery test", "good", [9.0, 9.0]),
     ]
+    rows.append(_row("offset grid", "diverged", [None, 0.01]))  # a NaN as read back from the study's JSON
     ok = verdicts(rows, targets)
-    assert ok == {"good": {"offset grid": True}, "joint": {"offset grid": False}, "mean": {"offset grid": False}}
+    assert ok == {"good": {"offset grid": True}, "joint": {"offset grid": False}, "mean": {"offset grid": False},
+                  "diverged": {"offset grid": False}}  # fmt: skip
     text = battery_markdown(rows, targets)
     assert "| good | 0.0795 (1.4x) ✓ |" in text and "Within the bounds on every test: good." in text
 

@@ -91,11 +91,18 @@ def test_a_mix_is_equal_shares_of_the_budget() -> None:
         (("grid",), (-5.0,), "robot time -5 s is out of range"),
         (("grid",), (float("nan"),), "robot time nan s is out of range"),
         ((), (10.0,), "at least one protocol"),
+        (("grid",), (10.0, 10.0), "a cell is asked twice"),
+        (("grid+excitation", "excitation+grid"), (10.0,), "a cell is asked twice"),
     ],
 )
 def test_a_bad_request_is_one_line(protocols, times, message) -> None:
     with pytest.raises(LearnError, match=message):
         StudyConfig(protocols=protocols, robot_time_s=times)
+
+
+def test_joining_needs_the_shared_storage() -> None:
+    with pytest.raises(LearnError, match="--join needs the --storage"):
+        StudyConfig(join=True)
 
 
 def test_the_command_refuses_a_bad_protocol_in_one_line(racer5, tmp_path: Path) -> None:

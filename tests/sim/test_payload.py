@@ -65,6 +65,7 @@ def test_a_point_mass_is_the_old_payload() -> None:
         ({"mass_kg": 1.0, "inertia": (-0.01, 0.01, 0.01, 0, 0, 0)}, "a principal moment is negative"),
         ({"mass_kg": 1.0, "inertia": (0.001, 0.001, 0.01, 0, 0, 0)}, "triangle inequality"),
         ({"mass_kg": 1.0, "inertia": (0.01, 0.01)}, "6 finite numbers"),
+        ({"mass_kg": 2.0, "inertia": (0, 0, 0, 0, 0, 0)}, "a principal moment is zero"),  # MuJoCo would refuse it
     ],
 )
 def test_a_body_that_cannot_exist_is_refused_in_one_line(kwargs, message) -> None:
