@@ -25,8 +25,8 @@ def test_compare_writes_the_papers_tables_and_figures(
     rows = json.loads((tmp_path / "results.json").read_text())
     assert [row["experiment"] for row in rows] == [
         "single-raw", "single-scaled", "multiple-raw", "multiple-scaled", "cascade-raw", "cascade-scaled",
-        "single-scaled-no-joint6", "cascade-scaled-identified", "cascade-scaled-episode-split",
-        "rigid-body-true", "rigid-body-nominal", "oracle", "identified",
+        "single-scaled-no-joint6", "cascade-scaled-identified", "lagrangian-scaled", "cascade-scaled-lagrangian",
+        "cascade-scaled-episode-split", "rigid-body-true", "rigid-body-nominal", "oracle", "identified",
     ]  # fmt: skip
     by = {row["experiment"]: row for row in rows}
     assert by["single-scaled-no-joint6"]["inputs"] == 14 and rows[0]["inputs"] == 17
@@ -43,7 +43,7 @@ def test_compare_writes_the_papers_tables_and_figures(
                  "error_by_part.png"):  # fmt: skip
         assert (tmp_path / name).stat().st_size > 100, name
     assert "![Parity](parity.png)" in text and "![Error by part of the true torque](error_by_part.png)" in text
-    for row in rows[:9]:
+    for row in rows[:11]:
         assert TorquePredictor.load(tmp_path / "models" / row["experiment"]).arch == row["arch"]
     gen = json.loads((tmp_path / "results_generalisation.json").read_text())
     tests = {g["test"] for g in gen}
