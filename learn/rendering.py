@@ -115,8 +115,9 @@ def generalisation_markdown(rows: list[dict[str, Any]], targets: Sequence[str]) 
     lines += ["### Which part of the physics each model recovers", "",
               "MSE of each recovered part against the truth's own (`truth/tau_PART`), over the variance of "
               "the whole true torque on the training rows, mean over joints: how much of the torque a model "
-              "puts in the wrong part. Only the physics models split their torque (a hybrid's prior is the "
-              "identified model; its network's residual is not attributed). A model can predict the total "
+              "puts in the wrong part. Only the physics models and the Lagrangian network split their torque "
+              "(a hybrid's prior is a physics model or a Lagrangian network; its network's residual is not "
+              "attributed). A model can predict the total "
               "well and split it wrongly: least squares fits what the data excites, not the physics.", "",
               "| test | method | " + " | ".join(PARTS) + " |", "|---|---|" + "---|" * len(PARTS)]  # fmt: skip
     for r in rows:
