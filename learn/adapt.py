@@ -67,10 +67,6 @@ def fit_payload(y: np.ndarray, residual: np.ndarray, base: np.ndarray, variance:
     are left out (|base| below the least squares' payload torque plus :data:`FLIP_MARGIN` of the
     joint's spread): there the drive's deadzone lift, which follows that sign, jumps by twice its
     threshold, and no payload explains the jump (it biased the centre of mass by a centimetre)."""
-    from scipy.optimize import least_squares
-
-    from racer5.learn.identification import standard_from_pseudo, start_factor
-
     n = len(y)
     first = np.linalg.lstsq(y.reshape(-1, 10), residual.reshape(-1), rcond=None)[0]
     keep = (np.abs(base) > np.abs(y @ first) + FLIP_MARGIN * np.sqrt(variance)).astype(float)
@@ -87,32 +83,7 @@ def fit_payload(y: np.ndarray, residual: np.ndarray, base: np.ndarray, variance:
     weighted = np.linalg.lstsq(a, b, rcond=None)[0]
     if weighted[0] <= 0:
         raise LearnError(f"adapt: the log shows no payload (its least-squares mass is {weighted[0]:.3g} kg)")
-    # the prior: the least squares' mass at its centre of mass, as a solid sphere of PRIOR_RADIUS_M
-    m, c = float(weighted[0]), weighted[1:4] / weighted[0]
-    sphere = 0.4 * m * PRIOR_RADIUS_M**2
-    centre = (float(c[0]), float(c[1]), float(c[2]))
-    prior = Payload(min(m, MAX_PAYLOAD_KG), centre, (sphere, sphere, sphere, 0.0, 0.0, 0.0))
-    u0 = start_factor(prior.parameters())
-    iu = np.triu_indices(4, 1)
-    weight = np.sqrt(PRIOR_WEIGHT * len(b))
-    # the data term ||a theta - b||^2 is ||r theta - q^T b||^2 plus a constant (a = q r): 10 rows, not N * nv
-    a_full, b_full = a, b
-    qa, ra = np.linalg.qr(a)
-    a, b = ra, qa.T @ b
-
-    def theta(x: np.ndarray) -> np.ndarray:
-        v = np.diag(np.exp(x[:4]))
-        v[iu] = x[4:]
-        u = u0 @ v
-        return standard_from_pseudo(u @ u.T)
-
-    def residuals(x: np.ndarray) -> np.ndarray:  # the data, then the entropic divergence from the prior
-        diagonal = np.sqrt(np.maximum(np.exp(2 * x[:4]) - 2 * x[:4] - 1, 0.0))
-        return np.concatenate([a @ theta(x) - b, weight * diagonal, weight * x[4:]])
-
-    fit = least_squares(residuals, np.zeros(10), method="trf", x_scale="jac")
-    a, b = a_full, b_full
-    p = theta(fit.x)
+    p = _consistent(a, b, weighted)
     reach = float(np.linalg.norm(p[1:4] / p[0]))
     if not (0 < p[0] <= MAX_PAYLOAD_KG and reach <= MAX_COM_M):
         raise LearnError(f"adapt: the fitted payload ({p[0]:.3g} kg, centre of mass {reach:.3g} m from the flange) "
@@ -125,6 +96,38 @@ def fit_payload(y: np.ndarray, residual: np.ndarray, base: np.ndarray, variance:
         raise LearnError(f"adapt: the log shows no payload the model misses (a payload explains {gain:.0%} of its "
                          f"residual, under {MIN_GAIN:.0%})")  # fmt: skip
     return PayloadFit(Payload.from_parameters(p), _errors(a, a @ p - b, p), (before, after), n)
+
+
+def _consistent(a: np.ndarray, b: np.ndarray, weighted: np.ndarray) -> np.ndarray:
+    """The physically consistent fit of ``a theta = b`` from the weighted least squares' ``weighted``:
+    the pseudo-inertia U U^T about a prior (the least squares' mass at its centre of mass, a solid
+    sphere of :data:`PRIOR_RADIUS_M`), under a weak entropic divergence from it."""
+    from scipy.optimize import least_squares
+
+    from racer5.learn.identification import standard_from_pseudo, start_factor
+
+    m, c = float(weighted[0]), weighted[1:4] / weighted[0]
+    sphere = 0.4 * m * PRIOR_RADIUS_M**2
+    centre = (float(c[0]), float(c[1]), float(c[2]))
+    prior = Payload(min(m, MAX_PAYLOAD_KG), centre, (sphere, sphere, sphere, 0.0, 0.0, 0.0))
+    u0 = start_factor(prior.parameters())
+    iu = np.triu_indices(4, 1)
+    weight = np.sqrt(PRIOR_WEIGHT * len(b))
+    # the data term ||a theta - b||^2 is ||r theta - q^T b||^2 plus a constant (a = q r): 10 rows, not N * nv
+    qa, ra = np.linalg.qr(a)
+    qb = qa.T @ b
+
+    def theta(x: np.ndarray) -> np.ndarray:
+        v = np.diag(np.exp(x[:4]))
+        v[iu] = x[4:]
+        u = u0 @ v
+        return standard_from_pseudo(u @ u.T)
+
+    def residuals(x: np.ndarray) -> np.ndarray:  # the data, then the entropic divergence from the prior
+        diagonal = np.sqrt(np.maximum(np.exp(2 * x[:4]) - 2 * x[:4] - 1, 0.0))
+        return np.concatenate([ra @ theta(x) - qb, weight * diagonal, weight * x[4:]])
+
+    return theta(least_squares(residuals, np.zeros(10), method="trf", x_scale="jac").x)
 
 
 def _errors(a: np.ndarray, res: np.ndarray, p: np.ndarray) -> dict[str, list[float]]:

@@ -50,7 +50,8 @@ def test_compare_writes_the_papers_tables_and_figures(
     assert tests == {"smoke", "unseen speeds", "unseen configurations"}
     for test in tests:
         methods = {g["method"] for g in gen if g["test"] == test}
-        assert methods == {"single", "multiple", "cascade", "cascade+identified", "oracle", "nominal", "identified"}
+        assert methods == {"single", "multiple", "cascade", "cascade+identified", "lagrangian", "cascade+lagrangian",
+                           "oracle", "nominal", "identified"}  # fmt: skip
         oracle = next(g for g in gen if g["test"] == test and g["method"] == "oracle")
         assert all(oracle[f"over_oracle_tau{j}"] == pytest.approx(1.0) for j in range(1, 7))
         # the oracle puts gravity and Coriolis where the truth does (only measured-input noise is left)
