@@ -14,7 +14,8 @@ unseen speeds           +4     the training grid at 0.5 and 0.6 of each joint's 
                                step widened about its centre where a level needs a longer move)
 unseen configurations   +5     the training grid with the second group's joints (the shoulder and
                                elbow) spread over their whole ranges (about a tenth of each range
-                               kept as margin), no point within a degree of a training one
+                               kept as margin), no point within a degree of a training one; the
+                               wrist swept at two of those configurations
 ======================= ====== ==================================================================
 
 Every method is scored on every row of every test log, against the truth, as nMSE: the MSE over the
@@ -124,7 +125,9 @@ def _unseen_configurations(config: SweepConfig) -> SweepConfig:
         else:
             raise LearnError(f"battery: {name}'s range leaves no grid a degree away from every training point")
         grids[name] = JointGrid(start, round(start + (n - 1) * step, 3), step)
-    return replace(config, grid=GridConfig(grids))
+    # the wrist swept at two of those configurations (the training grid's five would make this test
+    # longer than the training sweep itself)
+    return replace(config, grid=GridConfig(grids), configurations=min(config.configurations, 2))
 
 
 BATTERY: tuple[BatteryTest, ...] = (

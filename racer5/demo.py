@@ -54,7 +54,7 @@ def feedforward_tracking(out: Path, config: SweepConfig, workers: int, nominal_l
     result["oracle"] = measure(path)
     path.unlink()
     result["nominal"] = measure(nominal_log)
-    for name in ("identified", "cascade-scaled", "cascade-scaled-identified", "lagrangian-scaled"):
+    for name in ("identified", "cascade-scaled-identified", "lagrangian-scaled"):
         if not any((out / "models" / name / f).exists() for f in ("model.pt", "physics.json")):
             continue
         label, model = feedforward_model(out / "models" / name)
@@ -104,7 +104,7 @@ def run_demo(
         raise LearnError(f"{report} exists; pass --force to overwrite the demo in {out}")
     out.mkdir(parents=True, exist_ok=True)
     run = _sweeps(out, load_config(preset=preset, seed=seed), preset, seed, workers)
-    print("3/6 compare: the paper's experiments, physics baselines, hybrids, a Lagrangian network, the test battery")
+    print("3/6 compare: the paper's experiments, physics baselines, a hybrid, the test battery")
     t1 = time.perf_counter()
     run.rows = run_compare(
         [str(out / "sweep.h5")], out, replace(TrainConfig(), epochs=epochs, seed=seed),
@@ -125,7 +125,9 @@ def run_demo(
 
 
 DEMO_STUDY = ("grid", "excitation")  # excitation-optimal's planning (about 30 s) and the rest run in racer5 study
-DEMO_LAGRANGIAN = ("lagrangian-scaled",)  # the cascade on a Lagrangian network's residual runs in compare
+# The Lagrangian network trains as long as a dozen MLPs (45 s of the demo's 5 min): it runs in compare,
+# the study and train (--arch lagrangian), not in the demo
+DEMO_LAGRANGIAN: tuple[str, ...] = ()
 
 
 def protocol_study(run: DemoRun, epochs: int, force: bool) -> Any:
