@@ -276,6 +276,24 @@ class StudyResult:
 def run_study(
     config: StudyConfig, out: str | Path, say: Callable[[str], None] = print, battery_dir: Path | None = None
 ) -> StudyResult:
+    """:func:`_run_study`, a database that fails under the study (PostgreSQL, SQLite) said in one line,
+    as ``racer5 tune`` says it: the finished cells are in the storage, the same command goes on."""
+    from racer5.learn.tune import _redact, _storage_failure
+
+    try:
+        return _run_study(config, out, say, battery_dir)
+    except Exception as exc:
+        cause = _storage_failure(exc)
+        if cause is None:
+            raise
+        reason = " ".join(str(cause).split())[:160] or type(cause).__name__
+        raise LearnError(f"storage {_redact(config.storage or '')}: the database failed ({reason}); the finished "
+                         "cells are kept: run the same command again once it is back") from None  # fmt: skip
+
+
+def _run_study(
+    config: StudyConfig, out: str | Path, say: Callable[[str], None] = print, battery_dir: Path | None = None
+) -> StudyResult:
     """Run (or resume, or join) the study; write ``study.md``, ``study.csv``, ``study.json`` and two
     figures once every cell is done. A failed cell is one line (exit 2) after the others have run:
     its trial is failed, the finished cells are kept, and the same command runs it again. The
