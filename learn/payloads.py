@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from racer5.learn.errors import LearnError
-from racer5.sim.payload import Payload, payload_body, payload_torque, without_payload
+from racer5.sim.payload import Payload, payload_alone, payload_body, without_payload
 
 PAYLOAD_FILE = "payload.json"
 PAYLOAD_FORMAT = "racer5-payload"
@@ -28,9 +28,8 @@ def payload_columns(mjcf: str, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -
     from racer5.sim.regressor import body_columns
     from racer5.sim.robot import load_model
 
-    xml = without_payload(mjcf)
-    rigid = RigidBodyModel.from_mujoco(load_model(xml=xml))
-    return body_columns(rigid, payload_body(xml), q, qd, qdd)
+    model = load_model(xml=without_payload(mjcf))
+    return body_columns(RigidBodyModel.from_mujoco(model), payload_body(model), q, qd, qdd)
 
 
 class WithPayload:
@@ -41,13 +40,13 @@ class WithPayload:
         from racer5.sim.robot import load_model
 
         self.model, self.payload = model, payload
-        xml = without_payload(mjcf)
-        self._rigid, self._body = RigidBodyModel.from_mujoco(load_model(xml=xml)), payload_body(xml)
+        arm = load_model(xml=without_payload(mjcf))
+        self._alone: Any = payload_alone(RigidBodyModel.from_mujoco(arm), payload_body(arm), payload)
         self._targets = targets
 
     def added(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         q, qd, qdd = (np.atleast_2d(np.asarray(v, dtype=np.float64)) for v in (q, qd, qdd))
-        tau = payload_torque(self._rigid, self._body, self.payload, q, qd, qdd)
+        tau = self._alone.inverse(q, qd, qdd)
         return tau if self._targets is None else tau[:, self._targets]
 
     def predict(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
@@ -58,15 +57,9 @@ class WithPayload:
 
     def parts(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> dict[str, np.ndarray]:
         """The model's parts with the payload's inertial, Coriolis and gravity torques added to them."""
-        from dataclasses import replace
-
         q, qd, qdd = (np.atleast_2d(np.asarray(v, dtype=np.float64)) for v in (q, qd, qdd))
         out = dict(self.model.parts(q, qd, qdd))
-        r = self._rigid
-        mass, com, inertia = np.zeros_like(r.mass), np.zeros_like(r.com), np.zeros_like(r.inertia)
-        mass[self._body], com[self._body], inertia[self._body] = (self.payload.mass_kg, self.payload.com_m,
-                                                                   self.payload.inertia_matrix())  # fmt: skip
-        t = replace(r, mass=mass, com=com, inertia=inertia, armature=np.zeros(r.nv)).torques(q, qd, qdd)
+        t = self._alone.torques(q, qd, qdd)
         pick = slice(None) if self._targets is None else self._targets
         for name, part in (("inertial", t.inertial), ("coriolis", t.coriolis), ("gravity", t.gravity)):
             out[name] = out[name] + part[:, pick]

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -112,41 +113,46 @@ def with_payload(xml: str, payload: Payload) -> str:
     else:
         full = " ".join(repr(v) for v in payload.inertia[:3]) + " " + " ".join(repr(v) for v in payload.inertia[3:])
         new = f'<inertial mass="{payload.mass_kg!r}" pos="{pos}" fullinertia="{full}"/>'
-    edited, count = _PAYLOAD_INERTIAL.subn(lambda m: m.group(1) + new, xml)
-    if count != 1:
-        raise ConfigError("payload: the robot's MJCF has no body named 'payload' with an inertial to set")
-    return edited
+    return _set_inertial(xml, new)
 
 
 def without_payload(xml: str) -> str:
     """The MJCF text with its ``payload`` body massless (the arm's kinematics and links alone)."""
-    massless = '<inertial mass="0" pos="0 0 0" diaginertia="0 0 0"/>'
-    edited, count = _PAYLOAD_INERTIAL.subn(lambda m: m.group(1) + massless, xml)
+    return _set_inertial(xml, '<inertial mass="0" pos="0 0 0" diaginertia="0 0 0"/>')
+
+
+def _set_inertial(xml: str, inertial: str) -> str:
+    edited, count = _PAYLOAD_INERTIAL.subn(lambda m: m.group(1) + inertial, xml)
     if count != 1:
         raise ConfigError("payload: the robot's MJCF has no body named 'payload' with an inertial to set")
     return edited
 
 
-def payload_torque(
-    rigid: object, body: int, payload: Payload, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray
-) -> np.ndarray:
-    """(N, nv) joint torque the payload alone adds (inertia, Coriolis, gravity) on the arm's kinematics:
-    the inverse dynamics of ``rigid`` (a :class:`racer5.sim.dynamics.RigidBodyModel`) with every body
-    massless but ``body``, which carries the payload (no rotor inertia)."""
+def payload_alone(rigid: object, body: int, payload: Payload) -> object:
+    """``rigid`` (a :class:`racer5.sim.dynamics.RigidBodyModel`) with every body massless but ``body``,
+    which carries the payload, and no rotor inertia: the payload's own dynamics on the arm's kinematics
+    (its ``inverse`` is the torque the payload adds, its ``torques`` that torque's parts)."""
     from racer5.sim.dynamics import RigidBodyModel
 
     assert isinstance(rigid, RigidBodyModel)
     mass, com, inertia = np.zeros_like(rigid.mass), np.zeros_like(rigid.com), np.zeros_like(rigid.inertia)
     mass[body], com[body], inertia[body] = payload.mass_kg, payload.com_m, payload.inertia_matrix()
-    alone = replace(rigid, mass=mass, com=com, inertia=inertia, armature=np.zeros(rigid.nv))
-    return alone.inverse(q, qd, qdd)
+    return replace(rigid, mass=mass, com=com, inertia=inertia, armature=np.zeros(rigid.nv))
 
 
-def payload_body(xml: str) -> int:
-    """The body index of the MJCF's payload body; ConfigError where it has none."""
+def payload_torque(
+    rigid: object, body: int, payload: Payload, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray
+) -> np.ndarray:
+    """(N, nv) joint torque the payload alone adds (inertia, Coriolis, gravity) on the arm's kinematics."""
+    return payload_alone(rigid, body, payload).inverse(q, qd, qdd)  # type: ignore[attr-defined, no-any-return]
+
+
+def payload_body(xml: Any) -> int:
+    """The body index of the payload body of an MJCF (its text, or the compiled ``mujoco.MjModel``);
+    ConfigError where it has none."""
     import mujoco
 
-    model = mujoco.MjModel.from_xml_string(xml)
+    model = mujoco.MjModel.from_xml_string(xml) if isinstance(xml, str) else xml
     b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, PAYLOAD_BODY)
     if b < 0:
         raise ConfigError("payload: the robot's MJCF has no body named 'payload'")
