@@ -223,15 +223,15 @@ def verdicts(rows: Sequence[dict[str, Any]], targets: Sequence[str]) -> dict[str
         ref = oracle.get(r["test"])
         if ref is None or r["test"] not in BATTERY_TESTS or r["method"] == "oracle":
             continue
-        mine = np.array([_number(r[f"nmse_truth_{t}"]) for t in targets])
-        theirs = np.array([_number(ref[f"nmse_truth_{t}"]) for t in targets])
+        mine = np.array([score(r[f"nmse_truth_{t}"]) for t in targets])
+        theirs = np.array([score(ref[f"nmse_truth_{t}"]) for t in targets])
         ok = bool(np.mean(mine) <= MEAN_BOUND * np.mean(theirs))
         ok &= bool(np.all(mine <= np.maximum(JOINT_BOUND * theirs, JOINT_FLOOR)))
         out.setdefault(r["method"], {})[r["test"]] = ok
     return out
 
 
-def _number(value: Any) -> float:
+def score(value: Any) -> float:
     """A score as read back from JSON (null: NaN; a NaN fails every bound)."""
     return math.nan if value is None else float(value)
 
@@ -243,7 +243,7 @@ def battery_markdown(rows: Sequence[dict[str, Any]], targets: Sequence[str]) -> 
     if not tests:
         return ""
     ok = verdicts(rows, targets)
-    mean = {(r["test"], r["method"]): float(np.mean([_number(r[f"nmse_truth_{t}"]) for t in targets])) for r in rows}
+    mean = {(r["test"], r["method"]): float(np.mean([score(r[f"nmse_truth_{t}"]) for t in targets])) for r in rows}
     cells: dict[str, dict[str, str]] = {}
     for r in rows:
         test, method = r["test"], r["method"]

@@ -35,7 +35,7 @@ import numpy as np
 
 from racer5.acquisition.config import SweepConfig, load_config
 from racer5.acquisition.presets import PROTOCOLS
-from racer5.learn.battery import BATTERY_TESTS, battery_logs, verdicts
+from racer5.learn.battery import BATTERY_TESTS, battery_logs, score, verdicts
 from racer5.learn.config import TrainConfig
 from racer5.learn.errors import LearnError
 
@@ -144,18 +144,13 @@ def run_cell(config: StudyConfig, cell: Cell, out: Path, battery: dict[str, list
 def cell_value(rows: Sequence[dict[str, Any]], targets: Sequence[str]) -> float:
     """A cell's one number (the trial's value): the best method's mean over the battery's tests of its
     mean nMSE vs truth as a multiple of the oracle's."""
-    by_method: dict[str, list[float]] = {}
-    oracle = {r["test"]: _mean(r, targets) for r in rows if r["method"] == "oracle"}
-    for r in rows:
-        if r["method"] != "oracle" and r["test"] in oracle and oracle[r["test"]] > 0:
-            by_method.setdefault(r["method"], []).append(_mean(r, targets) / oracle[r["test"]])
-    means = [float(np.mean(v)) for v in by_method.values() if all(math.isfinite(x) for x in v)]
+    ratios = _ratios(rows, targets).values()
+    means = [float(np.mean(list(v.values()))) for v in ratios if all(math.isfinite(x) for x in v.values())]
     return min(means) if means else math.inf
 
 
 def _mean(row: dict[str, Any], targets: Sequence[str]) -> float:
-    values = [row[f"nmse_truth_{t}"] for t in targets]
-    return float(np.mean([math.nan if v is None else v for v in values]))
+    return float(np.mean([score(row[f"nmse_truth_{t}"]) for t in targets]))
 
 
 # ---- the cells as trials of an Optuna study ------------------------------------------------
@@ -383,7 +378,7 @@ def _ratios(rows: Sequence[dict[str, Any]], targets: Sequence[str]) -> dict[str,
     oracle = {r["test"]: _mean(r, targets) for r in rows if r["method"] == "oracle"}
     out: dict[str, dict[str, float]] = {}
     for r in rows:
-        if r["method"] != "oracle" and r["test"] in oracle and r["test"] in BATTERY_TESTS:
+        if r["method"] != "oracle" and r["test"] in BATTERY_TESTS and oracle.get(r["test"], 0) > 0:
             out.setdefault(r["method"], {})[r["test"]] = _mean(r, targets) / oracle[r["test"]]
     return out
 
