@@ -230,7 +230,7 @@ class Simulator:
         qdd = (logs["qd_next"] - logs["qd"]) / self.model.opt.timestep
         applied = logs["delivered"] - logs["friction"]
         coriolis, gravity = self.rigid.bias(logs["q"], logs["qd"])
-        self._check_explained(logs["q"], logs["qd"], qdd, applied)
+        self._check_explained(logs["q"], logs["qd"], qdd, applied, lengths)
         bounds = np.concatenate([[0], np.cumsum(lengths)])
         records = []
         for i, (r, g) in enumerate(zip(refs, rngs, strict=True)):
@@ -360,16 +360,38 @@ class Simulator:
                 self._guard(logs["q"], q_ref, state, active, k - k % 64, k + 1, self.dt)
         stepper.close()
 
-    def _check_explained(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, applied: np.ndarray) -> None:
+    def _check_explained(
+        self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, applied: np.ndarray, lengths: np.ndarray | None = None
+    ) -> None:
         """Every 16th sample against a full inverse-dynamics pass: catches any force the rigid-body
-        model does not explain (a joint limit hit, a contact)."""
-        check = self.rigid.inverse(q[::16], qd[::16], qdd[::16])
-        worst = float(np.abs(check - applied[::16]).max())
-        if worst > 1e-6 * (1.0 + float(np.abs(applied).max())):
-            raise SimulationDiverged(
-                f"MuJoCo applied forces the rigid-body model does not explain ({worst:.2e} N m); "
-                "a joint limit was probably hit"
+        model does not explain (a joint limit hit, a contact, an actuator that is not a torque motor),
+        named by joint, episode of the batch, time and force, with the likely cause."""
+        rows = np.arange(0, len(q), 16)
+        check = self.rigid.inverse(q[rows], qd[rows], qdd[rows])
+        gap = np.abs(check - applied[rows])
+        worst = float(gap.max()) if gap.size else 0.0
+        if worst <= 1e-6 * (1.0 + float(np.abs(applied).max())):
+            return
+        k, j = np.unravel_index(np.argmax(gap), gap.shape)
+        row = int(rows[k])
+        bounds = np.concatenate([[0], np.cumsum(lengths)]) if lengths is not None else np.array([0, len(q)])
+        episode = int(np.searchsorted(bounds, row, side="right") - 1)
+        t = (row - bounds[episode]) * self.dt
+        lo, hi = self.model.jnt_range[j]
+        angle = float(q[row, j])
+        margin = min(angle - lo, hi - angle)
+        if margin < 0.01 * (hi - lo):
+            cause = f"q = {angle:.3f} rad, {margin:.3g} rad from its range [{lo:.3f}, {hi:.3f}]: a joint limit was hit"
+        else:
+            cause = (
+                f"q = {angle:.3f} rad, inside its range [{lo:.3f}, {hi:.3f}]: not a joint limit; a force MuJoCo "
+                "adds beyond the joint motors (an actuator bias or gain, a spring, a contact, a constraint)"
             )
+        raise SimulationDiverged(
+            f"MuJoCo applied {float(applied[row, j]):.4g} N m on {self.robot.joint_names[j]} at t={t:.3f} s of the "
+            f"batch's episode {episode} where the rigid-body model explains {float(check[k, j]):.4g} N m "
+            f"({worst:.3g} N m unexplained); {cause}"
+        )
 
     def _guard(
         self, q_log: np.ndarray, q_ref: np.ndarray, state: np.ndarray, active: np.ndarray, k0: int, k1: int, dt: float
