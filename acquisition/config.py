@@ -40,7 +40,7 @@ from racer5.config import (
     read_toml,
     to_mapping,
 )
-from racer5.sim.arm import ArmInfo, inspect_arm, prepare_arm, resolve_limits
+from racer5.sim.arm import ArmInfo, PreparedArm, inspect_arm, prepare_arm, resolve_limits
 from racer5.sim.description import describe_robot
 from racer5.sim.effects import DeadzoneConfig, EffectsConfig, FrictionConfig, SensorConfig
 from racer5.sim.payload import Payload
@@ -305,6 +305,10 @@ class SweepConfig:
     # s of robot time: episodes are planned until it is spent (None: the protocol's own length)
     robot_time_s: float | None = None
     mix: MixConfig = field(default_factory=MixConfig)  # protocol = share of robot_time_s
+    # a --robot arm's joints removed before the sweep (a gripper's fingers; racer5.sim.arm.prepare_arm)
+    strip_joints: tuple[str, ...] = ()
+    # a --robot arm's rotor inertia per joint, kg m^2 (None: the file's armature, else the documented default)
+    rotor_inertia: JointVector | None = None
 
     def __post_init__(self) -> None:
         _one_of("protocol", self.protocol, PROTOCOLS)
@@ -345,6 +349,10 @@ class SweepConfig:
             raise ConfigError(f"robot: {self.robot!r} is not 'racer5' or the path of an MJCF file")
         if self.robot == RACER5 and tuple(self.joint_names) != JOINT_NAMES:
             raise ConfigError(f"joint_names: the Racer-5's joints are {', '.join(JOINT_NAMES)}")
+        if self.robot == RACER5 and (self.strip_joints or self.rotor_inertia is not None):
+            raise ConfigError("strip_joints, rotor_inertia: the Racer-5's model is its own; they apply to --robot arms")
+        if self.rotor_inertia is not None:
+            check_joint_range("rotor_inertia", self.rotor_inertia, 0.0, lo_open=True)
         if self.robot != RACER5 and self.payload.mass_kg != 0:
             raise ConfigError("payload_kg: only the Racer-5's model has a payload body; use 0 with --robot")
         if self.robot == RACER5 and any(v is not None for v in (self.limits.speed, self.limits.acceleration,
@@ -386,15 +394,18 @@ class SweepConfig:
         """The exact MJCF the sweep simulates (and stores in its log)."""
         if self.robot == RACER5:
             return model_xml(self.payload)
-        lim = self.limits
-        return prepare_arm(self.robot, lim.speed, lim.acceleration, lim.torque).xml
+        return self.prepared_arm().xml
 
     def robot_notes(self) -> tuple[str, ...]:
         """What preparing a ``--robot`` arm changed in its MJCF (nothing for the Racer-5)."""
         if self.robot == RACER5:
             return ()
+        return self.prepared_arm().notes
+
+    def prepared_arm(self) -> PreparedArm:
+        """A ``--robot`` arm as the sweep simulates it (racer5.sim.arm.prepare_arm)."""
         lim = self.limits
-        return prepare_arm(self.robot, lim.speed, lim.acceleration, lim.torque).notes
+        return prepare_arm(self.robot, lim.speed, lim.acceleration, lim.torque, self.strip_joints, self.rotor_inertia)
 
     def robot_limits(self) -> JointLimits:
         return joint_limits(load_model(xml=self.robot_xml()))
@@ -467,14 +478,14 @@ class SweepConfig:
 ADDED_FIELDS: tuple[tuple[str, ...], ...] = (
     ("robot_time_s",), ("mix",), ("excitation", "periods"), ("excitation", "position_margin"),
     ("excitation", "torque_fraction"), ("excitation", "samples"), ("excitation", "iterations"), ("excitation", "paths"),
-    ("pick_place",), ("payload_com_m",), ("payload_inertia",),
+    ("pick_place",), ("payload_com_m",), ("payload_inertia",), ("strip_joints",), ("rotor_inertia",),
 )  # fmt: skip
 
 
 def _added_defaults() -> dict[tuple[str, ...], Any]:
     base = {"robot_time_s": None, "mix": {}, "excitation": to_mapping(ExcitationConfig()),
             "pick_place": to_mapping(PickPlaceConfig()), "payload_com_m": [0.0, 0.0, 0.0],
-            "payload_inertia": None}  # fmt: skip
+            "payload_inertia": None, "strip_joints": [], "rotor_inertia": None}  # fmt: skip
     out = {}
     for path in ADDED_FIELDS:
         value: Any = base
@@ -519,16 +530,28 @@ def load_config(
     if name == RACER5:
         config = from_mapping(SweepConfig, data)
     else:
-        info = inspect_arm(name)
+        strip = data.get("strip_joints", [])
+        if not isinstance(strip, (list, tuple)) or not all(isinstance(x, str) for x in strip):
+            raise ConfigError(f"strip_joints: expected a list of joint names, got {strip!r}")
+        info = inspect_arm(name, strip)
         with joint_context(info.joint_names):
             limits = from_mapping(LimitsConfig, data.get("limits"), "limits")
             speed, acceleration, torque = resolve_limits(info, limits.speed, limits.acceleration, limits.torque)
-            defaults = arm_defaults(info, speed, acceleration, torque, ARM_GRID_POINTS.get(preset or "demo", 3))
+            rotor = from_mapping(_Rotor, {"rotor_inertia": data.get("rotor_inertia")}).rotor_inertia
+            points = ARM_GRID_POINTS.get(preset or "demo", 3)
+            defaults = arm_defaults(info, speed, acceleration, torque, points, rotor=rotor)
             if "joint_names" in data and tuple(data["joint_names"]) != info.joint_names:
                 raise ConfigError(f"joint_names: {name}'s joints are {', '.join(info.joint_names)}")
             config = from_mapping(SweepConfig, data, defaults=defaults)
     config.validate_against_robot()
     return config
+
+
+@dataclass(frozen=True)
+class _Rotor:
+    """``rotor_inertia`` parsed alone (the arm's defaults depend on it)."""
+
+    rotor_inertia: JointVector | None = None
 
 
 def _sig(x: float, digits: int = 3) -> float:
@@ -549,6 +572,7 @@ def arm_defaults(
     torque: np.ndarray,
     points: int = 3,
     sample_period: float = 0.002,
+    rotor: np.ndarray | tuple[float, ...] | None = None,
 ) -> SweepConfig:
     """The sweep of an arm where its config is silent, derived from the arm (documented rules).
 
@@ -575,7 +599,7 @@ def arm_defaults(
     ratio = 1.4
     controller = ControllerConfig(bandwidth_hz=(8.0,) * n, gain_schedule=True)
     # the explicit step stays stable where h (ratio Fc / v_c + Fv + kv) / I <= 0.9 (the check allows 1.8)
-    arm_xml = prepare_arm(info.path, speed, acceleration, torque).xml
+    arm_xml = prepare_arm(info.path, speed, acceleration, torque, info.strip_joints, rotor).xml
     inertia = min_joint_inertia(load_model(xml=arm_xml))
     kv = 2 * controller.damping_ratio * inertia * controller.nominal_mass_scale * 2 * np.pi * 8.0  # scheduled
     slack = 0.9 * inertia / sample_period - viscous - kv
@@ -594,6 +618,7 @@ def arm_defaults(
     return SweepConfig(
         robot=info.path,
         joint_names=names,
+        strip_joints=info.strip_joints,
         joint_groups=tuple((j + 1,) for j in range(n)),
         grid=GridConfig(grids),
         effects=effects,
