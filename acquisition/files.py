@@ -220,37 +220,166 @@ class OutputExists(UserError, FileExistsError):
     """An output is an input, or exists without ``--force``. The message is one line."""
 
 
+HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+
+# What a directory output of racer5 holds: the file that says so, and its name for the user.
+DIRECTORY_KINDS = {
+    "payload.json": "an adapted model (payload.json)",
+    "model.pt": "a checkpoint (model.pt)",
+    "physics.json": "a physics checkpoint (physics.json)",
+    "results.md": "a comparison (results.md)",
+    "study.md": "a protocol study (study.md)",
+    "study.journal": "a tune study (study.journal)",
+    "torchscript.pt": "an exported model (torchscript.pt)",
+    "metadata.yaml": "a rosbag2 folder (metadata.yaml)",
+}
+
+# File outputs: what an earlier output of the kind is (what recognise() says), else the
+# extensions a file --force may replace (formats racer5 does not recognise by content).
+FILE_KINDS: dict[str, tuple[str | None, tuple[str, ...]]] = {
+    "log": ("a racer5 log", ()),
+    "predictions": ("a racer5 prediction file", ()),
+    "table": (None, (".parquet", ".csv", ".tsv")),
+    "mcap": (None, (".mcap",)),
+    "clip": (None, (".mp4", ".gif", ".png")),
+    "json": (None, (".json",)),
+}
+
+
+def recognise(path: Path) -> str | None:
+    """What ``path`` is, in a few words, where racer5 can tell (its logs, prediction files,
+    checkpoints and other output directories, Optuna journals); a plain description
+    (``a .toml file``, ``a directory``) otherwise; None where it does not exist or is an empty
+    directory."""
+    path = Path(path)
+    try:
+        if path.is_dir():
+            for name, what in DIRECTORY_KINDS.items():
+                if (path / name).exists():
+                    return what
+            return "a directory" if any(path.iterdir()) else None
+        if not path.exists():
+            return None
+        with open(path, "rb") as fh:
+            head = fh.read(4096)
+    except OSError:
+        return "a file racer5 cannot read"
+    if head.startswith(HDF5_SIGNATURE):
+        return _hdf5_kind(path)
+    if is_journal_record(head.split(b"\n", 1)[0]):
+        return "an Optuna journal"
+    if head.startswith(b"PK\x03\x04") and path.suffix == ".pt":
+        return "a PyTorch file"
+    return f"a {path.suffix} file" if path.suffix else "a file"
+
+
+def _hdf5_kind(path: Path) -> str:
+    try:
+        import h5py
+
+        with h5py.File(path, "r") as f:
+            fmt = f.attrs.get("format")
+            fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
+            if fmt == "racer5-log":
+                return "a racer5 log"
+            if fmt == "racer5-sweep-part":
+                return "a batch of an unfinished sweep"
+            if "tau_pred" in f:
+                return "a racer5 prediction file"
+    except (OSError, RuntimeError, ValueError):
+        pass
+    return "an HDF5 file (not a racer5 log)"
+
+
+def is_journal_record(line: bytes) -> bool:
+    """Whether ``line`` is one record of an Optuna journal (a JSON object with an ``op_code``)."""
+    import json
+
+    try:
+        record = json.loads(line)
+    except (ValueError, UnicodeDecodeError, RecursionError):
+        return False
+    return isinstance(record, dict) and isinstance(record.get("op_code"), int)
+
+
+def same_file(a: Path, b: Path) -> bool:
+    """Whether ``a`` and ``b`` are one file (through symlinks and hard links: device and inode)."""
+    try:
+        sa, sb = os.stat(a), os.stat(b)
+    except (OSError, ValueError):
+        return False
+    return (sa.st_dev, sa.st_ino) == (sb.st_dev, sb.st_ino)
+
+
 def check_output(
-    out: Path, inputs: Iterable[str | Path] = (), *, force: bool = False, marker: str | None = None
+    out: Path,
+    inputs: Iterable[str | Path] = (),
+    *,
+    force: bool = False,
+    marker: str | None = None,
+    kind: str | None = None,
 ) -> None:
-    """Refuse an output that is one of the inputs or a file an input directory is read from (a
-    checkpoint's ``model.pt`` beside ``--model DIR``; a log in a directory of logs given as
-    ``--data DIR``), even with ``force``; refuse one that exists without ``force``.
+    """The one output guard: refuse an output that is one of the inputs or lies inside one
+    (resolved through symlinks; a file also through hard links), even with ``force``; refuse
+    one that exists without ``force``; and with ``force`` replace only an earlier output of the
+    same kind.
 
-    ``marker`` names the file inside a directory output that says a previous run is there
-    (``model.pt`` of a checkpoint, ``results.md`` of a comparison); an empty directory is fine.
-    Raises :class:`OutputExists` (a FileExistsError) with a one-line message.
+    ``marker`` names the file inside a directory output that says an earlier run is there
+    (``model.pt`` of a checkpoint, ``results.md`` of a comparison); an empty or unrelated
+    directory is fine, one holding another kind of racer5 output (:data:`DIRECTORY_KINDS`) is
+    refused. ``kind`` (:data:`FILE_KINDS`) says what a file output is: a log or a prediction
+    file replaces only its own kind, recognised by content; a table, MCAP file or clip any
+    file with its extension that racer5 does not recognise as its own. Raises
+    :class:`OutputExists` (a FileExistsError) with a one-line message.
     """
-    for i in inputs:
-        p = Path(i)
-        same = p.exists() and out.exists() and os.path.samefile(p, out)  # also through links
-        if same or p.resolve() == out.resolve():
+    out = Path(out)
+    _refuse_inputs(out, [Path(i) for i in inputs])
+    if marker is not None:
+        _check_directory(out, marker, force)
+        return
+    if not out.exists():
+        return
+    if kind is not None:
+        what = recognise(out) or "an empty directory"
+        if out.is_dir():
+            raise OutputExists(f"{out} is {what}; give a file name")
+        own, extensions = FILE_KINDS[kind]
+        if own is not None and what != own:
+            raise OutputExists(f"{out} is {what}, not {own}: --force replaces only {own}; choose another output")
+        if own is None and (out.suffix.lower() not in extensions or _is_racer5(what)):
+            wanted = "/".join(extensions)
+            raise OutputExists(f"{out} is {what}: --force replaces only a {wanted} file; choose another output")
+    if not force:
+        raise OutputExists(f"{out} exists; pass --force to overwrite it")
+
+
+def _is_racer5(what: str) -> bool:
+    return what.startswith(("a racer5", "a batch of", "an Optuna")) or what in DIRECTORY_KINDS.values()
+
+
+def _check_directory(out: Path, marker: str, force: bool) -> None:
+    if out.exists() and not out.is_dir():
+        raise OutputExists(f"{out} is {recognise(out)}, not a directory; choose another output")
+    if (out / marker).exists():
+        if not force:
+            raise OutputExists(f"{out / marker} exists; pass --force to overwrite it")
+        return
+    what = recognise(out)
+    if what is not None and what != "a directory":
+        raise OutputExists(f"{out} is {what}; choose another output")
+
+
+def _refuse_inputs(out: Path, inputs: list[Path]) -> None:
+    target = out.resolve()
+    for p in inputs:
+        if p.resolve() == target or same_file(p, out):
             raise OutputExists(f"{out} is an input of this command; choose another output")
-        why = _read_from(p, out)
-        if why:
-            raise OutputExists(f"{out} is {why} {p}; choose another output")
-    existing = out / marker if marker is not None else out
-    if existing.exists() and not force:
-        raise OutputExists(f"{existing} exists; pass --force to overwrite it")
-
-
-def _read_from(directory: Path, out: Path) -> str:
-    """How ``out`` is part of the input ``directory`` ("" where it is not): the checkpoint's model,
-    or one of the logs of a directory of logs (a rosbag2 folder's files are its own)."""
-    if not directory.is_dir() or out.resolve().parent != directory.resolve():
-        return ""
-    if (directory / "model.pt").exists():
-        return "the model of the checkpoint" if out.name == "model.pt" else ""
-    if out.suffix.lower() in (".h5", ".hdf5") and not (directory / "metadata.yaml").exists():
-        return "one of the logs of the input directory"
-    return ""
+        if p.is_dir() and target.is_relative_to(p.resolve()):
+            raise OutputExists(f"{out} lies inside the input {p}; choose an output outside it")
+        if out.is_file() and p.is_dir():
+            try:
+                inside = [c for c, _ in zip(p.iterdir(), range(10_000), strict=False)]
+            except OSError:
+                inside = []
+            if any(same_file(c, out) for c in inside):
+                raise OutputExists(f"{out} is a file of the input {p} (a link to it); choose another output")

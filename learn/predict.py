@@ -51,7 +51,7 @@ def predict_log(
         from racer5.acquisition.files import check_output
 
         inputs = [*paths] if is_builtin(model) else [*paths, model]
-        check_output(Path(out), inputs, force=force)
+        check_output(Path(out), inputs, force=force, kind="predictions")
     if is_builtin(model):
         prediction = _physics(str(model), load_dataset(paths, FeatureSpec()), payload)
     elif is_physics_checkpoint(model):

@@ -18,6 +18,7 @@ import contextlib
 import json
 import math
 import multiprocessing as mp
+import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -28,6 +29,7 @@ from typing import Any
 import optuna
 import torch
 from optuna.storages.journal import JournalFileBackend
+from optuna.storages.journal._file import BaseJournalFileLock
 from optuna.trial import TrialState
 
 from racer5.acquisition.files import exclusive
@@ -46,13 +48,22 @@ __all__ = ["OBJECTIVES", "PRUNERS", "SearchSpace", "TuneConfig", "run_tune"]
 FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
 
 
+LOCK_TIMEOUT_S = 120.0  # a journal write waits this long for another process's, then says so
+
+
 def storage_for(config: TuneConfig, out: Path) -> optuna.storages.BaseStorage:
-    """The study's storage; an unreachable URL is a one-line error."""
+    """The study's storage; an unreachable URL is a one-line error. A journal file is refused,
+    untouched, unless it is one (its first record parses as a journal's), and is guarded by
+    racer5's own lock (:class:`FlockJournalLock`)."""
     if config.storage is None or "://" not in config.storage:  # journal:PATH, or a bare path as optuna-dashboard takes
         path = out / "study.journal" if config.storage is None else Path(config.storage.removeprefix("journal:"))
+        _check_journal(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        _mend_torn_journal(path, repair=not config.join)
-        backend = JournalFileBackend(str(path))
+        lock = FlockJournalLock(str(path))
+        with _held(lock):
+            _remove_stale_symlink_lock(path)
+            _mend_torn_journal(path, repair=not config.join)
+        backend = JournalFileBackend(str(path), lock_obj=lock)
         try:
             return optuna.storages.JournalStorage(backend)
         except ValueError as exc:  # a record in the middle that is not JSON: not Optuna's file, or damaged
@@ -62,6 +73,89 @@ def storage_for(config: TuneConfig, out: Path) -> optuna.storages.BaseStorage:
     except Exception as exc:
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise LearnError(f"storage {_redact(config.storage)}: cannot connect ({reason[:160]})") from None
+
+
+def _check_journal(path: Path) -> None:
+    """Refuse, before anything is written, a storage path that is not an Optuna journal: a
+    directory, or a file whose first record is not a journal record (a log, a checkpoint: such a
+    file used to lose its "torn last record"). A first record torn by a kill is a journal's."""
+    from racer5.acquisition.files import is_journal_record, recognise
+
+    if path.is_dir():
+        raise LearnError(f"{path}: is a directory, not an Optuna journal; give a journal file to --storage")
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(1 << 16)
+    except FileNotFoundError:
+        return
+    except OSError as exc:
+        raise LearnError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    if not head:
+        return
+    first, newline, _ = head.partition(b"\n")
+    if is_journal_record(first) or (not newline and len(head) < 1 << 16 and first.startswith(b'{"op_code":')):
+        return
+    raise LearnError(f"{path}: not an Optuna journal (it is {recognise(path)}); left as it was: "
+                     "give --storage a journal file or a new path")  # fmt: skip
+
+
+class FlockJournalLock(BaseJournalFileLock):
+    """The journal's lock: ``flock`` on the journal file itself, which the kernel releases when
+    its holder dies (Optuna's own lock is a symlink that a killed process leaves behind, and a
+    dangling one made its lock loop spin for ever). A wait longer than :data:`LOCK_TIMEOUT_S`
+    is a one-line error naming the file."""
+
+    def __init__(self, path: str, timeout: float = LOCK_TIMEOUT_S) -> None:
+        self.path, self.timeout = path, timeout
+        self._fd: int | None = None
+
+    def acquire(self) -> bool:
+        import fcntl
+
+        fd = os.open(self.path, os.O_RDONLY | os.O_CREAT, 0o644)
+        deadline = time.monotonic() + self.timeout
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                self._fd = fd
+                return True
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    os.close(fd)
+                    raise LearnError(f"{self.path}: another process has held the journal's lock for "
+                                     f"{self.timeout:g} s; stop it, or choose another --storage") from None  # fmt: skip
+                time.sleep(0.02)
+
+    def release(self) -> None:
+        import fcntl
+
+        fd, self._fd = self._fd, None
+        if fd is not None:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            os.close(fd)
+
+    def __getstate__(self) -> dict[str, Any]:  # a pickled storage (a spawned worker) holds no descriptor
+        return {"path": self.path, "timeout": self.timeout, "_fd": None}
+
+
+@contextlib.contextmanager
+def _held(lock: FlockJournalLock) -> Any:
+    lock.acquire()
+    try:
+        yield
+    finally:
+        lock.release()
+
+
+def _remove_stale_symlink_lock(path: Path) -> None:
+    """Optuna's symlink lock ``PATH.lock`` left by a killed process (racer5 no longer takes it):
+    removed where it dangles or is older than Optuna's own 30 s grace, under racer5's lock."""
+    lock = Path(str(path) + ".lock")
+    try:
+        if lock.is_symlink() and (not lock.exists() or time.time() - lock.lstat().st_mtime > 30):
+            lock.unlink()
+    except OSError:
+        pass
 
 
 def _storage_failure(exc: BaseException) -> BaseException | None:
@@ -379,19 +473,39 @@ def run_tune(
     ``run_tune`` on the same ``out`` refuses while this one runs, unless it ``join`` s the study.
     """
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    created = not out.exists()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise LearnError(f"{out}: cannot make the study's directory ({exc.strerror or exc})") from None
     hint = "wait for it, pass --join to work on the same study, or choose another --out"
-    with contextlib.nullcontext() if config.join else exclusive(out / "study", "tune", hint):
-        try:
-            return _run_tune(data_paths, out, config, on_trial)
-        except Exception as exc:  # the database (PostgreSQL, SQLite) failed under the study
-            cause = _storage_failure(exc)
-            if cause is None:
-                raise
-            reason = " ".join(str(cause).split())[:160] or type(cause).__name__
-            where = _redact(config.storage or "")
-            raise LearnError(f"storage {where}: the database failed ({reason}); the trials it holds are kept: "
-                             "run the same command again once it is back") from None  # fmt: skip
+    try:
+        with contextlib.nullcontext() if config.join else exclusive(out / "study", "tune", hint):
+            try:
+                return _run_tune(data_paths, out, config, on_trial)
+            except Exception as exc:  # the database (PostgreSQL, SQLite) failed under the study
+                cause = _storage_failure(exc)
+                if cause is None:
+                    raise
+                reason = " ".join(str(cause).split())[:160] or type(cause).__name__
+                where = _redact(config.storage or "")
+                raise LearnError(f"storage {where}: the database failed ({reason}); the trials it holds are kept: "
+                                 "run the same command again once it is back") from None  # fmt: skip
+    except BaseException:
+        if created:  # a run that failed before writing anything leaves no empty directory
+            _remove_empty(out)
+        raise
+
+
+def _remove_empty(directory: Path) -> None:
+    """``directory`` removed where it holds nothing (or only empty directories)."""
+    try:
+        for sub in sorted(directory.rglob("*"), key=lambda p: -len(p.parts)):
+            if sub.is_dir() and not sub.is_symlink():
+                sub.rmdir()
+        directory.rmdir()
+    except OSError:
+        pass
 
 
 def _run_tune(

@@ -56,14 +56,20 @@ def sweep_config(
     *,
     robot: str | None = None,
     offset_grid: bool = False,
+    contacts: bool = False,
     **overrides: Any,
 ) -> SweepConfig:
     """The validated configuration ``racer5 sweep`` runs: ``preset`` < ``config`` (a TOML file) <
     ``overrides`` (``seed``, ``mode``, ``protocol``, ``robot_time_s``); ``offset_grid`` shifts every joint's grid by
-    half a step and the seed by one (a test sweep of unseen configurations)."""
+    half a step and the seed by one (a test sweep of unseen configurations); ``contacts`` turns the
+    ``[contacts]`` table on (its defaults where the file has none: docs/contacts.md)."""
+    import dataclasses
+
     from racer5.acquisition import config as sweep_configs
 
     resolved = sweep_configs.load_config(config, preset, robot=robot, **overrides)
+    if contacts:
+        resolved = dataclasses.replace(resolved, contacts=dataclasses.replace(resolved.contacts, enabled=True))
     if offset_grid:
         resolved = sweep_configs.offset_grid(resolved)
         resolved.validate_against_robot()
@@ -126,7 +132,7 @@ def sweep(
     else:
         inputs += [config] if config is not None else []
         config = sweep_config(config, preset, **options)
-    check_output(Path(out), inputs, force=True)  # an input is refused; an existing log is run_sweep's to judge
+    check_output(Path(out), inputs, force=True, kind="log")  # an input, a non-log refused; a log is run_sweep's to judge
     config, torque_model = feedforward(config, feedforward_model)
     return run_sweep(config, out, workers=workers, force=force, resume=resume, progress=False if say is None else None,
                      torque_model=torque_model, max_gb=max_gb, say=say, shard=shard)  # fmt: skip

@@ -57,33 +57,45 @@ def test_the_output_guard_refuses_an_input_even_with_force(racer5, smoke_log, tm
     for args in (["predict", "--model", str(model), "--data", str(smoke_log)],
                  ["sweep", "--preset", "smoke", "--feedforward", str(model)]):  # fmt: skip
         r = racer5(*args, "--out", str(model / "model.pt"), "--force")
-        assert r.returncode == 2 and f"is the model of the checkpoint {model}" in r.stderr, r.stderr
+        assert r.returncode == 2 and f"lies inside the input {model}" in r.stderr, r.stderr
         assert (model / "model.pt").read_bytes() == b"a checkpoint"
     r = racer5("predict", "--model", str(model), "--data", str(smoke_log), "--out", str(model / "new.h5"))
-    # a new file beside an input is not refused as one: this run fails later, on the junk checkpoint
-    assert r.returncode == 2 and "part of the input" not in r.stderr and not (model / "new.h5").exists(), r.stderr
+    assert r.returncode == 2 and "lies inside the input" in r.stderr and not (model / "new.h5").exists(), r.stderr
 
 
-def test_the_guard_refuses_only_what_an_input_is_read_from(tmp_path) -> None:
-    """Beside a checkpoint any file but its model may be written, again and again; into a directory
-    of logs given as data no log (it would be read as one of them next time), but into a rosbag2
-    folder (its own files are not logs) it may."""
+def test_the_guard_refuses_what_lies_inside_an_input_and_replaces_only_its_own_kind(tmp_path, smoke_log) -> None:
+    """Issue 28's output guard: nothing inside an input directory (a checkpoint, a directory of
+    logs, a rosbag2 folder), no input through a symlink or a hard link, and --force replaces only
+    an earlier output of the command's kind, naming what is there."""
+    import os
+
     from racer5.acquisition.files import OutputExists, check_output
     from racer5.errors import UserError
 
-    model, logs, bag = tmp_path / "m", tmp_path / "logs", tmp_path / "bag"
-    for d in (model, logs, bag):
+    model, logs = tmp_path / "m", tmp_path / "logs"
+    for d in (model, logs):
         d.mkdir()
     (model / "model.pt").write_bytes(b"x")
-    (model / "pred.h5").write_bytes(b"an earlier run's")
-    check_output(model / "pred.h5", [model], force=True)  # a rerun with --force
-    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
-    check_output(bag / "arm.h5", [bag])
-    with pytest.raises(OutputExists, match="the model of the checkpoint") as err:
-        check_output(model / "model.pt", [model], force=True)
+    for out, inputs in ((model / "pred.h5", [model]), (model / "model.pt", [model]), (logs / "p.h5", [logs])):
+        with pytest.raises(OutputExists, match="lies inside the input") as err:
+            check_output(out, inputs, force=True)
     assert isinstance(err.value, UserError) and isinstance(err.value, FileExistsError)
-    with pytest.raises(OutputExists, match="one of the logs of the input directory"):
-        check_output(logs / "pred.h5", [logs])
+    config = tmp_path / "c.toml"
+    config.write_text("seed = 1\n")
+    os.link(config, tmp_path / "hard.h5")
+    (tmp_path / "soft.h5").symlink_to(config)
+    for out in (tmp_path / "hard.h5", tmp_path / "soft.h5"):
+        with pytest.raises(OutputExists, match="is an input of this command"):
+            check_output(out, [config], force=True, kind="log")
+    with pytest.raises(OutputExists, match=r"c.toml is a .toml file, not a racer5 log: --force replaces only"):
+        check_output(config, [], force=True, kind="log")
+    check_output(tmp_path / "new.h5", [config], kind="log")
+    check_output(smoke_log, [], force=True, kind="log")  # an earlier log: replaced with --force
+    with pytest.raises(OutputExists, match="is a racer5 log: --force replaces only a .parquet/.csv/.tsv file"):
+        check_output(smoke_log, [], force=True, kind="table")
+    with pytest.raises(OutputExists, match=r"m is a checkpoint \(model.pt\); choose another output"):
+        check_output(model, [], force=True, marker="physics.json")
+    check_output(model, [], force=True, marker="model.pt")
 
 
 def test_built_in_physics_models_predict_like_checkpoints(racer5, smoke_log) -> None:

@@ -4,11 +4,13 @@ result as one JSON object or as lines of text.
 
 The output guard: before a command runs, its ``--out`` is checked against every path the command
 line names (any argument declared with :func:`path` or ``type=Path``): an output that is one of
-the inputs, or a file an input directory is read from (``--out MODEL_DIR/model.pt`` beside
-``--model MODEL_DIR``; a log inside a directory of logs given as ``--data``), is refused even
-with ``--force``; an output that exists needs ``--force``
-(:func:`racer5.acquisition.files.check_output`). The library functions the commands call check
-their own outputs too (for Python callers).
+the inputs (through symlinks and hard links) or lies inside an input directory (``--out
+MODEL_DIR/model.pt`` beside ``--model MODEL_DIR``; a log inside a directory of logs given as
+``--data``) is refused even with ``--force``; an output that exists needs ``--force``, which
+replaces only an earlier output of the command's kind (a log by a log, a checkpoint by a
+checkpoint; a CSV, MCAP or clip by a file of its extension) and refuses anything else, naming
+what is there (:func:`racer5.acquisition.files.check_output`). The library functions the
+commands call check their own outputs too (for Python callers).
 """
 
 from __future__ import annotations
@@ -65,15 +67,25 @@ def out_option(
     positional: bool = False,
     marker: str | None = None,
     resumable: bool = False,
+    kind: str | None = None,
 ) -> None:
     """The command's output, guarded (see the module's docstring). ``marker`` names the file inside
     a directory output that says an earlier run is there (``model.pt``, ``results.md``);
-    ``resumable``: an existing output is continued, not refused (``tune``'s study)."""
+    ``resumable``: an existing output is continued, not refused (``tune``'s study); ``kind``: what
+    a file output is (:data:`racer5.acquisition.files.FILE_KINDS`: ``log``, ``predictions``,
+    ``table``, ``mcap``, ``clip``, ``json``; default: the command's in :data:`OUTPUT_KINDS`)."""
     if positional:
         p.add_argument("out", type=Path, help=help)
     else:
         p.add_argument("--out", type=Path, required=required, help=help)
-    p.set_defaults(_output_marker=marker, _output_resumable=resumable, _parser=p)
+    p.set_defaults(_output_marker=marker, _output_resumable=resumable, _output_kind=kind, _parser=p)
+
+
+# What each command's file output is (--force replaces only an earlier one of the kind), and the
+# marker of a directory output that out_option does not name (tune's study).
+OUTPUT_KINDS = {"sweep": "log", "merge": "log", "import": "log", "predict": "predictions", "export": "table",
+                "export-mcap": "mcap", "replay": "clip"}  # fmt: skip
+OUTPUT_MARKERS = {"tune": "study.journal"}
 
 
 def command(sub: argparse._SubParsersAction, name: str, run: Handler, **kwargs: Any) -> argparse.ArgumentParser:
@@ -96,14 +108,19 @@ def _input_paths(args: argparse.Namespace) -> Iterator[str | Path]:
 
 
 def guard_output(args: argparse.Namespace) -> None:
-    """Refuse ``args.out`` where it is an input or a file one is read from, or exists without ``--force``."""
+    """Refuse ``args.out`` where it is an input or lies inside one, exists without ``--force``, or
+    is something else than an earlier output of the command's kind (the one guard:
+    :func:`racer5.acquisition.files.check_output`)."""
     out = getattr(args, "out", None)
     if out is None or not hasattr(args, "_output_marker"):
         return
     from racer5.acquisition.files import check_output
 
     force = bool(getattr(args, "force", False) or args._output_resumable)
-    check_output(Path(out), list(_input_paths(args)), force=force, marker=args._output_marker)
+    name = args._parser.prog.split()[-1] if getattr(args, "_parser", None) is not None else ""
+    marker = args._output_marker or OUTPUT_MARKERS.get(name)
+    kind = getattr(args, "_output_kind", None) or OUTPUT_KINDS.get(name)
+    check_output(Path(out), list(_input_paths(args)), force=force, marker=marker, kind=None if marker else kind)
 
 
 def quiet(args: argparse.Namespace) -> bool:
