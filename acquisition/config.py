@@ -41,6 +41,7 @@ from racer5.config import (
     to_mapping,
 )
 from racer5.sim.arm import ArmInfo, PreparedArm, inspect_arm, prepare_arm, resolve_limits
+from racer5.sim.contacts import ContactConfig
 from racer5.sim.description import describe_robot
 from racer5.sim.effects import DeadzoneConfig, EffectsConfig, FrictionConfig, SensorConfig
 from racer5.sim.payload import Payload
@@ -309,6 +310,7 @@ class SweepConfig:
     strip_joints: tuple[str, ...] = ()
     # a --robot arm's rotor inertia per joint, kg m^2 (None: the file's armature, else the documented default)
     rotor_inertia: JointVector | None = None
+    contacts: ContactConfig = field(default_factory=ContactConfig)  # force pulses (racer5.sim.contacts)
 
     def __post_init__(self) -> None:
         _one_of("protocol", self.protocol, PROTOCOLS)
@@ -321,6 +323,8 @@ class SweepConfig:
         if self.mix and self.robot_time_s is None:
             raise ConfigError("mix: shares of the robot time need robot_time_s (racer5 sweep --robot-time-s)")
         _one_of("mode", self.mode, MODES)
+        if self.contacts.enabled and self.mode != "closed-loop":
+            raise ConfigError("contacts: force pulses act on the simulated arm: they need mode closed-loop")
         _one_of("profile", self.profile, PROFILES)
         check_range("sample_period", self.sample_period, 1e-4, 0.016)
         check_range("payload_kg", self.payload_kg, 0.0, MAX_PAYLOAD_KG)
@@ -478,14 +482,15 @@ class SweepConfig:
 ADDED_FIELDS: tuple[tuple[str, ...], ...] = (
     ("robot_time_s",), ("mix",), ("excitation", "periods"), ("excitation", "position_margin"),
     ("excitation", "torque_fraction"), ("excitation", "samples"), ("excitation", "iterations"), ("excitation", "paths"),
-    ("pick_place",), ("payload_com_m",), ("payload_inertia",), ("strip_joints",), ("rotor_inertia",),
+    ("pick_place",), ("payload_com_m",), ("payload_inertia",), ("contacts",), ("strip_joints",), ("rotor_inertia",),
 )  # fmt: skip
 
 
 def _added_defaults() -> dict[tuple[str, ...], Any]:
     base = {"robot_time_s": None, "mix": {}, "excitation": to_mapping(ExcitationConfig()),
             "pick_place": to_mapping(PickPlaceConfig()), "payload_com_m": [0.0, 0.0, 0.0],
-            "payload_inertia": None, "strip_joints": [], "rotor_inertia": None}  # fmt: skip
+            "payload_inertia": None, "contacts": to_mapping(ContactConfig()), "strip_joints": [],
+            "rotor_inertia": None}  # fmt: skip
     out = {}
     for path in ADDED_FIELDS:
         value: Any = base

@@ -6,17 +6,18 @@ import json
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 
 from racer5.acquisition.fidelity import CHANNELS as FIDELITY_CHANNELS
 from racer5.acquisition.fidelity import fidelity, tracking
-from racer5.acquisition.log import read_log
+from racer5.acquisition.log import CONTACTS, read_log
 
 RANGES = ("q", "qd", "qdd", "tau")
 
 
 def describe(path: str | Path) -> dict[str, Any]:
-    log = read_log(path, channels=[*RANGES, "truth/tau", "split", *FIDELITY_CHANNELS], missing_ok=True)
+    log = read_log(path, channels=[*RANGES, "truth/tau", "split", *FIDELITY_CHANNELS, *CONTACTS], missing_ok=True)
     names = log.joint_names
     config = log.config
     t = log["time"]
@@ -47,6 +48,13 @@ def describe(path: str | Path) -> dict[str, Any]:
     for key in ("excitation_criterion", "robot_time"):  # what a plan adds (schema 3)
         if key in log.attrs:
             info[key] = json.loads(log.attrs[key])
+    if "truth/contact" in log:  # a sweep with [contacts] on (schema 4)
+        from racer5.sim.contacts import contact_summary
+
+        info["contacts"] = contact_summary(log["truth/contact"], log["truth/contact_force"], log["truth/contact_link"],
+                                           float(log.attrs["sample_period"]), log["episode"])  # fmt: skip
+        model = mujoco.MjModel.from_xml_string(str(log.attrs["mjcf"]))
+        info["contacts"]["link_names"] = [model.body(b).name for b in info["contacts"]["links"]]
     if log.imported:
         info["imported"] = {
             k: json.loads(log.attrs[k]) for k in ("sources", "derived", "import_notes") if k in log.attrs
@@ -109,6 +117,12 @@ def format_description(info: dict[str, Any]) -> str:
         r = info["robot_time"]
         lines.append(f"  robot time: {r['planned_s']:.1f} s planned of a {r['budget_s']:g} s budget")
         lines.extend(f"    {note}" for note in r["notes"])
+    if "contacts" in info:
+        c = info["contacts"]
+        peaks = "" if c["peak_force_n"] is None else ", peak forces {:.0f}..{:.0f} N".format(*c["peak_force_n"])
+        lines.append(f"  contacts: {c['contacts']} force pulses, {c['contact_s']:.1f} s in contact{peaks}, "
+                     f"on {', '.join(c['link_names']) or '-'} (truth/contact*, truth/external_tau; "
+                     "docs/contacts.md)")  # fmt: skip
     if "fidelity" in info:
         lines.extend(_fidelity_lines(info["fidelity"], names))
     elif "tracking" in info:

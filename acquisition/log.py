@@ -33,7 +33,8 @@ if TYPE_CHECKING:
 
 SCHEMA_VERSION = 2  # what this racer5 writes
 PLAN_SCHEMA_VERSION = 3  # a sweep whose plan adds attributes (excitation_criterion, robot_time: docs/hdf5-format.md)
-READABLE_SCHEMAS = (1, 2, 3)  # 2 changed meanings, not layout (docs/hdf5-format.md): 1 reads as before
+CONTACT_SCHEMA_VERSION = 4  # a sweep with [contacts] on: the truth/contact* datasets and truth/external_tau
+READABLE_SCHEMAS = (1, 2, 3, 4)  # 2 changed meanings, not layout (docs/hdf5-format.md): 1 reads as before
 FORMAT = "racer5-log"
 
 # Every list below is derived from the one channel table (racer5.acquisition.schema).
@@ -45,6 +46,7 @@ LABELS = {c.name: c.dtype for c in CHANNELS if c.kind == "label"}
 FLAGS = names("flag")
 REQUIRED = ("time", *MEASURED, *LABELS)
 SWEEP_COLUMNS = ("time", *LABELS, *JOINT_CHANNELS, *FLAGS)  # a sweep log's datasets, in the order written
+CONTACTS = names("contact")  # written after them by a sweep with contacts on
 CHUNK_ROWS = 8192
 # Datasets stored chunked but *not* compressed: full-precision float64 signals whose low bits
 # are noise. Measured on the demo sweep, shuffle + LZF shrinks these by 4% to 55% (ratio 1.04
@@ -130,7 +132,7 @@ def _size_bound(columns: Mapping[str, Any], n: int, episodes: Mapping[str, np.nd
     for name, data in columns.items():
         if callable(data):
             channel = BY_NAME.get(name)
-            width = joints if channel is not None and channel.per_joint else 1
+            width = int(np.prod(channel.row_shape(joints))) if channel is not None else 1
             per_row += width * (np.dtype(channel.dtype).itemsize if channel is not None else 8)
         else:
             per_row += data.dtype.itemsize * int(np.prod(data.shape[1:], dtype=np.int64))
@@ -143,12 +145,12 @@ def chunk_rows(n_rows: int) -> int:
     return max(1, min(CHUNK_ROWS, n_rows))
 
 
-def column_layout(joints: Sequence[str]) -> dict[str, tuple[Any, tuple[int, ...]]]:
+def column_layout(joints: Sequence[str], contacts: bool = False) -> dict[str, tuple[Any, tuple[int, ...]]]:
     """A sweep log's datasets, in the order they are written: name -> (dtype, shape of one row)."""
     layout: dict[str, tuple[Any, tuple[int, ...]]] = {}
-    for name in SWEEP_COLUMNS:
+    for name in (*SWEEP_COLUMNS, *(CONTACTS if contacts else ())):
         channel = BY_NAME[name]
-        layout[name] = (np.dtype(channel.dtype), (len(joints),) if channel.per_joint else ())
+        layout[name] = (np.dtype(channel.dtype), channel.row_shape(len(joints)))
     return layout
 
 
@@ -573,7 +575,7 @@ def _check_finite(data: np.ndarray, name: str, path: Path) -> None:
 
 def _read_rows(ds: h5py.Dataset, name: str, path: Path, start: int, stop: int, block: int) -> np.ndarray:
     """Rows ``start:stop`` of a dataset read block by block (``block`` rows at a time), refused
-    where truncated or holding NaN/inf (:func:`_load_dataset`'s errors)."""
+    where truncated or holding NaN/inf or too large values (:func:`_load_dataset`'s errors)."""
     try:
         values = ds[start:stop]
     except OSError:
@@ -626,7 +628,7 @@ def _read_file(path: Path, channels: Iterable[str] | None, missing_ok: bool = Fa
         names = list(dict.fromkeys(["time", *REQUIRED, *wanted]))
         for name in names:
             ds = _dataset_of(f, name, path)
-            expected = (n, n_joints) if name in JOINT_CHANNELS or name in FLAGS else (n,)
+            expected = (n, *BY_NAME[name].row_shape(n_joints)) if name in BY_NAME else (n,)
             if ds.shape != expected:
                 raise LogError(f"{path}: dataset '{name}' has shape {ds.shape}, expected {expected}")
             _check_dtype(path, name, ds.dtype)
@@ -669,7 +671,7 @@ def _dataset_of(f: h5py.File, name: str, path: Path) -> h5py.Dataset:
         raise LogError(f"{path}: '{name}' is not a dataset (an external link to {link.filename})")
     try:
         obj = f.get(name)
-    except (KeyError, OSError):
+    except (KeyError, OSError, RuntimeError):  # RuntimeError: a soft-link loop
         obj = None
     if not isinstance(obj, h5py.Dataset):
         raise LogError(f"{path}: '{name}' is not a dataset")

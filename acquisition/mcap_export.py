@@ -10,7 +10,10 @@ maintained ``mcap-ros2-support`` encoder, on
 * ``/racer5/truth/joint_states``: the noise-free state and the true motor torque;
 * ``/racer5/reference/joint_states``: the reference (no effort);
 * ``/racer5/truth/tau_inertial``, ``.../tau_coriolis``, ... : each part of the true torque as a
-  JointState's ``effort`` (position and velocity empty).
+  JointState's ``effort`` (position and velocity empty);
+* in a log with contacts (docs/contacts.md): ``/racer5/truth/external_tau`` (a JointState's
+  ``effort``), ``/racer5/contact/wrench`` (``geometry_msgs/msg/WrenchStamped``, the contact force
+  in ``world``, zero out of contact) and ``/racer5/contact/point`` (``geometry_msgs/msg/PointStamped``).
 
 and, where the log holds its MJCF, for Foxglove's 3D panel (protobuf, the maintained
 ``foxglove-schemas-protobuf`` messages):
@@ -36,7 +39,9 @@ whose channels the log lacks, such as truth in an imported log, is left out):
 * ``/racer5/truth``: the noise-free ``position``, ``velocity``, ``acceleration``, the true
   motor ``effort`` and each of its parts (``tau_inertial``, ``tau_coriolis``, ...);
 * ``/racer5/reference``: the reference trajectory;
-* ``/racer5/labels``: ``episode``, ``segment``, ``moving_joint``, ``speed_level``.
+* ``/racer5/labels``: ``episode``, ``segment``, ``moving_joint``, ``speed_level``;
+* ``/racer5/contact`` (a log with contacts): ``in_contact``, ``link``, ``force``, ``point`` (world
+  frame) and ``external_effort`` (per joint).
 
 Plot ``/racer5/measured.effort[1]`` beside ``/racer5/truth.effort[1]`` to see joint 2's
 sensor noise. The resolved configuration is MCAP metadata ``racer5``; the MJCF is an
@@ -61,6 +66,7 @@ from tqdm import tqdm
 
 from racer5.acquisition.files import atomic_output
 from racer5.acquisition.log import LogError, read_log
+from racer5.acquisition.schema import BY_NAME
 from racer5.acquisition.schema import topics as schema_topics
 
 _NAMES = {"type": "array", "items": {"type": "string"}}
@@ -86,6 +92,34 @@ MSG: builtin_interfaces/Time
 int32 sec
 uint32 nanosec
 """
+
+_HEADER = JOINT_STATE[JOINT_STATE.index("=" * 80) :]
+WRENCH_STAMPED = (
+    """std_msgs/Header header
+geometry_msgs/Wrench wrench
+================================================================================
+MSG: geometry_msgs/Wrench
+geometry_msgs/Vector3 force
+geometry_msgs/Vector3 torque
+================================================================================
+MSG: geometry_msgs/Vector3
+float64 x
+float64 y
+float64 z
+"""
+    + _HEADER
+)
+POINT_STAMPED = (
+    """std_msgs/Header header
+geometry_msgs/Point point
+================================================================================
+MSG: geometry_msgs/Point
+float64 x
+float64 y
+float64 z
+"""
+    + _HEADER
+)
 
 
 def _strided(log: Any, names: list[str], stride: int) -> Iterator[tuple[int, int, int, dict[str, np.ndarray]]]:
@@ -132,7 +166,7 @@ def export_mcap(
         writer.start(profile="", library="racer5")
         channels = {}
         for topic, fields in topics.items():
-            properties = {"joint_names": _NAMES, **{f: array for f in fields}}
+            properties = {"joint_names": _NAMES, **{f: _property(BY_NAME[c], array) for f, c in fields.items()}}
             sid = writer.register_schema(topic.rsplit("/", 1)[-1], "jsonschema", _schema(topic, properties))
             channels[topic] = writer.register_channel(topic, "json", sid)
         label_fields = ["episode", "segment", "moving_joint", "speed_level"]
@@ -158,6 +192,15 @@ def export_mcap(
             writer.add_attachment(0, 0, "racer5.xml", "application/xml", log.attrs["mjcf"].encode())
         writer.finish()
     return count
+
+
+def _property(channel: Any, joints: dict[str, Any]) -> dict[str, Any]:
+    """A channel's JSON schema: per joint, a world-frame vector or one number."""
+    if channel.per_joint:
+        return joints
+    if channel.width:
+        return {"type": "array", "items": {"type": "number"}, "minItems": channel.width, "maxItems": channel.width}
+    return {"type": "number"}
 
 
 class _Scene:
@@ -260,13 +303,15 @@ def _export_ros2(log: Any, out: Path, stride: int, pose_rate: float = 50.0) -> i
     topics: dict[str, tuple[str | None, str | None, str | None]] = {
         t: cols for t, cols in states.items() if all(c is None or c in log for c in cols)
     }
-    for channel in schema_topics().get("/racer5/truth", {}).values():
-        if channel.startswith("truth/tau_") and channel in log:
+    for channel in (*schema_topics().get("/racer5/truth", {}).values(), "truth/external_tau"):
+        if channel.startswith(("truth/tau_", "truth/external_tau")) and channel in log:
             topics[f"/racer5/{channel}"] = (None, None, channel)
+    contact = "truth/contact_force" in log
     count = 0
     scene = _Scene(str(log.attrs["mjcf"])) if "mjcf" in log.attrs and pose_rate > 0 else None
     pose_q = "truth/q" if "truth/q" in log else "q"
-    needed = list(dict.fromkeys([*(c for cols in topics.values() for c in cols if c is not None), pose_q]))
+    needed = list(dict.fromkeys([*(c for cols in topics.values() for c in cols if c is not None), pose_q,
+                                 *(("truth/contact_force", "truth/contact_point") if contact else ())]))  # fmt: skip
     if "sample_period" in log.attrs:
         period = float(log.attrs["sample_period"])
     else:
@@ -275,6 +320,9 @@ def _export_ros2(log: Any, out: Path, stride: int, pose_rate: float = 50.0) -> i
     with atomic_output(out) as tmp, open(tmp, "wb") as fh:
         writer = Ros2Writer(fh)
         schema = writer.register_msgdef("sensor_msgs/msg/JointState", JOINT_STATE)
+        if contact:
+            wrench = writer.register_msgdef("geometry_msgs/msg/WrenchStamped", WRENCH_STAMPED)
+            point = writer.register_msgdef("geometry_msgs/msg/PointStamped", POINT_STAMPED)
         if scene is not None:
             raw = writer._writer  # the mcap writer under the ROS 2 one: one file, both encodings
             tf = raw.register_channel("/tf", "protobuf", register_schema(raw, FrameTransforms))
@@ -294,6 +342,17 @@ def _export_ros2(log: Any, out: Path, stride: int, pose_rate: float = 50.0) -> i
                        "effort": block[tau][j].tolist() if tau else empty}  # fmt: skip
                 writer.write_message(topic, schema, msg, log_time=ts, publish_time=ts, sequence=i)
                 count += 1
+            if contact:
+                world = {**header, "frame_id": "world"}
+                f, p = (
+                    dict(zip("xyz", block[c][j].tolist(), strict=True))
+                    for c in ("truth/contact_force", "truth/contact_point")
+                )
+                msg = {"header": world, "wrench": {"force": f, "torque": {"x": 0.0, "y": 0.0, "z": 0.0}}}
+                writer.write_message("/racer5/contact/wrench", wrench, msg, log_time=ts, publish_time=ts, sequence=i)
+                writer.write_message("/racer5/contact/point", point, {"header": world, "point": p}, log_time=ts,
+                                     publish_time=ts, sequence=i)  # fmt: skip
+                count += 2
         meta = {k: str(log.attrs[k]) for k in ("config", "seed", "sweep_id", "racer5_version", "mujoco_version",
                                                "schema_version", "created") if k in log.attrs}  # fmt: skip
         writer.add_metadata("racer5", meta)

@@ -37,6 +37,8 @@ from racer5.acquisition.files import (
     remove_stale_temporaries,
 )
 from racer5.acquisition.log import (
+    CONTACT_SCHEMA_VERSION,
+    CONTACTS,
     FLAGS,
     JOINT_CHANNELS,
     LABELS,
@@ -67,6 +69,7 @@ from racer5.acquisition.protocol import (
 )
 from racer5.config import ConfigError
 from racer5.errors import UserError
+from racer5.sim.contacts import ContactConfig, plan_pulses, pulse_rng
 from racer5.sim.payload import Payload
 from racer5.sim.servo import BUILTIN_FEEDFORWARDS
 from racer5.sim.simulate import Record, Simulator, TorqueFunction
@@ -89,18 +92,19 @@ class SweepResult:
 @dataclass(frozen=True)
 class SimulatorSpec:
     """What a sweep's simulator is built from, and all a worker process is given of the config:
-    the effects, the controller, the payload and a ``--robot`` arm's prepared MJCF (None: the
-    Racer-5, built with the payload)."""
+    the effects, the controller, the payload, a ``--robot`` arm's prepared MJCF (None: the
+    Racer-5, built with the payload) and the contacts."""
 
     effects: Any
     controller: Any
     payload: Payload
     xml: str | None
+    contacts: ContactConfig | None = None
 
     @classmethod
     def of(cls, config: SweepConfig) -> SimulatorSpec:
         return cls(config.effects, config.controller, config.payload,
-                   None if config.robot == RACER5 else config.robot_xml())  # fmt: skip
+                   None if config.robot == RACER5 else config.robot_xml(), config.contacts)  # fmt: skip
 
 
 def make_simulator(config: SweepConfig | SimulatorSpec, torque_model: TorqueFunction | None = None) -> Simulator:
@@ -115,7 +119,8 @@ def make_simulator(config: SweepConfig | SimulatorSpec, torque_model: TorqueFunc
         )
     try:
         spec = config if isinstance(config, SimulatorSpec) else SimulatorSpec.of(config)
-        return Simulator(spec.effects, spec.controller, spec.payload, xml=spec.xml, torque_model=torque_model)
+        return Simulator(spec.effects, spec.controller, spec.payload, xml=spec.xml, torque_model=torque_model,
+                         contacts=spec.contacts)  # fmt: skip
     except ConfigError as exc:  # name the field as it is written in the sweep's TOML
         message = str(exc)
         if message.startswith(("friction.", "deadzone.", "saturation.", "sensors.")):
@@ -240,7 +245,7 @@ def run_sweep(
         identity = sweep_id(config_json, mjcf)
         plan = _planned(config, sim.limits, say)
         work = _share(plan, shard)
-        estimate = _sized(work, parts, config.n_joints, out, max_gb, shard, say)
+        estimate = _sized(work, parts, (config.n_joints, config.contacts.enabled), out, max_gb, shard, say)
         _prepare_parts(parts, identity, config_json, resume, force)
         attrs = plan_attributes(plan, root_attributes(config_json, mjcf, config.seed, config.joint_names, drops))
         recipe = Recipe(Motion.of(config), config.seed, config.mode, attrs, str(parts))
@@ -257,7 +262,8 @@ def run_sweep(
 
         with bar:
             if shard is None:  # the log is assembled while the batches run (the chunks of finished parts copied)
-                _simulate_into_log(out, work, estimate.final_bytes, config.joint_names, attrs, simulate)
+                _simulate_into_log(out, work, estimate.final_bytes, config.joint_names, attrs, simulate,
+                                   config.contacts.enabled)  # fmt: skip
             else:
                 simulate(None)
                 shard_attrs = {**attrs, "shard": f"{shard[0]}/{shard[1]}", "shard_batches": json.dumps(work.mine)}
@@ -294,19 +300,21 @@ def _planned(config: SweepConfig, limits: Any, say: Callable[[str], None] | None
 
 def plan_attributes(plan: SweepPlan, attrs: dict) -> dict:
     """The log's root attributes with what the plan adds (``excitation_criterion``, ``robot_time``;
-    such a log is schema 3, one without them stays 2) and ``protocol`` ``mix`` for a mix."""
+    such a log is schema 3, one without them stays 2; one with contacts is 4) and ``protocol`` ``mix`` for a mix."""
+    if plan.config.contacts.enabled:
+        attrs = {**attrs, "schema_version": CONTACT_SCHEMA_VERSION}
     if not plan.attributes:
         return attrs
-    out = {**attrs, **plan.attributes, "schema_version": PLAN_SCHEMA_VERSION}
+    out = {**attrs, **plan.attributes, "schema_version": max(PLAN_SCHEMA_VERSION, attrs["schema_version"])}
     if plan.config.mix:
         out["protocol"] = "mix"
     return out
 
 
-def _sized(work: _Work, parts: Path, joints: int, out: Path, max_gb: float | None, shard: tuple[int, int] | None,
-           say: Callable[[str], None] | None) -> SizeEstimate:  # fmt: skip
+def _sized(work: _Work, parts: Path, joints: tuple[int, bool], out: Path, max_gb: float | None,
+           shard: tuple[int, int] | None, say: Callable[[str], None] | None) -> SizeEstimate:  # fmt: skip
     """The run's size estimate, said in one line, and refused beyond the disk, the memory or ``max_gb``."""
-    estimate = size_estimate(work.samples, parts, joints)
+    estimate = size_estimate(work.samples, parts, *joints)
     if say is not None:
         line = estimate.line(work.samples, len(work.episodes))
         say(line if shard is None else line.replace("sweep:", f"sweep shard {shard[0]}/{shard[1]}:", 1))
@@ -327,11 +335,11 @@ def _jobs(work: _Work, recipe: Recipe, say: Callable[[str], None] | None) -> tup
 
 
 def _simulate_into_log(out: Path, work: _Work, final_bytes: int, joint_names: Sequence[str], attrs: dict,
-                       simulate: Callable[[LogAssembler], None]) -> None:  # fmt: skip
+                       simulate: Callable[[LogAssembler], None], contacts: bool = False) -> None:  # fmt: skip
     """The whole sweep's log, assembled from the batches as ``simulate`` finishes them."""
     spans = [(int(work.first_rows[b[0]]), sum(work.plan.episodes[e].n_samples for e in b)) for b in work.batches]
     with hdf5_output(out, final_bytes) as f:
-        log = LogAssembler(f, column_layout(joint_names), spans, joint_names)
+        log = LogAssembler(f, column_layout(joint_names, contacts), spans, joint_names)
         simulate(log)
         table = _episode_table(work.plan.episodes)
         table["start_row"] = work.first_rows[:-1].astype(np.int64)
@@ -460,10 +468,10 @@ class SizeEstimate:
                 f"{gb(self.memory_bytes)} of memory to merge")  # fmt: skip
 
 
-def size_estimate(n_samples: int, parts: Path, joints: int = 6) -> SizeEstimate:
+def size_estimate(n_samples: int, parts: Path, joints: int = 6, contacts: bool = False) -> SizeEstimate:
     """Upper bounds from the sample count: every channel uncompressed (the float64 signals are
     stored so), shards and the merged log side by side during the merge."""
-    per_sample = bytes_per_sample(joints)
+    per_sample = bytes_per_sample(joints, contacts)
     final = int(n_samples * per_sample * 1.02) + (1 << 20)
     widest = n_samples * 8 * joints  # one (N, joints) float64 dataset at a time (a --shard log's merge)
     image = final if final <= IN_MEMORY_LIMIT else 0
@@ -534,9 +542,10 @@ def _init_worker(spec: SimulatorSpec, torque_model: TorqueFunction | None) -> No
     _WORKER_SIM = make_simulator(spec, torque_model)
 
 
-def bytes_per_sample(joints: int) -> int:
-    """A log's bytes per sample, uncompressed: the joint channels, the flags, time and labels."""
-    return 8 * joints * len(JOINT_CHANNELS) + joints * len(FLAGS) + 8 + 10
+def bytes_per_sample(joints: int, contacts: bool = False) -> int:
+    """A log's bytes per sample, uncompressed: the joint channels, the flags, time and labels (and
+    the contact channels: force, point, external torque, flag and link)."""
+    return 8 * joints * len(JOINT_CHANNELS) + joints * len(FLAGS) + 8 + 10 + (8 * (6 + joints) + 5 if contacts else 0)
 
 
 def _run_batch(job: Job) -> int:
@@ -567,10 +576,15 @@ def _simulate_batch(job: Job) -> dict[str, np.ndarray]:
         refs.append(ref)
         labels.append((seg, joint))
     rngs = [episode_rng(recipe.seed, ep.index) for ep in episodes]
+    pulses = None
+    if sim.contacts is not None:  # each episode's pulses from its own generator (sim/contacts.py)
+        links = len(sim.contact_bodies)
+        pulses = [plan_pulses(sim.contacts, len(r), sim.dt, links, pulse_rng(recipe.seed, ep.index))
+                  for r, ep in zip(refs, episodes, strict=True)]  # fmt: skip
     if recipe.mode == "ideal":
         records = [sim.ideal(r, g) for r, g in zip(refs, rngs, strict=True)]
     else:
-        records = sim.closed_loop(refs, rngs)
+        records = sim.closed_loop(refs, rngs, pulses)
     return _columns(episodes, records, labels)
 
 
@@ -586,6 +600,7 @@ def _columns(episodes: list[Episode], records: list[Record], labels: list) -> di
             "speed_level": np.full(n, ep.speed_level, LABELS["speed_level"]),
             **{c: rec[c] for c in JOINT_CHANNELS},
             **{c: rec[c].astype(np.uint8) for c in FLAGS},
+            **{c: rec[c] for c in CONTACTS if c in rec.channels},
         }
         for k, v in parts.items():
             cols.setdefault(k, []).append(v)
@@ -628,7 +643,8 @@ def write_merged(plan: SweepPlan, shards: Sequence[Any], out: Path, attrs: dict,
     def column(name: str) -> Callable[[], np.ndarray]:  # assembled only when written: one at a time
         return lambda: merge_columns(shards, name, runs)
 
-    columns = {name: column(name) for name in SWEEP_COLUMNS}
+    contacts = CONTACTS if all(CONTACTS[0] in f for f in shards) else ()
+    columns = {name: column(name) for name in (*SWEEP_COLUMNS, *contacts)}
     table = _episode_table([plan.episodes[e] for e in runs])
     start = np.concatenate([[0], np.cumsum(table["n_samples"])[:-1]])
     table["start_row"] = start.astype(np.int64)

@@ -24,6 +24,11 @@ class Channel:
     compressed: bool  # LZF (after shuffle where one column); the float64 signals are stored uncompressed
     topic: str | None = None  # MCAP topic the channel is published on
     field: str | None = None  # its field name in that topic's messages
+    width: int | None = None  # a fixed row width (3: a world-frame vector) where not per joint
+
+    def row_shape(self, joints: int) -> tuple[int, ...]:
+        """The shape of one row of the dataset for an arm of ``joints`` joints."""
+        return (joints,) if self.per_joint else (self.width,) if self.width else ()
 
 
 def _state(prefix: str, kind: str, topic: str, compressed: bool) -> tuple[Channel, ...]:
@@ -48,6 +53,13 @@ CHANNELS: tuple[Channel, ...] = (
     Channel("truth/saturated", "flag", True, np.uint8, "1", True),
     # optional: a given train/test assignment (0 train, 1 test), from ``racer5 import``
     Channel("split", "assignment", False, np.int8, "1", True),
+    # a sweep with [contacts] on (schema 4, racer5.sim.contacts): the contact's truth, mostly zeros;
+    # not a tau_* part: motor torque = sum of the tau_* parts - external_tau
+    Channel("truth/contact", "contact", False, np.uint8, "1", True, "/racer5/contact", "in_contact"),
+    Channel("truth/contact_link", "contact", False, np.int32, "1", True, "/racer5/contact", "link"),
+    Channel("truth/contact_force", "contact", False, np.float64, "N", True, "/racer5/contact", "force", width=3),
+    Channel("truth/contact_point", "contact", False, np.float64, "m", True, "/racer5/contact", "point", width=3),
+    Channel("truth/external_tau", "contact", True, np.float64, "N m", True, "/racer5/contact", "external_effort"),
 )
 BY_NAME = {c.name: c for c in CHANNELS}
 

@@ -35,6 +35,7 @@ import numpy as np
 from mujoco import rollout
 
 from racer5.config import ConfigError, check_joint_counts, check_joint_range, joint_context
+from racer5.sim import contacts as ext
 from racer5.sim.dynamics import RigidBodyModel, RigidBodyTorques
 from racer5.sim.effects import Effects, EffectsConfig
 from racer5.sim.parts import TRUTH_PARTS  # noqa: F401 (kept importable from here)
@@ -99,8 +100,10 @@ class Simulator:
         payload_kg: float | Payload = 0.0,
         xml: str | None = None,
         torque_model: TorqueFunction | None = None,
+        contacts: ext.ContactConfig | None = None,
     ) -> None:
         self.torque_model = torque_model
+        self.contacts = contacts if contacts is not None and contacts.enabled else None
         self.effects_config = effects if effects is not None else EffectsConfig()
         self.controller = controller if controller is not None else ControllerConfig()
         # the one owner of the model, its joints and limits
@@ -121,6 +124,10 @@ class Simulator:
             self.servo_inertia = joint_inertia(self.model, self.robot.home) * c.nominal_mass_scale
             self.servo = Servo(c, self.servo_inertia, self.effects)
             self._check_step_stability()
+            if self.contacts is not None:  # sim/contacts.py: force pulses at a point of these links
+                self.contact_bodies = ext.contact_bodies(self.model, self.contacts.links)
+                ext.check_holdable(self.model, self.contact_bodies, self.contacts.force_range_n[1], self.limits.torque,
+                                   self.robot.home, self.robot.joint_names)  # fmt: skip
 
     # ---- gains and checks ---------------------------------------------------------------
     def _check_step_stability(self) -> None:
@@ -202,7 +209,10 @@ class Simulator:
         ff = self.nominal.inverse(ref.q, ref.qd, ref.qdd)
         return ff + self.controller.friction_compensation * self.effects.friction(ref.qd)
 
-    def closed_loop(self, refs: Sequence[Reference], rngs: Sequence[np.random.Generator]) -> list[Record]:
+    def closed_loop(
+        self, refs: Sequence[Reference], rngs: Sequence[np.random.Generator],
+        pulses: Sequence[Sequence[ext.Pulse]] | None = None,
+    ) -> list[Record]:  # fmt: skip
         """Simulate each reference from a settled hold at its first sample, all in lock-step.
 
         Before its first logged sample every episode holds its start pose for
@@ -225,10 +235,12 @@ class Simulator:
         pre = round(self.controller.preroll / self.dt)
         held = [_hold_start(r, pre) for r in refs]
         noise_q = [self.sensors.position_noise(g, len(r)) for r, g in zip(held, rngs, strict=True)]
-        logs = self._lock_step(held, noise_q, skip=pre)
+        logs = self._lock_step(held, noise_q, skip=pre, pulses=pulses)
         lengths = np.array([len(r) for r in refs])
         qdd = (logs["qd_next"] - logs["qd"]) / self.model.opt.timestep
         applied = logs["delivered"] - logs["friction"]
+        if "external_tau" in logs:  # the contact's share of what the joints got (not a tau_* part)
+            applied = applied + logs["external_tau"]
         coriolis, gravity = self.rigid.bias(logs["q"], logs["qd"])
         self._check_explained(logs["q"], logs["qd"], qdd, applied, lengths)
         bounds = np.concatenate([[0], np.cumsum(lengths)])
@@ -250,10 +262,17 @@ class Simulator:
                 "qdd": self.sensors.acceleration(qd_meas) if self.sensors.enabled else qdd[sl].copy(),
                 "tau": u + self.sensors.torque_noise(g, len(r)),
             }
+            if "external_tau" in logs:
+                truth |= {"truth/contact": (logs["contact_link"][sl] >= 0).astype(np.uint8),
+                          **{f"truth/{c}": logs[c][sl] for c in ("contact_force", "contact_point", "external_tau")},
+                          "truth/contact_link": logs["contact_link"][sl].astype(np.int32)}  # fmt: skip
             records.append(self._record(len(r), measured, truth, r))
         return records
 
-    def _lock_step(self, refs: Sequence[Reference], noise_q: Sequence[np.ndarray], skip: int) -> dict[str, np.ndarray]:
+    def _lock_step(
+        self, refs: Sequence[Reference], noise_q: Sequence[np.ndarray], skip: int,
+        pulses: Sequence[Sequence[ext.Pulse]] | None = None,
+    ) -> dict[str, np.ndarray]:  # fmt: skip
         """Step every episode of the batch through MuJoCo at once, one servo period at a time.
 
         Returns the logged channels (q, qd, qd_next, qm, vm, command, delivered, friction) of
@@ -265,7 +284,15 @@ class Simulator:
         n, b = batch.q_ref.shape[:2]
         names = ("q", "qd", "qd_next", "qm", "vm", "command", "delivered", "friction")
         logs = {c: np.zeros((n, b, self.nj)) for c in names}
-        self._run_steps(batch, data, state, logs)
+        contact = None
+        if pulses is not None and self.contacts is not None:  # the pulses laid over the logged samples
+            per = [ext.pulse_arrays(p, len(r) - skip) for p, r in zip(pulses, refs, strict=True)]
+            force, link = np.zeros((n, b, 3)), np.full((n, b), -1, dtype=np.int32)
+            for row, i in enumerate(batch.order):
+                force[skip : len(refs[i]), row], link[skip : len(refs[i]), row] = per[i]
+            contact = ext.ContactLoop(self.model, self.contact_bodies, force, link)
+            logs |= contact.channels(n, b, self.nj)
+        self._run_steps(batch, data, state, logs, contact)
         rows = np.empty(b, dtype=int)
         rows[batch.order] = np.arange(b)
         return {
@@ -315,7 +342,10 @@ class Simulator:
             mujoco.mj_getState(self.model, data, state[row], spec)
         return data, state
 
-    def _run_steps(self, batch: _Batch, data: mujoco.MjData, state: np.ndarray, logs: dict[str, np.ndarray]) -> None:
+    def _run_steps(
+        self, batch: _Batch, data: mujoco.MjData, state: np.ndarray, logs: dict[str, np.ndarray],
+        contact: ext.ContactLoop | None = None,
+    ) -> None:  # fmt: skip
         """The lock-step loop: per servo period one compiled servo step, one ``rollout`` call."""
         b, nj, substeps = state.shape[0], self.nj, self.controller.physics_substeps
         iq, iv = slice(1, 1 + nj), slice(1 + nj, 1 + 2 * nj)  # layout: time, qpos, qvel
@@ -324,7 +354,9 @@ class Simulator:
         integral = self.rigid.bias(batch.starts, 0 * batch.starts)[1] - batch.ff[0]
         if self.controller.integral_hz == 0:
             integral[:] = 0.0
-        control = np.zeros((b, substeps, 2 * nj))  # layout: ctrl (one motor per joint), qfrc_applied
+        # layout: ctrl (one motor per joint), qfrc_applied, and with contacts xfrc_applied (6 per body)
+        control = np.zeros((b, substeps, 2 * nj + (6 * self.model.nbody if contact is not None else 0)))
+        spec = _CONTROL_SPEC | (mujoco.mjtState.mjSTATE_XFRC_APPLIED if contact is not None else 0)
         out = np.zeros((b, substeps, state.shape[1]))
         no_sensors = np.zeros((b, substeps, 0))
         models = [self.model] * b
@@ -350,8 +382,10 @@ class Simulator:
                 sensor, servo, friction, logs["qm"][k], logs["vm"][k], logs["command"][k],
                 logs["delivered"][k], logs["friction"][k], control,
             )  # fmt: skip
+            if contact is not None:
+                contact.apply(k, q, control, logs)
             stepper.rollout(
-                models[:a], [data], state[:a], control[:a], control_spec=_CONTROL_SPEC, skip_checks=True,
+                models[:a], [data], state[:a], control[:a], control_spec=spec, skip_checks=True,
                 nstep=substeps, state=out[:a], sensordata=no_sensors[:a],
             )  # fmt: skip
             logs["qd_next"][k, :a] = out[:a, 0, iv]

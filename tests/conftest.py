@@ -104,6 +104,14 @@ def smoke_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def contact_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The smoke preset pushed by force pulses (``[contacts]``, 60 a minute: about ten of them)."""
+    out = tmp_path_factory.mktemp("logs") / "smoke-contacts.h5"
+    run_sweep(load_config(preset="smoke", contacts={"enabled": True, "rate_per_min": 60.0}), out, progress=False)
+    return out
+
+
+@pytest.fixture(scope="session")
 def smoke_ideal_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("logs") / "smoke-ideal.h5"
     run_sweep(load_config(preset="smoke", mode="ideal"), out, progress=False)

@@ -40,6 +40,11 @@ def register(sub: argparse._SubParsersAction) -> None:
              "(the controller's CAD-like model, the default) or oracle (the simulated arm's exact law)",
     )  # fmt: skip
     p.add_argument(
+        "--contacts", action="store_true",
+        help="push the arm with random force pulses while it moves (the config's [contacts] table, else its "
+             "defaults: 10-100 N at the flange, 6 a minute); the truth logs each contact (docs/contacts.md)",
+    )  # fmt: skip
+    p.add_argument(
         "--offset-grid", action="store_true",
         help="shift every joint's grid by half a step and the seed by one: a test sweep of unseen configurations",
     )  # fmt: skip
@@ -74,6 +79,7 @@ def run_sweep(args: argparse.Namespace) -> int:
 
     shard = parse_shard(args.shard)
     config = api.sweep_config(args.config, args.preset, robot=args.robot, offset_grid=args.offset_grid,
+                              contacts=args.contacts,
                               seed=args.seed, mode=args.mode, protocol=args.protocol,
                               robot_time_s=args.robot_time_s)  # fmt: skip
     progress = say(args)
