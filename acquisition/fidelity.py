@@ -15,12 +15,14 @@ Pure functions of a :class:`~racer5.acquisition.log.Log` holding the truth and t
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from racer5.acquisition.log import Log
 from racer5.acquisition.protocol import REST_SPEED
+from racer5.config import to_mapping
 
 
 def speeds_reached(log: Log, max_speed: np.ndarray, levels: list[float]) -> list[dict[str, Any]]:
@@ -111,3 +113,237 @@ def fidelity(log: Log, max_speed: np.ndarray, levels: list[float]) -> dict[str, 
         "creep": creep(log),
         "tracking": tracking(log),
     }
+
+
+# ---- the sweep's own verdict on its log ------------------------------------------------------
+
+CHECK_CHANNELS = (*CHANNELS, "reference/qdd", "truth/qdd", "truth/saturated")
+SETTLE_S = 0.25  # s after its reference stops before a joint counts as held (a move settles first)
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """Two-sided bounds a faithful log stays inside (docs/protocol.md, "A sweep checks its own log").
+
+    Ratios are of the true motion to what was commanded; a level reached at 3x the request is as
+    wrong as one not reached. Every bound is loose for a healthy servo (the built-in presets stay
+    well inside: measured margins in docs/protocol.md) and tight enough for the failures a public
+    arm's file brings (no rotor inertia: 250 Hz chatter; servo-tuning damping: levels not reached)."""
+
+    speed_reached: tuple[float, float] = (0.9, 1.1)  # grid: the moving joint's true peak / the requested level
+    peak_speed: float = 1.15  # true peak |qd| / max(commanded peak, 5% of the limit), every joint, episode
+    speed_limit: float = 1.1  # true peak |qd| / the joint's speed limit
+    peak_acceleration: float = 3.0  # true peak |qdd| / max(commanded peak, half the limit)
+    at_rest: float = 0.97  # fraction of a held joint's samples with |qd| < REST_SPEED
+    clipped: float = 0.005  # fraction of a joint's samples at its torque limit (saturated)
+    chatter: float = 0.02  # peak sample-to-sample alternating |qd| / the speed limit (oscillation near Nyquist)
+    servo_band: float = 0.2  # RMS of the tracking error above 2x the servo bandwidth / its RMS (ringing)
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One measure of one joint in one episode outside its tolerance, with the likely cause."""
+
+    measure: str
+    joint: str
+    episode: int
+    value: float
+    bound: str
+    cause: str
+
+    def line(self) -> str:
+        return (f"fidelity: {self.joint}, episode {self.episode}: {self.measure} {self.value:.3g} ({self.bound}); "
+                f"likely {self.cause}")  # fmt: skip
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"measure": self.measure, "joint": self.joint, "episode": self.episode, "value": self.value,
+                "bound": self.bound, "cause": self.cause}  # fmt: skip
+
+
+_INERTIA = "too little rotor inertia for the servo at the explicit step (the file's armature; rotor_inertia)"
+_GAINS = "servo gains (controller.bandwidth_hz) too high for this joint's inertia"
+_TORQUE = ("the torque limit too low for the motion (viscous friction from a file's servo-tuning damping, gravity): "
+           "lower speed_levels or set effects.friction.viscous")  # fmt: skip
+
+
+def _alternating(x: np.ndarray) -> np.ndarray:
+    """|x[k] - (x[k-1] + x[k+1]) / 2|: the part of x that alternates sample to sample (0 at the ends)."""
+    out = np.zeros_like(x)
+    if len(x) > 2:
+        out[1:-1] = np.abs(x[1:-1] - 0.5 * (x[:-2] + x[2:]))
+    return out
+
+
+def _rest_run(reference_qd: np.ndarray) -> np.ndarray:
+    """Per sample, how many samples the reference has been at rest (0 while it moves)."""
+    still = reference_qd == 0
+    idx = np.arange(len(still))
+    last_move = np.maximum.accumulate(np.where(still, -1, idx))
+    return np.where(still, idx - last_move, 0)
+
+
+def _high_pass(x: np.ndarray, cutoff_hz: float, period: float) -> np.ndarray:
+    from scipy.signal import butter, sosfiltfilt
+
+    nyquist = 0.5 / period
+    if cutoff_hz >= 0.9 * nyquist or len(x) < 64:
+        return np.zeros_like(x)
+    sos = butter(2, cutoff_hz / nyquist, btype="highpass", output="sos")
+    return sosfiltfilt(sos, x, axis=0)
+
+
+def check(
+    log: Log,
+    speed: np.ndarray,
+    acceleration: np.ndarray,
+    levels: list[float],
+    bandwidth_hz: np.ndarray | float = 8.0,
+    tol: Tolerances = Tolerances(),
+) -> list[Problem]:
+    """Every fidelity measure against :class:`Tolerances`, per episode and joint: the grid's speed
+    levels (the moving joint), and on every protocol the held joints at rest, the true peaks of
+    |qd| and |qdd| against the commanded ones and the limits, clipping at the torque limit,
+    chatter and ringing in the servo's band. Samples in a contact (``truth/contact``) and the
+    0.5 s after it are exempt. One :class:`Problem` per measure and joint (its worst episode)."""
+    names = log.joint_names
+    nj = len(names)
+    period = float(log.attrs["sample_period"])
+    episode, moving, level = log["episode"], log["moving_joint"], log["speed_level"]
+    q, qd, qdd = log["truth/q"], log["truth/qd"], log["truth/qdd"]
+    rq, rqd, rqdd = log["reference/q"], log["reference/qd"], log["reference/qdd"]
+    saturated = log["truth/saturated"].astype(bool)
+    ok = np.ones(len(episode), bool)
+    if "truth/contact" in log:
+        touched = (np.asarray(log["truth/contact"]) != 0).astype(float)
+        ok &= np.convolve(touched, np.ones(round(0.5 / period) + 1))[: len(ok)] == 0
+    bandwidth = np.broadcast_to(np.asarray(bandwidth_hz, dtype=float), (nj,))
+    settle = round(SETTLE_S / period)
+    found: dict[tuple[str, str], tuple[float, Problem]] = {}
+
+    def note(p: Problem, badness: float) -> None:  # the worst episode of each measure and joint
+        key = (p.measure, p.joint)
+        if key not in found or badness > found[key][0]:
+            found[key] = (badness, p)
+
+    starts = np.flatnonzero(np.r_[True, np.diff(episode) != 0])
+    ends = np.r_[starts[1:], len(episode)]
+    for s, e in zip(starts, ends, strict=True):
+        ep = int(episode[s])
+        m = ok[s:e]
+        for j, name in enumerate(names):
+            v, a, rv, ra = qd[s:e, j], qdd[s:e, j], rqd[s:e, j], rqdd[s:e, j]
+            if not m.any():
+                continue
+            peak_v, peak_rv = float(np.abs(v[m]).max()), float(np.abs(rv[m]).max())
+            peak_a, peak_ra = float(np.abs(a[m]).max()), float(np.abs(ra[m]).max())
+            chatter = float(_alternating(v)[m].max()) / speed[j]
+            if chatter > tol.chatter:
+                note(
+                    Problem(
+                        "chatter (alternating |qd| / speed limit)",
+                        name,
+                        ep,
+                        chatter,
+                        f"at most {tol.chatter:g}",
+                        _INERTIA,
+                    ),
+                    chatter / tol.chatter,
+                )
+            ratio = peak_v / max(peak_rv, 0.05 * speed[j])
+            if ratio > tol.peak_speed:
+                note(
+                    Problem("peak |qd| / commanded", name, ep, ratio, f"at most {tol.peak_speed:g}", _INERTIA),
+                    ratio / tol.peak_speed,
+                )
+            if peak_v > tol.speed_limit * speed[j]:
+                r = peak_v / speed[j]
+                note(
+                    Problem("peak |qd| / speed limit", name, ep, r, f"at most {tol.speed_limit:g}", _INERTIA),
+                    r / tol.speed_limit,
+                )
+            ratio = peak_a / max(peak_ra, 0.5 * acceleration[j])
+            if ratio > tol.peak_acceleration:
+                note(
+                    Problem("peak |qdd| / commanded", name, ep, ratio, f"at most {tol.peak_acceleration:g}", _INERTIA),
+                    ratio / tol.peak_acceleration,
+                )
+            clipped = float(np.mean(saturated[s:e, j][m]))
+            if clipped > tol.clipped:
+                note(
+                    Problem(
+                        "samples clipped at the torque limit", name, ep, clipped, f"at most {tol.clipped:g}", _TORQUE
+                    ),
+                    clipped / tol.clipped,
+                )
+            held = m & (_rest_run(rv) > settle) & ((moving[s:e] != j) | (moving[s:e] < 0))
+            if held.sum() >= 50:
+                still = float(np.mean(np.abs(v[held]) < REST_SPEED))
+                if still < tol.at_rest:
+                    note(
+                        Problem("held samples at rest", name, ep, still, f"at least {tol.at_rest:g}", _INERTIA),
+                        (1 - still) / (1 - tol.at_rest),
+                    )
+            err = q[s:e, j] - rq[s:e, j]
+            rms = float(np.sqrt(np.mean(err[m] ** 2)))
+            if rms > 1e-4:
+                band = float(np.sqrt(np.mean(_high_pass(err, 2 * bandwidth[j], period)[m] ** 2))) / rms
+                if band > tol.servo_band:
+                    note(
+                        Problem(
+                            "tracking error above 2x the servo band / its RMS",
+                            name,
+                            ep,
+                            band,
+                            f"at most {tol.servo_band:g}",
+                            _GAINS,
+                        ),
+                        band / tol.servo_band,
+                    )
+            for i, requested in enumerate(levels):  # the grid: the moving joint's peak at each level
+                rows = (moving[s:e] == j) & (level[s:e] == i) & m
+                if not rows.any():
+                    continue
+                reached = float(np.abs(v[rows]).max() / speed[j]) / requested
+                lo, hi = tol.speed_reached
+                if not lo <= reached <= hi:
+                    cause = _TORQUE if reached < lo else _INERTIA
+                    bad = max(lo / max(reached, 1e-9), reached / hi)
+                    note(
+                        Problem(
+                            f"speed level {requested:g} reached / requested",
+                            name,
+                            ep,
+                            reached,
+                            f"within {lo:g}..{hi:g}",
+                            cause,
+                        ),
+                        bad,
+                    )
+    return sorted((p for _, p in found.values()), key=lambda p: (names.index(p.joint), p.measure))
+
+
+def log_check(log: Log) -> list[Problem]:
+    """:func:`check` of a simulated log with its own limits, levels and servo bandwidth."""
+    config = log.config
+    robot = log.robot()
+    bandwidth = config.get("controller", {}).get("bandwidth_hz", 8.0)
+    return check(log, robot.speed, robot.acceleration, config.get("speed_levels", []), bandwidth)
+
+
+def warning_lines(problems: list[Problem]) -> list[str]:
+    """One warning line per joint with problems: each measure outside its bound (value, bound,
+    worst episode) and the likely causes."""
+    by_joint: dict[str, list[Problem]] = {}
+    for p in problems:
+        by_joint.setdefault(p.joint, []).append(p)
+    lines = []
+    for joint, ps in by_joint.items():
+        measures = "; ".join(f"{p.measure} {p.value:.3g} ({p.bound}, episode {p.episode})" for p in ps)
+        causes = " or ".join(dict.fromkeys(p.cause for p in ps))
+        lines.append(f"fidelity: {joint}: {measures}; likely {causes}")
+    return lines
+
+
+def verdict(problems: list[Problem]) -> dict[str, Any]:
+    """The check as a log's ``info`` and ``sweep --json`` report it."""
+    return {"ok": not problems, "problems": [p.to_dict() for p in problems], "tolerances": to_mapping(Tolerances())}

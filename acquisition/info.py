@@ -10,14 +10,15 @@ import mujoco
 import numpy as np
 
 from racer5.acquisition.fidelity import CHANNELS as FIDELITY_CHANNELS
-from racer5.acquisition.fidelity import fidelity, tracking
+from racer5.acquisition.fidelity import CHECK_CHANNELS, fidelity, log_check, tracking, verdict, warning_lines
 from racer5.acquisition.log import CONTACTS, read_log
 
 RANGES = ("q", "qd", "qdd", "tau")
 
 
 def describe(path: str | Path) -> dict[str, Any]:
-    log = read_log(path, channels=[*RANGES, "truth/tau", "split", *FIDELITY_CHANNELS, *CONTACTS], missing_ok=True)
+    channels = [*RANGES, "truth/tau", "split", *CHECK_CHANNELS, *CONTACTS]
+    log = read_log(path, channels=list(dict.fromkeys(channels)), missing_ok=True)
     names = log.joint_names
     config = log.config
     t = log["time"]
@@ -66,6 +67,8 @@ def describe(path: str | Path) -> dict[str, Any]:
         info["fidelity"] = fidelity(log, speed, config.get("speed_levels", []))
     elif not log.imported and all(c in log for c in FIDELITY_CHANNELS):
         info["tracking"] = tracking(log)  # any other protocol: every joint while any moves
+    if not log.imported and all(c in log for c in CHECK_CHANNELS) and "mjcf" in log.attrs:
+        info["fidelity_check"] = verdict(log_check(log))  # the sweep's own verdict (exit status 3 where failed)
     return info
 
 
@@ -128,12 +131,25 @@ def format_description(info: dict[str, Any]) -> str:
     elif "tracking" in info:
         rms = "".join(f"{1e3 * v:9.3f}" for v in info["tracking"]["rms"])
         lines.append(f"  tracking error mrad {rms}   (RMS of each joint while any joint moves)")
+    if "fidelity_check" in info:
+        lines.extend(_check_lines(info["fidelity_check"], names))
     prov = info["provenance"]
     lines.append(
         "  provenance: schema {schema_version}, racer5 {racer5_version}, MuJoCo {mujoco_version}, "
         "created {created}, sweep {sweep_id}".format(**prov)
     )
     return "\n".join(lines)
+
+
+def _check_lines(check: dict[str, Any], names: list[str]) -> list[str]:
+    from racer5.acquisition.fidelity import Problem
+
+    if check["ok"]:
+        return ["  fidelity check: passed (every measure inside its tolerance; docs/protocol.md)"]
+    problems = [Problem(**p) for p in check["problems"]]
+    joints = len({p.joint for p in problems})
+    return [f"  fidelity check: FAILED on {joints} of {len(names)} joints (sweep exit status 3; docs/protocol.md):",
+            *(f"    {line.removeprefix('fidelity: ')}" for line in warning_lines(problems))]  # fmt: skip
 
 
 def _imported_lines(info: dict[str, Any]) -> list[str]:

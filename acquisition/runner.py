@@ -233,6 +233,8 @@ def run_sweep(
     Before simulating, the sweep's size is estimated (``say`` gets it in one line) and refused
     where it exceeds the free disk, the memory the merge needs, or ``max_gb`` of disk.
     """
+    from racer5.acquisition.feasibility import check_feasible
+
     out = Path(out)
     _check_request(out, workers, shard, force)
     # Two sweeps on one --out: the second refuses (so its --force cannot delete the first's parts).
@@ -240,6 +242,7 @@ def run_sweep(
         remove_stale_temporaries(out)  # a killed run's half-written log: its space counts below
         parts = out.with_name(out.name + ".parts")
         spec = SimulatorSpec.of(config)  # all the workers are given of the config
+        check_feasible(config)  # the torque the plan needs against the limits, before anything is simulated
         sim = make_simulator(spec, torque_model)  # validates effects/controller against the robot
         mjcf, config_json, drops = config.robot_xml(), config.to_json(), config.dropped_inputs()
         identity = sweep_id(config_json, mjcf)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import re
+import sys
 from pathlib import Path
 
 from racer5.acquisition.presets import MODES, PRESETS, PROTOCOLS
@@ -49,6 +50,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="shift every joint's grid by half a step and the seed by one: a test sweep of unseen configurations",
     )  # fmt: skip
     options(p, "force")
+    p.add_argument(
+        "--accept-warnings", action="store_true",
+        help="exit 0 although the log fails its fidelity check (without it: the log is written, the warnings "
+             "printed, exit status 3)",
+    )  # fmt: skip
     p.add_argument("--resume", action="store_true", help="continue an interrupted sweep from its finished batches")
     options(p, "quiet", "json", quiet="no size estimate, no progress bar",
             json="one JSON object on stdout (implies --quiet)")  # fmt: skip
@@ -76,6 +82,10 @@ def parse_shard(text: str | None) -> tuple[int, int] | None:
 
 def run_sweep(args: argparse.Namespace) -> int:
     from racer5 import api
+    from racer5.acquisition import feasibility, fidelity
+    from racer5.acquisition.log import read_log
+
+    channels = [*fidelity.CHECK_CHANNELS, "truth/contact"]
 
     shard = parse_shard(args.shard)
     config = api.sweep_config(args.config, args.preset, robot=args.robot, offset_grid=args.offset_grid,
@@ -86,6 +96,10 @@ def run_sweep(args: argparse.Namespace) -> int:
     if config.robot != "racer5" and progress is not None:
         progress(f"robot: {config.robot}: {config.n_joints} joints ({', '.join(config.joint_names)}); "
                  + "; ".join(config.robot_notes()))  # fmt: skip
+    resolved = feasibility.resolved(config)
+    if config.robot != "racer5" and progress is not None:
+        for line in feasibility.resolved_lines(resolved):
+            progress(line)
     result = api.sweep(args.out, config, feedforward_model=args.feedforward, workers=args.workers, force=args.force,
                        resume=args.resume, max_gb=args.max_gb, shard=shard, say=progress)  # fmt: skip
     seconds = result.n_samples * config.sample_period
@@ -95,7 +109,19 @@ def run_sweep(args: argparse.Namespace) -> int:
                "batches_reused": result.batches_reused}  # fmt: skip
     text = (f"wrote {result.path}: {result.n_samples} samples, {result.n_episodes} episodes, "
             f"{seconds:.1f} s of robot time{reused}")  # fmt: skip
-    return emit(args, summary, text)
+    summary["resolved"] = resolved
+    problems = None if shard is not None else fidelity.log_check(read_log(result.path, channels=channels,
+                                                                          missing_ok=True))  # fmt: skip
+    if problems is not None:
+        summary["fidelity"] = fidelity.verdict(problems)
+        for line in fidelity.warning_lines(problems):
+            print(f"racer5: warning: {line}", file=sys.stderr)
+    code = emit(args, summary, text)
+    if problems and not args.accept_warnings:
+        print(f"racer5: log written, fidelity failed on {len({p.joint for p in problems})} joint(s) (exit status 3; "
+              "--accept-warnings to accept it; docs/protocol.md)", file=sys.stderr)  # fmt: skip
+        return 3
+    return code
 
 
 def run_merge(args: argparse.Namespace) -> int:

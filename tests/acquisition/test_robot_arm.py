@@ -130,7 +130,10 @@ def test_an_arm_sweep_is_the_same_for_any_worker_count(tmp_path: Path) -> None:
 
 
 def test_the_cli_sweeps_an_arm_and_the_learner_trains_on_it(tmp_path: Path, arm3_log: Path, capsys) -> None:
-    config = _toml(tmp_path / "arm7.toml", "speed_levels = [0.4]\nconfigurations = 1\n[limits]\n"
+    # rotor_inertia: with the file's armature (0.05..0.007 kg m^2) j1 and j3, two aligned vertical axes,
+    # counter-rotate at 250 Hz while j2 moves near upright (peak qdd 23x the command): the sweep's
+    # fidelity check fails it (exit 3); 0.1 kg m^2 on every joint is clean
+    config = _toml(tmp_path / "arm7.toml", "speed_levels = [0.4]\nconfigurations = 1\nrotor_inertia = 0.1\n[limits]\n"
                    f"speed = 3.0\nacceleration = 12.0\ntorque = {LIMITS7['torque']}\n")  # fmt: skip
     out = tmp_path / "arm7.h5"
     assert main(["sweep", "--robot", ARM7, "--config", str(config), "--preset", "smoke", "--out", str(out)]) == 0

@@ -1,0 +1,189 @@
+"""Whether a sweep's motion fits its arm's torque limits, judged before anything is simulated.
+
+A public arm's file brings numbers that are not what the sweep assumes (a UR5e's joint
+``damping`` of 200 N m s/rad is servo tuning there; moved into viscous friction it needs about
+250 N m at 0.4 of max speed against a 150 N m limit): simulated, such a sweep fails mid-run with a
+tracking error and no hint. :func:`feasibility` bounds, per joint, the torque the plan needs:
+
+    need = max |gravity| over the swept configurations
+         + Coulomb x Stribeck breakaway + viscous x the top requested speed
+         + max joint inertia (rotor included) over those configurations x the planned acceleration
+
+(the configurations: the grid's box of angles on the grid protocol, the joint ranges on the
+others; 2^J corners, the grid's points where they are few, and 512 seeded random poses).
+The sum of peaks is an upper bound: gravity, friction and inertia need not peak together.
+:func:`check_feasible` refuses a sweep whose need exceeds a joint's torque limit, in one line
+naming every such joint with its parts and the fix. :func:`resolved` is what the sweep prints on
+its first lines (and in ``--json``): the limits, friction, rotor inertia and servo gains it uses.
+"""
+
+from __future__ import annotations
+
+import functools
+import itertools
+from dataclasses import dataclass
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from racer5.acquisition.config import RACER5, SweepConfig
+from racer5.config import ConfigError
+from racer5.sim.robot import home_pose, joint_limits, load_model
+
+
+@dataclass(frozen=True)
+class Need:
+    """Per joint (N m): the parts of the torque the plan needs, and the limit."""
+
+    gravity: np.ndarray
+    coulomb: np.ndarray
+    viscous: np.ndarray
+    inertia: np.ndarray
+    limit: np.ndarray
+    speed: np.ndarray  # rad/s: the top requested speed
+    acceleration: np.ndarray  # rad/s^2: the planned acceleration
+
+    @property
+    def total(self) -> np.ndarray:
+        return self.gravity + self.coulomb + self.viscous + self.inertia
+
+
+def _box(config: SweepConfig, model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+    """The swept angles' box (and the grid's points per joint on a pure grid sweep)."""
+    lo, hi = model.jnt_range[:, 0].copy(), model.jnt_range[:, 1].copy()
+    if config.protocols != ("grid",):
+        return lo, hi, []
+    points = [config.joint_grid(j).points(name) for j, name in enumerate(config.joint_names)]
+    return np.array([p.min() for p in points]), np.array([p.max() for p in points]), points
+
+
+def _poses(lo: np.ndarray, hi: np.ndarray, points: list[np.ndarray]) -> np.ndarray:
+    n = len(lo)
+    poses = [np.array(c) for c in itertools.product(*zip(lo, hi, strict=True))] if n <= 10 else []
+    if points and np.prod([len(p) for p in points]) <= 4096:
+        poses += [np.array(c) for c in itertools.product(*points)]
+    rng = np.random.default_rng(0)
+    poses += list(lo + (hi - lo) * rng.random((512, n)))
+    return np.array(poses)
+
+
+@functools.lru_cache(maxsize=8)
+def _need(config: SweepConfig) -> Need:
+    model = load_model(xml=config.robot_xml())
+    data = mujoco.MjData(model)
+    lim = joint_limits(model)
+    lo, hi, points = _box(config, model)
+    gravity = np.zeros(model.nv)
+    inertia = np.zeros(model.nv)
+    full = np.zeros((model.nv, model.nv))
+    for pose in _poses(lo, hi, points):
+        data.qpos[:], data.qvel[:] = pose, 0.0
+        mujoco.mj_forward(model, data)  # qfrc_bias at rest: gravity alone
+        gravity = np.maximum(gravity, np.abs(data.qfrc_bias))
+        mujoco.mj_fullM(model, data, full)
+        inertia = np.maximum(inertia, np.diag(full))
+    f = config.effects.friction
+    speed = max(config.speed_levels) * lim.speed
+    acceleration = config.acceleration_fraction * lim.acceleration
+    on = 1.0 if f.enabled else 0.0
+    coulomb = on * np.maximum(f.coulomb_positive, f.coulomb_negative) * np.asarray(f.stribeck_ratio)
+    viscous = on * np.asarray(f.viscous) * speed
+    return Need(gravity, coulomb, viscous, inertia * acceleration, lim.torque, speed, acceleration)
+
+
+def feasibility(config: SweepConfig) -> Need:
+    """The torque each joint of the sweep needs, by part (see the module's docstring)."""
+    return _need(config)
+
+
+def check_feasible(config: SweepConfig) -> None:
+    """Refuse, before simulating, a sweep whose motion needs more torque than a joint has: one
+    line naming every such joint, its parts, and the fix (speed levels it can reach, the viscous
+    friction it can afford: a file's damping is often servo tuning)."""
+    need = feasibility(config)
+    bad = np.flatnonzero(need.total > need.limit)
+    if not len(bad):
+        return
+    damping = _file_damping(config)
+    parts = []
+    for j in bad:
+        name = config.joint_names[j]
+        viscous = config.effects.friction.viscous[j]
+        text = (
+            f"{name} needs {need.total[j]:.4g} N m against its {need.limit[j]:.4g} N m limit (gravity "
+            f"{need.gravity[j]:.3g}, Coulomb {need.coulomb[j]:.3g}, viscous {viscous:.3g} N m s/rad x "
+            f"{need.speed[j]:.3g} rad/s = {need.viscous[j]:.3g}, inertia x {need.acceleration[j]:.3g} rad/s^2 = "
+            f"{need.inertia[j]:.3g})"
+        )
+        room = need.limit[j] - need.gravity[j] - need.coulomb[j] - need.inertia[j]
+        fixes = []
+        if room > 0 and need.viscous[j] > 0:
+            fixes.append(f"[effects.friction] viscous = {{{name} = {0.95 * room / need.speed[j]:.3g}}} or less")
+            top = max(config.speed_levels) * room / need.viscous[j]
+            fixes.append(f"speed_levels up to {np.floor(0.95 * top * 1000) / 1000:g}")
+        if (
+            fixes
+            and damping is not None
+            and damping[j] > 0
+            and np.isclose(damping[j], config.effects.friction.viscous[j])
+        ):
+            fixes[0] += f" (the file's damping {damping[j]:g} is servo tuning in many public files, not friction)"
+        if room <= 0:
+            fixes.append(
+                "a lower acceleration_fraction or a grid with less gravity load, or limits.torque from the datasheet"
+            )
+        parts.append(text + ("; fix: " + " or ".join(fixes) if fixes else ""))
+    raise ConfigError("feasibility: " + "; ".join(parts) + " (racer5.acquisition.feasibility; before simulating)")
+
+
+def _file_damping(config: SweepConfig) -> np.ndarray | None:
+    if config.robot == RACER5:
+        return None
+    from racer5.sim.arm import inspect_arm
+
+    return inspect_arm(config.robot, config.strip_joints).damping
+
+
+def resolved(config: SweepConfig) -> dict[str, Any]:
+    """What the sweep uses, per joint name: the limits, friction, rotor inertia, the servo's gains
+    (at the home pose; scheduled along the reference where ``controller.gain_schedule``) and the
+    torque the plan needs."""
+    from racer5.sim.effects import Effects
+    from racer5.sim.servo import Servo
+    from racer5.sim.simulate import joint_inertia
+
+    model = load_model(xml=config.robot_xml())
+    lim = joint_limits(model)
+    f = config.effects.friction
+    c = config.controller
+    servo = Servo(c, joint_inertia(model, home_pose(model)) * c.nominal_mass_scale, Effects(config.effects, lim.torque))
+    need = feasibility(config)
+    by = lambda values: {n: float(v) for n, v in zip(config.joint_names, values, strict=True)}  # noqa: E731
+    return {
+        "limits": {"speed": by(lim.speed), "acceleration": by(lim.acceleration), "torque": by(lim.torque)},
+        "friction": {
+            "coulomb": by(np.maximum(f.coulomb_positive, f.coulomb_negative)),
+            "viscous": by(f.viscous),
+            "enabled": f.enabled,
+        },
+        "rotor_inertia": by(model.dof_armature),
+        "servo": {"kp": by(servo.kp), "kv": by(servo.kv), "ki": by(servo.ki), "gain_schedule": c.gain_schedule},
+        "need": {"total": by(need.total), "gravity": by(need.gravity), "viscous": by(need.viscous)},
+    }
+
+
+def resolved_lines(info: dict[str, Any]) -> list[str]:
+    """:func:`resolved` as the sweep's first lines, one a topic."""
+    fmt = lambda d: ", ".join(f"{n} {v:.3g}" for n, v in d.items())  # noqa: E731
+    lim, f, s, need = info["limits"], info["friction"], info["servo"], info["need"]
+    return [
+        f"limits: speed rad/s {fmt(lim['speed'])}; acceleration rad/s^2 {fmt(lim['acceleration'])}; "
+        f"torque N m {fmt(lim['torque'])}",
+        f"friction: Coulomb N m {fmt(f['coulomb'])}; viscous N m s/rad {fmt(f['viscous'])}"
+        + ("" if f["enabled"] else " (friction off)"),
+        f"rotor inertia kg m^2: {fmt(info['rotor_inertia'])}",
+        f"servo at home: Kp 1/s {fmt(s['kp'])}; Kv N m s/rad {fmt(s['kv'])}; Ki N m/rad {fmt(s['ki'])}"
+        + (" (Kv, Ki scheduled with the inertia)" if s["gain_schedule"] else ""),
+        f"torque needed (upper bound) N m: {fmt(need['total'])}",
+    ]
