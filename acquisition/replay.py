@@ -86,13 +86,20 @@ def _column(log: Log, name: str, rows: np.ndarray) -> np.ndarray:
 
 
 def scene_model(mjcf: str, width: int = 640, height: int = 480):
-    """The arm of ``mjcf`` on a checkered floor, with a skybox, a headlight and a top light."""
+    """The arm of ``mjcf`` on a checkered floor, with a skybox, a headlight and a top light; where
+    no visible geom is left on its moving links (mesh geoms dropped, collision geoms in a hidden
+    group), stand-in capsules from the link frames (:func:`racer5.sim.arm.add_stand_ins`)."""
     import mujoco
+
+    from racer5.sim.arm import add_stand_ins, shows_arm
 
     try:
         spec = mujoco.MjSpec.from_string(mjcf)
     except ValueError as exc:
         raise ReplayError(f"the log's MJCF does not load ({str(exc).strip().splitlines()[0][:120]})") from None
+    bare = spec.compile()
+    if not shows_arm(bare):  # a log of an arm whose meshes were dropped: stand-in capsules from its link frames
+        add_stand_ins(spec, bare)
     spec.visual.global_.offwidth = max(width, int(spec.visual.global_.offwidth))
     spec.visual.global_.offheight = max(height, int(spec.visual.global_.offheight))
     spec.visual.headlight.diffuse = [0.6, 0.6, 0.6]
@@ -159,7 +166,9 @@ class TorquePlot:
             ax.tick_params(labelsize=5)
         axes[0].set_title("torque, N m" + (" (truth dashed)" if ep.tau_truth is not None else ""), fontsize=7)
         axes[-1].set_xlabel("time in episode, s", fontsize=6)
-        fig.subplots_adjust(left=0.16, right=0.98, top=0.95, bottom=0.07, hspace=0.25)
+        # room for the longest joint name (about 5 px a character at 6 pt and 100 dpi) and the ticks
+        left = min(0.5, (5.2 * max(len(name) for name in ep.joint_names) + 34) / width)
+        fig.subplots_adjust(left=max(0.16, left), right=0.98, top=0.95, bottom=0.07, hspace=0.25)
         canvas.draw()
         self.image = np.asarray(canvas.buffer_rgba())[:, :, :3].copy()
         box = axes[-1].get_window_extent()
@@ -218,9 +227,10 @@ def frames(ep: Episode, view: View | None = None) -> Iterator[np.ndarray]:
         renderer = mujoco.Renderer(model, height=height, width=width)
     except Exception as exc:
         backend = os.environ.get("MUJOCO_GL", "glfw")
+        others = " or ".join(f"MUJOCO_GL={b}" for b in ("egl", "osmesa") if b != backend)
         raise ReplayError(
             f"offscreen rendering is unavailable (MUJOCO_GL={backend}: {type(exc).__name__}); "
-            "set MUJOCO_GL=egl or MUJOCO_GL=osmesa (docs: racer5 replay --help)"
+            f"set {others}, or install that backend's library (Mesa's EGL or OSMesa; docs: racer5 replay --help)"
         ) from None
     nq = ep.q.shape[1]
     with renderer:

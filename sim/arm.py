@@ -498,9 +498,22 @@ def _add_drive(
     spec.add_key(name="home", qpos=list(home))
 
 
-def _stand_ins(spec: mujoco.MjSpec, model: mujoco.MjModel, notes: list[str]) -> None:
-    """Massless, contact-free capsules from each moving link's frame to its children's, where the
-    link has no geom left that a default render shows (groups 0-2): a replay then shows the arm."""
+def shows_arm(model: mujoco.MjModel) -> bool:
+    """Whether a default render (geom groups 0-2) shows any geom on a body that a joint moves."""
+    moving = {int(b) for b in model.jnt_bodyid}
+    for b in range(1, model.nbody):
+        if model.body_parentid[b] in moving:
+            moving.add(b)
+    return any(
+        model.geom_bodyid[g] in moving and model.geom_group[g] <= 2 and model.geom_rgba[g, 3] > 0
+        for g in range(model.ngeom)
+    )
+
+
+def add_stand_ins(spec: mujoco.MjSpec, model: mujoco.MjModel) -> int:
+    """Massless, contact-free capsules from each link's frame to its children's (a sphere at the
+    end of the chain), where the link has no geom that a default render shows (groups 0-2); the
+    number added. ``model`` is ``spec`` compiled (the links' centres of mass)."""
     added = 0
     for body in spec.bodies[1:]:
         b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body.name) if body.name else -1
@@ -521,6 +534,12 @@ def _stand_ins(spec: mujoco.MjSpec, model: mujoco.MjModel, notes: list[str]) -> 
             else:
                 g.type, g.size = mujoco.mjtGeom.mjGEOM_SPHERE, [0.03, 0, 0]
             added += 1
+    return added
+
+
+def _stand_ins(spec: mujoco.MjSpec, model: mujoco.MjModel, notes: list[str]) -> None:
+    """:func:`add_stand_ins`, said in the notes: a replay then shows the arm where meshes are gone."""
+    added = add_stand_ins(spec, model)
     if added:
         notes.append(f"{added} stand-in capsule(s) on links with no visible geom (massless, no contacts: replays)")
 
