@@ -20,7 +20,6 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import lfilter
 
 from racer5.sim.effects import SensorConfig
 
@@ -39,6 +38,8 @@ def differentiate(x: np.ndarray, dt: float, cutoff_hz: float) -> np.ndarray:
     raw = np.zeros_like(x)
     raw[1:] = np.diff(x, axis=0) / dt
     alpha = filter_alpha(cutoff_hz, dt)
+    from scipy.signal import lfilter  # scipy.signal costs a second to import: here, not at the CLI's start
+
     return lfilter([alpha], [1.0, alpha - 1.0], raw, axis=0)
 
 
