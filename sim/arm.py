@@ -394,7 +394,8 @@ def resolve_limits(
         ("acceleration", acceleration, info.acceleration, f'<numeric name="{ACCELERATION_NUMERIC}" data="..."/>'),
         ("torque", torque, info.torque, "a ctrlrange on the joint's motor or an actuatorfrcrange"),
     ):
-        values = np.array(given, dtype=float) if given is not None else stated
+        n = len(info.joint_names)
+        values = np.broadcast_to(np.asarray(given, dtype=float), (n,)).copy() if given is not None else stated
         missing = [info.joint_names[j] for j in range(len(values)) if not np.isfinite(values[j]) or values[j] <= 0]
         if missing:
             problems.append(
