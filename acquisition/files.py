@@ -22,7 +22,7 @@ from typing import Any
 
 from racer5.errors import UserError
 
-_REASONS = {
+REASONS = {
     errno.ENOSPC: "no space left on the device",
     errno.EDQUOT: "disk quota exceeded",
     errno.EFBIG: "file too large (a file-size limit: ulimit -f)",
@@ -42,12 +42,12 @@ class OutputError(UserError, OSError):
 
 
 def describe(exc: OSError) -> str:
-    return _REASONS.get(exc.errno or 0, exc.strerror or type(exc).__name__)
+    return REASONS.get(exc.errno or 0, exc.strerror or type(exc).__name__)
 
 
 def environment_error(exc: OSError) -> str | None:
     """One line for an OSError the machine caused (no space, permissions, a missing directory), else None."""
-    if exc.errno not in _REASONS:
+    if exc.errno not in REASONS:
         return None
     where = exc.filename if exc.filename is not None else "a file"
     return f"{where}: {describe(exc)}"
@@ -73,12 +73,42 @@ def atomic_output(path: Path) -> Iterator[Path]:
     except OutputError:
         raise
     except OSError as exc:
-        if exc.errno not in _REASONS:
+        if exc.errno not in REASONS:
             raise
         raise OutputError(f"{path}: cannot write it: {describe(exc)}") from None
     finally:
         try:
             tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+
+
+@contextmanager
+def output_directory(out: Path) -> Iterator[Path]:
+    """``out`` made (with its parents) for the block; where the block fails, the directories it
+    made are removed again if they hold nothing (a failed run leaves no empty output directory).
+    A directory that cannot be made is one line (:class:`OutputError`)."""
+    out = Path(out)
+    made = [p for p in (out, *out.parents) if not p.exists()]
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{out}: cannot make the directory: {describe(exc)}") from None
+    try:
+        yield out
+    except BaseException:
+        remove_empty(made)
+        raise
+
+
+def remove_empty(directories: Iterable[Path]) -> None:
+    """Each of ``directories`` (deepest first) removed where it is empty, or holds only empty directories."""
+    for directory in sorted(directories, key=lambda p: -len(Path(p).parts)):
+        try:
+            for sub in sorted(Path(directory).rglob("*"), key=lambda p: -len(p.parts)):
+                if sub.is_dir() and not sub.is_symlink():
+                    sub.rmdir()
+            Path(directory).rmdir()
         except OSError:
             pass
 
@@ -135,10 +165,14 @@ def exclusive(target: Path, what: str, hint: str = "wait for it or choose anothe
                 holder += ", which has exited: a process it started still holds the lock"
             message = f"{target}: another {what} is writing it ({holder}); {hint}"
             raise OutputError(message) from None
-        fh.seek(0)
-        fh.truncate()
-        fh.write(f"pid {os.getpid()}")
-        fh.flush()
+        try:
+            fh.seek(0)
+            fh.truncate()
+            fh.write(f"pid {os.getpid()}")
+            fh.flush()
+        except OSError as exc:  # a full disk: the lock file cannot name its holder
+            lock.unlink(missing_ok=True)
+            raise OutputError(f"{target}: cannot write there: {describe(exc)}") from None
         try:
             yield
         finally:
@@ -239,6 +273,7 @@ DIRECTORY_KINDS = {
 FILE_KINDS: dict[str, tuple[str | None, tuple[str, ...]]] = {
     "log": ("a racer5 log", ()),
     "predictions": ("a racer5 prediction file", ()),
+    "detections": ("a racer5 detection file", ()),
     "table": (None, (".parquet", ".csv", ".tsv")),
     "mcap": (None, (".mcap",)),
     "clip": (None, (".mp4", ".gif", ".png")),
@@ -284,6 +319,8 @@ def _hdf5_kind(path: Path) -> str:
                 return "a racer5 log"
             if fmt == "racer5-sweep-part":
                 return "a batch of an unfinished sweep"
+            if fmt == "racer5-detections":
+                return "a racer5 detection file"
             if "tau_pred" in f:
                 return "a racer5 prediction file"
     except (OSError, RuntimeError, ValueError):

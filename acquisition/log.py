@@ -564,13 +564,28 @@ def _load_dataset(f: h5py.File, name: str, path: Path) -> np.ndarray:
     return data
 
 
+MAGNITUDE_LIMIT = 1e10  # every float of a log is finite and within +-this (1e300 overflowed training's float32)
+
+
 def _check_finite(data: np.ndarray, name: str, path: Path) -> None:
-    """Refuse NaN/inf in a float dataset."""
-    if data.dtype.kind == "f":
-        bad = ~np.isfinite(data)
-        if bad.any():
-            row = int(np.flatnonzero(bad.any(axis=1) if bad.ndim == 2 else bad)[0])
-            raise LogError(f"{path}: dataset '{name}' holds {int(bad.sum())} NaN or inf values (first at row {row})")
+    """Refuse NaN/inf, or a magnitude beyond :data:`MAGNITUDE_LIMIT`, in a float dataset."""
+    if data.dtype.kind == "f" and not (np.abs(data) <= MAGNITUDE_LIMIT).all():
+        _refuse_values(data, name, path, 0)
+
+
+def _refuse_values(data: np.ndarray, name: str, path: Path, start: int, count: tuple[int, int] | None = None) -> None:
+    """The error for a float block (its first row is row ``start``) holding NaN/inf or values
+    beyond the limit; ``count``: the dataset's totals (NaN/inf, too large), else the block's."""
+    nonfinite = ~np.isfinite(data)
+    large = np.isfinite(data) & (np.abs(data) > MAGNITUDE_LIMIT)
+    bad = nonfinite if nonfinite.any() else large
+    row = int(np.flatnonzero(bad.any(axis=1) if bad.ndim == 2 else bad)[0])
+    n_nonfinite, n_large = count if count is not None else (int(nonfinite.sum()), int(large.sum()))
+    if n_nonfinite:
+        raise LogError(f"{path}: dataset '{name}' holds {n_nonfinite} NaN or inf values (first at row {start + row})")
+    column = f", column {int(np.flatnonzero(bad[row])[0])}" if bad.ndim == 2 else ""
+    raise LogError(f"{path}: dataset '{name}' holds {n_large} values beyond +-{MAGNITUDE_LIMIT:g} (first at row "
+                   f"{start + row}{column}); every value must be finite and within +-{MAGNITUDE_LIMIT:g}")  # fmt: skip
 
 
 def _read_rows(ds: h5py.Dataset, name: str, path: Path, start: int, stop: int, block: int) -> np.ndarray:
@@ -580,24 +595,39 @@ def _read_rows(ds: h5py.Dataset, name: str, path: Path, start: int, stop: int, b
         values = ds[start:stop]
     except OSError:
         raise LogError(f"{path}: dataset '{name}' is truncated or corrupt") from None
-    if values.dtype.kind == "f" and not np.isfinite(values).all():
+    if values.dtype.kind == "f" and not (np.abs(values) <= MAGNITUDE_LIMIT).all():
         _refuse_nonfinite(ds, name, path, start, block)
     return values
 
 
 def _refuse_nonfinite(ds: h5py.Dataset, name: str, path: Path, start: int, block: int) -> None:
-    """The error for a dataset read block by block whose block at ``start`` holds NaN/inf: the
-    same line as :func:`_check_finite`'s (the rest of the dataset is read to count them)."""
-    first, count = None, 0
+    """The error for a dataset read block by block whose block at ``start`` holds bad values:
+    the same line as :func:`_check_finite`'s (the rest of the dataset is read to count them)."""
+    nonfinite = large = 0
     for at in range(start, ds.shape[0], block):
-        bad = ~np.isfinite(ds[at : at + block])
-        if first is None and bad.any():
-            first = at + int(np.flatnonzero(bad.any(axis=1) if bad.ndim == 2 else bad)[0])
-        count += int(bad.sum())
-    raise LogError(f"{path}: dataset '{name}' holds {count} NaN or inf values (first at row {first})")
+        values = ds[at : at + block]
+        nonfinite += int((~np.isfinite(values)).sum())
+        large += int((np.isfinite(values) & (np.abs(values) > MAGNITUDE_LIMIT)).sum())
+    first = ds[start : start + block]
+    if nonfinite and np.isfinite(first).all():  # the NaN is further on: report the first one
+        for at in range(start, ds.shape[0], block):
+            values = ds[at : at + block]
+            if not np.isfinite(values).all():
+                _refuse_values(values, name, path, at, (nonfinite, large))
+    _refuse_values(first, name, path, start, (nonfinite, large))
 
 
 def _read_file(path: Path, channels: Iterable[str] | None, missing_ok: bool = False, lazy: bool = False) -> Log:
+    try:
+        log = _read_checked(path, channels, missing_ok, lazy)
+    except RuntimeError as exc:  # h5py's for a soft-link loop ("too many links") or a broken object
+        raise LogError(f"{path}: a link in the file does not resolve ({str(exc).split('(')[-1].rstrip(')')})") from None
+    if lazy:
+        log["time"]  # read and checked now (1-D, kept): every reader needs a finite clock
+    return log
+
+
+def _read_checked(path: Path, channels: Iterable[str] | None, missing_ok: bool, lazy: bool) -> Log:
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
@@ -674,7 +704,8 @@ def _dataset_of(f: h5py.File, name: str, path: Path) -> h5py.Dataset:
     except (KeyError, OSError, RuntimeError):  # RuntimeError: a soft-link loop
         obj = None
     if not isinstance(obj, h5py.Dataset):
-        raise LogError(f"{path}: '{name}' is not a dataset")
+        soft = " (a soft link that does not resolve to one)" if isinstance(link, h5py.SoftLink) else ""
+        raise LogError(f"{path}: '{name}' is not a dataset{soft}")
     return obj
 
 

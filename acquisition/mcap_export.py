@@ -308,6 +308,8 @@ def _export_ros2(log: Any, out: Path, stride: int, pose_rate: float = 50.0) -> i
             topics[f"/racer5/{channel}"] = (None, None, channel)
     contact = "truth/contact_force" in log
     count = 0
+    if "mjcf" in log.attrs and pose_rate > 0:
+        log.robot()  # a MJCF that does not load: one line, before anything is written
     scene = _Scene(str(log.attrs["mjcf"])) if "mjcf" in log.attrs and pose_rate > 0 else None
     pose_q = "truth/q" if "truth/q" in log else "q"
     needed = list(dict.fromkeys([*(c for cols in topics.values() for c in cols if c is not None), pose_q,

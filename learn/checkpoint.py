@@ -20,7 +20,7 @@ import torch
 from sklearn.preprocessing import StandardScaler
 
 from racer5 import __version__, jsonio
-from racer5.acquisition.files import atomic_output
+from racer5.acquisition.files import atomic_output, output_directory
 from racer5.learn.config import TrainConfig, train_config_from_mapping
 from racer5.learn.data import CHANNELS, Scalers, joints_of, parse_feature
 from racer5.learn.errors import LearnError
@@ -44,8 +44,9 @@ def resolved_config(result: TrainResult) -> dict[str, Any]:
 
 
 def save_checkpoint(result: TrainResult, out: str | Path) -> Path:
+    """The trained model as a checkpoint directory (``model.pt``, ``metrics.json``); a failed
+    write leaves no half of it (and no empty directory it made)."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     payload = {
         "format": FORMAT,
         "version": VERSION,
@@ -72,12 +73,19 @@ def save_checkpoint(result: TrainResult, out: str | Path) -> Path:
     }
     buffer = io.BytesIO()  # serialised in memory, written by Python: a full disk is an OutputError, not
     torch.save(payload, buffer)  # torch's RuntimeError from inside its zip writer
-    with atomic_output(out / "model.pt") as tmp:
-        tmp.write_bytes(buffer.getvalue())
     summary = {"arch": result.config.arch, "metrics": result.metrics, "history": result.history,
                "train_config": resolved_config(result)}  # fmt: skip
-    with atomic_output(out / "metrics.json") as tmp:
-        tmp.write_text(jsonio.dumps(summary, indent=2))
+    existed = (out / "model.pt").exists()
+    with output_directory(out):
+        with atomic_output(out / "model.pt") as tmp:
+            tmp.write_bytes(buffer.getvalue())
+        try:
+            with atomic_output(out / "metrics.json") as tmp:
+                tmp.write_text(jsonio.dumps(summary, indent=2))
+        except BaseException:
+            if not existed:  # a model without its metrics is half a checkpoint
+                (out / "model.pt").unlink(missing_ok=True)
+            raise
     return out
 
 

@@ -28,6 +28,7 @@ exported forward gives the torque only.
 from __future__ import annotations
 
 import contextlib
+import io
 import json
 import warnings
 from collections.abc import Iterator
@@ -98,6 +99,7 @@ def export_model(checkpoint: str | Path, out: str | Path | None = None, *, force
     existing = [f for f in FILES if (out / f).exists()]
     if existing and not force:
         raise LearnError(f"{out / existing[0]} exists; pass --force to overwrite it")
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     module = ExportedTorqueModel(predictor).eval()
     n = predictor.n_joints
@@ -122,11 +124,29 @@ def export_model(checkpoint: str | Path, out: str | Path | None = None, *, force
         "files": {"torchscript": "torchscript.pt", "torch.export": "model.pt2"},
         "torch_version": torch.__version__,
     }
-    with atomic_output(out / "torchscript.pt") as tmp, _jit():
-        torch.jit.save(scripted, str(tmp))
-    with atomic_output(out / "model.pt2") as tmp:
-        with open(tmp, "wb") as fh:
-            torch.export.save(exported, fh)
-    with atomic_output(out / "model.json") as tmp:
-        tmp.write_text(json.dumps(manifest, indent=2) + "\n")
+    # serialised in memory and written by Python: torch's own file writer aborts the process
+    # (a c10::Error) where the disk fills or a file-size limit is hit
+    images: dict[str, bytes] = {}
+    with _jit():
+        buffer = io.BytesIO()
+        torch.jit.save(scripted, buffer)
+        images["torchscript.pt"] = buffer.getvalue()
+    buffer = io.BytesIO()
+    torch.export.save(exported, buffer)
+    images["model.pt2"] = buffer.getvalue()
+    images["model.json"] = (json.dumps(manifest, indent=2) + "\n").encode()
+    written: list[Path] = []
+    try:
+        for name, image in images.items():
+            with atomic_output(out / name) as tmp:
+                tmp.write_bytes(image)
+            written.append(out / name)
+    except BaseException:
+        for path in written:  # nothing half-exported: the files this call added removed again
+            if path.name not in existing:
+                path.unlink(missing_ok=True)
+        if created:
+            with contextlib.suppress(OSError):
+                out.rmdir()
+        raise
     return {"out": str(out), **manifest}

@@ -130,7 +130,7 @@ def identify_log(
     """``racer5 identify``: fit ``model`` (``identified`` or ``identified-ls``) on every row of the logs,
     write it as a checkpoint directory ``out`` (``physics.json``) and return the parameter report
     (:func:`parameter_report`). Every check runs before anything is written."""
-    from racer5.acquisition.files import check_output
+    from racer5.acquisition.files import check_output, output_directory
     from racer5.learn.data import load_dataset
     from racer5.learn.errors import LearnError
     from racer5.learn.physics import physics_model, save_physics
@@ -145,6 +145,7 @@ def identify_log(
     report = parameter_report(fitted, data)
     report["samples"] = len(data)
     if out is not None:
-        save_physics(fitted, out, {"identified_on": list(paths), "report": report})
+        with output_directory(Path(out)):  # a failed write leaves no empty directory
+            save_physics(fitted, out, {"identified_on": list(paths), "report": report})
         report["out"] = str(out)
     return report

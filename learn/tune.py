@@ -32,7 +32,7 @@ from optuna.storages.journal import JournalFileBackend
 from optuna.storages.journal._file import BaseJournalFileLock
 from optuna.trial import TrialState
 
-from racer5.acquisition.files import exclusive
+from racer5.acquisition.files import REASONS, describe, exclusive, remove_empty
 from racer5.config import to_mapping
 from racer5.errors import UserError
 from racer5.learn.checkpoint import save_checkpoint
@@ -491,21 +491,26 @@ def run_tune(
                 where = _redact(config.storage or "")
                 raise LearnError(f"storage {where}: the database failed ({reason}); the trials it holds are kept: "
                                  "run the same command again once it is back") from None  # fmt: skip
+    except OSError as exc:  # a full disk under Optuna's journal writer: its error names no file
+        if created:
+            _remove_unstarted(out)
+        if isinstance(exc, UserError) or exc.filename is not None or exc.errno not in REASONS:
+            raise
+        journal = out / "study.journal" if config.storage is None else config.storage.removeprefix("journal:")
+        raise LearnError(f"{journal}: cannot write the study's journal: {describe(exc)}") from None
     except BaseException:
         if created:  # a run that failed before writing anything leaves no empty directory
-            _remove_empty(out)
+            _remove_unstarted(out)
         raise
 
 
-def _remove_empty(directory: Path) -> None:
-    """``directory`` removed where it holds nothing (or only empty directories)."""
-    try:
-        for sub in sorted(directory.rglob("*"), key=lambda p: -len(p.parts)):
-            if sub.is_dir() and not sub.is_symlink():
-                sub.rmdir()
-        directory.rmdir()
-    except OSError:
-        pass
+def _remove_unstarted(out: Path) -> None:
+    """The directory a failed run made, removed where it holds nothing but an empty journal."""
+    journal = out / "study.journal"
+    with contextlib.suppress(OSError):
+        if journal.is_file() and journal.stat().st_size == 0:
+            journal.unlink()
+    remove_empty([out])
 
 
 def _run_tune(

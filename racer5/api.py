@@ -24,6 +24,7 @@ if TYPE_CHECKING:
     from racer5.acquisition.config import SweepConfig
     from racer5.acquisition.runner import SweepResult
     from racer5.learn.config import TrainConfig, TuneConfig
+    from racer5.learn.detect import Detection
     from racer5.learn.predict import Prediction
     from racer5.learn.train import TrainResult
     from racer5.learn.tune import TuneResult
@@ -32,6 +33,7 @@ __all__ = [
     "Prediction",
     "adapt",
     "compare_models",
+    "detect",
     "feedforward",
     "identify",
     "name_tests",
@@ -57,12 +59,14 @@ def sweep_config(
     robot: str | None = None,
     offset_grid: bool = False,
     contacts: bool = False,
+    effects: str | None = None,
     **overrides: Any,
 ) -> SweepConfig:
     """The validated configuration ``racer5 sweep`` runs: ``preset`` < ``config`` (a TOML file) <
     ``overrides`` (``seed``, ``mode``, ``protocol``, ``robot_time_s``); ``offset_grid`` shifts every joint's grid by
     half a step and the seed by one (a test sweep of unseen configurations); ``contacts`` turns the
-    ``[contacts]`` table on (its defaults where the file has none: docs/contacts.md)."""
+    ``[contacts]`` table on (its defaults where the file has none: docs/contacts.md); ``effects``
+    ``realistic`` turns the drive on (elastic gear, load and thermal friction, ripple: docs/drive.md)."""
     import dataclasses
 
     from racer5.acquisition import config as sweep_configs
@@ -70,6 +74,8 @@ def sweep_config(
     resolved = sweep_configs.load_config(config, preset, robot=robot, **overrides)
     if contacts:
         resolved = dataclasses.replace(resolved, contacts=dataclasses.replace(resolved.contacts, enabled=True))
+    if effects is not None:
+        resolved = sweep_configs.with_effects(resolved, effects)
     if offset_grid:
         resolved = sweep_configs.offset_grid(resolved)
         resolved.validate_against_robot()
@@ -132,7 +138,7 @@ def sweep(
     else:
         inputs += [config] if config is not None else []
         config = sweep_config(config, preset, **options)
-    check_output(Path(out), inputs, force=True, kind="log")  # an input, a non-log refused; a log is run_sweep's to judge
+    check_output(Path(out), inputs, force=True, kind="log")  # an input, a non-log refused; a log: run_sweep judges
     config, torque_model = feedforward(config, feedforward_model)
     return run_sweep(config, out, workers=workers, force=force, resume=resume, progress=False if say is None else None,
                      torque_model=torque_model, max_gb=max_gb, say=say, shard=shard)  # fmt: skip
@@ -269,9 +275,7 @@ def compare_models(
     figures and checkpoints written to ``out``. With ``battery``, the test battery
     (:mod:`racer5.learn.battery`) is swept into ``out/battery`` with ``workers`` (reused there when a
     log holds the same sweep) and scored; its logs replace the held-out splits. Returns every result row."""
-    from racer5.acquisition.files import check_output
-    from racer5.learn.config import TuneConfig
-    from racer5.learn.experiments import run_compare
+    from racer5.acquisition.files import check_output, output_directory
     from racer5.learn.registry import HELD_OUT
 
     by_split = {split: name for name, split in HELD_OUT.items()}  # "speed" -> "unseen speeds"
@@ -284,6 +288,26 @@ def compare_models(
     base, paths = _train_config(config), _paths(data)
     tests = {name: _paths(logs) for name, logs in (test_data or {}).items()}
     check_output(Path(out), [*paths, *(p for logs in tests.values() for p in logs)], force=force, marker="results.md")
+    with output_directory(Path(out)):  # a comparison that fails at once leaves no empty directory
+        return _compare(paths, out, base, tests, held_out, by_split, tune_trials, side_by_side, battery, workers, log)
+
+
+def _compare(
+    paths: list[str],
+    out: str | Path,
+    base: TrainConfig,
+    tests: dict[str, list[str]],
+    held_out: list[str],
+    by_split: dict[str, str],
+    tune_trials: int | None,
+    side_by_side: int,
+    battery: bool,
+    workers: int,
+    log: Callable[[str], None] | None,
+) -> list[dict[str, Any]]:
+    from racer5.learn.config import TuneConfig
+    from racer5.learn.experiments import run_compare
+
     if battery:
         from racer5.learn.battery import BATTERY_TESTS, battery_logs, training_config
         from racer5.learn.errors import LearnError
@@ -336,6 +360,20 @@ def study(
                          join=join, lagrangian=lagrangian)  # fmt: skip
     check_output(Path(out), force=force or join, marker="study.md")
     return run_study(config, out, log or (lambda line: None))
+
+
+def detect(
+    model: str | Path, data: str | Path, calibration: str | Path, out: str | Path | None = None, *,
+    detector: str = "auto", false_alarms: float = 1.0, observer_hz: float = 30.0, force: bool = False,
+) -> Detection:  # fmt: skip
+    """``racer5 detect``: the contacts in the log ``data`` from ``model``'s external-torque estimate
+    (a checkpoint directory or a built-in physics model's name; ``detector`` ``residual``, ``momentum``
+    or ``auto``), thresholds calibrated on the contact-free log ``calibration`` to ``false_alarms`` per
+    10 minutes; written to ``out`` where given (:func:`racer5.learn.detect.detect`, docs/contacts.md)."""
+    from racer5.learn.detect import detect as run
+
+    return run(model, data, calibration, out, detector=detector, false_alarms=false_alarms,
+               observer_hz=observer_hz, force=force)  # fmt: skip
 
 
 def adapt(model: str | Path, data: Paths, out: str | Path, *, force: bool = False) -> dict[str, Any]:

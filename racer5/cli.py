@@ -14,7 +14,7 @@ import sys
 from collections.abc import Sequence
 
 from racer5.commands import FAMILIES
-from racer5.commands.common import EXIT_USAGE, Parser, guard_output
+from racer5.commands.common import EXIT_USAGE, Parser, check_numbers, guard_output
 from racer5.errors import UserError
 
 __all__ = ["EXIT_USAGE", "build_parser", "flag_message", "main"]
@@ -31,6 +31,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return EXIT_USAGE
     try:
+        check_numbers(args)
         guard_output(args)
         return int(args.run(args) or 0)
     except KeyboardInterrupt:

@@ -172,7 +172,7 @@ def test_a_sweep_says_its_size_first_and_refuses_beyond_max_gb(tmp_path, racer5)
 
 
 BAD_ARGUMENTS = [
-    (["sweep", "--preset", "smoke", "--out", "{tmp}/s.h5", "--seed", "99999999999999999999999"], "in [0, 2**63)"),
+    (["sweep", "--preset", "smoke", "--out", "{tmp}/s.h5", "--seed", "99999999999999999999999"], "is out of range"),
     (["sweep", "--preset", "smoke", "--out", "{tmp}/s.h5", "--seed", "-1"], "--seed: -1 must be in [0, 2**63)"),
     (["train", "--data", "{log}", "--seed", "-1", "--out", "{tmp}/m"], "--seed: -1 must be in [0, 2**63)"),
     (["train", "--data", "{log}", "--patience", "-1", "--out", "{tmp}/m"], "--patience: -1 must be >= 0"),
@@ -181,7 +181,7 @@ BAD_ARGUMENTS = [
     (["train", "--data", "{log}", "--out", "{tmp}/m"] + [a for j in range(1, 7) for a in ("--drop-joint", str(j))],
      "leaves no torque to predict"),
     (["train", "--data", "{log}", "--drop-inputs", "qd9", "--out", "{tmp}/m"], "unknown input 'qd9'"),
-    (["tune", "--data", "{log}", "--lr-range", "1e-3", "inf", "--out", "{tmp}/t"], "not a range of finite rates"),
+    (["tune", "--data", "{log}", "--lr-range", "1e-3", "inf", "--out", "{tmp}/t"], "--lr-range: inf must be a finite number"),
     (["tune", "--data", "{log}", "--batch-sizes", "-5", "64", "--out", "{tmp}/t"], "batch_sizes [-5, 64] must be"),
     (["tune", "--data", "{log}", "--seed", "99999999999", "--out", "{tmp}/t"], "--seed: 99999999999 must be in"),
     (["predict", "--model", "{tmp}", "--data", "{log}"], "no checkpoint (model.pt) there"),

@@ -16,6 +16,7 @@ commands call check their own outputs too (for Python callers).
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import typing
 from collections.abc import Callable, Iterator
@@ -83,8 +84,8 @@ def out_option(
 
 # What each command's file output is (--force replaces only an earlier one of the kind), and the
 # marker of a directory output that out_option does not name (tune's study).
-OUTPUT_KINDS = {"sweep": "log", "merge": "log", "import": "log", "predict": "predictions", "export": "table",
-                "export-mcap": "mcap", "replay": "clip"}  # fmt: skip
+OUTPUT_KINDS = {"sweep": "log", "merge": "log", "import": "log", "predict": "predictions", "detect": "detections",
+                "export": "table", "export-mcap": "mcap", "replay": "clip"}  # fmt: skip
 OUTPUT_MARKERS = {"tune": "study.journal"}
 
 
@@ -105,6 +106,27 @@ def _input_paths(args: argparse.Namespace) -> Iterator[str | Path]:
             for item in v if isinstance(v, list) else [v]:  # nargs="+" with action="append"
                 if item is not None:
                     yield item
+
+
+INT_LIMIT = 2**63  # an integer flag beyond this overflows numpy's int64 (seeds, episodes, counts)
+
+
+def check_numbers(args: argparse.Namespace) -> None:
+    """Every number given as a flag: finite (argparse's ``float`` takes ``nan`` and ``inf``) and,
+    for an integer, within int64; the ranges of each flag are its command's to check."""
+    from racer5.config import ConfigError
+
+    parser: argparse.ArgumentParser | None = getattr(args, "_parser", None)
+    for action in parser._actions if parser is not None else ():
+        if action.type not in (float, int) or not action.option_strings:
+            continue
+        value = getattr(args, action.dest, None)
+        flag = max(action.option_strings, key=len)
+        for v in value if isinstance(value, list | tuple) else [value]:
+            if isinstance(v, float) and not math.isfinite(v):
+                raise ConfigError(f"{flag}: {v} must be a finite number")
+            if isinstance(v, int) and not -INT_LIMIT < v < INT_LIMIT:
+                raise ConfigError(f"{flag}: {v} is out of range (beyond +-2**63)")
 
 
 def guard_output(args: argparse.Namespace) -> None:
