@@ -203,13 +203,18 @@ def check(
     """Every fidelity measure against :class:`Tolerances`, per episode and joint: the grid's speed
     levels (the moving joint), and on every protocol the held joints at rest, the true peaks of
     |qd| and |qdd| against the commanded ones and the limits, clipping at the torque limit,
-    chatter and ringing in the servo's band. Samples in a contact (``truth/contact``) and the
+    chatter and ringing in the servo's band, on the motor side where a log has one (the elastic
+    drive's ``truth/q_motor``: the encoder's side, where the servo closes its loop; ``racer5 info``
+    reports the link side's deflection). Samples in a contact (``truth/contact``) and the
     0.5 s after it are exempt. One :class:`Problem` per measure and joint (its worst episode)."""
     names = log.joint_names
     nj = len(names)
     period = float(log.attrs["sample_period"])
     episode, moving, level = log["episode"], log["moving_joint"], log["speed_level"]
     q, qd, qdd = log["truth/q"], log["truth/qd"], log["truth/qdd"]
+    if "truth/q_motor" in log:  # the elastic drive (sim/drive.py): measured where the servo closes its loop
+        q, qd = log["truth/q_motor"], log["truth/qd_motor"]
+        qdd = np.vstack([np.diff(qd, axis=0), np.zeros((1, qd.shape[1]))]) / period
     rq, rqd, rqdd = log["reference/q"], log["reference/qd"], log["reference/qdd"]
     saturated = log["truth/saturated"].astype(bool)
     ok = np.ones(len(episode), bool)
@@ -300,8 +305,8 @@ def check(
                         band / tol.servo_band,
                     )
             for i, requested in enumerate(levels):  # the grid: the moving joint's peak at each level
-                rows = (moving[s:e] == j) & (level[s:e] == i) & m
-                if not rows.any():
+                rows = (moving[s:e] == j) & (level[s:e] == i)
+                if not rows.any() or not m[rows].all():  # no such move, or a contact pushed it
                     continue
                 reached = float(np.abs(v[rows]).max() / speed[j]) / requested
                 lo, hi = tol.speed_reached

@@ -187,7 +187,9 @@ def test_the_same_arm_with_its_rotor_inertia_passes(tmp_path: Path, capsys) -> N
     assert report["resolved"]["limits"]["torque"]["joint7"] == 40
 
 
-@pytest.mark.parametrize("fixture", ["smoke_log", "smoke_ideal_log", "regression_log", "regression_offset_log"])
+@pytest.mark.parametrize(
+    "fixture", ["smoke_log", "smoke_ideal_log", "contact_log", "regression_log", "regression_offset_log"]
+)
 def test_the_built_in_sweeps_pass_their_fidelity_check(fixture: str, request: pytest.FixtureRequest) -> None:
     log = read_log(request.getfixturevalue(fixture), channels=[*CHECK_CHANNELS, "truth/contact"], missing_ok=True)
     assert log_check(log) == []
