@@ -222,6 +222,13 @@ class ContactLoop:
             logs["external_tau"][k, row] = self.jac.T @ f
 
 
+def truth_channels(logs: dict[str, np.ndarray], rows: slice) -> dict[str, np.ndarray]:
+    """An episode's contact truth (its ``rows`` of the closed loop's logs) as the record's channels."""
+    link = logs["contact_link"][rows]
+    return {"truth/contact": (link >= 0).astype(np.uint8), "truth/contact_link": link.astype(np.int32),
+            **{f"truth/{c}": logs[c][rows] for c in ("contact_force", "contact_point", "external_tau")}}  # fmt: skip
+
+
 def contact_events(contact: np.ndarray, episode: np.ndarray | None = None) -> np.ndarray:
     """The contacts of a log as (count, 2) rows ``[first sample, stop)`` from ``truth/contact``;
     a contact never spans two episodes (``episode``: the log's labels, where given)."""

@@ -131,6 +131,18 @@ class RigidBodyModel:
         passes = self._passes(q, [zero] * len(units), units, [False] * len(units))
         return np.stack([passes[j][:, j] for j in range(len(units))], axis=1) + self.armature
 
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """(N, nv, nv) joint-space inertia M(q), armature included: column j is the torque of a unit
+        acceleration of joint j (one pass per joint, one kinematics per sample)."""
+        q, _, _ = _state(q, q, q)
+        zero, units = np.zeros_like(q), []
+        for j in range(q.shape[1]):
+            unit = zero.copy()
+            unit[:, j] = 1.0
+            units.append(unit)
+        passes = self._passes(q, [zero] * len(units), units, [False] * len(units))
+        return np.stack(list(passes), axis=2) + np.diag(self.armature)[None]
+
     def inverse(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         """Total rigid-body torque M(q) qdd + c(q, qd) + g(q), (N, nv)."""
         q, qd, qdd = _state(q, qd, qdd)

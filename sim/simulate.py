@@ -263,9 +263,7 @@ class Simulator:
                 "tau": u + self.sensors.torque_noise(g, len(r)),
             }
             if "external_tau" in logs:
-                truth |= {"truth/contact": (logs["contact_link"][sl] >= 0).astype(np.uint8),
-                          **{f"truth/{c}": logs[c][sl] for c in ("contact_force", "contact_point", "external_tau")},
-                          "truth/contact_link": logs["contact_link"][sl].astype(np.int32)}  # fmt: skip
+                truth |= ext.truth_channels(logs, sl)
             records.append(self._record(len(r), measured, truth, r))
         return records
 

@@ -15,12 +15,13 @@ module       commands                                         calls
                                                               :func:`racer5.demo.run_demo`
 ``study``    ``study``                                        :func:`racer5.api.study`
 ``adapt``    ``adapt``                                        :func:`racer5.api.adapt`
+``detect``   ``detect``                                       :func:`racer5.api.detect`
 ============ ================================================ ==========================
 
 The options every command shares (``--force``, ``--json``, ``--quiet``, ``--config``, ``--out``
 and its output guard) are declared once, in :mod:`racer5.commands.common`.
 """
 
-from racer5.commands import adapt, compare, identify, learning, logs, replay, study, sweep, tuning
+from racer5.commands import adapt, compare, detect, identify, learning, logs, replay, study, sweep, tuning
 
-FAMILIES = (sweep, logs, replay, learning, identify, tuning, compare, study, adapt)
+FAMILIES = (sweep, logs, replay, learning, identify, tuning, compare, study, adapt, detect)

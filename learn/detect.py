@@ -1,0 +1,408 @@
+"""Contact detection from a torque model: ``racer5 detect`` (docs/contacts.md).
+
+A torque model predicts what the motors need for the motion; a contact adds a torque the model
+knows nothing of. Two detectors turn that into an estimate of the external joint torque, sign as
+the log's ``truth/external_tau`` (the contact's ``J^T f``: motor torque = model torque - external):
+
+* ``residual``, the direct residual, any model: ``tau_external_est = predicted - measured``
+  torque, the prediction at the measured ``q``, ``qd``, ``qdd`` (the acceleration is the log's
+  filtered estimate, with its noise and lag);
+* ``momentum``, the generalised-momentum observer (De Luca and Mattone 2003), for a model with a
+  mass matrix (physics models, hybrids through their physics part, Lagrangian networks): with
+  ``p = M(q) qd`` and ``n(q, qd)`` the model's torque at zero acceleration (Coriolis, gravity,
+  friction), ``r' = K (tau_ext - r)``. Discretely, with ``M_k (qd_k - qd_{k-1})`` for ``p``'s
+  change less ``M``'s own (the ``C^T qd`` term: no acceleration is used),
+  ``r_k = (1 - K dt) r_{k-1} + K [M_k (qd_k - qd_{k-1}) + dt (n_{k-1} - tau_{k-1})]``, ``K = 2 pi
+  observer_hz``, started at zero in every episode. It is the residual low-passed at ``observer_hz``
+  with the acceleration taken from the velocity's change.
+
+Thresholds are per joint, calibrated on a contact-free log of the same robot (refused where it has
+a contact) to ``false_alarms`` per 10 minutes: the log is cut into 1 s windows, each joint's
+window maxima of ``|tau_external_est|`` sorted, and its threshold is the ``k+1``-th largest with
+``k = floor(false_alarms x minutes / 10 / joints)``: with under 10 minutes of clean log ``k = 0``,
+the largest excursion (an extrapolation: a longer log has larger ones). An alarm is a sample where
+some joint's estimate crosses its threshold; a contact in the truth is detected when an alarm
+comes before it ends (plus ``GRACE_S``), its delay the time from its first sample.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from racer5.learn.errors import LearnError
+
+DETECTORS = ("auto", "residual", "momentum")
+GRACE_S = 0.2  # s after a contact's end an alarm still counts as its detection
+WINDOW_S = 1.0  # s: calibration windows; alarms closer than this are one false alarm
+FORMAT = "racer5-detections"
+CHANNELS = ("q", "qd", "qdd", "tau")
+TRUTH = ("truth/contact", "truth/contact_force", "truth/external_tau")
+
+
+@dataclass
+class Detector:
+    """A torque model as a contact detector: its prediction, and its mass matrix where it has one."""
+
+    label: str
+    predict: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+    mass: Callable[[np.ndarray], np.ndarray] | None
+    kind: str = "residual"
+    observer_hz: float = 30.0
+    mjcf: str | None = None
+
+    def estimate(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, tau: np.ndarray,
+                 episode: np.ndarray, dt: float) -> np.ndarray:  # fmt: skip
+        """``tau_external_est`` (N, J) of every sample (model torque minus measured, filtered)."""
+        if self.kind == "residual":
+            return self.predict(q, qd, qdd) - tau
+        assert self.mass is not None
+        n = self.predict(q, qd, np.zeros_like(qdd))  # Coriolis, gravity, friction (and the drive's lift)
+        mass = self.mass(q)
+        dv = np.diff(qd, axis=0, prepend=qd[:1])
+        drive = np.einsum("nij,nj->ni", mass, dv)
+        drive[1:] += dt * (n[:-1] - tau[:-1])
+        gain = 2 * math.pi * self.observer_hz
+        decay = 1.0 - gain * dt
+        if not 0.0 < decay < 1.0:
+            raise LearnError(f"--observer-hz: {self.observer_hz:g} Hz is too fast for a {dt * 1e3:g} ms sample "
+                             f"period (at most {0.99 / (2 * math.pi * dt):.0f} Hz)")  # fmt: skip
+        from scipy.signal import lfilter
+
+        out = np.zeros_like(tau)
+        for a, b in _episode_runs(episode):
+            piece = gain * drive[a:b]
+            piece[0] = 0.0  # the observer starts at zero with each episode
+            out[a:b] = lfilter([1.0], [1.0, -decay], piece, axis=0)
+        return out
+
+
+def _episode_runs(episode: np.ndarray) -> list[tuple[int, int]]:
+    edges = np.flatnonzero(np.diff(episode) != 0) + 1
+    bounds = np.concatenate([[0], edges, [len(episode)]])
+    return [(int(a), int(b)) for a, b in itertools.pairwise(bounds)]
+
+
+def _rigid_of(model: Any) -> Any:
+    """The rigid-body part of a physics model (a hybrid's prior's), None where it has none."""
+    from racer5.learn import physics as ph
+
+    if isinstance(model, ph.NominalModel):
+        return ph._rigid(model.mjcf).scaled(model.mass_scale, model.armature_scale)
+    if isinstance(model, ph.OracleModel):
+        return ph._rigid(model.mjcf)
+    if isinstance(model, ph.IdentifiedModel):
+        return model._rigid_model()
+    if isinstance(model, ph.LeastSquaresModel):
+        return ph.with_parameters(ph._rigid(model.mjcf).scaled(*model.start), np.asarray(model.theta))
+    prior = getattr(model, "prior", None)
+    return _rigid_of(prior) if prior is not None else None
+
+
+def _mass_from_parts(model: Any, joints: int) -> Callable[[np.ndarray], np.ndarray] | None:
+    """M(q) from a model that splits its torque (a Lagrangian network): the inertial part of unit
+    accelerations, one column a joint."""
+    try:
+        model.parts(np.zeros((1, joints)), np.zeros((1, joints)), np.zeros((1, joints)))
+    except (LearnError, AttributeError):
+        return None
+
+    def mass(q: np.ndarray) -> np.ndarray:
+        zero = np.zeros_like(q)
+        columns = []
+        for j in range(joints):
+            unit = zero.copy()
+            unit[:, j] = 1.0
+            columns.append(model.parts(q, zero, unit)["inertial"])
+        return np.stack(columns, axis=2)
+
+    return mass
+
+
+def load_detector(model: str | Path, calibration: str | Path, kind: str = "auto",
+                  observer_hz: float = 30.0) -> Detector:  # fmt: skip
+    """The detector of ``model``: a checkpoint directory (a network's ``model.pt``, a physics
+    model's ``physics.json``) or a built-in physics model's name, built from (``identified``:
+    fitted on) the calibration log, as ``predict --model`` takes them."""
+    from racer5.learn.config import FeatureSpec
+    from racer5.learn.data import load_dataset
+    from racer5.learn.registry import is_builtin, is_physics_checkpoint
+
+    if kind not in DETECTORS:
+        raise LearnError(f"--detector: {kind!r} is not one of {', '.join(DETECTORS)}")
+    if is_builtin(model):
+        from racer5.learn.physics import physics_model
+
+        torque_model: Any = physics_model(str(model), load_dataset([str(calibration)], FeatureSpec()))
+        label, mjcf = str(model), getattr(torque_model, "mjcf", None)
+    elif is_physics_checkpoint(model):
+        from racer5.learn.physics import load_physics
+
+        torque_model, _ = load_physics(model)
+        label, mjcf = f"{torque_model.name} ({model})", getattr(torque_model, "mjcf", None)
+    else:
+        from racer5.learn.checkpoint import TorquePredictor
+
+        if not Path(model).exists():
+            raise LearnError(f"--model: {model}: no checkpoint there, nor a built-in physics model")
+        torque_model = TorquePredictor.load(model)
+        if list(torque_model._targets) != list(range(torque_model.n_joints)):
+            raise LearnError(f"--model: {model} predicts joints {torque_model.target_names}; detect needs every "
+                             "joint's torque")  # fmt: skip
+        label, mjcf = f"{torque_model.arch} ({model})", torque_model.mjcf
+    rigid = _rigid_of(torque_model)
+    mass = rigid.mass_matrix if rigid is not None else None
+    if mass is None and kind != "residual":
+        n = getattr(torque_model, "n_joints", None) or _joints_of(mjcf)
+        mass = _mass_from_parts(torque_model, n) if n else None
+    if kind == "auto":
+        kind = "momentum" if mass is not None else "residual"
+    if kind == "momentum" and mass is None:
+        raise LearnError(f"--detector momentum: {label} has no mass matrix (a pure network); use --detector "
+                         "residual, a hybrid, a Lagrangian network or a physics model")  # fmt: skip
+    return Detector(label, torque_model.predict, mass, kind, observer_hz, mjcf)
+
+
+def _joints_of(mjcf: str | None) -> int | None:
+    if mjcf is None:
+        return None
+    from racer5.sim.robot import load_model
+
+    return int(load_model(xml=mjcf).nv)
+
+
+@dataclass
+class LogSignals:
+    """What a detector reads of a log: measured state and torque, labels, the truth where there."""
+
+    path: str
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    tau: np.ndarray
+    episode: np.ndarray
+    dt: float
+    joint_names: list[str]
+    robot: str  # the arm's identity: its MJCF's model name and joints
+    truth: dict[str, np.ndarray] = field(default_factory=dict)
+    mjcf: str | None = None
+
+    @property
+    def minutes(self) -> float:
+        return len(self.tau) * self.dt / 60.0
+
+
+def read_signals(path: str | Path) -> LogSignals:
+    """A log's measured channels (and contact truth where it has it), one :class:`LogError` line else."""
+    from racer5.acquisition.log import read_log
+
+    log = read_log(path, channels=[*CHANNELS, *TRUTH], missing_ok=True)
+    mjcf = str(log.attrs["mjcf"]) if "mjcf" in log.attrs else None
+    robot = f"{_model_name(mjcf)} ({', '.join(log.joint_names)})"
+    truth = {c: np.asarray(log[c]) for c in TRUTH if c in log}
+    return LogSignals(str(path), *(np.asarray(log[c], dtype=np.float64) for c in CHANNELS),
+                      np.asarray(log["episode"]), float(log.attrs["sample_period"]), log.joint_names, robot, truth,
+                      mjcf)  # fmt: skip
+
+
+def _model_name(mjcf: str | None) -> str:
+    if mjcf is None:
+        return "an arm without an MJCF"
+    from racer5.sim.description import describe_robot
+
+    return describe_robot(text=mjcf).name
+
+
+def calibrate(estimate: np.ndarray, dt: float, false_alarms: float) -> tuple[np.ndarray, int]:
+    """Per-joint thresholds for ``false_alarms`` per 10 minutes on a clean log's estimate (the
+    module docstring's rule); returns them and the false alarms allowed per joint on that log."""
+    n, joints = estimate.shape
+    window = max(1, round(WINDOW_S / dt))
+    whole = n // window
+    peaks = np.abs(estimate[: whole * window]).reshape(whole, window, joints).max(axis=1) if whole else None
+    if peaks is None or whole < 2:
+        raise LearnError(f"--calibrate: {n * dt:.1f} s of log; calibration needs at least {2 * WINDOW_S:g} s")
+    allowed = math.floor(false_alarms * n * dt / 600.0 / joints)
+    allowed = min(allowed, whole - 1)
+    return np.sort(peaks, axis=0)[::-1][allowed] * (1 + 1e-9), allowed
+
+
+def alarm_onsets(alarm_any: np.ndarray, dt: float) -> np.ndarray:
+    """The samples where an alarm starts; an alarm within :data:`WINDOW_S` of the one before is
+    the same alarm."""
+    edge = np.diff(np.concatenate([[0], alarm_any.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(edge == 1), np.flatnonzero(edge == -1)
+    gap = round(WINDOW_S / dt)
+    keep = np.ones(len(starts), dtype=bool)
+    keep[1:] = starts[1:] - ends[:-1] > gap
+    return starts[keep]
+
+
+@dataclass
+class Detection:
+    """``racer5 detect``'s result: per sample alarms and estimates, per contact delays (truth)."""
+
+    detector: str
+    model: str
+    thresholds: np.ndarray  # (J,) N m
+    alarm: np.ndarray  # (N, J) bool
+    estimate: np.ndarray  # (N, J) N m
+    dt: float
+    allowed: int  # false alarms per joint the calibration allowed on its log
+    calibration_minutes: float
+    contacts: dict[str, np.ndarray] | None = None  # start, stop, peak_force_n, detected, delay_s
+    false_alarms: int | None = None  # alarms away from every contact (a log with truth: all alarms are
+    nmse: np.ndarray | None = None  # (J,) estimate against truth/external_tau over contact samples
+
+    @property
+    def minutes(self) -> float:
+        return len(self.alarm) * self.dt / 60.0
+
+    def summary(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "detector": self.detector, "model": self.model, "thresholds_nm": self.thresholds.tolist(),
+            "alarm_samples": int(self.alarm.any(axis=1).sum()), "robot_time_s": len(self.alarm) * self.dt,
+            "calibration_minutes": self.calibration_minutes, "false_alarms_allowed_per_joint": self.allowed,
+        }  # fmt: skip
+        if self.contacts is not None:
+            c = self.contacts
+            delays = c["delay_s"][c["detected"]]
+            out |= {"contacts": len(c["start"]), "detected": int(c["detected"].sum()),
+                    "median_delay_s": float(np.median(delays)) if len(delays) else None,
+                    "false_alarms": self.false_alarms,
+                    "false_alarms_per_10min": self.false_alarms / max(self.minutes, 1e-9) * 10,
+                    "external_tau_nmse": None if self.nmse is None else
+                    [None if math.isnan(v) else float(v) for v in self.nmse]}  # fmt: skip
+        return out
+
+
+def score(alarm_any: np.ndarray, contact: np.ndarray, force: np.ndarray, episode: np.ndarray,
+          dt: float) -> tuple[dict[str, np.ndarray], int]:  # fmt: skip
+    """Per contact of the truth: its peak force, whether an alarm came before its end (plus
+    :data:`GRACE_S`), the delay from its first sample; and the alarms away from every contact."""
+    from racer5.sim.contacts import contact_events
+
+    events = contact_events(contact, episode)
+    grace = round(GRACE_S / dt)
+    first_alarm = np.flatnonzero(alarm_any)
+    detected, delay, peaks = [], [], []
+    near = np.zeros(len(alarm_any), dtype=bool)
+    for a, b in events:
+        i = np.searchsorted(first_alarm, a)
+        hit = i < len(first_alarm) and first_alarm[i] < b + grace
+        detected.append(hit)
+        delay.append((first_alarm[i] - a) * dt if hit else np.nan)
+        peaks.append(float(np.linalg.norm(force[a:b], axis=1).max()))
+        near[a : b + grace] = True
+    onsets = alarm_onsets(alarm_any & ~near, dt)
+    contacts = {"start": events[:, 0].astype(np.int64), "stop": events[:, 1].astype(np.int64),
+                "peak_force_n": np.asarray(peaks), "detected": np.asarray(detected, dtype=bool),
+                "delay_s": np.asarray(delay)}  # fmt: skip
+    return contacts, len(onsets)
+
+
+def external_nmse(estimate: np.ndarray, truth: np.ndarray, contact: np.ndarray) -> np.ndarray:
+    """Per joint: mean squared error over contact samples / the truth's variance there (NaN where
+    a joint's external torque does not vary)."""
+    c = contact.astype(bool)
+    if not c.any():
+        return np.full(estimate.shape[1], np.nan)
+    var = truth[c].var(axis=0)
+    mse = ((estimate[c] - truth[c]) ** 2).mean(axis=0)
+    return np.where(var > 1e-12, mse / np.where(var > 1e-12, var, 1.0), np.nan)
+
+
+def check_calibration(data: LogSignals, clean: LogSignals) -> None:
+    """Refuse a calibration log of another robot than the log's, or one with contacts (one line)."""
+    if clean.robot != data.robot:
+        raise LearnError(f"--calibrate: {clean.path} is a log of {clean.robot}, {data.path} one of {data.robot}")
+    if abs(clean.dt - data.dt) > 1e-12:
+        raise LearnError(f"--calibrate: {clean.path} is sampled every {clean.dt * 1e3:g} ms, {data.path} every "
+                         f"{data.dt * 1e3:g} ms")  # fmt: skip
+    contact = clean.truth.get("truth/contact")
+    if contact is not None and contact.any():
+        from racer5.sim.contacts import contact_events
+
+        raise LearnError(f"--calibrate: {clean.path} holds {len(contact_events(contact, clean.episode))} contacts; "
+                         "calibrate on a contact-free log (a sweep without --contacts)")  # fmt: skip
+
+
+def check_model(data: LogSignals, detector: Detector) -> None:
+    """Refuse a model of another robot than the log's (one line)."""
+    if detector.mjcf is not None and data.mjcf is not None and _model_name(detector.mjcf) != _model_name(data.mjcf):
+        raise LearnError(f"--model: {detector.label} is a model of {_model_name(detector.mjcf)}, {data.path} a log "
+                         f"of {_model_name(data.mjcf)}")  # fmt: skip
+    nj = _joints_of(detector.mjcf)
+    if nj is not None and nj != len(data.joint_names):
+        raise LearnError(f"--model: {detector.label} has {nj} joints, {data.path} {len(data.joint_names)}")
+
+
+def run_detector(detector: Detector, data: LogSignals, clean: LogSignals, false_alarms: float = 1.0) -> Detection:
+    """Calibrate ``detector`` on ``clean`` and run it over ``data`` (both read by :func:`read_signals`)."""
+    if not (false_alarms > 0 and math.isfinite(false_alarms)):
+        raise LearnError(f"--false-alarms: {false_alarms:g} must be a positive rate per 10 minutes")
+    check_calibration(data, clean)
+    check_model(data, detector)
+    calibration = detector.estimate(clean.q, clean.qd, clean.qdd, clean.tau, clean.episode, clean.dt)
+    thresholds, allowed = calibrate(calibration, clean.dt, false_alarms)
+    estimate = detector.estimate(data.q, data.qd, data.qdd, data.tau, data.episode, data.dt)
+    alarm = np.abs(estimate) > thresholds
+    result = Detection(detector.kind, detector.label, thresholds, alarm, estimate, data.dt, allowed, clean.minutes)
+    if "truth/contact" in data.truth:
+        t = data.truth
+        result.contacts, result.false_alarms = score(alarm.any(axis=1), t["truth/contact"], t["truth/contact_force"],
+                                                     data.episode, data.dt)  # fmt: skip
+        result.nmse = external_nmse(estimate, t["truth/external_tau"], t["truth/contact"])
+    return result
+
+
+def write_detection(out: Path, result: Detection, data: LogSignals, calibration: str) -> None:
+    """The output file (atomic): ``alarm`` (N, J) bool, ``tau_external_est`` (N, J) N m, ``time``,
+    ``episode``, per contact ``contacts/*`` (with the truth: ``delay_s`` NaN where missed), the
+    summary as the ``summary`` attribute (JSON)."""
+    from racer5.acquisition.files import write_hdf5
+
+    def build(f: Any) -> None:
+        f.attrs.update(format=FORMAT, log=data.path, calibration=calibration, detector=result.detector,
+                       model=result.model, joint_names=json.dumps(data.joint_names), sample_period=data.dt,
+                       summary=json.dumps(result.summary()))  # fmt: skip
+        f.create_dataset("alarm", data=result.alarm, compression="lzf")
+        f.create_dataset("tau_external_est", data=result.estimate).attrs["units"] = "N m"
+        f.create_dataset("thresholds", data=result.thresholds).attrs["units"] = "N m"
+        f.create_dataset("time", data=np.arange(len(result.alarm)) * data.dt).attrs["units"] = "s"
+        f.create_dataset("episode", data=data.episode, compression="lzf")
+        for name, values in (result.contacts or {}).items():
+            f.create_dataset(f"contacts/{name}", data=values)
+        if result.contacts is not None:
+            f["contacts/delay_s"].attrs["units"] = "s"
+            f["contacts/peak_force_n"].attrs["units"] = "N"
+
+    write_hdf5(out, build, result.estimate.nbytes * 2 + result.alarm.nbytes + (1 << 20))
+
+
+def detect(model: str | Path, data: str | Path, calibration: str | Path, out: str | Path | None = None, *,
+           detector: str = "auto", false_alarms: float = 1.0, observer_hz: float = 30.0,
+           force: bool = False) -> Detection:  # fmt: skip
+    """``racer5 detect``: ``model``'s detector calibrated on the clean log ``calibration`` to
+    ``false_alarms`` per 10 minutes, run over ``data``, written to ``out`` where given."""
+    if out is not None:
+        from racer5.acquisition.files import check_output
+        from racer5.learn.registry import is_builtin
+
+        inputs = [data, calibration] + ([] if is_builtin(model) else [model])
+        check_output(Path(out), inputs, force=force, kind="detections")
+    if not (observer_hz > 0 and math.isfinite(observer_hz)):
+        raise LearnError(f"--observer-hz: {observer_hz:g} must be a positive frequency")
+    signals, clean = read_signals(data), read_signals(calibration)
+    check_calibration(signals, clean)  # before a model is fitted on it
+    result = run_detector(load_detector(model, calibration, detector, observer_hz), signals, clean, false_alarms)
+    if out is not None:
+        write_detection(Path(out), result, signals, str(calibration))
+    return result

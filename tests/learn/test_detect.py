@@ -1,0 +1,115 @@
+"""Contact detection (racer5.learn.detect, racer5 detect): the observer's law on a known signal,
+the detectors against the simulator's truth, and bad input refused in one line."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from racer5.learn.detect import Detector, calibrate, detect, external_nmse, score
+from racer5.learn.errors import LearnError
+
+
+def test_the_momentum_observer_is_a_first_order_lag_of_the_external_torque() -> None:
+    """A constant mass matrix and bias, a step of external torque at 0.1 s: the estimate follows
+    1 - exp(-K t) (K = 2 pi observer_hz), to the discretisation's 1e-2 of the step; the residual
+    of the same data is the step itself."""
+    dt, n, mass = 0.002, 400, np.diag([2.0, 0.5])
+    t = np.arange(n) * dt
+    ext = np.where(t >= 0.1, 1.0, 0.0)[:, None] * np.array([3.0, -1.0])
+    qdd = 0.2 * np.sin(2 * np.pi * t)[:, None] * np.ones(2)
+    qd = np.cumsum(qdd, axis=0) * dt
+    q = np.cumsum(qd, axis=0) * dt
+    bias = lambda q, qd: 0.3 * qd + 1.0  # noqa: E731
+
+    def predict(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        return qdd @ mass + bias(q, qd)
+
+    # the joints get the motor torque plus the contact's: measured motor torque = model - external
+    qdd_next = np.vstack([qdd[1:], qdd[-1:]])  # qd[k+1] - qd[k] = qdd[k+1] dt in the cumsum above
+    tau = qdd_next @ mass + bias(q, qd) - ext
+    episode = np.zeros(n, dtype=np.int32)
+    observer = Detector("test", predict, lambda q: np.broadcast_to(mass, (len(q), 2, 2)), "momentum", 20.0)
+    est = observer.estimate(q, qd, qdd_next, tau, episode, dt)
+    k = 2 * math.pi * 20.0
+    lag = np.where(t >= 0.1 + dt, 1 - (1 - k * dt) ** np.maximum(np.round((t - 0.1) / dt), 0), 0.0)[:, None]
+    assert np.abs(est - lag * np.array([3.0, -1.0])).max() < 1e-9
+    residual = Detector("test", predict, None, "residual").estimate(q, qd, qdd_next, tau, episode, dt)
+    assert np.abs(residual - ext).max() < 1e-12
+
+
+def test_calibration_and_scoring_follow_their_stated_rules() -> None:
+    """Thresholds: the (k+1)-th largest 1 s window maximum, k = rate x minutes / 10 / joints; a
+    contact detected when an alarm comes before its end plus 0.2 s, its delay from its start."""
+    dt = 0.01
+    est = np.zeros((6000, 2))  # 60 s
+    est[50::100, 0] = np.arange(60)  # one peak per window on joint 1: 0 .. 59
+    est[:, 1] = 0.5
+    thresholds, allowed = calibrate(est, dt, false_alarms=20.0)  # 20 per 10 min over 1 min, 2 joints: 1 each
+    assert allowed == 1 and thresholds[0] == pytest.approx(58.0) and thresholds[1] == pytest.approx(0.5)
+    contact = np.zeros(1000, np.uint8)
+    contact[100:150] = contact[400:420] = contact[700:710] = 1
+    alarm = np.zeros(1000, bool)
+    alarm[[112, 435, 900]] = True  # the first contact at 120 ms, the second within the grace, one false alarm
+    force = np.zeros((1000, 3))
+    force[contact == 1, 2] = 10.0
+    contacts, false_alarms = score(alarm, contact, force, np.zeros(1000), dt)
+    assert contacts["detected"].tolist() == [True, True, False] and false_alarms == 1
+    assert np.allclose(contacts["delay_s"][:2], [0.12, 0.35]) and np.isnan(contacts["delay_s"][2])
+    assert np.allclose(contacts["peak_force_n"], 10.0)
+    assert external_nmse(np.ones((4, 1)), np.array([[0.0], [2.0], [0.0], [2.0]]), np.ones(4)).tolist() == [1.0]
+
+
+def test_detectors_find_the_simulated_contacts(contact_log: Path, smoke_log: Path, tmp_path: Path) -> None:
+    """The oracle's observer on the smoke sweep pushed by ~10 pulses of 10-100 N at the flange:
+    every contact found within 60 ms, no false alarm, the external torque on the shoulder and elbow
+    to nMSE < 0.05; the nominal model's thresholds are higher on every joint; the file holds what
+    the summary says."""
+    oracle = detect("oracle", contact_log, smoke_log, tmp_path / "det.h5")
+    s = oracle.summary()
+    assert s["detector"] == "momentum" and s["detected"] == s["contacts"] >= 5 and s["false_alarms"] == 0
+    assert s["median_delay_s"] < 0.06 and max(s["external_tau_nmse"][1:3]) < 0.05
+    nominal = detect("nominal", contact_log, smoke_log, detector="residual")
+    assert np.all(nominal.thresholds > oracle.thresholds)
+    with h5py.File(tmp_path / "det.h5") as f:
+        assert f.attrs["format"] == "racer5-detections" and json.loads(f.attrs["summary"]) == s
+        assert f["alarm"].dtype == bool and f["alarm"].shape == f["tau_external_est"].shape == (len(f["time"]), 6)
+        assert np.array_equal(f["contacts/delay_s"][()], oracle.contacts["delay_s"], equal_nan=True)
+
+
+def test_detect_refuses_bad_input_in_one_line(
+    capsys, contact_log: Path, smoke_log: Path, synthetic_log, tmp_path: Path
+) -> None:
+    """A calibration log with contacts, one of another robot, a rate or bandwidth out of range:
+    exit 2, one line, no file."""
+    out = tmp_path / "d.h5"
+    other = synthetic_log("other.h5", edit=lambda c, a: a.update(mjcf=a["mjcf"].replace(
+        '<mujoco model="racer5"', '<mujoco model="other_arm"')))  # fmt: skip
+    cases = [
+        (("--calibrate", str(contact_log)), "holds 10 contacts; calibrate on a contact-free log"),
+        (("--calibrate", str(other)), "is a log of other_arm"),
+        (("--calibrate", str(smoke_log), "--false-alarms", "0"), "--false-alarms: 0 must be a positive rate"),
+        (("--calibrate", str(smoke_log), "--observer-hz", "500"), "--observer-hz: 500 Hz is too fast"),
+    ]
+    from racer5.cli import main
+
+    for extra, message in cases:
+        code = main(["detect", "--model", "oracle", "--data", str(contact_log), "--out", str(out), *extra])
+        err = capsys.readouterr().err
+        assert code == 2 and not out.exists(), err
+        assert err.count("\n") == 1 and message in err, err
+    with pytest.raises(LearnError, match=r"--detector momentum: .* has no mass matrix"):
+        from racer5.learn.checkpoint import save_checkpoint
+        from racer5.learn.config import TrainConfig
+        from racer5.learn.data import load_dataset
+        from racer5.learn.train import train
+
+        model = tmp_path / "mlp"
+        save_checkpoint(train(load_dataset(str(smoke_log)), TrainConfig(arch="single", epochs=1)), model)
+        assert detect(model, contact_log, smoke_log).detector == "residual"  # auto: a pure network's residual
+        detect(model, contact_log, smoke_log, detector="momentum")
