@@ -3,15 +3,22 @@
 Each command family is one module of :mod:`racer5.commands` (its flags and a few lines that call
 the library); this module assembles them and turns every error a user can cause (bad config, bad
 file, existing output) into one line, ``racer5: error: ...``, and exit status 2; nothing is left
-half-written.
+half-written. An error no check caught (a bug) is one line too, naming its type
+(``RACER5_TRACEBACK=1`` shows the traceback). Library warnings (torch's, MuJoCo's, which MuJoCo
+would print itself) are captured: after a success each is one ``racer5: warning:`` line, after a
+failure the error line stands alone (the warnings led to it).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.abc
+import importlib.util
 import os
 import sys
+import warnings
 from collections.abc import Sequence
+from typing import Any
 
 from racer5.commands import FAMILIES
 from racer5.commands.common import EXIT_USAGE, Parser, check_numbers, guard_output
@@ -30,6 +37,67 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not hasattr(args, "run"):
         parser.print_help()
         return EXIT_USAGE
+    _route_mujoco_warnings()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("default")
+        rc = _run(args, argv)
+    if rc == 0:  # a library's warnings (a torch UserWarning, MuJoCo's NaN warning) said once each, in the house form
+        for line in dict.fromkeys(_warning_line(w) for w in caught if not _quiet_warning(w)):
+            print(f"racer5: warning: {line}", file=sys.stderr)
+    # a failure's one line is the error: the warnings that led to it are not printed before it
+    return rc
+
+
+class MujocoWarning(UserWarning):
+    """A MuJoCo warning (``Nan, Inf or huge value in QACC ...``), which MuJoCo prints itself
+    unless told otherwise: routed into Python's warnings, so that a failure's one line stands alone."""
+
+
+def _mujoco_warning(text: str) -> None:
+    warnings.warn(" ".join(text.split()), MujocoWarning, stacklevel=1)
+
+
+class _RouteMujocoWarnings(importlib.abc.MetaPathFinder):
+    """Set MuJoCo's warning callback the moment something imports it (an import of MuJoCo costs
+    half a second: commands that need none do not pay it)."""
+
+    def find_spec(self, name: str, path: Any, target: Any = None) -> Any:
+        if name != "mujoco":
+            return None
+        sys.meta_path.remove(self)
+        spec = importlib.util.find_spec(name)
+        loader = getattr(spec, "loader", None)
+        if loader is None or not hasattr(loader, "exec_module"):
+            return spec
+        run = loader.exec_module
+
+        def exec_module(module: Any) -> None:
+            run(module)
+            module.set_mju_user_warning(_mujoco_warning)
+
+        loader.exec_module = exec_module
+        return spec
+
+
+def _route_mujoco_warnings() -> None:
+    if "mujoco" in sys.modules:
+        sys.modules["mujoco"].set_mju_user_warning(_mujoco_warning)
+    elif not any(isinstance(f, _RouteMujocoWarnings) for f in sys.meta_path):
+        sys.meta_path.insert(0, _RouteMujocoWarnings())
+
+
+def _warning_line(w: warnings.WarningMessage) -> str:
+    text = " ".join(str(w.message).split())
+    return f"{text[:300]} ({w.category.__name__})"
+
+
+def _quiet_warning(w: warnings.WarningMessage) -> bool:
+    """Warnings that say nothing about the user's run: GLFW's at MuJoCo's import without a display
+    (rendering is offscreen), deprecations inside libraries."""
+    return w.category.__name__ == "GLFWError" or issubclass(w.category, DeprecationWarning | PendingDeprecationWarning)
+
+
+def _run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     try:
         check_numbers(args)
         guard_output(args)
@@ -41,7 +109,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return 1
-    except (UserError, FileExistsError) as exc:  # programming errors keep their tracebacks
+    except (UserError, FileExistsError) as exc:
         message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f"racer5: error: {flag_message(message, argv)}", file=sys.stderr)
         return EXIT_USAGE
@@ -50,9 +118,22 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         line = environment_error(exc)
         if line is None:
-            raise
+            return _unexpected(exc)
         print(f"racer5: error: {line}", file=sys.stderr)
         return EXIT_USAGE
+    except (Exception, RecursionError, MemoryError) as exc:
+        return _unexpected(exc)
+
+
+def _unexpected(exc: BaseException) -> int:
+    """An error no check of racer5 turned into its own line (a bug to report): one line too, with
+    the exception's type; ``RACER5_TRACEBACK=1`` raises it with its traceback instead."""
+    if os.environ.get("RACER5_TRACEBACK"):
+        raise exc
+    text = " ".join(str(exc).split())[:300] or "no message"
+    print(f"racer5: error: unexpected {type(exc).__name__}: {text} (a bug in racer5: please report it; "
+          "RACER5_TRACEBACK=1 shows where)", file=sys.stderr)  # fmt: skip
+    return EXIT_USAGE
 
 
 # Config fields whose flag is not the field's name with dashes.
