@@ -163,16 +163,17 @@ def test_a_study_with_nothing_completed_is_an_error(regression_log: Path, tmp_pa
 
 
 @pytest.mark.slow
-def test_compare_tune_adds_tables_3_and_4(regression_log: Path, tmp_path: Path, racer5) -> None:
-    r = racer5("compare", "--data", str(regression_log), "--out", str(tmp_path), "--epochs", "1",
-               "--tune", "--tune-trials", "2", "--side-by-side", "2")  # fmt: skip
+def test_compare_tune_adds_tables_3_and_4(smoke_log: Path, tmp_path: Path, racer5) -> None:
+    # no generalisation tests (--held-out): they retrain every method and are test_compare's
+    r = racer5("compare", "--data", str(smoke_log), "--out", str(tmp_path), "--epochs", "1",
+               "--tune", "--tune-trials", "2", "--side-by-side", "2", "--held-out")  # fmt: skip
     assert r.returncode == 0, r.stderr
     md = (tmp_path / "results.md").read_text()
     assert "Table 3" in md and "Table 4" in md
     for arch in ("single", "multiple", "cascade"):
         assert f"| {arch} |" in md
         assert (tmp_path / "tuning" / arch / "optimization_history.png").exists()
-    bad = racer5("compare", "--data", str(regression_log), "--out", str(tmp_path / "bad"), "--tune",
+    bad = racer5("compare", "--data", str(smoke_log), "--out", str(tmp_path / "bad"), "--tune",
                  "--side-by-side", "0")  # fmt: skip
     assert bad.returncode == 2 and "--side-by-side: 0 is out of range" in bad.stderr and not (tmp_path / "bad").exists()
 
