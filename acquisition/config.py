@@ -43,6 +43,7 @@ from racer5.config import (
 from racer5.sim.arm import ArmInfo, PreparedArm, inspect_arm, prepare_arm, resolve_limits
 from racer5.sim.contacts import ContactConfig
 from racer5.sim.description import describe_robot
+from racer5.sim.drive import DRIVE_SUBSTEPS, DriveConfig
 from racer5.sim.effects import DeadzoneConfig, EffectsConfig, FrictionConfig, SensorConfig
 from racer5.sim.payload import Payload
 from racer5.sim.robot import DEFAULT_JOINT_GROUPS, MAX_PAYLOAD_KG, JointLimits, joint_limits, load_model, model_xml
@@ -323,8 +324,9 @@ class SweepConfig:
         if self.mix and self.robot_time_s is None:
             raise ConfigError("mix: shares of the robot time need robot_time_s (racer5 sweep --robot-time-s)")
         _one_of("mode", self.mode, MODES)
-        if self.contacts.enabled and self.mode != "closed-loop":
-            raise ConfigError("contacts: force pulses act on the simulated arm: they need mode closed-loop")
+        _check_contacts(self)
+        if self.effects.drive.enabled and self.mode != "closed-loop":
+            raise ConfigError("effects.drive: the elastic drive needs mode closed-loop (docs/drive.md)")
         _one_of("profile", self.profile, PROFILES)
         check_range("sample_period", self.sample_period, 1e-4, 0.016)
         check_range("payload_kg", self.payload_kg, 0.0, MAX_PAYLOAD_KG)
@@ -483,6 +485,7 @@ ADDED_FIELDS: tuple[tuple[str, ...], ...] = (
     ("robot_time_s",), ("mix",), ("excitation", "periods"), ("excitation", "position_margin"),
     ("excitation", "torque_fraction"), ("excitation", "samples"), ("excitation", "iterations"), ("excitation", "paths"),
     ("pick_place",), ("payload_com_m",), ("payload_inertia",), ("contacts",), ("strip_joints",), ("rotor_inertia",),
+    ("effects", "drive"),
 )  # fmt: skip
 
 
@@ -490,7 +493,7 @@ def _added_defaults() -> dict[tuple[str, ...], Any]:
     base = {"robot_time_s": None, "mix": {}, "excitation": to_mapping(ExcitationConfig()),
             "pick_place": to_mapping(PickPlaceConfig()), "payload_com_m": [0.0, 0.0, 0.0],
             "payload_inertia": None, "contacts": to_mapping(ContactConfig()), "strip_joints": [],
-            "rotor_inertia": None}  # fmt: skip
+            "rotor_inertia": None, "effects": {"drive": to_mapping(DriveConfig())}}  # fmt: skip
     out = {}
     for path in ADDED_FIELDS:
         value: Any = base
@@ -498,6 +501,11 @@ def _added_defaults() -> dict[tuple[str, ...], Any]:
             value = value[key]
         out[path] = value
     return out
+
+
+def _check_contacts(config: SweepConfig) -> None:
+    if config.contacts.enabled and config.mode != "closed-loop":
+        raise ConfigError("contacts: force pulses act on the simulated arm: they need mode closed-loop")
 
 
 def _one_of(name: str, value: str, allowed: tuple[str, ...]) -> None:
@@ -631,6 +639,22 @@ def arm_defaults(
         # exact, not rounded like the derived values above: they are the MJCF's or the user's
         limits=LimitsConfig(speed=exact(speed), acceleration=exact(acceleration), torque=exact(torque)),
     )
+
+
+EFFECTS_PRESETS = ("today", "realistic")  # racer5 sweep --effects
+
+
+def with_effects(config: SweepConfig, name: str) -> SweepConfig:
+    """The sweep with an effects preset: ``today`` as configured, ``realistic`` with the drive on
+    (elastic gear, load and thermal friction, ripple: docs/drive.md) and at least
+    :data:`~racer5.sim.drive.DRIVE_SUBSTEPS` physics substeps (what its stiffest gear needs)."""
+    _one_of("effects", name, EFFECTS_PRESETS)
+    if name == "today":
+        return config
+    drive = replace(config.effects.drive, enabled=True)
+    substeps = max(config.controller.physics_substeps, DRIVE_SUBSTEPS)
+    return replace(config, effects=replace(config.effects, drive=drive),
+                   controller=replace(config.controller, physics_substeps=substeps))  # fmt: skip
 
 
 def offset_grid(config: SweepConfig, seed_offset: int = 1) -> SweepConfig:

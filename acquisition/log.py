@@ -34,7 +34,8 @@ if TYPE_CHECKING:
 SCHEMA_VERSION = 2  # what this racer5 writes
 PLAN_SCHEMA_VERSION = 3  # a sweep whose plan adds attributes (excitation_criterion, robot_time: docs/hdf5-format.md)
 CONTACT_SCHEMA_VERSION = 4  # a sweep with [contacts] on: the truth/contact* datasets and truth/external_tau
-READABLE_SCHEMAS = (1, 2, 3, 4)  # 2 changed meanings, not layout (docs/hdf5-format.md): 1 reads as before
+DRIVE_SCHEMA_VERSION = 5  # a sweep with [effects.drive] on: truth/q_motor, qd_motor, temperature, tau_elastic, ripple
+READABLE_SCHEMAS = (1, 2, 3, 4, 5)  # 2 changed meanings, not layout (docs/hdf5-format.md): 1 reads as before
 FORMAT = "racer5-log"
 
 # Every list below is derived from the one channel table (racer5.acquisition.schema).
@@ -47,6 +48,8 @@ FLAGS = names("flag")
 REQUIRED = ("time", *MEASURED, *LABELS)
 SWEEP_COLUMNS = ("time", *LABELS, *JOINT_CHANNELS, *FLAGS)  # a sweep log's datasets, in the order written
 CONTACTS = names("contact")  # written after them by a sweep with contacts on
+DRIVE = names("drive")  # written after those by a sweep with the elastic drive on
+DRIVE_PARTS = ("truth/tau_elastic", "truth/tau_ripple")  # the drive's parts of truth/tau (where logged)
 CHUNK_ROWS = 8192
 # Datasets stored chunked but *not* compressed: full-precision float64 signals whose low bits
 # are noise. Measured on the demo sweep, shuffle + LZF shrinks these by 4% to 55% (ratio 1.04
@@ -145,10 +148,12 @@ def chunk_rows(n_rows: int) -> int:
     return max(1, min(CHUNK_ROWS, n_rows))
 
 
-def column_layout(joints: Sequence[str], contacts: bool = False) -> dict[str, tuple[Any, tuple[int, ...]]]:
+def column_layout(
+    joints: Sequence[str], contacts: bool = False, drive: bool = False
+) -> dict[str, tuple[Any, tuple[int, ...]]]:
     """A sweep log's datasets, in the order they are written: name -> (dtype, shape of one row)."""
     layout: dict[str, tuple[Any, tuple[int, ...]]] = {}
-    for name in (*SWEEP_COLUMNS, *(CONTACTS if contacts else ())):
+    for name in (*SWEEP_COLUMNS, *(CONTACTS if contacts else ()), *(DRIVE if drive else ())):
         channel = BY_NAME[name]
         layout[name] = (np.dtype(channel.dtype), channel.row_shape(len(joints)))
     return layout

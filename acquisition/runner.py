@@ -39,6 +39,8 @@ from racer5.acquisition.files import (
 from racer5.acquisition.log import (
     CONTACT_SCHEMA_VERSION,
     CONTACTS,
+    DRIVE,
+    DRIVE_SCHEMA_VERSION,
     FLAGS,
     JOINT_CHANNELS,
     LABELS,
@@ -248,7 +250,8 @@ def run_sweep(
         identity = sweep_id(config_json, mjcf)
         plan = _planned(config, sim.limits, say)
         work = _share(plan, shard)
-        estimate = _sized(work, parts, (config.n_joints, config.contacts.enabled), out, max_gb, shard, say)
+        estimate = _sized(work, parts, (config.n_joints, config.contacts.enabled, config.effects.drive.enabled), out,
+                          max_gb, shard, say)  # fmt: skip
         _prepare_parts(parts, identity, config_json, resume, force)
         attrs = plan_attributes(plan, root_attributes(config_json, mjcf, config.seed, config.joint_names, drops))
         recipe = Recipe(Motion.of(config), config.seed, config.mode, attrs, str(parts))
@@ -266,7 +269,7 @@ def run_sweep(
         with bar:
             if shard is None:  # the log is assembled while the batches run (the chunks of finished parts copied)
                 _simulate_into_log(out, work, estimate.final_bytes, config.joint_names, attrs, simulate,
-                                   config.contacts.enabled)  # fmt: skip
+                                   config.contacts.enabled, config.effects.drive.enabled)  # fmt: skip
             else:
                 simulate(None)
                 shard_attrs = {**attrs, "shard": f"{shard[0]}/{shard[1]}", "shard_batches": json.dumps(work.mine)}
@@ -306,6 +309,8 @@ def plan_attributes(plan: SweepPlan, attrs: dict) -> dict:
     such a log is schema 3, one without them stays 2; one with contacts is 4) and ``protocol`` ``mix`` for a mix."""
     if plan.config.contacts.enabled:
         attrs = {**attrs, "schema_version": CONTACT_SCHEMA_VERSION}
+    if plan.config.effects.drive.enabled:
+        attrs = {**attrs, "schema_version": DRIVE_SCHEMA_VERSION}
     if not plan.attributes:
         return attrs
     out = {**attrs, **plan.attributes, "schema_version": max(PLAN_SCHEMA_VERSION, attrs["schema_version"])}
@@ -314,7 +319,7 @@ def plan_attributes(plan: SweepPlan, attrs: dict) -> dict:
     return out
 
 
-def _sized(work: _Work, parts: Path, joints: tuple[int, bool], out: Path, max_gb: float | None,
+def _sized(work: _Work, parts: Path, joints: tuple[int, bool, bool], out: Path, max_gb: float | None,
            shard: tuple[int, int] | None, say: Callable[[str], None] | None) -> SizeEstimate:  # fmt: skip
     """The run's size estimate, said in one line, and refused beyond the disk, the memory or ``max_gb``."""
     estimate = size_estimate(work.samples, parts, *joints)
@@ -338,11 +343,12 @@ def _jobs(work: _Work, recipe: Recipe, say: Callable[[str], None] | None) -> tup
 
 
 def _simulate_into_log(out: Path, work: _Work, final_bytes: int, joint_names: Sequence[str], attrs: dict,
-                       simulate: Callable[[LogAssembler], None], contacts: bool = False) -> None:  # fmt: skip
+                       simulate: Callable[[LogAssembler], None], contacts: bool = False,
+                       drive: bool = False) -> None:  # fmt: skip
     """The whole sweep's log, assembled from the batches as ``simulate`` finishes them."""
     spans = [(int(work.first_rows[b[0]]), sum(work.plan.episodes[e].n_samples for e in b)) for b in work.batches]
     with hdf5_output(out, final_bytes) as f:
-        log = LogAssembler(f, column_layout(joint_names, contacts), spans, joint_names)
+        log = LogAssembler(f, column_layout(joint_names, contacts, drive), spans, joint_names)
         simulate(log)
         table = _episode_table(work.plan.episodes)
         table["start_row"] = work.first_rows[:-1].astype(np.int64)
@@ -471,10 +477,11 @@ class SizeEstimate:
                 f"{gb(self.memory_bytes)} of memory to merge")  # fmt: skip
 
 
-def size_estimate(n_samples: int, parts: Path, joints: int = 6, contacts: bool = False) -> SizeEstimate:
+def size_estimate(n_samples: int, parts: Path, joints: int = 6, contacts: bool = False,
+                  drive: bool = False) -> SizeEstimate:  # fmt: skip
     """Upper bounds from the sample count: every channel uncompressed (the float64 signals are
     stored so), shards and the merged log side by side during the merge."""
-    per_sample = bytes_per_sample(joints, contacts)
+    per_sample = bytes_per_sample(joints, contacts, drive)
     final = int(n_samples * per_sample * 1.02) + (1 << 20)
     widest = n_samples * 8 * joints  # one (N, joints) float64 dataset at a time (a --shard log's merge)
     image = final if final <= IN_MEMORY_LIMIT else 0
@@ -545,10 +552,11 @@ def _init_worker(spec: SimulatorSpec, torque_model: TorqueFunction | None) -> No
     _WORKER_SIM = make_simulator(spec, torque_model)
 
 
-def bytes_per_sample(joints: int, contacts: bool = False) -> int:
+def bytes_per_sample(joints: int, contacts: bool = False, drive: bool = False) -> int:
     """A log's bytes per sample, uncompressed: the joint channels, the flags, time and labels (and
-    the contact channels: force, point, external torque, flag and link)."""
-    return 8 * joints * len(JOINT_CHANNELS) + joints * len(FLAGS) + 8 + 10 + (8 * (6 + joints) + 5 if contacts else 0)
+    the contact channels: force, point, external torque, flag and link; the drive's per-joint ones)."""
+    return (8 * joints * len(JOINT_CHANNELS) + joints * len(FLAGS) + 8 + 10 + (8 * (6 + joints) + 5 if contacts else 0)
+            + (8 * joints * len(DRIVE) if drive else 0))  # fmt: skip
 
 
 def _run_batch(job: Job) -> int:
@@ -604,6 +612,7 @@ def _columns(episodes: list[Episode], records: list[Record], labels: list) -> di
             **{c: rec[c] for c in JOINT_CHANNELS},
             **{c: rec[c].astype(np.uint8) for c in FLAGS},
             **{c: rec[c] for c in CONTACTS if c in rec.channels},
+            **{c: rec[c] for c in DRIVE if c in rec.channels},
         }
         for k, v in parts.items():
             cols.setdefault(k, []).append(v)
@@ -647,7 +656,8 @@ def write_merged(plan: SweepPlan, shards: Sequence[Any], out: Path, attrs: dict,
         return lambda: merge_columns(shards, name, runs)
 
     contacts = CONTACTS if all(CONTACTS[0] in f for f in shards) else ()
-    columns = {name: column(name) for name in (*SWEEP_COLUMNS, *contacts)}
+    drive = DRIVE if all(DRIVE[0] in f for f in shards) else ()
+    columns = {name: column(name) for name in (*SWEEP_COLUMNS, *contacts, *drive)}
     table = _episode_table([plan.episodes[e] for e in runs])
     start = np.concatenate([[0], np.cumsum(table["n_samples"])[:-1]])
     table["start_row"] = start.astype(np.int64)

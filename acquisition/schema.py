@@ -60,6 +60,13 @@ CHANNELS: tuple[Channel, ...] = (
     Channel("truth/contact_force", "contact", False, np.float64, "N", True, "/racer5/contact", "force", width=3),
     Channel("truth/contact_point", "contact", False, np.float64, "m", True, "/racer5/contact", "point", width=3),
     Channel("truth/external_tau", "contact", True, np.float64, "N m", True, "/racer5/contact", "external_effort"),
+    # a sweep with [effects.drive] on (schema 5, racer5.sim.drive): the motor side, the joints' temperature and
+    # the two parts the elastic drive adds: motor torque = sum of the tau_* parts (these two included)
+    Channel("truth/q_motor", "drive", True, np.float64, "rad", False, "/racer5/drive", "motor_position"),
+    Channel("truth/qd_motor", "drive", True, np.float64, "rad/s", False, "/racer5/drive", "motor_velocity"),
+    Channel("truth/temperature", "drive", True, np.float64, "degC", False, "/racer5/drive", "temperature"),
+    Channel("truth/tau_elastic", "drive", True, np.float64, "N m", False, "/racer5/drive", "tau_elastic"),
+    Channel("truth/tau_ripple", "drive", True, np.float64, "N m", False, "/racer5/drive", "tau_ripple"),
 )
 BY_NAME = {c.name: c for c in CHANNELS}
 

@@ -265,6 +265,7 @@ def compare_models(
     test_data: Mapping[str, Paths] | None = None,
     held_out: Sequence[str] | None = None,
     battery: bool = False,
+    contacts: bool = False,
     workers: int = 1,
     force: bool = False,
     log: Callable[[str], None] | None = print,
@@ -274,7 +275,9 @@ def compare_models(
     ``speed`` and ``configuration``; None: both), and with ``tune_trials`` the paper's Tables 3 and 4; tables,
     figures and checkpoints written to ``out``. With ``battery``, the test battery
     (:mod:`racer5.learn.battery`) is swept into ``out/battery`` with ``workers`` (reused there when a
-    log holds the same sweep) and scored; its logs replace the held-out splits. Returns every result row."""
+    log holds the same sweep) and scored; its logs replace the held-out splits. With ``contacts``, the contact
+    benchmark (:mod:`racer5.learn.contact_bench`: every model as a contact detector, ``out/contacts``,
+    ``results_contacts.json``, a section of ``results.md``). Returns every result row."""
     from racer5.acquisition.files import check_output, output_directory
     from racer5.learn.registry import HELD_OUT
 
@@ -289,7 +292,16 @@ def compare_models(
     tests = {name: _paths(logs) for name, logs in (test_data or {}).items()}
     check_output(Path(out), [*paths, *(p for logs in tests.values() for p in logs)], force=force, marker="results.md")
     with output_directory(Path(out)):  # a comparison that fails at once leaves no empty directory
-        return _compare(paths, out, base, tests, held_out, by_split, tune_trials, side_by_side, battery, workers, log)
+        rows = _compare(paths, out, base, tests, held_out, by_split, tune_trials, side_by_side, battery, workers, log)
+        if contacts:
+            from racer5.learn.battery import training_config
+            from racer5.learn.contact_bench import benchmark_contacts, benchmark_models, contacts_markdown
+
+            bench = benchmark_contacts(training_config(paths), Path(out), benchmark_models(Path(out)), workers=workers,
+                                       log=log or (lambda line: None))  # fmt: skip
+            with open(Path(out) / "results.md", "a") as fh:
+                fh.write("\n" + contacts_markdown(bench))
+        return rows
 
 
 def _compare(

@@ -17,6 +17,9 @@ Conventions (per joint, N m and rad/s):
   lifts commands over it along a continuous ramp (``compensate_deadzone``).
 * **Saturation**: the command is clipped to the joint's torque limit before the deadzone.
 
+The drive between motor and link (an elastic gear, friction rising with load and falling with
+temperature, torque ripple) is ``drive`` (:mod:`racer5.sim.drive`, docs/drive.md), off by default.
+
 Every effect can be switched off (``enabled = false``) and has plausible, *chosen* defaults
 (no public source measures them for the Racer-5; see assets/README.md).
 """
@@ -28,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from racer5.config import JointVector, check_joint_range, check_range
+from racer5.sim.drive import DriveConfig
 
 
 @dataclass(frozen=True)
@@ -104,6 +108,8 @@ class EffectsConfig:
     deadzone: DeadzoneConfig = field(default_factory=DeadzoneConfig)
     saturation: SaturationConfig = field(default_factory=SaturationConfig)
     sensors: SensorConfig = field(default_factory=SensorConfig)
+    # the elastic gear, load- and temperature-dependent friction, ripple (sim/drive.py; off by default)
+    drive: DriveConfig = field(default_factory=DriveConfig)
 
     @classmethod
     def ideal(cls) -> EffectsConfig:

@@ -397,3 +397,75 @@ def rnea(
                 _body_motion(b, parent[b], dof[b], qd, qdd, pp, i, xo, zw, w, dw, acc)
                 _body_wrench(b, mass, cw, iw, w, dw, acc, f, m)
             _joint_torques(parent, dof, xo, zw, f, m, out, pp, i)
+
+
+@numba.njit(cache=True, nogil=True)
+def drive_step(
+    q: np.ndarray, qd: np.ndarray, th: np.ndarray, thd: np.ndarray, noise: np.ndarray, q_ref: np.ndarray,
+    qd_ref: np.ndarray, at_rest: np.ndarray, ff: np.ndarray, scale: np.ndarray, use_scale: bool, vm: np.ndarray,
+    qm_prev: np.ndarray, integral: np.ndarray, temperature: np.ndarray,
+    sensor: SensorParams | tuple[Any, ...], servo: ServoParams | tuple[Any, ...],
+    friction: FrictionParams | tuple[Any, ...], drive: tuple[Any, ...],
+    out_qm: np.ndarray, out_vm: np.ndarray, out_u: np.ndarray, out_delivered: np.ndarray, out_tf: np.ndarray,
+    out_ripple: np.ndarray, out_temperature: np.ndarray, control: np.ndarray,
+) -> None:  # fmt: skip
+    """:func:`servo_step` for the elastic drive (``sim/drive.py``): the encoder and the servo on
+    the motor side ``th``, ``thd``; friction at the motor speed with its Coulomb level raised by
+    the transmitted torque ``K (th - q) + D (thd - qd)`` and both levels scaled down by the
+    joint's temperature; the ripple ``A fade sin(wave th)``, faded to zero as its frequency
+    ``wave |thd| / 2 pi`` reaches the cutoff; the temperature stepped (explicit Euler, one servo
+    period) towards ``ambient + R P``, ``P = tf thd`` the friction's power. ``control``: the
+    delivered torque into the rotors' motors, minus friction and ripple into the rotors'
+    ``qfrc_applied`` (the links' columns zero)."""
+    sensed, quantized, resolution, inv_resolution, alpha, inv_dt = sensor
+    kp, kv, ki_dt, window, limit, threshold, inv_band = servo
+    rubbing, fc_mean, fc_half, ratio_m1, inv_vs, fv, inv_vc = friction
+    stiff, damp, load, amp, wave, cutoff, ambient, resistance, dt_tau, cv, cc = drive
+    a, nj = q.shape
+    substeps = control.shape[1]
+    inv_two_pi_cut = 1.0 / (2.0 * math.pi * cutoff)
+    for r in range(a):
+        for j in range(nj):
+            if sensed:
+                qm = _encode(th[r, j] + noise[r, j], quantized, resolution[j], inv_resolution[j])
+                v = lowpass(vm[r, j], (qm - qm_prev[r, j]) * inv_dt, alpha)
+            else:
+                qm = th[r, j]
+                v = thd[r, j]
+            qm_prev[r, j] = qm
+            vm[r, j] = v
+            gain, igain = kv[j], ki_dt[j]
+            if use_scale:
+                gain = kv[j] * scale[r, j]
+                igain = ki_dt[j] * scale[r, j]
+            u, next_integral = _servo_law(
+                qm, v, q_ref[r, j], qd_ref[r, j], at_rest[r, j], ff[r, j], integral[r, j],
+                kp[j], gain, igain, window, limit[j], threshold[j], inv_band[j],
+            )  # fmt: skip
+            integral[r, j] = next_integral
+            w = thd[r, j]
+            temp = temperature[r, j]
+            tf = 0.0
+            if rubbing:
+                transmitted = stiff[j] * (th[r, j] - q[r, j]) + damp[j] * (w - qd[r, j])
+                warm = temp - ambient
+                kc = max(1.0 - cc * warm, 0.2)
+                kvis = max(1.0 - cv * warm, 0.2)
+                tf = _friction(w, kc * fc_mean[j] + load[j] * abs(transmitted), kc * fc_half[j], ratio_m1[j],
+                               inv_vs[j], kvis * fv[j], inv_vc[j])  # fmt: skip
+            x = wave[j] * abs(w) * inv_two_pi_cut  # the ripple's frequency over the cutoff
+            fade = 1.0 - x * x
+            ripple = amp[j] * fade * fade * math.sin(wave[j] * th[r, j]) if x < 1.0 else 0.0
+            delivered = _deadzone(u, threshold[j])
+            temperature[r, j] = temp + dt_tau * (resistance[j] * tf * w - (temp - ambient))
+            out_qm[r, j] = qm
+            out_vm[r, j] = v
+            out_u[r, j] = u
+            out_delivered[r, j] = delivered
+            out_tf[r, j] = tf
+            out_ripple[r, j] = ripple
+            out_temperature[r, j] = temp
+            for k in range(substeps):
+                control[r, k, j] = delivered
+                control[r, k, nj + j] = 0.0
+                control[r, k, 2 * nj + j] = -(tf + ripple)

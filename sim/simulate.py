@@ -124,6 +124,13 @@ class Simulator:
             self.servo_inertia = joint_inertia(self.model, self.robot.home) * c.nominal_mass_scale
             self.servo = Servo(c, self.servo_inertia, self.effects)
             self._check_step_stability()
+            self.drive = None  # the elastic drive (sim/drive.py): the closed loop steps its two-mass scene
+            if self.effects_config.drive.enabled:
+                from racer5.sim.drive import Drive
+
+                if self.contacts is not None:
+                    raise ConfigError("effects.drive: contacts are not simulated with the elastic drive yet")
+                self.drive = Drive(self.effects_config.drive, self, racer5=xml is None)
             if self.contacts is not None:  # sim/contacts.py: force pulses at a point of these links
                 self.contact_bodies = ext.contact_bodies(self.model, self.contacts.links)
                 ext.check_holdable(self.model, self.contact_bodies, self.contacts.force_range_n[1], self.limits.torque,
@@ -167,6 +174,9 @@ class Simulator:
     # ---- ideal mode -----------------------------------------------------------------------
     def ideal(self, ref: Reference, rng: np.random.Generator) -> Record:
         """The exact motor torque that makes the robot follow ``ref``, and its measurement."""
+        if self.drive is not None:
+            raise ConfigError("effects.drive: the elastic drive needs mode closed-loop (the ideal mode's exact torque "
+                              "would need the reference's fourth derivative)")  # fmt: skip
         self.check_reference(ref)
         parts = self.rigid.torques(ref.q, ref.qd, ref.qdd)
         friction = self.effects.friction(ref.qd)
@@ -230,6 +240,10 @@ class Simulator:
         """
         if len(refs) != len(rngs):
             raise ValueError("one generator per reference")
+        if self.drive is not None:  # the two-mass scene, the servo on the motor side (sim/drive.py)
+            from racer5.sim.drive import drive_closed_loop
+
+            return drive_closed_loop(self, list(refs), list(rngs))
         for r in refs:
             self.check_reference(r)
         pre = round(self.controller.preroll / self.dt)

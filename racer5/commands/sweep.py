@@ -46,6 +46,11 @@ def register(sub: argparse._SubParsersAction) -> None:
              "defaults: 10-100 N at the flange, 6 a minute); the truth logs each contact (docs/contacts.md)",
     )  # fmt: skip
     p.add_argument(
+        "--effects", choices=("today", "realistic"),
+        help="the drive's effects: today (the config's, default) or realistic (elastic gears, friction rising "
+             "with load and falling as the joints warm, torque ripple; 4 physics substeps: docs/drive.md)",
+    )  # fmt: skip
+    p.add_argument(
         "--offset-grid", action="store_true",
         help="shift every joint's grid by half a step and the seed by one: a test sweep of unseen configurations",
     )  # fmt: skip
@@ -85,11 +90,11 @@ def run_sweep(args: argparse.Namespace) -> int:
     from racer5.acquisition import feasibility, fidelity
     from racer5.acquisition.log import read_log
 
-    channels = [*fidelity.CHECK_CHANNELS, "truth/contact"]
+    channels = [*fidelity.CHECK_CHANNELS, "truth/contact", "truth/q_motor", "truth/qd_motor"]
 
     shard = parse_shard(args.shard)
     config = api.sweep_config(args.config, args.preset, robot=args.robot, offset_grid=args.offset_grid,
-                              contacts=args.contacts,
+                              contacts=args.contacts, effects=args.effects,
                               seed=args.seed, mode=args.mode, protocol=args.protocol,
                               robot_time_s=args.robot_time_s)  # fmt: skip
     progress = say(args)
