@@ -11,13 +11,13 @@ import numpy as np
 
 from racer5.acquisition.fidelity import CHANNELS as FIDELITY_CHANNELS
 from racer5.acquisition.fidelity import CHECK_CHANNELS, fidelity, log_check, tracking, verdict, warning_lines
-from racer5.acquisition.log import CONTACTS, read_log
+from racer5.acquisition.log import CONTACTS, DRIVE, read_log
 
 RANGES = ("q", "qd", "qdd", "tau")
 
 
 def describe(path: str | Path) -> dict[str, Any]:
-    channels = [*RANGES, "truth/tau", "split", *CHECK_CHANNELS, *CONTACTS]
+    channels = [*RANGES, "truth/tau", "split", *CHECK_CHANNELS, *CONTACTS, *DRIVE]
     log = read_log(path, channels=list(dict.fromkeys(channels)), missing_ok=True)
     names = log.joint_names
     config = log.config
@@ -56,6 +56,10 @@ def describe(path: str | Path) -> dict[str, Any]:
                                            float(log.attrs["sample_period"]), log["episode"])  # fmt: skip
         model = mujoco.MjModel.from_xml_string(str(log.attrs["mjcf"]))
         info["contacts"]["link_names"] = [model.body(b).name for b in info["contacts"]["links"]]
+    if "truth/q_motor" in log:  # a sweep with [effects.drive] on (schema 5): the link side's deflection
+        from racer5.sim.drive import drive_summary
+
+        info["drive"] = drive_summary(log)
     if log.imported:
         info["imported"] = {
             k: json.loads(log.attrs[k]) for k in ("sources", "derived", "import_notes") if k in log.attrs
@@ -126,6 +130,12 @@ def format_description(info: dict[str, Any]) -> str:
         lines.append(f"  contacts: {c['contacts']} force pulses, {c['contact_s']:.1f} s in contact{peaks}, "
                      f"on {', '.join(c['link_names']) or '-'} (truth/contact*, truth/external_tau; "
                      "docs/contacts.md)")  # fmt: skip
+    if "drive" in info:
+        d = info["drive"]
+        for key, label in (("deflection_rms_mrad", "deflection RMS mrad"), ("deflection_max_mrad", "... max mrad")):
+            lines.append(f"  {label:20s}" + "".join(f"{v:9.3f}" for v in d[key]) + "   (link q - motor q_motor)")
+        lines.append("  temperature degC    " + "".join(f"{a:.0f}-{b:.0f}".rjust(9) for a, b in d["temperature_c"])
+                     + "   (min-max; the fidelity check is on the motor side: docs/drive.md)")  # fmt: skip
     if "fidelity" in info:
         lines.extend(_fidelity_lines(info["fidelity"], names))
     elif "tracking" in info:

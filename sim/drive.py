@@ -337,3 +337,18 @@ def _lock_step(sim: Simulator, refs: list[Reference], noise_q: list[np.ndarray],
     rows = np.empty(b, dtype=int)
     rows[batch.order] = np.arange(b)
     return {c: np.concatenate([log[skip:m, rows[i]] for i, m in enumerate(batch.lengths)]) for c, log in logs.items()}
+
+
+def drive_summary(log: Any) -> dict[str, Any]:
+    """What ``racer5 info`` says of an elastic-drive log, per joint: the link side's deflection from
+    the motor side (``truth/q`` - ``truth/q_motor``: RMS and max, mrad), the temperature range, and
+    the RMS of the two parts the drive adds (``tau_elastic``, ``tau_ripple``)."""
+    deflection = np.asarray(log["truth/q"]) - np.asarray(log["truth/q_motor"])
+    temperature = np.asarray(log["truth/temperature"])
+    return {
+        "deflection_rms_mrad": (1e3 * np.sqrt(np.mean(deflection**2, axis=0))).tolist(),
+        "deflection_max_mrad": (1e3 * np.abs(deflection).max(axis=0)).tolist(),
+        "temperature_c": np.stack([temperature.min(axis=0), temperature.max(axis=0)], axis=1).tolist(),
+        "tau_elastic_rms": np.sqrt(np.mean(np.asarray(log["truth/tau_elastic"]) ** 2, axis=0)).tolist(),
+        "tau_ripple_rms": np.sqrt(np.mean(np.asarray(log["truth/tau_ripple"]) ** 2, axis=0)).tolist(),
+    }
