@@ -15,6 +15,10 @@ The sum of peaks is an upper bound: gravity, friction and inertia need not peak 
 :func:`check_feasible` refuses a sweep whose need exceeds a joint's torque limit, in one line
 naming every such joint with its parts and the fix. :func:`resolved` is what the sweep prints on
 its first lines (and in ``--json``): the limits, friction, rotor inertia and servo gains it uses.
+:func:`servo_step` bounds the velocity loop's explicit step on the coupled arm (the simulator's
+own check is per joint): a mode of two aligned axes counter-rotating has only the rotors'
+inertia and chatters at the sample rate under gains scheduled with each joint's whole inertia;
+the sweep warns with the rotor inertia that keeps it stable (the log's check has the last word).
 """
 
 from __future__ import annotations
@@ -69,20 +73,29 @@ def _poses(lo: np.ndarray, hi: np.ndarray, points: list[np.ndarray]) -> np.ndarr
 
 
 @functools.lru_cache(maxsize=8)
-def _need(config: SweepConfig) -> Need:
+def _swept(config: SweepConfig) -> tuple[np.ndarray, np.ndarray]:
+    """|gravity| (P, J) and the joint-space inertia M(q) (P, J, J) at the swept poses."""
     model = load_model(xml=config.robot_xml())
     data = mujoco.MjData(model)
-    lim = joint_limits(model)
     lo, hi, points = _box(config, model)
-    gravity = np.zeros(model.nv)
-    inertia = np.zeros(model.nv)
-    full = np.zeros((model.nv, model.nv))
-    for pose in _poses(lo, hi, points):
+    poses = _poses(lo, hi, points)
+    gravity = np.zeros((len(poses), model.nv))
+    mass = np.zeros((len(poses), model.nv, model.nv))
+    for i, pose in enumerate(poses):
         data.qpos[:], data.qvel[:] = pose, 0.0
         mujoco.mj_forward(model, data)  # qfrc_bias at rest: gravity alone
-        gravity = np.maximum(gravity, np.abs(data.qfrc_bias))
-        mujoco.mj_fullM(model, data, full)
-        inertia = np.maximum(inertia, np.diag(full))
+        gravity[i] = np.abs(data.qfrc_bias)
+        mujoco.mj_fullM(model, data, mass[i])
+    return gravity, mass
+
+
+@functools.lru_cache(maxsize=8)
+def _need(config: SweepConfig) -> Need:
+    model = load_model(xml=config.robot_xml())
+    lim = joint_limits(model)
+    swept_gravity, mass = _swept(config)
+    gravity = swept_gravity.max(axis=0)
+    inertia = np.diagonal(mass, axis1=1, axis2=2).max(axis=0)
     f = config.effects.friction
     speed = max(config.speed_levels) * lim.speed
     acceleration = config.acceleration_fraction * lim.acceleration
@@ -159,6 +172,7 @@ def resolved(config: SweepConfig) -> dict[str, Any]:
     c = config.controller
     servo = Servo(c, joint_inertia(model, home_pose(model)) * c.nominal_mass_scale, Effects(config.effects, lim.torque))
     need = feasibility(config)
+    step = servo_step(config)
     by = lambda values: {n: float(v) for n, v in zip(config.joint_names, values, strict=True)}  # noqa: E731
     return {
         "limits": {"speed": by(lim.speed), "acceleration": by(lim.acceleration), "torque": by(lim.torque)},
@@ -170,6 +184,12 @@ def resolved(config: SweepConfig) -> dict[str, Any]:
         "rotor_inertia": by(model.dof_armature),
         "servo": {"kp": by(servo.kp), "kv": by(servo.kv), "ki": by(servo.ki), "gain_schedule": c.gain_schedule},
         "need": {"total": by(need.total), "gravity": by(need.gravity), "viscous": by(need.viscous)},
+        "servo_step": {
+            "ratio": step.ratio,
+            "limit": SERVO_STEP_LIMIT,
+            "joints": list(step.joints),
+            "rotor_inertia": None if step.rotor_inertia is None else by(step.rotor_inertia),
+        },
     }
 
 
@@ -177,7 +197,7 @@ def resolved_lines(info: dict[str, Any]) -> list[str]:
     """:func:`resolved` as the sweep's first lines, one a topic."""
     fmt = lambda d: ", ".join(f"{n} {v:.3g}" for n, v in d.items())  # noqa: E731
     lim, f, s, need = info["limits"], info["friction"], info["servo"], info["need"]
-    return [
+    lines = [
         f"limits: speed rad/s {fmt(lim['speed'])}; acceleration rad/s^2 {fmt(lim['acceleration'])}; "
         f"torque N m {fmt(lim['torque'])}",
         f"friction: Coulomb N m {fmt(f['coulomb'])}; viscous N m s/rad {fmt(f['viscous'])}"
@@ -187,3 +207,76 @@ def resolved_lines(info: dict[str, Any]) -> list[str]:
         + (" (Kv, Ki scheduled with the inertia)" if s["gain_schedule"] else ""),
         f"torque needed (upper bound) N m: {fmt(need['total'])}",
     ]
+    step = info["servo_step"]
+    if step["rotor_inertia"] is not None:
+        floor = min(step["rotor_inertia"].values()) if step["rotor_inertia"] else 0.0
+        lines.append(
+            f"warning: servo step: the velocity loop's mode of {', '.join(step['joints'])} (aligned axes "
+            f"counter-rotating) reaches {step['ratio']:.2f}, above the explicit step's {step['limit']:g}: it may "
+            "chatter at the sample rate where the sweep comes near it (the log's check says); "
+            f"rotor_inertia = {floor:.2g} (kg m^2, every joint at least that) or a lower controller.bandwidth_hz "
+            "keeps it below"
+        )
+    return lines
+
+
+SERVO_STEP_LIMIT = 2.0  # h x the largest eigenvalue of M^-1 (Kv + friction slope) over the swept poses
+
+
+@dataclass(frozen=True)
+class ServoStep:
+    """The velocity loop's explicit step on the coupled arm (the diagonal check in the simulator
+    misses a mode of two aligned axes counter-rotating: its inertia is the rotors' alone)."""
+
+    ratio: float  # h x max eigenvalue of M(q)^-1 D(q): above about 2 the loop chatters at Nyquist
+    joints: tuple[str, ...]  # the joints the worst mode moves most
+    rotor_inertia: np.ndarray | None  # a per-joint floor that brings the ratio to SERVO_STEP_LIMIT (None: fine)
+
+
+def _step_ratios(mass: np.ndarray, armature_add: np.ndarray, slope: np.ndarray, gain: np.ndarray, h: float,
+                 scheduled: bool, kv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Per pose, h x the largest eigenvalue of M^-1 D (D the diagonal velocity-loop and friction
+    slope), and that eigenvector (the mode)."""
+    m = mass + np.diag(armature_add)[None]
+    d = slope[None] + (gain[None] * np.diagonal(m, axis1=1, axis2=2) if scheduled else kv[None])
+    root = np.sqrt(d)
+    values, vectors = np.linalg.eigh(root[:, :, None] * np.linalg.inv(m) * root[:, None, :])
+    modes = vectors[:, :, -1] / root  # back from D^(1/2) coordinates
+    return h * values[:, -1], modes
+
+
+@functools.lru_cache(maxsize=8)
+def servo_step(config: SweepConfig) -> ServoStep:
+    """:class:`ServoStep` of the sweep over the swept poses (those of :func:`feasibility`)."""
+    from racer5.sim.effects import Effects
+    from racer5.sim.servo import Servo
+    from racer5.sim.simulate import joint_inertia
+
+    model = load_model(xml=config.robot_xml())
+    c = config.controller
+    design = joint_inertia(model, home_pose(model)) * c.nominal_mass_scale
+    effects = Effects(config.effects, joint_limits(model).torque)
+    servo = Servo(c, design, effects)
+    gain = servo.kv / design * c.nominal_mass_scale  # the scheduled Kv(q) = gain x M_jj(q)
+    _, mass = _swept(config)
+    args = (effects.max_friction_slope(), gain, model.opt.timestep, c.gain_schedule, servo.kv)
+    ratios, modes = _step_ratios(mass, np.zeros(model.nv), *args)
+    worst = int(np.argmax(ratios))
+    ratio = float(ratios[worst])
+    weight = np.abs(modes[worst]) / max(np.abs(modes[worst]).max(), 1e-12)
+    joints = tuple(n for n, w in zip(config.joint_names, weight, strict=True) if w > 0.3)
+    if ratio <= SERVO_STEP_LIMIT:
+        return ServoStep(ratio, joints, None)
+    armature = model.dof_armature.copy()
+
+    def too_light(floor: float) -> bool:
+        return bool(_step_ratios(mass, np.maximum(armature, floor) - armature, *args)[0].max() > SERVO_STEP_LIMIT)
+
+    lo_floor, hi_floor = 0.0, 1.0
+    while too_light(hi_floor) and hi_floor < 1e3:
+        lo_floor, hi_floor = hi_floor, 2 * hi_floor
+    for _ in range(20):
+        mid = 0.5 * (lo_floor + hi_floor)
+        lo_floor, hi_floor = (mid, hi_floor) if too_light(mid) else (lo_floor, mid)
+    unit = 10.0 ** (np.floor(np.log10(hi_floor)) - 1)  # two significant digits, rounded up
+    return ServoStep(ratio, joints, np.maximum(armature, float(np.ceil(hi_floor / unit) * unit)))

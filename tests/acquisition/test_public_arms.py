@@ -235,3 +235,22 @@ def test_a_replay_shows_an_arm_whose_meshes_are_gone() -> None:
     for text in (xml, bare):
         shown, floor = arm_pixels(text, True), arm_pixels(text, False)
         assert np.count_nonzero(np.any(shown != floor, axis=2)) > 200  # of 6912 pixels: the arm is there
+
+
+def test_a_coupled_servo_mode_is_warned_before_simulating_with_the_rotor_inertia_that_fits() -> None:
+    """arm7's j1 and j3 are aligned vertical axes: counter-rotating, only the rotors move, and the
+    velocity gains scheduled with each joint's whole inertia chatter at 250 Hz (the fixture of
+    test_robot_arm's CLI test failed its check so). The bound says so and proposes a floor near
+    what made that sweep clean (0.1 passes, the file's 0.05/0.0167 chatter)."""
+    from racer5.acquisition.feasibility import SERVO_STEP_LIMIT, resolved, resolved_lines, servo_step
+
+    limits = {"speed": 3.0, "acceleration": 12.0, "torque": [150.0, 150.0, 60.0, 60.0, 20.0, 20.0, 10.0]}
+    arm7 = load_config(robot=str(ASSETS / "arm7.xml"), limits=limits, preset="smoke", speed_levels=[0.4])
+    step = servo_step(arm7)
+    assert step.ratio > 2 * SERVO_STEP_LIMIT and step.joints == ("j1", "j3")
+    assert step.rotor_inertia is not None and 0.05 < step.rotor_inertia.min() < 0.1
+    fixed = servo_step(load_config(robot=str(ASSETS / "arm7.xml"), limits=limits, preset="smoke",
+                                   speed_levels=[0.4], rotor_inertia=0.1))  # fmt: skip
+    assert fixed.ratio < 1.1 * SERVO_STEP_LIMIT  # 2.12 (the derived friction smoothing follows the inertia)
+    assert resolved_lines(resolved(arm7))[-1].startswith("warning: servo step: the velocity loop's mode of j1, j3")
+    assert servo_step(load_config(preset="demo")).ratio < SERVO_STEP_LIMIT  # the Racer-5: 1.53
