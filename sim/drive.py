@@ -33,7 +33,6 @@ torque.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING, Any
 
@@ -181,10 +180,13 @@ class Drive:
         link = min_joint_inertia(self.link)
         m = link * self.motor_inertia / (link + self.motor_inertia)
         w = np.sqrt(self.stiffness / m)
-        rho = (h * w) ** 2 + 2 * h * self.damping / m
-        if np.any(rho > DRIVE_STEP_LIMIT):
+        c = self.damping / m
+        rho = (h * w) ** 2 + 2 * h * c
+        limit = DRIVE_STEP_LIMIT
+        if np.any(rho > limit):
             j = int(np.argmax(rho))
-            need = math.ceil(sim.controller.physics_substeps * math.sqrt(rho[j] / DRIVE_STEP_LIMIT) + 1e-9)
+            n, step = sim.controller.physics_substeps, h * sim.controller.physics_substeps  # the servo period
+            need = next(k for k in range(n + 1, 100_000) if (step / k * w[j]) ** 2 + 2 * step / k * c[j] <= limit)
             raise ConfigError(
                 f"effects.drive.stiffness.{self.names[j]}: {self.stiffness[j]:g} N m/rad is too stiff for a "
                 f"{h * 1e3:g} ms physics step (gear mode {w[j] / (2 * np.pi):.0f} Hz: (h w)^2 + 2 h D/m = "

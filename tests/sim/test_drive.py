@@ -1,0 +1,246 @@
+"""The elastic drive (sim/drive.py): its truth against MuJoCo and the stated equations, the rigid
+limit, the compiled step against a numpy re-derivation, the refusals, and a realistic sweep."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import mujoco
+import numpy as np
+import pytest
+
+from racer5.config import ConfigError
+from racer5.sim import kernels
+from racer5.sim.drive import RACER5_DRIVE, DriveConfig
+from racer5.sim.effects import EffectsConfig
+from racer5.sim.robot import HOME_QPOS
+from racer5.sim.simulate import TRUTH_PARTS, ControllerConfig, Reference, Simulator
+
+DT = 0.002
+
+
+def move(joint: int, delta: float, duration: float = 0.5, hold: float = 0.1) -> Reference:
+    """A quintic move of one joint from home, then a hold."""
+    t = np.arange(0.0, duration + hold, DT)
+    s = np.clip(t / duration, 0.0, 1.0)
+    q = np.tile(HOME_QPOS, (len(t), 1))
+    qd, qdd = 0 * q, 0 * q
+    q[:, joint] += delta * (10 * s**3 - 15 * s**4 + 6 * s**5)
+    qd[:, joint] = delta * (30 * s**2 - 60 * s**3 + 30 * s**4) / duration
+    qdd[:, joint] = delta * (60 * s - 180 * s**2 + 120 * s**3) / duration**2
+    return Reference(q, qd, qdd)
+
+
+def drive_sim(substeps: int = 4, stiffness_scale: float = 1.0, **drive) -> Simulator:
+    k = np.array(RACER5_DRIVE["stiffness"]) * stiffness_scale
+    d = np.array(RACER5_DRIVE["damping"]) * np.sqrt(stiffness_scale)  # the same damping ratio
+    config = DriveConfig(enabled=True, stiffness=tuple(k), damping=tuple(d), **drive)
+    return Simulator(EffectsConfig(drive=config), ControllerConfig(physics_substeps=substeps), payload_kg=2.0)
+
+
+@pytest.fixture(scope="module")
+def sim() -> Simulator:
+    return drive_sim()
+
+
+@pytest.fixture(scope="module")
+def records(sim: Simulator) -> list:
+    refs = [move(1, 0.6), move(2, 0.6), move(3, 0.8), move(5, 0.8, duration=2.0)]  # the last slow: ripple shows
+    return sim.closed_loop(refs, [np.random.default_rng(i) for i in range(len(refs))])
+
+
+def test_parts_sum_to_the_motor_torque(records: list) -> None:
+    for rec in records:
+        total = sum(rec[f"truth/{p}"] for p in TRUTH_PARTS) + rec["truth/tau_elastic"] + rec["truth/tau_ripple"]
+        scale = np.abs(rec["truth/tau"]).max()
+        assert np.abs(total - rec["truth/tau"]).max() <= 1e-9 * scale
+
+
+def test_the_gear_and_the_rotor_obey_the_stated_equations(sim: Simulator, records: list) -> None:
+    """tau_s = K (theta - q) + D (theta' - q') is what the link got (MuJoCo's inverse dynamics of the
+    link side alone, its own share of the armature), and the rotor's balance closes."""
+    drive = sim.drive
+    assert drive is not None
+    data = mujoco.MjData(drive.link)
+    for rec in records:
+        q, qd, qdd = rec["truth/q"], rec["truth/qd"], rec["truth/qdd"]
+        spring = drive.stiffness * (rec["truth/q_motor"] - q) + drive.damping * (rec["truth/qd_motor"] - qd)
+        for k in range(0, len(q), 37):
+            data.qpos[:], data.qvel[:], data.qacc[:] = q[k], qd[k], qdd[k]
+            mujoco.mj_inverse(drive.link, data)
+            np.testing.assert_allclose(data.qfrc_inverse, spring[k], atol=1e-7 * (1 + np.abs(spring[k]).max()))
+        # the rotor: delivered - friction - ripple - tau_s = B_m theta'' (tau_elastic = B_m (theta'' - q''))
+        delivered = rec["truth/tau"] - rec["truth/tau_deadzone"]
+        thdd = rec["truth/tau_elastic"] / drive.motor_inertia + qdd
+        rotor = delivered - rec["truth/tau_friction"] - rec["truth/tau_ripple"] - spring
+        np.testing.assert_allclose(rotor, drive.motor_inertia * thdd, atol=1e-7)
+        # the motor side is integrated as MuJoCo does: theta' follows theta'' at the physics step
+        assert np.abs(rec["truth/q_motor"] - q).max() > 1e-5  # the gear twists
+
+
+def test_the_deflection_is_the_load_over_the_stiffness_at_rest(sim: Simulator, records: list) -> None:
+    rec = records[0]  # joint 2 moved, then held: the gravity load twists every gear by g / K
+    last = -1
+    expected = rec["truth/tau_gravity"][last] / sim.drive.stiffness  # type: ignore[union-attr]
+    deflection = rec["truth/q_motor"][last] - rec["truth/q"][last]
+    np.testing.assert_allclose(deflection[1:3], expected[1:3], rtol=0.02)  # the two gravity-loaded joints
+    assert abs(deflection[1]) > 1e-4  # joint 2's is visible: 0.1 mrad and more
+
+
+def test_the_servo_closes_its_loop_on_the_motor_side(records: list) -> None:
+    """The encoder reads theta: the measured position sits on the motor side, not the link's."""
+    rec = records[0]
+    motor_err = np.abs(rec["q"] - rec["truth/q_motor"]).max()
+    link_err = np.abs(rec["q"] - rec["truth/q"]).max()
+    assert motor_err < 2e-5 < link_err  # quantization and noise only, against the gear's twist
+
+
+def test_ripple_is_periodic_in_the_motor_angle_and_fades_with_speed(sim: Simulator, records: list) -> None:
+    drive = sim.drive
+    assert drive is not None
+    rec = records[3]  # joint 6, slowly
+    j = 5
+    wave = drive.config.ripple_periods * drive.gear_ratio[j]
+    freq = wave * np.abs(rec["truth/qd_motor"][:, j]) / (2 * np.pi)
+    x = freq / drive.config.ripple_cutoff_hz
+    fade = np.where(x < 1, (1 - x**2) ** 2, 0.0)
+    expected = drive.ripple_amplitude[j] * fade * np.sin(wave * rec["truth/q_motor"][:, j])
+    np.testing.assert_allclose(rec["truth/tau_ripple"][:, j], expected, atol=1e-12)
+    assert np.any(x >= 1) and np.abs(expected).max() > 0.5 * drive.ripple_amplitude[j]
+
+
+def test_temperature_follows_the_friction_power(sim: Simulator, records: list) -> None:
+    drive = sim.drive
+    assert drive is not None
+    c = drive.config
+    for rec in records:
+        temp, power = rec["truth/temperature"], rec["truth/tau_friction"] * rec["truth/qd_motor"]
+        assert np.all(power >= -1e-12)  # friction dissipates
+        step = DT / c.time_constant_s * (drive.thermal_resistance * power[:-1] - (temp[:-1] - c.ambient_c))
+        np.testing.assert_allclose(temp[1:], temp[:-1] + step, atol=1e-12)
+        assert c.start_c[0] <= temp[0, 0] <= c.start_c[1]
+
+
+def test_a_stiff_gear_converges_to_the_rigid_arm() -> None:
+    """The link side of a gear 10x and 30x stiffer (20 physics substeps) against the rigid arm's
+    closed loop: the gap falls with the stiffness (the static twist g / K is its floor)."""
+    ref = [move(1, 0.4, duration=0.4, hold=0.1)]
+    rigid = Simulator(controller=ControllerConfig(physics_substeps=20), payload_kg=2.0)
+    rigid_q = rigid.closed_loop(ref, [np.random.default_rng(0)])[0]["truth/q"]
+    gaps = []
+    for scale in (10.0, 30.0):
+        s = drive_sim(20, scale, load_friction=(0.0,) * 6, ripple_amplitude=(0.0,) * 6, start_c=(25.0, 25.0))
+        rec = s.closed_loop(ref, [np.random.default_rng(0)])[0]
+        gaps.append(np.abs(rec["truth/q"] - rigid_q).max())
+    assert gaps[1] < 0.5 * gaps[0]
+    assert gaps[1] < 4e-5  # 30x: the static twist 60 N m / 3e6 N m/rad = 2e-5 rad, not the 1e-6 asked
+
+
+def test_the_compiled_step_is_the_documented_drive_law(sim: Simulator) -> None:
+    """drive_step's friction, ripple and temperature against a numpy re-derivation on random states."""
+    rng = np.random.default_rng(3)
+    b, nj = 5, 6
+    drive = sim.drive
+    assert drive is not None
+    q, th = rng.normal(size=(b, nj)), rng.normal(size=(b, nj))
+    qd, thd = rng.normal(scale=0.3, size=(b, nj)), rng.normal(scale=0.3, size=(b, nj))
+    thd[0] = 5.0  # fast: no ripple
+    temperature = rng.uniform(20, 60, size=(b, nj))
+    c = drive.config
+    transmitted = drive.stiffness * (th - q) + drive.damping * (thd - qd)
+    f = sim.effects_config.friction
+    warm = temperature - c.ambient_c
+    kc, kv = np.maximum(1 - c.coulomb_temperature * warm, 0.2), np.maximum(1 - c.viscous_temperature * warm, 0.2)
+    s = np.tanh(thd / np.array(f.smoothing_velocity))
+    fc = (
+        kc
+        * np.where(s > 0, 1, 1)
+        * (
+            0.5 * (np.array(f.coulomb_positive) + np.array(f.coulomb_negative))
+            + 0.5 * (np.array(f.coulomb_positive) - np.array(f.coulomb_negative)) * s
+        )
+    )
+    fc = fc + drive.load_friction * np.abs(transmitted)
+    x = thd / np.array(f.stribeck_velocity)
+    friction = fc * (1 + (np.array(f.stribeck_ratio) - 1) * np.exp(-(x**2))) * s + kv * np.array(f.viscous) * thd
+    wave = c.ripple_periods * drive.gear_ratio
+    xr = wave * np.abs(thd) / (2 * np.pi * c.ripple_cutoff_hz)
+    ripple = np.where(xr < 1, drive.ripple_amplitude * (1 - xr**2) ** 2 * np.sin(wave * th), 0.0)
+    out = {n: np.zeros((b, nj)) for n in ("qm", "vm", "u", "delivered", "tf", "ripple", "temperature")}
+    control = np.zeros((b, 2, 3 * nj))
+    temp = temperature.copy()
+    zeros = np.zeros((b, nj))
+    kernels.drive_step(
+        q, qd, th, thd, zeros, th, zeros, np.zeros((b, nj), bool), zeros, np.ones((b, nj)), False, zeros.copy(),
+        th.copy(), zeros.copy(), temp, *sim.kernel_params.plain(), drive.kernel_block(DT), out["qm"], out["vm"],
+        out["u"], out["delivered"], out["tf"], out["ripple"], out["temperature"], control,
+    )  # fmt: skip
+    np.testing.assert_allclose(out["tf"], friction, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(out["ripple"], ripple, rtol=1e-12, atol=1e-12)
+    assert np.all(out["ripple"][0] == 0.0)
+    np.testing.assert_array_equal(out["temperature"], temperature)
+    heat = DT / c.time_constant_s * (drive.thermal_resistance * friction * thd - warm)
+    np.testing.assert_allclose(temp, temperature + heat, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(control[:, 1, 2 * nj :], -(friction + ripple), rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(control[:, :, nj : 2 * nj], 0.0)
+
+
+@pytest.mark.parametrize(
+    "make, message",
+    [
+        (lambda: DriveConfig(load_friction=(0.03, -0.01, 0.03, 0.04, 0.04, 0.04)), "drive.load_friction.joint_2"),
+        (lambda: DriveConfig(stiffness=(1e5, 1e5, 0.0, 1e4, 1e4, 1e4)), "drive.stiffness.joint_3"),
+        (lambda: drive_sim(substeps=2), "effects.drive.stiffness.joint_6: 10000 N m/rad is too stiff for a 1 ms"),
+        (lambda: drive_sim(substeps=4, stiffness_scale=4.0), "raise controller.physics_substeps to 7"),
+    ],
+)
+def test_bad_drive_input_is_refused_naming_joint_and_field(make, message: str) -> None:
+    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(".", r"\.")):
+        make()
+
+
+def test_realistic_on_an_arm_without_its_parameters_is_refused(tmp_path) -> None:
+    from pathlib import Path
+
+    from racer5.acquisition.config import load_config, with_effects
+    from racer5.acquisition.runner import make_simulator
+
+    arm = str(Path(__file__).parents[1] / "assets" / "ur6.xml")
+    toml = tmp_path / "arm.toml"
+    limits = "speed = [3.0, 3.0, 3.0, 6.0, 6.0, 6.0]\nacceleration = [10.0, 10.0, 10.0, 20.0, 20.0, 20.0]\n"
+    toml.write_text("[limits]\n" + limits)
+    config = with_effects(load_config(toml, preset="smoke", robot=arm), "realistic")
+    with pytest.raises(ConfigError, match=r"effects\.drive\.stiffness\.\w+: the drive needs it on this arm"):
+        make_simulator(config)
+
+
+def test_the_drive_off_is_left_out_of_the_config_json() -> None:
+    from racer5.acquisition.config import load_config, with_effects
+
+    config = load_config(preset="smoke")
+    assert "drive" not in json.loads(config.to_json())["effects"]
+    realistic = with_effects(config, "realistic")
+    assert json.loads(realistic.to_json())["effects"]["drive"]["enabled"]
+    assert realistic.controller.physics_substeps == 4
+    assert replace(realistic, effects=config.effects, controller=config.controller) == config
+
+
+def test_a_realistic_sweep_writes_the_drive_truth_and_passes_its_check(tmp_path) -> None:
+    from racer5 import api
+    from racer5.acquisition import fidelity
+    from racer5.acquisition.info import describe
+    from racer5.acquisition.log import read_log
+
+    config = api.sweep_config(preset="smoke", effects="realistic")
+    out = tmp_path / "r.h5"
+    api.sweep(out, config)
+    log = read_log(out)
+    assert log.attrs["schema_version"] == 5
+    total = sum(log[f"truth/{p}"] for p in TRUTH_PARTS) + log["truth/tau_elastic"] + log["truth/tau_ripple"]
+    assert np.abs(total - log["truth/tau"]).max() <= 1e-9 * np.abs(log["truth/tau"]).max()
+    assert fidelity.log_check(log) == []  # on the motor side (docs/drive.md)
+    info = describe(out)["drive"]
+    deflection = np.abs(log["truth/q"] - log["truth/q_motor"]).max(axis=0)
+    np.testing.assert_allclose(info["deflection_max_mrad"], 1e3 * deflection)
+    assert info["deflection_max_mrad"][1] > 0.1  # joint 2 twists by a tenth of a mrad and more
