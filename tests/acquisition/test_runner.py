@@ -367,7 +367,7 @@ def test_every_dataset_follows_the_one_channel_table(smoke_log: Path) -> None:
     doc = (Path(__file__).parents[2] / "docs" / "hdf5-format.md").read_text()
     with h5py.File(smoke_log) as f:
         for c in CHANNELS:
-            if c.kind in ("assignment", "contact", "drive"):  # optional: an imported log's split, a sweep's contacts, drive
+            if c.kind in ("assignment", "contact", "drive"):  # optional: an import's split, contacts, drive
                 assert c.name not in f and f"`{c.name}`" in doc, c.name
                 continue
             d = f[c.name]
