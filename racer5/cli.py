@@ -23,12 +23,14 @@ from typing import Any
 from racer5.commands import FAMILIES
 from racer5.commands.common import EXIT_USAGE, Parser, check_numbers, guard_output
 from racer5.errors import UserError
+from racer5.workers import one_blas_thread
 
 __all__ = ["EXIT_USAGE", "build_parser", "flag_message", "main"]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    one_blas_thread()
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

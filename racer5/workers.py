@@ -79,3 +79,25 @@ def _die_with_parent(parent: int, initializer: Callable[..., Any] | None, initar
             os._exit(1)
     if initializer is not None:
         initializer(*initargs)
+
+
+BLAS_THREADS_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def one_blas_thread() -> None:
+    """numpy's BLAS on one thread in this process and the processes it starts, unless the user set a
+    thread count (any of :data:`BLAS_THREADS_VARIABLES`).
+
+    racer5's matrices are small (an identification's Gram of 100 000 x 66 rows, a regressor's
+    least squares) and its parallel work is processes (sweep and tune workers): OpenBLAS's own
+    threads only spin against them and against each other. Measured on 2 busy cores: a 48 000 x 66
+    Gram in 0.23-1.05 s with OpenBLAS's default threads, 0.017 s with one (50x); the consistent
+    identification of the smoke log in 12.5 s, most of it there. The command line calls this first.
+    """
+    if any(os.environ.get(v) for v in BLAS_THREADS_VARIABLES):
+        return
+    for variable in BLAS_THREADS_VARIABLES:  # processes started from here (spawned ones load BLAS anew)
+        os.environ[variable] = "1"
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1, user_api="blas")  # this process: BLAS is loaded already (numpy is imported)

@@ -14,6 +14,9 @@ if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
 
 from racer5.acquisition.config import load_config
 from racer5.acquisition.runner import run_sweep
+from racer5.workers import one_blas_thread
+
+one_blas_thread()  # as the command line does: the tests' in-process fits on one BLAS thread each
 
 
 def _stat(pid: int) -> list[str]:

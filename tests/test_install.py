@@ -85,3 +85,20 @@ def test_console_script_lists_every_command(racer5) -> None:
     out = racer5("--help", check=True).stdout
     for command in ("sweep", "info", "export-mcap", "train", "predict", "compare", "tune", "demo"):
         assert command in out
+
+
+def test_blas_runs_on_one_thread_unless_the_user_set_a_count(tmp_path) -> None:
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy, threadpoolctl; from racer5.workers import one_blas_thread; one_blas_thread(); "
+        "print([p['num_threads'] for p in threadpoolctl.threadpool_info() if p['user_api'] == 'blas'])"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+    plain = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert set(eval(plain.stdout)) == {1}
+    told = subprocess.run([sys.executable, "-c", code], env={**env, "OPENBLAS_NUM_THREADS": "2"},
+                          capture_output=True, text=True, check=True)  # fmt: skip
+    assert set(eval(told.stdout)) == {2}
