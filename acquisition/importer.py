@@ -36,7 +36,7 @@ import mujoco
 import numpy as np
 
 from racer5 import __version__
-from racer5.acquisition.log import FORMAT, SCHEMA_VERSION, write_log
+from racer5.acquisition.log import FORMAT, MAGNITUDE_LIMIT, SCHEMA_VERSION, write_log
 from racer5.acquisition.sources import ImportError_, Table, read_table
 from racer5.sim.arm import RobotError
 from racer5.sim.description import RACER5, RobotDescription, describe_robot
@@ -44,6 +44,9 @@ from racer5.sim.description import RACER5, RobotDescription, describe_robot
 CHANNEL_NAMES = ("time", "q", "qd", "qdd", "tau", "current", "episode", "split")
 ANGLE_UNITS = ("rad", "deg")
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
+PERIOD_RANGE = (1e-6, 60.0)  # s: a log's sample period (1 MHz to a sample a minute)
+MIN_CUTOFF_RATIO = 1e-6  # the derivative filter's cutoff over Nyquist: Butterworth's design is singular near 1e-9
+MAX_RESAMPLE_GROWTH = 100  # --resample makes at most this many times the samples it was given
 TEST_VALUES = {"test", "testing", "1", "1.0", "true"}
 TRAIN_VALUES = {"train", "training", "val", "validation", "0", "0.0", "false"}
 
@@ -164,6 +167,7 @@ def import_logs(
     if not files:
         raise ImportError_("give at least one file to import")
     test = {str(Path(s)) for s in config.test_files}
+    _refuse_repeated(files)
     notes: list[str] = []
     trajectories: list[dict[str, np.ndarray]] = []
     joint_names: list[str] | None = None
@@ -189,14 +193,22 @@ def import_logs(
             raise ImportError_(f"{t['where']}: {len(t['time'])} samples; a trajectory needs at least 30")
     # one sample period for the log: the given one, else the median step over every trajectory
     period = config.period or float(np.median([np.median(np.diff(t["time"])) for t in trajectories]))
+    if not PERIOD_RANGE[0] <= period <= PERIOD_RANGE[1]:
+        given = "--period" if config.period else f"the median time step (time in {config.time_units})"
+        raise ImportError_(f"{given}: a sample period of {period:g} s is outside [{PERIOD_RANGE[0]:g}, "
+                           f"{PERIOD_RANGE[1]:g}] s; check --time-units and --period")  # fmt: skip
     for t in trajectories:
-        notes += _regular_time(t, period, config.resample, str(t.pop("where")))
-        derived |= _derive(t, period, config.cutoff_hz)
+        where = str(t.pop("where"))
+        notes += _regular_time(t, period, config.resample, where)
+        derived |= _derive(t, period, config.cutoff_hz, where)
     robot = _robot(config.mjcf, nj)
     model_names = list(robot.joint_names) if robot is not None else None
     names = list(config.joint_names or joint_names or model_names or [f"joint_{j}" for j in range(1, nj + 1)])
+    given = "--joint-names" if config.joint_names else "the joint names"
     if len(names) != nj:
-        raise ImportError_(f"--joint-names: {len(names)} names for {nj} joints")
+        raise ImportError_(f"{given}: {len(names)} names for {nj} joints")
+    if any(not str(n).strip() for n in names) or len(set(names)) != len(names):
+        raise ImportError_(f"{given}: {','.join(map(str, names))!r} must be {nj} distinct, non-empty names")
     mjcf, racer5 = (robot.mjcf, robot.name == RACER5) if robot is not None else (None, False)
     groups = _groups(config.groups, nj, robot)
     columns, episodes = _assemble(trajectories, nj)
@@ -206,6 +218,22 @@ def import_logs(
     for note in notes:
         log(f"racer5: warning: {note}")
     return ImportResult(Path(out), len(columns["time"]), len(trajectories), names, derived, notes)
+
+
+def _refuse_repeated(files: Sequence[Path]) -> None:
+    """One file named twice (as a source and a test file, or twice: its rows in both parts, or
+    twice over) is refused; also through links (device and inode)."""
+    seen: dict[tuple[int, int] | str, Path] = {}
+    for path in files:
+        try:
+            st = path.stat()
+            key: tuple[int, int] | str = (st.st_dev, st.st_ino)
+        except OSError:
+            key = str(path.resolve())
+        if key in seen:
+            raise ImportError_(f"{path}: given twice (as {seen[key]} too); the same rows would be imported twice, "
+                               "or in the training and the test part both")  # fmt: skip
+        seen[key] = path
 
 
 def select_channels(table: Table, config: ImportConfig) -> dict[str, np.ndarray]:
@@ -319,7 +347,12 @@ def _to_si(c: dict[str, np.ndarray], config: ImportConfig, path: str) -> None:
     for k in ("q", "qd", "qdd"):
         if k in c:
             c[k] = c[k] * scale * signs
-    c["q"] = c["q"] + offsets
+    with np.errstate(all="ignore"):  # an overflow (a huge offset) is refused with the values, by joint and row
+        c["q"] = c["q"] + offsets
+    if "tau" in c and (config.torque_constant is not None or config.gear_ratio is not None):
+        raise ImportError_(f"{path}: --torque-constant and --gear-ratio turn a motor current into torque, but the "
+                           "torque is read from its own columns (tau); leave them out, or map the current alone "
+                           "(--map current=PATTERN, without tau)")  # fmt: skip
     if "tau" not in c:
         if config.torque_constant is None or config.gear_ratio is None:
             raise ImportError_(
@@ -333,6 +366,16 @@ def _to_si(c: dict[str, np.ndarray], config: ImportConfig, path: str) -> None:
 
 
 def _finite_rows(c: dict[str, np.ndarray], config: ImportConfig, path: str) -> list[str]:
+    """Rows with NaN/inf refused (or dropped with ``--drop-nan``); values beyond the log's limit
+    refused, naming the channel, joint and row."""
+    notes = _drop_nonfinite(c, config, path)
+    for k in ("time", "q", "qd", "qdd", "tau"):
+        if k in c:
+            check_values(c[k], k, k, path)
+    return notes
+
+
+def _drop_nonfinite(c: dict[str, np.ndarray], config: ImportConfig, path: str) -> list[str]:
     signals = [c[k].reshape(len(c[k]), -1) for k in ("time", "q", "qd", "qdd", "tau") if k in c]
     bad = ~np.all(np.isfinite(np.concatenate(signals, axis=1)), axis=1)
     n_bad = int(bad.sum())
@@ -381,7 +424,11 @@ def _regular_time(t: dict[str, np.ndarray], period: float, resample: bool, where
         raise ImportError_(
             f"{where}: irregular time: {what}; pass --resample (linear interpolation onto it) or fix the log"
         )
-    grid = time[0] + period * np.arange(int(np.floor((time[-1] - time[0]) / period + 1e-6)) + 1)
+    n_grid = int(np.floor((time[-1] - time[0]) / period + 1e-6)) + 1
+    if n_grid > MAX_RESAMPLE_GROWTH * len(time):
+        raise ImportError_(f"{where}: --resample at {period:g} s would make {n_grid:,} samples of {len(time):,} "
+                           f"(over {MAX_RESAMPLE_GROWTH}x); check --period and --time-units")  # fmt: skip
+    grid = time[0] + period * np.arange(n_grid)
     for name, a in list(t.items()):
         if name == "time":
             continue
@@ -393,24 +440,54 @@ def _regular_time(t: dict[str, np.ndarray], period: float, resample: bool, where
     return [f"{where}: resampled onto {len(grid)} samples at {period * 1e3:.4g} ms ({what})"]
 
 
-def _derive(t: dict[str, np.ndarray], period: float, cutoff: float) -> dict[str, str]:
-    """qd from q, qdd from qd (each filtered, then differentiated); returns what was derived."""
+def _derive(t: dict[str, np.ndarray], period: float, cutoff: float, where: str) -> dict[str, str]:
+    """qd from q, qdd from qd (each filtered, then differentiated), each checked like a channel
+    read (:func:`check_values`); returns what was derived."""
     from scipy.signal import butter, sosfiltfilt
 
     nyquist = 0.5 / period
     if cutoff >= nyquist:
         raise ImportError_(f"--cutoff: {cutoff:g} Hz is not below the Nyquist frequency {nyquist:g} Hz of the log")
-    sos = butter(4, cutoff, fs=1.0 / period, output="sos")
+    if "qd" in t and "qdd" in t:
+        return {}
+    if cutoff / nyquist < MIN_CUTOFF_RATIO:
+        raise ImportError_(f"--cutoff: {cutoff:g} Hz is below {MIN_CUTOFF_RATIO:g} of the Nyquist frequency "
+                           f"{nyquist:g} Hz of the log (its sample period {period:g} s): the filter cannot be built; "
+                           "check --time-units and --period, or raise --cutoff")  # fmt: skip
+    try:
+        sos = butter(4, cutoff, fs=1.0 / period, output="sos")
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise ImportError_(f"--cutoff: {cutoff:g} Hz at a sample period of {period:g} s: the filter cannot be built "
+                           f"({exc}); check --time-units and --period") from None  # fmt: skip
     how = f"zero-phase 4th-order Butterworth low-pass at {cutoff:g} Hz, then central differences"
     derived = {}
     pad = min(len(t["time"]) - 1, 3 * (2 * len(sos) + 1))
     for target, source in (("qd", "q"), ("qdd", "qd")):
         if target in t:
             continue
-        smooth = sosfiltfilt(sos, t[source], axis=0, padlen=pad)
-        t[target] = np.gradient(smooth, t["time"], axis=0)
+        with np.errstate(all="ignore"):  # an overflow is refused just below, by channel, joint and row
+            smooth = sosfiltfilt(sos, t[source], axis=0, padlen=pad)
+            t[target] = np.gradient(smooth, t["time"], axis=0)
+        check_values(t[target], target, f"derived {target} (from {source})", where)
         derived[target] = f"from {source}: {how}"
     return derived
+
+
+def check_values(a: np.ndarray, channel: str, what: str, where: str, names: Sequence[str] | None = None) -> None:
+    """Refuse a channel holding NaN/inf or a value beyond the log's +-limit, naming the column and
+    row (every reader of the log refuses those: an import must not write what they refuse)."""
+    a2 = a.reshape(len(a), -1)
+    with np.errstate(invalid="ignore"):
+        bad = ~(np.abs(a2) <= MAGNITUDE_LIMIT)
+    if not bad.any():
+        return
+    row = int(np.flatnonzero(bad.any(axis=1))[0])
+    col = int(np.flatnonzero(bad[row])[0])
+    column = "" if a.ndim == 1 else f", joint {names[col] if names else col + 1}"
+    value = a2[row, col]
+    raise ImportError_(f"{where}: {what}{column} is {value:g} at row {row} ({int(bad.sum())} such values); every "
+                       f"{channel} must be finite and within +-{MAGNITUDE_LIMIT:g} (check the units and scaling: "
+                       "--angles, --time-units, --torque-constant, --gear-ratio)")  # fmt: skip
 
 
 def _robot(path: str | None, nj: int) -> RobotDescription | None:

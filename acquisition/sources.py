@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import re
+import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -108,6 +109,13 @@ def _read_text(path: Path, sep: str, header: bool | None) -> Table:
         reason = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
         raise ImportError_(f"{path}: not a readable {'CSV' if sep == ',' else 'TSV'} file ({reason})") from None
     names = [str(c).strip() for c in frame.columns]
+    if header:  # pandas renames a repeated name (tau_1, tau_1.1): the header line itself is the truth
+        import csv
+
+        fields = [f.strip() for f in next(csv.reader([first.strip()], delimiter=sep), [])]
+        repeated = sorted({n for n in fields if fields.count(n) > 1})
+        if repeated:
+            raise ImportError_(f"{path}: repeated column names {repeated} in the header; each column needs its own")
     if len(set(names)) != len(names):
         raise ImportError_(f"{path}: repeated column names {sorted({n for n in names if names.count(n) > 1})}")
     columns: dict[str, np.ndarray] = {}
@@ -168,7 +176,12 @@ def _read_hdf5(path: Path, matlab: bool = False) -> Table:
             if isinstance(obj, h5py.Dataset) and obj.ndim in (1, 2) and obj.dtype.kind in "iufbS" and obj.size:
                 arrays[name] = obj[()].T if matlab else obj[()]
 
-        f.visititems(visit)
+        try:
+            f.visititems(visit)
+        except (RuntimeError, OSError) as exc:  # a soft-link loop, a truncated dataset
+            raise ImportError_(
+                f"{path}: an HDF5 object does not read ({str(exc).split('(')[-1].rstrip(')')})"
+            ) from None
     return _oriented(arrays, path)
 
 
@@ -267,7 +280,17 @@ def _joint_states(file: Path, topic: str | None) -> Any:
                     )
                 msg = json.loads(message.data) if channel.message_encoding == "json" else decoded
                 yield (_stamp(msg, message.log_time), *_fields(msg), channel.topic)
-        except McapError as exc:
+        except ImportError_:
+            raise
+        except (
+            McapError,
+            OSError,
+            ValueError,
+            EOFError,
+            KeyError,
+            IndexError,
+            struct.error,
+        ) as exc:  # a truncated file
             raise ImportError_(f"{file}: not a readable MCAP file ({type(exc).__name__})") from None
 
 
