@@ -136,7 +136,7 @@ class TorquePredictor:
             predictor = cls(payload)
         except LearnError as exc:
             raise LearnError(f"{file}: not a valid racer5 checkpoint ({exc})") from None
-        except (KeyError, TypeError, ValueError, RuntimeError, IndexError) as exc:
+        except (KeyError, TypeError, ValueError, RuntimeError, IndexError, AttributeError, OverflowError) as exc:
             reason = " ".join(line.strip() for line in str(exc).splitlines() if line.strip())[:160]
             raise LearnError(f"{file}: not a valid racer5 checkpoint ({type(exc).__name__}: {reason})") from None
         from racer5.learn.payloads import read_payload_file
@@ -241,6 +241,17 @@ def _check_manifest(payload: dict[str, Any]) -> None:
         if key not in payload:
             raise LearnError(f"no {key!r}")
     inputs, targets, kwargs = payload["input_names"], payload["target_names"], payload["arch_kwargs"]
+    for key in ("input_names", "target_names"):
+        names = payload[key]
+        if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+            raise LearnError(f"{key!r} must be a non-empty list of names")
+    if not isinstance(payload.get("prior"), dict | None):
+        raise LearnError(f"'prior' must be a physics model's data or none, not a {type(payload['prior']).__name__}")
+    if not isinstance(payload["scalers"], dict) or not isinstance(payload["eval_scale"], list | tuple):
+        raise LearnError("'scalers' must be a table and 'eval_scale' a list")
+    scale = np.asarray(payload["eval_scale"], dtype=np.float64)
+    if not (np.isfinite(scale).all() and (scale > 0).all()):
+        raise LearnError("'eval_scale' must be finite positive numbers")
     if not isinstance(kwargs, dict) or kwargs.get("n_inputs") != len(inputs) or kwargs.get("n_outputs") != len(targets):
         raise LearnError(f"arch_kwargs do not match its {len(inputs)} inputs and {len(targets)} targets")
     scalers = payload["scalers"]

@@ -143,6 +143,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def summary_lines(arch: str, m: dict[str, Any], out: Path | str) -> str:
+    if m.get("n_test") == 0:  # --test-fraction 0: a model of every row, no test score (not "nan")
+        return (f"{arch}: trained on every row ({m['n_train']} train, {m['n_val']} validation, no test rows: "
+                f"--test-fraction 0), {m['epochs_run']} epochs in {m['train_seconds']:.1f} s; saved {out}")  # fmt: skip
     lines = [
         f"{arch}: average test MSE {m['average_test_mse']:.4g}, final test MSE {m['test_mse']:.4g} "
         f"(standardised units), {m['epochs_run']} epochs in {m['train_seconds']:.1f} s; saved {out}",
