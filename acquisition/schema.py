@@ -64,6 +64,7 @@ CHANNELS: tuple[Channel, ...] = (
     # the two parts the elastic drive adds: motor torque = sum of the tau_* parts (these two included)
     Channel("truth/q_motor", "drive", True, np.float64, "rad", False, "/racer5/drive", "motor_position"),
     Channel("truth/qd_motor", "drive", True, np.float64, "rad/s", False, "/racer5/drive", "motor_velocity"),
+    Channel("truth/qdd_motor", "drive", True, np.float64, "rad/s^2", False, "/racer5/drive", "motor_acceleration"),
     Channel("truth/temperature", "drive", True, np.float64, "degC", False, "/racer5/drive", "temperature"),
     Channel("truth/tau_elastic", "drive", True, np.float64, "N m", False, "/racer5/drive", "tau_elastic"),
     Channel("truth/tau_ripple", "drive", True, np.float64, "N m", False, "/racer5/drive", "tau_ripple"),

@@ -212,6 +212,31 @@ class Drive:
         """The motor angle that holds the link at ``q`` at rest: theta = q + g(q) / K."""
         return q + gravity / self.stiffness
 
+    def transmitted(self, q: np.ndarray, qd: np.ndarray, th: np.ndarray, thd: np.ndarray) -> np.ndarray:
+        """The gear's torque ``K (theta - q) + D (theta' - q')`` (N m)."""
+        return self.stiffness * (th - q) + self.damping * (thd - qd)
+
+    def friction(self, effects: Any, thd: np.ndarray, temperature: np.ndarray, transmitted: np.ndarray) -> np.ndarray:
+        """The drive's friction at the motor speed (``kernels.drive_step``'s law, as numpy): the
+        Coulomb levels scaled by the temperature and raised by the load, the viscous one scaled."""
+        f = effects.config.friction
+        if not f.enabled:
+            return np.zeros(np.shape(thd))
+        c = self.config
+        warm = np.asarray(temperature) - c.ambient_c
+        kc = np.maximum(1.0 - c.coulomb_temperature * warm, 0.2)
+        kv = np.maximum(1.0 - c.viscous_temperature * warm, 0.2)
+        s = np.tanh(thd * effects._inv_vc)
+        x = thd * effects._inv_vs
+        fc = kc * (effects._fc_mean + effects._fc_half_diff * s) + self.load_friction * np.abs(transmitted)
+        return fc * (1.0 + effects._ratio_m1 * np.exp(-(x * x))) * s + kv * effects._fv * thd
+
+    def ripple(self, th: np.ndarray, thd: np.ndarray) -> np.ndarray:
+        """The ripple ``A fade sin(wave theta)`` (``kernels.drive_step``'s law, as numpy)."""
+        wave = self.config.ripple_periods * self.gear_ratio
+        x = wave * np.abs(thd) / (2 * np.pi * self.config.ripple_cutoff_hz)
+        return np.where(x < 1.0, self.ripple_amplitude * (1.0 - x * x) ** 2 * np.sin(wave * th), 0.0)
+
     def kernel_block(self, dt: float) -> tuple[Any, ...]:
         """The drive's constants for ``racer5.sim.kernels.drive_step``, in its order."""
         c = self.config
@@ -259,7 +284,7 @@ def drive_closed_loop(sim: Simulator, refs: list[Reference], rngs: list[np.rando
             deadzone=u - delivered, saturation=np.zeros_like(u), saturated=np.abs(u) >= sim.effects.torque_limit,
         )  # fmt: skip
         truth |= {
-            "truth/q_motor": logs["th"][sl], "truth/qd_motor": logs["thd"][sl],
+            "truth/q_motor": logs["th"][sl], "truth/qd_motor": logs["thd"][sl], "truth/qdd_motor": thdd[sl],
             "truth/temperature": logs["temperature"][sl], "truth/tau_elastic": elastic[sl],
             "truth/tau_ripple": logs["ripple"][sl],
         }  # fmt: skip
@@ -354,3 +379,37 @@ def drive_summary(log: Any) -> dict[str, Any]:
         "tau_elastic_rms": np.sqrt(np.mean(np.asarray(log["truth/tau_elastic"]) ** 2, axis=0)).tolist(),
         "tau_ripple_rms": np.sqrt(np.mean(np.asarray(log["truth/tau_ripple"]) ** 2, axis=0)).tolist(),
     }
+
+
+def hidden_state_needed(log: Any) -> np.ndarray:
+    """The torque an elastic-drive log's motors delivered, from its *hidden* states: the link's
+    true state, the motor side (``truth/q_motor``, ``qd_motor``, ``qdd_motor``) and the
+    temperature through the log's own drive law (``truth/tau - truth/tau_deadzone`` to rounding)."""
+    from racer5.acquisition.config import config_from_json
+    from racer5.acquisition.runner import make_simulator
+
+    sim = make_simulator(config_from_json(str(log.attrs["config"])))
+    drive = sim.drive
+    if drive is None:
+        raise ConfigError("oracle-hidden: the log has no elastic drive (effects.drive; docs/drive.md)")
+    q, qd, qdd = (np.asarray(log[f"truth/{c}"]) for c in ("q", "qd", "qdd"))
+    th, thd, thdd = (np.asarray(log[f"truth/{c}_motor"]) for c in ("q", "qd", "qdd"))
+    transmitted = drive.transmitted(q, qd, th, thd)
+    return (sim.rigid.inverse(q, qd, qdd) + drive.motor_inertia * (thdd - qdd)
+            + drive.friction(sim.effects, thd, np.asarray(log["truth/temperature"]), transmitted)
+            + drive.ripple(th, thd))  # fmt: skip
+
+
+def hidden_state_oracle(log: Any) -> np.ndarray:
+    """The hidden-state oracle's motor torque: :func:`hidden_state_needed` through the drive's
+    deadzone compensation and saturation, as the naive ``oracle`` has them. It uses information
+    no learner has (a real arm logs neither the gear's twist nor its temperature): a reference
+    for what the drive's effects cost, not a method."""
+    from racer5.acquisition.config import config_from_json
+    from racer5.sim.effects import Effects
+    from racer5.sim.robot import joint_limits, load_model
+
+    effects = config_from_json(str(log.attrs["config"])).effects
+    limits = joint_limits(load_model(xml=str(log.attrs["mjcf"]))).torque
+    e = Effects(effects, limits)
+    return e.saturate(e.compensate_deadzone(hidden_state_needed(log)))

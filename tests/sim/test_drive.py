@@ -226,15 +226,21 @@ def test_the_drive_off_is_left_out_of_the_config_json() -> None:
     assert replace(realistic, effects=config.effects, controller=config.controller) == config
 
 
-def test_a_realistic_sweep_writes_the_drive_truth_and_passes_its_check(tmp_path) -> None:
+@pytest.fixture(scope="module")
+def realistic_log(tmp_path_factory: pytest.TempPathFactory):
     from racer5 import api
+
+    out = tmp_path_factory.mktemp("drive") / "realistic.h5"
+    api.sweep(out, api.sweep_config(preset="smoke", effects="realistic"))
+    return out
+
+
+def test_a_realistic_sweep_writes_the_drive_truth_and_passes_its_check(realistic_log) -> None:
     from racer5.acquisition import fidelity
     from racer5.acquisition.info import describe
     from racer5.acquisition.log import read_log
 
-    config = api.sweep_config(preset="smoke", effects="realistic")
-    out = tmp_path / "r.h5"
-    api.sweep(out, config)
+    out = realistic_log
     log = read_log(out)
     assert log.attrs["schema_version"] == 5
     total = sum(log[f"truth/{p}"] for p in TRUTH_PARTS) + log["truth/tau_elastic"] + log["truth/tau_ripple"]
@@ -244,3 +250,20 @@ def test_a_realistic_sweep_writes_the_drive_truth_and_passes_its_check(tmp_path)
     deflection = np.abs(log["truth/q"] - log["truth/q_motor"]).max(axis=0)
     np.testing.assert_allclose(info["deflection_max_mrad"], 1e3 * deflection)
     assert info["deflection_max_mrad"][1] > 0.1  # joint 2 twists by a tenth of a mrad and more
+
+
+def test_the_hidden_state_oracle_is_exact_where_the_naive_one_is_not(realistic_log) -> None:
+    """On a realistic sweep the law from the hidden states (motor side, temperature) gives the
+    delivered torque to rounding; the naive oracle on the true link state misses the drive's parts."""
+    from racer5.acquisition.log import read_log
+    from racer5.learn.physics import oracle_from_log
+    from racer5.sim.drive import hidden_state_needed, hidden_state_oracle
+
+    log = read_log(realistic_log)
+    delivered = log["truth/tau"] - log["truth/tau_deadzone"]
+    scale = np.abs(log["truth/tau"]).max()
+    assert np.abs(hidden_state_needed(log) - delivered).max() <= 1e-9 * scale
+    hidden, tau = hidden_state_oracle(log), log["truth/tau"]
+    naive = oracle_from_log(log.attrs).predict(log["truth/q"], log["truth/qd"], log["truth/qdd"])
+    mse = lambda x: float(np.mean((x - tau) ** 2))  # noqa: E731
+    assert mse(hidden) < 0.7 * mse(naive)  # what is left: the commands inside the deadzone band (noise)
