@@ -31,7 +31,9 @@ from tqdm import tqdm
 from racer5.acquisition.config import RACER5, SweepConfig
 from racer5.acquisition.files import (
     IN_MEMORY_LIMIT,
+    OutputError,
     available_memory,
+    describe,
     exclusive,
     hdf5_output,
     remove_stale_temporaries,
@@ -208,7 +210,11 @@ def _prepare_parts(parts: Path, identity: str, config_json: str, resume: bool, f
         else:
             raise SweepError(f"{parts} holds an interrupted sweep; pass --resume to continue it or --force to restart")
     parts.mkdir(exist_ok=True)
-    (parts / "sweep.json").write_text(json.dumps({"sweep_id": identity, "config": json.loads(config_json)}))
+    try:
+        (parts / "sweep.json").write_text(json.dumps({"sweep_id": identity, "config": json.loads(config_json)}))
+    except OSError as exc:  # a full disk: no parts directory left that a rerun would call an interrupted sweep
+        shutil.rmtree(parts, ignore_errors=True)
+        raise OutputError(f"{parts}: cannot write it: {describe(exc)}") from None
 
 
 def run_sweep(
@@ -253,29 +259,55 @@ def run_sweep(
         estimate = _sized(work, parts, (config.n_joints, config.contacts.enabled, config.effects.drive.enabled), out,
                           max_gb, shard, say)  # fmt: skip
         _prepare_parts(parts, identity, config_json, resume, force)
-        attrs = plan_attributes(plan, root_attributes(config_json, mjcf, config.seed, config.joint_names, drops))
-        recipe = Recipe(Motion.of(config), config.seed, config.mode, attrs, str(parts))
-        jobs, kept = _jobs(work, recipe, say)
-        global _WORKER_SIM
-        _WORKER_SIM = sim
-        bar = tqdm(
-            total=work.samples, initial=work.samples - sum(j.samples for j in jobs), unit="sample", unit_scale=True,
-            desc="sweep", disable=(not sys.stderr.isatty()) if progress is None else not progress, file=sys.stderr,
-        )  # fmt: skip
+        try:
+            return _run_prepared(config, out, parts, plan, work, estimate, identity, mjcf, config_json, drops,
+                                 sim, spec, torque_model, workers, progress, say, shard)  # fmt: skip
+        except Exception as exc:  # not a Ctrl-C: that one's parts are kept for --resume
+            if not _finished_batches(parts):  # nothing to resume: a plain rerun works again
+                shutil.rmtree(parts, ignore_errors=True)
+                raise
+            if isinstance(exc, UserError):
+                raise SweepError(f"{str(exc).splitlines()[0]}; the finished batches are kept in {parts}: run the "
+                                 "same command with --resume to continue") from None  # fmt: skip
+            raise
 
-        def simulate(log: LogAssembler | None) -> None:
-            _simulate(jobs, kept, workers, parts, bar, (spec, torque_model), log)
 
-        with bar:
-            if shard is None:  # the log is assembled while the batches run (the chunks of finished parts copied)
-                _simulate_into_log(out, work, estimate.final_bytes, config.joint_names, attrs, simulate,
-                                   config.contacts.enabled, config.effects.drive.enabled)  # fmt: skip
-            else:
-                simulate(None)
-                shard_attrs = {**attrs, "shard": f"{shard[0]}/{shard[1]}", "shard_batches": json.dumps(work.mine)}
-                merge_shards(work.plan, parts, out, shard_attrs, work.mine)
-        shutil.rmtree(parts)
-        return SweepResult(out, work.samples, len(work.episodes), len(jobs), len(work.mine) - len(jobs))
+def _finished_batches(parts: Path) -> list[Path]:
+    """The batch files a failed run left whole enough to resume from."""
+    try:
+        return [p for p in parts.iterdir() if p.name != "sweep.json" and ".tmp-" not in p.name]
+    except OSError:
+        return []
+
+
+def _run_prepared(config: SweepConfig, out: Path, parts: Path, plan: Any, work: _Work, estimate: SizeEstimate,
+                  identity: str, mjcf: str, config_json: str, drops: Any, sim: Any, spec: Any,
+                  torque_model: TorqueFunction | None, workers: int, progress: bool | None,
+                  say: Callable[[str], None] | None, shard: tuple[int, int] | None) -> SweepResult:  # fmt: skip
+    """:func:`run_sweep` once its parts directory is ready: the batches simulated into the log."""
+    attrs = plan_attributes(plan, root_attributes(config_json, mjcf, config.seed, config.joint_names, drops))
+    recipe = Recipe(Motion.of(config), config.seed, config.mode, attrs, str(parts))
+    jobs, kept = _jobs(work, recipe, say)
+    global _WORKER_SIM
+    _WORKER_SIM = sim
+    bar = tqdm(
+        total=work.samples, initial=work.samples - sum(j.samples for j in jobs), unit="sample", unit_scale=True,
+        desc="sweep", disable=(not sys.stderr.isatty()) if progress is None else not progress, file=sys.stderr,
+    )  # fmt: skip
+
+    def simulate(log: LogAssembler | None) -> None:
+        _simulate(jobs, kept, workers, parts, bar, (spec, torque_model), log)
+
+    with bar:
+        if shard is None:  # the log is assembled while the batches run (the chunks of finished parts copied)
+            _simulate_into_log(out, work, estimate.final_bytes, config.joint_names, attrs, simulate,
+                               config.contacts.enabled, config.effects.drive.enabled)  # fmt: skip
+        else:
+            simulate(None)
+            shard_attrs = {**attrs, "shard": f"{shard[0]}/{shard[1]}", "shard_batches": json.dumps(work.mine)}
+            merge_shards(work.plan, parts, out, shard_attrs, work.mine)
+    shutil.rmtree(parts)
+    return SweepResult(out, work.samples, len(work.episodes), len(jobs), len(work.mine) - len(jobs))
 
 
 _PLANS: dict[str, SweepPlan] = {}  # the last plans by their motion's identity (see _planned)
@@ -500,6 +532,12 @@ def check_size(estimate: SizeEstimate, out: Path, max_gb: float | None) -> None:
     if estimate.memory_bytes > estimate.available_memory:
         raise SweepError(f"{out}: merging the sweep needs about {gb(estimate.memory_bytes)} of memory, "
                          f"{gb(estimate.available_memory)} available; make the grid coarser")  # fmt: skip
+    import resource
+
+    limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    if limit != resource.RLIM_INFINITY and estimate.final_bytes > limit:  # refused before anything is simulated
+        raise SweepError(f"{out}: the log will be about {estimate.final_bytes / 1e6:,.1f} MB, over the file-size "
+                         f"limit of {limit / 1e6:,.1f} MB (ulimit -f); raise it or make the grid coarser")  # fmt: skip
 
 
 def _check_resumable(parts: Path, identity: str) -> None:
