@@ -56,6 +56,7 @@ RACER5_DRIVE: dict[str, tuple[float, ...]] = {
     "thermal_resistance": (0.5, 0.5, 0.8, 2.0, 2.0, 2.5),  # K/W, gear to ambient (chosen)
 }
 DRIVE_STEP_LIMIT = 2.5  # (h w)^2 + 2 h c of the stiffest gear mode; the explicit spring is stable below 4
+DRIVE_SOFT_LIMIT = 2.0  # the link's gear mode must be above this many times the servo's bandwidth
 DRIVE_SUBSTEPS = 4  # the realistic preset's physics substeps (0.5 ms at the 2 ms servo period)
 
 
@@ -174,7 +175,7 @@ class Drive:
         gear mode's ``(h w)^2 + 2 h D / m`` (``m`` its reduced inertia at the lightest pose of the
         link side) must stay under :data:`DRIVE_STEP_LIMIT`; and the friction held over a servo
         period must stay stable on the rotor alone (``h slope / B_m < 1.8``)."""
-        from racer5.sim.simulate import min_joint_inertia
+        from racer5.sim.simulate import max_joint_inertia, min_joint_inertia
 
         h = sim.model.opt.timestep
         link = min_joint_inertia(self.link)
@@ -192,6 +193,19 @@ class Drive:
                 f"{h * 1e3:g} ms physics step (gear mode {w[j] / (2 * np.pi):.0f} Hz: (h w)^2 + 2 h D/m = "
                 f"{rho[j]:.2f} > {DRIVE_STEP_LIMIT:g}); raise controller.physics_substeps to {need} or more, "
                 "or lower the stiffness"
+            )
+        # too soft: the servo, closed on the motor side, cannot hold a link whose gear mode (link side
+        # heaviest, rotor held) sits below twice its own bandwidth: that needs a two-mass controller
+        heavy = max_joint_inertia(self.link)
+        link_hz = np.sqrt(self.stiffness / heavy) / (2 * np.pi)
+        floor = DRIVE_SOFT_LIMIT * np.broadcast_to(np.asarray(sim.controller.bandwidth_hz, dtype=float), link_hz.shape)
+        if np.any(link_hz < floor):
+            j = int(np.argmax(floor / link_hz))
+            least = heavy[j] * (2 * np.pi * floor[j]) ** 2
+            raise ConfigError(
+                f"effects.drive.stiffness.{self.names[j]}: {self.stiffness[j]:g} N m/rad is too soft for its servo "
+                f"(the link's gear mode {link_hz[j]:.1f} Hz is under {DRIVE_SOFT_LIMIT:g}x the servo's "
+                f"{floor[j] / DRIVE_SOFT_LIMIT:g} Hz); give at least {least:.3g} N m/rad"
             )
         slope = sim.effects.max_friction_slope()
         ratio = sim.dt * slope / self.motor_inertia

@@ -472,12 +472,12 @@ def joint_inertia(model: mujoco.MjModel, qpos: np.ndarray) -> np.ndarray:
     return np.diag(full).copy()
 
 
-def min_joint_inertia(model: mujoco.MjModel) -> np.ndarray:
-    """The smallest joint inertia over a few extreme poses.
+def max_joint_inertia(model: mujoco.MjModel) -> np.ndarray:
+    """The largest joint inertia over the poses of :func:`min_joint_inertia`."""
+    return np.max([joint_inertia(model, p) for p in _extreme_poses(model)], axis=0)
 
-    The poses: straight (clipped into the range), home, and home with each joint at either end
-    of its range (for the Racer-5 this includes the elbow folded, its lightest wrist).
-    """
+
+def _extreme_poses(model: mujoco.MjModel) -> list[np.ndarray]:
     lo, hi = model.jnt_range[:, 0], model.jnt_range[:, 1]
     home = home_pose(model)
     poses = [np.clip(np.zeros(model.nv), lo, hi), home]
@@ -486,7 +486,16 @@ def min_joint_inertia(model: mujoco.MjModel) -> np.ndarray:
             pose = home.copy()
             pose[j] = end
             poses.append(pose)
-    return np.min([joint_inertia(model, p) for p in poses], axis=0)
+    return poses
+
+
+def min_joint_inertia(model: mujoco.MjModel) -> np.ndarray:
+    """The smallest joint inertia over a few extreme poses.
+
+    The poses: straight (clipped into the range), home, and home with each joint at either end
+    of its range (for the Racer-5 this includes the elbow folded, its lightest wrist).
+    """
+    return np.min([joint_inertia(model, p) for p in _extreme_poses(model)], axis=0)
 
 
 @dataclass(frozen=True)
