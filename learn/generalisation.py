@@ -26,6 +26,7 @@ the ratio to the oracle's nMSE against the truth.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -76,6 +77,27 @@ class Scored:
     metrics: dict[str, Any]
     n: int
     components: dict[str, float] | None = None  # part -> nMSE against truth/tau_PART (physics models)
+    outside: dict[str, Any] | None = None  # the test's joint angles beyond the training range (outside_training)
+
+
+def outside_training(train: Dataset, train_rows: np.ndarray, test: Dataset, test_rows: np.ndarray) -> dict[str, Any]:
+    """How far the test's joint-angle inputs (``q{j}``) leave the training rows' range: the
+    fraction of test rows with an angle beyond it by more than 1% of its span, the input that goes
+    farthest and by how much (in training spans). A test beyond the range (an offset grid on
+    +-2 pi joints: 0..6.03 against -3.02..3.02) measures extrapolation, not generalisation."""
+    columns = [i for i, name in enumerate(train.input_names) if re.fullmatch(r"q\d+", name)]
+    if not columns or not len(test_rows) or not len(train_rows):
+        return {"fraction": 0.0, "input": None, "beyond_span": 0.0}
+    x_train, x_test = train.x[train_rows][:, columns], test.x[test_rows][:, columns]
+    lo, hi = x_train.min(axis=0), x_train.max(axis=0)
+    span = np.maximum(hi - lo, 1e-9)
+    beyond = np.maximum(np.maximum(lo - x_test, x_test - hi), 0.0) / span
+    worst = int(np.argmax(beyond.max(axis=0)))
+    return {
+        "fraction": float(np.mean(np.any(beyond > 0.01, axis=1))),
+        "input": train.input_names[columns[worst]] if beyond.max() > 0 else None,
+        "beyond_span": float(beyond[:, worst].max()),
+    }
 
 
 def predict_result(result: TrainResult, data: Dataset) -> np.ndarray:
@@ -138,7 +160,9 @@ def run_generalisation(
         other = load_dataset(list(paths), base.features, parts=True)
         if other.target_names != train_data.target_names or other.input_names != train_data.input_names:
             raise LearnError(f"test data {name}: its joints differ from the training data's")
-        scores += score_all(name, other, np.arange(len(other)), base_results, physics, variance, False)
+        mine = score_all(name, other, np.arange(len(other)), base_results, physics, variance, False)
+        outside = outside_training(train_data, rows_train, other, np.arange(len(other)))
+        scores += [replace(s, outside=outside) for s in mine]
         log(_summary(name, scores))
     for name in held_out:
         try:
@@ -151,7 +175,9 @@ def run_generalisation(
         split_physics = dict(physics)
         if identified is not None:
             split_physics["identified"] = identify_rows(train_data, parts.train)
-        scores += score_all(name, train_data, parts.test, learned, split_physics, variance, True)
+        mine = score_all(name, train_data, parts.test, learned, split_physics, variance, True)
+        outside = outside_training(train_data, parts.train, train_data, parts.test)
+        scores += [replace(s, outside=outside) for s in mine]
         log(_summary(name, scores))
     return scores, identified
 
@@ -181,5 +207,9 @@ def rows_for_table(scores: list[Scored], targets: Sequence[str]) -> list[dict[st
             row[f"over_oracle_{t}"] = truth / ref if ref and ref > 0 else math.nan
         for p in PARTS:
             row[f"component_nmse_{p}"] = (s.components or {}).get(p, math.nan)
+        outside = s.outside or {}
+        row["outside_training_fraction"] = outside.get("fraction", math.nan)
+        row["outside_training_input"] = outside.get("input") or ""
+        row["outside_training_beyond_span"] = outside.get("beyond_span", math.nan)
         out.append(row)
     return out

@@ -101,7 +101,7 @@ def generalisation_markdown(rows: list[dict[str, Any]], targets: Sequence[str]) 
     lines = ["## Generalisation: every method on data it has not seen", ""]
     for test in dict.fromkeys(r["test"] for r in rows):
         mine = [r for r in rows if r["test"] == test]
-        lines += [f"### {test} ({mine[0]['samples']} test samples)", "",
+        lines += [f"### {test} ({mine[0]['samples']} test samples{_outside_note(mine[0])})", "",
                   "| method | " + " | ".join(targets) + " | mean | mean / oracle |",
                   "|---|" + "---|" * (len(targets) + 2)]  # fmt: skip
         for r in mine:
@@ -133,6 +133,18 @@ def generalisation_markdown(rows: list[dict[str, Any]], targets: Sequence[str]) 
         "column beats it (it denoises what the exact model cannot). No method is told a payload."
     )
     return "\n".join(lines) + "\n"
+
+
+def _outside_note(row: dict[str, Any]) -> str:
+    """Where a test's joint angles leave the training range (10% of its rows or more): how far,
+    and, beyond 0.4 of a training span (a 2-point grid shifted by half its step, an offset grid on
+    +-2 pi joints), that it measures extrapolation, not generalisation."""
+    fraction = row.get("outside_training_fraction", math.nan)
+    if not (isinstance(fraction, float) and fraction >= 0.1):
+        return ""
+    name, beyond = row["outside_training_input"], row["outside_training_beyond_span"]
+    note = f"; {100 * fraction:.0f}% of its rows beyond the training range, {name} by up to {beyond:.2g} of its span"
+    return note + (": **extrapolation, not generalisation**" if beyond >= 0.4 else "")
 
 
 def _nanmean(values: Sequence[float]) -> float:

@@ -254,3 +254,28 @@ def test_a_coupled_servo_mode_is_warned_before_simulating_with_the_rotor_inertia
     assert fixed.ratio < 1.1 * SERVO_STEP_LIMIT  # 2.12 (the derived friction smoothing follows the inertia)
     assert resolved_lines(resolved(arm7))[-1].startswith("warning: servo step: the velocity loop's mode of j1, j3")
     assert servo_step(load_config(preset="demo")).ratio < SERVO_STEP_LIMIT  # the Racer-5: 1.53
+
+
+def test_a_test_whose_joint_angles_leave_the_training_range_is_flagged(regression_log: Path) -> None:
+    """An offset grid shifts every joint by half a step: on a +-2 pi joint's 2-point grid half
+    the test lies beyond the training range (0..6.03 against -3.02..3.02)."""
+    from dataclasses import replace
+
+    from racer5.learn.data import load_dataset
+    from racer5.learn.generalisation import outside_training
+    from racer5.learn.rendering import _outside_note
+
+    data = load_dataset(str(regression_log))
+    rows = np.arange(len(data))
+    assert outside_training(data, rows, data, rows) == {"fraction": 0.0, "input": None, "beyond_span": 0.0}
+    q3 = data.input_names.index("q3")
+    lo, hi = data.x[:, q3].min(), data.x[:, q3].max()
+    shifted = data.x.copy()
+    shifted[:, q3] += 0.5 * (hi - lo)  # half a span up: the rows in the upper half leave the range
+    got = outside_training(data, rows, replace(data, x=shifted), rows)
+    expected = np.mean(data.x[:, q3] > lo + 0.51 * (hi - lo))  # x + span/2 - hi > 1% of the span
+    assert got["input"] == "q3" and got["beyond_span"] == pytest.approx(0.5, abs=1e-6)
+    assert got["fraction"] == pytest.approx(expected, abs=2 / len(rows))
+    row = {"outside_training_fraction": got["fraction"], "outside_training_input": "q3",
+           "outside_training_beyond_span": got["beyond_span"]}  # fmt: skip
+    assert _outside_note(row).endswith("q3 by up to 0.5 of its span: **extrapolation, not generalisation**")
