@@ -79,11 +79,11 @@ class DriveConfig:
     ripple_periods: int = 24  # per motor turn: a 12-slot 8-pole motor's cogging, lcm(12, 8)
     ripple_cutoff_hz: float = 100.0  # the ripple fades to nothing at this frequency (the log's band)
     ambient_c: float = 25.0  # deg C, also the friction's reference temperature
-    start_c: tuple[float, float] = (25.0, 45.0)  # an episode starts at a uniform draw in this (a shift's warm-up)
+    start_c: tuple[float, float] = (20.0, 60.0)  # an episode starts at a uniform draw in this (a shift's warm-up)
     time_constant_s: float = 1800.0  # thermal time constant of a joint (0: no thermal drift)
     thermal_resistance: JointVector | None = None  # K/W: the steady rise per watt of friction loss
-    viscous_temperature: float = 0.012  # 1/K: viscous level * (1 - this (T - ambient))
-    coulomb_temperature: float = 0.004  # 1/K: Coulomb level * (1 - this (T - ambient))
+    viscous_temperature: float = 0.015  # 1/K: viscous level * (1 - this (T - ambient))
+    coulomb_temperature: float = 0.006  # 1/K: Coulomb level * (1 - this (T - ambient))
 
     def __post_init__(self) -> None:
         for name in ("stiffness", "gear_ratio"):
