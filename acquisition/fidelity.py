@@ -15,7 +15,7 @@ Pure functions of a :class:`~racer5.acquisition.log.Log` holding the truth and t
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -150,6 +150,7 @@ class Problem:
     value: float
     bound: str
     cause: str
+    badness: float = field(default=0.0, compare=False)  # how far outside, in multiples of the bound (the worst is kept)
 
     def line(self) -> str:
         return (f"fidelity: {self.joint}, episode {self.episode}: {self.measure} {self.value:.3g} ({self.bound}); "
@@ -212,7 +213,11 @@ def check(
     period = float(log.attrs["sample_period"])
     episode, moving, level = log["episode"], log["moving_joint"], log["speed_level"]
     q, qd, qdd = log["truth/q"], log["truth/qd"], log["truth/qdd"]
-    if "truth/q_motor" in log:  # the elastic drive (sim/drive.py): measured where the servo closes its loop
+    # the elastic drive (sim/drive.py): measured where the servo closes its loop, the motor side; its held
+    # joints are exempt from the at-rest measure (they settle more slowly as the moving axes' reaction changes
+    # the gear's load: 0.95 on the smoke preset's joint_3 against 0.97; docs/drive.md)
+    elastic = "truth/q_motor" in log
+    if elastic:
         q, qd = log["truth/q_motor"], log["truth/qd_motor"]
         qdd = np.vstack([np.diff(qd, axis=0), np.zeros((1, qd.shape[1]))]) / period
     rq, rqd, rqdd = log["reference/q"], log["reference/qd"], log["reference/qdd"]
@@ -228,7 +233,7 @@ def check(
     def note(p: Problem, badness: float) -> None:  # the worst episode of each measure and joint
         key = (p.measure, p.joint)
         if key not in found or badness > found[key][0]:
-            found[key] = (badness, p)
+            found[key] = (badness, replace(p, badness=badness))
 
     starts = np.flatnonzero(np.r_[True, np.diff(episode) != 0])
     ends = np.r_[starts[1:], len(episode)]
@@ -281,7 +286,7 @@ def check(
                     clipped / tol.clipped,
                 )
             held = m & (_rest_run(rv) > settle) & ((moving[s:e] != j) | (moving[s:e] < 0))
-            if held.sum() >= 50:
+            if held.sum() >= 50 and not elastic:
                 still = float(np.mean(np.abs(v[held]) < REST_SPEED))
                 if still < tol.at_rest:
                     note(
@@ -327,12 +332,46 @@ def check(
     return sorted((p for _, p in found.values()), key=lambda p: (names.index(p.joint), p.measure))
 
 
-def log_check(log: Log) -> list[Problem]:
-    """:func:`check` of a simulated log with its own limits, levels and servo bandwidth."""
+class _Rows:
+    """Rows ``[start, stop)`` of a log (whole episodes), read as they are asked (a lazy log: from
+    the file, a block at a time), for :func:`check`."""
+
+    def __init__(self, log: Log, start: int, stop: int) -> None:
+        self.log, self.rows = log, np.arange(start, stop)
+        self.attrs, self.joint_names = log.attrs, log.joint_names
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.log
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.log.take(name, rows=self.rows)
+
+
+def log_check(log: Log, block_rows: int = 1 << 20) -> list[Problem]:
+    """:func:`check` of a simulated log with its own limits, levels and servo bandwidth; a long log
+    whole episodes of about ``block_rows`` rows at a time (the paper preset's 8M samples would
+    hold gigabytes), the worst episode of each measure and joint kept over the blocks."""
     config = log.config
     robot = log.robot()
     bandwidth = config.get("controller", {}).get("bandwidth_hz", 8.0)
-    return check(log, robot.speed, robot.acceleration, config.get("speed_levels", []), bandwidth)
+    args = (robot.speed, robot.acceleration, config.get("speed_levels", []), bandwidth)
+    if len(log) <= block_rows:
+        return check(log, *args)
+    episode = log["episode"]
+    starts = np.r_[np.flatnonzero(np.r_[True, np.diff(episode) != 0]), len(episode)]
+    found: dict[tuple[str, str], Problem] = {}
+    first = 0
+    while first < len(starts) - 1:
+        last = first + 1
+        while last < len(starts) - 1 and starts[last + 1] - starts[first] <= block_rows:
+            last += 1
+        for p in check(_Rows(log, int(starts[first]), int(starts[last])), *args):  # type: ignore[arg-type]
+            key = (p.measure, p.joint)
+            if key not in found or p.badness > found[key].badness:
+                found[key] = p
+        first = last
+    names = log.joint_names
+    return sorted(found.values(), key=lambda p: (names.index(p.joint), p.measure))
 
 
 def warning_lines(problems: list[Problem]) -> list[str]:

@@ -116,7 +116,7 @@ def run_sweep(args: argparse.Namespace) -> int:
             f"{seconds:.1f} s of robot time{reused}")  # fmt: skip
     summary["resolved"] = resolved
     problems = None if shard is not None else fidelity.log_check(read_log(result.path, channels=channels,
-                                                                          missing_ok=True))  # fmt: skip
+                                                                          missing_ok=True, lazy=True))  # fmt: skip
     if problems is not None:
         summary["fidelity"] = fidelity.verdict(problems)
         for line in fidelity.warning_lines(problems):
