@@ -175,12 +175,12 @@ def _coerce(hint: Any, value: Any, path: str, default: Any) -> Any:
         inner = args[0] if args else Any
         return tuple(_coerce(inner, v, f"{path}[{i}]", None) for i, v in enumerate(value))
     if hint is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{path}: expected a number, got {value!r}")
-        return float(value)
+        return _number(value, path)
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{path}: expected an integer, got {value!r}")
+        if not -INT_LIMIT < value < INT_LIMIT:
+            raise ConfigError(f"{path}: {value} is out of range, allowed beyond -2**63 and below 2**63")
         return value
     if hint is bool:
         if not isinstance(value, bool):
@@ -227,9 +227,17 @@ def check_joint_counts(config: Any, n: int, path: str = "") -> None:
 
 
 def _number(value: Any, path: str) -> float:
+    """A config number: an int or float, finite (TOML writes nan and inf; every field's own range
+    is its class's to check)."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(f"{path}: expected a number, got {value!r}")
-    return float(value)
+    try:
+        number = float(value)
+    except OverflowError:  # an integer beyond a float
+        raise ConfigError(f"{path}: {value} is not a finite number") from None
+    if not math.isfinite(number):
+        raise ConfigError(f"{path}: {value} is not a finite number")
+    return number
 
 
 def to_mapping(config: Any) -> dict[str, Any]:
@@ -250,11 +258,24 @@ def _plain(x: Any) -> Any:
     return x
 
 
+INT_LIMIT = 2**63  # an integer field beyond int64 overflows numpy
+MAX_CONFIG_BYTES = 1 << 20  # a config file is a page of settings, not data
+MAX_DEPTH = 16  # tables and lists nested deeper than any config's fields
+
+
 def read_toml(path: str | Path) -> dict[str, Any]:
-    """A TOML config file as a mapping; every way it can be unreadable is one ConfigError line."""
+    """A TOML config file as a mapping; every way it can be unreadable is one ConfigError line
+    (also one larger than :data:`MAX_CONFIG_BYTES` or nested deeper than :data:`MAX_DEPTH`)."""
     try:
         with open(path, "rb") as fh:
-            return tomllib.load(fh)
+            text = fh.read(MAX_CONFIG_BYTES + 1)
+        if len(text) > MAX_CONFIG_BYTES:
+            raise ConfigError(f"{path}: over {MAX_CONFIG_BYTES >> 20} MB; a config file is at most that")
+        data = tomllib.loads(text.decode("utf-8"))
+        depth = _depth(data)
+        if depth > MAX_DEPTH:
+            raise ConfigError(f"{path}: nested {depth} deep; a config nests at most {MAX_DEPTH} tables and lists")
+        return data
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such config file") from None
     except IsADirectoryError:
@@ -263,6 +284,14 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: malformed TOML: {str(exc).splitlines()[0]}") from None
     except RecursionError:  # tables nested thousands deep: no config is
         raise ConfigError(f"{path}: malformed TOML: nested too deeply") from None
+
+
+def _depth(x: Any, limit: int = MAX_DEPTH + 1) -> int:
+    """How deep tables and lists nest in ``x`` (counted up to ``limit``)."""
+    if limit <= 0 or not isinstance(x, dict | list):
+        return 0
+    items = x.values() if isinstance(x, dict) else x
+    return 1 + max((_depth(v, limit - 1) for v in items), default=0)
 
 
 def merge_mappings(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:

@@ -207,9 +207,9 @@ def test_bad_arguments_are_one_line_and_write_nothing(args, message, tmp_path, s
 @pytest.mark.parametrize(
     ("toml", "message"),
     [
-        ("[grid.joint_1]\ninitial = nan\n", "grid.joint_1.initial: nan is not an angle in degrees"),
-        ("[grid.joint_1]\nfinal = inf\n", "grid.joint_1.final: inf is not an angle in degrees"),
-        ("[grid.joint_1]\nstep = nan\n", "grid.joint_1.step: nan is not an angle in degrees"),
+        ("[grid.joint_1]\ninitial = nan\n", "grid.joint_1.initial: nan is not a finite number"),
+        ("[grid.joint_1]\nfinal = inf\n", "grid.joint_1.final: inf is not a finite number"),
+        ("[grid.joint_1]\nstep = nan\n", "grid.joint_1.step: nan is not a finite number"),
         ("a = " + "[" * 3000 + "]" * 3000 + "\n", "malformed TOML: nested too deeply"),
     ],
     ids=["nan initial", "inf final", "nan step", "3000 deep"],

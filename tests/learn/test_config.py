@@ -54,7 +54,7 @@ def test_a_saved_config_reads_back_equal() -> None:
         ("epochs = 0\n", "epochs: 0 must be >= 1"),
         ('activation = "swish"\n', "activation: 'swish' is not one of"),
         ("epoch = 3\n", "epoch: unknown field"),
-        ("lr = nan\n", "lr: nan must be > 0"),
+        ("lr = nan\n", "lr: nan is not a finite number"),
         ('[features]\ninputs = "both"\n', "inputs: 'both' is not one of"),
         ("epochs = [\n", "malformed TOML"),
     ],
