@@ -22,6 +22,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 
 from racer5.acquisition.presets import ARM_GRID_POINTS, MODES, PRESETS, PROTOCOLS, RACER5
@@ -40,7 +41,17 @@ from racer5.config import (
     read_toml,
     to_mapping,
 )
-from racer5.sim.arm import ArmInfo, PreparedArm, inspect_arm, prepare_arm, resolve_limits
+from racer5.sim.arm import (
+    ArmInfo,
+    PreparedArm,
+    RobotError,
+    inspect_arm,
+    kept_joints,
+    limit_problems,
+    prepare_arm,
+    refusal,
+    resolve_limits,
+)
 from racer5.sim.contacts import ContactConfig
 from racer5.sim.description import describe_robot
 from racer5.sim.drive import DRIVE_SUBSTEPS, DriveConfig
@@ -546,7 +557,10 @@ def load_config(
         strip = data.get("strip_joints", [])
         if not isinstance(strip, (list, tuple)) or not all(isinstance(x, str) for x in strip):
             raise ConfigError(f"strip_joints: expected a list of joint names, got {strip!r}")
-        info = inspect_arm(name, strip)
+        try:
+            info = inspect_arm(name, strip)
+        except RobotError as exc:  # one refusal: the file's problems and the limits missing besides
+            raise refusal(name, [*exc.problems, *_missing_limits(exc, data.get("limits"))]) from None
         with joint_context(info.joint_names):
             limits = from_mapping(LimitsConfig, data.get("limits"), "limits")
             speed, acceleration, torque = resolve_limits(info, limits.speed, limits.acceleration, limits.torque)
@@ -558,6 +572,21 @@ def load_config(
             config = from_mapping(SweepConfig, data, defaults=defaults)
     config.validate_against_robot()
     return config
+
+
+def _missing_limits(exc: RobotError, given: Any) -> list[str]:
+    """The limits a refused file also lacks, for the joints a sweep would keep (nothing where the
+    config's limits do not parse for them: that is said once the file is fixed)."""
+    if exc.model is None:
+        return []
+    names = tuple(mujoco.mj_id2name(exc.model, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint_{j + 1}"
+                  for j in kept_joints(exc.model))  # fmt: skip
+    try:
+        with joint_context(names):
+            limits = from_mapping(LimitsConfig, given, "limits")
+    except ConfigError:
+        return []
+    return limit_problems(exc, {"speed": limits.speed, "acceleration": limits.acceleration, "torque": limits.torque})
 
 
 @dataclass(frozen=True)

@@ -46,8 +46,9 @@ from __future__ import annotations
 import functools
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -71,6 +72,8 @@ class RobotError(ConfigError):
         # one argument: the whole message (an exception unpickled from a worker is rebuilt so)
         super().__init__(where if reason is None else f"robot: {where}: {reason}")
         self.reason = reason if reason is not None else where.split(": ", 2)[-1]
+        self.problems: list[str] = [self.reason]  # each problem (a refusal may list several)
+        self.model: mujoco.MjModel | None = None  # the file compiled, where it compiled despite them
 
 
 @dataclass(frozen=True)
@@ -103,12 +106,21 @@ def _fail(path: str, message: str) -> RobotError:
     return RobotError(path, message)
 
 
-def _refuse(path: str, problems: list[str]) -> None:
-    """Every problem of a file in one line (none: nothing to refuse)."""
+def refusal(path: str, problems: Sequence[str], model: mujoco.MjModel | None = None) -> RobotError:
+    """Every problem of a file in one line, ``problems`` kept on the error (and the compiled model,
+    so a caller can add what else is missing: :func:`limit_problems`)."""
     if len(problems) == 1:
-        raise _fail(path, problems[0])
+        exc = _fail(path, problems[0])
+    else:
+        exc = _fail(path, f"{len(problems)} problems: " + "; ".join(f"({i + 1}) {p}" for i, p in enumerate(problems)))
+    exc.problems, exc.model = list(problems), model
+    return exc
+
+
+def _refuse(path: str, problems: list[str], model: mujoco.MjModel | None = None) -> None:
+    """Raise :func:`refusal` where there is a problem."""
     if problems:
-        raise _fail(path, f"{len(problems)} problems: " + "; ".join(f"({i + 1}) {p}" for i, p in enumerate(problems)))
+        raise refusal(path, problems, model)
 
 
 def _spec(path: str) -> mujoco.MjSpec:
@@ -158,25 +170,27 @@ def structure_problems(model: mujoco.MjModel, names: Sequence[str]) -> list[str]
         problems.append(f"equality constraint {name}: racer5's truth does not model them (strip the joints it ties)")
     if len(set(names)) != len(names):
         problems.append(f"joint names repeat: {', '.join(names)}")
-    coupled = {names[j] for j in others}
-    for t in range(model.ntendon):
-        adr, num = model.tendon_adr[t], model.tendon_num[t]
-        coupled |= {
-            names[model.wrap_objid[w]]
-            for w in range(adr, adr + num)
-            if model.wrap_type[w] == mujoco.mjtWrap.mjWRAP_JOINT
-        }
-    for e in range(model.neq):
-        if model.eq_type[e] == mujoco.mjtEq.mjEQ_JOINT:
-            coupled |= {
-                names[i] for i in model.eq_obj1id[e : e + 1].tolist() + model.eq_obj2id[e : e + 1].tolist() if i >= 0
-            }
+    coupled = {names[j] for j in range(model.njnt) if j not in kept_joints(model)}
     if coupled:
         listed = ", ".join(f'"{n}"' for n in names if n in coupled)
         problems.append(
             f"where these are a gripper's or a tool's, strip them in the sweep config: strip_joints = [{listed}]"
         )
     return problems
+
+
+def kept_joints(model: mujoco.MjModel) -> list[int]:
+    """The joints a sweep would keep: hinges not coupled by a tendon or an equality constraint
+    (the others are a gripper's or a tool's: ``strip_joints``)."""
+    coupled = {j for j in range(model.njnt) if model.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE}
+    for t in range(model.ntendon):
+        adr, num = model.tendon_adr[t], model.tendon_num[t]
+        coupled |= {int(model.wrap_objid[w]) for w in range(adr, adr + num)
+                    if model.wrap_type[w] == mujoco.mjtWrap.mjWRAP_JOINT}  # fmt: skip
+    for e in range(model.neq):
+        if model.eq_type[e] == mujoco.mjtEq.mjEQ_JOINT:
+            coupled |= {int(i) for i in (model.eq_obj1id[e], model.eq_obj2id[e]) if i >= 0}
+    return [j for j in range(model.njnt) if j not in coupled]
 
 
 def check_structure(model: mujoco.MjModel, path: str, names: Sequence[str]) -> None:
@@ -342,14 +356,21 @@ def _read_arm(path: str, strip: tuple[str, ...]) -> tuple[mujoco.MjSpec, mujoco.
         spec.delete(k)
     model = _compile(spec, path, problems)
     names = [_name(model, mujoco.mjtObj.mjOBJ_JOINT, j, "joint") for j in range(model.njnt)]
-    _refuse(path, [*problems, *structure_problems(model, names)])
+    _refuse(path, [*problems, *structure_problems(model, names)], model)
     return spec, model, notes, home
 
 
 @functools.lru_cache(maxsize=16)
 def _inspect(path: str, stamp: tuple[int, int], strip: tuple[str, ...] = ()) -> ArmInfo:
     _, model, _, home = _read_arm(path, strip)
+    return _info_of(model, path, strip, home)
+
+
+def _info_of(
+    model: mujoco.MjModel, path: str, strip: tuple[str, ...] = (), home: dict[str, float] | None = None
+) -> ArmInfo:
     names = tuple(_name(model, mujoco.mjtObj.mjOBJ_JOINT, j, "joint") for j in range(model.njnt))
+    home = home or {}
     return ArmInfo(
         path=path,
         joint_names=names,
@@ -406,6 +427,29 @@ def resolve_limits(
         out.append(values)
     _refuse(info.path, problems)
     return out[0], out[1], out[2]
+
+
+def limit_problems(exc: RobotError, limits: dict[str, Any]) -> list[str]:
+    """The limits missing besides the problems ``exc`` refused its file for (where the file
+    compiled), so one refusal lists them all: for the joints a sweep would keep
+    (:func:`kept_joints`). ``limits``: the config's, parsed for those joints (or None)."""
+    if exc.model is None:
+        return []
+    kept = kept_joints(exc.model)
+    full = _info_of(exc.model, "-")
+    per_joint = lambda a: a[kept] if len(a) == exc.model.njnt else np.full(len(kept), np.nan)  # noqa: E731
+    info = replace(
+        full, joint_names=tuple(full.joint_names[j] for j in kept), position_lower=full.position_lower[kept],
+        position_upper=full.position_upper[kept], torque=full.torque[kept], speed=per_joint(full.speed),
+        acceleration=per_joint(full.acceleration), damping=full.damping[kept], frictionloss=full.frictionloss[kept],
+    )  # fmt: skip
+    try:
+        resolve_limits(info, limits.get("speed"), limits.get("acceleration"), limits.get("torque"))
+    except RobotError as more:
+        return more.problems
+    except (ValueError, IndexError):  # the config's values do not fit the kept joints: said once the file is fixed
+        return []
+    return []
 
 
 def rotor_inertia(info: ArmInfo, torque: Sequence[float], given: Sequence[float] | None = None) -> np.ndarray:

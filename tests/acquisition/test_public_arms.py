@@ -279,3 +279,12 @@ def test_a_test_whose_joint_angles_leave_the_training_range_is_flagged(regressio
     row = {"outside_training_fraction": got["fraction"], "outside_training_input": "q3",
            "outside_training_beyond_span": got["beyond_span"]}  # fmt: skip
     assert _outside_note(row).endswith("q3 by up to 0.5 of its span: **extrapolation, not generalisation**")
+
+
+def test_one_refusal_lists_the_files_problems_and_the_limits_it_lacks(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "grip7.h5"
+    assert main(["sweep", "--robot", GRIP7, "--preset", "smoke", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and f"robot: {GRIP7}: 7 problems: (1) joint 'finger_joint1'" in err
+    assert "(5) where these are a gripper's" in err and "(6) no speed limit for joint 'joint1' (and 6 more)" in err
+    assert "(7) no acceleration limit for joint 'joint1' (and 6 more)" in err and not out.exists()
