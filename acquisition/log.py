@@ -234,6 +234,9 @@ class PartRows:
     def __getitem__(self, name: str) -> _Rows:
         return _Rows(self.f[name], self.lead)
 
+    def __contains__(self, name: str) -> bool:  # the merge asks which optional datasets (contacts, drive) a part has
+        return name in self.f
+
 
 class _Rows:
     def __init__(self, ds: h5py.Dataset, lead: int) -> None:
