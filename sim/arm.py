@@ -300,6 +300,19 @@ def _drop_meshes(spec: mujoco.MjSpec, problems: list[str], notes: list[str]) -> 
         notes.append(f"{len(meshes)} mesh geom(s) dropped with their mesh assets (inertia from the inertials)")
 
 
+def without_meshes(path: str) -> str | None:
+    """The MJCF at ``path`` with its mesh assets dropped with their geoms (their files may be
+    absent), as one text; None where it has none. Refused (one line, every body listed) where a
+    body takes its inertia from a mesh."""
+    spec = _spec(path)
+    if not spec.meshes and not any(g.type == mujoco.mjtGeom.mjGEOM_MESH for g in spec.geoms):
+        return None
+    problems: list[str] = []
+    _drop_meshes(spec, problems, [])
+    _refuse(path, problems)
+    return spec.to_xml()
+
+
 def _strip_joints(spec: mujoco.MjSpec, strip: Sequence[str], problems: list[str], notes: list[str]) -> None:
     """Remove the ``strip`` joints, the actuators on them, and the tendons and equality
     constraints attached only to them (one attached to a kept joint too is a problem)."""

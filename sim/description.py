@@ -29,6 +29,7 @@ from racer5.sim.arm import (
     _torque_limits,
     check_structure,
     vertical_base,
+    without_meshes,
 )
 from racer5.sim.robot import DEFAULT_JOINT_GROUPS, PAYLOAD_BODY, joint_names_of, model_xml
 
@@ -88,6 +89,8 @@ def describe_robot(source: str | Path = RACER5, *, text: str | None = None) -> R
     where = "the log's MJCF" if text is not None else str(source)
     if text is None:
         text, where = _read(source)
+        if where != RACER5:  # a model collection's file: its mesh geoms dropped, their files need not be here
+            text = without_meshes(where) or text
     try:
         model = mujoco.MjModel.from_xml_string(text)
     except ValueError as exc:

@@ -288,3 +288,11 @@ def test_one_refusal_lists_the_files_problems_and_the_limits_it_lacks(tmp_path: 
     assert err.count("\n") == 0 and f"robot: {GRIP7}: 7 problems: (1) joint 'finger_joint1'" in err
     assert "(5) where these are a gripper's" in err and "(6) no speed limit for joint 'joint1' (and 6 more)" in err
     assert "(7) no acceleration limit for joint 'joint1' (and 6 more)" in err and not out.exists()
+
+
+def test_import_takes_a_model_collections_file_without_its_mesh_files() -> None:
+    from racer5.sim.description import describe_robot
+
+    d = describe_robot(UR6)  # import --mjcf's description: the meshes dropped, the text self-contained
+    model = mujoco.MjModel.from_xml_string(d.mjcf)
+    assert d.n_joints == 6 and model.nmesh == 0 and model.body_subtreemass[0] == pytest.approx(_file_masses(UR6))
