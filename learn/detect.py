@@ -33,6 +33,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -139,8 +140,16 @@ def load_detector(model: str | Path, calibration: str | Path, kind: str = "auto"
         raise LearnError(f"--detector: {kind!r} is not one of {', '.join(DETECTORS)}")
     if is_builtin(model):
         from racer5.learn.physics import physics_model
+        from racer5.learn.registry import BY_NAME
 
-        torque_model: Any = physics_model(str(model), load_dataset([str(calibration)], FeatureSpec()))
+        if BY_NAME[str(model)].fitted:  # fitted on the calibration log's rows
+            source: Any = load_dataset([str(calibration)], FeatureSpec())
+        else:  # read from its attributes: no dataset built
+            from racer5.acquisition.log import read_log
+
+            attrs = read_log(calibration, channels=[], lazy=True).attrs
+            source = SimpleNamespace(attrs=attrs, imported=attrs.get("protocol") == "imported")
+        torque_model: Any = physics_model(str(model), source)
         label, mjcf = str(model), getattr(torque_model, "mjcf", None)
     elif is_physics_checkpoint(model):
         from racer5.learn.physics import load_physics
@@ -159,9 +168,10 @@ def load_detector(model: str | Path, calibration: str | Path, kind: str = "auto"
         label, mjcf = f"{torque_model.arch} ({model})", torque_model.mjcf
     rigid = _rigid_of(torque_model)
     mass = rigid.mass_matrix if rigid is not None else None
-    if mass is None and kind != "residual":
+    if mass is None and kind != "residual":  # a Lagrangian network's inertial part, or a hybrid's Lagrangian prior's
         n = getattr(torque_model, "n_joints", None) or _joints_of(mjcf)
-        mass = _mass_from_parts(torque_model, n) if n else None
+        prior = getattr(torque_model, "prior", None)
+        mass = _mass_from_parts(prior if prior is not None else torque_model, n) if n else None
     if kind == "auto":
         kind = "momentum" if mass is not None else "residual"
     if kind == "momentum" and mass is None:
@@ -207,9 +217,9 @@ def read_signals(path: str | Path) -> LogSignals:
     mjcf = str(log.attrs["mjcf"]) if "mjcf" in log.attrs else None
     robot = f"{_model_name(mjcf)} ({', '.join(log.joint_names)})"
     truth = {c: np.asarray(log[c]) for c in TRUTH if c in log}
-    return LogSignals(str(path), *(np.asarray(log[c], dtype=np.float64) for c in CHANNELS),
-                      np.asarray(log["episode"]), float(log.attrs["sample_period"]), log.joint_names, robot, truth,
-                      mjcf)  # fmt: skip
+    q, qd, qdd, tau = (np.asarray(log[c], dtype=np.float64) for c in CHANNELS)
+    return LogSignals(str(path), q, qd, qdd, tau, np.asarray(log["episode"]), float(log.attrs["sample_period"]),
+                      log.joint_names, robot, truth, mjcf)  # fmt: skip
 
 
 def _model_name(mjcf: str | None) -> str:
@@ -272,12 +282,12 @@ class Detection:
             "calibration_minutes": self.calibration_minutes, "false_alarms_allowed_per_joint": self.allowed,
         }  # fmt: skip
         if self.contacts is not None:
-            c = self.contacts
+            c, false_alarms = self.contacts, self.false_alarms or 0
             delays = c["delay_s"][c["detected"]]
             out |= {"contacts": len(c["start"]), "detected": int(c["detected"].sum()),
                     "median_delay_s": float(np.median(delays)) if len(delays) else None,
                     "false_alarms": self.false_alarms,
-                    "false_alarms_per_10min": self.false_alarms / max(self.minutes, 1e-9) * 10,
+                    "false_alarms_per_10min": false_alarms / max(self.minutes, 1e-9) * 10,
                     "external_tau_nmse": None if self.nmse is None else
                     [None if math.isnan(v) else float(v) for v in self.nmse]}  # fmt: skip
         return out

@@ -292,7 +292,8 @@ def compare_models(
     tests = {name: _paths(logs) for name, logs in (test_data or {}).items()}
     check_output(Path(out), [*paths, *(p for logs in tests.values() for p in logs)], force=force, marker="results.md")
     with output_directory(Path(out)):  # a comparison that fails at once leaves no empty directory
-        rows = _compare(paths, out, base, tests, held_out, by_split, tune_trials, side_by_side, battery, workers, log)
+        rows = _compare(paths, out, base, tests, list(held_out), by_split, tune_trials, side_by_side, battery,
+                        workers, log)  # fmt: skip
         if contacts:
             from racer5.learn.battery import training_config
             from racer5.learn.contact_bench import benchmark_contacts, benchmark_models, contacts_markdown

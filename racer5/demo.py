@@ -85,6 +85,8 @@ class DemoRun:
     tracking: dict[str, list[float]] = field(default_factory=dict)  # feedforward -> RMS per joint
     study: Any = None  # the protocol study at the demo's robot time (racer5.learn.study.StudyResult)
     study_seconds: float = 0.0
+    contacts: Any = None  # the small contact benchmark (racer5.learn.contact_bench.Benchmark)
+    contact_seconds: float = 0.0
 
 
 def run_demo(
@@ -104,22 +106,27 @@ def run_demo(
         raise LearnError(f"{report} exists; pass --force to overwrite the demo in {out}")
     out.mkdir(parents=True, exist_ok=True)
     run = _sweeps(out, load_config(preset=preset, seed=seed), preset, seed, workers)
-    print("3/6 compare: the paper's experiments, physics baselines, a hybrid, the test battery")
+    print("3/7 compare: the paper's experiments, physics baselines, a hybrid, the test battery")
     t1 = time.perf_counter()
     run.rows = run_compare(
         [str(out / "sweep.h5")], out, replace(TrainConfig(), epochs=epochs, seed=seed),
         log=lambda s: print("    " + s), test_data=run.test_data, held_out=(), lagrangian=DEMO_LAGRANGIAN,
     )  # fmt: skip
     run.compare_seconds = time.perf_counter() - t1
-    print(f"4/6 the protocol study at the demo's robot time: {', '.join(DEMO_STUDY)} (more: racer5 study)")
+    print(f"4/7 the protocol study at the demo's robot time: {', '.join(DEMO_STUDY)} (more: racer5 study)")
     t2 = time.perf_counter()
     run.study = protocol_study(run, epochs, force)
     run.study_seconds = time.perf_counter() - t2
     tests = test_sweeps(run.config)
     motion = feedforward_test(tests)
-    print(f"5/6 the predictor in the loop: the {motion} test again, each model as the servo's feedforward")
+    print(f"5/7 the predictor in the loop: the {motion} test again, each model as the servo's feedforward")
     run.tracking = feedforward_tracking(out, tests[motion], workers, Path(run.test_data[motion][0]))
-    print(f"6/6 report -> {report}")
+    print(f"6/7 contacts: the {motion} motion pushed at the flange, each model a contact detector (more: compare "
+          "--contacts)")  # fmt: skip
+    t3 = time.perf_counter()
+    run.contacts = demo_contacts(run, tests[motion], Path(run.test_data[motion][0]))
+    run.contact_seconds = time.perf_counter() - t3
+    print(f"7/7 report -> {report}")
     report.write_text("\n".join(report_lines(run)))
     return report
 
@@ -128,6 +135,24 @@ DEMO_STUDY = ("grid", "excitation")  # excitation-optimal's planning (about 30 s
 # The Lagrangian network trains as long as a dozen MLPs (45 s of the demo's 5 min): it runs in compare,
 # the study and train (--arch lagrangian), not in the demo
 DEMO_LAGRANGIAN: tuple[str, ...] = ()
+
+
+DEMO_DETECTORS = ("identified", "cascade-scaled-identified", "cascade-scaled")  # after the oracle and nominal
+
+
+def demo_contacts(run: DemoRun, config: SweepConfig, clean_log: Path) -> Any:
+    """The contact benchmark's small version: one episode of ``config``'s motion pushed at the
+    flange 60 times a minute, calibrated on its clean test sweep (``clean_log``, reused), the oracle,
+    the nominal model and :data:`DEMO_DETECTORS` as detectors (:mod:`racer5.learn.contact_bench`)."""
+    from racer5.learn.contact_bench import benchmark_contacts
+
+    short = replace(config, pick_place=replace(config.pick_place, episodes=1), configurations=1)
+    models: dict[str, str | Path] = {"oracle": "oracle", "nominal": "nominal"}
+    for name in DEMO_DETECTORS:
+        if any((run.out / "models" / name / f).exists() for f in ("model.pt", "physics.json")):
+            models[name] = run.out / "models" / name
+    return benchmark_contacts(short, run.out, models, workers=run.workers, clean_log=clean_log,
+                              log=lambda line: print("    " + line), contacts={"rate_per_min": 60.0})  # fmt: skip
 
 
 def protocol_study(run: DemoRun, epochs: int, force: bool) -> Any:
@@ -150,12 +175,12 @@ def _sweeps(out: Path, config: SweepConfig, preset: str, seed: int, workers: int
     """Steps 1 and 2: the training sweep (``OUT/sweep.h5``) and the test sweeps beside it."""
     t0 = time.perf_counter()
     log = out / "sweep.h5"
-    print(f"1/6 sweep ({preset} preset, {config.mode}, {workers} workers) -> {log}")
+    print(f"1/7 sweep ({preset} preset, {config.mode}, {workers} workers) -> {log}")
     result = run_sweep(config, log, workers=workers, force=True)
     t_sweep = time.perf_counter() - t0
     print(f"    {result.n_samples} samples, {result.n_episodes} episodes in {t_sweep:.1f} s")
     tests = test_sweeps(config)
-    print(f"2/6 test sweeps the models never see: {', '.join(tests)}")
+    print(f"2/7 test sweeps the models never see: {', '.join(tests)}")
     test_data = {}
     for name, test_config in tests.items():
         path = out / f"test-{name.replace(' ', '-')}.h5"
@@ -168,7 +193,7 @@ def _sweeps(out: Path, config: SweepConfig, preset: str, seed: int, workers: int
 def report_lines(run: DemoRun) -> list[str]:
     """The report, section by section."""
     return [*_data_section(run), *_table_section(run), *_study_section(run), *_loop_section(run),
-            *_figures_section(run)]  # fmt: skip
+            *_contact_section(run), *_figures_section(run)]  # fmt: skip
 
 
 def _data_section(run: DemoRun) -> list[str]:
@@ -279,6 +304,20 @@ def _loop_section(run: DemoRun) -> list[str]:
         "The exact law is not the best feedforward of this servo on every joint: its inertial torque "
         "overshoots (0.9 x it halves the oracle's error), which the nominal model's 0.9 mass scale "
         "happens to do.",
+        "",
+    ]
+
+
+def _contact_section(run: DemoRun) -> list[str]:
+    if run.contacts is None:
+        return []
+    from racer5.learn.contact_bench import contacts_markdown
+
+    return [
+        contacts_markdown(run.contacts).replace("## Contact detection", "## Contact detection: a small version"),
+        f"A few minutes of data, {run.contact_seconds:.0f} s here: the rates have wide intervals and the "
+        "thresholds come from a short clean log. The benchmark with an hour of contact-free data and a few hundred "
+        "contacts: `racer5 compare --contacts` (docs/contacts.md).",
         "",
     ]
 

@@ -20,5 +20,6 @@ def test_demo_runs_end_to_end(tmp_path: Path, racer5) -> None:
         assert f"### {test} (" in report, test
     assert "On data the models never saw" in report and "generalisation.png" in report
     assert "## The test battery" in report and "| oracle |" in report
+    assert "## Contact detection: a small version" in report and (tmp_path / "demo" / "contact_example.png").exists()
     again = racer5("demo", "--preset", "smoke", "--epochs", "1", "--out", str(tmp_path / "demo"))
     assert again.returncode == 2 and "--force" in again.stderr

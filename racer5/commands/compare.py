@@ -37,8 +37,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="score every method on the test battery: sweeps of other seeds (offset grid, excitation, "
         "pick-place, unseen speeds, unseen configurations) written to OUT/battery; replaces --held-out",
     )
+    p.add_argument(
+        "--contacts", action="store_true",
+        help="add the contact benchmark: every model as a contact detector (racer5 detect) on a sweep of the "
+             "training motion pushed at the flange, calibrated on a contact-free one (OUT/contacts; docs/contacts.md)",
+    )  # fmt: skip
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
-                   help="simulation workers for the battery's sweeps (default: 2 or the cores)")  # fmt: skip
+                   help="simulation workers for the battery's and the contact benchmark's sweeps (default: 2 or the "
+                        "cores)")  # fmt: skip
     options(p, "force", "json", "quiet", force="overwrite an earlier comparison in --out",
             json="one JSON object on stdout: every result row", quiet="no line per experiment")  # fmt: skip
 
@@ -58,7 +64,8 @@ def run_compare(args: argparse.Namespace) -> int:
     rows = api.compare_models(
         args.data, args.out, train_config(args), tune_trials=args.tune_trials if args.tune else None,
         side_by_side=args.side_by_side, test_data=api.name_tests(args.test_data), held_out=args.held_out,
-        battery=args.battery, workers=args.workers, force=args.force, log=None if quiet(args) else print,
+        battery=args.battery, contacts=args.contacts, workers=args.workers, force=args.force,
+        log=None if quiet(args) else print,
     )  # fmt: skip
     if args.json or not args.quiet:
         emit(args, {"out": str(args.out), "results": rows}, f"wrote {args.out}/results.md, results.csv and figures")

@@ -113,3 +113,20 @@ def test_detect_refuses_bad_input_in_one_line(
         save_checkpoint(train(load_dataset(str(smoke_log)), TrainConfig(arch="single", epochs=1)), model)
         assert detect(model, contact_log, smoke_log).detector == "residual"  # auto: a pure network's residual
         detect(model, contact_log, smoke_log, detector="momentum")
+
+
+def test_the_benchmark_statistics_follow_their_definitions(contact_log: Path, smoke_log: Path) -> None:
+    """F95 from a logistic law's own draws within 10% of its true 95% force; Wilson's interval of
+    8 of 10 as tabulated (0.49-0.94); a benchmark row counts what the detection found."""
+    from racer5.learn.contact_bench import bench_row, f95, wilson
+
+    rng = np.random.default_rng(0)
+    force = np.exp(rng.uniform(np.log(2.0), np.log(60.0), 4000))
+    true95 = 20.0 * np.exp(math.log(19.0) / 3.0)  # P = sigmoid(3 (log F - log 20)) reaches 0.95 there
+    detected = rng.random(4000) < 1 / (1 + np.exp(-3.0 * (np.log(force) - np.log(20.0))))
+    assert f95(force, detected) == pytest.approx(true95, rel=0.1)
+    assert f95(force, np.ones(4000, bool)) is None
+    assert np.allclose(wilson(8, 10), (0.490, 0.943), atol=1e-3)
+    row = bench_row("oracle", detect("oracle", contact_log, smoke_log))
+    assert row["detected"] == row["contacts"] == sum(b["contacts"] for b in row["curve"])
+    assert row["f95_n"] is None and row["false_alarms_per_10min"] == 0.0
