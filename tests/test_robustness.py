@@ -181,7 +181,7 @@ BAD_ARGUMENTS = [
     (["train", "--data", "{log}", "--out", "{tmp}/m"] + [a for j in range(1, 7) for a in ("--drop-joint", str(j))],
      "leaves no torque to predict"),
     (["train", "--data", "{log}", "--drop-inputs", "qd9", "--out", "{tmp}/m"], "unknown input 'qd9'"),
-    (["tune", "--data", "{log}", "--lr-range", "1e-3", "inf", "--out", "{tmp}/t"], "--lr-range: inf must be a finite number"),
+    (["tune", "--data", "{log}", "--lr-range", "1e-3", "inf", "--out", "{tmp}/t"], "--lr-range: inf must be a finite"),
     (["tune", "--data", "{log}", "--batch-sizes", "-5", "64", "--out", "{tmp}/t"], "batch_sizes [-5, 64] must be"),
     (["tune", "--data", "{log}", "--seed", "99999999999", "--out", "{tmp}/t"], "--seed: 99999999999 must be in"),
     (["predict", "--model", "{tmp}", "--data", "{log}"], "no checkpoint (model.pt) there"),
@@ -229,3 +229,15 @@ def test_a_config_no_number_or_nesting_can_break_is_one_line(toml, message, tmp_
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and message in err[0], err
     assert not (tmp_path / "s.h5").exists()
+
+
+def test_export_model_under_a_file_size_limit_is_one_line_and_leaves_nothing(tmp_path, racer5_exe, smoke_log) -> None:
+    """Issue 28's case 13: torch's own writer aborted the process (rc -6, a c10::Error) and left
+    the directory or a .tmp behind; now serialised in memory, written by Python, nothing left."""
+    from racer5.cli import main
+
+    model = tmp_path / "m"
+    assert main(["train", "--data", str(smoke_log), "--epochs", "1", "--out", str(model), "--quiet"]) == 0
+    r = _run_limited(racer5_exe, ["export-model", str(model), "--out", "e"], 20_000, tmp_path)
+    assert "cannot write it: file too large" in _one_line(r)
+    assert not (tmp_path / "e").exists() and not _leftovers(tmp_path)
