@@ -256,7 +256,7 @@ def test_a_coupled_servo_mode_is_warned_before_simulating_with_the_rotor_inertia
     assert servo_step(load_config(preset="demo")).ratio < SERVO_STEP_LIMIT  # the Racer-5: 1.53
 
 
-def test_a_test_whose_joint_angles_leave_the_training_range_is_flagged(regression_log: Path) -> None:
+def test_a_test_whose_joint_angles_leave_the_training_range_is_flagged(smoke_log: Path) -> None:
     """An offset grid shifts every joint by half a step: on a +-2 pi joint's 2-point grid half
     the test lies beyond the training range (0..6.03 against -3.02..3.02)."""
     from dataclasses import replace
@@ -265,7 +265,7 @@ def test_a_test_whose_joint_angles_leave_the_training_range_is_flagged(regressio
     from racer5.learn.generalisation import outside_training
     from racer5.learn.rendering import _outside_note
 
-    data = load_dataset(str(regression_log))
+    data = load_dataset(str(smoke_log))
     rows = np.arange(len(data))
     assert outside_training(data, rows, data, rows) == {"fraction": 0.0, "input": None, "beyond_span": 0.0}
     q3 = data.input_names.index("q3")
