@@ -296,3 +296,35 @@ def test_import_takes_a_model_collections_file_without_its_mesh_files() -> None:
     d = describe_robot(UR6)  # import --mjcf's description: the meshes dropped, the text self-contained
     model = mujoco.MjModel.from_xml_string(d.mjcf)
     assert d.n_joints == 6 and model.nmesh == 0 and model.body_subtreemass[0] == pytest.approx(_file_masses(UR6))
+
+
+def test_each_measure_flags_the_joint_and_episode_a_fault_is_put_in(smoke_log: Path) -> None:
+    """Faults written into a clean log, one per measure, each found where it was put, two-sided
+    (a level reached at 2x is as wrong as one at half); the same fault inside a contact is exempt."""
+    from dataclasses import replace
+
+    clean = read_log(smoke_log, channels=list(CHECK_CHANNELS))
+    assert log_check(clean) == []
+    cols = {k: np.array(v, copy=True) for k, v in clean.columns.items()}
+    episode, moving, level = cols["episode"], cols["moving_joint"], cols["speed_level"]
+    rows = np.flatnonzero((episode == 4) & (moving == 1) & (level == 1))  # joint_2's move at level 0.3, episode 4
+    cols["truth/qd"][rows, 1] *= 2.0  # reached at twice the request
+    held = np.flatnonzero((episode == 2) & (cols["reference/qd"][:, 4] == 0))[200:260]
+    cols["truth/qd"][held, 4] += 0.2 * (-1.0) ** np.arange(len(held))  # joint_5 chatters, held
+    clip = np.flatnonzero(episode == 5)
+    cols["truth/saturated"][clip[: len(clip) // 10], 5] = True  # joint_6 at its limit 10% of an episode
+    problems = log_check(replace(clean, columns=cols))
+    found = {(p.joint, p.measure.split(" (")[0], p.episode) for p in problems}
+    assert len(rows) and ("joint_2", "speed level 0.3 reached / requested", 4) in found
+    assert ("joint_5", "chatter", 2) in found and ("joint_5", "held samples at rest", 2) in found
+    assert ("joint_6", "samples clipped at the torque limit", 5) in found
+    assert {p.joint for p in problems} == {"joint_2", "joint_5", "joint_6"}
+    level_2x = next(p for p in problems if p.joint == "joint_2" and p.measure.startswith("speed level"))
+    assert level_2x.value == pytest.approx(2.0, rel=0.02) and "rotor inertia" in level_2x.cause
+    clipped = next(p for p in problems if p.joint == "joint_6")
+    assert clipped.value == pytest.approx(0.1, abs=0.01) and "torque limit" in clipped.cause
+    contact = np.zeros(len(episode), np.uint8)
+    contact[held[0] - 10 : held[-1]] = 1  # the chatter inside a contact window: exempt
+    cols["truth/contact"] = contact
+    exempt = {p.joint for p in log_check(replace(clean, columns=cols))}
+    assert exempt == {"joint_2", "joint_6"}
