@@ -9,14 +9,16 @@ from collections.abc import Callable
 from typing import Any
 
 
-def median_time(fn: Callable[[], Any], repeat: int = 5, warmup: int = 1) -> float:
+def median_time(
+    fn: Callable[[], Any], repeat: int = 5, warmup: int = 1, clock: Callable[[], float] = time.perf_counter
+) -> float:
     for _ in range(warmup):
         fn()
     times = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(clock() - t0)
     return statistics.median(times)
 
 

@@ -5,7 +5,9 @@ Each detector's estimate over the whole log (the prediction, and for the momentu
 mass matrix of every sample and the filter), the thresholds and the alarms: what ``detect`` does
 for the log it watches (calibration does the same over the clean log). Models: the nominal model
 (the cheapest physics model), the oracle (its exact law: friction, the drive), and a trained
-hybrid where a checkpoint is given. Target (issue 25): >= 100x real time on one core.
+hybrid where a checkpoint is given. Target (issue 25): >= 100x real time on one core. Each is timed
+by the wall clock and by the process's CPU time (the second is the one core's share where other
+work loads the machine).
 
 Run: ``python benchmarks/detect_throughput.py [LOG [MODEL_DIR]]`` (default: a demo sweep made in a
 temporary directory, 7.8 min of robot time).
@@ -16,6 +18,7 @@ from __future__ import annotations
 import os
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -57,8 +60,11 @@ def main() -> None:
             for kind in ("residual", "momentum"):
                 detector = load_detector(model, log, kind)
                 thresholds = np.full(len(data.joint_names), 1.0)
-                wall = median_time(lambda d=detector, t=thresholds: _watch(d, data, t), repeat=3)
+                watch = lambda d=detector, t=thresholds: _watch(d, data, t)  # noqa: E731
+                wall = median_time(watch, repeat=3)
+                cpu = median_time(watch, repeat=3, clock=time.process_time)
                 figures[f"{name} {kind} x real time"] = seconds / wall
+                figures[f"{name} {kind} x real time (CPU time)"] = seconds / cpu
         report("detect_throughput", figures)
 
 
