@@ -5,13 +5,13 @@ A public arm's file brings numbers that are not what the sweep assumes (a UR5e's
 250 N m at 0.4 of max speed against a 150 N m limit): simulated, such a sweep fails mid-run with a
 tracking error and no hint. :func:`feasibility` bounds, per joint, the torque the plan needs:
 
-    need = max |gravity| over the swept configurations
+    need = max over the swept configurations of (|gravity| + joint inertia (rotor included) x the
+           planned acceleration)
          + Coulomb x Stribeck breakaway + viscous x the top requested speed
-         + max joint inertia (rotor included) over those configurations x the planned acceleration
 
 (the configurations: the grid's box of angles on the grid protocol, the joint ranges on the
 others; 2^J corners, the grid's points where they are few, and 512 seeded random poses).
-The sum of peaks is an upper bound: gravity, friction and inertia need not peak together.
+An upper bound: the acceleration and the top speed, and friction's breakaway, need not coincide.
 :func:`check_feasible` refuses a sweep whose need exceeds a joint's torque limit, in one line
 naming every such joint with its parts and the fix. :func:`resolved` is what the sweep prints on
 its first lines (and in ``--json``): the limits, friction, rotor inertia and servo gains it uses.
@@ -94,11 +94,14 @@ def _need(config: SweepConfig) -> Need:
     model = load_model(xml=config.robot_xml())
     lim = joint_limits(model)
     swept_gravity, mass = _swept(config)
-    gravity = swept_gravity.max(axis=0)
-    inertia = np.diagonal(mass, axis1=1, axis2=2).max(axis=0)
+    acceleration = config.acceleration_fraction * lim.acceleration
+    # gravity and inertia at the same pose (their peaks need not share one): the pose that needs most
+    worst = np.argmax(swept_gravity + np.diagonal(mass, axis1=1, axis2=2) * acceleration, axis=0)
+    columns = np.arange(mass.shape[1])
+    gravity = swept_gravity[worst, columns]
+    inertia = mass[worst, columns, columns]
     f = config.effects.friction
     speed = max(config.speed_levels) * lim.speed
-    acceleration = config.acceleration_fraction * lim.acceleration
     on = 1.0 if f.enabled else 0.0
     coulomb = on * np.maximum(f.coulomb_positive, f.coulomb_negative) * np.asarray(f.stribeck_ratio)
     viscous = on * np.asarray(f.viscous) * speed
@@ -131,7 +134,7 @@ def check_feasible(config: SweepConfig) -> None:
         )
         room = need.limit[j] - need.gravity[j] - need.coulomb[j] - need.inertia[j]
         fixes = []
-        if room > 0 and need.viscous[j] > 0:
+        if room > 0 and need.viscous[j] > 0:  # what viscous friction and speed the rest leaves
             fixes.append(f"[effects.friction] viscous = {{{name} = {0.95 * room / need.speed[j]:.3g}}} or less")
             top = max(config.speed_levels) * room / need.viscous[j]
             fixes.append(f"speed_levels up to {np.floor(0.95 * top * 1000) / 1000:g}")
@@ -142,10 +145,12 @@ def check_feasible(config: SweepConfig) -> None:
             and np.isclose(damping[j], config.effects.friction.viscous[j])
         ):
             fixes[0] += f" (the file's damping {damping[j]:g} is servo tuning in many public files, not friction)"
-        if room <= 0:
-            fixes.append(
-                "a lower acceleration_fraction or a grid with less gravity load, or limits.torque from the datasheet"
-            )
+        spare = need.limit[j] - need.gravity[j] - need.coulomb[j] - need.viscous[j]  # left for accelerating
+        if spare > 0 and need.inertia[j] > 0:
+            fraction = config.acceleration_fraction * 0.95 * spare / need.inertia[j]
+            fixes.append(f"acceleration_fraction up to {np.floor(fraction * 100) / 100:g}")
+        if room <= 0 and spare <= 0:
+            fixes.append("a grid with less gravity load, or limits.torque from the datasheet")
         parts.append(text + ("; fix: " + " or ".join(fixes) if fixes else ""))
     raise ConfigError("feasibility: " + "; ".join(parts) + " (racer5.acquisition.feasibility; before simulating)")
 

@@ -309,7 +309,8 @@ def test_each_measure_flags_the_joint_and_episode_a_fault_is_put_in(smoke_log: P
     episode, moving, level = cols["episode"], cols["moving_joint"], cols["speed_level"]
     rows = np.flatnonzero((episode == 4) & (moving == 1) & (level == 1))  # joint_2's move at level 0.3, episode 4
     cols["truth/qd"][rows, 1] *= 2.0  # reached at twice the request
-    held = np.flatnonzero((episode == 2) & (cols["reference/qd"][:, 4] == 0))[200:260]
+    held = np.flatnonzero((episode == 2) & (cols["reference/qd"][:, 4] == 0))
+    held = held[200 : 200 + len(held) // 3]  # a third of its held samples
     cols["truth/qd"][held, 4] += 0.2 * (-1.0) ** np.arange(len(held))  # joint_5 chatters, held
     clip = np.flatnonzero(episode == 5)
     cols["truth/saturated"][clip[: len(clip) // 10], 5] = True  # joint_6 at its limit 10% of an episode
