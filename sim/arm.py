@@ -277,7 +277,8 @@ def _clean(spec: mujoco.MjSpec, strip: Sequence[str], problems: list[str], notes
 def _drop_meshes(spec: mujoco.MjSpec, problems: list[str], notes: list[str]) -> None:
     """Drop mesh geoms, meshes, height fields, skins and textures (the log holds one text); a
     problem where a body takes its inertia from a mesh."""
-    meshes = [g for g in spec.geoms if g.type in (mujoco.mjtGeom.mjGEOM_MESH, mujoco.mjtGeom.mjGEOM_SDF)]
+    # a geom of a mesh, or a primitive fitted to one (mesh="..." without type="mesh"): both need its file
+    meshes = [g for g in spec.geoms if g.type in (mujoco.mjtGeom.mjGEOM_MESH, mujoco.mjtGeom.mjGEOM_SDF) or g.meshname]
     mode = spec.compiler.inertiafromgeom
     seen = set()
     for g in meshes:
@@ -305,7 +306,7 @@ def without_meshes(path: str) -> str | None:
     absent), as one text; None where it has none. Refused (one line, every body listed) where a
     body takes its inertia from a mesh."""
     spec = _spec(path)
-    if not spec.meshes and not any(g.type == mujoco.mjtGeom.mjGEOM_MESH for g in spec.geoms):
+    if not spec.meshes and not any(g.type == mujoco.mjtGeom.mjGEOM_MESH or g.meshname for g in spec.geoms):
         return None
     problems: list[str] = []
     _drop_meshes(spec, problems, [])
