@@ -368,6 +368,8 @@ def _read_arm(path: str, strip: tuple[str, ...]) -> tuple[mujoco.MjSpec, mujoco.
     _clean(spec, strip, problems, notes)
     for k in list(spec.keys):  # a key sized for the file's joints does not fit once joints are stripped
         spec.delete(k)
+    for sensor in list(spec.sensors):  # dropped anyway (the log's sensors are racer5's); one may name a stripped joint
+        spec.delete(sensor)
     model = _compile(spec, path, problems)
     names = [_name(model, mujoco.mjtObj.mjOBJ_JOINT, j, "joint") for j in range(model.njnt)]
     _refuse(path, [*problems, *structure_problems(model, names)], model)
