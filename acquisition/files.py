@@ -261,6 +261,7 @@ DIRECTORY_KINDS = {
     "payload.json": "an adapted model (payload.json)",
     "model.pt": "a checkpoint (model.pt)",
     "physics.json": "a physics checkpoint (physics.json)",
+    "report.md": "a demo (report.md)",
     "results.md": "a comparison (results.md)",
     "study.md": "a protocol study (study.md)",
     "study.journal": "a tune study (study.journal)",

@@ -49,7 +49,8 @@ def register(sub: argparse._SubParsersAction) -> None:
             json="one JSON object on stdout: every result row", quiet="no line per experiment")  # fmt: skip
 
     p = command(sub, "demo", run_demo, help="the main job: a demo sweep, compare, and report.md")
-    p.add_argument("--out", type=Path, default=Path("racer5-demo"), help="output directory (default racer5-demo)")
+    out_option(p, "output directory (default racer5-demo)", required=False, marker="report.md")
+    p.set_defaults(out=Path("racer5-demo"))
     p.add_argument("--preset", default="demo", choices=list(PRESETS))
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     p.add_argument("--epochs", type=int, default=10)
