@@ -51,8 +51,16 @@ class FeatureSpec:
     inputs: str = "measured"  # or "truth": noise-free state
     targets: str = "measured"  # or "truth": noise-free motor torque
     n_joints: int | None = None  # None: the log's
+    # the joint groups of the multiple and cascade networks: "1;2,3;4,5,6" (1-based, consecutive, base to
+    # tip), "auto" (found from the training log, racer5.learn.groups), None: the log's own (its sweep's)
+    groups: str | None = None
 
     def __post_init__(self) -> None:
+        if self.groups is not None and self.groups != "auto":
+            if not isinstance(self.groups, str) or not re.fullmatch(
+                r"[0-9]+(,[0-9]+)*(;[0-9]+(,[0-9]+)*)*", self.groups
+            ):
+                raise LearnError(f'groups: {self.groups!r} must be joint numbers, e.g. "1;2,3;4,5,6", or auto')
         for name, v in (("inputs", self.inputs), ("targets", self.targets)):
             if v not in SOURCES:
                 raise LearnError(f"{name}: {v!r} is not one of {', '.join(SOURCES)}")

@@ -11,8 +11,9 @@ target (the paper's extra experiment).
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -245,7 +246,7 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
     imported = all(log.imported for log in logs)
     joint_groups, attrs, joint_names = first.joint_groups, first.attrs, first.joint_names
     del logs, first  # they keep their 1-D columns (the clock, the labels) in memory
-    return Dataset(
+    data = Dataset(
         x=_joined(arrays, "x"),
         y=_joined(arrays, "y"),
         y_truth=y_truth,
@@ -268,6 +269,30 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
         imported=imported,
         time=again.column(lambda log, r: log["time"]),
     )
+    if spec.groups is not None:
+        _regroup(data, paths)
+    return data
+
+
+# --groups auto's proposals: (the logs, their sizes and times, the features but the groups) -> groups
+_PROPOSED: dict[tuple[Any, ...], str] = {}
+
+
+def _regroup(data: Dataset, paths: Sequence[str]) -> None:
+    """The dataset's joint groups as its features ask: given, or found from the data (``auto``,
+    :func:`racer5.learn.groups.propose_groups`, once per logs and features), recorded in its spec."""
+    from racer5.learn.groups import parse_groups, propose_groups
+
+    text = data.spec.groups
+    assert text is not None
+    if text == "auto":
+        stamp = tuple((p, os.stat(p).st_size, os.stat(p).st_mtime_ns) for p in paths)
+        key = (stamp, replace(data.spec, groups=None))
+        if key not in _PROPOSED:
+            _PROPOSED[key] = propose_groups(data).text
+        text = _PROPOSED[key]
+    data.joint_groups = parse_groups(text, data.spec.joints)
+    data.spec = replace(data.spec, groups=text)
 
 
 def _check_alike(logs: Sequence[Log]) -> None:

@@ -379,7 +379,10 @@ def for_data(config: TrainConfig, data: Dataset) -> TrainConfig:
     """``config`` resolved for ``data``: its features (joint count, inputs dropped) and its split
     (``None``: the paper's shuffled samples on a sweep, whole trajectories on an imported log).
     Refuses features the data was not loaded with."""
-    if config.features.resolve(data.spec.joints, data.spec.drop_inputs or ()) != data.spec:
+    wanted = config.features.resolve(data.spec.joints, data.spec.drop_inputs or ())
+    if wanted.groups == "auto":  # found when the data was loaded: the checkpoint records the groups found
+        wanted = replace(wanted, groups=data.spec.groups)
+    if wanted != data.spec:
         raise LearnError(f"features: {config.features} differ from those the data was loaded with ({data.spec})")
     how = config.split or ("episode" if data.imported else "sample")
     return replace(config, features=data.spec, split=how)

@@ -11,6 +11,7 @@ module       commands                                         calls
                                                               :func:`racer5.api.predict_log`
 ``tuning``   ``tune``                                         :func:`racer5.api.tune_model`
 ``identify`` ``identify``                                    :func:`racer5.api.identify`
+``groups``   ``groups``                                      :func:`racer5.learn.groups.propose_groups`
 ``compare``  ``compare``, ``demo``                            :func:`racer5.api.compare_models`,
                                                               :func:`racer5.demo.run_demo`
 ``study``    ``study``                                        :func:`racer5.api.study`
@@ -22,6 +23,6 @@ The options every command shares (``--force``, ``--json``, ``--quiet``, ``--conf
 and its output guard) are declared once, in :mod:`racer5.commands.common`.
 """
 
-from racer5.commands import adapt, compare, detect, identify, learning, logs, replay, study, sweep, tuning
+from racer5.commands import adapt, compare, detect, groups, identify, learning, logs, replay, study, sweep, tuning
 
-FAMILIES = (sweep, logs, replay, learning, identify, tuning, compare, study, adapt, detect)
+FAMILIES = (sweep, logs, replay, learning, identify, groups, tuning, compare, study, adapt, detect)

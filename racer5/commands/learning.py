@@ -60,6 +60,10 @@ FEATURE_FLAGS: dict[str, tuple[str, dict[str, Any]]] = {
                                               "log's own, q1 on a Racer-5 sweep, none on an imported arm)"}),
     "inputs": ("--inputs", {"choices": SOURCES, "help": f"measured or truth state (default {_D.features.inputs})"}),
     "targets": ("--targets", {"choices": SOURCES, "help": f"measured or truth torque (default {_D.features.targets})"}),
+    "groups": ("--groups", {"metavar": "GROUPS",
+                            "help": 'joint groups of the multiple and cascade networks, 1-based, e.g. "1;2,3;4,5,6", '
+                                    "or auto: found from the training log as racer5 groups finds them (default: "
+                                    "the log's own, its sweep's groups)"}),
 }  # fmt: skip
 
 

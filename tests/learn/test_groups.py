@@ -1,0 +1,81 @@
+"""Joint groups found from data: the dependency the torques have is the grouping proposed."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from racer5.learn.config import FeatureSpec
+from racer5.learn.data import Dataset
+from racer5.learn.errors import LearnError
+from racer5.learn.groups import parse_groups, partitions, propose_groups
+
+
+def _chain(n: int = 30_000, seed: int = 0) -> Dataset:
+    """Four joints whose torques depend on (1), (2, 3), (4): joint 3's on joint 2's angle, as a
+    forearm's gravity torque on the shoulder's, joint 4's on its own state alone. Each joint moves
+    along its own sum of sines (incommensurate frequencies over 60 s), so no joint's state tells
+    another's (nor the time)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * 0.002
+    freq = rng.uniform(0.3, 2.0, (4, 5))
+    phase = rng.uniform(0, 2 * np.pi, (4, 5))
+    q = np.stack([np.sin(2 * np.pi * freq[j] * t[:, None] + phase[j]).sum(axis=1) * 0.4 for j in range(4)], axis=1)
+    qd = np.gradient(q, t, axis=0)
+    qdd = np.gradient(qd, t, axis=0)
+    tau = np.stack([
+        0.05 * qdd[:, 0] + 0.5 * np.tanh(qd[:, 0] / 0.05),
+        8.0 * np.cos(q[:, 1]) + 3.0 * np.cos(q[:, 1] + q[:, 2]) + 0.05 * qdd[:, 1],
+        3.0 * np.cos(q[:, 1] + q[:, 2]) + 0.02 * qdd[:, 2],
+        0.3 * qd[:, 3] + 0.01 * qdd[:, 3],
+    ], axis=1)  # fmt: skip
+    tau += 0.01 * rng.standard_normal(tau.shape)
+    state = np.stack([q, qd, qdd], axis=1)
+    spec = FeatureSpec(n_joints=4, drop_inputs=())
+    x = np.stack([state[:, c, j] for j in range(4) for c in range(3)], axis=1).astype(np.float32)
+    return Dataset(x=x, y=tau.astype(np.float32), y_truth=None, episode=(t // 2.0).astype(int),
+                   speed=np.abs(qd).max(1), moving_joint=np.zeros(n, dtype=int), input_names=spec.input_names(),
+                   target_names=spec.target_names(), joint_groups=[[0], [1], [2], [3]], sources=[], attrs={},
+                   state=state, spec=spec, time=t)  # fmt: skip
+
+
+def test_the_torques_dependencies_are_the_groups_proposed() -> None:
+    p = propose_groups(_chain())
+    assert p.groups == [[0], [1, 2], [3]], p.report()
+    # joint 3's torque needs joint 2's angle: its own state leaves most of it, the pair explains it
+    assert p.own[2] > 0.2 and p.grouped[2] < 0.05 and p.explained[2][1] > 0.2
+    assert abs(p.explained[0][3]) < 0.05 and abs(p.explained[3][0]) < 0.05  # unrelated joints add nothing
+    assert p.text == "1;2,3;4" and "proposed groups: 1;2,3;4" in p.report()
+    assert p.log_groups == [[0], [1], [2], [3]] and p.log_grouped[2] > 0.2  # the log's grouping loses joint 3
+    assert json.loads(json.dumps(p.to_dict()))["groups"] == [[1], [2, 3], [4]]
+
+
+def test_groups_are_spelled_and_checked_as_the_cascade_needs_them() -> None:
+    assert len(partitions(6)) == 32 and [[0, 1, 2]] in partitions(3)
+    assert parse_groups("1;2,3;4,5,6", 6) == [[0], [1, 2], [3, 4, 5]]
+    for bad in ("1;3,2", "1;2", "1,2;2,3", "a;b"):
+        with pytest.raises(LearnError, match="groups"):
+            parse_groups(bad, 3)
+    with pytest.raises(LearnError, match="groups"):
+        FeatureSpec(groups="1;;2")
+
+
+def test_the_command_proposes_and_train_takes_auto_or_given_groups(smoke_log: Path, tmp_path: Path, racer5) -> None:
+    r = racer5("groups", str(smoke_log), "--rows", "600", "--json")
+    assert r.returncode == 0, r.stderr
+    proposal = json.loads(r.stdout)
+    flat = [j for g in proposal["groups"] for j in g]
+    assert flat == [1, 2, 3, 4, 5, 6] and len(proposal["explained"]) == 6
+    given = racer5("train", "--data", str(smoke_log), "--arch", "multiple", "--epochs", "1", "--groups", "1,2,3;4,5,6",
+                   "--out", str(tmp_path / "m"), "--json")  # fmt: skip
+    assert given.returncode == 0, given.stderr
+    from racer5.learn.checkpoint import TorquePredictor
+
+    model = TorquePredictor.load(tmp_path / "m")
+    assert len(model.model.nets) == 2
+    bad = racer5("train", "--data", str(smoke_log), "--epochs", "1", "--groups", "1,2;4,5,6", "--out",
+                 str(tmp_path / "bad"))  # fmt: skip
+    assert bad.returncode == 2 and "groups" in bad.stderr and not (tmp_path / "bad").exists()
