@@ -10,6 +10,8 @@ from pathlib import Path
 from racer5.acquisition.presets import MODES, PRESETS, PROTOCOLS
 from racer5.commands.common import command, emit, options, out_option, path, say
 
+EXIT_FIDELITY = 3  # the log is written, its fidelity check failed (racer5.acquisition.fidelity; docs/protocol.md)
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = command(sub, "sweep", run_sweep, help="run the grouped grid-sweep protocol and write an HDF5 log")
@@ -125,7 +127,7 @@ def run_sweep(args: argparse.Namespace) -> int:
     if problems and not args.accept_warnings:
         print(f"racer5: log written, fidelity failed on {len({p.joint for p in problems})} joint(s) (exit status 3; "
               "--accept-warnings to accept it; docs/protocol.md)", file=sys.stderr)  # fmt: skip
-        return 3
+        return EXIT_FIDELITY
     return code
 
 
