@@ -251,7 +251,7 @@ def benchmark_contacts(
     """The benchmark of ``models`` on ``config``'s motion: its contact sweep (and, where no
     ``clean_log`` is given, a contact-free one of another seed) swept into ``out/contacts``, each
     model calibrated and run, ``out/results_contacts.json``, ``contacts.png`` and
-    ``contact_example.png`` written (the example: the best learned model's view)."""
+    ``contact_example.png`` written (the example: the best learned model's view, :func:`best_learned`)."""
     from racer5 import jsonio
     from racer5.acquisition.runner import run_sweep
 
@@ -269,9 +269,11 @@ def benchmark_contacts(
 
 
 def best_learned(rows: list[dict[str, Any]]) -> str:
-    """The learned model (not the oracle or the nominal model) with the smallest F95; the oracle
-    where there is none."""
-    learned = [r for r in rows if r["model"] not in ("oracle", "nominal")] or rows[:1]
+    """The learned model (a network or a hybrid, not a physics model) with the smallest F95; the
+    first row where there is none."""
+    from racer5.learn.registry import PHYSICS_MODELS
+
+    learned = [r for r in rows if r["model"] not in PHYSICS_MODELS] or rows[:1]
     return min(learned, key=_reach)["model"]
 
 
