@@ -174,7 +174,8 @@ def structure_problems(model: mujoco.MjModel, names: Sequence[str]) -> list[str]
     if coupled:
         listed = ", ".join(f'"{n}"' for n in names if n in coupled)
         problems.append(
-            f"where these are a gripper's or a tool's, strip them in the sweep config: strip_joints = [{listed}]"
+            "to sweep without them (a gripper's fingers, a floating base), put in the sweep config: "
+            f"strip_joints = [{listed}]"
         )
     return problems
 

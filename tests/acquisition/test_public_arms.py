@@ -286,7 +286,10 @@ def test_one_refusal_lists_the_files_problems_and_the_limits_it_lacks(tmp_path: 
     assert main(["sweep", "--robot", GRIP7, "--preset", "smoke", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and f"robot: {GRIP7}: 7 problems: (1) joint 'finger_joint1'" in err
-    assert "(5) where these are a gripper's" in err and "(6) no speed limit for joint 'joint1' (and 6 more)" in err
+    assert (
+        "(5) to sweep without them (a gripper's fingers" in err
+        and "(6) no speed limit for joint 'joint1' (and 6 more)" in err
+    )
     assert "(7) no acceleration limit for joint 'joint1' (and 6 more)" in err and not out.exists()
 
 
