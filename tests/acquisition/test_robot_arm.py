@@ -205,8 +205,8 @@ def test_an_arm_that_cannot_be_swept_is_one_line(tmp_path: Path, case: str) -> N
     [
         (
             {},
-            "robot: .*arm3.xml: 2 problems: \\(1\\) no speed limit for joint 'j1' \\(and 2 more\\); give limits.speed in "
-            "the sweep config .*\\(2\\) no acceleration limit for joint 'j1' \\(and 2 more\\)",
+            "robot: .*arm3.xml: 2 problems: \\(1\\) no speed limit for joint 'j1' \\(and 2 more\\); give "
+            "limits.speed in the sweep config .*\\(2\\) no acceleration limit for joint 'j1' \\(and 2 more\\)",
         ),
         ({"limits": {**LIMITS3, "torque": [1.0, 2.0]}}, "limits.torque: expected 3 per-joint values, got 2"),
         ({"limits": LIMITS3, "payload_kg": 1.0}, "payload_kg: only the Racer-5's model has a payload body"),
