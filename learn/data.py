@@ -120,7 +120,7 @@ class Dataset:
     moving_joint: np.ndarray  # (N,)
     input_names: list[str]
     target_names: list[str]
-    joint_groups: list[list[int]]  # 0-based, from the logs' configuration
+    joint_groups: list[list[int]]  # 0-based: the networks' (the logs' configuration, or FeatureSpec.groups)
     sources: list[str]
     attrs: dict[str, Any]  # the first log's root attributes (mjcf, config): what physics models need
     # (N, 3, J) float64 q, qd, qdd of every joint, from the inputs' source (for physics models)
@@ -136,6 +136,7 @@ class Dataset:
     split_column: np.ndarray | None = None  # (N,) a given train/test assignment (0 train, 1 test), if any
     imported: bool = False  # from a user's log (no truth, no sweep protocol)
     time: _Column = _Column()  # (N,) s, each log's own clock
+    sweep_groups: list[list[int]] | None = None  # 0-based: the logs' own (their sweep's), whatever the networks use
 
     def __post_init__(self) -> None:
         if self.spec.n_joints is None:  # a Dataset built by hand: the names it was given are the Racer-5's
@@ -268,6 +269,7 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
         split_column=_optional(arrays, "split"),
         imported=imported,
         time=again.column(lambda log, r: log["time"]),
+        sweep_groups=[list(g) for g in joint_groups],
     )
     if spec.groups is not None:
         _regroup(data, paths)
@@ -611,7 +613,8 @@ def _configuration_rows(data: Dataset, fraction: float, rng: np.random.Generator
     configurations (the start angles of the joints of the second group) are held out."""
     if data.start_table is None:
         raise LearnError("split: configuration needs the logs' episode table (start_q)")
-    joints = data.joint_groups[1] if len(data.joint_groups) > 1 else data.joint_groups[0]
+    groups = data.sweep_groups or data.joint_groups  # the sweep's shoulder/elbow group, not the networks'
+    joints = groups[1] if len(groups) > 1 else groups[0]
     ids, table = data.start_table
     present = np.unique(data.episode)
     key = np.round(table[np.searchsorted(ids, present)][:, joints], 6)

@@ -261,7 +261,7 @@ def propose_groups(data: Dataset, tolerance: float = TOLERANCE, seed: int = 0, s
     fine = sorted(scored, key=lambda s: (-len(s[0]), s[2]))
     shown = sorted({id(s): s for s in [best, *[s for s in fine if s[2] <= 2 * tolerance][:6]]}.values(),
                    key=lambda s: (-len(s[0]), s[2]))  # fmt: skip
-    log_groups = [list(g) for g in data.joint_groups]
+    log_groups = [list(g) for g in (data.sweep_groups or data.joint_groups)]
     try:
         log_per = {j: fits.nmse(g)[j] for g in log_groups for j in g if j in targets}
     except KeyError:  # the log's groups are not a partition of the targets' joints
