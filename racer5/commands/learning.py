@@ -35,8 +35,9 @@ _D = TrainConfig()
 # TrainConfig field -> (argparse keywords). The flag is the field's name with dashes.
 TRAIN_FLAGS: dict[str, dict[str, Any]] = {
     "epochs": {"type": int, "help": f"training epochs (default {_D.epochs})"},
-    "split": {"choices": SPLITS, "help": f"sample (the paper's shuffled split), episode, speed (highest level held "
-                                         f"out) or configuration (default {_D.split})"},
+    "split": {"choices": SPLITS, "help": "sample (the paper's shuffled split), episode, speed (highest level held "
+                                         "out), configuration, chronological or given (default: sample on a sweep, "
+                                         "episode on an imported log)"},
     "test_fraction": {"type": float, "help": f"(default {_D.test_fraction:g})"},
     "val_fraction": {"type": float,
                      "help": f"of the training part, for early stopping, tuning (default {_D.val_fraction:g})"},
