@@ -73,6 +73,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("shards", nargs="+", type=Path, help="the shard logs, any order")
     out_option(p, "the merged log")
     options(p, "force", "json")
+    p.add_argument("--accept-warnings", action="store_true",
+                   help="exit 0 although the merged log fails its fidelity check (else: exit status 3)")  # fmt: skip
 
 
 def parse_shard(text: str | None) -> tuple[int, int] | None:
@@ -89,10 +91,7 @@ def parse_shard(text: str | None) -> tuple[int, int] | None:
 
 def run_sweep(args: argparse.Namespace) -> int:
     from racer5 import api
-    from racer5.acquisition import feasibility, fidelity
-    from racer5.acquisition.log import read_log
-
-    channels = [*fidelity.CHECK_CHANNELS, "truth/contact", "truth/q_motor", "truth/qd_motor"]
+    from racer5.acquisition import feasibility
 
     shard = parse_shard(args.shard)
     config = api.sweep_config(args.config, args.preset, robot=args.robot, offset_grid=args.offset_grid,
@@ -117,12 +116,24 @@ def run_sweep(args: argparse.Namespace) -> int:
     text = (f"wrote {result.path}: {result.n_samples} samples, {result.n_episodes} episodes, "
             f"{seconds:.1f} s of robot time{reused}")  # fmt: skip
     summary["resolved"] = resolved
-    problems = None if shard is not None else fidelity.log_check(read_log(result.path, channels=channels,
-                                                                          missing_ok=True, lazy=True))  # fmt: skip
-    if problems is not None:
+    if shard is not None:  # a share of the sweep: its merged log is judged (racer5 merge)
+        return emit(args, summary, text)
+    return judged(args, result.path, summary, text)
+
+
+def judged(args: argparse.Namespace, path: Path, summary: dict, text: str, report: bool = True) -> int:
+    """Print the result with the log's own fidelity check: a warning line per joint outside its
+    tolerances, then exit status 3 unless ``--accept-warnings`` (the log stays written);
+    ``report``: the verdict in the JSON summary too (``fidelity``)."""
+    from racer5.acquisition import fidelity
+    from racer5.acquisition.log import read_log
+
+    channels = [*fidelity.CHECK_CHANNELS, "truth/contact", "truth/q_motor", "truth/qd_motor"]
+    problems = fidelity.log_check(read_log(path, channels=channels, missing_ok=True, lazy=True))
+    if report:
         summary["fidelity"] = fidelity.verdict(problems)
-        for line in fidelity.warning_lines(problems):
-            print(f"racer5: warning: {line}", file=sys.stderr)
+    for line in fidelity.warning_lines(problems):
+        print(f"racer5: warning: {line}", file=sys.stderr)
     code = emit(args, summary, text)
     if problems and not args.accept_warnings:
         print(f"racer5: log written, fidelity failed on {len({p.joint for p in problems})} joint(s) (exit status 3; "
@@ -139,4 +150,4 @@ def run_merge(args: argparse.Namespace) -> int:
                "shards": result.batches_reused}  # fmt: skip
     text = (f"wrote {result.path}: {result.n_samples} samples, {result.n_episodes} episodes from "
             f"{result.batches_reused} shards")  # fmt: skip
-    return emit(args, summary, text)
+    return judged(args, result.path, summary, text, report=False)  # its JSON keeps its keys; info has the verdict
