@@ -252,7 +252,10 @@ def _step_ratios(mass: np.ndarray, armature_add: np.ndarray, slope: np.ndarray, 
 
 @functools.lru_cache(maxsize=8)
 def servo_step(config: SweepConfig) -> ServoStep:
-    """:class:`ServoStep` of the sweep over the swept poses (those of :func:`feasibility`)."""
+    """:class:`ServoStep` of the sweep over the swept poses (those of :func:`feasibility`); none
+    in ``mode = "ideal"`` (no servo)."""
+    if config.mode == "ideal":
+        return ServoStep(0.0, (), None)
     from racer5.sim.effects import Effects
     from racer5.sim.servo import Servo
     from racer5.sim.simulate import joint_inertia
