@@ -37,6 +37,9 @@ RACER5_DROP_INPUTS = ("q1",)  # the Racer-5's base axis is vertical: no torque d
 RACER5_JOINTS = NJ  # the Racer-5's (racer5.config.JOINT_NAMES)
 
 
+MAX_LAYERS, MAX_WIDTH = 16, 4096  # a network's hidden layers and nodes per layer (10^8 nodes hung building it)
+
+
 @dataclass(frozen=True)
 class FeatureSpec:
     """Which variables feed the networks and which torques they predict.
@@ -167,15 +170,20 @@ class TrainConfig:
         if not 0 <= self.seed < 2**63:
             raise LearnError(f"seed: {self.seed} must be in [0, 2**63)")
         if not 1 <= self.epochs <= 100000:
-            raise LearnError(f"epochs: {self.epochs} must be >= 1")
+            raise LearnError(f"epochs: {self.epochs} must be >= 1" if self.epochs < 1 else
+                             f"epochs: {self.epochs} is out of range, allowed 1..100000")  # fmt: skip
         if not 1 <= self.batch_size <= 1 << 20:
-            raise LearnError(f"batch_size: {self.batch_size} must be >= 1")
+            raise LearnError(f"batch_size: {self.batch_size} must be >= 1" if self.batch_size < 1 else
+                             f"batch_size: {self.batch_size} is out of range, allowed 1..{1 << 20}")  # fmt: skip
         if not (self.lr > 0 and math.isfinite(self.lr)):
             raise LearnError(f"lr: {self.lr} must be > 0")
         if not 0 <= self.dropout < 1:
             raise LearnError(f"dropout: {self.dropout} must be in [0, 1)")
         if self.hidden is not None and any(not h or min(h) < 1 for h in self.hidden):
             raise LearnError(f"hidden: {self.hidden} must be positive layer sizes")
+        if self.hidden is not None and any(len(h) > MAX_LAYERS or max(h) > MAX_WIDTH for h in self.hidden):
+            raise LearnError(f"hidden: {self.hidden} is out of range, allowed 1..{MAX_LAYERS} layers of "
+                             f"1..{MAX_WIDTH} nodes per network")  # fmt: skip
 
     def resolved_activation(self) -> str:
         """The activation it trains with: its own, else its architecture's (the registry's)."""
@@ -223,6 +231,9 @@ class SearchSpace:
     def __post_init__(self) -> None:
         if not 1 <= self.hidden_min <= self.hidden_max:
             raise LearnError(f"search space: hidden {self.hidden_min}..{self.hidden_max} is not a range")
+        if self.hidden_max > MAX_WIDTH or self.max_layers > MAX_LAYERS:
+            raise LearnError(f"search space: hidden {self.hidden_min}..{self.hidden_max} in up to {self.max_layers} "
+                             f"layers is out of range: 1..{MAX_WIDTH} nodes, 1..{MAX_LAYERS} layers")  # fmt: skip
         if not 0 < self.lr_min < self.lr_max < math.inf:
             raise LearnError(f"search space: lr {self.lr_min}..{self.lr_max} is not a range of finite rates")
         if any(b < 1 or b > 1 << 20 for b in self.batch_sizes):
