@@ -522,7 +522,7 @@ def split(
       configurations held out (unseen configurations);
     * ``chronological``: the last ``test_fraction`` of the rows in time (log order) held out, the
       validation rows just before them (a model is used after the data it was fitted on);
-    * ``given``: the logs' own assignment (``racer5 import --split-column`` or ``--test-files``):
+    * ``given``: the logs' own assignment (``racer5 import --map split=COLUMN`` or ``--test-files``):
       every row marked test held out, validation from the training episodes.
 
     ``val_fraction`` of the training part is held out for validation (tuning, early stopping).
@@ -537,7 +537,10 @@ def split(
         return _chronological_split(len(data), test_fraction, val_fraction)
     if how == "given":
         if data.split_column is None:
-            raise LearnError("split: given needs logs with a train/test assignment (racer5 import --split-column)")
+            raise LearnError(
+                "split: given needs logs with a train/test assignment (racer5 import --map split=COLUMN "
+                "or --test-files)"
+            )
         return _held_out(data, np.flatnonzero(data.split_column == 1), val_fraction, rng)
     if how == "speed":
         return _held_out(data, _top_speed_rows(data), val_fraction, rng)
@@ -570,7 +573,10 @@ def _episode_split(episode: np.ndarray, test_fraction: float, val_fraction: floa
     validation where their fraction is not 0, and at least one for training."""
     episodes = rng.permutation(np.unique(episode))
     if len(episodes) < 3:
-        raise LearnError(f"split: episode needs at least 3 episodes, the data has {len(episodes)}")
+        raise LearnError(
+            f"split: episode needs at least 3 episodes, the data has {len(episodes)} (--split "
+            "chronological holds out the last rows in time; given, the log's own assignment)"
+        )
     n_test = max(1, round(test_fraction * len(episodes))) if test_fraction > 0 else 0
     test_ep, rest_ep = episodes[:n_test], episodes[n_test:]
     n_val = round(val_fraction * len(rest_ep)) if val_fraction > 0 else 0

@@ -384,8 +384,16 @@ def for_data(config: TrainConfig, data: Dataset) -> TrainConfig:
         wanted = replace(wanted, groups=data.spec.groups)
     if wanted != data.spec:
         raise LearnError(f"features: {config.features} differ from those the data was loaded with ({data.spec})")
-    how = config.split or ("episode" if data.imported else "sample")
+    how = config.split or default_split(data)
     return replace(config, features=data.spec, split=how)
+
+
+def default_split(data: Dataset) -> str:
+    """The split where none is given: the paper's shuffled samples on a sweep; on an imported log
+    whole trajectories, or the last rows in time where it has fewer than three."""
+    if not data.imported:
+        return "sample"
+    return "episode" if len(np.unique(data.episode)) >= 3 else "chronological"
 
 
 def predict_array(

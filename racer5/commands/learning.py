@@ -176,7 +176,13 @@ def run_train(args: argparse.Namespace) -> int:
 
     result = api.train_model(args.data, config, args.out, force=args.force, on_epoch=progress)
     m, out = result.metrics, str(result.checkpoint)
-    emit(args, {"arch": config.arch, "checkpoint": out, **m}, lambda: summary_lines(config.arch, m, out))
+    groups = ";".join(",".join(str(j + 1) for j in g) for g in result.data.joint_groups)
+    used = {"split": result.config.split, "groups": groups}
+    parts = result.split
+    said = (f"  split: {used['split']} ({len(parts.train)} train, {len(parts.val)} validation, {len(parts.test)} test "
+            f"rows); joint groups {groups}")  # fmt: skip
+    emit(args, {"arch": config.arch, "checkpoint": out, **m, **used},
+         lambda: summary_lines(config.arch, m, out) + "\n" + said)  # fmt: skip
     return 0 if m["finite"] else 1
 
 

@@ -45,7 +45,7 @@ def test_every_input_of_an_imported_arm_is_kept_unless_told(arm7_log) -> None:
         load_dataset(str(path), FeatureSpec(drop_joints=(8,)))
 
 
-def test_splits_by_trajectory_given_and_chronological(arm7_log) -> None:
+def test_splits_by_trajectory_given_and_chronological(arm7_log, tmp_path, byo) -> None:
     path, _ = arm7_log
     data = load_dataset(str(path))
     result = train(data, TrainConfig(arch="single", epochs=1))
@@ -53,6 +53,13 @@ def test_splits_by_trajectory_given_and_chronological(arm7_log) -> None:
     given = split(data, "given")
     assert np.array_equal(given.test, np.flatnonzero(data.split_column == 1)) and len(given.test) == 1000
     assert set(np.unique(data.episode[given.test])) == {12}
+    one = tmp_path / "one.h5"  # one trajectory: the default is the last rows in time, and a hint says so
+    import_logs([byo.write_csv(tmp_path / "one.csv", [byo.noisy(byo.motion("arm3", episodes=1, seconds=2.0)[0])])], one,
+                ImportConfig())  # fmt: skip
+    lone = load_dataset(str(one))
+    assert train(lone, TrainConfig(arch="single", epochs=1)).config.split == "chronological"
+    with pytest.raises(LearnError, match=r"the data has 1 \(--split chronological"):
+        split(lone, "episode")
     chrono = split(data, "chronological", test_fraction=0.2, val_fraction=0.1)
     assert chrono.train.max() < chrono.val.min() and chrono.val.max() < chrono.test.min()
     assert chrono.test[-1] == len(data) - 1 and len(chrono.test) == round(0.2 * len(data))
