@@ -58,6 +58,7 @@ RACER5_DRIVE: dict[str, tuple[float, ...]] = {
 DRIVE_STEP_LIMIT = 2.5  # (h w)^2 + 2 h c of the stiffest gear mode; the explicit spring is stable below 4
 DRIVE_SOFT_LIMIT = 2.0  # the link's gear mode must be above this many times the servo's bandwidth
 DRIVE_SUBSTEPS = 4  # the realistic preset's physics substeps (0.5 ms at the 2 ms servo period)
+SCENE_RANGE_MARGIN = 0.01  # rad: the two-mass scene's link range beyond the MJCF's (the twist may pass it)
 
 
 @dataclass(frozen=True)
@@ -129,12 +130,19 @@ def drive_scene(xml: str, stiffness: np.ndarray, damping: np.ndarray, motor_iner
     """The simulation-only two-mass scene of an arm's MJCF: the link joints keep ``output_inertia``
     of armature, a rotor per joint (a world body whose hinge has inertia ``motor_inertia``) is
     coupled to its link by a tendon ``theta - q`` (stiffness, damping), the motors drive the rotors.
-    Its dofs: the links' (as in the MJCF), then the rotors' in the same joint order."""
+    Its dofs: the links' (as in the MJCF), then the rotors' in the same joint order. The links'
+    ranges are widened by :data:`SCENE_RANGE_MARGIN` (the motor side keeps the reference inside
+    the MJCF's range; the link may pass it by its twist)."""
     spec = mujoco.MjSpec.from_string(xml)
     model = mujoco.MjModel.from_xml_string(xml)
     names = [model.joint(j).name for j in range(model.njnt)]
     for j, name in enumerate(names):
-        spec.joint(name).armature = float(output_inertia[j])
+        joint = spec.joint(name)
+        joint.armature = float(output_inertia[j])
+        # where a reference touches the range's end the link passes it by its gear's twist and the
+        # servo's overshoot (0.37 mrad on the smoke excitation's joint 5): the scene's hard stops sit
+        # SCENE_RANGE_MARGIN outside the MJCF's range
+        joint.range = [model.jnt_range[j, 0] - SCENE_RANGE_MARGIN, model.jnt_range[j, 1] + SCENE_RANGE_MARGIN]
         b = float(motor_inertia[j])
         # the rotor's inertia as its body's (isotropic, centred on its axis: no gravity, no gyroscopic torque)
         body = spec.worldbody.add_body(name=f"racer5_rotor_{j}", mass=1.0, inertia=[b, b, b], ipos=[0, 0, 0])
