@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -147,18 +148,28 @@ def register(sub: argparse._SubParsersAction) -> None:
     options(p, "json", "force", force="overwrite an existing --out")
 
 
-def summary_lines(arch: str, m: dict[str, Any], out: Path | str) -> str:
+def summary_lines(arch: str, m: dict[str, Any], out: Path | str, joint_names: Sequence[str] = ()) -> str:
+    """The metrics as lines; a torque is named by its joint's name where ``joint_names`` are given
+    (``tau1`` is the first joint's, as ``info`` prints them)."""
+
+    def named(values: dict[str, float]) -> str:
+        def label(key: str) -> str:
+            j = int(key.removeprefix("tau")) - 1 if key.removeprefix("tau").isdigit() else -1
+            return joint_names[j] if 0 <= j < len(joint_names) else key
+
+        return ", ".join(f"{label(k)} {v:.3g}" for k, v in values.items())
+
     if m.get("n_test") == 0:  # --test-fraction 0: a model of every row, no test score (not "nan")
         return (f"{arch}: trained on every row ({m['n_train']} train, {m['n_val']} validation, no test rows: "
                 f"--test-fraction 0), {m['epochs_run']} epochs in {m['train_seconds']:.1f} s; saved {out}")  # fmt: skip
     lines = [
         f"{arch}: average test MSE {m['average_test_mse']:.4g}, final test MSE {m['test_mse']:.4g} "
         f"(standardised units), {m['epochs_run']} epochs in {m['train_seconds']:.1f} s; saved {out}",
-        "  RMSE vs measured [N m]: " + ", ".join(f"{k} {v:.3g}" for k, v in m["rmse_nm"].items()),
+        "  RMSE vs measured [N m]: " + named(m["rmse_nm"]),
     ]
     if "rmse_truth_nm" in m:
-        lines.append("  RMSE vs truth    [N m]: " + ", ".join(f"{k} {v:.3g}" for k, v in m["rmse_truth_nm"].items()))
-        lines.append("  nMSE vs truth         : " + ", ".join(f"{k} {v:.3g}" for k, v in m["nmse_truth"].items()))
+        lines.append("  RMSE vs truth    [N m]: " + named(m["rmse_truth_nm"]))
+        lines.append("  nMSE vs truth         : " + named(m["nmse_truth"]))
     return "\n".join(lines)
 
 
@@ -182,7 +193,7 @@ def run_train(args: argparse.Namespace) -> int:
     said = (f"  split: {used['split']} ({len(parts.train)} train, {len(parts.val)} validation, {len(parts.test)} test "
             f"rows); joint groups {groups}")  # fmt: skip
     emit(args, {"arch": config.arch, "checkpoint": out, **m, **used},
-         lambda: summary_lines(config.arch, m, out) + "\n" + said)  # fmt: skip
+         lambda: summary_lines(config.arch, m, out, result.data.joint_names) + "\n" + said)  # fmt: skip
     return 0 if m["finite"] else 1
 
 
