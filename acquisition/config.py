@@ -60,6 +60,8 @@ from racer5.sim.payload import Payload
 from racer5.sim.robot import DEFAULT_JOINT_GROUPS, MAX_PAYLOAD_KG, JointLimits, joint_limits, load_model, model_xml
 from racer5.sim.simulate import ControllerConfig, min_joint_inertia
 
+MAX_GRID_POINTS = 1000  # per joint: a sweep over more is no sweep a size estimate could be made for in time
+
 
 @dataclass(frozen=True)
 class JointGrid:
@@ -83,6 +85,9 @@ class JointGrid:
                 f"grid.{name}.step: {self.step:g} has the wrong sign to go from {self.initial:g} to {self.final:g}"
             )
         n = math.floor((self.final - self.initial) / self.step + 1e-9) if self.final != self.initial else 0
+        if n + 1 > MAX_GRID_POINTS:  # a step of 1e-9 degrees planned for ever
+            raise ConfigError(f"grid.{name}.step: {self.step:g} makes {n + 1:,} points from {self.initial:g} to "
+                              f"{self.final:g}; at most {MAX_GRID_POINTS} per joint")  # fmt: skip
         pts = [self.initial + k * self.step for k in range(n + 1)]
         if abs(pts[-1] - self.final) > 1e-9:
             pts.append(self.final)

@@ -27,6 +27,8 @@ from racer5.workers import one_blas_thread
 
 __all__ = ["EXIT_USAGE", "build_parser", "flag_message", "main"]
 
+MAX_MESSAGE = 1000  # characters of an error line
+
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -113,6 +115,8 @@ def _run(args: argparse.Namespace, argv: Sequence[str]) -> int:
         return 1
     except (UserError, FileExistsError) as exc:
         message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        if len(message) > MAX_MESSAGE:  # a value quoted whole (a list of 50000 speed levels): its start says enough
+            message = message[: MAX_MESSAGE - 5] + " ..."
         print(f"racer5: error: {flag_message(message, argv)}", file=sys.stderr)
         return EXIT_USAGE
     except OSError as exc:  # the machine's, not the code's: a full disk, a read-only or missing directory
