@@ -268,3 +268,24 @@ def test_the_hidden_state_oracle_is_exact_where_the_naive_one_is_not(realistic_l
     naive = oracle_from_log(log.attrs).predict(log["truth/q"], log["truth/qd"], log["truth/qdd"])
     mse = lambda x: float(np.mean((x - tau) ** 2))  # noqa: E731
     assert mse(hidden) < 0.7 * mse(naive)  # what is left: the commands inside the deadzone band (noise)
+
+
+def test_the_scene_is_the_arm_with_rotors_and_wider_hard_stops(sim: Simulator) -> None:
+    """The scene: the arm's links (their share of the armature, ranges SCENE_RANGE_MARGIN wider: a
+    link passes its range by its twist where a reference touches the end), then one rotor each."""
+    from racer5.sim.drive import SCENE_RANGE_MARGIN
+
+    drive, nj = sim.drive, sim.nj
+    assert drive is not None
+    scene = drive.scene
+    assert scene.nv == 2 * nj and scene.nu == nj and scene.ntendon == nj
+    margin = np.array([-SCENE_RANGE_MARGIN, SCENE_RANGE_MARGIN])
+    np.testing.assert_allclose(scene.jnt_range[:nj], sim.model.jnt_range + margin)
+    np.testing.assert_allclose(scene.dof_armature[:nj], 0.1 * sim.model.dof_armature)
+    data = mujoco.MjData(scene)
+    mujoco.mj_forward(scene, data)
+    full = np.zeros((scene.nv, scene.nv))
+    mujoco.mj_fullM(scene, data, full)
+    np.testing.assert_allclose(full[nj:, nj:], np.diag(drive.motor_inertia), atol=1e-12)  # decoupled rotors
+    np.testing.assert_array_equal(full[:nj, nj:], 0.0)
+    np.testing.assert_array_equal(data.qfrc_bias[nj:], 0.0)  # no gravity, no gyroscopic torque on a rotor
