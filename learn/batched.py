@@ -1,10 +1,11 @@
 """Networks of one architecture trained side by side, as one batched computation.
 
 :func:`train_side_by_side` trains K training configurations that share the architecture, the
-data, the split, the batch size, the epochs and the seed, and differ in hidden sizes, learning
-rate and optimizer (a tuning search's trials): their parameters are stacked (views of one
-(K, P) tensor) and every step runs the hand-written forward and backward of
-:mod:`racer5.learn.backprop` for all K networks at once as batched matrix products (``baddbmm``,
+data, the split, the batch size and the epochs, and differ in hidden sizes, learning rate and
+optimizer (a tuning search's trials) or in the seed of their initial weights (an ensemble's
+members, :mod:`racer5.learn.ensemble`; the first one's seed sets the split and the batches):
+their parameters are stacked (views of one (K, P) tensor) and every step runs the hand-written
+forward and backward of :mod:`racer5.learn.backprop` for all K networks at once as batched matrix products (``baddbmm``,
 ``bmm``) on the same batch, then one optimizer step with a learning rate per network on the
 (K, P) tensor (a few operations, whatever the number of layers).
 
@@ -55,18 +56,21 @@ from racer5.models.registry import BY_NAME as ARCHITECTURE_BY_NAME
 
 _KEEP_EVAL = 64 << 20  # bytes: the evaluated splits' inputs and targets are kept between epochs up to this
 
-# what the networks of one side-by-side run may differ in
-_FREE = ("hidden", "lr", "optimizer")
+# what the networks of one side-by-side run may differ in (the seed: their initial weights; the first's
+# seed sets the split and the batches, shared: an ensemble's members, racer5.learn.ensemble)
+_FREE = ("hidden", "lr", "optimizer", "seed")
 
 
 def _shared(configs: Sequence[TrainConfig]) -> TrainConfig:
     first = replace(configs[0], hidden=None, lr=1e-3, optimizer="adam")
     for c in configs[1:]:
-        if replace(c, hidden=None, lr=1e-3, optimizer="adam") != first:
+        if replace(c, hidden=None, lr=1e-3, optimizer="adam", seed=first.seed) != first:
             diff = [
                 f for f in TrainConfig.__dataclass_fields__ if f not in _FREE and getattr(c, f) != getattr(first, f)
             ]
             raise LearnError(f"side by side: the networks differ in {', '.join(diff)} (only {', '.join(_FREE)} may)")
+    if first.ensemble > 1:
+        raise LearnError("side by side: an ensemble is itself networks side by side (train it alone)")
     if first.dropout > 0:
         raise LearnError("side by side: dropout > 0 (its random draws depend on the padded size)")
     if not ARCHITECTURE_BY_NAME[first.arch].fast_loop:

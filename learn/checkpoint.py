@@ -40,7 +40,10 @@ def resolved_config(result: TrainResult) -> dict[str, Any]:
     hidden = result.arch_kwargs["hidden"]
     sizes = [list(hidden)] if result.config.arch == "single" else [list(h) for h in hidden]
     activation = result.config.resolved_activation()
-    return config_dict(replace(result.config, hidden=tuple(tuple(h) for h in sizes), activation=activation))
+    resolved = config_dict(replace(result.config, hidden=tuple(tuple(h) for h in sizes), activation=activation))
+    if resolved["ensemble"] == 1:  # one network: as before ensembles were (older checkpoints' own config)
+        del resolved["ensemble"]
+    return resolved
 
 
 def save_checkpoint(result: TrainResult, out: str | Path) -> Path:

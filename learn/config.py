@@ -38,6 +38,7 @@ RACER5_JOINTS = NJ  # the Racer-5's (racer5.config.JOINT_NAMES)
 
 
 MAX_LAYERS, MAX_WIDTH = 16, 4096  # a network's hidden layers and nodes per layer (10^8 nodes hung building it)
+MAX_ENSEMBLE = 64  # networks of an ensemble (--ensemble)
 
 
 @dataclass(frozen=True)
@@ -149,8 +150,13 @@ class TrainConfig:
     seed: int = 0
     features: FeatureSpec = field(default_factory=FeatureSpec)
     prior: str = "none"  # a physics model the network learns the residual of: none, nominal, identified
+    # networks of different seeds, their mean the prediction, with a calibrated std (racer5.learn.ensemble)
+    ensemble: int = 1
 
     def __post_init__(self) -> None:
+        if not 1 <= self.ensemble <= MAX_ENSEMBLE:
+            raise LearnError(f"ensemble: {self.ensemble} must be >= 1" if self.ensemble < 1 else
+                             f"ensemble: {self.ensemble} is out of range, allowed 1..{MAX_ENSEMBLE}")  # fmt: skip
         if self.prior not in PRIORS:
             raise LearnError(f"prior: {self.prior!r} is not one of {', '.join(PRIORS)}")
         if self.arch not in ARCHITECTURES:

@@ -96,7 +96,7 @@ def lagrangian_prior(data: Dataset, rows: np.ndarray, config: TrainConfig | None
     default: TrainConfig's), its default sizes, ``tanh``, no dropout, no early stopping."""
     base = config or TrainConfig()
     lagrangian = replace(base, arch=LAGRANGIAN_PRIOR, prior=NO_PRIOR, hidden=None, activation=None, dropout=0.0,
-                         patience=0)  # fmt: skip
+                         patience=0, ensemble=1)  # fmt: skip
     none = np.empty(0, dtype=np.int64)
     return network_parts(train(data, lagrangian, Split(np.asarray(rows), none, none), losses=()))
 
@@ -253,8 +253,13 @@ def train(
     splits (of ``"val"``, ``"test"``) whose loss is computed after every epoch, for the history,
     ``on_epoch`` and early stopping; a search that reads only its objective's skips the other's
     pass over the data (the test metrics at the end are computed either way; the average test
-    MSE needs ``"test"``).
+    MSE needs ``"test"``). ``config.ensemble`` > 1 trains that many networks
+    (:func:`racer5.learn.ensemble.train_ensemble`).
     """
+    if config.ensemble > 1:
+        from racer5.learn.ensemble import train_ensemble
+
+        return train_ensemble(data, config, parts, on_epoch, losses)
     config = for_data(config, data)
     torch.manual_seed(config.seed)
     parts = parts or split(data, config.split or "sample", config.test_fraction, config.val_fraction, config.seed)
