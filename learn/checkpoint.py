@@ -23,11 +23,11 @@ from racer5 import __version__, jsonio
 from racer5.acquisition.files import atomic_output, output_directory
 from racer5.learn.config import TrainConfig, train_config_from_mapping
 from racer5.learn.data import CHANNELS, Scalers, joints_of, parse_feature
+from racer5.learn.ensemble import ensemble_model, ensemble_record, predictive_std
 from racer5.learn.errors import LearnError
 from racer5.learn.physics import TorqueModel, prior_from_dict
 from racer5.learn.registry import PHYSICS_FILE, is_physics_checkpoint
 from racer5.learn.train import LAGRANGIAN_PRIOR, NetworkParts, TrainResult, config_dict
-from racer5.models import build_model
 from racer5.models.registry import BY_NAME as ARCHITECTURE_BY_NAME
 
 FORMAT = "racer5-checkpoint"
@@ -73,6 +73,7 @@ def save_checkpoint(result: TrainResult, out: str | Path) -> Path:
         "mjcf": result.data.attrs.get("mjcf"),
         # a hybrid's physics prior as plain data (no code): predict adds it to the network's residual
         "prior": None if result.prior is None else result.prior.to_dict(),
+        **ensemble_record(result.model),  # an ensemble's members (--ensemble N); nothing for one network
     }
     buffer = io.BytesIO()  # serialised in memory, written by Python: a full disk is an OutputError, not
     torch.save(payload, buffer)  # torch's RuntimeError from inside its zip writer
@@ -101,7 +102,7 @@ class TorquePredictor:
         self.input_names: list[str] = payload["input_names"]
         self.target_names: list[str] = payload["target_names"]
         self.metrics: dict[str, Any] = payload["metrics"]
-        self.model = build_model(self.arch, **payload["arch_kwargs"])
+        self.model = ensemble_model(self.arch, payload["arch_kwargs"], payload.get("ensemble"))
         self.model.load_state_dict(payload["state_dict"])
         self.model.eval()
         s = payload["scalers"]
@@ -197,6 +198,12 @@ class TorquePredictor:
             z = torch.from_numpy(((x - self.x_mean) / self.x_scale).astype(np.float32))  # are 320 floats a row
             y = torch.cat([self.model(b) for b in z.split(_PREDICT_ROWS)]).numpy().astype(np.float64)
         return y * self.y_scale + self.y_mean + self._prior(q, qd, qdd) + self._added(q, qd, qdd)
+
+    def predict_std(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        """An ensemble's (``--ensemble N``) total predictive std (N, T) in N m beside :meth:`predict`'s
+        mean: its members' spread and its calibrated noise combined (racer5.learn.ensemble)."""
+        z = (self.features(q, qd, qdd) - self.x_mean) / self.x_scale
+        return predictive_std(self.model, z, self.y_scale)
 
     def _prior(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray | float:
         """The hybrid's prior (0 without one), a told payload inside it (through its drive)."""
