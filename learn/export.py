@@ -23,6 +23,10 @@ through its layers (:mod:`racer5.models.lagrangian`), ordinary tensor operations
 form needs autograd (a double backward, which neither TorchScript tracing nor ``torch.export``
 of an inference graph can hold). Its parts (``TorquePredictor.parts``) are not exported: the
 exported forward gives the torque only.
+
+An ensemble (``--ensemble N``) exports as its mean: the forward runs every member and averages
+them, as :meth:`TorquePredictor.predict` does. Its predictive std (``predict_std``) is not
+exported; ``model.json`` says ``"ensemble": N`` and that the forward is the mean.
 """
 
 from __future__ import annotations
@@ -84,6 +88,13 @@ def _jit() -> Iterator[None]:
         yield
 
 
+def _ensemble_entry(predictor: TorquePredictor) -> dict[str, Any]:
+    """What the manifest says of an ensemble: its members, and that the forward is their mean."""
+    if not predictor.payload.get("ensemble"):
+        return {}
+    return {"ensemble": predictor.payload["ensemble"]["members"], "ensemble_output": "the members' mean (no std)"}
+
+
 def export_model(checkpoint: str | Path, out: str | Path | None = None, *, force: bool = False) -> dict[str, Any]:
     """Write the exported forms of the checkpoint into ``out``; returns the manifest."""
     predictor = TorquePredictor.load(checkpoint)
@@ -120,6 +131,7 @@ def export_model(checkpoint: str | Path, out: str | Path | None = None, *, force
         "targets": predictor.target_names,
         "units": {"q": "rad", "qd": "rad/s", "qdd": "rad/s^2", "tau": "N m"},
         "arch": predictor.arch,
+        **_ensemble_entry(predictor),
         "sweep_id": predictor.payload.get("sweep_id"),
         "files": {"torchscript": "torchscript.pt", "torch.export": "model.pt2"},
         "torch_version": torch.__version__,

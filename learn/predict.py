@@ -32,6 +32,7 @@ class Prediction:
     metrics: dict[str, Any]  # against the logs' torques (and truth, where they have it)
     model: str  # what predicted: the checkpoint's architecture or the physics model's name
     warnings: list[str]
+    std: np.ndarray | None = None  # (N, targets) N m, an ensemble's total predictive std (else None)
 
 
 def predict_log(
@@ -43,7 +44,8 @@ def predict_log(
     payload: Any = None,
 ) -> Prediction:
     """The torques of ``model`` on every row of the logs ``data``; written to ``out`` (HDF5:
-    ``tau_pred``, ``time``, ``episode``, the metrics as an attribute) where given. ``payload`` (a
+    ``tau_pred``, ``time``, ``episode``, the metrics as an attribute; an ensemble's ``tau_pred_std``,
+    with the coverage of its ``±2 sigma`` band in the metrics) where given. ``payload`` (a
     :class:`racer5.sim.payload.Payload`) tells the model a payload it was trained without: its exact
     rigid-body torque is added (:mod:`racer5.learn.payloads`); a pure network cannot be told."""
     paths = [str(data)] if isinstance(data, str | Path) else [str(p) for p in data]
@@ -94,7 +96,15 @@ def _checkpoint(path: Path, paths: list[str], payload: Any = None) -> Prediction
     s = data.joint_state()
     torque = predictor.predict(s[:, 0], s[:, 1], s[:, 2])
     metrics = dataset_metrics(torque, data, np.arange(len(data)), np.array(predictor.payload["eval_scale"]))
-    return Prediction(torque, data, metrics, predictor.arch, warnings)
+    std = None
+    if predictor.payload.get("ensemble"):  # --ensemble N: the +-2 sigma band's coverage of the measured torque
+        from racer5.learn.ensemble import band_coverage
+
+        std = predictor.predict_std(s[:, 0], s[:, 1], s[:, 2])
+        coverage = band_coverage(data.y - torque, std)
+        metrics["coverage_2sigma"] = dict(zip(data.target_names, map(float, coverage), strict=True))
+        metrics["coverage_2sigma_mean"] = float(np.mean(coverage))
+    return Prediction(torque, data, metrics, predictor.arch, warnings, std)
 
 
 def _physics(name: str, data: Dataset, payload: Any = None) -> Prediction:
@@ -143,6 +153,9 @@ def _write(out: Path, p: Prediction, model: str) -> None:
     def build(f: Any) -> None:
         ds = f.create_dataset("tau_pred", data=p.torque)
         ds.attrs["units"], ds.attrs["joint_names"] = "N m", [p.data.joint_names[j] for j in p.data.target_joints]
+        if p.std is not None:  # an ensemble's total predictive std, beside its mean
+            sd = f.create_dataset("tau_pred_std", data=p.std)
+            sd.attrs["units"], sd.attrs["joint_names"] = "N m", ds.attrs["joint_names"]
         f.create_dataset("time", data=p.data.time).attrs["units"] = "s"
         f["episode"] = p.data.episode
         f.attrs["target_names"] = json.dumps(p.data.target_names)
@@ -150,4 +163,4 @@ def _write(out: Path, p: Prediction, model: str) -> None:
         f.attrs["model"] = model
         f.attrs["metrics"] = jsonio.dumps(p.metrics)
 
-    write_hdf5(out, build, p.torque.nbytes + 16 * len(p.torque) + (1 << 20))
+    write_hdf5(out, build, 2 * p.torque.nbytes + 16 * len(p.torque) + (1 << 20))

@@ -90,6 +90,8 @@ def train_overrides(args: argparse.Namespace, arch: str | None = None) -> dict[s
     out: dict[str, Any] = {k: getattr(args, k) for k in TRAIN_FLAGS if getattr(args, k, None) is not None}
     if arch is not None:
         out["arch"] = arch
+    if getattr(args, "ensemble", None) is not None:  # train's alone
+        out["ensemble"] = args.ensemble
     if args.no_scaling:
         out["scaling"] = False
     if args.hidden:
@@ -112,6 +114,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = command(sub, "train", run_train, help="train one architecture on logs and save a checkpoint")
     train_options(p)
     p.add_argument("--arch", choices=ARCHITECTURES, help=f"architecture (default {_D.arch})")
+    p.add_argument("--ensemble", type=int, metavar="N",
+                   help="N networks of seeds SEED..SEED+N-1, side by side: their mean predicts, and predict writes "
+                        f"a calibrated std beside it (tau_pred_std) (default {_D.ensemble}: one network)")  # fmt: skip
     out_option(p, "checkpoint directory (default runs/ARCH)", required=False, marker="model.pt")
     options(p, "json", "quiet", "force", json="print one JSON object with the metrics", quiet="no line per epoch",
             force="overwrite a checkpoint already in --out")  # fmt: skip
@@ -173,6 +178,22 @@ def summary_lines(arch: str, m: dict[str, Any], out: Path | str, joint_names: Se
     return "\n".join(lines)
 
 
+def _joint_label(key: str, joint_names: Sequence[str]) -> str:
+    j = int(key.removeprefix("tau")) - 1 if key.removeprefix("tau").isdigit() else -1
+    return joint_names[j] if 0 <= j < len(joint_names) else key
+
+
+def ensemble_line(e: dict[str, Any], joint_names: Sequence[str] = ()) -> str:
+    """An ensemble's calibration as lines: the ±2 sigma band's coverage of the test and validation
+    rows, and the noise term calibrated on the latter."""
+    cover = ", ".join(f"{_joint_label(k, joint_names)} {100 * v:.1f}%" for k, v in e["coverage_test"].items())
+    noise = ", ".join(f"{_joint_label(k, joint_names)} {v:.3g}" for k, v in e["noise_std_nm"].items())
+    val = sum(e["coverage_val"].values()) / len(e["coverage_val"])
+    return (f"  ensemble of {e['members']} ({e['trained']}): the ±2σ band covers {100 * e['coverage_test_mean']:.1f}% "
+            f"of the test rows ({cover}); calibrated on the validation rows to {100 * val:.1f}%\n"
+            f"  noise std [N m]: {noise}")  # fmt: skip
+
+
 def run_train(args: argparse.Namespace) -> int:
     from racer5 import api
 
@@ -192,6 +213,8 @@ def run_train(args: argparse.Namespace) -> int:
     parts = result.split
     said = (f"  split: {used['split']} ({len(parts.train)} train, {len(parts.val)} validation, {len(parts.test)} test "
             f"rows); joint groups {groups}")  # fmt: skip
+    if "ensemble" in m:
+        said += "\n" + ensemble_line(m["ensemble"], result.data.joint_names)
     emit(args, {"arch": config.arch, "checkpoint": out, **m, **used},
          lambda: summary_lines(config.arch, m, out, result.data.joint_names) + "\n" + said)  # fmt: skip
     return 0 if m["finite"] else 1
@@ -213,6 +236,11 @@ def _prediction_text(p: Prediction, args: argparse.Namespace) -> str:
     lines += summary_lines(p.model, m, args.model).splitlines()[1:]
     truth = f", vs truth {p.metrics['test_mse_truth']:.4g}" if "test_mse_truth" in p.metrics else ""
     lines.append(f"  MSE (standardised): {p.metrics['test_mse']:.4g}{truth}")
+    if "coverage_2sigma" in p.metrics:  # an ensemble: its std's band against the measured torque
+        cover = ", ".join(f"{_joint_label(k, p.data.joint_names)} {100 * v:.1f}%"
+                          for k, v in p.metrics["coverage_2sigma"].items())  # fmt: skip
+        lines.append(f"  ±2σ band covers {100 * p.metrics['coverage_2sigma_mean']:.1f}% of the measured torques "
+                     f"({cover}); tau_pred_std beside tau_pred")  # fmt: skip
     return "\n".join(lines)
 
 
