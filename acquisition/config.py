@@ -343,6 +343,8 @@ class SweepConfig:
         _check_contacts(self)
         if self.effects.drive.enabled and self.mode != "closed-loop":
             raise ConfigError("effects.drive: the elastic drive needs mode closed-loop (docs/drive.md)")
+        if self.effects.drive.enabled and self.robot == RACER5:  # the log states every gear's numbers
+            object.__setattr__(self, "effects", replace(self.effects, drive=self.effects.drive.filled()))
         _one_of("profile", self.profile, PROFILES)
         check_range("sample_period", self.sample_period, 1e-4, 0.016)
         check_range("payload_kg", self.payload_kg, 0.0, MAX_PAYLOAD_KG)

@@ -33,7 +33,7 @@ torque.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import TYPE_CHECKING, Any
 
 import mujoco
@@ -106,6 +106,10 @@ class DriveConfig:
         check_range("drive.time_constant_s", self.time_constant_s, 0.0, 1e6)
         check_range("drive.viscous_temperature", self.viscous_temperature, 0.0, 0.02)
         check_range("drive.coulomb_temperature", self.coulomb_temperature, 0.0, 0.02)
+
+    def filled(self) -> DriveConfig:
+        """This config with the Racer-5's defaults written into its per-joint fields left at None."""
+        return replace(self, **{k: v for k, v in RACER5_DRIVE.items() if getattr(self, k) is None})
 
     def resolved(self, racer5: bool) -> dict[str, np.ndarray]:
         """The per-joint fields as arrays: the Racer-5's defaults where None, else refused."""
