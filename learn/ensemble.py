@@ -108,7 +108,8 @@ def calibrate_noise(residual: np.ndarray, spread: np.ndarray, coverage: float = 
     for t in range(residual.shape[1]):
         column = need[np.isfinite(need[:, t]), t]
         if len(column):
-            out[t] = np.sqrt(np.quantile(column, coverage, method="inverted_cdf"))
+            # a hair over the root: the row on the band's edge stays inside after sqrt and square round
+            out[t] = np.sqrt(np.quantile(column, coverage, method="inverted_cdf")) * (1 + 1e-9)
     return out
 
 
