@@ -141,12 +141,12 @@ DEMO_DETECTORS = ("identified", "cascade-scaled-identified", "cascade-scaled")  
 
 
 def demo_contacts(run: DemoRun, config: SweepConfig, clean_log: Path) -> Any:
-    """The contact benchmark's small version: one episode of ``config``'s motion pushed at the
-    flange 60 times a minute, calibrated on its clean test sweep (``clean_log``, reused), the oracle,
+    """The contact benchmark's small version: 40 s of ``config``'s motion pushed at the flange 60
+    times a minute, calibrated on its clean test sweep (``clean_log``, reused), the oracle,
     the nominal model and :data:`DEMO_DETECTORS` as detectors (:mod:`racer5.learn.contact_bench`)."""
     from racer5.learn.contact_bench import benchmark_contacts
 
-    short = replace(config, pick_place=replace(config.pick_place, episodes=1), configurations=1)
+    short = replace(config, robot_time_s=40.0, pick_place=replace(config.pick_place, episodes=1), configurations=1)
     models: dict[str, str | Path] = {"oracle": "oracle", "nominal": "nominal"}
     for name in DEMO_DETECTORS:
         if any((run.out / "models" / name / f).exists() for f in ("model.pt", "physics.json")):
