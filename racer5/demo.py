@@ -315,9 +315,9 @@ def _contact_section(run: DemoRun) -> list[str]:
 
     return [
         contacts_markdown(run.contacts).replace("## Contact detection", "## Contact detection: a small version"),
-        f"A few minutes of data, {run.contact_seconds:.0f} s here: the rates have wide intervals and the "
-        "thresholds come from a short clean log. The benchmark with an hour of contact-free data and a few hundred "
-        "contacts: `racer5 compare --contacts` (docs/contacts.md).",
+        f"40 s of pushed motion ({run.contact_seconds:.0f} s of the demo's time here): the rates have wide "
+        "intervals and the thresholds come from a short clean log. The benchmark with an hour of contact-free "
+        "data and a few hundred contacts: `racer5 compare --contacts` (docs/contacts.md).",
         "",
     ]
 
