@@ -94,6 +94,7 @@ def bench_row(name: str, result: Detection) -> dict[str, Any]:
         "model": name, "detector": result.detector, "contacts": len(force), "detected": int(hit.sum()),
         "f95_n": f, "median_delay_s_at_2f95": float(np.median(delay[near])) if near.any() else None,
         "median_delay_s": float(np.median(delay[hit])) if hit.any() else None,
+        "median_latency_s_at_2f95": _median(c["latency_s"][near]) if "latency_s" in c else None,
         "false_alarms_per_10min": result.false_alarms / max(result.minutes, 1e-9) * 10 if result.false_alarms
         is not None else None, "external_tau_nmse": nmse, "thresholds_nm": result.thresholds.tolist(),
         "calibration_minutes": result.calibration_minutes, "curve": curve,
@@ -137,6 +138,11 @@ def run_benchmark(
     return bench
 
 
+def _median(values: np.ndarray) -> float | None:
+    finite = values[np.isfinite(values)]
+    return float(np.median(finite)) if len(finite) else None
+
+
 def _fmt(v: Any, spec: str = ".3g") -> str:
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
 
@@ -153,7 +159,8 @@ def contacts_markdown(bench: Benchmark) -> str:
         f"{data.minutes:.1f} min of the same motion pushed at the flange ({rows[0]['contacts']} force pulses, "
         f"peak {BENCH_CONTACTS['force_range_n'][0]:g}-{BENCH_CONTACTS['force_range_n'][1]:g} N). F95: the smallest "
         "force detected 95% of the time (logistic fit); delay: median from the contact's first sample, at 1.5-2.5x "
-        "F95 (all detected in brackets); nMSE of the external-torque estimate over contact samples.",
+        "F95 (all detected, and the detector's lag after the true external torque crosses the threshold, in "
+        "brackets); nMSE of the external-torque estimate over contact samples.",
         "",
         "| model | detector | detected | F95 N | delay ms at 2xF95 | false alarms / 10 min | "
         + " | ".join(f"nMSE j{j}" for j in range(1, n + 1))
@@ -163,6 +170,8 @@ def contacts_markdown(bench: Benchmark) -> str:
     for r in rows:
         d2 = _fmt(None if r["median_delay_s_at_2f95"] is None else 1e3 * r["median_delay_s_at_2f95"], ".0f")
         dall = _fmt(None if r["median_delay_s"] is None else 1e3 * r["median_delay_s"], ".0f")
+        lag = r.get("median_latency_s_at_2f95")
+        dall += f"; lag {1e3 * lag:.0f}" if lag is not None else ""
         lines.append(f"| {r['model']} | {r['detector']} | {r['detected']}/{r['contacts']} | {_fmt(r['f95_n'], '.1f')} "
                      f"| {d2} ({dall}) | {_fmt(r['false_alarms_per_10min'], '.2f')} | "
                      + " | ".join(_fmt(v) for v in r["external_tau_nmse"]) + " |")  # fmt: skip

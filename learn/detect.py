@@ -284,8 +284,10 @@ class Detection:
         if self.contacts is not None:
             c, false_alarms = self.contacts, self.false_alarms or 0
             delays = c["delay_s"][c["detected"]]
+            lags = c["latency_s"][np.isfinite(c["latency_s"])] if "latency_s" in c else np.zeros(0)
             out |= {"contacts": len(c["start"]), "detected": int(c["detected"].sum()),
                     "median_delay_s": float(np.median(delays)) if len(delays) else None,
+                    "median_latency_s": float(np.median(lags)) if len(lags) else None,
                     "false_alarms": self.false_alarms,
                     "false_alarms_per_10min": false_alarms / max(self.minutes, 1e-9) * 10,
                     "external_tau_nmse": None if self.nmse is None else
@@ -370,12 +372,28 @@ def run_detector(detector: Detector, data: LogSignals, clean: LogSignals, false_
         result.contacts, result.false_alarms = score(alarm.any(axis=1), t["truth/contact"], t["truth/contact_force"],
                                                      data.episode, data.dt)  # fmt: skip
         result.nmse = external_nmse(estimate, t["truth/external_tau"], t["truth/contact"])
+        result.contacts["latency_s"] = latency(result.contacts, alarm.any(axis=1), t["truth/external_tau"],
+                                               thresholds, data.dt)  # fmt: skip
     return result
+
+
+def latency(contacts: dict[str, np.ndarray], alarm_any: np.ndarray, truth: np.ndarray, thresholds: np.ndarray,
+            dt: float) -> np.ndarray:  # fmt: skip
+    """Per detected contact, the detector's own lag: from the first sample where the true external
+    torque crosses a joint's threshold to the alarm (NaN where missed or the truth never crosses;
+    negative where noise raised the alarm first). The delay from the contact's start adds the
+    pulse's own rise to it."""
+    out = np.full(len(contacts["start"]), np.nan)
+    for k, (a, b, hit) in enumerate(zip(contacts["start"], contacts["stop"], contacts["detected"], strict=True)):
+        over = np.flatnonzero((np.abs(truth[a:b]) > thresholds).any(axis=1))
+        if hit and len(over):
+            out[k] = contacts["delay_s"][k] - over[0] * dt
+    return out
 
 
 def write_detection(out: Path, result: Detection, data: LogSignals, calibration: str) -> None:
     """The output file (atomic): ``alarm`` (N, J) bool, ``tau_external_est`` (N, J) N m, ``time``,
-    ``episode``, per contact ``contacts/*`` (with the truth: ``delay_s`` NaN where missed), the
+    ``episode``, per contact ``contacts/*`` (with the truth: ``delay_s`` NaN where missed, ``latency_s``), the
     summary as the ``summary`` attribute (JSON)."""
     from racer5.acquisition.files import write_hdf5
 

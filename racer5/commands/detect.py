@@ -52,6 +52,8 @@ def run_detect(args: argparse.Namespace) -> int:
              f"alarms on {s['alarm_samples']} samples"]  # fmt: skip
     if "contacts" in s:
         delay = "-" if s["median_delay_s"] is None else f"{1e3 * s['median_delay_s']:.0f} ms"
+        if s.get("median_latency_s") is not None:
+            delay += f" ({1e3 * s['median_latency_s']:.0f} ms after the truth crossed the threshold)"
         nmse = " ".join("-" if v is None or math.isnan(v) else f"{v:.3f}" for v in s["external_tau_nmse"])
         lines.append(f"truth: {s['detected']} of {s['contacts']} contacts detected, median delay {delay}, "
                      f"{s['false_alarms']} false alarms ({s['false_alarms_per_10min']:.2f} per 10 min); "

@@ -11,7 +11,7 @@ import h5py
 import numpy as np
 import pytest
 
-from racer5.learn.detect import Detector, calibrate, detect, external_nmse, score
+from racer5.learn.detect import Detector, calibrate, detect, external_nmse, latency, score
 from racer5.learn.errors import LearnError
 
 
@@ -62,6 +62,10 @@ def test_calibration_and_scoring_follow_their_stated_rules() -> None:
     assert contacts["detected"].tolist() == [True, True, False] and false_alarms == 1
     assert np.allclose(contacts["delay_s"][:2], [0.12, 0.35]) and np.isnan(contacts["delay_s"][2])
     assert np.allclose(contacts["peak_force_n"], 10.0)
+    truth = np.zeros((1000, 1))
+    truth[105:150] = 2.0  # the first contact's torque crosses a threshold of 1 at its 6th sample
+    lag = latency(contacts, alarm, truth, np.array([1.0]), dt)
+    assert lag[0] == pytest.approx(0.07) and np.isnan(lag[1:]).all()  # the second never crosses
     assert external_nmse(np.ones((4, 1)), np.array([[0.0], [2.0], [0.0], [2.0]]), np.ones(4)).tolist() == [1.0]
 
 
