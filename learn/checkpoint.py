@@ -21,6 +21,8 @@ from sklearn.preprocessing import StandardScaler
 
 from racer5 import __version__, jsonio
 from racer5.acquisition.files import atomic_output, output_directory
+from racer5.acquisition.log import MAGNITUDE_LIMIT
+from racer5.errors import UserError
 from racer5.learn.config import TrainConfig, train_config_from_mapping
 from racer5.learn.data import CHANNELS, Scalers, joints_of, parse_feature
 from racer5.learn.ensemble import ensemble_model, ensemble_record, predictive_std
@@ -138,7 +140,8 @@ class TorquePredictor:
         try:
             _check_manifest(payload)
             predictor = cls(payload)
-        except LearnError as exc:
+            _ = predictor.config  # its saved training configuration reads back (a tampered one: one line here)
+        except UserError as exc:  # LearnError, and a saved config's ConfigError
             raise LearnError(f"{file}: not a valid racer5 checkpoint ({exc})") from None
         except (KeyError, TypeError, ValueError, RuntimeError, IndexError, AttributeError, OverflowError) as exc:
             reason = " ".join(line.strip() for line in str(exc).splitlines() if line.strip())[:160]
@@ -276,8 +279,19 @@ def _check_manifest(payload: dict[str, Any]) -> None:
             raise LearnError(f"scaler {key} has {values.size} values for {n} (or a NaN)")
         if key.endswith("scale") and np.any(values <= 0):
             raise LearnError(f"scaler {key} is not positive")
+        if np.any(np.abs(values) > MAGNITUDE_LIMIT) or (key.endswith("scale") and np.any(values < 1e-12)):
+            raise LearnError(f"scaler {key} is out of range (within +-{MAGNITUDE_LIMIT:g}, a scale at least 1e-12)")
     if len(payload["eval_scale"]) != len(targets):
         raise LearnError(f"eval_scale has {len(payload['eval_scale'])} values for {len(targets)} targets")
+    names = payload.get("joint_names")
+    if names is not None and (not isinstance(names, list) or not all(isinstance(n, str) for n in names)):
+        raise LearnError("'joint_names' must be a list of names")
+    weights = payload["state_dict"]
+    if not isinstance(weights, dict) or not all(isinstance(w, torch.Tensor) for w in weights.values()):
+        raise LearnError("'state_dict' must be a table of tensors")
+    for key, w in weights.items():
+        if w.is_floating_point() and not bool((w.abs() <= MAGNITUDE_LIMIT).all()):
+            raise LearnError(f"weight {key!r} holds NaN, inf or values beyond +-{MAGNITUDE_LIMIT:g}")
     joints = trained_joints(payload)
     for name in (*inputs, *targets):
         if parse_feature(name)[1] >= joints:

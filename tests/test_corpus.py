@@ -321,17 +321,34 @@ def test_imports_that_broke_or_wrote_what_readers_refuse(arm_csv, tmp_path, caps
     assert len(read_log(out)) == 400
 
 
-def test_a_checkpoint_whose_prior_is_a_string_is_one_line(model, smoke_log, tmp_path, capsys) -> None:
-    """Case 12: AttributeError."""
+def _first_weight(p: dict) -> str:
+    return next(iter(p["state_dict"]))
+
+
+CHECKPOINT_EDITS = {
+    "prior a string": (lambda p: p.__setitem__("prior", "identified"), "'prior' must be a physics model's data"),
+    "NaN weights": (lambda p: p["state_dict"][_first_weight(p)].fill_(float("nan")), "holds NaN, inf or values"),
+    "1e38 weights": (lambda p: p["state_dict"][_first_weight(p)].fill_(1e38), "holds NaN, inf or values beyond"),
+    "y_mean 1e308": (lambda p: p["scalers"].__setitem__("y_mean", [1e308] * 6), "scaler y_mean is out of range"),
+    "joint_names 5": (lambda p: p.__setitem__("joint_names", 5), "'joint_names' must be a list of names"),
+    "train_config bad": (lambda p: p.__setitem__("train_config", {"epochs": "x"}), "epochs: expected an integer"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("edit", list(CHECKPOINT_EDITS))
+def test_a_tampered_checkpoint_is_one_line(edit, model, smoke_log, tmp_path, capsys) -> None:
+    """Case 12 (a string prior: AttributeError) and its kin: NaN or huge weights and scalers
+    predicted nan with exit 0; a joint_names that is no list, a saved config that is no config."""
     import torch
 
     bad = tmp_path / "m"
     shutil.copytree(model, bad)
     payload = torch.load(bad / "model.pt", weights_only=True)
-    payload["prior"] = "identified"
+    change, message = CHECKPOINT_EDITS[edit]
+    change(payload)
     torch.save(payload, bad / "model.pt")
-    rc = main(["predict", "--model", str(bad), "--data", str(smoke_log)])
-    assert "'prior' must be a physics model's data or none, not a str" in _one_error(rc, capsys)
+    line = _one_error(main(["predict", "--model", str(bad), "--data", str(smoke_log)]), capsys)
+    assert f"{bad / 'model.pt'}: not a valid racer5 checkpoint" in line and message in line, line
 
 
 def test_train_on_every_row_says_so_instead_of_nan(smoke_log, tmp_path, capsys) -> None:
