@@ -484,6 +484,9 @@ def physics_model(name: str, data: Dataset, rows: np.ndarray | None = None) -> T
     if name == "lagrangian":  # a learned prior: racer5.learn.train.fit_prior trains it (no import circle here)
         raise LearnError("model: lagrangian is a hybrid's prior (train --prior lagrangian); to predict with a "
                          "Lagrangian network, train one (--arch lagrangian) and give its checkpoint")  # fmt: skip
+    if name == "oracle-hidden":  # reads the log's hidden states, not (q, qd, qdd): racer5 predict computes it
+        raise LearnError("model: oracle-hidden uses the log's hidden states (the motor side, the temperature): "
+                         "racer5 predict --model oracle-hidden only")  # fmt: skip
     check_mjcf(data, name)
     if entry.simulated_only and not has_oracle(data):
         raise LearnError(f"{name}: the log's exact torque law is unknown (an imported log or no effects recorded)")

@@ -54,7 +54,9 @@ def predict_log(
 
         inputs = [*paths] if is_builtin(model) else [*paths, model]
         check_output(Path(out), inputs, force=force, kind="predictions")
-    if is_builtin(model):
+    if str(model) == "oracle-hidden" and is_builtin(model):
+        prediction = _hidden_oracle(paths, load_dataset(paths, FeatureSpec()), payload)
+    elif is_builtin(model):
         prediction = _physics(str(model), load_dataset(paths, FeatureSpec()), payload)
     elif is_physics_checkpoint(model):
         prediction = _physics_checkpoint(Path(model), load_dataset(paths, FeatureSpec()), payload)
@@ -125,6 +127,33 @@ def _physics(name: str, data: Dataset, payload: Any = None) -> Prediction:
     metrics = dataset_metrics(torque, data, np.arange(len(data)), np.where(scale > 0, scale, 1.0))
     warnings = [f"{name} was fitted on --data itself: an in-sample score"] if BY_NAME[name].fitted else []
     return Prediction(torque, data, metrics, name, warnings)
+
+
+def _hidden_oracle(paths: list[str], data: Dataset, payload: Any = None) -> Prediction:
+    """``oracle-hidden``: the exact law of elastic-drive logs from their hidden states
+    (:func:`racer5.sim.drive.hidden_state_oracle`), labelled as using what no learner has."""
+    from racer5.acquisition.log import read_log
+    from racer5.config import ConfigError
+    from racer5.sim.drive import hidden_state_oracle
+
+    if payload is not None:
+        raise LearnError("--payload-kg: oracle-hidden is the log's own law, payload and all")
+    pieces = []
+    for p in paths:
+        log = read_log(p)
+        if "truth/q_motor" not in log:
+            raise LearnError(f"oracle-hidden: {p} has no elastic drive's hidden states (a sweep with --effects "
+                             "realistic writes them; docs/drive.md)")  # fmt: skip
+        try:
+            pieces.append(hidden_state_oracle(log))
+        except ConfigError as exc:
+            raise LearnError(f"oracle-hidden: {p}: {exc}") from None
+    torque = np.concatenate(pieces)[:, data.target_joints]
+    scale = np.std(data.y, axis=0)
+    metrics = dataset_metrics(torque, data, np.arange(len(data)), np.where(scale > 0, scale, 1.0))
+    return Prediction(torque, data, metrics, "oracle-hidden",
+                      ["oracle-hidden uses the log's hidden states (motor side, temperature): information no learner "
+                       "has, a reference only"])  # fmt: skip
 
 
 def _physics_checkpoint(path: Path, data: Dataset, payload: Any = None) -> Prediction:

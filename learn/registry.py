@@ -13,6 +13,9 @@ nominal    rigid-body-nominal    the controller's nominal model (CAD-like scaled
                                  inertias): what an engineer has before identification
 oracle     oracle                the log's exact torque law (friction, deadzone compensation,
                                  saturation): a racer5 sweep only
+oracle-    (none)                the exact law of an elastic-drive log (``--effects realistic``)
+hidden                           from its hidden states (motor side, temperature): information no
+                                 learner has; ``predict --model`` only (:mod:`racer5.sim.drive`)
 identified identified            physically consistent identification on the training rows
                                  (every link physical, log-Cholesky; friction with Stribeck and
                                  the deadzone fitted jointly; entropic prior toward the start
@@ -64,6 +67,10 @@ PHYSICS_TABLE: tuple[PhysicsModel, ...] = (
                  prior=True, generalisation=True),
     PhysicsModel("oracle", "oracle", None,
                  "the log's exact torque law: rigid body, friction, deadzone compensation, saturation",
+                 simulated_only=True),
+    PhysicsModel("oracle-hidden", None, None,
+                 "the exact law of an elastic-drive log (--effects realistic) from its hidden states: the motor "
+                 "side and the temperature, which no learner has (a reference, not a method; racer5 predict only)",
                  simulated_only=True),
     PhysicsModel("identified", "identified", "identified",
                  "physically consistent identification on the training rows (every link's mass, centre of mass "

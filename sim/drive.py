@@ -109,7 +109,8 @@ class DriveConfig:
 
     def filled(self) -> DriveConfig:
         """This config with the Racer-5's defaults written into its per-joint fields left at None."""
-        return replace(self, **{k: v for k, v in RACER5_DRIVE.items() if getattr(self, k) is None})
+        filled: dict[str, Any] = {k: v for k, v in RACER5_DRIVE.items() if getattr(self, k) is None}
+        return replace(self, **filled)
 
     def resolved(self, racer5: bool) -> dict[str, np.ndarray]:
         """The per-joint fields as arrays: the Racer-5's defaults where None, else refused."""

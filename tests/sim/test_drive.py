@@ -289,3 +289,15 @@ def test_the_scene_is_the_arm_with_rotors_and_wider_hard_stops(sim: Simulator) -
     np.testing.assert_allclose(full[nj:, nj:], np.diag(drive.motor_inertia), atol=1e-12)  # decoupled rotors
     np.testing.assert_array_equal(full[:nj, nj:], 0.0)
     np.testing.assert_array_equal(data.qfrc_bias[nj:], 0.0)  # no gravity, no gyroscopic torque on a rotor
+
+
+def test_predict_takes_oracle_hidden_on_a_realistic_log_only(realistic_log, smoke_log) -> None:
+    from racer5.learn.errors import LearnError
+    from racer5.learn.predict import predict_log
+
+    p = predict_log("oracle-hidden", realistic_log)
+    assert p.model == "oracle-hidden" and "no learner has" in p.warnings[0]
+    naive = predict_log("oracle", realistic_log)
+    assert np.mean(list(p.metrics["nmse_truth"].values())) < 0.5 * np.mean(list(naive.metrics["nmse_truth"].values()))
+    with pytest.raises(LearnError, match="has no elastic drive's hidden states"):
+        predict_log("oracle-hidden", smoke_log)
