@@ -18,6 +18,10 @@ tau_deadzone + tau_saturation``.
   signals (encoder counts, a filtered velocity), so tracking errors are real.
   ``tau_saturation`` is zero: the joint simply gets the clipped torque.
 
+With ``effects.drive`` on (:mod:`racer5.sim.drive`: elastic gears, load- and temperature-dependent
+friction, ripple) the closed loop steps the drive's two-mass scene instead, the servo on the motor
+side, and the truth adds ``tau_elastic`` and ``tau_ripple`` (docs/drive.md).
+
 Many episodes run in lock-step through ``mujoco.rollout`` (one C call per servo period for
 the whole batch) with the controller one compiled call per period (``sim/kernels.py``), which
 is what makes the closed loop nearly as fast as raw ``mj_step``.
