@@ -17,6 +17,10 @@ comes from :func:`racer5.sim.sensors.filter_alpha`), :func:`_encode` (as :meth:`
 independent numpy re-derivation of those equations on random states (transcendentals may differ
 in the last bit between numba's libm and numpy's SIMD loops).
 
+:func:`drive_step` is the same period for the elastic drive (``sim/drive.py``): the servo on the
+motor side, the drive's friction, ripple and temperature (``tests/sim/test_drive.py`` holds it to
+1e-12 against a numpy re-derivation).
+
 :func:`rnea` is the other compiled loop: the Newton-Euler passes of the rigid-body truth and of
 the nominal feedforward (``sim/dynamics.py``). Its per-body pieces are inlined helpers too; the
 per-sample kinematics stays in its loop (as an inlined helper of its own it measured 6-10%
