@@ -80,7 +80,7 @@ def ensemble_record(model: nn.Module) -> dict[str, Any]:
     return {"ensemble": {"members": len(model.members)}} if isinstance(model, Ensemble) else {}
 
 
-def members_torque(model: Ensemble, z: np.ndarray, y_scale: np.ndarray, y_mean: np.ndarray) -> np.ndarray:
+def members_torque(model: Ensemble, z: np.ndarray, y_scale: np.ndarray, y_mean: np.ndarray | float) -> np.ndarray:
     """(K, N, T) every member's torque in N m for standardised inputs ``z`` (N, F), a block at a time."""
     model.eval()
     out = np.empty((len(model.members), len(z), len(y_scale)))
@@ -155,6 +155,14 @@ class _EpochMeans:
             self._say(epoch)
         return True  # never prunes a member
 
+    def of(self, member: int) -> Callable[[int, dict[str, float]], None]:
+        """The hook of one member trained alone (:func:`racer5.learn.train.train`'s ``on_epoch``)."""
+
+        def hook(epoch: int, losses: dict[str, float]) -> None:
+            self.add(member, epoch, losses)
+
+        return hook
+
     def _say(self, epoch: int) -> None:
         self.said.add(epoch)
         if self.on_epoch is not None:
@@ -205,7 +213,7 @@ def train_ensemble(
 
         trained = train_side_by_side(data, members, parts, report.add, losses)
     else:
-        trained = [train(data, c, parts, lambda e, h, j=j: report.add(j, e, h), losses) for j, c in enumerate(members)]
+        trained = [train(data, c, parts, report.of(j), losses) for j, c in enumerate(members)]
     report.flush()
     results = [r for r in trained if r is not None]
     first = results[0]
