@@ -273,6 +273,8 @@ class TuneConfig:
     def __post_init__(self) -> None:
         if self.trials < 1:
             raise LearnError(f"trials: {self.trials} must be >= 1")
+        if self.base.features.groups == "auto":  # each trial would search again, on its own training rows
+            raise LearnError("groups: tune takes the groups given (racer5 groups LOG proposes them), not auto")
         if not 0 <= self.seed < 2**32:  # Optuna's samplers take a 32-bit seed
             raise LearnError(f"seed: {self.seed} must be in [0, 2**32)")
         if self.workers < 1:

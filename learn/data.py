@@ -11,9 +11,8 @@ target (the paper's extra experiment).
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -224,7 +223,7 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
         raise LearnError("data: give at least one log")
     # lazily: each dataset is read when its columns are taken, so the whole log is never in memory
     logs = read_logs(paths, needed_channels(spec, parts), missing_ok=True, lazy=True)
-    _check_alike(logs)
+    _check_alike(logs, groups=spec.groups is None)
     first = logs[0]
     spec = spec.resolve(first.n_joints, first.default_drop_inputs)
     try:
@@ -271,39 +270,21 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
         time=again.column(lambda log, r: log["time"]),
         sweep_groups=[list(g) for g in joint_groups],
     )
-    if spec.groups is not None:
-        _regroup(data, paths)
+    if spec.groups not in (None, "auto"):  # auto: found on a split's training rows (racer5.learn.train)
+        from racer5.learn.groups import parse_groups
+
+        data.joint_groups = parse_groups(spec.groups, spec.joints)
     return data
 
 
-# --groups auto's proposals: (the logs, their sizes and times, the features but the groups) -> groups
-_PROPOSED: dict[tuple[Any, ...], str] = {}
-
-
-def _regroup(data: Dataset, paths: Sequence[str]) -> None:
-    """The dataset's joint groups as its features ask: given, or found from the data (``auto``,
-    :func:`racer5.learn.groups.propose_groups`, once per logs and features), recorded in its spec."""
-    from racer5.learn.groups import parse_groups, propose_groups
-
-    text = data.spec.groups
-    assert text is not None
-    if text == "auto":
-        stamp = tuple((p, os.stat(p).st_size, os.stat(p).st_mtime_ns) for p in paths)
-        key = (stamp, replace(data.spec, groups=None))
-        if key not in _PROPOSED:
-            _PROPOSED[key] = propose_groups(data).text
-        text = _PROPOSED[key]
-    data.joint_groups = parse_groups(text, data.spec.joints)
-    data.spec = replace(data.spec, groups=text)
-
-
-def _check_alike(logs: Sequence[Log]) -> None:
-    """Refuse logs of different arms: every log must have the first one's joints and joint groups."""
+def _check_alike(logs: Sequence[Log], groups: bool = True) -> None:
+    """Refuse logs of different arms: every log must have the first one's joints and (``groups``:
+    where the features do not give the networks' own) joint groups."""
     first = logs[0]
     for log in logs[1:]:
         if log.joint_names != first.joint_names:
             raise LearnError(f"{log.path}: joints {log.joint_names} differ from {first.path}'s {first.joint_names}")
-        if log.joint_groups != first.joint_groups:
+        if groups and log.joint_groups != first.joint_groups:
             raise LearnError(f"{log.path}: joint groups differ from {first.path}")
 
 

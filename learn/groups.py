@@ -23,8 +23,9 @@ feeds each group the torques of those before it). Every such partition is scored
 *loss*: its held-out nMSE inside its group minus the best any scored set of joints around it
 reaches (more inputs can fit worse). The proposal is the partition with the most groups whose every
 joint loses at most ``tolerance`` (default :data:`TOLERANCE`, 5% of the joint's torque variance);
-among equally fine ones, the lowest mean nMSE. The whole arm as one group loses at most the fits'
-noise, and is the answer where nothing finer qualifies.
+among equally fine ones, the lowest mean nMSE. Where no partition qualifies (the fits' noise can
+exceed the tolerance: the whole arm as one group lost 0.07 on the smoke log) the one whose worst
+joint loses least is proposed.
 
 What a log can say is what its motions show: on the paper's grid sweep only one group moves at a
 time, so a dependency between joints of different groups (the wrist's gravity torque on the
@@ -50,7 +51,6 @@ TOLERANCE = 0.05  # a joint may lose this much of its torque variance (held-out 
 TREES = 60  # boosting iterations per fit
 MAX_ROWS = 4_000  # fitting rows (and held-out rows) per fit, evenly spaced over the log
 MAX_JOINTS = 10
-MAX_JOINTS = 10  # 2^(J-1) partitions are scored: 512 at ten joints
 
 
 @dataclass(frozen=True)
@@ -147,19 +147,29 @@ def partitions(n: int) -> list[list[list[int]]]:
     return out
 
 
-def _blocks(data: Dataset, block_s: float = BLOCK_S) -> tuple[np.ndarray, np.ndarray, str]:
-    """Fitting and held-out rows: consecutive blocks of ``block_s`` seconds of every trajectory,
-    dealt in turn (three fitted, the fourth held out): each trajectory is seen in training and
-    scored where it was not, so the fits interpolate (a held-out speed level or configuration would
-    measure extrapolation, not dependence)."""
-    t = np.asarray(data.time, dtype=np.float64) if data.time is not None else np.arange(len(data)) * 0.002
-    which = np.zeros(len(data), dtype=np.int64)
-    for episode in np.unique(data.episode):
-        rows = np.flatnonzero(data.episode == episode)
-        block = np.floor((t[rows] - t[rows].min()) / block_s).astype(np.int64)
-        which[rows] = block % 4
-    fit, test = np.flatnonzero(which < 3), np.flatnonzero(which == 3)
-    return fit, test, f"blocks of {block_s:g} s of every trajectory (1 in 4)"
+def _blocks(
+    data: Dataset, rows: np.ndarray | None, seed: int, block_s: float = BLOCK_S
+) -> tuple[np.ndarray, np.ndarray, str]:
+    """Fitting and held-out rows among ``rows`` (default all): consecutive blocks of ``block_s``
+    seconds of every trajectory, numbered on across trajectories, and in every four consecutive
+    blocks one held out (which one: ``seed``): each trajectory is seen in training and scored where
+    it was not, so the fits interpolate (a held-out speed level or configuration would measure
+    extrapolation, not dependence); a trajectory shorter than a block is one block."""
+    rows = np.arange(len(data)) if rows is None else np.sort(np.asarray(rows, dtype=np.int64))
+    t = np.asarray(data.time, dtype=np.float64)[rows] if data.time is not None else rows * 0.002
+    episode = np.asarray(data.episode)[rows]
+    block = np.zeros(len(rows), dtype=np.int64)
+    first = 0
+    for e in np.unique(episode):
+        mine = np.flatnonzero(episode == e)
+        local = np.floor((t[mine] - t[mine].min()) / block_s).astype(np.int64)
+        _, local = np.unique(local, return_inverse=True)  # blocks without rows are not counted
+        block[mine] = first + local.ravel()
+        first += int(local.max()) + 1 if len(local) else 0
+    quads = (first + 3) // 4
+    held = np.random.default_rng(seed).integers(0, 4, quads)  # the block held out of each four
+    test = (block % 4) == held[block // 4]
+    return rows[~test], rows[test], f"blocks of {block_s:g} s of every trajectory (1 in 4, {first} blocks)"
 
 
 def _evenly(rows: np.ndarray, at_most: int) -> np.ndarray:
@@ -171,8 +181,11 @@ def _evenly(rows: np.ndarray, at_most: int) -> np.ndarray:
 class _Fits:
     """Held-out nMSE per joint of the torques of a set of joints from that set's state (cached)."""
 
-    def __init__(self, data: Dataset, seed: int, max_rows: int = MAX_ROWS) -> None:
-        fit, test, self.split = _blocks(data)
+    def __init__(self, data: Dataset, seed: int, max_rows: int = MAX_ROWS, rows: np.ndarray | None = None) -> None:
+        fit, test, self.split = _blocks(data, rows, seed)
+        if min(len(fit), len(test)) < 100:
+            raise LearnError(f"groups: {len(fit)} rows to fit and {len(test)} held out ({self.split}); at least 100 "
+                             "of each are needed: a longer log")  # fmt: skip
         fit, test = _evenly(fit, max_rows), _evenly(test, max_rows)
         x = np.asarray(data.x, dtype=np.float64)
         y = np.asarray(data.y, dtype=np.float64)
@@ -214,16 +227,17 @@ class _Fits:
             if len(cols) == 0:  # no state (every input of the set dropped): the training mean
                 out[:, i] = self.y_train[:, t].mean()
                 continue
-            model = HistGradientBoostingRegressor(max_iter=TREES, early_stopping=False, random_state=self.seed)
+            model = HistGradientBoostingRegressor(max_iter=TREES, early_stopping=False, random_state=0)
             model.fit(self.x_train[:, cols], self.y_train[:, t])
             out[:, i] = model.predict(self.x_test[:, cols])
         return out
 
 
 def propose_groups(data: Dataset, tolerance: float = TOLERANCE, seed: int = 0, say: Any = None,
-                   max_rows: int = MAX_ROWS) -> GroupProposal:  # fmt: skip
-    """The grouping the data support (see the module's docstring) for a log's dataset; ``max_rows``
-    fitted (and held-out) rows per fit, evenly spaced: fewer is faster and noisier."""
+                   max_rows: int = MAX_ROWS, rows: np.ndarray | None = None) -> GroupProposal:  # fmt: skip
+    """The grouping the data support (see the module's docstring) for a log's dataset (its ``rows``,
+    default all: ``--groups auto`` gives a split's training rows); ``max_rows`` fitted (and held-out)
+    rows per fit, evenly spaced: fewer is faster and noisier; ``seed`` picks the held-out blocks."""
     from threadpoolctl import threadpool_limits
 
     if not 0 < tolerance < 1:
@@ -233,10 +247,12 @@ def propose_groups(data: Dataset, tolerance: float = TOLERANCE, seed: int = 0, s
         raise LearnError(f"groups: {n} joints; at most {MAX_JOINTS} (2^(J-1) partitions are scored)")
     if len(data) < 200:
         raise LearnError(f"groups: {len(data)} rows; at least 200 are needed")
+    if not 0 <= seed < 2**32:
+        raise LearnError(f"groups: seed {seed} is out of range, allowed [0, 2**32)")
     if not 100 <= max_rows <= 10_000_000:
         raise LearnError(f"groups: rows {max_rows} must be in [100, 10000000]")
     with threadpool_limits(1):  # small fits: threads only fight
-        fits = _Fits(data, seed, max_rows)
+        fits = _Fits(data, seed, max_rows, rows)
         targets = sorted({int(j) for j in fits.target_joint})
         if say:
             say(f"groups: {len(targets)} joints' torques, held out: {fits.split}")

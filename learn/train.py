@@ -11,8 +11,11 @@ itself is trained on scaled data; so runs with and without scaling compare like 
 
 from __future__ import annotations
 
+import copy
+import hashlib
 import math
 import time
+import weakref
 from collections.abc import Callable, Collection, Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -265,6 +268,9 @@ def train(
     parts = parts or split(data, config.split or "sample", config.test_fraction, config.val_fraction, config.seed)
     if len(parts.train) < config.batch_size and len(parts.train) < 2:
         raise LearnError(f"only {len(parts.train)} training samples")
+    if config.features.groups == "auto" and ARCHITECTURE_BY_NAME[config.arch].grouped:
+        data = regrouped(data, parts.train)  # found on the training rows only: the test rows stay unseen
+        config = replace(config, features=data.spec)
     prior = fit_prior(config.prior, data, parts.train, config)
     offset = prior_torque(prior, data)
     target = data.y if offset is None else data.y - offset  # a hybrid's network learns the residual
@@ -384,13 +390,32 @@ def for_data(config: TrainConfig, data: Dataset) -> TrainConfig:
     """``config`` resolved for ``data``: its features (joint count, inputs dropped) and its split
     (``None``: the paper's shuffled samples on a sweep, whole trajectories on an imported log).
     Refuses features the data was not loaded with."""
-    wanted = config.features.resolve(data.spec.joints, data.spec.drop_inputs or ())
-    if wanted.groups == "auto":  # found when the data was loaded: the checkpoint records the groups found
-        wanted = replace(wanted, groups=data.spec.groups)
-    if wanted != data.spec:
+    if config.features.resolve(data.spec.joints, data.spec.drop_inputs or ()) != data.spec:
         raise LearnError(f"features: {config.features} differ from those the data was loaded with ({data.spec})")
     how = config.split or default_split(data)
     return replace(config, features=data.spec, split=how)
+
+
+# regrouped's proposals: (id of the dataset, digest of the rows) -> (a weak reference to it, the groups)
+_PROPOSED: dict[tuple[int, str], tuple[weakref.ref, str]] = {}
+
+
+def regrouped(data: Dataset, rows: np.ndarray) -> Dataset:
+    """``data`` (a shallow copy: no column is read or copied) with the joint groups
+    :func:`racer5.learn.groups.propose_groups` finds on ``rows`` (``--groups auto``), recorded in its
+    features; the same rows of the same dataset are searched once."""
+    from racer5.learn.groups import parse_groups, propose_groups
+
+    key = (id(data), hashlib.sha1(np.ascontiguousarray(rows, dtype=np.int64).tobytes()).hexdigest())
+    cached = _PROPOSED.get(key)
+    if cached is None or cached[0]() is not data:
+        for stale in [k for k, (ref, _) in _PROPOSED.items() if ref() is None]:
+            del _PROPOSED[stale]
+        cached = _PROPOSED[key] = (weakref.ref(data), propose_groups(data, rows=rows).text)
+    out = copy.copy(data)
+    out.joint_groups = parse_groups(cached[1], data.spec.joints)
+    out.spec = replace(data.spec, groups=cached[1])
+    return out
 
 
 def default_split(data: Dataset) -> str:

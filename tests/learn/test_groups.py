@@ -14,10 +14,10 @@ from racer5.learn.errors import LearnError
 from racer5.learn.groups import parse_groups, partitions, propose_groups
 
 
-def _chain(n: int = 30_000, seed: int = 0) -> Dataset:
+def _chain(n: int = 15_000, seed: int = 0) -> Dataset:
     """Four joints whose torques depend on (1), (2, 3), (4): joint 3's on joint 2's angle, as a
     forearm's gravity torque on the shoulder's, joint 4's on its own state alone. Each joint moves
-    along its own sum of sines (incommensurate frequencies over 60 s), so no joint's state tells
+    along its own sum of sines (incommensurate frequencies over 30 s), so no joint's state tells
     another's (nor the time)."""
     rng = np.random.default_rng(seed)
     t = np.arange(n) * 0.002
@@ -53,18 +53,44 @@ def test_the_torques_dependencies_are_the_groups_proposed() -> None:
     assert json.loads(json.dumps(p.to_dict()))["groups"] == [[1], [2, 3], [4]]
 
 
+def test_auto_finds_the_groups_on_the_training_rows_only(monkeypatch) -> None:
+    from racer5.learn import groups as groups_module
+    from racer5.learn.config import TrainConfig
+    from racer5.learn.train import train
+
+    data = _chain()
+    data.spec = FeatureSpec(n_joints=4, drop_inputs=(), groups="auto")
+    seen: list[int] = []
+    propose = groups_module.propose_groups
+
+    def spy(d, *args, rows=None, **kw):
+        seen.append(len(rows))
+        return propose(d, *args, rows=rows, **kw)
+
+    monkeypatch.setattr(groups_module, "propose_groups", spy)
+    config = TrainConfig(arch="cascade", epochs=1, split="episode", features=data.spec)
+    result = train(data, config)
+    assert seen == [len(result.split.train)] and len(result.split.test) > 0  # the test rows stay unseen
+    assert result.config.features.groups == "1;2,3;4" and result.data.joint_groups == [[0], [1, 2], [3]]
+    assert data.joint_groups == [[0], [1], [2], [3]]  # the dataset itself is left as it was
+    train(data, config)
+    assert len(seen) == 1  # the same rows of the same dataset: searched once
+    single = train(data, TrainConfig(arch="single", epochs=1, split="episode", features=data.spec))
+    assert len(seen) == 1 and single.config.features.groups == "auto"  # no groups, no search
+
+
 def test_groups_are_spelled_and_checked_as_the_cascade_needs_them() -> None:
     assert len(partitions(6)) == 32 and [[0, 1, 2]] in partitions(3)
     assert parse_groups("1;2,3;4,5,6", 6) == [[0], [1, 2], [3, 4, 5]]
-    for bad in ("1;3,2", "1;2", "1,2;2,3", "a;b"):
+    for bad in ("1;3,2", "1;2", "1,2;2,3", "a;b"):  # out of order, missing, repeated, not numbers
         with pytest.raises(LearnError, match="groups"):
             parse_groups(bad, 3)
     with pytest.raises(LearnError, match="groups"):
         FeatureSpec(groups="1;;2")
 
 
-def test_the_command_proposes_and_train_takes_auto_or_given_groups(smoke_log: Path, tmp_path: Path, racer5) -> None:
-    r = racer5("groups", str(smoke_log), "--rows", "600", "--json")
+def test_the_command_proposes_and_train_takes_given_groups(smoke_log: Path, tmp_path: Path, racer5) -> None:
+    r = racer5("groups", str(smoke_log), "--rows", "300", "--json")
     assert r.returncode == 0, r.stderr
     proposal = json.loads(r.stdout)
     flat = [j for g in proposal["groups"] for j in g]
