@@ -11,7 +11,10 @@ tracking error and no hint. :func:`feasibility` bounds, per joint, the torque th
 
 (the configurations: the grid's box of angles on the grid protocol, the joint ranges on the
 others; 2^J corners, the grid's points where they are few, and 512 seeded random poses).
-An upper bound: the acceleration and the top speed, and friction's breakaway, need not coincide.
+An estimate, not a bound: the acceleration and the top speed, and friction's breakaway, need not
+coincide (which makes it high), while it takes only the inertia matrix's diagonal and leaves out the
+Coriolis torque (which makes it low where joints move together: on a smoke pick-place sweep joint 3
+logged 32.2 N m against an estimate of 29.5). The log's own check (clipping) catches what it misses.
 :func:`check_feasible` refuses a sweep whose need exceeds a joint's torque limit, in one line
 naming every such joint with its parts and the fix. :func:`resolved` is what the sweep prints on
 its first lines (and in ``--json``): the limits, friction, rotor inertia and servo gains it uses.
@@ -210,7 +213,7 @@ def resolved_lines(info: dict[str, Any]) -> list[str]:
         f"rotor inertia kg m^2: {fmt(info['rotor_inertia'])}",
         f"servo at home: Kp 1/s {fmt(s['kp'])}; Kv N m s/rad {fmt(s['kv'])}; Ki N m/rad {fmt(s['ki'])}"
         + (" (Kv, Ki scheduled with the inertia)" if s["gain_schedule"] else ""),
-        f"torque needed (upper bound) N m: {fmt(need['total'])}",
+        f"torque needed (estimate) N m: {fmt(need['total'])}",
     ]
     step = info["servo_step"]
     if step["rotor_inertia"] is not None:

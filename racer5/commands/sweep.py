@@ -103,9 +103,12 @@ def run_sweep(args: argparse.Namespace) -> int:
         progress(f"robot: {config.robot}: {config.n_joints} joints ({', '.join(config.joint_names)}); "
                  + "; ".join(config.robot_notes()))  # fmt: skip
     resolved = feasibility.resolved(config)
-    if config.robot != "racer5" and progress is not None:
+    if config.robot != "racer5":
         for line in feasibility.resolved_lines(resolved):
-            progress(line)
+            if line.startswith("warning: "):  # said whatever --quiet or --json, in the form scripts grep for
+                print(f"racer5: {line}", file=sys.stderr, flush=True)
+            elif progress is not None:
+                progress(line)
     result = api.sweep(args.out, config, feedforward_model=args.feedforward, workers=args.workers, force=args.force,
                        resume=args.resume, max_gb=args.max_gb, shard=shard, say=progress)  # fmt: skip
     seconds = result.n_samples * config.sample_period
