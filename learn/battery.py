@@ -194,8 +194,19 @@ def battery_logs(
             log(
                 f"battery {name}: {result.n_samples} samples, {result.n_samples * config.sample_period:.0f} s -> {path}"
             )
+            for line in fidelity_warnings(path):  # a test sweep that fails its own check is said, as sweep says it
+                log(f"battery {name}: warning: {line}")
         out[name] = [str(path)]
     return out
+
+
+def fidelity_warnings(path: Path) -> list[str]:
+    """The log's own fidelity check (:func:`racer5.acquisition.fidelity.log_check`), as warning lines."""
+    from racer5.acquisition import fidelity
+    from racer5.acquisition.log import read_log
+
+    channels = [*fidelity.CHECK_CHANNELS, "truth/contact", "truth/q_motor", "truth/qd_motor"]
+    return fidelity.warning_lines(fidelity.log_check(read_log(path, channels=channels, missing_ok=True, lazy=True)))
 
 
 def _holds(path: Path, config: SweepConfig) -> bool:

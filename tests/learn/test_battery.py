@@ -141,3 +141,22 @@ def test_compare_battery_scores_every_method_on_every_test_beside_the_oracle(tmp
         f"test-{n.replace(' ', '-')}.h5" for n in battery_configs(training_config([smoke_log]))
     )
     assert "unseen speeds" in header and "held-out" not in table  # the battery's logs, not the held-out splits
+
+
+def test_a_battery_sweep_that_fails_its_own_check_is_said(smoke_log: Path, tmp_path: Path) -> None:
+    import shutil
+
+    import h5py
+
+    from racer5.learn.battery import fidelity_warnings
+
+    assert fidelity_warnings(smoke_log) == []  # the built-in smoke sweep passes
+    bad = tmp_path / "bad.h5"
+    shutil.copy(smoke_log, bad)
+    with h5py.File(bad, "r+") as f:  # a chattering joint 2 (as an arm without rotor inertia chatters)
+        qdd = f["truth/qdd"][...]
+        qdd[1000:1400:2, 1] += 500.0
+        qdd[1001:1400:2, 1] -= 500.0
+        f["truth/qdd"][...] = qdd
+    lines = fidelity_warnings(bad)
+    assert len(lines) == 1 and "joint_2" in lines[0], lines
