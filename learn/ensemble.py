@@ -250,4 +250,16 @@ def train_ensemble(
     return result
 
 
-__all__ = ["Ensemble", "band_coverage", "calibrate_noise", "predictive_std", "train_ensemble"]
+def fit(
+    data: Dataset,
+    config: TrainConfig,
+    parts: Split | None = None,
+    on_epoch: Callable[[int, dict[str, float]], None] | None = None,
+    losses: Collection[str] = SPLIT_LOSSES,
+) -> TrainResult:
+    """What ``config`` asks for: one network (:func:`~racer5.learn.train.train`), or an ensemble
+    where ``config.ensemble`` > 1 (:func:`train_ensemble`); the arguments are ``train``'s."""
+    return (train_ensemble if config.ensemble > 1 else train)(data, config, parts, on_epoch, losses)
+
+
+__all__ = ["Ensemble", "band_coverage", "calibrate_noise", "fit", "predictive_std", "train_ensemble"]

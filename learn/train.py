@@ -256,13 +256,11 @@ def train(
     splits (of ``"val"``, ``"test"``) whose loss is computed after every epoch, for the history,
     ``on_epoch`` and early stopping; a search that reads only its objective's skips the other's
     pass over the data (the test metrics at the end are computed either way; the average test
-    MSE needs ``"test"``). ``config.ensemble`` > 1 trains that many networks
-    (:func:`racer5.learn.ensemble.train_ensemble`).
+    MSE needs ``"test"``). One network: an ensemble (``config.ensemble`` > 1) is
+    :func:`racer5.learn.ensemble.train_ensemble`'s (``racer5.learn.ensemble.fit`` takes either).
     """
-    if config.ensemble > 1:
-        from racer5.learn.ensemble import train_ensemble
-
-        return train_ensemble(data, config, parts, on_epoch, losses)
+    if config.ensemble > 1:  # refused, not trained as one network
+        raise LearnError(f"ensemble: {config.ensemble} networks; train them with racer5.learn.ensemble.fit")
     config = for_data(config, data)
     torch.manual_seed(config.seed)
     parts = parts or split(data, config.split or "sample", config.test_fraction, config.val_fraction, config.seed)

@@ -168,13 +168,13 @@ def train_model(
     from racer5.acquisition.files import check_output
     from racer5.learn.checkpoint import save_checkpoint
     from racer5.learn.data import load_dataset
-    from racer5.learn.train import train
+    from racer5.learn.ensemble import fit  # one network, or an ensemble (--ensemble N)
 
     resolved, paths = _train_config(config), _paths(data)
     dataset = load_dataset(paths, resolved.features)
     target = Path(out) if out is not None else Path("runs") / resolved.arch
     check_output(target, paths, force=force, marker="model.pt")
-    result = train(dataset, resolved, on_epoch=on_epoch)
+    result = fit(dataset, resolved, on_epoch=on_epoch)
     save_checkpoint(result, target)
     result.checkpoint = target
     return result
