@@ -134,3 +134,20 @@ def test_the_benchmark_statistics_follow_their_definitions(contact_log: Path, sm
     row = bench_row("oracle", detect("oracle", contact_log, smoke_log))
     assert row["detected"] == row["contacts"] == sum(b["contacts"] for b in row["curve"])
     assert row["f95_n"] is None and row["false_alarms_per_10min"] == 0.0
+
+
+def test_the_contact_benchmark_writes_its_rows_figures_and_section(smoke_log: Path, tmp_path: Path) -> None:
+    """compare --contacts's benchmark on the smoke motion (its clean log reused): a row per model
+    with the oracle finding at least as many contacts as the nominal model, the JSON, both figures,
+    and the report's table naming every model."""
+    from racer5.acquisition.config import load_config
+    from racer5.learn.contact_bench import benchmark_contacts, contacts_markdown
+
+    bench = benchmark_contacts(load_config(preset="smoke"), tmp_path, {"oracle": "oracle", "nominal": "nominal"},
+                               clean_log=smoke_log, log=lambda line: None)  # fmt: skip
+    oracle, nominal = bench.rows
+    assert oracle["contacts"] == nominal["contacts"] >= 5 and oracle["detected"] >= nominal["detected"]
+    assert json.loads((tmp_path / "results_contacts.json").read_text())[0]["model"] == "oracle"
+    assert (tmp_path / "contacts.png").stat().st_size > 0 and (tmp_path / "contact_example.png").stat().st_size > 0
+    text = contacts_markdown(bench)
+    assert "| oracle | momentum |" in text and "| nominal | momentum |" in text
