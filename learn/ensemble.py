@@ -17,7 +17,7 @@ covers 95% of the validation residuals. That is exact, not searched: a row is co
 spread alone covers). On an episode split the validation rows are whole trajectories, so the
 band is calibrated as it is used, on trajectories the members never saw.
 
->>> result = train(data, TrainConfig(ensemble=5))            # doctest: +SKIP
+>>> result = fit(data, TrainConfig(ensemble=5))              # doctest: +SKIP
 >>> result.metrics["ensemble"]["coverage_test"]               # doctest: +SKIP
 """
 

@@ -14,6 +14,7 @@ import torch
 from racer5.learn.checkpoint import TorquePredictor
 from racer5.learn.data import load_dataset
 from racer5.learn.ensemble import Ensemble, band_coverage, calibrate_noise
+from racer5.learn.errors import LearnError
 from racer5.learn.train import predict_array
 
 torch.set_num_threads(1)
@@ -86,11 +87,14 @@ def test_a_single_network_checkpoint_is_as_before(smoke_log: Path, tmp_path: Pat
     from racer5.learn.checkpoint import save_checkpoint
     from racer5.learn.train import TrainConfig, train
 
-    result = train(load_dataset(str(smoke_log)), TrainConfig(epochs=1), losses=())
+    data = load_dataset(str(smoke_log))
+    with pytest.raises(LearnError, match="ensemble: 2 networks; train them with"):
+        train(data, TrainConfig(ensemble=2))  # refused, never trained as one network
+    result = train(data, TrainConfig(epochs=1), losses=())
     save_checkpoint(result, tmp_path / "one")
     payload = torch.load(tmp_path / "one" / "model.pt", weights_only=True)
     assert "ensemble" not in payload and "ensemble" not in payload["train_config"]
-    with pytest.raises(Exception, match="one network has no spread"):
+    with pytest.raises(LearnError, match="one network has no spread"):
         TorquePredictor.load(tmp_path / "one").predict_std(*np.zeros((3, 1, 6)))
 
 
