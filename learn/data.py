@@ -233,20 +233,11 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
     episode = _renumber_episodes(arrays)
     start_table = _start_table(arrays, episode)
     again = _Reread(paths, needed_channels(spec, parts), logs, [len(p["x"]) for p in arrays])
-    targets = joints_of(spec.target_names())
-    truth_parts = None
-    if parts and all(all(f"truth/tau_{p}" in log for p in PARTS) for log in logs):
-        truth_parts = again.column(
-            lambda log, r: {p: log.take(f"truth/tau_{p}", targets, np.float64, r) for p in PARTS}, rows=True
-        )
-    y_truth = _optional(arrays, "y_truth")
-    y_delivered = None
-    if y_truth is not None and all("truth/tau_deadzone" in log for log in logs):
-        y_delivered = _delivered(again, y_truth, targets)
+    truth_parts, y_truth, y_delivered = _truth_columns(logs, arrays, again, spec, parts)
     imported = all(log.imported for log in logs)
     joint_groups, attrs, joint_names = first.joint_groups, first.attrs, first.joint_names
     del logs, first  # they keep their 1-D columns (the clock, the labels) in memory
-    data = Dataset(
+    return Dataset(
         x=_joined(arrays, "x"),
         y=_joined(arrays, "y"),
         y_truth=y_truth,
@@ -257,7 +248,7 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
         moving_joint=_joined(arrays, "moving_joint"),
         input_names=spec.input_names(),
         target_names=spec.target_names(),
-        joint_groups=joint_groups,
+        joint_groups=_network_groups(spec, joint_groups),
         sources=[str(p) for p in paths],
         attrs=attrs,
         speed_level=_optional(arrays, "speed_level"),
@@ -270,11 +261,34 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
         time=again.column(lambda log, r: log["time"]),
         sweep_groups=[list(g) for g in joint_groups],
     )
-    if spec.groups not in (None, "auto"):  # auto: found on a split's training rows (racer5.learn.train)
-        from racer5.learn.groups import parse_groups
 
-        data.joint_groups = parse_groups(spec.groups, spec.joints)
-    return data
+
+def _truth_columns(
+    logs: Sequence[Log], arrays: list[dict[str, Any]], again: _Reread, spec: FeatureSpec, parts: bool
+) -> tuple[Any, np.ndarray | None, Any]:
+    """The truth's torque parts (``parts``, where every log has them), the noise-free torque and the
+    delivered torque (where every log has the deadzone's part), deferred where they can be."""
+    targets = joints_of(spec.target_names())
+    truth_parts = None
+    if parts and all(all(f"truth/tau_{p}" in log for p in PARTS) for log in logs):
+        truth_parts = again.column(
+            lambda log, r: {p: log.take(f"truth/tau_{p}", targets, np.float64, r) for p in PARTS}, rows=True
+        )
+    y_truth = _optional(arrays, "y_truth")
+    y_delivered = None
+    if y_truth is not None and all("truth/tau_deadzone" in log for log in logs):
+        y_delivered = _delivered(again, y_truth, targets)
+    return truth_parts, y_truth, y_delivered
+
+
+def _network_groups(spec: FeatureSpec, logs_groups: list[list[int]]) -> list[list[int]]:
+    """The networks' joint groups: the features' (``groups``), else the logs' own; ``auto`` is found
+    on a split's training rows (:func:`racer5.learn.train.regrouped`), the logs' own until then."""
+    if spec.groups in (None, "auto"):
+        return logs_groups
+    from racer5.learn.groups import parse_groups
+
+    return parse_groups(spec.groups, spec.joints)
 
 
 def _check_alike(logs: Sequence[Log], groups: bool = True) -> None:

@@ -233,13 +233,8 @@ class _Fits:
         return out
 
 
-def propose_groups(data: Dataset, tolerance: float = TOLERANCE, seed: int = 0, say: Any = None,
-                   max_rows: int = MAX_ROWS, rows: np.ndarray | None = None) -> GroupProposal:  # fmt: skip
-    """The grouping the data support (see the module's docstring) for a log's dataset (its ``rows``,
-    default all: ``--groups auto`` gives a split's training rows); ``max_rows`` fitted (and held-out)
-    rows per fit, evenly spaced: fewer is faster and noisier; ``seed`` picks the held-out blocks."""
-    from threadpoolctl import threadpool_limits
-
+def _check_request(data: Dataset, tolerance: float, seed: int, max_rows: int) -> int:
+    """Refuse what :func:`propose_groups` cannot do in one line; the number of joints."""
     if not 0 < tolerance < 1:
         raise LearnError(f"groups: tolerance {tolerance:g} must be in (0, 1) (a fraction of each joint's variance)")
     n = data.spec.n_joints or len(data.joint_names)
@@ -251,6 +246,17 @@ def propose_groups(data: Dataset, tolerance: float = TOLERANCE, seed: int = 0, s
         raise LearnError(f"groups: seed {seed} is out of range, allowed [0, 2**32)")
     if not 100 <= max_rows <= 10_000_000:
         raise LearnError(f"groups: rows {max_rows} must be in [100, 10000000]")
+    return int(n)
+
+
+def propose_groups(data: Dataset, tolerance: float = TOLERANCE, seed: int = 0, say: Any = None,
+                   max_rows: int = MAX_ROWS, rows: np.ndarray | None = None) -> GroupProposal:  # fmt: skip
+    """The grouping the data support (see the module's docstring) for a log's dataset (its ``rows``,
+    default all: ``--groups auto`` gives a split's training rows); ``max_rows`` fitted (and held-out)
+    rows per fit, evenly spaced: fewer is faster and noisier; ``seed`` picks the held-out blocks."""
+    from threadpoolctl import threadpool_limits
+
+    n = _check_request(data, tolerance, seed, max_rows)
     with threadpool_limits(1):  # small fits: threads only fight
         fits = _Fits(data, seed, max_rows, rows)
         targets = sorted({int(j) for j in fits.target_joint})

@@ -259,16 +259,7 @@ def train(
     MSE needs ``"test"``). One network: an ensemble (``config.ensemble`` > 1) is
     :func:`racer5.learn.ensemble.train_ensemble`'s (``racer5.learn.ensemble.fit`` takes either).
     """
-    if config.ensemble > 1:  # refused, not trained as one network
-        raise LearnError(f"ensemble: {config.ensemble} networks; train them with racer5.learn.ensemble.fit")
-    config = for_data(config, data)
-    torch.manual_seed(config.seed)
-    parts = parts or split(data, config.split or "sample", config.test_fraction, config.val_fraction, config.seed)
-    if len(parts.train) < config.batch_size and len(parts.train) < 2:
-        raise LearnError(f"only {len(parts.train)} training samples")
-    if config.features.groups == "auto" and ARCHITECTURE_BY_NAME[config.arch].grouped:
-        data = regrouped(data, parts.train)  # found on the training rows only: the test rows stay unseen
-        config = replace(config, features=data.spec)
+    data, config, parts = _set_up(data, config, parts)
     prior = fit_prior(config.prior, data, parts.train, config)
     offset = prior_torque(prior, data)
     target = data.y if offset is None else data.y - offset  # a hybrid's network learns the residual
@@ -306,6 +297,22 @@ def train(
     if stopping.best_state is not None:
         model.load_state_dict(stopping.best_state)
     return finish(model, arch_kwargs, scalers, eval_scale, config, history, parts, data, prior, offset)
+
+
+def _set_up(data: Dataset, config: TrainConfig, parts: Split | None) -> tuple[Dataset, TrainConfig, Split]:
+    """What :func:`train` trains on: the config resolved for the data, the split, and the data with
+    the joint groups ``--groups auto`` finds on the training rows (the test rows stay unseen)."""
+    if config.ensemble > 1:  # refused, not trained as one network
+        raise LearnError(f"ensemble: {config.ensemble} networks; train them with racer5.learn.ensemble.fit")
+    config = for_data(config, data)
+    torch.manual_seed(config.seed)
+    parts = parts or split(data, config.split or "sample", config.test_fraction, config.val_fraction, config.seed)
+    if len(parts.train) < config.batch_size and len(parts.train) < 2:
+        raise LearnError(f"only {len(parts.train)} training samples")
+    if config.features.groups == "auto" and ARCHITECTURE_BY_NAME[config.arch].grouped:
+        data = regrouped(data, parts.train)
+        config = replace(config, features=data.spec)
+    return data, config, parts
 
 
 def _epoch_pass(
