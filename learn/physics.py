@@ -25,6 +25,10 @@ can learn the residual of (``train --prior``):
   is exact for this robot. A sign(qd) term also describes the deadzone's lift while a joint moves
   in one direction, so its Coulomb level is Coulomb friction plus (part of) the deadzone threshold.
 
+``oracle-hidden`` (:func:`hidden_state_oracle`, no prior) is an elastic-drive log's exact law
+from its hidden states (motor side, temperature), the drive rebuilt from the log's configuration:
+a reference no learner can reach, not a method.
+
 A fitted model is saved by ``racer5 identify`` as a checkpoint directory (``DIR/physics.json``,
 :func:`save_physics`, :func:`load_physics`).
 
@@ -44,7 +48,7 @@ from typing import Any
 
 import numpy as np
 
-from racer5.config import from_mapping, joint_context
+from racer5.config import ConfigError, from_mapping, joint_context
 from racer5.learn.data import Dataset
 from racer5.learn.errors import LearnError
 from racer5.learn.identification import (
@@ -531,6 +535,38 @@ def nominal_from_log(attrs: dict[str, Any]) -> NominalModel:
 
 def oracle_from_log(attrs: dict[str, Any]) -> OracleModel:
     return OracleModel(attrs["mjcf"], json.loads(attrs["config"]).get("effects", {}))
+
+
+def hidden_state_needed(log: Any) -> np.ndarray:
+    """The torque an elastic-drive log's motors delivered, from its *hidden* states: the link's
+    true state, the motor side (``truth/q_motor``, ``qd_motor``, ``qdd_motor``) and the
+    temperature through the log's own drive law (``truth/tau - truth/tau_deadzone`` to rounding)."""
+    from racer5.acquisition.config import config_from_json
+    from racer5.acquisition.runner import make_simulator
+
+    sim = make_simulator(config_from_json(str(log.attrs["config"])))
+    drive = sim.drive
+    if drive is None:
+        raise ConfigError("oracle-hidden: the log has no elastic drive (effects.drive; docs/drive.md)")
+    q, qd, qdd = (np.asarray(log[f"truth/{c}"]) for c in ("q", "qd", "qdd"))
+    th, thd, thdd = (np.asarray(log[f"truth/{c}_motor"]) for c in ("q", "qd", "qdd"))
+    transmitted = drive.transmitted(q, qd, th, thd)
+    return (sim.rigid.inverse(q, qd, qdd) + drive.motor_inertia * (thdd - qdd)
+            + drive.friction(sim.effects, thd, np.asarray(log["truth/temperature"]), transmitted)
+            + drive.ripple(th, thd))  # fmt: skip
+
+
+def hidden_state_oracle(log: Any) -> np.ndarray:
+    """The hidden-state oracle's motor torque: :func:`hidden_state_needed` through the drive's
+    deadzone compensation and saturation, as the naive ``oracle`` has them. It uses information
+    no learner has (a real arm logs neither the gear's twist nor its temperature): a reference
+    for what the drive's effects cost, not a method."""
+    from racer5.acquisition.config import config_from_json
+
+    effects = config_from_json(str(log.attrs["config"])).effects
+    limits = joint_limits(load_model(xml=str(log.attrs["mjcf"]))).torque
+    e = Effects(effects, limits)
+    return e.saturate(e.compensate_deadzone(hidden_state_needed(log)))
 
 
 def prior_from_dict(d: dict[str, Any]) -> TorqueModel:

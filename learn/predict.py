@@ -131,10 +131,10 @@ def _physics(name: str, data: Dataset, payload: Any = None) -> Prediction:
 
 def _hidden_oracle(paths: list[str], data: Dataset, payload: Any = None) -> Prediction:
     """``oracle-hidden``: the exact law of elastic-drive logs from their hidden states
-    (:func:`racer5.sim.drive.hidden_state_oracle`), labelled as using what no learner has."""
+    (:func:`racer5.learn.physics.hidden_state_oracle`), labelled as using what no learner has."""
     from racer5.acquisition.log import read_log
     from racer5.config import ConfigError
-    from racer5.sim.drive import hidden_state_oracle
+    from racer5.learn.physics import hidden_state_oracle
 
     if payload is not None:
         raise LearnError("--payload-kg: oracle-hidden is the log's own law, payload and all")

@@ -406,37 +406,3 @@ def drive_summary(log: Any) -> dict[str, Any]:
         "tau_elastic_rms": np.sqrt(np.mean(np.asarray(log["truth/tau_elastic"]) ** 2, axis=0)).tolist(),
         "tau_ripple_rms": np.sqrt(np.mean(np.asarray(log["truth/tau_ripple"]) ** 2, axis=0)).tolist(),
     }
-
-
-def hidden_state_needed(log: Any) -> np.ndarray:
-    """The torque an elastic-drive log's motors delivered, from its *hidden* states: the link's
-    true state, the motor side (``truth/q_motor``, ``qd_motor``, ``qdd_motor``) and the
-    temperature through the log's own drive law (``truth/tau - truth/tau_deadzone`` to rounding)."""
-    from racer5.acquisition.config import config_from_json
-    from racer5.acquisition.runner import make_simulator
-
-    sim = make_simulator(config_from_json(str(log.attrs["config"])))
-    drive = sim.drive
-    if drive is None:
-        raise ConfigError("oracle-hidden: the log has no elastic drive (effects.drive; docs/drive.md)")
-    q, qd, qdd = (np.asarray(log[f"truth/{c}"]) for c in ("q", "qd", "qdd"))
-    th, thd, thdd = (np.asarray(log[f"truth/{c}_motor"]) for c in ("q", "qd", "qdd"))
-    transmitted = drive.transmitted(q, qd, th, thd)
-    return (sim.rigid.inverse(q, qd, qdd) + drive.motor_inertia * (thdd - qdd)
-            + drive.friction(sim.effects, thd, np.asarray(log["truth/temperature"]), transmitted)
-            + drive.ripple(th, thd))  # fmt: skip
-
-
-def hidden_state_oracle(log: Any) -> np.ndarray:
-    """The hidden-state oracle's motor torque: :func:`hidden_state_needed` through the drive's
-    deadzone compensation and saturation, as the naive ``oracle`` has them. It uses information
-    no learner has (a real arm logs neither the gear's twist nor its temperature): a reference
-    for what the drive's effects cost, not a method."""
-    from racer5.acquisition.config import config_from_json
-    from racer5.sim.effects import Effects
-    from racer5.sim.robot import joint_limits, load_model
-
-    effects = config_from_json(str(log.attrs["config"])).effects
-    limits = joint_limits(load_model(xml=str(log.attrs["mjcf"]))).torque
-    e = Effects(effects, limits)
-    return e.saturate(e.compensate_deadzone(hidden_state_needed(log)))

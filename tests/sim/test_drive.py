@@ -257,8 +257,7 @@ def test_the_hidden_state_oracle_is_exact_where_the_naive_one_is_not(realistic_l
     """On a realistic sweep the law from the hidden states (motor side, temperature) gives the
     delivered torque to rounding; the naive oracle on the true link state misses the drive's parts."""
     from racer5.acquisition.log import read_log
-    from racer5.learn.physics import oracle_from_log
-    from racer5.sim.drive import hidden_state_needed, hidden_state_oracle
+    from racer5.learn.physics import hidden_state_needed, hidden_state_oracle, oracle_from_log
 
     log = read_log(realistic_log)
     delivered = log["truth/tau"] - log["truth/tau_deadzone"]
