@@ -35,7 +35,7 @@ from racer5.learn.config import TrainConfig
 from racer5.learn.data import Dataset, Scalers, Split, split
 from racer5.learn.errors import LearnError
 from racer5.learn.metrics import dataset_metrics
-from racer5.learn.train import LAGRANGIAN_PRIOR, SPLIT_LOSSES, TrainResult, finish, for_data, train
+from racer5.learn.train import LAGRANGIAN_PRIOR, SPLIT_LOSSES, TrainResult, finish, for_data, regrouped, train
 from racer5.models import build_model
 from racer5.models.registry import BY_NAME as ARCHITECTURE_BY_NAME
 
@@ -205,6 +205,9 @@ def train_ensemble(
     parts = parts or split(data, config.split or "sample", config.test_fraction, config.val_fraction, config.seed)
     if not len(parts.val):
         raise LearnError("ensemble: its noise term is calibrated on the validation rows; val_fraction 0 leaves none")
+    if config.features.groups == "auto" and ARCHITECTURE_BY_NAME[config.arch].grouped:
+        data = regrouped(data, parts.train)  # every member on the groups the training rows show
+        config = replace(config, features=data.spec)
     members = [replace(config, ensemble=1, seed=(config.seed + i) % 2**63) for i in range(n)]
     report = _EpochMeans(n, on_epoch)
     together = side_by_side_fits(config)
@@ -232,22 +235,32 @@ def train_ensemble(
     result = finish(model, first.arch_kwargs, first.scalers, first.eval_scale, config,
                     _merged_history([r.history for r in results]), parts, data, first.prior, first.offset,
                     tested)  # fmt: skip
-    names = data.target_names
-    named = lambda values: {k: float(v) for k, v in zip(names, values, strict=True)}  # noqa: E731
-    coverage_val = band_coverage(residual_val, np.sqrt(spread_val**2 + noise**2))
-    coverage_test = band_coverage(data.y[parts.test] - mean_test, np.sqrt(spread_test**2 + noise**2))
     result.metrics["ensemble"] = {
         "members": n,
         "trained": "side by side" if together else "one after another",
         "member_test_mse": [float(r.metrics["test_mse"]) for r in results],
+        **_calibration(data.target_names, noise, residual_val, spread_val, data.y[parts.test] - mean_test, spread_test),
+    }
+    return result
+
+
+def _calibration(names: Sequence[str], noise: np.ndarray, residual_val: np.ndarray, spread_val: np.ndarray,
+                 residual_test: np.ndarray, spread_test: np.ndarray) -> dict[str, Any]:  # fmt: skip
+    """The ensemble's noise term, spreads and the ``±2 sigma`` band's coverage, per joint by name."""
+
+    def named(values: Any) -> dict[str, float]:
+        return {k: float(v) for k, v in zip(names, values, strict=True)}
+
+    coverage_val = band_coverage(residual_val, np.sqrt(spread_val**2 + noise**2))
+    coverage_test = band_coverage(residual_test, np.sqrt(spread_test**2 + noise**2))
+    return {
         "noise_std_nm": named(noise),
         "residual_std_val_nm": named(np.sqrt(np.nanmean(residual_val**2, axis=0))),
-        "spread_test_nm": named(spread_test.mean(axis=0)) if len(parts.test) else named([np.nan] * len(names)),
+        "spread_test_nm": named(spread_test.mean(axis=0)) if len(residual_test) else named([np.nan] * len(names)),
         "coverage_val": named(coverage_val),
         "coverage_test": named(coverage_test),
         "coverage_test_mean": float(np.mean(coverage_test)),
     }
-    return result
 
 
 def fit(

@@ -38,13 +38,15 @@ from __future__ import annotations
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from racer5.learn.config import _joint_of
-from racer5.learn.data import Dataset
 from racer5.learn.errors import LearnError
+
+if TYPE_CHECKING:  # racer5.learn.data finds groups here: at run time the import would go round
+    from racer5.learn.data import Dataset
 
 BLOCK_S = 0.5  # s: the held-out blocks' length
 TOLERANCE = 0.05  # a joint may lose this much of its torque variance (held-out nMSE) to its grouping
