@@ -36,7 +36,7 @@ import mujoco
 import numpy as np
 
 from racer5 import __version__
-from racer5.acquisition.log import FORMAT, MAGNITUDE_LIMIT, SCHEMA_VERSION, write_log
+from racer5.acquisition.log import FORMAT, MAGNITUDE_LIMIT, PERIOD_RANGE, SCHEMA_VERSION, write_log
 from racer5.acquisition.sources import ImportError_, Table, read_table
 from racer5.sim.arm import RobotError
 from racer5.sim.description import RACER5, RobotDescription, describe_robot
@@ -44,7 +44,6 @@ from racer5.sim.description import RACER5, RobotDescription, describe_robot
 CHANNEL_NAMES = ("time", "q", "qd", "qdd", "tau", "current", "episode", "split")
 ANGLE_UNITS = ("rad", "deg")
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
-PERIOD_RANGE = (1e-6, 60.0)  # s: a log's sample period (1 MHz to a sample a minute)
 MIN_CUTOFF_RATIO = 1e-6  # the derivative filter's cutoff over Nyquist: Butterworth's design is singular near 1e-9
 MAX_RESAMPLE_GROWTH = 100  # --resample makes at most this many times the samples it was given
 TEST_VALUES = {"test", "testing", "1", "1.0", "true"}

@@ -76,6 +76,23 @@ def describe(path: str | Path) -> dict[str, Any]:
     return info
 
 
+def _configuration_lines(cfg: dict[str, Any]) -> list[str]:
+    """The sweep's grid and controller, from the log's configuration."""
+    lines = []
+    if cfg.get("protocol") == "grid" and "grid" in cfg:
+        grid = ", ".join(f"{n} {g['initial']:g}..{g['final']:g} step {g['step']:g}" for n, g in cfg["grid"].items())
+        lines.append(f"  grid (deg): {grid}")
+    ctrl = cfg["controller"]
+    effects = ", ".join(k for k, v in cfg["effects"].items() if v.get("enabled")) or "none"
+    bandwidth = "/".join(f"{b:g}" for b in np.atleast_1d(ctrl["bandwidth_hz"]))
+    lines.append(
+        f"  controller: position loop {bandwidth} Hz into velocity PI ({ctrl.get('integral_hz', 0):g} Hz), "
+        f"nominal masses x{ctrl['nominal_mass_scale']:g}, friction model x{ctrl['friction_compensation']:g}; "
+        f"effects on: {effects} (the whole configuration: --json)"
+    )
+    return lines
+
+
 def format_description(info: dict[str, Any]) -> str:
     units = {"q": "rad", "qd": "rad/s", "qdd": "rad/s^2", "tau": "N m"}
     lines = [
@@ -103,17 +120,10 @@ def format_description(info: dict[str, Any]) -> str:
         lines.append(f"  provenance: schema {prov['schema_version']}, racer5 {prov['racer5_version']}, "
                      f"log {prov['sweep_id']}")  # fmt: skip
         return "\n".join(lines)
-    if cfg.get("protocol") == "grid" and "grid" in cfg:
-        grid = ", ".join(f"{n} {g['initial']:g}..{g['final']:g} step {g['step']:g}" for n, g in cfg["grid"].items())
-        lines.append(f"  grid (deg): {grid}")
-    ctrl = cfg["controller"]
-    effects = ", ".join(k for k, v in cfg["effects"].items() if v.get("enabled")) or "none"
-    bandwidth = "/".join(f"{b:g}" for b in np.atleast_1d(ctrl["bandwidth_hz"]))
-    lines.append(
-        f"  controller: position loop {bandwidth} Hz into velocity PI ({ctrl.get('integral_hz', 0):g} Hz), "
-        f"nominal masses x{ctrl['nominal_mass_scale']:g}, friction model x{ctrl['friction_compensation']:g}; "
-        f"effects on: {effects} (the whole configuration: --json)"
-    )
+    try:
+        lines += _configuration_lines(cfg)
+    except (KeyError, TypeError, ValueError, AttributeError):  # a 'config' attribute edited by hand
+        lines.append("  configuration: not a sweep's (the log's 'config' attribute lacks its fields)")
     if "excitation_criterion" in info:
         c = info["excitation_criterion"]
         lines.append(

@@ -572,6 +572,7 @@ def _load_dataset(f: h5py.File, name: str, path: Path) -> np.ndarray:
     return data
 
 
+PERIOD_RANGE = (1e-6, 60.0)  # s: a log's sample period (1 MHz to a sample a minute)
 MAGNITUDE_LIMIT = 1e10  # every float of a log is finite and within +-this (1e300 overflowed training's float32)
 
 
@@ -699,6 +700,9 @@ def _check_attributes(path: Path, attrs: dict[str, Any]) -> None:
     period = attrs["sample_period"]
     if isinstance(period, bool) or not isinstance(period, int | float) or not 0 < period < float("inf"):
         raise LogError(f"{path}: root attribute 'sample_period' must be a positive number of seconds, got {period!r}")
+    if not PERIOD_RANGE[0] <= period <= PERIOD_RANGE[1]:  # 1e-300 s: the derivative filters are singular
+        raise LogError(f"{path}: root attribute 'sample_period' {period:g} s is out of range, allowed "
+                       f"[{PERIOD_RANGE[0]:g}, {PERIOD_RANGE[1]:g}] s")  # fmt: skip
     if not isinstance(attrs.get("mjcf", ""), str):
         raise LogError(f"{path}: root attribute 'mjcf' must be the MJCF text")
 

@@ -111,6 +111,7 @@ CASES: dict[str, tuple[Callable[[h5py.File], None], str]] = {
     "a soft-link loop": (_soft_link_loop, r"'tau' is not a dataset \(a soft link that does not resolve"),
     "1e300 in q": (_huge_in_q, r"dataset 'q' holds 1 values beyond \+-1e\+10 \(first at row 5, column 2\)"),
     "NaN in time": (_nan_in_time, r"dataset 'time' holds 1 NaN or inf values \(first at row 7\)"),
+    "sample_period 1e-300": (_set("sample_period", 1e-300), r"'sample_period' 1e-300 s is out of range"),
 }
 
 
