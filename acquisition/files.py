@@ -269,6 +269,10 @@ DIRECTORY_KINDS = {
     "metadata.yaml": "a rosbag2 folder (metadata.yaml)",
 }
 
+# What a directory output holds of other kinds while it is made: an interrupted demo has its
+# comparison (results.md) before its report, a protocol study its journal before study.md.
+PARTS_OF = {"report.md": ("results.md", "study.md", "study.journal"), "study.md": ("study.journal",)}
+
 # File outputs: what an earlier output of the kind is (what recognise() says), else the
 # extensions a file --force may replace (formats racer5 does not recognise by content).
 FILE_KINDS: dict[str, tuple[str | None, tuple[str, ...]]] = {
@@ -403,7 +407,8 @@ def _check_directory(out: Path, marker: str, force: bool) -> None:
             raise OutputExists(f"{out / marker} exists; pass --force to overwrite it")
         return
     what = recognise(out)
-    if what is not None and what != "a directory":
+    own_parts = [DIRECTORY_KINDS[m] for m in PARTS_OF.get(marker, ())]
+    if what is not None and what != "a directory" and what not in own_parts:
         raise OutputExists(f"{out} is {what}; choose another output")
 
 
