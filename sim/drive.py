@@ -40,9 +40,10 @@ import mujoco
 import numpy as np
 
 from racer5.config import ConfigError, JointVector, check_joint_range, check_range, current_joints
+from racer5.sim.robot import max_joint_inertia, min_joint_inertia
 
 if TYPE_CHECKING:
-    from racer5.sim.simulate import Record, Reference, Simulator
+    from racer5.sim.simulate import Record, Reference, Simulator, _Batch
 
 # The Racer-5's documented defaults (docs/drive.md says where each comes from).
 RACER5_DRIVE: dict[str, tuple[float, ...]] = {
@@ -188,8 +189,6 @@ class Drive:
         gear mode's ``(h w)^2 + 2 h D / m`` (``m`` its reduced inertia at the lightest pose of the
         link side) must stay under :data:`DRIVE_STEP_LIMIT`; and the friction held over a servo
         period must stay stable on the rotor alone (``h slope / B_m < 1.8``)."""
-        from racer5.sim.simulate import max_joint_inertia, min_joint_inertia
-
         h = sim.model.opt.timestep
         link = min_joint_inertia(self.link)
         m = link * self.motor_inertia / (link + self.motor_inertia)
@@ -281,49 +280,29 @@ class Drive:
 def drive_closed_loop(sim: Simulator, refs: list[Reference], rngs: list[np.random.Generator]) -> list[Record]:
     """:meth:`Simulator.closed_loop` with the drive on: the two-mass scene in lock-step, the servo
     on the motor side, and the truth's parts for the elastic joint (this module's docstring)."""
-    from racer5.sim import simulate as s
-
     drive = sim.drive
     assert drive is not None
-    for r in refs:
-        sim.check_reference(r)
-    pre = round(sim.controller.preroll / sim.dt)
-    held = [s._hold_start(r, pre) for r in refs]
-    noise_q = [sim.sensors.position_noise(g, len(r)) for r, g in zip(held, rngs, strict=True)]
+    pre, held, noise_q = sim._preroll(refs, rngs)
     temps = [drive.start_temperatures(g) for g in rngs]
     logs = _lock_step(sim, held, noise_q, temps, pre)
-    lengths = np.array([len(r) for r in refs])
     h = sim.model.opt.timestep
     qdd = (logs["qd_next"] - logs["qd"]) / h
     thdd = (logs["thd_next"] - logs["thd"]) / h
     elastic = drive.motor_inertia * (thdd - qdd)
     applied = logs["delivered"] - logs["friction"] - logs["ripple"] - elastic  # = M_rigid q'' + c + g
-    coriolis, gravity = sim.rigid.bias(logs["q"], logs["qd"])
-    sim._check_explained(logs["q"], logs["qd"], qdd, applied, lengths)
-    bounds = np.concatenate([[0], np.cumsum(lengths)])
-    records = []
-    for i, (r, g) in enumerate(zip(refs, rngs, strict=True)):
-        sl = slice(bounds[i], bounds[i + 1])
-        u, delivered = logs["command"][sl], logs["delivered"][sl]
-        parts = s.RigidBodyTorques(applied[sl] - coriolis[sl] - gravity[sl], coriolis[sl], gravity[sl])
-        truth = s._truth(
-            logs["q"][sl], logs["qd"][sl], qdd[sl], u, parts, logs["friction"][sl],
-            deadzone=u - delivered, saturation=np.zeros_like(u), saturated=np.abs(u) >= sim.effects.torque_limit,
-        )  # fmt: skip
-        truth |= {
+
+    def motor_side(sl: slice) -> dict[str, np.ndarray]:
+        return {
             "truth/q_motor": logs["th"][sl], "truth/qd_motor": logs["thd"][sl], "truth/qdd_motor": thdd[sl],
             "truth/temperature": logs["temperature"][sl], "truth/tau_elastic": elastic[sl],
             "truth/tau_ripple": logs["ripple"][sl],
         }  # fmt: skip
-        qd_meas = logs["vm"][sl]
-        measured = {
-            "q": logs["qm"][sl],
-            "qd": qd_meas,
-            "qdd": sim.sensors.acceleration(qd_meas) if sim.sensors.enabled else thdd[sl].copy(),
-            "tau": u + sim.sensors.torque_noise(g, len(r)),
-        }
-        records.append(sim._record(len(r), measured, truth, r))
-    return records
+
+    return sim._records(refs, rngs, logs, qdd, applied, thdd, motor_side)
+
+
+_LOGGED = ("q", "qd", "qd_next", "th", "thd", "thd_next", "qm", "vm", "command", "delivered", "friction", "ripple",
+           "temperature")  # fmt: skip
 
 
 def _lock_step(sim: Simulator, refs: list[Reference], noise_q: list[np.ndarray], temps: list[np.ndarray],
@@ -331,39 +310,54 @@ def _lock_step(sim: Simulator, refs: list[Reference], noise_q: list[np.ndarray],
     """The batch stepped through the two-mass scene one servo period at a time (as
     ``Simulator._lock_step``): per period one compiled :func:`~racer5.sim.kernels.drive_step`,
     one ``rollout`` call of ``physics_substeps`` steps."""
-    from mujoco import rollout
-
-    from racer5.sim import kernels
-
     drive = sim.drive
     assert drive is not None
     batch = sim._batch(refs, noise_q)
-    scene, nj = drive.scene, sim.nj
     n, b = batch.q_ref.shape[:2]
-    names = ("q", "qd", "qd_next", "th", "thd", "thd_next", "qm", "vm", "command", "delivered", "friction",
-             "ripple", "temperature")  # fmt: skip
-    logs = {c: np.zeros((n, b, nj)) for c in names}
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    data = mujoco.MjData(scene)
-    state = np.zeros((b, mujoco.mj_stateSize(scene, spec)))
-    gravity = sim.rigid.bias(batch.starts, 0 * batch.starts)[1]
-    for row in range(b):
-        data.qpos[:nj] = batch.starts[row]
-        data.qpos[nj:] = drive.equilibrium(batch.starts[row], gravity[row])
-        data.qvel[:] = 0.0
-        mujoco.mj_getState(scene, data, state[row], spec)
-    iq, ith = slice(1, 1 + nj), slice(1 + nj, 1 + 2 * nj)
-    iv, ithd = slice(1 + 2 * nj, 1 + 3 * nj), slice(1 + 3 * nj, 1 + 4 * nj)
-    substeps = sim.controller.physics_substeps
+    logs = {c: np.zeros((n, b, sim.nj)) for c in _LOGGED}
+    data, state, gravity = _start_states(sim, drive, batch.starts)
     integral = gravity - batch.ff[0]
     if sim.controller.integral_hz == 0:
         integral[:] = 0.0
     temperature = np.array([temps[i] for i in batch.order])
+    _run_steps(sim, drive, batch, data, state, integral, temperature, logs)
+    rows = np.empty(b, dtype=int)
+    rows[batch.order] = np.arange(b)
+    return {c: np.concatenate([log[skip:m, rows[i]] for i, m in enumerate(batch.lengths)]) for c, log in logs.items()}
+
+
+def _start_states(sim: Simulator, drive: Drive, starts: np.ndarray) -> tuple[mujoco.MjData, np.ndarray, np.ndarray]:
+    """A scratch MjData of the scene, the rows' full physics states (at rest at ``starts``, each
+    rotor where it holds its link against gravity) and that gravity torque."""
+    scene, nj = drive.scene, sim.nj
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    data = mujoco.MjData(scene)
+    state = np.zeros((len(starts), mujoco.mj_stateSize(scene, spec)))
+    gravity = sim.rigid.bias(starts, 0 * starts)[1]
+    for row in range(len(starts)):
+        data.qpos[:nj] = starts[row]
+        data.qpos[nj:] = drive.equilibrium(starts[row], gravity[row])
+        data.qvel[:] = 0.0
+        mujoco.mj_getState(scene, data, state[row], spec)
+    return data, state, gravity
+
+
+def _run_steps(sim: Simulator, drive: Drive, batch: _Batch, data: mujoco.MjData, state: np.ndarray,
+               integral: np.ndarray, temperature: np.ndarray, logs: dict[str, np.ndarray]) -> None:  # fmt: skip
+    """The lock-step loop: per servo period one compiled drive step, one ``rollout`` call."""
+    from mujoco import rollout
+
+    from racer5.sim import kernels
+
+    nj, b = sim.nj, state.shape[0]
+    iq, ith = slice(1, 1 + nj), slice(1 + nj, 1 + 2 * nj)
+    iv, ithd = slice(1 + 2 * nj, 1 + 3 * nj), slice(1 + 3 * nj, 1 + 4 * nj)
+    substeps = sim.controller.physics_substeps
     control = np.zeros((b, substeps, nj + 2 * nj))  # ctrl (the rotors' motors), qfrc_applied (links, rotors)
     ctrl_spec = mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_QFRC_APPLIED
     out = np.zeros((b, substeps, state.shape[1]))
     no_sensors = np.zeros((b, substeps, 0))
-    models = [scene] * b
+    models = [drive.scene] * b
     stepper = rollout.Rollout(nthread=0)
     qm_prev = sim.sensors.encode(state[:, ith], batch.noise[0])
     vm = np.zeros((b, nj))
@@ -388,9 +382,6 @@ def _lock_step(sim: Simulator, refs: list[Reference], noise_q: list[np.ndarray],
         if k % 64 == 63 or k == len(batch.active) - 1:
             sim._guard(logs["q"], batch.q_ref, state, batch.active, k - k % 64, k + 1, sim.dt)
     stepper.close()
-    rows = np.empty(b, dtype=int)
-    rows[batch.order] = np.arange(b)
-    return {c: np.concatenate([log[skip:m, rows[i]] for i, m in enumerate(batch.lengths)]) for c, log in logs.items()}
 
 
 def drive_summary(log: Any) -> dict[str, Any]:

@@ -403,6 +403,38 @@ def rnea(
             _joint_torques(parent, dof, xo, zw, f, m, out, pp, i)
 
 
+@numba.njit(cache=True, inline="always")
+def _motor_encoder(
+    th: float, thd: float, noise: float, vm: float, qm_prev: float, sensed: bool, quantized: bool,
+    resolution: float, inv_resolution: float, alpha: float, inv_dt: float,
+) -> tuple[float, float]:  # fmt: skip
+    """The motor side's encoder reading and filtered speed (the true ones where sensors are off)."""
+    if sensed:
+        qm = _encode(th + noise, quantized, resolution, inv_resolution)
+        return qm, lowpass(vm, (qm - qm_prev) * inv_dt, alpha)
+    return th, thd
+
+
+@numba.njit(cache=True, inline="always")
+def _drive_friction(
+    w: float, warm: float, transmitted: float, cc: float, cv: float, load: float, fc_mean: float,
+    fc_half: float, ratio_m1: float, inv_vs: float, fv: float, inv_vc: float,
+) -> float:  # fmt: skip
+    """Friction at the motor speed ``w``: the Coulomb level raised by the ``transmitted`` torque, both
+    levels scaled down by the joint's warming over ambient (to no less than a fifth)."""
+    kc = max(1.0 - cc * warm, 0.2)
+    kvis = max(1.0 - cv * warm, 0.2)
+    return _friction(w, kc * fc_mean + load * abs(transmitted), kc * fc_half, ratio_m1, inv_vs, kvis * fv, inv_vc)
+
+
+@numba.njit(cache=True, inline="always")
+def _ripple(th: float, w: float, amp: float, wave: float, inv_two_pi_cut: float) -> float:
+    """The ripple ``A fade sin(wave th)``, faded to zero as its frequency reaches the cutoff."""
+    x = wave * abs(w) * inv_two_pi_cut  # the ripple's frequency over the cutoff
+    fade = 1.0 - x * x
+    return amp * fade * fade * math.sin(wave * th) if x < 1.0 else 0.0
+
+
 @numba.njit(cache=True, nogil=True)
 def drive_step(
     q: np.ndarray, qd: np.ndarray, th: np.ndarray, thd: np.ndarray, noise: np.ndarray, q_ref: np.ndarray,
@@ -430,12 +462,8 @@ def drive_step(
     inv_two_pi_cut = 1.0 / (2.0 * math.pi * cutoff)
     for r in range(a):
         for j in range(nj):
-            if sensed:
-                qm = _encode(th[r, j] + noise[r, j], quantized, resolution[j], inv_resolution[j])
-                v = lowpass(vm[r, j], (qm - qm_prev[r, j]) * inv_dt, alpha)
-            else:
-                qm = th[r, j]
-                v = thd[r, j]
+            qm, v = _motor_encoder(th[r, j], thd[r, j], noise[r, j], vm[r, j], qm_prev[r, j], sensed, quantized,
+                                   resolution[j], inv_resolution[j], alpha, inv_dt)  # fmt: skip
             qm_prev[r, j] = qm
             vm[r, j] = v
             gain, igain = kv[j], ki_dt[j]
@@ -452,14 +480,9 @@ def drive_step(
             tf = 0.0
             if rubbing:
                 transmitted = stiff[j] * (th[r, j] - q[r, j]) + damp[j] * (w - qd[r, j])
-                warm = temp - ambient
-                kc = max(1.0 - cc * warm, 0.2)
-                kvis = max(1.0 - cv * warm, 0.2)
-                tf = _friction(w, kc * fc_mean[j] + load[j] * abs(transmitted), kc * fc_half[j], ratio_m1[j],
-                               inv_vs[j], kvis * fv[j], inv_vc[j])  # fmt: skip
-            x = wave[j] * abs(w) * inv_two_pi_cut  # the ripple's frequency over the cutoff
-            fade = 1.0 - x * x
-            ripple = amp[j] * fade * fade * math.sin(wave[j] * th[r, j]) if x < 1.0 else 0.0
+                tf = _drive_friction(w, temp - ambient, transmitted, cc, cv, load[j], fc_mean[j], fc_half[j],
+                                     ratio_m1[j], inv_vs[j], fv[j], inv_vc[j])  # fmt: skip
+            ripple = _ripple(th[r, j], w, amp[j], wave[j], inv_two_pi_cut)
             delivered = _deadzone(u, threshold[j])
             temperature[r, j] = temp + dt_tau * (resistance[j] * tf * w - (temp - ambient))
             out_qm[r, j] = qm

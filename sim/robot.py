@@ -1,4 +1,4 @@
-"""The Racer-5 model: loading (with payload), named joints, joint groups, limits, a guard."""
+"""The Racer-5 model: loading (with payload), named joints, joint groups, limits, joint inertias, a guard."""
 
 from __future__ import annotations
 
@@ -97,6 +97,42 @@ def home_pose(model: mujoco.MjModel) -> np.ndarray:
         return model.key("home").qpos.copy()
     except KeyError:
         return 0.5 * (model.jnt_range[:, 0] + model.jnt_range[:, 1])
+
+
+def joint_inertia(model: mujoco.MjModel, qpos: np.ndarray) -> np.ndarray:
+    """Diagonal of the joint-space inertia matrix M(q), armature included."""
+    data = mujoco.MjData(model)
+    data.qpos[:] = qpos
+    mujoco.mj_forward(model, data)
+    full = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, full)
+    return np.diag(full).copy()
+
+
+def max_joint_inertia(model: mujoco.MjModel) -> np.ndarray:
+    """The largest joint inertia over the poses of :func:`min_joint_inertia`."""
+    return np.max([joint_inertia(model, p) for p in _extreme_poses(model)], axis=0)
+
+
+def _extreme_poses(model: mujoco.MjModel) -> list[np.ndarray]:
+    lo, hi = model.jnt_range[:, 0], model.jnt_range[:, 1]
+    home = home_pose(model)
+    poses = [np.clip(np.zeros(model.nv), lo, hi), home]
+    for j in range(model.nv):
+        for end in (lo[j], hi[j]):
+            pose = home.copy()
+            pose[j] = end
+            poses.append(pose)
+    return poses
+
+
+def min_joint_inertia(model: mujoco.MjModel) -> np.ndarray:
+    """The smallest joint inertia over a few extreme poses.
+
+    The poses: straight (clipped into the range), home, and home with each joint at either end
+    of its range (for the Racer-5 this includes the elbow folded, its lightest wrist).
+    """
+    return np.min([joint_inertia(model, p) for p in _extreme_poses(model)], axis=0)
 
 
 def joint_names_of(model: mujoco.MjModel) -> tuple[str, ...]:

@@ -44,7 +44,15 @@ from racer5.sim.dynamics import RigidBodyModel, RigidBodyTorques
 from racer5.sim.effects import Effects, EffectsConfig
 from racer5.sim.parts import TRUTH_PARTS  # noqa: F401 (kept importable from here)
 from racer5.sim.payload import Payload
-from racer5.sim.robot import Racer5, Robot, SimulationDiverged, check_finite, home_pose
+from racer5.sim.robot import (  # noqa: F401 (the joint inertias: kept importable from here)
+    Racer5,
+    Robot,
+    SimulationDiverged,
+    check_finite,
+    joint_inertia,
+    max_joint_inertia,
+    min_joint_inertia,
+)
 from racer5.sim.sensors import Sensors
 from racer5.sim.servo import ControllerConfig, Servo
 
@@ -248,17 +256,37 @@ class Simulator:
             from racer5.sim.drive import drive_closed_loop
 
             return drive_closed_loop(self, list(refs), list(rngs))
+        pre, held, noise_q = self._preroll(refs, rngs)
+        logs = self._lock_step(held, noise_q, skip=pre, pulses=pulses)
+        qdd = (logs["qd_next"] - logs["qd"]) / self.model.opt.timestep
+        applied = logs["delivered"] - logs["friction"]
+        contact = None
+        if "external_tau" in logs:  # the contact's share of what the joints got (not a tau_* part)
+            applied = applied + logs["external_tau"]
+            contact = functools.partial(ext.truth_channels, logs)
+        return self._records(refs, rngs, logs, qdd, applied, qdd, contact)
+
+    def _preroll(
+        self, refs: Sequence[Reference], rngs: Sequence[np.random.Generator]
+    ) -> tuple[int, list[Reference], list[np.ndarray]]:
+        """The references checked, each after ``controller.preroll`` holding its start, with its
+        encoder noise: (pre-roll samples, held references, noise)."""
         for r in refs:
             self.check_reference(r)
         pre = round(self.controller.preroll / self.dt)
         held = [_hold_start(r, pre) for r in refs]
         noise_q = [self.sensors.position_noise(g, len(r)) for r, g in zip(held, rngs, strict=True)]
-        logs = self._lock_step(held, noise_q, skip=pre, pulses=pulses)
+        return pre, held, noise_q
+
+    def _records(
+        self, refs: Sequence[Reference], rngs: Sequence[np.random.Generator], logs: dict[str, np.ndarray],
+        qdd: np.ndarray, applied: np.ndarray, exact_qdd: np.ndarray,
+        more_truth: Callable[[slice], dict[str, np.ndarray]] | None = None,
+    ) -> list[Record]:  # fmt: skip
+        """The lock-step's logs as one record per episode: the truth's parts (the inertial one is
+        what the bias leaves of ``applied``, the torque MuJoCo applied), the measured channels
+        (``exact_qdd`` where the sensors are off), and ``more_truth`` of each episode's rows."""
         lengths = np.array([len(r) for r in refs])
-        qdd = (logs["qd_next"] - logs["qd"]) / self.model.opt.timestep
-        applied = logs["delivered"] - logs["friction"]
-        if "external_tau" in logs:  # the contact's share of what the joints got (not a tau_* part)
-            applied = applied + logs["external_tau"]
         coriolis, gravity = self.rigid.bias(logs["q"], logs["qd"])
         self._check_explained(logs["q"], logs["qd"], qdd, applied, lengths)
         bounds = np.concatenate([[0], np.cumsum(lengths)])
@@ -266,22 +294,21 @@ class Simulator:
         for i, (r, g) in enumerate(zip(refs, rngs, strict=True)):
             sl = slice(bounds[i], bounds[i + 1])
             u, delivered = logs["command"][sl], logs["delivered"][sl]
-            # MuJoCo applied delivered - friction; the inertial part is what the bias leaves of it
             parts = RigidBodyTorques(applied[sl] - coriolis[sl] - gravity[sl], coriolis[sl], gravity[sl])
             truth = _truth(
                 logs["q"][sl], logs["qd"][sl], qdd[sl], u, parts, logs["friction"][sl],
                 deadzone=u - delivered, saturation=np.zeros_like(u),
                 saturated=np.abs(u) >= self.effects.torque_limit,
             )  # fmt: skip
+            if more_truth is not None:
+                truth |= more_truth(sl)
             qd_meas = logs["vm"][sl]
             measured = {
                 "q": logs["qm"][sl],
                 "qd": qd_meas,
-                "qdd": self.sensors.acceleration(qd_meas) if self.sensors.enabled else qdd[sl].copy(),
+                "qdd": self.sensors.acceleration(qd_meas) if self.sensors.enabled else exact_qdd[sl].copy(),
                 "tau": u + self.sensors.torque_noise(g, len(r)),
             }
-            if "external_tau" in logs:
-                truth |= ext.truth_channels(logs, sl)
             records.append(self._record(len(r), measured, truth, r))
         return records
 
@@ -464,42 +491,6 @@ class Simulator:
         channels["reference/qd"] = ref.qd.copy()
         channels["reference/qdd"] = ref.qdd.copy()
         return Record(channels)
-
-
-def joint_inertia(model: mujoco.MjModel, qpos: np.ndarray) -> np.ndarray:
-    """Diagonal of the joint-space inertia matrix M(q), armature included."""
-    data = mujoco.MjData(model)
-    data.qpos[:] = qpos
-    mujoco.mj_forward(model, data)
-    full = np.zeros((model.nv, model.nv))
-    mujoco.mj_fullM(model, data, full)
-    return np.diag(full).copy()
-
-
-def max_joint_inertia(model: mujoco.MjModel) -> np.ndarray:
-    """The largest joint inertia over the poses of :func:`min_joint_inertia`."""
-    return np.max([joint_inertia(model, p) for p in _extreme_poses(model)], axis=0)
-
-
-def _extreme_poses(model: mujoco.MjModel) -> list[np.ndarray]:
-    lo, hi = model.jnt_range[:, 0], model.jnt_range[:, 1]
-    home = home_pose(model)
-    poses = [np.clip(np.zeros(model.nv), lo, hi), home]
-    for j in range(model.nv):
-        for end in (lo[j], hi[j]):
-            pose = home.copy()
-            pose[j] = end
-            poses.append(pose)
-    return poses
-
-
-def min_joint_inertia(model: mujoco.MjModel) -> np.ndarray:
-    """The smallest joint inertia over a few extreme poses.
-
-    The poses: straight (clipped into the range), home, and home with each joint at either end
-    of its range (for the Racer-5 this includes the elbow folded, its lightest wrist).
-    """
-    return np.min([joint_inertia(model, p) for p in _extreme_poses(model)], axis=0)
 
 
 @dataclass(frozen=True)
