@@ -14,6 +14,12 @@ EXIT_FIDELITY = 3  # the log is written, its fidelity check failed (racer5.acqui
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    _register_sweep(sub)
+    _register_merge(sub)
+
+
+def _register_sweep(sub: argparse._SubParsersAction) -> None:
+    """``racer5 sweep`` and its options."""
     p = command(sub, "sweep", run_sweep, help="run the grouped grid-sweep protocol and write an HDF5 log")
     out_option(p, "output log, e.g. sweep.h5")
     options(p, "config", config="sweep configuration (TOML)")
@@ -69,6 +75,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="refuse a sweep whose estimated disk use exceeds this (it is always refused beyond the free "
                         "disk and the memory its merge needs)")  # fmt: skip
 
+
+def _register_merge(sub: argparse._SubParsersAction) -> None:
+    """``racer5 merge`` and its options."""
     p = command(sub, "merge", run_merge, help="assemble the N shard logs of racer5 sweep --shard I/N into one log")
     p.add_argument("shards", nargs="+", type=Path, help="the shard logs, any order")
     out_option(p, "the merged log")
