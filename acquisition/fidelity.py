@@ -15,7 +15,7 @@ Pure functions of a :class:`~racer5.acquisition.log.Log` holding the truth and t
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -209,9 +209,52 @@ def check(
     reports the link side's deflection). Samples in a contact (``truth/contact``) and the
     0.5 s after it are exempt. One :class:`Problem` per measure and joint (its worst episode)."""
     names = log.joint_names
-    nj = len(names)
     period = float(log.attrs["sample_period"])
-    episode, moving, level = log["episode"], log["moving_joint"], log["speed_level"]
+    episode = log["episode"]
+    x = _signals(log, period, len(episode))
+    bandwidth = np.broadcast_to(np.asarray(bandwidth_hz, dtype=float), (len(names),))
+    found: dict[tuple[str, str], Problem] = {}
+    starts = np.flatnonzero(np.r_[True, np.diff(episode) != 0])
+    ends = np.r_[starts[1:], len(episode)]
+    for s, e in zip(starts, ends, strict=True):
+        ep, rows = int(episode[s]), slice(s, e)
+        if not x.ok[rows].any():
+            continue
+        for j, name in enumerate(names):
+            for measure, value, bound, cause, badness in (
+                *_peaks(x, rows, j, speed[j], acceleration[j], tol),
+                *_holding(x, rows, j, bandwidth[j], period, tol),
+                *_levels_reached(x, rows, j, speed[j], levels, tol),
+            ):
+                key = (measure, name)
+                if key not in found or badness > found[key].badness:  # the worst episode of each measure and joint
+                    found[key] = Problem(measure, name, ep, value, bound, cause, badness)
+    return sorted(found.values(), key=lambda p: (names.index(p.joint), p.measure))
+
+
+_Found = tuple[str, float, str, str, float]  # a Problem's measure, value, bound, cause and badness
+
+
+@dataclass(frozen=True)
+class _Signals:
+    """What :func:`check` reads of a log: the true motion (the motor side with the elastic drive),
+    the reference, the clipping, the labels, and the samples no contact exempts (``ok``)."""
+
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    rq: np.ndarray
+    rqd: np.ndarray
+    rqdd: np.ndarray
+    saturated: np.ndarray
+    moving: np.ndarray
+    level: np.ndarray
+    ok: np.ndarray
+    elastic: bool
+
+
+def _signals(log: Log, period: float, n: int) -> _Signals:
+    """The log's ``n`` rows' arrays for :func:`check`, the motor side's where it has an elastic drive."""
     q, qd, qdd = log["truth/q"], log["truth/qd"], log["truth/qdd"]
     # the elastic drive (sim/drive.py): measured where the servo closes its loop, the motor side; its held
     # joints are exempt from the at-rest measure (they settle more slowly as the moving axes' reaction changes
@@ -220,116 +263,80 @@ def check(
     if elastic:
         q, qd = log["truth/q_motor"], log["truth/qd_motor"]
         qdd = np.vstack([np.diff(qd, axis=0), np.zeros((1, qd.shape[1]))]) / period
-    rq, rqd, rqdd = log["reference/q"], log["reference/qd"], log["reference/qdd"]
-    saturated = log["truth/saturated"].astype(bool)
-    ok = np.ones(len(episode), bool)
+    ok = np.ones(n, bool)
     if "truth/contact" in log:
         touched = (np.asarray(log["truth/contact"]) != 0).astype(float)
         ok &= np.convolve(touched, np.ones(round(0.5 / period) + 1))[: len(ok)] == 0
-    bandwidth = np.broadcast_to(np.asarray(bandwidth_hz, dtype=float), (nj,))
-    settle = round(SETTLE_S / period)
-    found: dict[tuple[str, str], tuple[float, Problem]] = {}
+    reference = (log["reference/q"], log["reference/qd"], log["reference/qdd"])
+    saturated = log["truth/saturated"].astype(bool)
+    return _Signals(q, qd, qdd, *reference, saturated, log["moving_joint"], log["speed_level"], ok, elastic)
 
-    def note(p: Problem, badness: float) -> None:  # the worst episode of each measure and joint
-        key = (p.measure, p.joint)
-        if key not in found or badness > found[key][0]:
-            found[key] = (badness, replace(p, badness=badness))
 
-    starts = np.flatnonzero(np.r_[True, np.diff(episode) != 0])
-    ends = np.r_[starts[1:], len(episode)]
-    for s, e in zip(starts, ends, strict=True):
-        ep = int(episode[s])
-        m = ok[s:e]
-        for j, name in enumerate(names):
-            v, a, rv, ra = qd[s:e, j], qdd[s:e, j], rqd[s:e, j], rqdd[s:e, j]
-            if not m.any():
-                continue
-            peak_v, peak_rv = float(np.abs(v[m]).max()), float(np.abs(rv[m]).max())
-            peak_a, peak_ra = float(np.abs(a[m]).max()), float(np.abs(ra[m]).max())
-            chatter = float(_alternating(v)[m].max()) / speed[j]
-            if chatter > tol.chatter:
-                note(
-                    Problem(
-                        "chatter (alternating |qd| / speed limit)",
-                        name,
-                        ep,
-                        chatter,
-                        f"at most {tol.chatter:g}",
-                        _INERTIA,
-                    ),
-                    chatter / tol.chatter,
-                )
-            ratio = peak_v / max(peak_rv, 0.05 * speed[j])
-            if ratio > tol.peak_speed:
-                note(
-                    Problem("peak |qd| / commanded", name, ep, ratio, f"at most {tol.peak_speed:g}", _INERTIA),
-                    ratio / tol.peak_speed,
-                )
-            if peak_v > tol.speed_limit * speed[j]:
-                r = peak_v / speed[j]
-                note(
-                    Problem("peak |qd| / speed limit", name, ep, r, f"at most {tol.speed_limit:g}", _INERTIA),
-                    r / tol.speed_limit,
-                )
-            ratio = peak_a / max(peak_ra, 0.5 * acceleration[j])
-            if ratio > tol.peak_acceleration:
-                note(
-                    Problem("peak |qdd| / commanded", name, ep, ratio, f"at most {tol.peak_acceleration:g}", _INERTIA),
-                    ratio / tol.peak_acceleration,
-                )
-            clipped = float(np.mean(saturated[s:e, j][m]))
-            if clipped > tol.clipped:
-                note(
-                    Problem(
-                        "samples clipped at the torque limit", name, ep, clipped, f"at most {tol.clipped:g}", _TORQUE
-                    ),
-                    clipped / tol.clipped,
-                )
-            held = m & (_rest_run(rv) > settle) & ((moving[s:e] != j) | (moving[s:e] < 0))
-            if held.sum() >= 50 and not elastic:
-                still = float(np.mean(np.abs(v[held]) < REST_SPEED))
-                if still < tol.at_rest:
-                    note(
-                        Problem("held samples at rest", name, ep, still, f"at least {tol.at_rest:g}", _INERTIA),
-                        (1 - still) / (1 - tol.at_rest),
-                    )
-            err = q[s:e, j] - rq[s:e, j]
-            rms = float(np.sqrt(np.mean(err[m] ** 2)))
-            if rms > 1e-4:
-                band = float(np.sqrt(np.mean(_high_pass(err, 2 * bandwidth[j], period)[m] ** 2))) / rms
-                if band > tol.servo_band:
-                    note(
-                        Problem(
-                            "tracking error above 2x the servo band / its RMS",
-                            name,
-                            ep,
-                            band,
-                            f"at most {tol.servo_band:g}",
-                            _GAINS,
-                        ),
-                        band / tol.servo_band,
-                    )
-            for i, requested in enumerate(levels):  # the grid: the moving joint's peak at each level
-                rows = (moving[s:e] == j) & (level[s:e] == i)
-                if not rows.any() or not m[rows].all():  # no such move, or a contact pushed it
-                    continue
-                reached = float(np.abs(v[rows]).max() / speed[j]) / requested
-                lo, hi = tol.speed_reached
-                if not lo <= reached <= hi:
-                    cause = _TORQUE if reached < lo else _INERTIA
-                    bad = max(lo / max(reached, 1e-9), reached / hi)
-                    note(
-                        Problem(
-                            f"speed level {requested:g} reached / requested",
-                            name,
-                            ep,
-                            reached,
-                            f"within {lo:g}..{hi:g}",
-                            cause,
-                        ),
-                        bad,
-                    )
-    return sorted((p for _, p in found.values()), key=lambda p: (names.index(p.joint), p.measure))
+def _peaks(x: _Signals, rows: slice, j: int, speed: float, acceleration: float, tol: Tolerances) -> list[_Found]:
+    """Joint ``j``'s chatter and true peaks of |qd| and |qdd| against the commanded ones and its speed limit."""
+    m = x.ok[rows]
+    v, a, rv, ra = x.qd[rows, j], x.qdd[rows, j], x.rqd[rows, j], x.rqdd[rows, j]
+    peak_v, peak_rv = float(np.abs(v[m]).max()), float(np.abs(rv[m]).max())
+    peak_a, peak_ra = float(np.abs(a[m]).max()), float(np.abs(ra[m]).max())
+    out: list[_Found] = []
+    chatter = float(_alternating(v)[m].max()) / speed
+    if chatter > tol.chatter:
+        out.append(("chatter (alternating |qd| / speed limit)", chatter, f"at most {tol.chatter:g}", _INERTIA,
+                    chatter / tol.chatter))  # fmt: skip
+    ratio = peak_v / max(peak_rv, 0.05 * speed)
+    if ratio > tol.peak_speed:
+        out.append(("peak |qd| / commanded", ratio, f"at most {tol.peak_speed:g}", _INERTIA, ratio / tol.peak_speed))
+    if peak_v > tol.speed_limit * speed:
+        r = peak_v / speed
+        out.append(("peak |qd| / speed limit", r, f"at most {tol.speed_limit:g}", _INERTIA, r / tol.speed_limit))
+    ratio = peak_a / max(peak_ra, 0.5 * acceleration)
+    if ratio > tol.peak_acceleration:
+        out.append(("peak |qdd| / commanded", ratio, f"at most {tol.peak_acceleration:g}", _INERTIA,
+                    ratio / tol.peak_acceleration))  # fmt: skip
+    return out
+
+
+def _holding(x: _Signals, rows: slice, j: int, bandwidth: float, period: float, tol: Tolerances) -> list[_Found]:
+    """Joint ``j``'s clipping at the torque limit, its rest while held (not with the elastic drive),
+    and its tracking error's share above twice the servo's band."""
+    m = x.ok[rows]
+    out: list[_Found] = []
+    clipped = float(np.mean(x.saturated[rows, j][m]))
+    if clipped > tol.clipped:
+        out.append(("samples clipped at the torque limit", clipped, f"at most {tol.clipped:g}", _TORQUE,
+                    clipped / tol.clipped))  # fmt: skip
+    moving = x.moving[rows]
+    held = m & (_rest_run(x.rqd[rows, j]) > round(SETTLE_S / period)) & ((moving != j) | (moving < 0))
+    if held.sum() >= 50 and not x.elastic:
+        still = float(np.mean(np.abs(x.qd[rows, j][held]) < REST_SPEED))
+        if still < tol.at_rest:
+            out.append(("held samples at rest", still, f"at least {tol.at_rest:g}", _INERTIA,
+                        (1 - still) / (1 - tol.at_rest)))  # fmt: skip
+    err = x.q[rows, j] - x.rq[rows, j]
+    rms = float(np.sqrt(np.mean(err[m] ** 2)))
+    if rms > 1e-4:
+        band = float(np.sqrt(np.mean(_high_pass(err, 2 * bandwidth, period)[m] ** 2))) / rms
+        if band > tol.servo_band:
+            out.append(("tracking error above 2x the servo band / its RMS", band, f"at most {tol.servo_band:g}",
+                        _GAINS, band / tol.servo_band))  # fmt: skip
+    return out
+
+
+def _levels_reached(x: _Signals, rows: slice, j: int, speed: float, levels: list[float],
+                    tol: Tolerances) -> list[_Found]:  # fmt: skip
+    """The grid: joint ``j``'s peak speed at each level it moves at, against the requested one."""
+    m, v, moving, level = x.ok[rows], x.qd[rows, j], x.moving[rows], x.level[rows]
+    out: list[_Found] = []
+    for i, requested in enumerate(levels):
+        at = (moving == j) & (level == i)
+        if not at.any() or not m[at].all():  # no such move, or a contact pushed it
+            continue
+        reached = float(np.abs(v[at]).max() / speed) / requested
+        lo, hi = tol.speed_reached
+        if not lo <= reached <= hi:
+            out.append((f"speed level {requested:g} reached / requested", reached, f"within {lo:g}..{hi:g}",
+                        _TORQUE if reached < lo else _INERTIA, max(lo / max(reached, 1e-9), reached / hi)))  # fmt: skip
+    return out
 
 
 class _Rows:
