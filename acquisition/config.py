@@ -330,6 +330,15 @@ class SweepConfig:
     contacts: ContactConfig = field(default_factory=ContactConfig)  # force pulses (racer5.sim.contacts)
 
     def __post_init__(self) -> None:
+        self._check_protocol()
+        self._check_motion()
+        self._check_robot()
+        if self.controller.servo_period != self.sample_period:
+            object.__setattr__(self, "controller", replace(self.controller, servo_period=self.sample_period))
+
+    def _check_protocol(self) -> None:
+        """The protocol, its robot-time budget and mix, the mode, contacts and the elastic drive
+        (its Racer-5 numbers filled in, so that the log states them)."""
         _one_of("protocol", self.protocol, PROTOCOLS)
         if self.robot_time_s is not None:
             if isinstance(self.robot_time_s, bool) or not isinstance(self.robot_time_s, (int, float)):
@@ -345,6 +354,9 @@ class SweepConfig:
             raise ConfigError("effects.drive: the elastic drive needs mode closed-loop (docs/drive.md)")
         if self.effects.drive.enabled and self.robot == RACER5:  # the log states every gear's numbers
             object.__setattr__(self, "effects", replace(self.effects, drive=self.effects.drive.filled()))
+
+    def _check_motion(self) -> None:
+        """The motion's numbers: profile, sample period, payload, dwells, speed levels, sizes, seed."""
         _one_of("profile", self.profile, PROFILES)
         check_range("sample_period", self.sample_period, 1e-4, 0.016)
         check_range("payload_kg", self.payload_kg, 0.0, MAX_PAYLOAD_KG)
@@ -368,6 +380,10 @@ class SweepConfig:
             raise ConfigError(f"batch_size: {self.batch_size} is out of range, allowed [1, 1024]")
         if not 0 <= self.seed < 2**63:  # stored as an HDF5 int64
             raise ConfigError(f"seed: {self.seed} must be in [0, 2**63)")
+
+    def _check_robot(self) -> None:
+        """The robot and what is said of its joints: names, groups, grid, per-joint lists; what only a
+        ``--robot`` arm may set."""
         n = len(self.joint_names)
         if not isinstance(self.robot, str) or not self.robot:
             raise ConfigError(f"robot: {self.robot!r} is not 'racer5' or the path of an MJCF file")
@@ -393,8 +409,6 @@ class SweepConfig:
             what = f"no grid for {missing[0]}" if missing else f"{extra[0]} is not a joint" if extra else "out of order"
             raise ConfigError(f"grid: {what}; joints are {', '.join(self.joint_names)}")
         check_joint_counts(self, n)
-        if self.controller.servo_period != self.sample_period:
-            object.__setattr__(self, "controller", replace(self.controller, servo_period=self.sample_period))
 
     @property
     def groups(self) -> tuple[tuple[int, ...], ...]:
@@ -636,27 +650,50 @@ def arm_defaults(
       the Racer-5's encoders; servo bandwidth 8 Hz on every joint.
     """
     names, n = info.joint_names, len(info.joint_names)
+    controller = ControllerConfig(bandwidth_hz=(8.0,) * n, gain_schedule=True)
+    arm_xml = prepare_arm(info.path, speed, acceleration, torque, info.strip_joints, rotor).xml
+    effects = _arm_effects(info, speed, torque, min_joint_inertia(load_model(xml=arm_xml)), controller, sample_period)
+    exact = lambda x: tuple(float(v) for v in x)  # noqa: E731
+    return SweepConfig(
+        robot=info.path,
+        joint_names=names,
+        strip_joints=info.strip_joints,
+        joint_groups=tuple((j + 1,) for j in range(n)),
+        grid=_arm_grid(info, points),
+        effects=effects,
+        controller=controller,
+        # exact, not rounded like the derived values above: they are the MJCF's or the user's
+        limits=LimitsConfig(speed=exact(speed), acceleration=exact(acceleration), torque=exact(torque)),
+    )
+
+
+def _arm_grid(info: ArmInfo, points: int) -> GridConfig:
+    """``points`` angles per joint (degrees, rounded to 0.1), :func:`arm_grid_margin` inside either end of its range."""
     lo, hi = np.degrees(info.position_lower), np.degrees(info.position_upper)
     grids = {}
     margin = arm_grid_margin(points)
-    for j, name in enumerate(names):
+    for j, name in enumerate(info.joint_names):
         a, b = round(lo[j] + margin * (hi[j] - lo[j]), 1), round(hi[j] - margin * (hi[j] - lo[j]), 1)
         step = round((b - a) / max(points - 1, 1), 1) if points > 1 else (b - a) or 1.0
         grids[name] = JointGrid(a, b, step)
+    return GridConfig(grids)
+
+
+def _arm_effects(info: ArmInfo, speed: np.ndarray, torque: np.ndarray, inertia: np.ndarray,
+                 controller: ControllerConfig, sample_period: float) -> EffectsConfig:  # fmt: skip
+    """:func:`arm_defaults`' friction, deadzone and sensors, from the MJCF's friction or the torque
+    limit, the smoothing velocity raised where the joint's lightest ``inertia`` needs it."""
+    n = len(info.joint_names)
     coulomb = np.where(info.frictionloss > 0, info.frictionloss, 0.02 * torque)
     viscous = np.where(info.damping > 0, info.damping, 0.02 * torque / speed)
     ratio = 1.4
-    controller = ControllerConfig(bandwidth_hz=(8.0,) * n, gain_schedule=True)
     # the explicit step stays stable where h (ratio Fc / v_c + Fv + kv) / I <= 0.9 (the check allows 1.8)
-    arm_xml = prepare_arm(info.path, speed, acceleration, torque, info.strip_joints, rotor).xml
-    inertia = min_joint_inertia(load_model(xml=arm_xml))
     kv = 2 * controller.damping_ratio * inertia * controller.nominal_mass_scale * 2 * np.pi * 8.0  # scheduled
     slack = 0.9 * inertia / sample_period - viscous - kv
     smoothing = np.where(slack > 0, np.maximum(0.05, ratio * coulomb / np.where(slack > 0, slack, 1.0)), 0.05)
     vec = lambda x: tuple(_sig(float(v)) for v in np.broadcast_to(x, (n,)))  # noqa: E731
-    exact = lambda x: tuple(float(v) for v in x)  # noqa: E731
     threshold = 0.25 * coulomb
-    effects = EffectsConfig(
+    return EffectsConfig(
         friction=FrictionConfig(
             coulomb_positive=vec(coulomb), coulomb_negative=vec(coulomb), stribeck_ratio=vec(ratio),
             stribeck_velocity=vec(0.15), viscous=vec(viscous), smoothing_velocity=vec(np.ceil(smoothing * 1000) / 1000),
@@ -664,17 +701,6 @@ def arm_defaults(
         deadzone=DeadzoneConfig(threshold=vec(threshold), compensation_band=vec(0.3 * threshold)),
         sensors=SensorConfig(encoder_resolution=vec(6e-6), position_noise=vec(2e-6), torque_noise=vec(0.12 * coulomb)),
     )  # fmt: skip
-    return SweepConfig(
-        robot=info.path,
-        joint_names=names,
-        strip_joints=info.strip_joints,
-        joint_groups=tuple((j + 1,) for j in range(n)),
-        grid=GridConfig(grids),
-        effects=effects,
-        controller=controller,
-        # exact, not rounded like the derived values above: they are the MJCF's or the user's
-        limits=LimitsConfig(speed=exact(speed), acceleration=exact(acceleration), torque=exact(torque)),
-    )
 
 
 EFFECTS_PRESETS = ("today", "realistic")  # racer5 sweep --effects
