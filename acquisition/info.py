@@ -94,6 +94,36 @@ def _configuration_lines(cfg: dict[str, Any]) -> list[str]:
 
 
 def format_description(info: dict[str, Any]) -> str:
+    """:func:`describe`'s answer as ``racer5 info`` prints it."""
+    lines = _header_lines(info)
+    names = list(info["ranges"]["q"])
+    if "imported" in info:
+        prov = info["provenance"]
+        lines.append(f"  provenance: schema {prov['schema_version']}, racer5 {prov['racer5_version']}, "
+                     f"log {prov['sweep_id']}")  # fmt: skip
+        return "\n".join(lines)
+    try:
+        lines += _configuration_lines(info["config"])
+    except (KeyError, TypeError, ValueError, AttributeError):  # a 'config' attribute edited by hand
+        lines.append("  configuration: not a sweep's (the log's 'config' attribute lacks its fields)")
+    lines += _sweep_lines(info)
+    if "fidelity" in info:
+        lines.extend(_fidelity_lines(info["fidelity"], names))
+    elif "tracking" in info:
+        rms = "".join(f"{1e3 * v:9.3f}" for v in info["tracking"]["rms"])
+        lines.append(f"  tracking error mrad {rms}   (RMS of each joint while any joint moves)")
+    if "fidelity_check" in info:
+        lines.extend(_check_lines(info["fidelity_check"], names))
+    prov = info["provenance"]
+    lines.append(
+        "  provenance: schema {schema_version}, racer5 {racer5_version}, MuJoCo {mujoco_version}, "
+        "created {created}, sweep {sweep_id}".format(**prov)
+    )
+    return "\n".join(lines)
+
+
+def _header_lines(info: dict[str, Any]) -> list[str]:
+    """The log's size, its protocol (or import) and its measured ranges per joint."""
     units = {"q": "rad", "qd": "rad/s", "qdd": "rad/s^2", "tau": "N m"}
     lines = [
         f"{info['path']}",
@@ -114,16 +144,13 @@ def format_description(info: dict[str, Any]) -> str:
     for c in RANGES:
         row = "".join(f"{lo:>10.3g} .. {hi:<8.3g}" for lo, hi in info["ranges"][c].values())
         lines.append(f"    {c:4s} {units[c]:9s}{row}")
-    cfg = info["config"]
-    if "imported" in info:
-        prov = info["provenance"]
-        lines.append(f"  provenance: schema {prov['schema_version']}, racer5 {prov['racer5_version']}, "
-                     f"log {prov['sweep_id']}")  # fmt: skip
-        return "\n".join(lines)
-    try:
-        lines += _configuration_lines(cfg)
-    except (KeyError, TypeError, ValueError, AttributeError):  # a 'config' attribute edited by hand
-        lines.append("  configuration: not a sweep's (the log's 'config' attribute lacks its fields)")
+    return lines
+
+
+def _sweep_lines(info: dict[str, Any]) -> list[str]:
+    """What a sweep has where it has it: the excitation's criterion, the robot-time budget, the
+    contacts, the elastic drive's deflection and temperatures."""
+    lines = []
     if "excitation_criterion" in info:
         c = info["excitation_criterion"]
         lines.append(
@@ -146,19 +173,7 @@ def format_description(info: dict[str, Any]) -> str:
             lines.append(f"  {label:20s}" + "".join(f"{v:9.3f}" for v in d[key]) + "   (link q - motor q_motor)")
         lines.append("  temperature degC    " + "".join(f"{a:.0f}-{b:.0f}".rjust(9) for a, b in d["temperature_c"])
                      + "   (min-max; the fidelity check is on the motor side: docs/drive.md)")  # fmt: skip
-    if "fidelity" in info:
-        lines.extend(_fidelity_lines(info["fidelity"], names))
-    elif "tracking" in info:
-        rms = "".join(f"{1e3 * v:9.3f}" for v in info["tracking"]["rms"])
-        lines.append(f"  tracking error mrad {rms}   (RMS of each joint while any joint moves)")
-    if "fidelity_check" in info:
-        lines.extend(_check_lines(info["fidelity_check"], names))
-    prov = info["provenance"]
-    lines.append(
-        "  provenance: schema {schema_version}, racer5 {racer5_version}, MuJoCo {mujoco_version}, "
-        "created {created}, sweep {sweep_id}".format(**prov)
-    )
-    return "\n".join(lines)
+    return lines
 
 
 def _check_lines(check: dict[str, Any], names: list[str]) -> list[str]:

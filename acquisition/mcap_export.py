@@ -294,18 +294,7 @@ def _export_ros2(log: Any, out: Path, stride: int, pose_rate: float = 50.0) -> i
 
     names = log.joint_names
     empty: list[float] = []
-    # JointState per state topic of the channel table: (position, velocity, effort) channels
-    states = {
-        f"{topic}/joint_states": (fields["position"], fields["velocity"], fields.get("effort"))
-        for topic, fields in schema_topics().items()
-        if "position" in fields
-    }
-    topics: dict[str, tuple[str | None, str | None, str | None]] = {
-        t: cols for t, cols in states.items() if all(c is None or c in log for c in cols)
-    }
-    for channel in (*schema_topics().get("/racer5/truth", {}).values(), "truth/external_tau"):
-        if channel.startswith(("truth/tau_", "truth/external_tau")) and channel in log:
-            topics[f"/racer5/{channel}"] = (None, None, channel)
+    topics = _joint_state_topics(log)
     contact = "truth/contact_force" in log
     count = 0
     if "mjcf" in log.attrs and pose_rate > 0:
@@ -314,10 +303,7 @@ def _export_ros2(log: Any, out: Path, stride: int, pose_rate: float = 50.0) -> i
     pose_q = "truth/q" if "truth/q" in log else "q"
     needed = list(dict.fromkeys([*(c for cols in topics.values() for c in cols if c is not None), pose_q,
                                  *(("truth/contact_force", "truth/contact_point") if contact else ())]))  # fmt: skip
-    if "sample_period" in log.attrs:
-        period = float(log.attrs["sample_period"])
-    else:
-        period = float(np.median(np.diff(log["time"]))) if len(log) > 1 else 1.0
+    period = _sample_period(log)
     pose_every = max(1, round(1.0 / (pose_rate * period))) if pose_rate > 0 else 0
     with atomic_output(out) as tmp, open(tmp, "wb") as fh:
         writer = Ros2Writer(fh)
@@ -345,20 +331,52 @@ def _export_ros2(log: Any, out: Path, stride: int, pose_rate: float = 50.0) -> i
                 writer.write_message(topic, schema, msg, log_time=ts, publish_time=ts, sequence=i)
                 count += 1
             if contact:
-                world = {**header, "frame_id": "world"}
-                f, p = (
-                    dict(zip("xyz", block[c][j].tolist(), strict=True))
-                    for c in ("truth/contact_force", "truth/contact_point")
-                )
-                msg = {"header": world, "wrench": {"force": f, "torque": {"x": 0.0, "y": 0.0, "z": 0.0}}}
-                writer.write_message("/racer5/contact/wrench", wrench, msg, log_time=ts, publish_time=ts, sequence=i)
-                writer.write_message("/racer5/contact/point", point, {"header": world, "point": p}, log_time=ts,
-                                     publish_time=ts, sequence=i)  # fmt: skip
-                count += 2
-        meta = {k: str(log.attrs[k]) for k in ("config", "seed", "sweep_id", "racer5_version", "mujoco_version",
-                                               "schema_version", "created") if k in log.attrs}  # fmt: skip
-        writer.add_metadata("racer5", meta)
-        if "mjcf" in log.attrs:
-            writer.add_attachment(0, 0, "racer5.xml", "application/xml", log.attrs["mjcf"].encode())
-        writer.finish()
+                count += _write_contact(writer, wrench, point, header, block, j, ts, i)
+        _finish_ros2(writer, log)
     return count
+
+
+def _joint_state_topics(log: Any) -> dict[str, tuple[str | None, str | None, str | None]]:
+    """A JointState topic per state topic of the channel table the log has, and one per torque part
+    of the truth: topic -> its (position, velocity, effort) channels."""
+    states = {
+        f"{topic}/joint_states": (fields["position"], fields["velocity"], fields.get("effort"))
+        for topic, fields in schema_topics().items()
+        if "position" in fields
+    }
+    topics: dict[str, tuple[str | None, str | None, str | None]] = {
+        t: cols for t, cols in states.items() if all(c is None or c in log for c in cols)
+    }
+    for channel in (*schema_topics().get("/racer5/truth", {}).values(), "truth/external_tau"):
+        if channel.startswith(("truth/tau_", "truth/external_tau")) and channel in log:
+            topics[f"/racer5/{channel}"] = (None, None, channel)
+    return topics
+
+
+def _sample_period(log: Any) -> float:
+    """The log's sample period (s): its attribute, else the median step of its ``time``."""
+    if "sample_period" in log.attrs:
+        return float(log.attrs["sample_period"])
+    return float(np.median(np.diff(log["time"]))) if len(log) > 1 else 1.0
+
+
+def _write_contact(writer: Any, wrench: Any, point: Any, header: dict[str, Any], block: dict[str, np.ndarray], j: int,
+                   ts: int, i: int) -> int:  # fmt: skip
+    """One sample's contact as a WrenchStamped and a PointStamped in the world frame; the messages written."""
+    world = {**header, "frame_id": "world"}
+    f, p = (dict(zip("xyz", block[c][j].tolist(), strict=True)) for c in ("truth/contact_force", "truth/contact_point"))
+    msg = {"header": world, "wrench": {"force": f, "torque": {"x": 0.0, "y": 0.0, "z": 0.0}}}
+    writer.write_message("/racer5/contact/wrench", wrench, msg, log_time=ts, publish_time=ts, sequence=i)
+    writer.write_message("/racer5/contact/point", point, {"header": world, "point": p}, log_time=ts,
+                         publish_time=ts, sequence=i)  # fmt: skip
+    return 2
+
+
+def _finish_ros2(writer: Any, log: Any) -> None:
+    """The file's ``racer5`` metadata (configuration, seed, versions) and the MJCF attached; closed."""
+    meta = {k: str(log.attrs[k]) for k in ("config", "seed", "sweep_id", "racer5_version", "mujoco_version",
+                                           "schema_version", "created") if k in log.attrs}  # fmt: skip
+    writer.add_metadata("racer5", meta)
+    if "mjcf" in log.attrs:
+        writer.add_attachment(0, 0, "racer5.xml", "application/xml", log.attrs["mjcf"].encode())
+    writer.finish()
