@@ -91,7 +91,7 @@ def test_the_guard_refuses_what_lies_inside_an_input_and_replaces_only_its_own_k
         check_output(config, [], force=True, kind="log")
     check_output(tmp_path / "new.h5", [config], kind="log")
     check_output(smoke_log, [], force=True, kind="log")  # an earlier log: replaced with --force
-    with pytest.raises(OutputExists, match="is a racer5 log: --force replaces only a .parquet/.csv/.tsv file"):
+    with pytest.raises(OutputExists, match=r"is a racer5 log: --force replaces only a \.parquet/\.csv/\.tsv file"):
         check_output(smoke_log, [], force=True, kind="table")
     with pytest.raises(OutputExists, match=r"m is a checkpoint \(model.pt\); choose another output"):
         check_output(model, [], force=True, marker="physics.json")
