@@ -201,13 +201,7 @@ def import_logs(
         notes += _regular_time(t, period, config.resample, where)
         derived |= _derive(t, period, config.cutoff_hz, where)
     robot = _robot(config.mjcf, nj)
-    model_names = list(robot.joint_names) if robot is not None else None
-    names = list(config.joint_names or joint_names or model_names or [f"joint_{j}" for j in range(1, nj + 1)])
-    given = "--joint-names" if config.joint_names else "the joint names"
-    if len(names) != nj:
-        raise ImportError_(f"{given}: {len(names)} names for {nj} joints")
-    if any(not str(n).strip() for n in names) or len(set(names)) != len(names):
-        raise ImportError_(f"{given}: {','.join(map(str, names))!r} must be {nj} distinct, non-empty names")
+    names = _joint_names(config, joint_names, robot, nj)
     mjcf, racer5 = (robot.mjcf, robot.name == RACER5) if robot is not None else (None, False)
     groups = _groups(config.groups, nj, robot)
     columns, episodes = _assemble(trajectories, nj)
@@ -217,6 +211,19 @@ def import_logs(
     for note in notes:
         log(f"racer5: warning: {note}")
     return ImportResult(Path(out), len(columns["time"]), len(trajectories), names, derived, notes)
+
+
+def _joint_names(config: ImportConfig, from_files: list[str] | None, robot: Any, nj: int) -> list[str]:
+    """The log's joint names: ``--joint-names``, else the files', else the MJCF's, else joint_1..;
+    ``nj`` distinct, non-empty names, or one line naming them."""
+    model_names = list(robot.joint_names) if robot is not None else None
+    names = list(config.joint_names or from_files or model_names or [f"joint_{j}" for j in range(1, nj + 1)])
+    given = "--joint-names" if config.joint_names else "the joint names"
+    if len(names) != nj:
+        raise ImportError_(f"{given}: {len(names)} names for {nj} joints")
+    if any(not str(n).strip() for n in names) or len(set(names)) != len(names):
+        raise ImportError_(f"{given}: {','.join(map(str, names))!r} must be {nj} distinct, non-empty names")
+    return names
 
 
 def _refuse_repeated(files: Sequence[Path]) -> None:

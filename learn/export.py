@@ -95,6 +95,44 @@ def _ensemble_entry(predictor: TorquePredictor) -> dict[str, Any]:
     return {"ensemble": predictor.payload["ensemble"]["members"], "ensemble_output": "the members' mean (no std)"}
 
 
+def _manifest(predictor: TorquePredictor) -> dict[str, Any]:
+    """``model.json``: what the exported forward takes and gives, and where it came from."""
+    n = predictor.n_joints
+    return {
+        "format": "racer5-exported-model",
+        "forward": "forward(q, qd, qdd) -> tau; q, qd, qdd: (N, J) float64 in rad, rad/s, rad/s^2; tau: (N, T) "
+        "float64 in N m",
+        "joint_names": predictor.payload.get("joint_names") or [f"joint_{j + 1}" for j in range(n)],
+        "inputs_used": predictor.input_names,
+        "targets": predictor.target_names,
+        "units": {"q": "rad", "qd": "rad/s", "qdd": "rad/s^2", "tau": "N m"},
+        "arch": predictor.arch,
+        **_ensemble_entry(predictor),
+        "sweep_id": predictor.payload.get("sweep_id"),
+        "files": {"torchscript": "torchscript.pt", "torch.export": "model.pt2"},
+        "torch_version": torch.__version__,
+    }
+
+
+def _write_all(out: Path, images: dict[str, bytes], existing: list[str], created: bool) -> None:
+    """Each file atomically; on any failure the files this call added are removed again (and the
+    directory, where it made it): nothing half-exported."""
+    written: list[Path] = []
+    try:
+        for name, image in images.items():
+            with atomic_output(out / name) as tmp:
+                tmp.write_bytes(image)
+            written.append(out / name)
+    except BaseException:
+        for path in written:
+            if path.name not in existing:
+                path.unlink(missing_ok=True)
+        if created:
+            with contextlib.suppress(OSError):
+                out.rmdir()
+        raise
+
+
 def export_model(checkpoint: str | Path, out: str | Path | None = None, *, force: bool = False) -> dict[str, Any]:
     """Write the exported forms of the checkpoint into ``out``; returns the manifest."""
     predictor = TorquePredictor.load(checkpoint)
@@ -122,20 +160,7 @@ def export_model(checkpoint: str | Path, out: str | Path | None = None, *, force
     batch = torch.export.Dim("batch", min=1)
     with torch.no_grad():
         exported = torch.export.export(module, example, dynamic_shapes=({0: batch}, {0: batch}, {0: batch}))
-    manifest = {
-        "format": "racer5-exported-model",
-        "forward": "forward(q, qd, qdd) -> tau; q, qd, qdd: (N, J) float64 in rad, rad/s, rad/s^2; tau: (N, T) "
-        "float64 in N m",
-        "joint_names": predictor.payload.get("joint_names") or [f"joint_{j + 1}" for j in range(n)],
-        "inputs_used": predictor.input_names,
-        "targets": predictor.target_names,
-        "units": {"q": "rad", "qd": "rad/s", "qdd": "rad/s^2", "tau": "N m"},
-        "arch": predictor.arch,
-        **_ensemble_entry(predictor),
-        "sweep_id": predictor.payload.get("sweep_id"),
-        "files": {"torchscript": "torchscript.pt", "torch.export": "model.pt2"},
-        "torch_version": torch.__version__,
-    }
+    manifest = _manifest(predictor)
     # serialised in memory and written by Python: torch's own file writer aborts the process
     # (a c10::Error) where the disk fills or a file-size limit is hit
     images: dict[str, bytes] = {}
@@ -147,18 +172,5 @@ def export_model(checkpoint: str | Path, out: str | Path | None = None, *, force
     torch.export.save(exported, buffer)
     images["model.pt2"] = buffer.getvalue()
     images["model.json"] = (json.dumps(manifest, indent=2) + "\n").encode()
-    written: list[Path] = []
-    try:
-        for name, image in images.items():
-            with atomic_output(out / name) as tmp:
-                tmp.write_bytes(image)
-            written.append(out / name)
-    except BaseException:
-        for path in written:  # nothing half-exported: the files this call added removed again
-            if path.name not in existing:
-                path.unlink(missing_ok=True)
-        if created:
-            with contextlib.suppress(OSError):
-                out.rmdir()
-        raise
+    _write_all(out, images, existing, created)
     return {"out": str(out), **manifest}
