@@ -61,7 +61,9 @@ def test_sweep_feedforward_records_the_model_and_runs_the_servo_with_it(
     racer5, truth_input_model: Path, smoke_log: Path, tmp_path: Path
 ) -> None:
     out = tmp_path / "ff.h5"
-    r = racer5("sweep", "--preset", "smoke", "--out", str(out), "--feedforward", str(truth_input_model), "--quiet")
+    # a 1-epoch network's feedforward: its held joints may creep past the log check's bound (exit 3)
+    r = racer5("sweep", "--preset", "smoke", "--out", str(out), "--feedforward", str(truth_input_model), "--quiet",
+               "--accept-warnings")  # fmt: skip
     assert r.returncode == 0, r.stderr
     log = read_log(out, channels=fidelity.CHANNELS)
     label = log.config["controller"]["feedforward"]
@@ -72,7 +74,8 @@ def test_sweep_feedforward_records_the_model_and_runs_the_servo_with_it(
     # the same config again (from the log) finds and checks the same model
     cfg = tmp_path / "again.toml"
     cfg.write_text(f'[controller]\nfeedforward = "{label}"\n')
-    again = racer5("sweep", "--preset", "smoke", "--config", str(cfg), "--out", str(tmp_path / "again.h5"))
+    again = racer5("sweep", "--preset", "smoke", "--config", str(cfg), "--out", str(tmp_path / "again.h5"),
+                   "--accept-warnings")  # fmt: skip
     assert again.returncode == 0, again.stderr
     assert (
         json.loads(read_log(tmp_path / "again.h5", channels=["q"]).attrs["config"])["controller"]["feedforward"]

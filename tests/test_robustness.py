@@ -98,7 +98,7 @@ def test_outputs_in_a_missing_directory_or_on_a_directory(tmp_path, racer5, smok
         assert "no such directory" in r.stderr, r.stderr
     (tmp_path / "d.mcap").mkdir()
     r = racer5("export-mcap", str(smoke_log), str(tmp_path / "d.mcap"), "--force")
-    assert r.returncode == 2 and "is a directory" in r.stderr, r.stderr
+    assert r.returncode == 2 and "is an empty directory; give a file name" in r.stderr, r.stderr
 
 
 def test_temporaries_of_dead_processes_are_removed_by_the_next_write(tmp_path) -> None:

@@ -115,8 +115,13 @@ def test_existing_output_needs_force(tmp_path: Path, racer5) -> None:
     r = racer5("sweep", "--preset", "smoke", "--out", str(out), "--quiet")
     assert r.returncode == 2 and "--force" in r.stderr
     assert out.read_bytes() == b"precious"
-    assert racer5("sweep", "--preset", "smoke", "--out", str(out), "--quiet", "--force").returncode == 0
-    assert len(read_log(out)) > 1000
+    # --force replaces an earlier log, never a file of another kind (issue 28's output guard)
+    forced = racer5("sweep", "--preset", "smoke", "--out", str(out), "--quiet", "--force")
+    assert forced.returncode == 2 and "not a racer5 log" in forced.stderr and out.read_bytes() == b"precious"
+    out.unlink()
+    assert racer5("sweep", "--preset", "smoke", "--out", str(out), "--quiet").returncode == 0
+    assert racer5("sweep", "--preset", "smoke", "--out", str(out), "--quiet", "--force", "--seed", "3").returncode == 0
+    assert len(read_log(out)) > 1000 and read_log(out).attrs["seed"] == 3
 
 
 BAD_CONFIGS = {

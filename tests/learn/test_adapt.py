@@ -82,7 +82,7 @@ def test_adapt_writes_the_model_with_the_payload_and_refuses_what_it_cannot_adap
         api.adapt(ident, smoke_log, tmp_path / "grid")
     with pytest.raises(UserError, match="exists; pass --force"):
         api.adapt(ident, loaded_excitation, out)
-    with pytest.raises(LearnError, match="inside the model"):
+    with pytest.raises(UserError, match="lies inside the input"):  # the output guard's (issue 28)
         api.adapt(ident, loaded_excitation, ident / "sub")
     assert not (tmp_path / "twice").exists() and not (tmp_path / "grid").exists()
 
