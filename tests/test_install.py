@@ -32,7 +32,7 @@ def test_the_wheel_holds_one_top_level_package(tmp_path) -> None:
     # `python -m pytest` (the current directory on sys.path) would then find as the installed racer5
     source = tmp_path / "src"
     shutil.copytree(repo, source, ignore=shutil.ignore_patterns(
-        ".git", ".venv", "build", "*.egg-info", "__pycache__", ".*_cache", "racer5-demo", "*.h5"))  # fmt: skip
+        ".git", ".venv*", "build", "*.egg-info", "__pycache__", ".*_cache", "racer5-demo", "*.h5"))  # fmt: skip
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation",
                     "-w", str(tmp_path), str(source)], check=True, capture_output=True)  # fmt: skip
     (wheel,) = tmp_path.glob("racer5-*.whl")

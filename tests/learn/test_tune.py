@@ -228,9 +228,9 @@ def test_a_killed_tune_worker_is_an_error_not_a_hang(
 ) -> None:
     """kill -9 of the worker process: the parent finishes its own share, fails the dead worker's
     running trial, says so in one line and exits 2; the same command again finishes the study."""
-    # trials long enough (about 1 s each on 2 cores) that the worker still finds some to take (the
-    # workers take them as they are free)
-    cmd = [str(racer5_exe), "tune", "--data", str(regression_log), "--trials", "8", "--epochs", "150",
+    # trials long enough (60 epochs: about half a second each on 2 cores) that the worker still finds
+    # some to take (the workers take them as they are free)
+    cmd = [str(racer5_exe), "tune", "--data", str(regression_log), "--trials", "8", "--epochs", "60",
            "--workers", "2", "--pruner", "none", "--out", str(tmp_path)]  # fmt: skip
     proc, worker = _tune_with_a_busy_worker(cmd, tmp_path / "study.journal", child_pids)
     os.kill(worker, signal.SIGKILL)
@@ -250,7 +250,7 @@ def test_a_killed_tune_takes_its_workers_with_it(regression_log: Path, tmp_path:
                                                  child_pids, gone) -> None:  # fmt: skip
     """kill -9 of the tune itself: its worker dies too (it would hold the study's lock and train
     for nobody), so the same command runs again at once and finishes the study."""
-    cmd = [str(racer5_exe), "tune", "--data", str(regression_log), "--trials", "6", "--epochs", "150",
+    cmd = [str(racer5_exe), "tune", "--data", str(regression_log), "--trials", "6", "--epochs", "60",
            "--workers", "2", "--pruner", "none", "--out", str(tmp_path)]  # fmt: skip
     proc, worker = _tune_with_a_busy_worker(cmd, tmp_path / "study.journal", child_pids)
     os.kill(proc.pid, signal.SIGKILL)
