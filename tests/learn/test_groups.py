@@ -43,7 +43,7 @@ def _chain(n: int = 15_000, seed: int = 0) -> Dataset:
 
 
 def test_the_torques_dependencies_are_the_groups_proposed() -> None:
-    p = propose_groups(_chain())
+    p = propose_groups(_chain(), max_rows=1500)
     assert p.groups == [[0], [1, 2], [3]], p.report()
     # joint 3's torque needs joint 2's angle: its own state leaves most of it, the pair explains it
     assert p.own[2] > 0.2 and p.grouped[2] < 0.05 and p.explained[2][1] > 0.2
@@ -65,7 +65,7 @@ def test_auto_finds_the_groups_on_the_training_rows_only(monkeypatch) -> None:
 
     def spy(d, *args, rows=None, **kw):
         seen.append(len(rows))
-        return propose(d, *args, rows=rows, **kw)
+        return propose(d, *args, rows=rows, max_rows=1500, **kw)  # fewer rows per fit: seconds, not tens
 
     monkeypatch.setattr(groups_module, "propose_groups", spy)
     config = TrainConfig(arch="cascade", epochs=1, split="episode", features=data.spec)
@@ -89,19 +89,19 @@ def test_groups_are_spelled_and_checked_as_the_cascade_needs_them() -> None:
         FeatureSpec(groups="1;;2")
 
 
-def test_the_command_proposes_and_train_takes_given_groups(smoke_log: Path, tmp_path: Path, racer5) -> None:
-    r = racer5("groups", str(smoke_log), "--rows", "300", "--json")
-    assert r.returncode == 0, r.stderr
-    proposal = json.loads(r.stdout)
-    flat = [j for g in proposal["groups"] for j in g]
-    assert flat == [1, 2, 3, 4, 5, 6] and len(proposal["explained"]) == 6
-    given = racer5("train", "--data", str(smoke_log), "--arch", "multiple", "--epochs", "1", "--groups", "1,2,3;4,5,6",
-                   "--out", str(tmp_path / "m"), "--json")  # fmt: skip
-    assert given.returncode == 0, given.stderr
+def test_the_command_proposes_and_train_takes_given_groups(smoke_log: Path, tmp_path: Path, capsys) -> None:
+    from racer5.cli import main
     from racer5.learn.checkpoint import TorquePredictor
 
-    model = TorquePredictor.load(tmp_path / "m")
-    assert len(model.model.nets) == 2
-    bad = racer5("train", "--data", str(smoke_log), "--epochs", "1", "--groups", "1,2;4,5,6", "--out",
-                 str(tmp_path / "bad"))  # fmt: skip
-    assert bad.returncode == 2 and "groups" in bad.stderr and not (tmp_path / "bad").exists()
+    capsys.readouterr()
+    assert main(["groups", str(smoke_log), "--rows", "300", "--json"]) == 0
+    proposal = json.loads(capsys.readouterr().out)
+    flat = [j for g in proposal["groups"] for j in g]
+    assert flat == [1, 2, 3, 4, 5, 6] and len(proposal["explained"]) == 6
+    assert main(["train", "--data", str(smoke_log), "--arch", "multiple", "--epochs", "1", "--groups", "1,2,3;4,5,6",
+                 "--out", str(tmp_path / "m"), "--json"]) == 0  # fmt: skip
+    assert json.loads(capsys.readouterr().out)["groups"] == "1,2,3;4,5,6"
+    assert len(TorquePredictor.load(tmp_path / "m").model.nets) == 2
+    assert main(["train", "--data", str(smoke_log), "--epochs", "1", "--groups", "1,2;4,5,6", "--out",
+                 str(tmp_path / "bad")]) == 2  # fmt: skip
+    assert "groups" in capsys.readouterr().err and not (tmp_path / "bad").exists()
