@@ -12,9 +12,10 @@ from racer5.learn.errors import LearnError
 from racer5.learn.study import Cell, StudyConfig, cell_config, enqueue_cells, open_study, run_study
 from racer5.learn.train import TrainConfig
 
-# two cheap cells: the smoke grid cut to one speed level (9 s) and one 10 s excitation episode
+# two cheap cells: the smoke grid cut to one speed level (9 s) and one 10 s excitation episode; no
+# Lagrangian network (the slowest method to train: compare's tests train it through the same methods)
 CONFIG = StudyConfig(preset="smoke", protocols=("grid", "excitation"), robot_time_s=(10.5,),
-                     train=TrainConfig(epochs=1), workers=1)  # fmt: skip
+                     train=TrainConfig(epochs=1), workers=1, lagrangian=False)  # fmt: skip
 
 
 def _table(out: Path) -> list[dict]:
