@@ -140,13 +140,22 @@ DEMO_LAGRANGIAN: tuple[str, ...] = ()
 DEMO_DETECTORS = ("identified", "cascade-scaled-identified", "cascade-scaled")  # after the oracle and nominal
 
 
+def contact_config(config: SweepConfig) -> SweepConfig:
+    """The contact section's sweep: one 8-move episode of ``config``'s pick-place motion, not a
+    robot-time budget (a budget below one pick-place episode is refused; the demo preset's 10-move
+    episode is 49 s)."""
+    return replace(config, robot_time_s=None, pick_place=replace(config.pick_place, episodes=1, moves=8),
+                   configurations=1)  # fmt: skip
+
+
 def demo_contacts(run: DemoRun, config: SweepConfig, clean_log: Path) -> Any:
-    """The contact benchmark's small version: 40 s of ``config``'s motion pushed at the flange 60
-    times a minute, calibrated on its clean test sweep (``clean_log``, reused), the oracle,
-    the nominal model and :data:`DEMO_DETECTORS` as detectors (:mod:`racer5.learn.contact_bench`)."""
+    """The contact benchmark's small version: one episode of ``config``'s pick-place motion, 8 moves
+    (about 37 s on the demo preset, 26 s on smoke), pushed at the flange 60 times a minute,
+    calibrated on its clean test sweep (``clean_log``, reused), the oracle, the nominal model and
+    :data:`DEMO_DETECTORS` as detectors (:mod:`racer5.learn.contact_bench`)."""
     from racer5.learn.contact_bench import benchmark_contacts
 
-    short = replace(config, robot_time_s=40.0, pick_place=replace(config.pick_place, episodes=1), configurations=1)
+    short = contact_config(config)
     models: dict[str, str | Path] = {"oracle": "oracle", "nominal": "nominal"}
     for name in DEMO_DETECTORS:
         if any((run.out / "models" / name / f).exists() for f in ("model.pt", "physics.json")):
@@ -315,7 +324,8 @@ def _contact_section(run: DemoRun) -> list[str]:
 
     return [
         contacts_markdown(run.contacts).replace("## Contact detection", "## Contact detection: a small version"),
-        f"40 s of pushed motion ({run.contact_seconds:.0f} s of the demo's time here): the rates have wide "
+        f"One pick-place episode of pushed motion ({run.contact_seconds:.0f} s of the demo's time here): the rates "
+        "have wide "
         "intervals and the thresholds come from a short clean log. The benchmark with an hour of contact-free "
         "data and a few hundred contacts: `racer5 compare --contacts` (docs/contacts.md).",
         "",

@@ -23,3 +23,18 @@ def test_demo_runs_end_to_end(tmp_path: Path, racer5) -> None:
     assert "## Contact detection: a small version" in report and (tmp_path / "demo" / "contact_example.png").exists()
     again = racer5("demo", "--preset", "smoke", "--epochs", "1", "--out", str(tmp_path / "demo"))
     assert again.returncode == 2 and "--force" in again.stderr
+
+
+@pytest.mark.parametrize("preset", ["smoke", "demo"])
+def test_the_contact_sections_sweep_plans_on_every_demo_preset(preset: str) -> None:
+    """The demo's contact sweep on its own preset (the end-to-end test runs smoke only: a 40 s budget
+    below the demo preset's 49 s pick-place episode once failed the README's command 1 there)."""
+    from racer5.acquisition.config import load_config
+    from racer5.acquisition.protocol import plan_sweep
+    from racer5.demo import contact_config
+    from racer5.learn.battery import battery_configs
+
+    short = contact_config(battery_configs(load_config(preset=preset))["pick-place"])
+    plan = plan_sweep(short, short.robot_limits())
+    seconds = sum(e.n_samples for e in plan.episodes) * short.sample_period
+    assert len(plan.episodes) == 1 and 15 < seconds < 45, seconds
