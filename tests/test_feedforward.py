@@ -83,17 +83,21 @@ def test_sweep_feedforward_records_the_model_and_runs_the_servo_with_it(
     )
 
 
-def test_a_feedforward_that_cannot_drive_every_joint_is_refused(racer5, smoke_log: Path, tmp_path: Path) -> None:
+def test_a_feedforward_that_cannot_drive_every_joint_is_refused(smoke_log: Path, tmp_path: Path, capsys) -> None:
+    from racer5.cli import main  # in-process: three commands, no interpreter start-up each
+
     model = tmp_path / "no6"
-    r = racer5("train", "--data", str(smoke_log), "--epochs", "1", "--drop-joint", "6", "--out", str(model))
-    assert r.returncode == 0, r.stderr
-    bad = racer5("sweep", "--preset", "smoke", "--out", str(tmp_path / "x.h5"), "--feedforward", str(model))
-    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "every torque of this 6-joint one" in bad.stderr
+    assert main(["train", "--data", str(smoke_log), "--epochs", "1", "--drop-joint", "6", "--out", str(model),
+                 "--quiet"]) == 0  # fmt: skip
+    capsys.readouterr()
+    assert main(["sweep", "--preset", "smoke", "--out", str(tmp_path / "x.h5"), "--feedforward", str(model)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "every torque of this 6-joint one" in err, err
     assert not (tmp_path / "x.h5").exists()
     cfg = tmp_path / "stale.toml"
     cfg.write_text(f'[controller]\nfeedforward = "checkpoint:{model}#sha256:0000000000000000"\n')
-    stale = racer5("sweep", "--preset", "smoke", "--config", str(cfg), "--out", str(tmp_path / "y.h5"))
-    assert stale.returncode == 2 and stale.stderr.startswith("racer5: error: ")
+    assert main(["sweep", "--preset", "smoke", "--config", str(cfg), "--out", str(tmp_path / "y.h5")]) == 2
+    assert capsys.readouterr().err.startswith("racer5: error: ")
 
 
 def test_the_oracle_feedforward_is_the_exact_law_the_simulator_computes_itself() -> None:
