@@ -11,6 +11,8 @@ target (the paper's extra experiment).
 
 from __future__ import annotations
 
+import hashlib
+import weakref
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -39,6 +41,7 @@ __all__ = [
     "SPLITS",
     "Dataset",
     "FeatureSpec",
+    "RowsMemo",
     "Scalers",
     "Split",
     "all_inputs",
@@ -98,6 +101,27 @@ class _Column:
 
     def __set__(self, obj: object, value: Any) -> None:
         obj.__dict__[self.slot] = value
+
+
+class RowsMemo:
+    """Results computed once per dataset object and set of its rows (a fit on the training rows that
+    compare asks for again for its baselines, priors and tables). A weak reference to the dataset
+    keeps none alive and tells a reused ``id``; ``kind`` keeps different results of the same rows apart."""
+
+    def __init__(self) -> None:
+        self._store: dict[tuple[str, int, str], tuple[weakref.ref, Any]] = {}
+
+    def get(self, data: Dataset, rows: np.ndarray, make: Callable[[], Any], kind: str = "") -> Any:
+        """``make()`` for these rows of ``data``, or what it gave the first time."""
+        key = (kind, id(data), hashlib.sha1(np.ascontiguousarray(rows, dtype=np.int64).tobytes()).hexdigest())
+        cached = self._store.get(key)
+        if cached is not None and cached[0]() is data:
+            return cached[1]
+        value = make()
+        for stale in [k for k, (ref, _) in self._store.items() if ref() is None]:
+            del self._store[stale]
+        self._store[key] = (weakref.ref(data), value)
+        return value
 
 
 @dataclass

@@ -38,18 +38,16 @@ Models serialise to plain JSON (``to_dict``/``prior_from_dict``): a checkpoint n
 from __future__ import annotations
 
 import functools
-import hashlib
 import json
 import time
-import weakref
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from racer5.config import ConfigError, from_mapping, joint_context
-from racer5.learn.data import Dataset
+from racer5.learn.data import Dataset, RowsMemo
 from racer5.learn.errors import LearnError
 from racer5.learn.identification import (
     DEADZONE_KEYS,
@@ -383,32 +381,28 @@ def identify(
                            [START_MASS_SCALE, START_ARMATURE_SCALE], ident["unidentified"], report)  # fmt: skip
 
 
-# identify_rows' last fits: (kind, id of the dataset, digest of the rows) -> (a weak reference to it, the
-# model). compare fits the same training rows for the baselines, the hybrid's prior and the generalisation
-# tables; a weak reference keeps no dataset alive and tells a reused id.
-_IDENTIFIED: dict[tuple[str, int, str], tuple[weakref.ref, IdentifiedModel | LeastSquaresModel]] = {}
+# identify_rows' fits: compare fits the same training rows for the baselines, the hybrid's prior and the
+# generalisation tables
+_IDENTIFIED = RowsMemo()
 
 
 def _identified_rows(data: Dataset, rows: np.ndarray, kind: str) -> IdentifiedModel | LeastSquaresModel:
     check_mjcf(data, kind)
-    key = (kind, id(data), hashlib.sha1(np.ascontiguousarray(rows, dtype=np.int64).tobytes()).hexdigest())
-    cached = _IDENTIFIED.get(key)
-    if cached is not None and cached[0]() is data:
-        return cached[1]
+    return cast(
+        "IdentifiedModel | LeastSquaresModel", _IDENTIFIED.get(data, rows, lambda: _identify(data, rows, kind), kind)
+    )
+
+
+def _identify(data: Dataset, rows: np.ndarray, kind: str) -> IdentifiedModel | LeastSquaresModel:
     rows = rows[_evenly_spaced(len(rows))]  # identify's own subsample, taken before the state is gathered
     tau = np.zeros((len(rows), data.n_joints))
     tau[:, data.target_joints] = data.y[rows]
-    model: IdentifiedModel | LeastSquaresModel
     if kind == "identified-ls":
         s = data.joint_state(rows)
-        model = identify_least_squares(data.attrs["mjcf"], s[:, 0], s[:, 1], s[:, 2], tau)
-    else:
-        q, qd, qdd = offline_state(data, rows)
-        model = identify(data.attrs["mjcf"], q, qd, qdd, tau, np.asarray(data.target_joints))
-        model.fit["state"] = f"zero-phase derivatives of the measured positions (Savitzky-Golay, {OFFLINE_WINDOW_S} s)"
-    for stale in [k for k, (ref, _) in _IDENTIFIED.items() if ref() is None]:
-        del _IDENTIFIED[stale]
-    _IDENTIFIED[key] = (weakref.ref(data), model)
+        return identify_least_squares(data.attrs["mjcf"], s[:, 0], s[:, 1], s[:, 2], tau)
+    q, qd, qdd = offline_state(data, rows)
+    model = identify(data.attrs["mjcf"], q, qd, qdd, tau, np.asarray(data.target_joints))
+    model.fit["state"] = f"zero-phase derivatives of the measured positions (Savitzky-Golay, {OFFLINE_WINDOW_S} s)"
     return model
 
 

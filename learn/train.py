@@ -12,10 +12,8 @@ itself is trained on scaled data; so runs with and without scaling compare like 
 from __future__ import annotations
 
 import copy
-import hashlib
 import math
 import time
-import weakref
 from collections.abc import Callable, Collection, Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -28,7 +26,7 @@ from torch import nn
 
 from racer5.learn.backprop import OPTIMIZERS, make_optimizer, optimizer_for, training_step
 from racer5.learn.config import DEFAULT_HIDDEN, FeatureSpec, TrainConfig, config_dict, train_config_from_mapping
-from racer5.learn.data import Dataset, Scalers, Split, routing, split
+from racer5.learn.data import Dataset, RowsMemo, Scalers, Split, routing, split
 from racer5.learn.errors import LearnError
 from racer5.learn.metrics import SPEED_BINS, dataset_metrics, error_metrics, streamed_metrics, streamed_metrics_of
 from racer5.learn.physics import TorqueModel, physics_model, torque_on
@@ -401,8 +399,7 @@ def for_data(config: TrainConfig, data: Dataset) -> TrainConfig:
     return replace(config, features=data.spec, split=how)
 
 
-# regrouped's proposals: (id of the dataset, digest of the rows) -> (a weak reference to it, the groups)
-_PROPOSED: dict[tuple[int, str], tuple[weakref.ref, str]] = {}
+_PROPOSED = RowsMemo()  # regrouped's proposals: each dataset's rows searched once
 
 
 def regrouped(data: Dataset, rows: np.ndarray) -> Dataset:
@@ -411,15 +408,10 @@ def regrouped(data: Dataset, rows: np.ndarray) -> Dataset:
     features; the same rows of the same dataset are searched once."""
     from racer5.learn.groups import parse_groups, propose_groups
 
-    key = (id(data), hashlib.sha1(np.ascontiguousarray(rows, dtype=np.int64).tobytes()).hexdigest())
-    cached = _PROPOSED.get(key)
-    if cached is None or cached[0]() is not data:
-        for stale in [k for k, (ref, _) in _PROPOSED.items() if ref() is None]:
-            del _PROPOSED[stale]
-        cached = _PROPOSED[key] = (weakref.ref(data), propose_groups(data, rows=rows).text)
+    text = _PROPOSED.get(data, rows, lambda: propose_groups(data, rows=rows).text)
     out = copy.copy(data)
-    out.joint_groups = parse_groups(cached[1], data.spec.joints)
-    out.spec = replace(data.spec, groups=cached[1])
+    out.joint_groups = parse_groups(text, data.spec.joints)
+    out.spec = replace(data.spec, groups=text)
     return out
 
 
