@@ -21,7 +21,8 @@ of unconstrained numbers, with simple bounds only for the friction terms.
 **Prior: the entropic (Bregman log-det) divergence** of Lee, Wensing and Park (2020) from the start
 body, ``D(J, J0) = tr(J0^-1 J) - log det(J0^-1 J) - 4``, which in these coordinates is just
 ``sum V_ij^2 - 2 sum l_i - 4`` (zero at the start, convex, infinite as a body degenerates); a rotor
-inertia ``a = a0 exp(rho)`` gets the scalar version ``a/a0 - log(a/a0) - 1``. Against the data term
+inertia ``a = a0 exp(rho)`` gets the scalar version ``a/a0 - log(a/a0) - 1``, at :data:`ROTOR_PRIOR` of a
+body's weight (a rotor is one scalar any acceleration of its joint shows). Against the data term
 (the mean over joints of the torque residual's MSE over that joint's torque variance) it weighs
 :data:`PRIOR_WEIGHT` times the residual the unconstrained least squares leaves: exact data are
 fitted exactly, a noisy or imperfect log leans on the prior as much as it is unexplained. The
@@ -58,6 +59,10 @@ from racer5.sim.regressor import moving_bodies, regressor
 # the entropic prior's weight against the data term (a mean nMSE), per unit of what the least squares leaves
 # unexplained (0.07 on the demo sweep: a weight of 0.1 there; chosen on held-out logs, docs/regression.md)
 PRIOR_WEIGHT = 1.5
+# a rotor inertia's prior, relative to a body's: a rotor is one scalar on its joint's diagonal, which any motion that
+# accelerates the joint sees; at the bodies' weight it stayed at the start model's 0.8x on every log (468 s of
+# excitation included), while the combinations a grid leaves open are the bodies' (docs/regression.md, "The prior")
+ROTOR_PRIOR = 0.01
 FRICTION_RIDGE = 1e-5  # a friction or deadzone coefficient's pull toward zero (in units of the joint's torque spread)
 FRICTION_KEYS = ("coulomb_positive", "coulomb_negative", "stribeck_positive", "stribeck_negative", "viscous",
                  "stribeck_velocity", "smoothing_velocity")  # fmt: skip
@@ -310,9 +315,9 @@ class Problem:
         g[:, 4:] = gv[:, _IUPPER[0], _IUPPER[1]] + lam * 2.0 * v[:, _IUPPER[0], _IUPPER[1]]
         prior = float(np.sum(v * v) - 2.0 * np.sum(np.log(diag)) - 4.0 * self.n_bodies)
         rho = x[nb : self.p]
-        grad[nb : self.p] = gtheta[nb : self.p] * self.arm0 * np.exp(rho) + lam * (np.exp(rho) - 1.0)
-        prior += float(np.sum(np.exp(rho) - rho - 1.0))
-        return lam * prior
+        lr = lam * ROTOR_PRIOR
+        grad[nb : self.p] = gtheta[nb : self.p] * self.arm0 * np.exp(rho) + lr * (np.exp(rho) - 1.0)
+        return lam * prior + lr * float(np.sum(np.exp(rho) - rho - 1.0))
 
     def residual_nmse(self, x: np.ndarray) -> float:
         """The data term evaluated row by row (the exact deadzone ramp, not the held one)."""
