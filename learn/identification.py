@@ -24,8 +24,10 @@ body, ``D(J, J0) = tr(J0^-1 J) - log det(J0^-1 J) - 4``, which in these coordina
 inertia ``a = a0 exp(rho)`` gets the scalar version ``a/a0 - log(a/a0) - 1``, at :data:`ROTOR_PRIOR` of a
 body's weight (a rotor is one scalar any acceleration of its joint shows). Against the data term
 (the mean over joints of the torque residual's MSE over that joint's torque variance) it weighs
-:data:`PRIOR_WEIGHT` times the residual the unconstrained least squares leaves: exact data are
-fitted exactly, a noisy or imperfect log leans on the prior as much as it is unexplained. The
+:data:`PRIOR_WEIGHT` times the residual the unconstrained least squares leaves (exact data are
+fitted exactly, a noisy or imperfect log leans on the prior as much as it is unexplained), falling as
+1/time beyond :data:`PRIOR_SECONDS` of robot time (:func:`prior_weight`: the data's evidence grows
+with the samples, a prior's does not). The
 combinations no motion of the log excites stay at the start model, never at a value fitted to noise.
 
 **Friction and deadzone, per joint** (the laws of :mod:`racer5.sim.effects`, fitted jointly):
@@ -57,8 +59,11 @@ from racer5.sim.dynamics import RigidBodyModel
 from racer5.sim.regressor import moving_bodies, regressor
 
 # the entropic prior's weight against the data term (a mean nMSE), per unit of what the least squares leaves
-# unexplained (0.07 on the demo sweep: a weight of 0.1 there; chosen on held-out logs, docs/regression.md)
+# unexplained (the smoke sweep's 16 s; on held-out logs, docs/regression.md "The prior")
 PRIOR_WEIGHT = 1.5
+# ... for a log of up to PRIOR_SECONDS of robot time; a longer one's is PRIOR_WEIGHT x PRIOR_SECONDS / its time, as a
+# Bayesian prior weighs against the data: fixed, while the data's evidence grows with the samples (:func:`prior_weight`)
+PRIOR_SECONDS = 16.0
 # a rotor inertia's prior, relative to a body's: a rotor is one scalar on its joint's diagonal, which any motion that
 # accelerates the joint sees; at the bodies' weight it stayed at the start model's 0.8x on every log (468 s of
 # excitation included), while the combinations a grid leaves open are the bodies' (docs/regression.md, "The prior")
@@ -80,6 +85,18 @@ for _row, (_a, _b) in zip(range(4, 10), ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2),
                 _PHI[_row, 5 * _c] = 1.0
     else:  # I_ab = -Sigma_ab
         _PHI[_row, 4 * _a + _b] = -1.0
+
+
+def prior_weight(seconds: float | None) -> float:
+    """The prior's weight per unit of the least squares' residual for rows that stand for ``seconds``
+    of robot time: :data:`PRIOR_WEIGHT` up to :data:`PRIOR_SECONDS`, falling as 1/time beyond (None:
+    not known, the full weight). The data term is a mean over rows, so a prior that did not fall
+    would count as much against 468 s of excitation as against 16 s of a grid: it held every rotor
+    inertia and the bodies' inertial combinations near the start model on the long logs, whose
+    held-out torque is better fitted with a tenth of that weight (docs/regression.md, "The prior")."""
+    if seconds is None or not np.isfinite(seconds) or seconds <= PRIOR_SECONDS:
+        return PRIOR_WEIGHT
+    return PRIOR_WEIGHT * PRIOR_SECONDS / seconds
 
 
 def pseudo_inertia(p: np.ndarray) -> np.ndarray:

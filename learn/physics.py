@@ -52,7 +52,6 @@ from racer5.learn.errors import LearnError
 from racer5.learn.identification import (
     DEADZONE_KEYS,
     FRICTION_KEYS,
-    PRIOR_WEIGHT,
     Problem,
     deadzone_lift,
     fit,
@@ -62,6 +61,7 @@ from racer5.learn.identification import (
     parameter_scale,
     structural_regressor,
 )
+from racer5.learn.identification import prior_weight as ident_prior_weight
 from racer5.learn.registry import BY_NAME, PHYSICS_FILE, PHYSICS_MODELS, PRIORS  # noqa: F401 (PRIORS: re-exported)
 from racer5.sim.arm import RobotError
 from racer5.sim.description import RobotDescription, describe_robot
@@ -354,11 +354,14 @@ def identify(
     qdd: np.ndarray,
     tau: np.ndarray,
     joints: np.ndarray | None = None,
-    prior_weight: float = PRIOR_WEIGHT,
+    prior_weight: float | None = None,
+    seconds: float | None = None,
 ) -> IdentifiedModel:
     """Physically consistent fit (:mod:`racer5.learn.identification`) to measured torques: every
     moving body physical, rotor inertias positive, each joint's friction and deadzone, the entropic
-    prior toward the start model. ``joints``: the columns of ``tau`` that are data (default all)."""
+    prior toward the start model. ``joints``: the columns of ``tau`` that are data (default all).
+    ``seconds``: the robot time the rows stand for (before any subsample), which sets the prior's
+    weight (:func:`racer5.learn.identification.prior_weight`) unless ``prior_weight`` is given."""
     t0 = time.perf_counter()
     f = _fitting(mjcf, q, qd, qdd, tau, "identified")
     nv, n = f.q.shape[1], f.n_rigid
@@ -367,12 +370,14 @@ def identify(
     mask = np.zeros(nv, dtype=bool)
     mask[np.arange(nv) if joints is None else np.asarray(joints)] = True
     problem = Problem(y.reshape(-1, n), f.tau - welded, f.qd, f.theta0[:n], len(moving_bodies(f.rigid)),
-                      prior_weight, mask)  # fmt: skip
+                      ident_prior_weight(seconds) if prior_weight is None else prior_weight, mask)  # fmt: skip
     result = fit(problem)
     ident = identifiability(y[:, mask].reshape(-1, n), structural_regressor(f.rigid)[:, :, :n][:, mask].reshape(-1, n),
                             parameter_scale(f.theta0[:n], nv), parameter_names(f.rigid))  # fmt: skip
     keys = ("iterations", "objective", "data_nmse", "least_squares_nmse", "prior_weight", "converged", "message")
     report = {k: result[k] for k in keys}
+    report["prior_weight_per_residual"] = problem.prior_weight
+    report["robot_seconds"] = seconds
     report["seconds"] = round(time.perf_counter() - t0, 3)
     report["rows"] = len(f.q)
     law = {k: v.tolist() for k, v in result["friction"].items()}
@@ -394,14 +399,16 @@ def _identified_rows(data: Dataset, rows: np.ndarray, kind: str) -> IdentifiedMo
 
 
 def _identify(data: Dataset, rows: np.ndarray, kind: str) -> IdentifiedModel | LeastSquaresModel:
-    rows = rows[_evenly_spaced(len(rows))]  # identify's own subsample, taken before the state is gathered
+    whole, rows = rows, rows[_evenly_spaced(len(rows))]  # identify's own subsample, before the state is gathered
     tau = np.zeros((len(rows), data.n_joints))
     tau[:, data.target_joints] = data.y[rows]
     if kind == "identified-ls":
         s = data.joint_state(rows)
         return identify_least_squares(data.attrs["mjcf"], s[:, 0], s[:, 1], s[:, 2], tau)
     q, qd, qdd = offline_state(data, rows)
-    model = identify(data.attrs["mjcf"], q, qd, qdd, tau, np.asarray(data.target_joints))
+    period = float(data.attrs.get("sample_period", 0.0) or 0.0)
+    model = identify(data.attrs["mjcf"], q, qd, qdd, tau, np.asarray(data.target_joints),
+                     seconds=len(whole) * period if period > 0 else None)  # fmt: skip
     model.fit["state"] = f"zero-phase derivatives of the measured positions (Savitzky-Golay, {OFFLINE_WINDOW_S} s)"
     return model
 

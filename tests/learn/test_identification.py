@@ -111,6 +111,30 @@ def test_an_exact_law_is_recovered_physically() -> None:
         identify(mjcf, q[:50], qd[:50], qdd[:50], tau[:50])
 
 
+def test_the_prior_weighs_less_against_more_robot_time() -> None:
+    """The prior's weight is fixed up to PRIOR_SECONDS of data and falls as 1/time beyond, so the same
+    rows standing for a longer log lean less on the start model: a smaller data residual, farther
+    from the start; ``identify`` records the weight and the time."""
+    from racer5.learn.identification import PRIOR_SECONDS, PRIOR_WEIGHT, prior_weight
+
+    assert prior_weight(None) == prior_weight(1.0) == prior_weight(PRIOR_SECONDS) == PRIOR_WEIGHT
+    assert prior_weight(10 * PRIOR_SECONDS) == pytest.approx(PRIOR_WEIGHT / 10)
+    assert prior_weight(float("nan")) == PRIOR_WEIGHT
+    mjcf = model_xml()
+    rng = np.random.default_rng(4)
+    q = rng.uniform(-1.5, 1.5, (1500, 6))
+    qd, qdd = rng.normal(0, 0.8, q.shape), rng.normal(0, 4.0, q.shape)
+    effects = Effects(EffectsConfig(), joint_limits(load_model(xml=mjcf)).torque)
+    tau = effects.compensate_deadzone(_rigid(mjcf).inverse(q, qd, qdd) + effects.friction(qd))
+    noisy = tau + rng.normal(0, 1, tau.shape) * 0.05 * tau.std(axis=0)
+    short, long = (identify(mjcf, q, qd, qdd, noisy, seconds=s) for s in (PRIOR_SECONDS, 1000 * PRIOR_SECONDS))
+    assert short.fit["prior_weight_per_residual"] == PRIOR_WEIGHT and short.fit["robot_seconds"] == PRIOR_SECONDS
+    assert long.fit["prior_weight_per_residual"] == pytest.approx(PRIOR_WEIGHT / 1000)
+    assert long.fit["data_nmse"] < short.fit["data_nmse"]
+    rotor = np.asarray(long.theta[-6:]) / np.asarray(short.theta[-6:])
+    assert np.abs(rotor - 1).max() > 0.01  # what the prior held, the data now move
+
+
 def _part_nmse(model, data) -> dict[str, float]:
     rows = np.arange(len(data))
     truth, s = data.parts_of(rows), data.joint_state(rows)
@@ -148,8 +172,10 @@ def test_identify_writes_a_checkpoint_predict_and_feedforward_take(identified_di
     from racer5.learn.checkpoint import feedforward_model
     from racer5.learn.predict import predict_log
 
-    model, _ = load_physics(identified_dir)
+    model, payload = load_physics(identified_dir)
     data = load_dataset(str(smoke_log))
+    seconds = len(data) * float(data.attrs["sample_period"])  # every row of the log: its robot time sets the prior
+    assert payload["report"]["fit"]["robot_seconds"] == pytest.approx(seconds)
     p = predict_log(identified_dir, str(smoke_log))
     np.testing.assert_allclose(p.torque, torque_on(model, data))
     assert p.model == "identified" and p.metrics["test_mse_truth"] < 0.1
