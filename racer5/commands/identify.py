@@ -66,7 +66,13 @@ def report_text(r: dict[str, Any]) -> str:
     lines = [f"{r['model']} on {r['samples']} samples" + (f", saved {r['out']}" if r.get("out") else "")]
     fit = r.get("fit")
     if fit:
-        lines[0] += f" ({fit['rows']} rows fitted in {fit['seconds']:.1f} s, {fit['iterations']} iterations)"
+        lines[0] += f" ({fit['rows']} rows fitted in {fit['seconds']:.1f} s, {fit['iterations']} iterations"
+        if fit.get("prior_weight_per_residual") is not None:  # the prior falls with the data's robot time
+            robot = fit.get("robot_seconds")
+            lines[0] += f"; prior weight {fit['prior_weight_per_residual']:.3g}" + (
+                f" for {robot:.0f} s of data" if robot else ""
+            )
+        lines[0] += ")"
     lines += _links(r)
     rotors = "rotor inertia kg m^2: " + ", ".join(_f(v) for v in r["rotor_inertia"])
     if r["truth"]:
