@@ -43,7 +43,8 @@ deadzone ramp, the torque is linear in the standard parameters and six coefficie
 the data reduce to Gram matrices (:class:`Problem`) and an evaluation of the objective and its
 analytic gradient is O(P^2) in the unknowns, whatever the rows: no dynamics inside the optimiser.
 Five rounds alternate a grid search of those nonlinear terms per joint (non-negative least squares
-at each point, the rigid part held) with L-BFGS-B over everything else through the log-Cholesky
+at each point, the rigid part held; the best point then polished within its grid cell, kept where
+held-out rows agree: :func:`_polished`) with L-BFGS-B over everything else through the log-Cholesky
 map; the first round has no deadzone, so later rounds take each row's ramp from a model's needed
 torque, never from the measured torque (which would carry its noise into a regressor).
 """
@@ -159,10 +160,42 @@ def deadzone_lift(dead: dict[str, np.ndarray], needed: np.ndarray) -> np.ndarray
 
 
 _LINEAR = ("coulomb_positive", "coulomb_negative", "stribeck_positive", "stribeck_negative", "viscous", "threshold")
+POLISH_HELD_OUT = (2, 7)  # of ten contiguous blocks of a fit's rows: where a polished friction term must also fit
 _VC_GRID = np.geomspace(0.005, 0.1, 6)  # rad/s: the smoothing velocity's candidates
 _VS_GRID = np.geomspace(0.02, 0.3, 6)  # rad/s: the Stribeck velocity's
 _BAND_GRID = np.geomspace(1e-3, 0.1, 6)  # the compensation band's, x the joint's torque spread (a wide band would scale
 # every small torque: a gain, not a deadzone)
+
+
+def _refine(f: Any, start: tuple[float, ...], grids: tuple[np.ndarray, ...]) -> np.ndarray:
+    """The minimum of ``f`` (of positive values: velocities, a band) within the grid cell of its best
+    point ``start`` (half a step each way, in their logarithms; Nelder-Mead). The grid alone leaves the
+    friction law's velocities and the deadzone's band up to half a step off the truth (the Racer-5's
+    0.05 and 0.15 rad/s between its 0.030, 0.055 and 0.101, 0.174), and that bias was most of what a
+    consistent fit's feedforward missed on the shoulder and elbow. Free of the cell, a grid sweep's
+    few constant speeds let a velocity wander along a flat valley (joint 2's Stribeck height 2.4 ->
+    5.8 N m for 0.07% of the residual): the grid picks the cell, the polish the point in it, and
+    :meth:`Problem.search` keeps the polish only where held-out rows agree."""
+    from scipy.optimize import minimize
+
+    step = np.log([g[1] / g[0] for g in grids])
+    x0 = np.log(start)
+    lo = np.maximum(x0 - 0.5 * step, np.log([g[0] for g in grids]))
+    hi = np.minimum(x0 + 0.5 * step, np.log([g[-1] for g in grids]))
+    simplex = np.vstack([x0] + [x0 + 0.5 * step[k] * np.eye(len(x0))[k] for k in range(len(x0))])
+    options = {"initial_simplex": simplex, "xatol": 0.01, "fatol": 0.0, "maxfev": 40 * len(x0)}
+    res = minimize(lambda x: f(np.exp(np.clip(x, lo, hi))), x0, method="Nelder-Mead", options=options)
+    return np.exp(np.clip(res.x, lo, hi))
+
+
+def _polished(f: Any, start: np.ndarray, grids: tuple[np.ndarray, ...], check: bool) -> np.ndarray:
+    """The grid's best point ``start`` polished within its cell on the fitting rows (:func:`_refine`
+    of ``f(v, "fit")``), kept where the held-out rows' residual (``f(v, "held")``) falls with it;
+    else the grid point (and without rows to ``check`` on, no polish)."""
+    if not check:
+        return start
+    point = _refine(lambda v: f(v, "fit"), tuple(start), grids)
+    return point if f(point, "held") < f(start, "held") else start
 
 
 @dataclass
@@ -251,23 +284,39 @@ class Problem:
         needed = rigid + friction_torque(law, self.qd)
         target = self.b - rigid
         ramp = np.zeros_like(self.b)
+        held = np.isin(np.arange(self.n) * 10 // max(self.n, 1), POLISH_HELD_OUT)  # blocks of rows: a polish's check
+        if held.sum() < 50 or (~held).sum() < 50:
+            held[:] = False  # too few rows to hold any out: no polish
+
+        def residual(cols: np.ndarray, t: np.ndarray, part: str) -> float:
+            """The non-negative least squares' residual on every row (``all``) or on the fitting rows
+            (``fit``), or the held-out rows' residual of the fitting rows' coefficients (``held``)."""
+            if part == "all":
+                return float(nnls(cols, t)[1])
+            coef, fitted = nnls(cols[~held], t[~held])
+            return float(fitted) if part == "fit" else float(np.linalg.norm(cols[held] @ coef - t[held]))
+
         for j in map(int, np.flatnonzero(self.w > 0)):
             if deadzone:
                 ramp[:, j] = np.clip(needed[:, j] / self.band[j], -1.0, 1.0)
-            best = (np.inf, self.vc[j], self.vs[j])
-            for vc in _VC_GRID:
-                for vs in _VS_GRID:
-                    self.vc[j], self.vs[j] = vc, vs
-                    best = min(best, (nnls(self.columns(j, ramp[:, j]), target[:, j])[1], vc, vs))
-            self.vc[j], self.vs[j] = best[1], best[2]
+
+            def velocities(v: np.ndarray, part: str = "all", j: int = j) -> float:  # the residual at (vc, vs)
+                self.vc[j], self.vs[j] = v
+                return residual(self.columns(j, ramp[:, j]), target[:, j], part)
+
+            grid = min((velocities(np.array([vc, vs])), vc, vs) for vc in _VC_GRID for vs in _VS_GRID)
+            self.vc[j], self.vs[j] = _polished(velocities, np.array(grid[1:]), (_VC_GRID, _VS_GRID), bool(held.any()))
             if not deadzone:
                 continue
             cols = self.columns(j, ramp[:, j])
-            best_band = (np.inf, self.band[j])
-            for band in _BAND_GRID * self.sigma[j]:
-                cols[:, 5] = np.clip(needed[:, j] / band, -1.0, 1.0)
-                best_band = min(best_band, (nnls(cols, target[:, j])[1], band))
-            self.band[j] = best_band[1]
+
+            def lift(v: np.ndarray, part: str = "all", j: int = j, cols: np.ndarray = cols) -> float:
+                cols[:, 5] = np.clip(needed[:, j] / v[0], -1.0, 1.0)  # the residual at the band
+                return residual(cols, target[:, j], part)
+
+            bands = _BAND_GRID * self.sigma[j]
+            start = min((lift(np.array([band])), band) for band in bands)[1]
+            self.band[j] = _polished(lift, np.array([start]), (bands,), bool(held.any()))[0]
             ramp[:, j] = np.clip(needed[:, j] / self.band[j], -1.0, 1.0)
         self.set_ramp(ramp)
 
