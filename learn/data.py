@@ -124,6 +124,10 @@ class RowsMemo:
         self._store[key] = (weakref.ref(data), value)
         return value
 
+    def clear(self) -> None:
+        """Forget every result (a benchmark that times the fit itself)."""
+        self._store.clear()
+
 
 @dataclass
 class Dataset:
