@@ -27,7 +27,8 @@ body's weight (a rotor is one scalar any acceleration of its joint shows). Again
 :data:`PRIOR_WEIGHT` times the residual the unconstrained least squares leaves (exact data are
 fitted exactly, a noisy or imperfect log leans on the prior as much as it is unexplained), falling as
 1/time beyond :data:`PRIOR_SECONDS` of robot time (:func:`prior_weight`: the data's evidence grows
-with the samples, a prior's does not). The
+with the robot time, a prior's does not; time, not samples, as neighbouring samples at 2 ms carry
+much the same motion). The
 combinations no motion of the log excites stay at the start model, never at a value fitted to noise.
 
 **Friction and deadzone, per joint** (the laws of :mod:`racer5.sim.effects`, fitted jointly):
@@ -63,7 +64,7 @@ from racer5.sim.regressor import moving_bodies, regressor
 # unexplained (the smoke sweep's 16 s; on held-out logs, docs/regression.md "The prior")
 PRIOR_WEIGHT = 1.5
 # ... for a log of up to PRIOR_SECONDS of robot time; a longer one's is PRIOR_WEIGHT x PRIOR_SECONDS / its time, as a
-# Bayesian prior weighs against the data: fixed, while the data's evidence grows with the samples (:func:`prior_weight`)
+# Bayesian prior weighs against the data: fixed, while the evidence grows with the robot time (:func:`prior_weight`)
 PRIOR_SECONDS = 16.0
 # a rotor inertia's prior, relative to a body's: a rotor is one scalar on its joint's diagonal, which any motion that
 # accelerates the joint sees; at the bodies' weight it stayed at the start model's 0.8x on every log (468 s of
@@ -161,6 +162,8 @@ def deadzone_lift(dead: dict[str, np.ndarray], needed: np.ndarray) -> np.ndarray
 
 _LINEAR = ("coulomb_positive", "coulomb_negative", "stribeck_positive", "stribeck_negative", "viscous", "threshold")
 POLISH_HELD_OUT = (2, 7)  # of ten contiguous blocks of a fit's rows: where a polished friction term must also fit
+POLISH_MOVING = 0.02  # rad/s: a joint is polished only where both parts of the rows hold 50 rows of it moving faster
+POLISH_MARGIN = 1e-4  # ... and kept only where the held-out residual falls by more than this fraction
 _VC_GRID = np.geomspace(0.005, 0.1, 6)  # rad/s: the smoothing velocity's candidates
 _VS_GRID = np.geomspace(0.02, 0.3, 6)  # rad/s: the Stribeck velocity's
 _BAND_GRID = np.geomspace(1e-3, 0.1, 6)  # the compensation band's, x the joint's torque spread (a wide band would scale
@@ -190,12 +193,14 @@ def _refine(f: Any, start: tuple[float, ...], grids: tuple[np.ndarray, ...]) -> 
 
 def _polished(f: Any, start: np.ndarray, grids: tuple[np.ndarray, ...], check: bool) -> np.ndarray:
     """The grid's best point ``start`` polished within its cell on the fitting rows (:func:`_refine`
-    of ``f(v, "fit")``), kept where the held-out rows' residual (``f(v, "held")``) falls with it;
-    else the grid point (and without rows to ``check`` on, no polish)."""
+    of ``f(v, "fit")``), kept where the held-out rows' residual (``f(v, "held")``) falls with it by
+    more than :data:`POLISH_MARGIN`; else the grid point. No polish without rows to ``check`` on
+    (fewer than 50 of the joint moving in either part: a grid's held-out blocks where it stands).
+    The polish stays inside the grid's range (a velocity at the grid's end stays there)."""
     if not check:
         return start
     point = _refine(lambda v: f(v, "fit"), tuple(start), grids)
-    return point if f(point, "held") < f(start, "held") else start
+    return point if f(point, "held") < (1.0 - POLISH_MARGIN) * f(start, "held") else start
 
 
 @dataclass
@@ -299,13 +304,15 @@ class Problem:
         for j in map(int, np.flatnonzero(self.w > 0)):
             if deadzone:
                 ramp[:, j] = np.clip(needed[:, j] / self.band[j], -1.0, 1.0)
+            moving = np.abs(self.qd[:, j]) > POLISH_MOVING
+            check = bool(held.any() and (moving & held).sum() >= 50 and (moving & ~held).sum() >= 50)
 
             def velocities(v: np.ndarray, part: str = "all", j: int = j) -> float:  # the residual at (vc, vs)
                 self.vc[j], self.vs[j] = v
                 return residual(self.columns(j, ramp[:, j]), target[:, j], part)
 
             grid = min((velocities(np.array([vc, vs])), vc, vs) for vc in _VC_GRID for vs in _VS_GRID)
-            self.vc[j], self.vs[j] = _polished(velocities, np.array(grid[1:]), (_VC_GRID, _VS_GRID), bool(held.any()))
+            self.vc[j], self.vs[j] = _polished(velocities, np.array(grid[1:]), (_VC_GRID, _VS_GRID), check)
             if not deadzone:
                 continue
             cols = self.columns(j, ramp[:, j])
@@ -316,7 +323,7 @@ class Problem:
 
             bands = _BAND_GRID * self.sigma[j]
             start = min((lift(np.array([band])), band) for band in bands)[1]
-            self.band[j] = _polished(lift, np.array([start]), (bands,), bool(held.any()))[0]
+            self.band[j] = _polished(lift, np.array([start]), (bands,), check)[0]
             ramp[:, j] = np.clip(needed[:, j] / self.band[j], -1.0, 1.0)
         self.set_ramp(ramp)
 

@@ -406,11 +406,28 @@ def _identify(data: Dataset, rows: np.ndarray, kind: str) -> IdentifiedModel | L
         s = data.joint_state(rows)
         return identify_least_squares(data.attrs["mjcf"], s[:, 0], s[:, 1], s[:, 2], tau)
     q, qd, qdd = offline_state(data, rows)
-    period = float(data.attrs.get("sample_period", 0.0) or 0.0)
     model = identify(data.attrs["mjcf"], q, qd, qdd, tau, np.asarray(data.target_joints),
-                     seconds=len(whole) * period if period > 0 else None)  # fmt: skip
+                     seconds=robot_seconds(data, whole))  # fmt: skip
     model.fit["state"] = f"zero-phase derivatives of the measured positions (Savitzky-Golay, {OFFLINE_WINDOW_S} s)"
     return model
+
+
+def robot_seconds(data: Dataset, rows: np.ndarray) -> float | None:
+    """The robot time ``rows`` stand for: each row's own sample step (to the next sample of its
+    episode; the last row of an episode, to the one before), summed. Logs of different sample
+    rates count each at its own; None where no row has a step (single-sample episodes)."""
+    t, episode = np.asarray(data.time, dtype=np.float64), data.episode
+    step = np.zeros(len(t))
+    if len(t) > 1:
+        same = episode[1:] == episode[:-1]
+        forward = np.where(same, np.diff(t), np.nan)
+        step[:-1] = forward
+        step[-1] = np.nan
+        backward = np.concatenate([[np.nan], forward])
+        step = np.where(np.isnan(step), backward, step)
+    picked = step[rows]
+    picked = picked[np.isfinite(picked) & (picked > 0)]
+    return float(picked.sum()) if len(picked) else None
 
 
 OFFLINE_WINDOW_S = 0.03  # the zero-phase differentiator's window (15 samples at the sweep's 2 ms)

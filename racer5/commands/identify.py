@@ -70,7 +70,7 @@ def report_text(r: dict[str, Any]) -> str:
         if fit.get("prior_weight_per_residual") is not None:  # the prior falls with the data's robot time
             robot = fit.get("robot_seconds")
             lines[0] += f"; prior weight {fit['prior_weight_per_residual']:.3g}" + (
-                f" for {robot:.0f} s of data" if robot else ""
+                f" for {robot:.3g} s of data" if robot else ""
             )
         lines[0] += ")"
     lines += _links(r)

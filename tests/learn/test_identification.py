@@ -104,6 +104,11 @@ def test_an_exact_law_is_recovered_physically() -> None:
     np.testing.assert_allclose(f["coulomb_positive"], true.friction.coulomb_positive, rtol=0.05)
     np.testing.assert_allclose(f["viscous"], true.friction.viscous, rtol=0.05)
     np.testing.assert_allclose(f["deadzone_threshold"], true.deadzone.threshold, rtol=0.1)
+    # the law's velocities and the band lie between grid points (0.05 and 0.15 rad/s between 0.030, 0.055 and
+    # 0.101, 0.174): the grid's best point polished within its cell finds them (the grid alone: 0.0549, 0.1745)
+    np.testing.assert_allclose(f["smoothing_velocity"], true.friction.smoothing_velocity, rtol=0.01)
+    np.testing.assert_allclose(f["stribeck_velocity"], true.friction.stribeck_velocity, rtol=0.01)
+    np.testing.assert_allclose(model.deadzone["compensation_band"], true.deadzone.compensation_band, rtol=0.1)
     pred = model.predict(q, qd, qdd)
     assert np.max(np.mean((pred - tau) ** 2, axis=0) / tau.var(axis=0)) < 1e-3
     assert all(is_physical(np.asarray(model.theta[10 * k : 10 * k + 10])) for k in range(6))
@@ -133,6 +138,39 @@ def test_the_prior_weighs_less_against_more_robot_time() -> None:
     assert long.fit["data_nmse"] < short.fit["data_nmse"]
     rotor = np.asarray(long.theta[-6:]) / np.asarray(short.theta[-6:])
     assert np.abs(rotor - 1).max() > 0.01  # what the prior held, the data now move
+
+
+def test_the_robot_time_counts_each_episode_at_its_own_sample_rate() -> None:
+    """Rows of logs sampled at 2 ms and 10 ms (episodes unique across them) stand for each row's own
+    step; a subsample stands for its share; single-sample episodes for nothing."""
+    from types import SimpleNamespace
+
+    from racer5.learn.physics import robot_seconds
+
+    time = np.concatenate([np.arange(500) * 0.002, np.arange(100) * 0.01, [7.0]])
+    episode = np.concatenate([np.zeros(500, int), np.ones(100, int), [2]])
+    data = SimpleNamespace(time=time, episode=episode)
+    assert robot_seconds(data, np.arange(601)) == pytest.approx(500 * 0.002 + 100 * 0.01)
+    assert robot_seconds(data, np.arange(0, 600, 2)) == pytest.approx(250 * 0.002 + 50 * 0.01)
+    assert robot_seconds(data, np.array([600])) is None
+
+
+def test_a_polish_the_held_out_rows_do_not_confirm_is_refused() -> None:
+    """The polish of a grid point is kept only where the held-out rows' residual falls with it by more
+    than the margin, and not tried without rows to check on."""
+    from racer5.learn.identification import POLISH_MARGIN, _polished
+
+    grids = (np.geomspace(0.01, 1.0, 5),)
+    start = np.array([0.1])
+    fit_better = lambda v, part: abs(np.log(v[0] / 0.13)) if part == "fit" else 1.0  # noqa: E731 (held: flat)
+    assert _polished(fit_better, start, grids, check=True)[0] == 0.1  # the held-out rows do not agree
+    both = lambda v, part: abs(np.log(v[0] / 0.13)) + 1.0  # noqa: E731
+    assert _polished(both, start, grids, check=True)[0] == pytest.approx(0.13, rel=0.02)
+    assert _polished(both, start, grids, check=False)[0] == 0.1  # nothing to check on: the grid point
+    tiny = lambda v, part: 1.0 - 0.1 * POLISH_MARGIN * (v[0] > 0.11)  # noqa: E731 (under the margin)
+    assert _polished(tiny, start, grids, check=True)[0] == 0.1
+    far = lambda v, part: abs(np.log(v[0] / 0.9)) + 1.0  # noqa: E731 (beyond the cell: half a step at most)
+    assert _polished(far, start, grids, check=True)[0] == pytest.approx(0.1 * np.sqrt(np.sqrt(10)), rel=1e-6)
 
 
 def _part_nmse(model, data) -> dict[str, float]:
