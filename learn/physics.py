@@ -61,7 +61,7 @@ from racer5.learn.identification import (
     parameter_scale,
     structural_regressor,
 )
-from racer5.learn.identification import prior_weight as ident_prior_weight
+from racer5.learn.identification import prior_weight as ident_prior_weight  # identify() has a parameter so named
 from racer5.learn.registry import BY_NAME, PHYSICS_FILE, PHYSICS_MODELS, PRIORS  # noqa: F401 (PRIORS: re-exported)
 from racer5.sim.arm import RobotError
 from racer5.sim.description import RobotDescription, describe_robot
@@ -417,15 +417,9 @@ def robot_seconds(data: Dataset, rows: np.ndarray) -> float | None:
     episode; the last row of an episode, to the one before), summed. Logs of different sample
     rates count each at its own; None where no row has a step (single-sample episodes)."""
     t, episode = np.asarray(data.time, dtype=np.float64), data.episode
-    step = np.zeros(len(t))
-    if len(t) > 1:
-        same = episode[1:] == episode[:-1]
-        forward = np.where(same, np.diff(t), np.nan)
-        step[:-1] = forward
-        step[-1] = np.nan
-        backward = np.concatenate([[np.nan], forward])
-        step = np.where(np.isnan(step), backward, step)
-    picked = step[rows]
+    within = np.where(episode[1:] == episode[:-1], np.diff(t), np.nan)  # between neighbours of one episode
+    forward, backward = np.append(within, np.nan), np.insert(within, 0, np.nan)
+    picked = np.where(np.isnan(forward), backward, forward)[rows]
     picked = picked[np.isfinite(picked) & (picked > 0)]
     return float(picked.sum()) if len(picked) else None
 

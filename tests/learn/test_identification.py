@@ -89,15 +89,22 @@ def test_the_objectives_gradient_is_exact() -> None:
     np.testing.assert_allclose(problem.objective(x)[1], numeric, rtol=1e-4, atol=1e-4)
 
 
-def test_an_exact_law_is_recovered_physically() -> None:
-    """Noise-free torques of the true rigid body, friction (Stribeck included) and the drive's deadzone
-    compensation on random states: the friction and deadzone come back, every link stays physical."""
+def _exact_law(seed: int) -> tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.random.Generator]:
+    """The Racer-5's MJCF, 1500 random states and their noise-free torque: the true rigid body, the
+    friction (Stribeck included) and the drive's deadzone compensation; and the generator, to go on."""
     mjcf = model_xml()
-    rng = np.random.default_rng(2)
+    rng = np.random.default_rng(seed)
     q = rng.uniform(-1.5, 1.5, (1500, 6))
     qd, qdd = rng.normal(0, 0.8, q.shape), rng.normal(0, 4.0, q.shape)
     effects = Effects(EffectsConfig(), joint_limits(load_model(xml=mjcf)).torque)
     tau = effects.compensate_deadzone(_rigid(mjcf).inverse(q, qd, qdd) + effects.friction(qd))
+    return mjcf, q, qd, qdd, tau, rng
+
+
+def test_an_exact_law_is_recovered_physically() -> None:
+    """Noise-free torques of the true rigid body, friction (Stribeck included) and the drive's deadzone
+    compensation on random states: the friction and deadzone come back, every link stays physical."""
+    mjcf, q, qd, qdd, tau, _ = _exact_law(2)
     model = identify(mjcf, q, qd, qdd, tau, prior_weight=1e-6)
     true = EffectsConfig()
     f = model.friction
@@ -125,12 +132,7 @@ def test_the_prior_weighs_less_against_more_robot_time() -> None:
     assert prior_weight(None) == prior_weight(1.0) == prior_weight(PRIOR_SECONDS) == PRIOR_WEIGHT
     assert prior_weight(10 * PRIOR_SECONDS) == pytest.approx(PRIOR_WEIGHT / 10)
     assert prior_weight(float("nan")) == PRIOR_WEIGHT
-    mjcf = model_xml()
-    rng = np.random.default_rng(4)
-    q = rng.uniform(-1.5, 1.5, (1500, 6))
-    qd, qdd = rng.normal(0, 0.8, q.shape), rng.normal(0, 4.0, q.shape)
-    effects = Effects(EffectsConfig(), joint_limits(load_model(xml=mjcf)).torque)
-    tau = effects.compensate_deadzone(_rigid(mjcf).inverse(q, qd, qdd) + effects.friction(qd))
+    mjcf, q, qd, qdd, tau, rng = _exact_law(4)
     noisy = tau + rng.normal(0, 1, tau.shape) * 0.05 * tau.std(axis=0)
     short, long = (identify(mjcf, q, qd, qdd, noisy, seconds=s) for s in (PRIOR_SECONDS, 1000 * PRIOR_SECONDS))
     assert short.fit["prior_weight_per_residual"] == PRIOR_WEIGHT and short.fit["robot_seconds"] == PRIOR_SECONDS
