@@ -190,8 +190,11 @@ def write_adapted(source: Path, out: Path, payload_text: str, force: bool) -> No
         raise LearnError(f"adapt: {out} is inside the model {source}; choose an output outside it")
     if out.exists() and any(out.iterdir()) and not (out / PAYLOAD_FILE).exists():
         raise LearnError(f"adapt: {out} holds something else than an adapted model; choose another --out")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    except OSError as exc:
+        raise LearnError(f"adapt: cannot write {out} ({_reason(exc)})") from None
     try:
         shutil.copytree(source, tmp, dirs_exist_ok=True)
         (tmp / PAYLOAD_FILE).write_text(payload_text)
@@ -200,7 +203,18 @@ def write_adapted(source: Path, out: Path, payload_text: str, force: bool) -> No
         tmp.rename(out)
     except OSError as exc:
         shutil.rmtree(tmp, ignore_errors=True)
-        raise LearnError(f"adapt: cannot write {out} ({exc.strerror or exc})") from None
+        raise LearnError(f"adapt: cannot write {out} ({_reason(exc)})") from None
+
+
+def _reason(exc: OSError) -> str:
+    """An OSError in words: copytree's ``shutil.Error`` carries a list of (source, target, why) for
+    each file it failed on; the first one's why is the reason."""
+    from racer5.acquisition.files import REASONS, describe
+
+    if isinstance(exc, shutil.Error) and exc.args and isinstance(exc.args[0], list) and exc.args[0]:
+        why = str(exc.args[0][0][-1])
+        return next((r for e, r in REASONS.items() if why.startswith(f"[Errno {e}]")), why)
+    return describe(exc)
 
 
 def load_base(path: Path) -> tuple[Any, str, list[int], list[str]]:

@@ -12,6 +12,7 @@ target (the paper's extra experiment).
 from __future__ import annotations
 
 import hashlib
+import os
 import weakref
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -257,6 +258,7 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
     paths = [paths] if isinstance(paths, str) else list(paths)
     if not paths:
         raise LearnError("data: give at least one log")
+    _refuse_repeats(paths)
     # lazily: each dataset is read when its columns are taken, so the whole log is never in memory
     logs = read_logs(paths, needed_channels(spec, parts), missing_ok=True, lazy=True)
     _check_alike(logs, groups=spec.groups is None)
@@ -272,7 +274,7 @@ def load_dataset(paths: str | Sequence[str], spec: FeatureSpec | None = None, pa
     again = _Reread(paths, needed_channels(spec, parts), logs, [len(p["x"]) for p in arrays])
     truth_parts, y_truth, y_delivered = _truth_columns(logs, arrays, again, spec, parts)
     imported = all(log.imported for log in logs)
-    joint_groups, attrs, joint_names = first.joint_groups, first.attrs, first.joint_names
+    joint_groups, attrs, joint_names = first.joint_groups, _checked_attrs(logs, arrays, start_table), first.joint_names
     del logs, first  # they keep their 1-D columns (the clock, the labels) in memory
     return Dataset(
         x=_joined(arrays, "x"),
@@ -327,6 +329,35 @@ def _network_groups(spec: FeatureSpec, logs_groups: list[list[int]]) -> list[lis
     from racer5.learn.groups import parse_groups
 
     return parse_groups(spec.groups, spec.joints)
+
+
+MIXED_ARMS = "mixed_arms"  # a dataset's attrs key where its logs' MJCFs differ: what differs, in words
+
+
+def _checked_attrs(logs: Sequence[Log], arrays: list[dict[str, Any]], start_table: Any) -> dict[str, Any]:
+    """The first log's attributes, marked (:data:`MIXED_ARMS`) where another log's MJCF differs (another
+    arm or payload: its body is in the MJCF, and one physics model cannot fit both); a sweep's rows of
+    an episode its own table lacks are refused (a sweep writes the table with its rows: damage)."""
+    tabled = all(p["start_ids"] is not None for p in arrays)
+    if start_table is None and tabled and not any(log.imported for log in logs):
+        raise LearnError(f"{', '.join(str(log.path) for log in logs)}: a row's episode is not in its log's episode "
+                         "table (episodes/index): a damaged log")  # fmt: skip
+    first = logs[0]
+    other = next((log for log in logs[1:] if log.attrs.get("mjcf") != first.attrs.get("mjcf")), None)
+    if other is None:
+        return first.attrs
+    return {**first.attrs, MIXED_ARMS: f"{other.path} is a log of another arm or payload than {first.path} (their "
+                                       "MJCFs differ)"}  # fmt: skip
+
+
+def _refuse_repeats(paths: Sequence[str | os.PathLike[str]]) -> None:
+    """Refuse a log given twice (its rows would count twice: twice the robot time, half the prior)."""
+    seen: dict[str, str] = {}
+    for p in paths:
+        key = os.path.realpath(p)
+        if key in seen:
+            raise LearnError(f"data: {p} is given twice (as {seen[key]}); give each log once")
+        seen[key] = str(p)
 
 
 def _check_alike(logs: Sequence[Log], groups: bool = True) -> None:

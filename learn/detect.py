@@ -416,11 +416,17 @@ def external_nmse(estimate: np.ndarray, truth: np.ndarray, contact: np.ndarray) 
     return np.where(var > 1e-12, mse / np.where(var > 1e-12, var, 1.0), np.nan)
 
 
+MIN_OBSERVER_HZ = 0.1  # the slowest momentum observer detect takes: a 1.6 s time constant, 20x a contact pulse's
+
+
 def check_calibration(data: LogSignals, clean: LogSignals) -> None:
     """Refuse a calibration log of another robot than the log's, another sample rate or simulator
     revision (a sweep's: its servo moved otherwise), or one with contacts (one line)."""
     if clean.robot != data.robot:
         raise LearnError(f"--calibrate: {clean.path} is a log of {clean.robot}, {data.path} one of {data.robot}")
+    if None not in (clean.mjcf, data.mjcf) and clean.mjcf != data.mjcf:  # a payload's body is in the MJCF
+        raise LearnError(f"--calibrate: {clean.path} is a log of another arm or payload than {data.path} (their MJCFs "
+                         "differ); calibrate on a contact-free log of the same arm and payload")  # fmt: skip
     if abs(clean.dt - data.dt) > 1e-12:
         raise LearnError(f"--calibrate: {clean.path} is sampled every {clean.dt * 1e3:g} ms, {data.path} every "
                          f"{data.dt * 1e3:g} ms")  # fmt: skip
@@ -529,6 +535,9 @@ def detect(model: str | Path, data: str | Path, calibration: str | Path, out: st
         check_output(Path(out), inputs, force=force, kind="detections")
     if not (observer_hz > 0 and math.isfinite(observer_hz)):
         raise LearnError(f"--observer-hz: {observer_hz:g} must be a positive frequency")
+    if observer_hz < MIN_OBSERVER_HZ:
+        raise LearnError(f"--observer-hz: {observer_hz:g} Hz is below {MIN_OBSERVER_HZ:g} Hz (a time constant of "
+                         f"{1 / (2 * math.pi * observer_hz):.3g} s): the observer would follow no contact")  # fmt: skip
     signals, clean = read_signals(data), read_signals(calibration)
     check_calibration(signals, clean)  # before a model is fitted on it
     result = run_detector(load_detector(model, calibration, detector, observer_hz), signals, clean, false_alarms)

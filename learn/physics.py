@@ -47,7 +47,7 @@ from typing import Any, cast
 import numpy as np
 
 from racer5.config import ConfigError, from_mapping, joint_context
-from racer5.learn.data import Dataset, RowsMemo
+from racer5.learn.data import MIXED_ARMS, Dataset, RowsMemo
 from racer5.learn.errors import LearnError
 from racer5.learn.identification import (
     DEADZONE_KEYS,
@@ -320,9 +320,34 @@ def _fitting(mjcf: str, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, tau: np.
     tau = np.asarray(tau[rows], dtype=np.float64).reshape(q.shape)
     if not all(np.all(np.isfinite(a)) for a in (q, qd, qdd, tau)):
         raise LearnError(f"{what}: the training rows hold NaN or infinite values")
+    _check_exciting(mjcf, qd, tau, what)
     rigid = _rigid(mjcf)
     start = rigid.scaled(START_MASS_SCALE, START_ARMATURE_SCALE)
     return _Fitting(q, qd, qdd, tau, rigid, start, standard_parameters(start), regressor(rigid, q, qd, qdd))
+
+
+STILL_SPEED = 0.01  # rad/s: a joint slower than this throughout the rows does not move (the servo's "held at rest")
+TORQUE_UNIT_MARGIN = 3.0  # torques beyond this many times a joint's actuator limit are another unit or another arm
+
+
+def _check_exciting(mjcf: str, qd: np.ndarray, tau: np.ndarray, what: str) -> None:
+    """Refuse rows no fit can learn an arm from: no joint moving, no torque at all, or torques far
+    beyond the MJCF's actuator limits (a log in another unit, or of another arm). One line each."""
+    fastest = float(np.abs(qd).max()) if qd.size else 0.0
+    if fastest < STILL_SPEED:
+        raise LearnError(f"{what}: no joint moves in the training rows (the fastest at {fastest:.2g} rad/s): nothing "
+                         "to identify; give a log whose joints move (a sweep, an excitation)")  # fmt: skip
+    if not np.any(tau):
+        raise LearnError(f"{what}: the training rows' torques are all zero: nothing to identify")
+    description = _described(mjcf)
+    peak = np.abs(tau).max(axis=0)
+    with np.errstate(invalid="ignore"):
+        over = peak / description.torque
+    worst = int(np.nanargmax(np.where(np.isfinite(over), over, -1.0))) if np.isfinite(over).any() else -1
+    if worst >= 0 and over[worst] > TORQUE_UNIT_MARGIN:
+        name, limit = description.joint_names[worst], float(description.torque[worst])
+        raise LearnError(f"{what}: {name}'s torques reach {peak[worst]:.4g} N m, {over[worst]:.0f}x its actuator's "
+                         f"limit of {limit:g} N m: a log in another unit (mN m, A?) or of another arm")  # fmt: skip
 
 
 def _least_squares(f: _Fitting) -> np.ndarray:
@@ -447,7 +472,11 @@ def offline_state(data: Dataset, rows: np.ndarray) -> tuple[np.ndarray, np.ndarr
         whole = np.flatnonzero(data.episode == episode)
         t = data.time[whole]
         steps = np.diff(t)
-        if len(whole) < 7 or steps.min() <= 0 or steps.max() > 1.01 * steps.min():
+        if len(steps) and steps.min() <= 0:
+            k = int(np.argmin(steps)) + 1
+            raise LearnError(f"identify: the time of episode {episode} does not rise (at its sample {k}: "
+                             f"{t[k - 1]:.6g} then {t[k]:.6g} s): a damaged log")  # fmt: skip
+        if len(whole) < 7 or steps.max() > 1.01 * steps.min():
             continue
         dt = float(np.median(steps))
         window = min(max(5, 2 * round(OFFLINE_WINDOW_S / dt / 2) + 1), len(whole) - (1 - len(whole) % 2))
@@ -526,6 +555,9 @@ def check_mjcf(data: Dataset, what: str) -> None:
     or one that does not load (one line, not MuJoCo's parse error)."""
     if "mjcf" not in data.attrs:
         raise LearnError(f"{what}: the log has no kinematic model (import it with --mjcf ARM.xml)")
+    if MIXED_ARMS in data.attrs:
+        raise LearnError(f"{what}: {data.attrs[MIXED_ARMS]}; a physics model is one arm's: give logs of one arm "
+                         "and payload")  # fmt: skip
     try:
         _described(str(data.attrs["mjcf"]))
     except RobotError as exc:
@@ -583,36 +615,56 @@ def hidden_state_oracle(log: Any) -> np.ndarray:
 
 def prior_from_dict(d: dict[str, Any]) -> TorqueModel:
     """Rebuild a model saved with ``to_dict`` (checkpoints)."""
-    kind = d.get("kind")
+    kind = d.get("kind") if isinstance(d, dict) else None
+    why = ""
     try:
         if kind == "nominal":
-            return NominalModel(str(d["mjcf"]), float(d["mass_scale"]), float(d["armature_scale"]))
+            return NominalModel(str(d["mjcf"]), _finite(d, "mass_scale"), _finite(d, "armature_scale"))
         if kind == "oracle":
             return OracleModel(str(d["mjcf"]), dict(d["effects"]))
         if kind == "identified" and "friction" in d:
             return _consistent_from_dict(d)
         if kind in ("identified", "identified-ls"):  # "identified" without friction laws: a 0.x least squares
-            start = [float(v) for v in d["start"]]
-            return LeastSquaresModel(str(d["mjcf"]), [float(v) for v in d["theta"]], int(d["rank"]), start)
+            return LeastSquaresModel(str(d["mjcf"]), _finite_list(d, "theta"), int(d["rank"]), _finite_list(d, "start"))
+    except _BadField as exc:
+        why = f": {exc}"
     except (KeyError, TypeError, ValueError, RobotError):
         pass
-    raise LearnError(f"prior: not a valid saved torque model (kind {kind!r})")
+    raise LearnError(f"not a valid saved torque model (kind {kind!r}{why})")
+
+
+class _BadField(ValueError):
+    """A saved model's field that is there but holds what no fit gives (a NaN, a list of the wrong length)."""
+
+
+def _finite(d: dict[str, Any], key: str) -> float:
+    value = float(d[key])
+    if not np.isfinite(value):
+        raise _BadField(f"{key} is not a finite number")
+    return value
+
+
+def _finite_list(d: dict[str, Any], key: str) -> list[float]:
+    values = [float(v) for v in d[key]]
+    if not all(np.isfinite(values)):
+        raise _BadField(f"{key} holds a NaN or infinite value")
+    return values
 
 
 def _consistent_from_dict(d: dict[str, Any]) -> IdentifiedModel:
     nv = _rigid(str(d["mjcf"])).nv
 
     def joint_lists(table: Any, keys: tuple[str, ...]) -> dict[str, list[float]]:
-        out = {k: [float(v) for v in table[k]] for k in keys}
-        if any(len(v) != nv or not all(np.isfinite(v)) for v in out.values()):
-            raise ValueError("a friction or deadzone list is not one finite value per joint")
+        out = {k: _finite_list(table, k) for k in keys}
+        if any(len(v) != nv for v in out.values()):
+            raise _BadField("a friction or deadzone list is not one value per joint")
         return out
 
-    theta = [float(v) for v in d["theta"]]
+    theta = _finite_list(d, "theta")
     if len(theta) != 10 * len(moving_bodies(_rigid(str(d["mjcf"])))) + nv:
-        raise ValueError("theta does not match the MJCF's bodies")
+        raise _BadField("theta does not match the MJCF's bodies")
     return IdentifiedModel(str(d["mjcf"]), theta, joint_lists(d["friction"], FRICTION_KEYS),
-                           joint_lists(d["deadzone"], DEADZONE_KEYS), int(d["rank"]), [float(v) for v in d["start"]],
+                           joint_lists(d["deadzone"], DEADZONE_KEYS), int(d["rank"]), _finite_list(d, "start"),
                            [str(u) for u in d.get("unidentified", [])], dict(d.get("fit", {})))  # fmt: skip
 
 
@@ -643,6 +695,7 @@ def friction_report(model: IdentifiedModel | LeastSquaresModel, effects: dict[st
 
 
 PHYSICS_FORMAT = "racer5-physics"
+PHYSICS_VERSIONS = (1,)  # the physics.json versions this racer5 reads (it writes the last)
 
 
 def save_physics(model: TorqueModel, out: str | Path, extra: dict[str, Any] | None = None) -> Path:
@@ -653,7 +706,7 @@ def save_physics(model: TorqueModel, out: str | Path, extra: dict[str, Any] | No
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    payload = {"format": PHYSICS_FORMAT, "version": 1, "model": model.to_dict(),
+    payload = {"format": PHYSICS_FORMAT, "version": PHYSICS_VERSIONS[-1], "model": model.to_dict(),
                "joint_names": list(_described(model.mjcf).joint_names), **(extra or {})}  # fmt: skip
     with atomic_output(out / PHYSICS_FILE) as tmp:
         tmp.write_text(jsonio.dumps(payload, indent=2))
@@ -675,6 +728,9 @@ def load_physics(path: str | Path) -> tuple[TorqueModel, dict[str, Any]]:
         or not isinstance(payload.get("model"), dict)
     ):
         raise LearnError(f"{file}: not a racer5 physics checkpoint")
+    if payload.get("version") not in PHYSICS_VERSIONS:
+        raise LearnError(f"{file}: a physics checkpoint of version {payload.get('version')!r}; this racer5 reads "
+                         f"version {', '.join(map(str, PHYSICS_VERSIONS))} (a newer racer5 wrote it?)")  # fmt: skip
     try:
         model = prior_from_dict(payload["model"])
     except LearnError as exc:

@@ -161,15 +161,19 @@ def _hidden_oracle(paths: list[str], data: Dataset, payload: Any = None) -> Pred
 
 def _physics_checkpoint(path: Path, data: Dataset, payload: Any = None) -> Prediction:
     """A saved physics model (``racer5 identify``'s): fitted once, used on any log of its robot."""
+    from racer5.learn.payloads import WithPayload
     from racer5.learn.physics import load_physics, torque_on
 
     model, saved = load_physics(path)
+    warnings = []
+    if payload is not None and isinstance(model, WithPayload):  # racer5 adapt's payload.json beside it
+        warnings.append(f"{path} was adapted to a payload of {model.payload.mass_kg:.4g} kg; the payload "
+                        f"told ({payload.mass_kg:g} kg) replaces it")  # fmt: skip
     model = _told(model, payload)
     names = saved.get("joint_names")
     if names is not None and len(names) != data.n_joints:
         raise LearnError(f"--data: its {data.n_joints} joints are not the model's {len(names)} "
                          f"({', '.join(map(str, names))})")  # fmt: skip
-    warnings = []
     if names is not None and list(names) != data.joint_names:
         warnings.append(f"the model was identified on joints {', '.join(names)}, --data names them "
                         f"{', '.join(data.joint_names)}")  # fmt: skip

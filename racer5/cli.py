@@ -42,6 +42,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not hasattr(args, "run"):
         parser.print_help()
         return EXIT_USAGE
+    empty = _empty_path(argv)
+    if empty is not None:  # Path("") is the current directory: an output would land among whatever is there
+        print(f"racer5: error: {empty}: an empty path", file=sys.stderr)
+        return EXIT_USAGE
     _route_mujoco_warnings()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("default")
@@ -51,6 +55,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"racer5: warning: {line}", file=sys.stderr)
     # a failure's one line is the error: the warnings that led to it are not printed before it
     return rc
+
+
+_PATH_FLAGS = ("--out", "--model", "--calibrate", "--config", "--mjcf", "--storage", "--data")  # one path each
+
+
+def _empty_path(argv: Sequence[str]) -> str | None:
+    """The first path flag given an empty value (``--out ""``, ``--out=``), read from the command line
+    itself: argparse's ``type=Path`` turns "" into ".", the current directory."""
+    for i, arg in enumerate(argv):
+        flag, eq, value = arg.partition("=")
+        if flag in _PATH_FLAGS and ((eq and not value) or (not eq and i + 1 < len(argv) and argv[i + 1] == "")):
+            return flag
+    return None
 
 
 def _headless_rendering() -> None:

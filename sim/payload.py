@@ -50,9 +50,19 @@ class Payload:
                 raise ConfigError(f"payload_inertia: {list(self.inertia)} must be 6 finite numbers "
                                   "(Ixx Iyy Izz Ixy Ixz Iyz, kg m^2)")  # fmt: skip
             object.__setattr__(self, "inertia", values)
+            if self.mass_kg <= 0.0:
+                raise ConfigError(f"payload_inertia: {list(values)} is given for a payload of {self.mass_kg:g} kg: "
+                                  "an inertia needs a payload_kg above 0")  # fmt: skip
             why = physical_inertia_problem(self.inertia_matrix())
             if why:
                 raise ConfigError(f"payload_inertia: {list(values)} is not a rigid body's ({why})")
+            largest = float(np.linalg.eigvalsh(self.inertia_matrix())[-1])
+            if largest > self.mass_kg * MAX_COM_M**2:  # its mass all at MAX_COM_M from the CoM, at most
+                raise ConfigError(
+                    f"payload_inertia: a principal moment of {largest:.3g} kg m^2 for {self.mass_kg:g} kg is a body "
+                    f"reaching beyond {MAX_COM_M:g} m from its centre of mass "
+                    f"(at most {self.mass_kg * MAX_COM_M**2:.3g})"
+                )
 
     def inertia_matrix(self) -> np.ndarray:
         """(3, 3) inertia about the centre of mass, flange axes."""

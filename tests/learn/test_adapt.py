@@ -172,3 +172,15 @@ def test_a_hybrids_rows_are_chosen_by_its_priors_drive_and_a_model_without_one_h
     np.testing.assert_allclose(needed, hybrid.prior.needed(q, qd, qdd)[:, targets], atol=1e-12)
     np.testing.assert_allclose(drive(needed), hybrid.prior.predict(q, qd, qdd)[:, targets], atol=1e-9)
     assert model_drive(load_base(tmp_path / "ls")[0], q, qd, qdd, targets) == (None, None)  # least squares: no drive
+
+
+def test_a_copy_that_fails_says_why_in_words() -> None:
+    """copytree's error is a list of (source, target, why) per file: the first why, in words."""
+    import errno
+    import shutil
+
+    from racer5.learn.adapt import _reason
+
+    full = shutil.Error([("a/physics.json", "b/physics.json", f"[Errno {errno.ENOSPC}] No space left on device")])
+    assert _reason(full) == "no space left on the device"
+    assert _reason(OSError(errno.EROFS, "Read-only file system", "x/.ad.1234")) == "read-only file system"

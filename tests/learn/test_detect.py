@@ -177,12 +177,20 @@ def test_detect_refuses_bad_input_in_one_line(
     other = synthetic_log("other.h5", edit=lambda c, a: a.update(mjcf=a["mjcf"].replace(
         '<mujoco model="racer5"', '<mujoco model="other_arm"')))  # fmt: skip
     older = synthetic_log("older.h5", edit=lambda c, a: a.pop("simulator_revision", None))  # revision 1
+    heavier = tmp_path / "heavier.h5"  # the same arm's name and joints, another body (or payload) in its MJCF
+    heavier.write_bytes(smoke_log.read_bytes())
+    import h5py
+
+    with h5py.File(heavier, "a") as f:
+        f.attrs.modify("mjcf", f.attrs["mjcf"] + "\n<!-- a payload -->")
     cases = [
         (("--calibrate", str(contact_log)), "holds 10 contacts; calibrate on a contact-free log"),
         (("--calibrate", str(other)), "is a log of other_arm"),
         (("--calibrate", str(older)), "is a sweep of simulator revision 1"),
         (("--calibrate", str(smoke_log), "--false-alarms", "0"), "--false-alarms: 0 must be a positive rate"),
         (("--calibrate", str(smoke_log), "--observer-hz", "500"), "--observer-hz: 500 Hz is too fast"),
+        (("--calibrate", str(smoke_log), "--observer-hz", "1e-9"), "the observer would follow no contact"),
+        (("--calibrate", str(heavier)), "is a log of another arm or payload than"),
     ]
     from racer5.cli import main
 

@@ -285,3 +285,81 @@ def test_the_fit_differentiates_the_measured_positions_without_lag(smoke_log) ->
         err_ours = np.sqrt(np.mean((ours - exact[:, k]) ** 2, axis=0))
         err_log = np.sqrt(np.mean((logged[:, k] - exact[:, k]) ** 2, axis=0))
         assert np.all(err_ours < factor * err_log), (k, err_ours, err_log)
+
+
+def test_rows_no_fit_can_learn_an_arm_from_are_refused() -> None:
+    """No joint moving, no torque at all, torques far beyond the actuators' limits (another unit):
+    one line each, before any fit (session 16's break test wrote a checkpoint of the prior for each)."""
+    mjcf = model_xml()
+    rng = np.random.default_rng(0)
+    q, qd, qdd = rng.uniform(-1, 1, (400, 6)), rng.normal(0, 1, (400, 6)), rng.normal(0, 3, (400, 6))
+    tau = _rigid(mjcf).inverse(q, qd, qdd)
+    cases = [
+        ((q, 0 * qd, 0 * qdd, tau), "no joint moves in the training rows"),
+        ((q, qd, qdd, 0 * tau), "torques are all zero"),
+        ((q, qd, qdd, 1e3 * tau), "x its actuator's limit of"),
+    ]
+    for fit in (identify, identify_least_squares):
+        for args, message in cases:
+            with pytest.raises(LearnError, match=message):
+                fit(mjcf, *args)
+
+
+def test_identify_refuses_a_damaged_or_mixed_set_of_logs(smoke_log, tmp_path, capsys) -> None:
+    """Logs of two arms (or payloads: the payload's body is in the MJCF), a log given twice, a time
+    that does not rise, rows of an episode the table lacks, an empty --out: one line, exit 2, nothing
+    written."""
+    import h5py
+
+    def copy(name: str, edit) -> Path:
+        p = tmp_path / name
+        p.write_bytes(smoke_log.read_bytes())
+        with h5py.File(p, "a") as f:
+            edit(f)
+        return p
+
+    other = copy("other.h5", lambda f: f.attrs.modify("mjcf", f.attrs["mjcf"] + "\n<!-- heavier link 3 -->"))
+
+    def backwards(f) -> None:
+        t = f["time"][:]
+        t[1:3] = t[2:0:-1]
+        f["time"][:] = t
+
+    def renumbered(f) -> None:
+        f["episode"][:] = 99
+
+    cases = [
+        ([smoke_log, other], "is a log of another arm or payload than"),
+        ([smoke_log, Path(str(smoke_log).replace("/", "//"))], "is given twice"),
+        ([copy("back.h5", backwards)], "does not rise"),
+        ([copy("renumbered.h5", renumbered)], "is not in its log's episode table"),
+    ]
+    for logs, message in cases:
+        out = tmp_path / "out"
+        capsys.readouterr()
+        assert main(["identify", *map(str, logs), "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and message in err, err
+        assert not out.exists()
+    assert main(["identify", str(smoke_log), "--out", ""]) == 2
+    assert "--out: an empty path" in capsys.readouterr().err
+
+
+def test_a_checkpoint_holding_a_nan_or_of_a_newer_version_is_refused(smoke_log, tmp_path, capsys) -> None:
+    model = tmp_path / "id"
+    assert main(["identify", str(smoke_log), "--out", str(model)]) == 0
+    saved = json.loads((model / "physics.json").read_text())
+    for name, edit, message in (
+        ("nan", lambda d: d["model"]["theta"].__setitem__(0, float("nan")), "theta holds a NaN or infinite value"),
+        ("friction", lambda d: d["model"]["friction"]["viscous"].__setitem__(1, float("inf")), "viscous holds a NaN"),
+        ("newer", lambda d: d.__setitem__("version", 99), "a physics checkpoint of version 99"),
+    ):
+        bad = tmp_path / name
+        bad.mkdir()
+        d = json.loads(json.dumps(saved))
+        edit(d)
+        (bad / "physics.json").write_text(json.dumps(d))  # json writes NaN and Infinity
+        capsys.readouterr()
+        assert main(["predict", "--model", str(bad), "--data", str(smoke_log)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and message in err, err

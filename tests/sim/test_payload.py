@@ -66,6 +66,8 @@ def test_a_point_mass_is_the_old_payload() -> None:
         ({"mass_kg": 1.0, "inertia": (0.001, 0.001, 0.01, 0, 0, 0)}, "triangle inequality"),
         ({"mass_kg": 1.0, "inertia": (0.01, 0.01)}, "6 finite numbers"),
         ({"mass_kg": 2.0, "inertia": (0, 0, 0, 0, 0, 0)}, "a principal moment is zero"),  # MuJoCo would refuse it
+        ({"mass_kg": 0.0, "inertia": (1, 1, 1, 0, 0, 0)}, "an inertia needs a payload_kg above 0"),
+        ({"mass_kg": 0.001, "inertia": (100, 100, 100, 0, 0, 0)}, "reaching beyond 0.5 m from its centre of mass"),
     ],
 )
 def test_a_body_that_cannot_exist_is_refused_in_one_line(kwargs, message) -> None:
