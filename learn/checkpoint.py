@@ -146,7 +146,11 @@ class TorquePredictor:
         p = Path(path)
         file = p / "model.pt" if p.is_dir() else p
         if not file.exists():
-            raise LearnError(f"{path}: no checkpoint (model.pt) there")
+            gone = "" if p.exists() else " (no such file or directory)"
+            raise LearnError(f"{path}: no checkpoint (model.pt) there{gone}")
+        if _is_hdf5(file):
+            raise LearnError(f"{file}: an HDF5 file (a log?), not a checkpoint: give the directory that train, "
+                             "tune, compare, identify or adapt wrote")  # fmt: skip
         try:
             payload = torch.load(file, map_location="cpu", weights_only=True)  # never unpickle code
         except Exception as exc:
@@ -423,6 +427,15 @@ class HeldStart:
         held = [np.repeat(q[:1], pad, axis=0), np.zeros((pad, q.shape[1])), np.zeros((pad, q.shape[1]))]
         state = [np.concatenate([h, a]) for h, a in zip(held, (q, qd, qdd), strict=True)]
         return self.predictor.predict(*state)[pad:]
+
+
+def _is_hdf5(file: Path) -> bool:
+    """Whether ``file`` starts with HDF5's signature (a log given where a checkpoint belongs)."""
+    try:
+        with open(file, "rb") as f:
+            return f.read(8) == b"\x89HDF\r\n\x1a\n"
+    except OSError:
+        return False
 
 
 def refuse_offline(predictor: TorquePredictor, path: str | Path, use: str) -> None:

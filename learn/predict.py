@@ -80,8 +80,8 @@ def _checkpoint(path: Path, paths: list[str], payload: Any = None) -> Prediction
     from racer5.learn.checkpoint import TorquePredictor
 
     if not path.exists():
-        raise LearnError(f"model: {path}: no checkpoint (model.pt) there, nor a built-in physics model "
-                         f"({', '.join(BY_NAME)})")  # fmt: skip
+        raise LearnError(f"model: {path}: no checkpoint (model.pt) there (no such file or directory), nor a "
+                         f"built-in physics model ({', '.join(BY_NAME)})")  # fmt: skip
     predictor = TorquePredictor.load(path)
     if payload is not None:
         predictor.tell_payload(payload)
