@@ -17,7 +17,8 @@ for _ in $(seq 1 30); do
   pg_isready -q -h localhost && break
   sleep 1
 done
-run() { su postgres -c "psql -v ON_ERROR_STOP=1 -qAt -c \"$1\""; }
+# from / : the postgres user cannot enter a private working directory (psql says so, on stderr)
+run() { (cd / && su postgres -c "psql -v ON_ERROR_STOP=1 -qAt -c \"$1\""); }
 [ "$(run "SELECT 1 FROM pg_roles WHERE rolname='racer5'")" = "1" ] || run "CREATE ROLE racer5 LOGIN PASSWORD 'racer5'" >&2
 run "DROP DATABASE IF EXISTS racer5_test" >&2
 run "CREATE DATABASE racer5_test OWNER racer5" >&2
