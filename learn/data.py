@@ -356,7 +356,8 @@ def _refuse_repeats(paths: Sequence[str | os.PathLike[str]]) -> None:
     for p in paths:
         key = os.path.realpath(p)
         if key in seen:
-            raise LearnError(f"data: {p} is given twice (as {seen[key]}); give each log once")
+            also = "" if str(p) == seen[key] else f" (as {seen[key]})"
+            raise LearnError(f"data: {p} is given twice{also}; give each log once")
         seen[key] = str(p)
 
 
