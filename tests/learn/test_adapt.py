@@ -99,6 +99,10 @@ def test_adapt_writes_the_model_with_the_payload_and_refuses_what_it_cannot_adap
     payload, mjcf = read_payload_file(out)
     assert payload.mass_kg == r["payload_mass_kg"] and "payload" in mjcf
     assert sorted(p.name for p in out.iterdir()) == sorted([PAYLOAD_FILE, *(p.name for p in ident.iterdir())])
+    from racer5.learn.predict import predict_log
+
+    told = predict_log(out, loaded_excitation, payload=Payload(1.0))  # a what-if: said, not refused
+    assert any("was adapted to a payload of" in w and "replaces it" in w for w in told.warnings), told.warnings
     with pytest.raises(LearnError, match="adapted already"):
         api.adapt(out, loaded_excitation, tmp_path / "twice")
     with pytest.raises(LearnError, match="an excitation"):
