@@ -344,6 +344,23 @@ def is_journal_record(line: bytes) -> bool:
     return isinstance(record, dict) and isinstance(record.get("op_code"), int)
 
 
+def first_repeat(paths: Iterable[str | Path]) -> tuple[Path, Path] | None:
+    """The first of ``paths`` that names a file named before (through symlinks and hard links:
+    device and inode; a path that cannot be read, by its resolved name) and that earlier name;
+    None where every path names its own file."""
+    seen: dict[tuple[int, int] | str, Path] = {}
+    for path in map(Path, paths):
+        try:
+            st = path.stat()
+            key: tuple[int, int] | str = (st.st_dev, st.st_ino)
+        except (OSError, ValueError):
+            key = str(path.resolve())
+        if key in seen:
+            return path, seen[key]
+        seen[key] = path
+    return None
+
+
 def same_file(a: Path, b: Path) -> bool:
     """Whether ``a`` and ``b`` are one file (through symlinks and hard links: device and inode)."""
     try:

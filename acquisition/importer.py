@@ -280,17 +280,12 @@ def _joint_names(config: ImportConfig, from_files: list[str] | None, robot: Any,
 def _refuse_repeated(files: Sequence[Path]) -> None:
     """One file named twice (as a source and a test file, or twice: its rows in both parts, or
     twice over) is refused; also through links (device and inode)."""
-    seen: dict[tuple[int, int] | str, Path] = {}
-    for path in files:
-        try:
-            st = path.stat()
-            key: tuple[int, int] | str = (st.st_dev, st.st_ino)
-        except OSError:
-            key = str(path.resolve())
-        if key in seen:
-            raise ImportError_(f"{path}: given twice (as {seen[key]} too); the same rows would be imported twice, "
-                               "or in the training and the test part both")  # fmt: skip
-        seen[key] = path
+    from racer5.acquisition.files import first_repeat
+
+    repeat = first_repeat(files)
+    if repeat is not None:
+        raise ImportError_(f"{repeat[0]}: given twice (as {repeat[1]} too); the same rows would be imported twice, "
+                           "or in the training and the test part both")  # fmt: skip
 
 
 def select_channels(table: Table, config: ImportConfig) -> dict[str, np.ndarray]:

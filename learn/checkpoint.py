@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from racer5 import __version__, jsonio
-from racer5.acquisition.files import atomic_output, output_directory
+from racer5.acquisition.files import HDF5_SIGNATURE, atomic_output, output_directory, recognise
 from racer5.acquisition.log import MAGNITUDE_LIMIT
 from racer5.errors import UserError
 from racer5.learn.config import TrainConfig, parse_input, train_config_from_mapping
@@ -148,9 +148,9 @@ class TorquePredictor:
         if not file.exists():
             gone = "" if p.exists() else " (no such file or directory)"
             raise LearnError(f"{path}: no checkpoint (model.pt) there{gone}")
-        if _is_hdf5(file):
-            raise LearnError(f"{file}: an HDF5 file (a log?), not a checkpoint: give the directory that train, "
-                             "tune, compare, identify or adapt wrote")  # fmt: skip
+        if _starts_hdf5(file):  # a log (or another HDF5 file) given where a checkpoint belongs
+            raise LearnError(f"{file} is {recognise(file)}, not a checkpoint: give the directory that train, tune, "
+                             "compare, identify or adapt wrote")  # fmt: skip
         try:
             payload = torch.load(file, map_location="cpu", weights_only=True)  # never unpickle code
         except Exception as exc:
@@ -429,11 +429,11 @@ class HeldStart:
         return self.predictor.predict(*state)[pad:]
 
 
-def _is_hdf5(file: Path) -> bool:
-    """Whether ``file`` starts with HDF5's signature (a log given where a checkpoint belongs)."""
+def _starts_hdf5(file: Path) -> bool:
+    """Whether ``file`` starts with HDF5's signature."""
     try:
         with open(file, "rb") as f:
-            return f.read(8) == b"\x89HDF\r\n\x1a\n"
+            return f.read(len(HDF5_SIGNATURE)) == HDF5_SIGNATURE
     except OSError:
         return False
 

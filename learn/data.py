@@ -12,7 +12,6 @@ target (the paper's extra experiment).
 from __future__ import annotations
 
 import hashlib
-import os
 import weakref
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -350,15 +349,16 @@ def _checked_attrs(logs: Sequence[Log], arrays: list[dict[str, Any]], start_tabl
                                        "MJCFs differ)"}  # fmt: skip
 
 
-def _refuse_repeats(paths: Sequence[str | os.PathLike[str]]) -> None:
-    """Refuse a log given twice (its rows would count twice: twice the robot time, half the prior)."""
-    seen: dict[str, str] = {}
-    for p in paths:
-        key = os.path.realpath(p)
-        if key in seen:
-            also = "" if str(p) == seen[key] else f" (as {seen[key]})"
-            raise LearnError(f"data: {p} is given twice{also}; give each log once")
-        seen[key] = str(p)
+def _refuse_repeats(paths: Sequence[str]) -> None:
+    """Refuse a log given twice (its rows would count twice: twice the robot time, half the prior),
+    also through links."""
+    from racer5.acquisition.files import first_repeat
+
+    repeat = first_repeat(paths)
+    if repeat is not None:
+        again, before = repeat
+        also = "" if again == before else f" (as {before})"
+        raise LearnError(f"data: {again} is given twice{also}; give each log once")
 
 
 def _check_alike(logs: Sequence[Log], groups: bool = True) -> None:

@@ -57,7 +57,7 @@ def test_train_and_predict_from_the_command_line(smoke_log: Path, tmp_path: Path
     bad = racer5("predict", "--model", str(tmp_path / "nothing"), "--data", str(smoke_log))
     assert bad.returncode == 2 and "no checkpoint" in bad.stderr and "no such file or directory" in bad.stderr
     log = racer5("predict", "--model", str(smoke_log), "--data", str(smoke_log))  # a log where a model belongs
-    assert log.returncode == 2 and "an HDF5 file (a log?), not a checkpoint" in log.stderr, log.stderr
+    assert log.returncode == 2 and "is a racer5 log, not a checkpoint" in log.stderr, log.stderr
 
 
 @pytest.fixture(scope="module")
